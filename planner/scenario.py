@@ -1,0 +1,310 @@
+"""Scenario files (TOML, contract in README "Scenario file") into frozen dataclasses.
+
+World frame ENU, z up; SI units. Every problem with a file is reported as one
+:class:`ScenarioError` that names the file, the key, what was found and what was expected.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+G_MPS2 = 9.81
+
+PLATFORM_DOFS = ("surge", "sway", "heave", "roll", "pitch", "yaw")  # x, y, z, roll, pitch, yaw
+_LINEAR_DOFS = ("surge", "sway", "heave")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; ``str()`` is the one-line message for the user."""
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Nominal vehicle of the planner: mass, inertia (body axes), input and state limits."""
+
+    mass_kg: float
+    inertia_kgm2: tuple[float, float, float]
+    thrust_min_n: float
+    thrust_max_n: float
+    torque_max_nm: tuple[float, float, float]
+    euler_limit_rad: tuple[float, float, float]
+    body_rate_limit_radps: tuple[float, float, float] | None = None
+    jerk_limit_mps3: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class StartState:
+    position_m: tuple[float, float, float]
+    velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    body_rate_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class SineTerm:
+    """One term ``amplitude * sin(omega * t + phase)``; amplitude in m or rad by the DOF."""
+
+    amplitude: float
+    omega_radps: float
+    phase_rad: float
+
+
+@dataclass(frozen=True)
+class PlatformMotion:
+    """Deck pose as offsets plus sine terms per DOF, t in seconds since the plan starts."""
+
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    surge: tuple[SineTerm, ...] = ()
+    sway: tuple[SineTerm, ...] = ()
+    heave: tuple[SineTerm, ...] = ()
+    roll: tuple[SineTerm, ...] = ()
+    pitch: tuple[SineTerm, ...] = ()
+    yaw: tuple[SineTerm, ...] = ()
+
+    def terms(self, dof: str) -> tuple[SineTerm, ...]:
+        return getattr(self, dof)
+
+    def offset(self, dof: str) -> float:
+        i = PLATFORM_DOFS.index(dof)
+        return self.position_m[i] if i < 3 else self.euler_rad[i - 3]
+
+    def shifted(self, dt_s: float) -> "PlatformMotion":
+        """The same motion seen from a clock started dt_s later (phases advanced by omega*dt)."""
+        kw = {d: tuple(replace(t, phase_rad=t.phase_rad + t.omega_radps * dt_s) for t in self.terms(d))
+              for d in PLATFORM_DOFS}
+        return replace(self, **kw)
+
+    def structure(self) -> tuple[int, ...]:
+        """Number of sine terms per DOF: what a compiled planner depends on."""
+        return tuple(len(self.terms(d)) for d in PLATFORM_DOFS)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A sphere the vehicle centre must stay ``clearance_m`` away from (radius + safety)."""
+
+    center_m: tuple[float, float, float]
+    clearance_m: float
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    segments: int = 185  # N: samples of the trajectory, t_s = t_f / (N - 1) (paper eq. 10)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    vehicle: Vehicle
+    start: StartState
+    platform: PlatformMotion
+    obstacles: tuple[Obstacle, ...] = ()
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
+    source: str = "<memory>"
+    raw: dict = field(default_factory=dict, compare=False, repr=False)  # the whole TOML, for other tables
+
+
+# ---------------------------------------------------------------- parsing helpers
+
+class _Ctx:
+    def __init__(self, path: str):
+        self.path = path
+
+    def fail(self, key: str, found, expected: str):
+        shown = found if isinstance(found, str) and found.startswith("<") else repr(found)
+        raise ScenarioError(f"{self.path}: {key}: found {shown}, expected {expected}")
+
+    def table(self, data: dict, key: str, required: bool = True) -> dict:
+        if key not in data:
+            if required:
+                self.fail(key, "<missing>", "a table")
+            return {}
+        value = data[key]
+        if not isinstance(value, dict):
+            self.fail(key, value, "a table")
+        return value
+
+    def check_keys(self, table: dict, prefix: str, allowed: tuple[str, ...]):
+        for k in table:
+            if k not in allowed:
+                close = difflib.get_close_matches(k, allowed, n=1)
+                hint = f"one of {', '.join(allowed)}" + (f" (did you mean {close[0]}?)" if close else "")
+                self.fail(f"{prefix}{k}", "<an unknown key>", hint)
+
+    def number(self, table: dict, key: str, prefix: str, *, required=True, default=None,
+               lo=None, hi=None, lo_open=False) -> float:
+        full = prefix + key
+        if key not in table:
+            if required:
+                self.fail(full, "<missing>", "a number")
+            return default
+        v = table[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(full, v, "a number")
+        v = float(v)
+        if not math.isfinite(v):
+            self.fail(full, v, "a finite number")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            self.fail(full, v, f"a number {'>' if lo_open else '>='} {lo}")
+        if hi is not None and v > hi:
+            self.fail(full, v, f"a number <= {hi}")
+        return v
+
+    def vector(self, table: dict, key: str, prefix: str, n: int, *, required=True, default=None,
+               lo=None, lo_open=False, hi=None) -> tuple[float, ...] | None:
+        full = prefix + key
+        if key not in table:
+            if required:
+                self.fail(full, "<missing>", f"a list of {n} numbers")
+            return default
+        v = table[key]
+        if not isinstance(v, list) or len(v) != n:
+            self.fail(full, v, f"a list of {n} numbers")
+        out = []
+        for i, x in enumerate(v):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(float(x)):
+                self.fail(f"{full}[{i}]", x, "a finite number")
+            x = float(x)
+            if lo is not None and (x <= lo if lo_open else x < lo):
+                self.fail(f"{full}[{i}]", x, f"a number {'>' if lo_open else '>='} {lo}")
+            if hi is not None and x > hi:
+                self.fail(f"{full}[{i}]", x, f"a number <= {hi}")
+            out.append(x)
+        return tuple(out)
+
+
+_VEHICLE_KEYS = ("mass_kg", "inertia_kgm2", "thrust_n", "torque_nm", "euler_limit_rad",
+                 "body_rate_limit_radps", "jerk_limit_mps3")
+_START_KEYS = ("position_m", "velocity_mps", "euler_rad", "body_rate_radps")
+_PLATFORM_KEYS = ("position_m", "euler_rad") + PLATFORM_DOFS
+
+
+def _parse_vehicle(c: _Ctx, data: dict) -> Vehicle:
+    t = c.table(data, "vehicle")
+    c.check_keys(t, "vehicle.", _VEHICLE_KEYS)
+    p = "vehicle."
+    mass = c.number(t, "mass_kg", p, lo=0.0, lo_open=True)
+    inertia = c.vector(t, "inertia_kgm2", p, 3, lo=0.0, lo_open=True)
+    thrust = c.vector(t, "thrust_n", p, 2, lo=0.0)
+    if thrust[1] <= thrust[0]:
+        c.fail(p + "thrust_n", list(thrust), "[T_min, T_max] with T_min < T_max")
+    weight = mass * G_MPS2
+    if thrust[1] <= weight:
+        c.fail(p + "thrust_n", list(thrust),
+               f"T_max above the vehicle's weight m*g = {weight:.3f} N (mass_kg = {mass:g}), or it cannot climb")
+    if thrust[0] >= weight:
+        c.fail(p + "thrust_n", list(thrust),
+               f"T_min below the vehicle's weight m*g = {weight:.3f} N, or it cannot descend")
+    torque = c.vector(t, "torque_nm", p, 3, lo=0.0, lo_open=True)
+    euler = c.vector(t, "euler_limit_rad", p, 3, lo=0.0, lo_open=True, hi=math.pi + 1e-6)
+    rates = c.vector(t, "body_rate_limit_radps", p, 3, required=False, lo=0.0, lo_open=True)
+    jerk = c.vector(t, "jerk_limit_mps3", p, 3, required=False, lo=0.0, lo_open=True)
+    return Vehicle(mass, inertia, thrust[0], thrust[1], torque, euler, rates, jerk)
+
+
+def _parse_start(c: _Ctx, data: dict, vehicle: Vehicle) -> StartState:
+    t = c.table(data, "start")
+    c.check_keys(t, "start.", _START_KEYS)
+    p = "start."
+    pos = c.vector(t, "position_m", p, 3)
+    vel = c.vector(t, "velocity_mps", p, 3, required=False, default=(0.0, 0.0, 0.0))
+    eul = c.vector(t, "euler_rad", p, 3, required=False, default=(0.0, 0.0, 0.0))
+    rates = c.vector(t, "body_rate_radps", p, 3, required=False, default=(0.0, 0.0, 0.0))
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        if abs(eul[i]) > vehicle.euler_limit_rad[i]:
+            c.fail(f"{p}euler_rad[{i}]", eul[i], f"a {name} within vehicle.euler_limit_rad[{i}] = {vehicle.euler_limit_rad[i]}")
+    return StartState(pos, vel, eul, rates)
+
+
+def _parse_terms(c: _Ctx, plat: dict, dof: str) -> tuple[SineTerm, ...]:
+    if dof not in plat:
+        return ()
+    raw = plat[dof]
+    prefix = f"platform.{dof}"
+    if not isinstance(raw, list) or not all(isinstance(x, dict) for x in raw):
+        c.fail(prefix, raw, f"an array of tables [[{prefix}]]")
+    amp_key = "amplitude_m" if dof in _LINEAR_DOFS else "amplitude_rad"
+    out = []
+    for i, term in enumerate(raw):
+        p = f"{prefix}[{i}]."
+        c.check_keys(term, p, (amp_key, "omega_radps", "phase_rad"))
+        amp = c.number(term, amp_key, p)
+        omega = c.number(term, "omega_radps", p, lo=0.0)
+        phase = c.number(term, "phase_rad", p, required=False, default=0.0)
+        out.append(SineTerm(amp, omega, phase))
+    return tuple(out)
+
+
+def _parse_platform(c: _Ctx, data: dict) -> PlatformMotion:
+    t = c.table(data, "platform")
+    c.check_keys(t, "platform.", _PLATFORM_KEYS)
+    pos = c.vector(t, "position_m", "platform.", 3)
+    eul = c.vector(t, "euler_rad", "platform.", 3, required=False, default=(0.0, 0.0, 0.0))
+    terms = {d: _parse_terms(c, t, d) for d in PLATFORM_DOFS}
+    return PlatformMotion(pos, eul, **terms)
+
+
+def _parse_obstacles(c: _Ctx, data: dict) -> tuple[Obstacle, ...]:
+    if "obstacles" not in data:
+        return ()
+    raw = data["obstacles"]
+    if not isinstance(raw, list) or not all(isinstance(x, dict) for x in raw):
+        c.fail("obstacles", raw, "an array of tables [[obstacles]]")
+    out = []
+    for i, ob in enumerate(raw):
+        p = f"obstacles[{i}]."
+        c.check_keys(ob, p, ("center_m", "clearance_m"))
+        out.append(Obstacle(c.vector(ob, "center_m", p, 3), c.number(ob, "clearance_m", p, lo=0.0, lo_open=True)))
+    return tuple(out)
+
+
+def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
+    t = c.table(data, "planner", required=False)
+    c.check_keys(t, "planner.", ("segments",))
+    n = t.get("segments", PlannerSettings.segments)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 5 or n > 2000:
+        c.fail("planner.segments", n, "a whole number from 5 to 2000")
+    return PlannerSettings(n)
+
+
+def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
+    c = _Ctx(source)
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        c.fail("name", name, "a non-empty string")
+    vehicle = _parse_vehicle(c, data)
+    start = _parse_start(c, data, vehicle)
+    platform = _parse_platform(c, data)
+    obstacles = _parse_obstacles(c, data)
+    planner = _parse_planner(c, data)
+    return Scenario(name, vehicle, start, platform, obstacles, planner, source, data)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file; raises :class:`ScenarioError` with a one-line message."""
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the file ({exc.strerror or exc}), expected a readable TOML scenario") from None
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not UTF-8 text, expected a TOML scenario") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc}), expected a TOML scenario") from None
+    return scenario_from_dict(data, str(path))
+
+
+def scenarios_dir() -> Path:
+    """The scenarios shipped with the project."""
+    return Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def default_scenario_path() -> Path:
+    return scenarios_dir() / "paper-fig6.toml"
