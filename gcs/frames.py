@@ -217,3 +217,11 @@ def motive_to_world(p_motive_m, q_motive, axes: MotiveAxes = MotiveAxes()):
     p_world = M @ np.asarray(p_motive_m, dtype=float)
     R_world = M @ quat_to_matrix(q_motive) @ M.T
     return p_world, matrix_to_quat(R_world)
+
+
+def world_to_motive(p_world_m, q_world_body, axes: MotiveAxes = MotiveAxes()):
+    """Inverse of :func:`motive_to_world`: a world ENU pose as Motive would stream it (the emulator)."""
+    M = axes.matrix()
+    p_motive = M.T @ np.asarray(p_world_m, dtype=float)
+    R_motive = M.T @ quat_to_matrix(q_world_body) @ M
+    return p_motive, matrix_to_quat(R_motive)

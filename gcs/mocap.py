@@ -1,0 +1,491 @@
+"""The motion-capture reader: a NatNet client (Motive or the emulator in ``sim/``) over UDP.
+
+Handshake: NAT_CONNECT on the server's command port, NAT_SERVERINFO back (it names the NatNet
+version, which fixes the frame layout), then NAT_REQUEST_MODELDEF for the rigid bodies' names.
+Unicast (the default): frames arrive on the socket the client connected from, kept alive with
+NAT_KEEPALIVE. Multicast (lab networks only): frames arrive on the data port of a group.
+
+Every datagram goes through :meth:`MocapClient.handle_datagram`, which never raises: malformed,
+truncated and unknown packets are counted and dropped. Poses are converted from Motive's frame
+into the world frame (ENU) by :func:`gcs.frames.motive_to_world` with the lab's
+:class:`gcs.frames.MotiveAxes`.
+
+What others read (never blocks): :meth:`MocapClient.snapshot` returns the immutable
+:class:`MocapSnapshot` published after each frame (an attribute swap, no lock): per rigid body
+the latest pose, the latest *tracked* pose with its server timestamp and host monotonic receive
+time, and per-body health (tracked / untracked / missing frames, dropouts, staleness).
+:meth:`MocapClient.history` returns a window of tracked poses for the platform-motion estimator.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import select
+import socket
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import MappingProxyType
+from typing import Callable, Mapping
+
+import numpy as np
+
+from gcs import natnet as nn
+from gcs.frames import MotiveAxes, motive_to_world
+
+
+class MocapError(ConnectionError):
+    """The server did not answer (one line for the user)."""
+
+
+class MocapConfigError(ValueError):
+    """A [mocap] table that cannot be used; ``str()`` names the file, key, found and expected."""
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """Where Motive is and how this lab streams.
+
+    stale_after_s: a body whose last tracked pose is older than this is stale (PX4 wants vision
+    at 30-50 Hz; at 100-240 Hz mocap 0.1 s is 10-24 lost frames). history_s: how much tracked
+    pose history is kept per body for the estimator.
+    """
+
+    server_ip: str = "127.0.0.1"
+    local_ip: str = "127.0.0.1"
+    command_port: int = 1510
+    multicast: bool = False
+    multicast_group: str = "239.255.42.99"
+    data_port: int = 1511
+    axes: MotiveAxes = field(default_factory=MotiveAxes)
+    stale_after_s: float = 0.1
+    keepalive_period_s: float = 1.0
+    connect_timeout_s: float = 2.0
+    history_s: float = 30.0
+    requested_version: tuple[int, int] = (4, 1)
+
+
+@dataclass(frozen=True)
+class BodyPose:
+    """One rigid body in one frame, in the world frame (ENU, quaternion w, x, y, z world <- body).
+
+    server_time_s: the frame's timestamp on the server's clock. rx_monotonic_ns: host
+    ``time.monotonic_ns()`` when the datagram was received. server_latency_s: the server's own
+    exposure-to-transmit latency from the frame's high-res stamps (None if unknown).
+    """
+
+    id: int
+    name: str | None
+    p_world_m: tuple[float, float, float]
+    q_world_body: tuple[float, float, float, float]
+    tracking_valid: bool
+    marker_error_m: float
+    frame_number: int
+    server_time_s: float
+    rx_monotonic_ns: int
+    server_latency_s: float | None = None
+
+
+@dataclass(frozen=True)
+class BodyHealth:
+    frames_tracked: int = 0
+    frames_untracked: int = 0   # present with tracking_valid = 0, or a non-finite / zero quaternion
+    frames_missing: int = 0     # frames without this body after it had been seen
+    dropouts: int = 0           # transitions tracked -> not tracked
+    last_tracked_rx_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class BodyState:
+    latest: BodyPose               # the most recent frame's entry (may be untracked)
+    last_tracked: BodyPose | None  # what ODOMETRY forwards, with its age
+    health: BodyHealth
+
+    def age_s(self, now_ns: int) -> float:
+        """Seconds since the last tracked pose was received (inf if never)."""
+        t = self.health.last_tracked_rx_ns
+        return math.inf if t is None else (now_ns - t) * 1e-9
+
+
+@dataclass(frozen=True)
+class MocapCounters:
+    datagrams: int = 0
+    frames: int = 0
+    malformed: int = 0
+    unknown: int = 0
+    frames_missed: int = 0        # gaps in the frame numbers
+    frames_out_of_order: int = 0  # older or repeated frame numbers (dropped)
+    model_definitions: int = 0
+    before_server_info: int = 0   # frames that came before the version was known (dropped)
+    internal_errors: int = 0      # bugs caught by the last-resort guard; expected 0
+
+
+@dataclass(frozen=True)
+class MocapSnapshot:
+    """Everything the reader knows after one frame; immutable, safe to hold across threads."""
+
+    bodies: Mapping[int, BodyState] = field(default_factory=lambda: MappingProxyType({}))
+    ids_by_name: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
+    counters: MocapCounters = MocapCounters()
+    server_info: nn.ServerInfo | None = None
+    last_frame_number: int | None = None
+    last_rx_ns: int | None = None
+    stale_after_s: float = 0.1
+
+    def body(self, key: int | str) -> BodyState | None:
+        """A rigid body by streaming id or by name (names come from the model definitions)."""
+        if isinstance(key, str):
+            key = self.ids_by_name.get(key)
+            if key is None:
+                return None
+        return self.bodies.get(key)
+
+    def is_stale(self, key: int | str, now_ns: int) -> bool:
+        st = self.body(key)
+        return st is None or st.age_s(now_ns) > self.stale_after_s
+
+
+@dataclass(frozen=True)
+class PoseHistory:
+    """Tracked poses of one body: t_s host monotonic seconds of the exposure (see MocapClient.history)."""
+
+    t_s: np.ndarray        # (n,)
+    p_world_m: np.ndarray  # (n, 3)
+    q_world_body: np.ndarray  # (n, 4)
+
+
+class MocapClient:
+    """NatNet client. ``clock_ns`` is the host monotonic clock (injectable for tests)."""
+
+    def __init__(self, config: MocapConfig = MocapConfig(), clock_ns: Callable[[], int] = time.monotonic_ns):
+        self.config = config
+        self.clock_ns = clock_ns
+        self._M = config.axes.matrix()
+        self._cmd: socket.socket | None = None
+        self._data: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()  # guards the history deques only
+        self._history: dict[int, collections.deque] = {}
+        self._clock_offset_s: float | None = None  # host exposure time - server time, running minimum
+        self._bodies: dict[int, BodyState] = {}
+        self._names_by_id: dict[int, str] = {}
+        self._c = dict(vars(MocapCounters()))
+        self._server_info: nn.ServerInfo | None = None
+        self._version: tuple[int, int] | None = None
+        self._last_frame: int | None = None
+        self._last_keepalive_ns = 0
+        self._snapshot = MocapSnapshot(stale_after_s=config.stale_after_s)
+
+    # ------------------------------------------------------------ reading (never blocks)
+
+    def snapshot(self) -> MocapSnapshot:
+        return self._snapshot
+
+    @property
+    def server_info(self) -> nn.ServerInfo | None:
+        return self._server_info
+
+    def history(self, key: int | str, window_s: float | None = None) -> PoseHistory:
+        """Tracked poses of a body, oldest first, times on the host's monotonic clock (s).
+
+        Times are the server's frame timestamps mapped to the host clock by the smallest
+        observed (receive time - server latency - server time): jitter-free, at the exposure.
+        """
+        st = self._snapshot.body(key)
+        if st is None:
+            return PoseHistory(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))
+        with self._lock:
+            rows = list(self._history.get(st.latest.id, ()))
+            offset = self._clock_offset_s or 0.0
+        if not rows:
+            return PoseHistory(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))
+        a = np.asarray(rows, dtype=float)
+        t = a[:, 0] + offset
+        if window_s is not None:
+            keep = t >= t[-1] - window_s
+            a, t = a[keep], t[keep]
+        return PoseHistory(t, a[:, 1:4], a[:, 4:8])
+
+    # ------------------------------------------------------------ lifecycle
+
+    def open(self) -> None:
+        cfg = self.config
+        self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._cmd.bind((cfg.local_ip, 0))
+        self._cmd.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if cfg.multicast:  # lab networks only, never in tests
+            self._data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._data.bind(("", cfg.data_port))
+            mreq = socket.inet_aton(cfg.multicast_group) + socket.inet_aton(cfg.local_ip)
+            self._data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self._cmd.sendto(data, (self.config.server_ip, self.config.command_port))
+        except OSError:
+            pass  # a lost request is retried by the keep-alive / connect loop
+
+    def connect(self) -> nn.ServerInfo:
+        """Open the sockets, handshake (bounded by connect_timeout_s) and ask for the model definitions."""
+        if self._cmd is None:
+            self.open()
+        deadline = self.clock_ns() + int(self.config.connect_timeout_s * 1e9)
+        next_ping = 0
+        while self._server_info is None or self._version is None:
+            if self._server_info is not None:
+                v = ".".join(str(x) for x in self._server_info.natnet_version[:2])
+                raise MocapError(f"the server at {self.config.server_ip}:{self.config.command_port} speaks "
+                                 f"NatNet {v}, expected 3.x, 4.0 or 4.1")
+            now = self.clock_ns()
+            if now >= deadline:
+                raise MocapError(f"no NatNet server answered at {self.config.server_ip}:{self.config.command_port} "
+                                 f"within {self.config.connect_timeout_s:g} s")
+            if now >= next_ping:
+                self._send(nn.encode_connect(self.config.requested_version))
+                next_ping = now + 250_000_000
+            self.poll(min(0.05, (deadline - now) * 1e-9))
+        self.request_model_definitions()
+        self._last_keepalive_ns = self.clock_ns()
+        return self._server_info
+
+    def request_model_definitions(self) -> None:
+        self._send(nn.encode_request(nn.NAT_REQUEST_MODELDEF))
+
+    def start(self) -> "MocapClient":
+        """Connect (if not yet) and receive on a background thread."""
+        if self._server_info is None:
+            self.connect()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="mocap-rx", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._cmd is not None:
+            if not self.config.multicast and self._server_info is not None:
+                self._send(nn.encode_request(nn.NAT_DISCONNECT))
+            self._cmd.close()
+        if self._data is not None:
+            self._data.close()
+        self._cmd = self._data = None
+
+    def __enter__(self) -> "MocapClient":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def poll(self, timeout_s: float = 0.0, max_datagrams: int = 256) -> int:
+        """Receive and handle what has arrived (waiting up to timeout_s); returns datagrams handled."""
+        socks = [s for s in (self._cmd, self._data) if s is not None]
+        try:
+            ready, _, _ = select.select(socks, [], [], max(timeout_s, 0.0))
+        except (OSError, ValueError):
+            return 0
+        n = 0
+        for s in ready:
+            while n < max_datagrams:
+                try:
+                    data = s.recv(65536, socket.MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                self.handle_datagram(data, self.clock_ns())
+                n += 1
+        return n
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.poll(0.05)
+            now = self.clock_ns()
+            if not self.config.multicast and now - self._last_keepalive_ns > self.config.keepalive_period_s * 1e9:
+                self._send(nn.encode_request(nn.NAT_KEEPALIVE))
+                self._last_keepalive_ns = now
+
+    # ------------------------------------------------------------ decoding
+
+    def handle_datagram(self, data: bytes, rx_ns: int) -> None:
+        """Decode one datagram and publish a new snapshot; never raises."""
+        self._c["datagrams"] += 1
+        try:
+            self._handle(data, rx_ns)
+        except nn.MalformedPacket:
+            self._c["malformed"] += 1
+        except nn.UnknownMessage:
+            self._c["unknown"] += 1
+        except Exception:  # noqa: BLE001 - the reader must outlive a bug; counted, expected 0
+            self._c["internal_errors"] += 1
+        self._publish(rx_ns)
+
+    def _handle(self, data: bytes, rx_ns: int) -> None:
+        msg_id, payload = nn.decode_header(data)
+        if msg_id == nn.NAT_FRAMEOFDATA:
+            if self._version is None:
+                self._c["before_server_info"] += 1
+                return
+            self._on_frame(nn.decode_frame(payload, self._version), rx_ns)
+        elif msg_id == nn.NAT_SERVERINFO:
+            info = nn.decode_server_info(payload)
+            self._server_info = info
+            try:
+                self._version = nn.layout(info.natnet_version[:2])
+            except ValueError:
+                self._version = None  # connect() reports it; frames are dropped meanwhile
+        elif msg_id == nn.NAT_MODELDEF:
+            if self._version is None:
+                self._c["before_server_info"] += 1
+                return
+            defs = nn.decode_model_definitions(payload, self._version)
+            self._names_by_id = defs.names_by_id()
+            self._c["model_definitions"] += 1
+            named = lambda pose, i: None if pose is None else replace(pose, name=self._names_by_id.get(i))  # noqa: E731
+            self._bodies = {i: replace(st, latest=named(st.latest, i), last_tracked=named(st.last_tracked, i))
+                            for i, st in self._bodies.items()}
+        elif msg_id not in nn.KNOWN_MESSAGES:
+            raise nn.UnknownMessage(f"message id {msg_id}")
+
+    def _to_world(self, rb: nn.RigidBodyData):
+        p, q = np.asarray(rb.p_motive_m), np.asarray(rb.q_motive)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            return None
+        n = float(np.linalg.norm(q))
+        if not (0.5 < n < 1.5):  # a zero or wild quaternion is not a pose
+            return None
+        p_w, q_w = motive_to_world(p, q / n, self.config.axes)
+        return tuple(float(x) for x in p_w), tuple(float(x) for x in q_w)
+
+    def _on_frame(self, frame: nn.FrameOfData, rx_ns: int) -> None:
+        if self._last_frame is not None:
+            gap = frame.frame_number - self._last_frame
+            if gap <= 0:
+                self._c["frames_out_of_order"] += 1
+                return
+            self._c["frames_missed"] += gap - 1
+        self._last_frame = frame.frame_number
+        self._c["frames"] += 1
+        info = self._server_info
+        latency = None
+        if info is not None and info.high_res_clock_hz and frame.stamp_transmit >= frame.stamp_camera_mid_exposure > 0:
+            latency = (frame.stamp_transmit - frame.stamp_camera_mid_exposure) / info.high_res_clock_hz
+        exposure_s = rx_ns * 1e-9 - (latency or 0.0)
+        offset = exposure_s - frame.timestamp_s
+        if self._clock_offset_s is None or offset < self._clock_offset_s:
+            self._clock_offset_s = offset
+        bodies = dict(self._bodies)
+        seen = set()
+        for rb in frame.rigid_bodies:
+            seen.add(rb.id)
+            world = self._to_world(rb) if rb.tracking_valid else None
+            tracked = world is not None
+            p_w, q_w = world if tracked else ((math.nan,) * 3, (math.nan,) * 4)
+            pose = BodyPose(rb.id, self._names_by_id.get(rb.id), p_w, q_w, tracked, rb.marker_error_m,
+                            frame.frame_number, frame.timestamp_s, rx_ns, latency)
+            old = bodies.get(rb.id)
+            h = old.health if old else BodyHealth()
+            was_tracked = old is not None and old.latest.tracking_valid
+            if tracked:
+                h = replace(h, frames_tracked=h.frames_tracked + 1, last_tracked_rx_ns=rx_ns)
+                with self._lock:
+                    dq = self._history.get(rb.id)
+                    if dq is None:
+                        rate = 250.0
+                        dq = self._history[rb.id] = collections.deque(maxlen=int(self.config.history_s * rate))
+                    dq.append((frame.timestamp_s, *p_w, *q_w))
+            else:
+                h = replace(h, frames_untracked=h.frames_untracked + 1, dropouts=h.dropouts + (1 if was_tracked else 0))
+            bodies[rb.id] = BodyState(pose, pose if tracked else (old.last_tracked if old else None), h)
+        for i, st in bodies.items():
+            if i not in seen:
+                h = st.health
+                bodies[i] = replace(st, latest=replace(st.latest, tracking_valid=False),
+                                    health=replace(h, frames_missing=h.frames_missing + 1,
+                                                   dropouts=h.dropouts + (1 if st.latest.tracking_valid else 0)))
+        self._bodies = bodies
+        if frame.tracked_models_changed:
+            self.request_model_definitions()
+
+    def _publish(self, rx_ns: int) -> None:
+        ids = {name: i for i, name in self._names_by_id.items()}
+        self._snapshot = MocapSnapshot(MappingProxyType(dict(self._bodies)), MappingProxyType(ids),
+                                       MocapCounters(**self._c), self._server_info, self._last_frame, rx_ns,
+                                       self.config.stale_after_s)
+
+
+# ---------------------------------------------------------------- configuration ([mocap] table)
+
+_KEYS = ("server_ip", "local_ip", "command_port", "multicast", "multicast_group", "data_port", "axes",
+         "stale_after_s", "keepalive_period_s", "connect_timeout_s", "history_s")
+
+
+def mocap_config_from_dict(table: dict, source: str = "<memory>") -> MocapConfig:
+    """A [mocap] table (TOML) into a MocapConfig; every problem is one MocapConfigError line.
+
+    ``axes`` lists which Motive axis each world axis is, e.g. ``["x", "-z", "y"]`` (Motive's y up).
+    """
+    def fail(key, found, expected):
+        raise MocapConfigError(f"{source}: mocap.{key}: found {found!r}, expected {expected}")
+
+    for k in table:
+        if k not in _KEYS:
+            fail(k, "<an unknown key>", f"one of {', '.join(_KEYS)}")
+    kw: dict = {}
+    for k in ("server_ip", "local_ip", "multicast_group"):
+        if k in table:
+            v = table[k]
+            try:
+                socket.inet_aton(v)
+            except (OSError, TypeError):
+                fail(k, v, "an IPv4 address like 192.168.1.10")
+            kw[k] = v
+    for k in ("command_port", "data_port"):
+        if k in table:
+            v = table[k]
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 65535:
+                fail(k, v, "a port number from 1 to 65535")
+            kw[k] = v
+    if "multicast" in table:
+        if not isinstance(table["multicast"], bool):
+            fail("multicast", table["multicast"], "true or false")
+        kw["multicast"] = table["multicast"]
+    for k in ("stale_after_s", "keepalive_period_s", "connect_timeout_s", "history_s"):
+        if k in table:
+            v = table[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                fail(k, v, "a number > 0 (seconds)")
+            kw[k] = float(v)
+    if "axes" in table:
+        v = table["axes"]
+        if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, str) for x in v)):
+            fail("axes", v, 'three axis names like ["x", "-z", "y"]')
+        try:
+            axes = MotiveAxes(*v)
+            axes.matrix()
+        except ValueError as exc:
+            fail("axes", v, f"a right-handed mapping ({exc})")
+        kw["axes"] = axes
+    return MocapConfig(**kw)
+
+
+def load_mocap_config(path: str | Path) -> MocapConfig:
+    """The [mocap] table of a TOML file (a lab file or a scenario); defaults if it has none."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise MocapConfigError(f"{path}: cannot read the file ({exc.strerror or exc}), expected a TOML file") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise MocapConfigError(f"{path}: not valid TOML ({exc}), expected a TOML file") from None
+    table = data.get("mocap", {})
+    if not isinstance(table, dict):
+        raise MocapConfigError(f"{path}: mocap: found {table!r}, expected a table [mocap]")
+    return mocap_config_from_dict(table, str(path))
