@@ -1,0 +1,151 @@
+"""The tracking law: flatness feed-forward + LQR (eq. 21) + MRAC (eqs. 22-23) -> attitude setpoint.
+
+One pure function, :func:`step`, called at the loop's rate (100 Hz) with the reference x*(t), u*(t)
+and the measured state; it returns the new controller state and what SET_ATTITUDE_TARGET carries:
+attitude (world ENU <- body FLU), body-rate feed-forward (FLU) and normalised thrust. World frame
+ENU, z up. No clocks, sockets or files here.
+
+    a_cmd = a* + G K (x* - x) + Theta^T eta          (acceleration, world)
+    F     = m_nominal (a_cmd + g e3)                  (thrust vector, tilt-limited)
+    thrust = |F|, body z = F / |F|, yaw = yaw*       (attitude by Z-Y-X with the reference yaw)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from controller.lqr import LqrWeights, TranslationalLqr, design_translational_lqr
+from controller.model import G_MPS2, ThrustModel
+from controller.mrac import MracDesign, MracParams, MracState, design_mrac, mrac_output, mrac_update, regressor
+from gcs.frames import matrix_to_quat
+
+
+@dataclass(frozen=True)
+class Reference:
+    """x*(t), u*(t) at one time: world ENU, body rates FLU."""
+
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    acceleration_mps2: np.ndarray
+    yaw_rad: float = 0.0
+    body_rate_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @staticmethod
+    def from_trajectory(traj, t_s: float) -> "Reference":
+        """The planner's trajectory (planner.trajectory.Trajectory) at t_s, clamped to its span."""
+        s = traj.sample(t_s)
+        return Reference(s["position_m"], s["velocity_mps"], s["acceleration_mps2"], float(s["euler_rad"][2]),
+                         s["body_rate_radps"])
+
+    @staticmethod
+    def hold(position_m, yaw_rad: float = 0.0) -> "Reference":
+        return Reference(np.asarray(position_m, float), np.zeros(3), np.zeros(3), yaw_rad, np.zeros(3))
+
+
+@dataclass(frozen=True)
+class VehicleMeasurement:
+    """Measured state (mocap / estimator), world ENU, attitude world <- body FLU."""
+
+    position_m: np.ndarray
+    velocity_mps: np.ndarray
+    q_world_body: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    body_rate_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """What goes into SET_ATTITUDE_TARGET (after the frames module turns it into NED/FRD)."""
+
+    q_world_body: np.ndarray      # (4,) w, x, y, z
+    body_rate_radps: np.ndarray   # (3,) FLU feed-forward
+    thrust_normalized: float      # 0..1 on the nominal thrust curve
+    thrust_n: float               # the same as a force on the nominal vehicle
+    accel_cmd_mps2: np.ndarray    # the commanded acceleration, world (for logs)
+    accel_adaptive_mps2: np.ndarray  # the MRAC's share of it
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    mass_kg: float                 # nominal (the planner's)
+    thrust_min_n: float
+    thrust_max_n: float
+    tilt_max_rad: float
+    thrust_model: ThrustModel
+    lqr: TranslationalLqr
+    mrac: MracDesign | None        # None: LQR alone
+    g_mps2: float = G_MPS2
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    config: ControllerConfig
+    mrac: MracState = field(default_factory=MracState)
+    rms_accum_m2: float = 0.0       # sum of |e_p|^2 over ticks, for a running RMS
+    ticks: int = 0
+
+    @property
+    def rms_position_error_m(self) -> float:
+        return math.sqrt(self.rms_accum_m2 / self.ticks) if self.ticks else 0.0
+
+
+def make_controller(vehicle, *, use_mrac: bool = True, weights: LqrWeights = LqrWeights(),
+                    mrac_params: MracParams = MracParams(), thrust_model: ThrustModel | None = None,
+                    tilt_max_rad: float | None = None) -> ControllerState:
+    """Initial controller for the nominal vehicle of a scenario (planner.scenario.Vehicle).
+
+    ``tilt_max_rad`` defaults to the smaller of the scenario's roll/pitch limits and 70 deg.
+    """
+    lqr = design_translational_lqr(vehicle.mass_kg, weights)
+    tilt = tilt_max_rad if tilt_max_rad is not None else min(vehicle.euler_limit_rad[0], vehicle.euler_limit_rad[1],
+                                                             math.radians(70.0))
+    cfg = ControllerConfig(vehicle.mass_kg, vehicle.thrust_min_n, vehicle.thrust_max_n, tilt,
+                           thrust_model or ThrustModel(vehicle.thrust_max_n), lqr,
+                           design_mrac(lqr, mrac_params) if use_mrac else None)
+    return ControllerState(cfg)
+
+
+def attitude_from_thrust_direction(b3: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """R (world <- body) with body z along b3 and Z-Y-X yaw exactly yaw_rad (b3_z > 0)."""
+    y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
+    b1 = np.cross(y_c, b3)
+    b1 /= np.linalg.norm(b1)
+    b2 = np.cross(b3, b1)
+    return np.column_stack([b1, b2, b3])
+
+
+def _limit_tilt(F: np.ndarray, tilt_max_rad: float) -> np.ndarray:
+    Fz = max(F[2], 1e-6)
+    h = F[:2]
+    hn = float(np.linalg.norm(h))
+    hmax = Fz * math.tan(tilt_max_rad)
+    if hn > hmax:
+        h = h * (hmax / hn)
+    return np.array([h[0], h[1], Fz])
+
+
+def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s: float,
+         adapt: bool = True) -> tuple[ControllerState, AttitudeSetpoint]:
+    """One tick of the tracking controller. ``adapt=False`` freezes the MRAC gains (on the ground)."""
+    cfg = state.config
+    e = np.concatenate([np.asarray(ref.position_m) - meas.position_m, np.asarray(ref.velocity_mps) - meas.velocity_mps])
+    a_ref = np.asarray(ref.acceleration_mps2, float)
+    u_ref = a_ref + np.array([0.0, 0.0, cfg.g_mps2])
+    a_cmd = a_ref + cfg.lqr.K_acc @ e
+    mrac = state.mrac
+    a_ad = np.zeros(3)
+    if cfg.mrac is not None:
+        eta = regressor(u_ref, np.asarray(meas.velocity_mps, float))
+        a_ad = mrac_output(cfg.mrac, mrac, eta)
+        if adapt:
+            mrac = mrac_update(cfg.mrac, mrac, e, eta, dt_s)
+    a_cmd = a_cmd + a_ad
+    F = _limit_tilt(cfg.mass_kg * (a_cmd + np.array([0.0, 0.0, cfg.g_mps2])), cfg.tilt_max_rad)
+    thrust = float(np.clip(np.linalg.norm(F), cfg.thrust_min_n, cfg.thrust_max_n))
+    R = attitude_from_thrust_direction(F / np.linalg.norm(F), ref.yaw_rad)
+    sp = AttitudeSetpoint(matrix_to_quat(R), np.asarray(ref.body_rate_radps, float).copy(),
+                          cfg.thrust_model.normalized(thrust), thrust, a_cmd, a_ad)
+    new = replace(state, mrac=mrac, rms_accum_m2=state.rms_accum_m2 + float(e[:3] @ e[:3]), ticks=state.ticks + 1)
+    return new, sp

@@ -1,0 +1,196 @@
+"""PX4-like inner loops of the software vehicle: attitude (quaternion) and rate control, mixer.
+
+Takes what PX4 takes from SET_ATTITUDE_TARGET: an attitude quaternion ``q_world_body`` (here in
+world ENU / body FLU; the MAVLink endpoint converts from NED/FRD), a body-rate feed-forward (FLU,
+rad/s) and a normalised thrust 0..1, and returns four rotor throttles 0..1.
+
+The structure follows PX4's multicopter controllers:
+
+* attitude: the reduced-attitude (thrust direction first, yaw weighted by ``yaw_weight``) quaternion
+  error, ``rate_sp = 2 sign(qe_w) qe_xyz * att_p``, plus the body-rate feed-forward, limited to
+  ``rate_max_radps``; the setpoint's tilt is limited to ``tilt_max_rad`` first.
+* rate: PID on the body rates with the D term on the measured rate, an integrator clamped
+  to ``rate_int_lim``; the output is an angular acceleration, turned into torque with the
+  autopilot's idea of the inertia (tuning), so gains carry over between vehicles.
+* thrust: the normalised thrust scales the autopilot's idea of the maximum collective thrust
+  (PX4 with THR_MDL_FAC matched: normalised thrust is linear in thrust); the mixer allocates
+  collective and torques to the rotors, gives roll/pitch priority over yaw and thrust when
+  saturated (PX4 without airmode), then inverts the autopilot's model of the rotor thrust curve.
+
+Pure functions over frozen dataclasses. PX4 proper ignores the roll/pitch body rates of
+SET_ATTITUDE_TARGET when an attitude is given; ``use_rate_feedforward`` switches the
+feed-forward off to fly like that.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.frames import quat_multiply, quat_to_matrix
+from sim.vehicle import VehicleParams, allocation_matrix
+
+
+@dataclass(frozen=True)
+class AutopilotParams:
+    """Tuning of the inner loops; the ``nominal_*`` fields are what the autopilot believes."""
+
+    nominal_inertia_kgm2: tuple[float, float, float]
+    nominal_rotor_thrust_max_n: float
+    nominal_curve_quadratic: float = 0.7
+    nominal_arm_length_m: float = 0.17
+    nominal_yaw_moment_per_thrust_m: float = 0.016
+    att_p: tuple[float, float, float] = (6.5, 6.5, 2.8)          # 1/s  (MC_ROLL_P, MC_PITCH_P, MC_YAW_P)
+    yaw_weight: float = 0.4                                      # MC_YAW_WEIGHT
+    rate_p: tuple[float, float, float] = (30.0, 30.0, 12.0)      # rad/s^2 per rad/s
+    rate_i: tuple[float, float, float] = (20.0, 20.0, 10.0)      # rad/s^2 per rad
+    rate_d: tuple[float, float, float] = (0.3, 0.3, 0.0)         # rad/s^2 per rad/s^2
+    rate_int_lim: tuple[float, float, float] = (3.0, 3.0, 3.0)   # rad/s^2
+    rate_max_radps: tuple[float, float, float] = (3.8, 3.8, 3.5)  # MC_*RATE_MAX (220 deg/s, 200 deg/s)
+    tilt_max_rad: float = math.radians(45.0)                     # MPC_TILTMAX_AIR
+    use_rate_feedforward: bool = True
+
+    @property
+    def nominal_thrust_max_n(self) -> float:
+        return 4.0 * self.nominal_rotor_thrust_max_n
+
+
+def autopilot_params_for(vehicle: VehicleParams, **kw) -> AutopilotParams:
+    """An autopilot tuned for ``vehicle`` (as if its inertia and motors had been identified)."""
+    base = dict(nominal_inertia_kgm2=vehicle.inertia_kgm2, nominal_rotor_thrust_max_n=vehicle.rotor.thrust_max_n,
+                nominal_curve_quadratic=vehicle.rotor.curve_quadratic, nominal_arm_length_m=vehicle.arm_length_m,
+                nominal_yaw_moment_per_thrust_m=vehicle.rotor.yaw_moment_per_thrust_m)
+    base.update(kw)
+    return AutopilotParams(**base)
+
+
+@dataclass(frozen=True)
+class AttitudeCommand:
+    """The content of SET_ATTITUDE_TARGET, in world ENU / body FLU."""
+
+    q_world_body: np.ndarray                 # (4,) w, x, y, z
+    body_rate_radps: np.ndarray              # (3,) feed-forward, FLU
+    thrust_normalized: float                 # 0..1
+
+
+@dataclass(frozen=True)
+class AutopilotState:
+    rate_integral: np.ndarray = field(default_factory=lambda: np.zeros(3))   # rad/s^2
+    last_omega_radps: np.ndarray | None = None
+
+
+def _quat_conj(q):
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def _quat_between(a, b) -> np.ndarray:
+    """Shortest rotation taking unit vector a onto b, as a quaternion."""
+    cr = np.cross(a, b)
+    d = float(a @ b)
+    if d < -1.0 + 1e-9:  # opposite: any perpendicular axis
+        axis = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return np.array([0.0, *axis])
+    q = np.array([1.0 + d, *cr])
+    return q / np.linalg.norm(q)
+
+
+def limit_tilt(q_sp: np.ndarray, tilt_max_rad: float) -> np.ndarray:
+    """The setpoint with its thrust axis tilted at most ``tilt_max_rad`` from vertical (yaw kept)."""
+    z = quat_to_matrix(q_sp)[:, 2]
+    tilt = math.acos(float(np.clip(z[2], -1.0, 1.0)))
+    if tilt <= tilt_max_rad:
+        return q_sp
+    # rotate the setpoint back about the horizontal axis e3 x z by the excess
+    axis = np.cross([0.0, 0.0, 1.0], z)
+    axis /= np.linalg.norm(axis)
+    back = tilt - tilt_max_rad
+    qb = np.array([math.cos(-back / 2), *(math.sin(-back / 2) * axis)])
+    return quat_multiply(qb, q_sp)
+
+
+def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, rate_ff_radps: np.ndarray, P: AutopilotParams) -> np.ndarray:
+    """PX4's quaternion attitude law: body-rate setpoint (FLU, rad/s)."""
+    R, Rd = quat_to_matrix(q), quat_to_matrix(q_sp)
+    e_z, e_z_d = R[:, 2], Rd[:, 2]
+    q_red = quat_multiply(_quat_between(e_z, e_z_d), q)   # q rotated to point its z where the setpoint does
+    q_mix = quat_multiply(_quat_conj(q_red), q_sp)        # what is left: a rotation about z
+    if q_mix[0] < 0.0:
+        q_mix = -q_mix
+    w = float(np.clip(q_mix[0], -1.0, 1.0))
+    zc = float(np.clip(q_mix[3], -1.0, 1.0))
+    qd = quat_multiply(q_red, np.array([math.cos(P.yaw_weight * math.acos(w)), 0.0, 0.0,
+                                        math.sin(P.yaw_weight * math.asin(zc))]))
+    qe = quat_multiply(_quat_conj(q), qd)
+    eq = 2.0 * (qe[1:] if qe[0] >= 0.0 else -qe[1:])
+    rate_sp = eq * np.array(P.att_p)
+    if P.use_rate_feedforward:
+        rate_sp = rate_sp + rate_ff_radps
+    else:  # PX4: only the yaw rate is fed forward, about the world z axis
+        rate_sp = rate_sp + R.T[:, 2] * float(rate_ff_radps[2])
+    lim = np.array(P.rate_max_radps)
+    return np.clip(rate_sp, -lim, lim)
+
+
+def mix(thrust_n: float, torque_nm: np.ndarray, P: AutopilotParams) -> np.ndarray:
+    """Rotor thrusts (N, 4) for a collective and torques, roll/pitch first when saturated."""
+    M = allocation_matrix(P.nominal_arm_length_m, P.nominal_yaw_moment_per_thrust_m)
+    Minv = np.linalg.inv(M)
+    fmax = P.nominal_rotor_thrust_max_n
+    rp = Minv[:, 1:3] @ torque_nm[:2]
+    yaw = Minv[:, 3] * torque_nm[2]
+    base = Minv[:, 0] * thrust_n
+    # roll/pitch alone must fit in [0, fmax]: scale them down if their spread is too wide
+    spread = rp.max() - rp.min()
+    if spread > fmax:
+        rp *= fmax / spread
+    f = base + rp
+    # shift the collective to fit roll/pitch (thrust gives way, as PX4 without airmode)
+    lo, hi = f.min(), f.max()
+    if hi > fmax:
+        f -= hi - fmax
+    elif lo < 0.0:
+        f -= lo
+    # yaw last: scale it to whatever room is left
+    room_hi = fmax - f
+    room_lo = f
+    k = 1.0
+    for i in range(4):
+        if yaw[i] > 1e-12:
+            k = min(k, room_hi[i] / yaw[i])
+        elif yaw[i] < -1e-12:
+            k = min(k, room_lo[i] / -yaw[i])
+    f += max(k, 0.0) * yaw
+    return np.clip(f, 0.0, fmax)
+
+
+def throttle_of_thrust(f_n: np.ndarray, P: AutopilotParams) -> np.ndarray:
+    """Invert the autopilot's rotor model f/f_max = k u^2 + (1 - k) u (THR_MDL_FAC)."""
+    rel = np.clip(np.asarray(f_n) / P.nominal_rotor_thrust_max_n, 0.0, 1.0)
+    k = P.nominal_curve_quadratic
+    if k < 1e-6:
+        return rel
+    b = (1.0 - k) / (2.0 * k)
+    return np.clip(-b + np.sqrt(b * b + rel / k), 0.0, 1.0)
+
+
+def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np.ndarray,
+                   omega_body_radps: np.ndarray, dt_s: float, P: AutopilotParams) -> tuple[AutopilotState, np.ndarray]:
+    """One tick of attitude + rate control: returns the new state and the rotor throttles (4,)."""
+    q_sp = limit_tilt(np.asarray(cmd.q_world_body, float), P.tilt_max_rad)
+    rate_sp = attitude_rate_setpoint(q_world_body, q_sp, np.asarray(cmd.body_rate_radps, float), P)
+    err = rate_sp - omega_body_radps
+    omega_dot = np.zeros(3) if state.last_omega_radps is None else (omega_body_radps - state.last_omega_radps) / dt_s
+    thrust_norm = float(np.clip(cmd.thrust_normalized, 0.0, 1.0))
+    integ = state.rate_integral
+    if thrust_norm > 0.05:  # PX4 freezes the integrator near zero thrust (on the ground)
+        lim = np.array(P.rate_int_lim)
+        integ = np.clip(integ + np.array(P.rate_i) * err * dt_s, -lim, lim)
+    alpha = np.array(P.rate_p) * err + integ - np.array(P.rate_d) * omega_dot
+    torque = np.array(P.nominal_inertia_kgm2) * alpha
+    f = mix(thrust_norm * P.nominal_thrust_max_n, torque, P)
+    return AutopilotState(integ, np.array(omega_body_radps, float)), throttle_of_thrust(f, P)

@@ -1,0 +1,420 @@
+"""Software vehicle: the 6-DOF rigid body of the paper's eq. (1) with rotors, drag, wind and contact.
+
+World frame ENU (z up, gravity along -z), body frame FLU (thrust along +z); quaternions
+``q_world_body`` scalar-first (w, x, y, z). Everything here is pure: frozen parameter dataclasses
+in, new states out, no clocks, sockets or printing.
+
+What it models beyond eq. (1):
+
+* four rotors in an X, each with a throttle-to-thrust curve ``f = f_max (k u^2 + (1 - k) u)`` and a
+  first-order lag (time constant ``time_constant_s``) from commanded to produced thrust; yaw torque
+  from the rotors' drag moment ``yaw_moment_per_thrust_m * f``;
+* linear drag in body axes against the air velocity ``v - wind``;
+* wind: a steady vector plus gusts (a sum of sines with seeded frequencies and phases, so the same
+  seed gives the same wind and the wind is a pure function of time);
+* contact with a flat ground (z = ``ground_z_m``) and with the moving deck (a square plate whose
+  pose follows the scenario's platform motion): on touchdown the vehicle is held on the surface
+  (kinematically, with the surface's motion) until its thrust lifts it off, and a
+  :class:`ContactEvent` reports the position error, relative velocity and attitude error.
+
+The true vehicle (mass, inertia, thrust curve) is configured apart from the planner's nominal one:
+:func:`vehicle_params_from_scenario` takes scale factors for exactly that.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from gcs.frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, matrix_to_quat, rotation_angle_between
+
+G_MPS2 = 9.81
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+# ---------------------------------------------------------------- parameters
+
+@dataclass(frozen=True)
+class RotorParams:
+    """One rotor of four (all alike). ``thrust_max_n`` at throttle 1."""
+
+    thrust_max_n: float
+    curve_quadratic: float = 0.7          # k in f/f_max = k u^2 + (1 - k) u, u the throttle 0..1
+    time_constant_s: float = 0.03         # first-order lag of thrust behind the command
+    yaw_moment_per_thrust_m: float = 0.016  # drag moment / thrust (N m per N)
+
+    def thrust_of_throttle(self, u):
+        u = np.clip(u, 0.0, 1.0)
+        return self.thrust_max_n * (self.curve_quadratic * u * u + (1.0 - self.curve_quadratic) * u)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """The true vehicle the simulator flies (may differ from the planner's nominal one)."""
+
+    mass_kg: float
+    inertia_kgm2: tuple[float, float, float]   # diagonal, body axes FLU
+    rotor: RotorParams
+    arm_length_m: float = 0.17                # centre to rotor axis, X configuration
+    drag_nspm: tuple[float, float, float] = (0.12, 0.12, 0.06)  # linear drag, body axes, N per m/s
+    g_mps2: float = G_MPS2
+
+    @property
+    def thrust_max_n(self) -> float:
+        return 4.0 * self.rotor.thrust_max_n
+
+    def allocation(self) -> np.ndarray:
+        """4x4 matrix M: (T, tau_x, tau_y, tau_z) = M @ f for the rotor thrusts f (N)."""
+        return allocation_matrix(self.arm_length_m, self.rotor.yaw_moment_per_thrust_m)
+
+
+# Rotor layout of a quad X in FLU (x forward, y left): front-right, rear-left, front-left, rear-right;
+# spin +1 makes a yaw torque along +z (counter-clockwise seen from above reacts clockwise... the sign
+# only has to be consistent between the vehicle and the autopilot's mixer, which both use this).
+_ROTOR_XY = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]]) / math.sqrt(2.0)
+_ROTOR_SPIN = np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def allocation_matrix(arm_length_m: float, yaw_moment_per_thrust_m: float) -> np.ndarray:
+    """(T, tau) = M f for a quad X; torque of rotor i is r_i x (0, 0, f_i) + spin_i k_m f_i e_z."""
+    xy = _ROTOR_XY * arm_length_m
+    return np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], _ROTOR_SPIN * yaw_moment_per_thrust_m])
+
+
+def vehicle_params_from_scenario(vehicle, *, mass_scale: float = 1.0, inertia_scale: float = 1.0,
+                                 thrust_scale: float = 1.0, **kw) -> VehicleParams:
+    """True vehicle from a scenario's nominal ``[vehicle]`` (planner.scenario.Vehicle).
+
+    ``mass_scale = 1.2`` makes the true vehicle 20 % heavier than the planner thinks;
+    ``thrust_scale`` scales every rotor's maximum thrust. Other keyword arguments go to
+    :class:`VehicleParams` (``arm_length_m``, ``drag_nspm``) or, prefixed ``rotor_``, to
+    :class:`RotorParams`.
+    """
+    rotor_kw = {k[len("rotor_"):]: v for k, v in kw.items() if k.startswith("rotor_")}
+    other = {k: v for k, v in kw.items() if not k.startswith("rotor_")}
+    rotor = RotorParams(thrust_max_n=vehicle.thrust_max_n / 4.0 * thrust_scale, **rotor_kw)
+    inertia = tuple(float(i) * inertia_scale for i in vehicle.inertia_kgm2)
+    return VehicleParams(vehicle.mass_kg * mass_scale, inertia, rotor, **other)
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Steady wind plus gusts, world frame ENU (m/s). Pure function of time: see :meth:`velocity`."""
+
+    steady_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_mps: float = 0.0          # standard deviation of each horizontal gust component
+    gust_band_hz: tuple[float, float] = (0.1, 2.0)
+    seed: int = 0
+    n_terms: int = 6
+
+    def _terms(self):
+        rng = np.random.default_rng(self.seed)
+        f = rng.uniform(*self.gust_band_hz, size=(3, self.n_terms))
+        ph = rng.uniform(0.0, 2.0 * np.pi, size=(3, self.n_terms))
+        # each sine has variance a^2/2; n of them sum to gust_mps^2 horizontally, a third of it vertically
+        a = np.full((3, self.n_terms), self.gust_mps * math.sqrt(2.0 / self.n_terms))
+        a[2] *= 1.0 / math.sqrt(3.0)
+        return 2.0 * np.pi * f, ph, a
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        w = np.asarray(self.steady_mps, dtype=float).copy()
+        if self.gust_mps > 0.0:
+            om, ph, a = _wind_cache(self)
+            w += np.sum(a * np.sin(om * t_s + ph), axis=1)
+        return w
+
+
+_WIND_CACHE: dict = {}
+
+
+def _wind_cache(wind: Wind):
+    key = (wind.gust_mps, wind.gust_band_hz, wind.seed, wind.n_terms)
+    if key not in _WIND_CACHE:
+        _WIND_CACHE[key] = wind._terms()
+    return _WIND_CACHE[key]
+
+
+# ---------------------------------------------------------------- state
+
+@dataclass(frozen=True)
+class Contact:
+    """Where the vehicle rests while landed: on ``surface`` ("ground" or "deck"), at ``p_surface_m``
+    in the surface's frame, with yaw ``yaw_rad`` about the surface normal."""
+
+    surface: str
+    p_surface_m: tuple[float, float, float]
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Full state of the software vehicle at ``t_s``."""
+
+    t_s: float
+    p_world_m: np.ndarray          # (3,)
+    v_world_mps: np.ndarray        # (3,)
+    q_world_body: np.ndarray       # (4,) w, x, y, z
+    omega_body_radps: np.ndarray   # (3,) p, q, r in FLU
+    rotor_thrust_n: np.ndarray     # (4,) produced thrust of each rotor
+    contact: Contact | None = None
+
+    @property
+    def R_world_body(self) -> np.ndarray:
+        return quat_to_matrix(self.q_world_body)
+
+    @property
+    def euler_rad(self) -> np.ndarray:
+        return matrix_to_euler(self.R_world_body)
+
+    @property
+    def landed(self) -> bool:
+        return self.contact is not None
+
+
+def hover_state(params: VehicleParams, p_world_m, euler_rad=(0.0, 0.0, 0.0), t_s: float = 0.0,
+                v_world_mps=(0.0, 0.0, 0.0)) -> VehicleState:
+    """Airborne state with each rotor producing a quarter of the weight."""
+    f = np.full(4, params.mass_kg * params.g_mps2 / 4.0)
+    return VehicleState(float(t_s), np.array(p_world_m, float), np.array(v_world_mps, float),
+                        matrix_to_quat(euler_to_matrix(euler_rad)), np.zeros(3), f)
+
+
+def landed_state(params: VehicleParams, p_world_m, ground_z_m: float = 0.0, yaw_rad: float = 0.0,
+                 t_s: float = 0.0) -> VehicleState:
+    """At rest on the ground with the rotors stopped."""
+    p = np.array([p_world_m[0], p_world_m[1], ground_z_m], float)
+    return VehicleState(float(t_s), p, np.zeros(3), matrix_to_quat(euler_to_matrix((0.0, 0.0, yaw_rad))),
+                        np.zeros(3), np.zeros(4), Contact("ground", (float(p[0]), float(p[1]), 0.0), yaw_rad))
+
+
+# ---------------------------------------------------------------- dynamics (eq. 1 plus rotors, drag)
+
+def _quat_to_R(q):
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+class _Model:
+    """Arrays precomputed from VehicleParams, so the RK4 stages do no dataclass work."""
+
+    def __init__(self, P: VehicleParams):
+        self.m = P.mass_kg
+        self.I = np.array(P.inertia_kgm2, float)
+        self.M = P.allocation()
+        self.D = np.array(P.drag_nspm, float)
+        self.tau_m = P.rotor.time_constant_s
+        self.g = P.g_mps2
+
+
+_MODEL_CACHE: dict = {}
+
+
+def _model(P: VehicleParams) -> _Model:
+    m = _MODEL_CACHE.get(P)
+    if m is None:
+        m = _MODEL_CACHE[P] = _Model(P)
+    return m
+
+
+def derivative(x: np.ndarray, f_cmd_n: np.ndarray, wind_mps: np.ndarray, mdl: _Model) -> np.ndarray:
+    """d/dt of the packed state x = (p 3, v 3, q 4, omega 3, rotor thrust 4) (17,)."""
+    v, q, w, f = x[3:6], x[6:10], x[10:13], x[13:17]
+    R = _quat_to_R(q)
+    u = mdl.M @ f                                   # T, tau_x, tau_y, tau_z
+    drag_body = -mdl.D * (R.T @ (v - wind_mps))
+    acc = (R @ (np.array([0.0, 0.0, u[0]]) + drag_body)) / mdl.m
+    acc[2] -= mdl.g
+    qw, qx, qy, qz = q
+    p_, q_, r_ = w
+    qdot = 0.5 * np.array([-qx * p_ - qy * q_ - qz * r_,
+                           qw * p_ + qy * r_ - qz * q_,
+                           qw * q_ - qx * r_ + qz * p_,
+                           qw * r_ + qx * q_ - qy * p_])
+    Iw = mdl.I * w
+    wdot = (u[1:] - np.cross(w, Iw)) / mdl.I
+    fdot = (f_cmd_n - f) / mdl.tau_m
+    return np.concatenate([v, acc, qdot, wdot, fdot])
+
+
+def pack(s: VehicleState) -> np.ndarray:
+    return np.concatenate([s.p_world_m, s.v_world_mps, s.q_world_body, s.omega_body_radps, s.rotor_thrust_n])
+
+
+def rk4_step(x: np.ndarray, f_cmd_n: np.ndarray, wind_mps: np.ndarray, mdl: _Model, dt_s: float) -> np.ndarray:
+    """One classical Runge-Kutta step with the rotor command and wind held over the step."""
+    k1 = derivative(x, f_cmd_n, wind_mps, mdl)
+    k2 = derivative(x + 0.5 * dt_s * k1, f_cmd_n, wind_mps, mdl)
+    k3 = derivative(x + 0.5 * dt_s * k2, f_cmd_n, wind_mps, mdl)
+    k4 = derivative(x + dt_s * k3, f_cmd_n, wind_mps, mdl)
+    xn = x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    xn[6:10] /= np.linalg.norm(xn[6:10])
+    return xn
+
+
+# ---------------------------------------------------------------- contact
+
+@dataclass(frozen=True)
+class Surfaces:
+    """What the vehicle can touch: a ground plane and, optionally, the moving deck.
+
+    ``deck_motion`` is a planner.scenario.PlatformMotion (the deck centre follows it, in the
+    scenario's clock: t = vehicle t_s - ``deck_t0_s``); the deck is a square plate of half side
+    ``deck_half_size_m`` in its own x/y. ``gear_height_m`` is the distance from the centre of mass
+    to the feet along body z: 0 matches the planner, whose terminal condition puts the vehicle's
+    position on the deck point.
+    """
+
+    ground_z_m: float | None = 0.0
+    deck_motion: object | None = None
+    deck_t0_s: float = 0.0
+    deck_half_size_m: float = 0.4
+    gear_height_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class DeckPose:
+    p_world_m: np.ndarray
+    v_world_mps: np.ndarray
+    R_world_deck: np.ndarray
+    omega_world_radps: np.ndarray
+
+
+def deck_pose(surfaces: Surfaces, t_s: float) -> DeckPose | None:
+    if surfaces.deck_motion is None:
+        return None
+    from planner.platform import platform_state  # the deck's motion is the planner's model of it
+    st = platform_state(surfaces.deck_motion, t_s - surfaces.deck_t0_s)
+    R = euler_to_matrix(st.euler_rad)
+    return DeckPose(st.position_m, st.velocity_mps, R, R @ st.body_rate_radps)
+
+
+def _ground_pose(z: float) -> DeckPose:
+    return DeckPose(np.array([0.0, 0.0, z]), np.zeros(3), np.eye(3), np.zeros(3))
+
+
+@dataclass(frozen=True)
+class ContactEvent:
+    """What touchdown looked like, against the surface touched (world frame)."""
+
+    t_s: float
+    surface: str
+    position_error_m: np.ndarray       # vehicle position - deck centre (world)
+    position_error_plane_m: float      # the same, in the deck plane (norm)
+    relative_velocity_mps: np.ndarray  # vehicle velocity - velocity of the deck point touched
+    relative_normal_speed_mps: float   # along the deck normal (negative: approaching)
+    attitude_error_rad: float          # angle of R_deck^T R_vehicle (full attitude, yaw included)
+    tilt_error_rad: float              # angle between body z and the deck normal
+
+
+def _inside(pose: DeckPose, p, half: float) -> bool:
+    r = pose.R_world_deck.T @ (p - pose.p_world_m)
+    return abs(r[0]) <= half and abs(r[1]) <= half
+
+
+def _event(t_s, name, pose: DeckPose, p, v, R) -> ContactEvent:
+    r = p - pose.p_world_m
+    n = pose.R_world_deck[:, 2]
+    v_point = pose.v_world_mps + np.cross(pose.omega_world_radps, r)
+    v_rel = v - v_point
+    r_plane = r - (r @ n) * n
+    tilt = math.acos(float(np.clip(R[:, 2] @ n, -1.0, 1.0)))
+    return ContactEvent(float(t_s), name, r, float(np.linalg.norm(r_plane)), v_rel, float(v_rel @ n),
+                        rotation_angle_between(pose.R_world_deck, R), tilt)
+
+
+# ---------------------------------------------------------------- one step
+
+@dataclass(frozen=True)
+class StepResult:
+    state: VehicleState
+    event: ContactEvent | None = None   # set on the step where touchdown happened
+    lifted_off: bool = False
+
+
+def _surface_pose(surfaces: Surfaces, name: str, t_s: float) -> DeckPose:
+    return deck_pose(surfaces, t_s) if name == "deck" else _ground_pose(surfaces.ground_z_m)
+
+
+def step(state: VehicleState, throttle: np.ndarray, params: VehicleParams, dt_s: float,
+         wind: Wind = Wind(), surfaces: Surfaces = Surfaces()) -> StepResult:
+    """Advance the vehicle by ``dt_s`` with the rotor throttles (4,) in 0..1 held over the step."""
+    mdl = _model(params)
+    f_cmd = params.rotor.thrust_of_throttle(np.asarray(throttle, float))
+    t1 = state.t_s + dt_s
+    w = wind.velocity(state.t_s + 0.5 * dt_s)
+
+    if state.contact is not None:
+        return _step_landed(state, f_cmd, params, mdl, dt_s, w, surfaces)
+
+    x = rk4_step(pack(state), f_cmd, w, mdl, dt_s)
+    new = _unpack(x, t1, None)
+    ev = _touchdown(new, params, surfaces)
+    if ev is None:
+        return StepResult(new)
+    pose = _surface_pose(surfaces, ev.surface, t1)
+    return StepResult(_attach(new, pose, ev.surface, surfaces), ev)
+
+
+def _unpack(x, t_s, contact):
+    return VehicleState(t_s, x[0:3].copy(), x[3:6].copy(), x[6:10].copy(), x[10:13].copy(), x[13:17].copy(), contact)
+
+
+def _touchdown(s: VehicleState, params: VehicleParams, surfaces: Surfaces) -> ContactEvent | None:
+    R = quat_to_matrix(s.q_world_body)
+    feet = s.p_world_m - surfaces.gear_height_m * R[:, 2]
+    pose = deck_pose(surfaces, s.t_s)
+    on_deck_footprint = pose is not None and _inside(pose, s.p_world_m, surfaces.deck_half_size_m)
+    if on_deck_footprint:
+        n = pose.R_world_deck[:, 2]
+        if (feet - pose.p_world_m) @ n <= 0.0:
+            return _event(s.t_s, "deck", pose, s.p_world_m, s.v_world_mps, R)
+        return None
+    if surfaces.ground_z_m is not None and feet[2] <= surfaces.ground_z_m:
+        return _event(s.t_s, "ground", _ground_pose(surfaces.ground_z_m), s.p_world_m, s.v_world_mps, R)
+    return None
+
+
+def _attach(s: VehicleState, pose: DeckPose, name: str, surfaces: Surfaces) -> VehicleState:
+    """Put the vehicle at rest on the surface, keeping its place and yaw relative to it."""
+    R_rel = pose.R_world_deck.T @ quat_to_matrix(s.q_world_body)
+    yaw = math.atan2(R_rel[1, 0], R_rel[0, 0])
+    r = pose.R_world_deck.T @ (s.p_world_m - pose.p_world_m)
+    c = Contact(name, (float(r[0]), float(r[1]), float(surfaces.gear_height_m)), yaw)
+    return _held(s.t_s, s.rotor_thrust_n, c, pose)
+
+
+def _held(t_s, rotor_thrust_n, c: Contact, pose: DeckPose) -> VehicleState:
+    r = np.array(c.p_surface_m)
+    R = pose.R_world_deck @ euler_to_matrix((0.0, 0.0, c.yaw_rad))
+    p = pose.p_world_m + pose.R_world_deck @ r
+    v = pose.v_world_mps + np.cross(pose.omega_world_radps, p - pose.p_world_m)
+    omega_body = R.T @ pose.omega_world_radps
+    return VehicleState(t_s, p, v, matrix_to_quat(R), omega_body, np.asarray(rotor_thrust_n, float).copy(), c)
+
+
+def _step_landed(state, f_cmd, params, mdl, dt_s, wind_mps, surfaces) -> StepResult:
+    t1 = state.t_s + dt_s
+    # rotor lag continues while resting (exact solution of the first-order lag over the step)
+    a = math.exp(-dt_s / mdl.tau_m)
+    f = f_cmd + (state.rotor_thrust_n - f_cmd) * a
+    pose = _surface_pose(surfaces, state.contact.surface, t1)
+    held = _held(t1, f, state.contact, pose)
+    # lift off when thrust and drag would accelerate the vehicle away from the surface faster than
+    # the surface itself accelerates along its normal (the deck's own acceleration, by difference)
+    R = quat_to_matrix(held.q_world_body)
+    u = mdl.M @ f
+    acc = (R @ (np.array([0.0, 0.0, u[0]]) - mdl.D * (R.T @ (held.v_world_mps - wind_mps)))) / mdl.m
+    acc[2] -= mdl.g
+    pose0 = _surface_pose(surfaces, state.contact.surface, state.t_s)
+    v0 = pose0.v_world_mps + np.cross(pose0.omega_world_radps, state.p_world_m - pose0.p_world_m)
+    a_surface = (held.v_world_mps - v0) / dt_s
+    n = pose.R_world_deck[:, 2]
+    if (acc - a_surface) @ n > 0.0:
+        return StepResult(replace(held, contact=None), lifted_off=True)
+    return StepResult(held)

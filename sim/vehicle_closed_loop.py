@@ -1,0 +1,173 @@
+"""Closed-loop flights of the software vehicle at 100 Hz, no sockets: plan -> controller -> autopilot -> physics.
+
+Pure: a trajectory (planner.trajectory.Trajectory), a scenario, the true vehicle and a controller
+go in; the flown samples and the touchdown report come out. The controller runs at ``rate_hz``
+and sees the true state (a perfect mocap); the autopilot and the physics run at ``physics_hz``.
+
+Also :func:`polynomial_landing_trajectory`: a flatness-consistent stand-in for the planner (a
+7th-order polynomial per axis from the start to the deck's position, velocity and thrust direction
+at t_f), to test the loop without the NLP.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from controller.tracking import ControllerState, Reference, VehicleMeasurement, step as controller_step
+from gcs.frames import matrix_to_euler
+from planner.platform import platform_state
+from planner.trajectory import Trajectory
+from sim.autopilot import AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step
+from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, hover_state,
+                         step as vehicle_step)
+
+G = 9.81
+
+
+# ---------------------------------------------------------------- a stand-in plan by flatness
+
+def _poly7(p0, v0, a0, p1, v1, a1, T):
+    """Coefficients c (8,) of p(t) = sum c_k t^k with p, v, a, jerk given at 0 (jerk 0) and T (jerk 0)."""
+    def rows(t):
+        r = np.zeros((4, 8))
+        for k in range(8):
+            r[0, k] = t ** k
+            r[1, k] = k * t ** (k - 1) if k >= 1 else 0.0
+            r[2, k] = k * (k - 1) * t ** (k - 2) if k >= 2 else 0.0
+            r[3, k] = k * (k - 1) * (k - 2) * t ** (k - 3) if k >= 3 else 0.0
+        return r
+    M = np.vstack([rows(0.0), rows(T)])
+    return np.linalg.solve(M, np.array([p0, v0, a0, 0.0, p1, v1, a1, 0.0]))
+
+
+def trajectory_from_flat_outputs(t_s, p, v, a, j, mass_kg, inertia_kgm2, yaw_rad=0.0, g=G) -> Trajectory:
+    """x*, u* from position derivatives (n, 3) by differential flatness (eq. 1), yaw constant."""
+    from controller.tracking import attitude_from_thrust_direction
+    n = len(t_s)
+    F = mass_kg * (a + np.array([0.0, 0.0, g]))
+    T = np.linalg.norm(F, axis=1)
+    Rs = np.stack([attitude_from_thrust_direction(F[k] / T[k], yaw_rad) for k in range(n)])
+    eul = matrix_to_euler(Rs)
+    # body rates: h = m/T (j - (b3.j) b3), p = -h.b2, q = h.b1, r = 0 for constant yaw (to first order)
+    om = np.zeros((n, 3))
+    for k in range(n):
+        b1, b2, b3 = Rs[k][:, 0], Rs[k][:, 1], Rs[k][:, 2]
+        h = mass_kg / T[k] * (j[k] - (b3 @ j[k]) * b3)
+        om[k] = [-h @ b2, h @ b1, 0.0]
+    I = np.asarray(inertia_kgm2, float)
+    om_dot = np.gradient(om, t_s, axis=0)
+    tau = om_dot * I + np.cross(om, om * I)
+    return Trajectory(np.asarray(t_s, float), p, v, a, eul, om, T, tau)
+
+
+def polynomial_landing_trajectory(scenario, t_f_s: float, n: int = 200) -> Trajectory:
+    """Smooth landing from the scenario's start onto its deck at t_f_s (a stand-in for the planner).
+
+    Ends at the deck's position and velocity at t_f with the thrust along the deck normal and
+    the deck's vertical acceleration, so the attitude matches the deck's tilt at touchdown.
+    """
+    st = platform_state(scenario.platform, t_f_s)
+    from gcs.frames import euler_to_matrix
+    nrm = euler_to_matrix(st.euler_rad)[:, 2]
+    c = (G + st.acceleration_mps2[2]) / nrm[2]
+    a_f = c * nrm - np.array([0.0, 0.0, G])
+    p0 = np.array(scenario.start.position_m)
+    v0 = np.array(scenario.start.velocity_mps)
+    t = np.linspace(0.0, t_f_s, n)
+    P = np.zeros((n, 3)); V = np.zeros((n, 3)); A = np.zeros((n, 3)); J = np.zeros((n, 3))
+    for i in range(3):
+        cf = _poly7(p0[i], v0[i], 0.0, st.position_m[i], st.velocity_mps[i], a_f[i], t_f_s)
+        P[:, i] = np.polyval(cf[::-1], t)
+        d1 = np.polyder(cf[::-1]); d2 = np.polyder(d1); d3 = np.polyder(d2)
+        V[:, i] = np.polyval(d1, t); A[:, i] = np.polyval(d2, t); J[:, i] = np.polyval(d3, t)
+    v = scenario.vehicle
+    return trajectory_from_flat_outputs(t, P, V, A, J, v.mass_kg, v.inertia_kgm2, float(st.euler_rad[2]))
+
+
+# ---------------------------------------------------------------- the closed loop
+
+@dataclass(frozen=True)
+class FlightResult:
+    t_s: np.ndarray                 # (n,) controller ticks
+    position_m: np.ndarray          # (n, 3) flown
+    reference_m: np.ndarray         # (n, 3) x*(t)
+    thrust_normalized: np.ndarray   # (n,)
+    contact: ContactEvent | None
+    rms_position_error_m: float     # over the plan's span (or until touchdown)
+    max_position_error_m: float
+    final_state: VehicleState
+    controller: ControllerState
+
+    @property
+    def landed_on_deck(self) -> bool:
+        return self.contact is not None and self.contact.surface == "deck"
+
+
+def _deck_reference(scenario, t_s: float, descend_mps: float = 0.1, below_m: float = 0.05) -> Reference:
+    """Past t_f: follow the deck point, press down along its normal at ``descend_mps`` until
+    touchdown, thrust along the deck normal (so the attitude matches the deck's)."""
+    from gcs.frames import euler_to_matrix
+    st = platform_state(scenario.platform, t_s)
+    nrm = euler_to_matrix(st.euler_rad)[:, 2]
+    c = (G + st.acceleration_mps2[2]) / nrm[2]
+    return Reference(st.position_m - below_m * nrm, st.velocity_mps - descend_mps * nrm, c * nrm - np.array([0, 0, G]),
+                     float(st.euler_rad[2]), st.body_rate_radps)
+
+
+def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller: ControllerState,
+                   wind: Wind = Wind(), autopilot: AutopilotParams | None = None, rate_hz: float = 100.0,
+                   physics_hz: float = 500.0, t_extra_s: float = 1.0, deck_half_size_m: float = 0.4,
+                   ground_z_m: float | None = None, t_hover_s: float = 0.0) -> FlightResult:
+    """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
+
+    The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
+    solves: the MRAC adapts to the true vehicle and wind there), then the plan's clock starts.
+    The deck follows ``scenario.platform`` on the plan's clock. There is no ground unless
+    ``ground_z_m`` is given (the paper's decks heave through z = 0). RMS and maximum position
+    errors are over the plan's span [0, t_f].
+    """
+    # the autopilot's tilt limit (MPC_TILTMAX_AIR) set to what the controller may command
+    ap = autopilot or autopilot_params_for(truth, tilt_max_rad=max(math.radians(45.0), controller.config.tilt_max_rad))
+    surfaces = Surfaces(ground_z_m=ground_z_m, deck_motion=scenario.platform, deck_half_size_m=deck_half_size_m)
+    n_sub = max(1, int(round(physics_hz / rate_hz)))
+    dt_c = 1.0 / rate_hz
+    dt_p = dt_c / n_sub
+    n_hover = int(round(t_hover_s * rate_hz))
+    t_hover_s = n_hover * dt_c
+    s = hover_state(truth, traj.position_m[0], (0.0, 0.0, float(traj.euler_rad[0, 2])), -t_hover_s,
+                    traj.velocity_mps[0] if n_hover == 0 else (0.0, 0.0, 0.0))
+    aps = AutopilotState()
+    ctrl = controller
+    t_end = traj.t_f_s + t_extra_s
+    ts, ps, rs, th = [], [], [], []
+    contact = None
+    sq, cnt, emax = 0.0, 0, 0.0
+    k = -n_hover
+    while k * dt_c < t_end - 1e-9 and contact is None:
+        t = k * dt_c     # plan clock; the vehicle's clock is the same (it starts at -t_hover_s)
+        if t < 0.0:
+            ref = Reference.hold(traj.position_m[0], float(traj.euler_rad[0, 2]))
+        elif t <= traj.t_f_s:
+            ref = Reference.from_trajectory(traj, t)
+        else:
+            ref = _deck_reference(scenario, t)
+        meas = VehicleMeasurement(s.p_world_m, s.v_world_mps, s.q_world_body, s.omega_body_radps)
+        ctrl, sp = controller_step(ctrl, ref, meas, dt_c)
+        err = float(np.linalg.norm(ref.position_m - s.p_world_m))
+        if 0.0 <= t <= traj.t_f_s:
+            sq += err * err; cnt += 1; emax = max(emax, err)
+        ts.append(t); ps.append(s.p_world_m); rs.append(ref.position_m); th.append(sp.thrust_normalized)
+        cmd = AttitudeCommand(sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized)
+        for _ in range(n_sub):
+            aps, throttle = autopilot_step(aps, cmd, s.q_world_body, s.omega_body_radps, dt_p, ap)
+            r = vehicle_step(s, throttle, truth, dt_p, wind, surfaces)
+            s = r.state
+            if r.event is not None:
+                contact = r.event
+                break
+        k += 1
+    return FlightResult(np.array(ts), np.array(ps), np.array(rs), np.array(th), contact,
+                        math.sqrt(sq / cnt) if cnt else 0.0, emax, s, ctrl)
