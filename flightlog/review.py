@@ -1,0 +1,106 @@
+"""`land review`: read a run folder, compute the metrics, optionally write the plots and the HTML report.
+
+The edge between files and the pure parts (:mod:`flightlog.series`, :mod:`flightlog.metrics`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flightlog import topics as T
+from flightlog.metrics import ReviewParams, review_metrics
+from flightlog.reader import RunFolderError, RunLog, read_candump, read_run, read_tlog_records
+from flightlog.series import FlightData, extract
+
+
+@dataclass
+class Review:
+    run: RunLog
+    data: FlightData
+    metrics: dict                       # the --json object
+    warnings: list[str] = field(default_factory=list)
+    plots: list[Path] = field(default_factory=list)
+    report: Path | None = None
+
+
+def _scenario_bounds(run_dir: Path, warnings: list[str]) -> dict | None:
+    p = run_dir / "scenario.toml"
+    if not p.is_file():
+        return None
+    from planner.scenario import ScenarioError, load_scenario
+    try:
+        return T.vehicle_bounds(load_scenario(p).vehicle)
+    except ScenarioError as exc:
+        warnings.append(f"scenario.toml not used for bounds: {exc}")
+        return None
+
+
+def _mavlink_counts(run_dir: Path, warnings: list[str]) -> tuple[int | None, dict[str, int] | None]:
+    p = run_dir / T.TLOG_FILE
+    if not p.is_file():
+        return None, None
+    try:
+        recs = read_tlog_records(p)
+    except OSError as exc:
+        warnings.append(f"{T.TLOG_FILE}: unreadable ({exc})")
+        return None, None
+    by_sys: dict[str, int] = {}
+    for _, pkt in recs:
+        sysid = pkt[3] if pkt[0] == 0xFE else pkt[5]
+        by_sys[str(sysid)] = by_sys.get(str(sysid), 0) + 1
+    return len(recs), dict(sorted(by_sys.items(), key=lambda kv: int(kv[0])))
+
+
+def _can_count(run_dir: Path, warnings: list[str]) -> int | None:
+    p = run_dir / T.CAN_FILE
+    if not p.is_file():
+        return None
+    try:
+        return len(read_candump(p))
+    except (OSError, ValueError) as exc:
+        warnings.append(f"{T.CAN_FILE}: unreadable ({exc})")
+        return None
+
+
+def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
+               params: ReviewParams = ReviewParams()) -> Review:
+    """Review one run folder. Raises :class:`RunFolderError` (one line) for a folder that is not a
+    run or holds no messages; a truncated run is reviewed, with a warning."""
+    run = read_run(run_dir)
+    warnings = list(run.warnings)
+    n_tlog, by_sys = _mavlink_counts(run.run_dir, warnings)
+    n_can = _can_count(run.run_dir, warnings)
+    if run.message_count == 0 and not n_tlog and not n_can:
+        size = run.mcap.bytes_total
+        raise RunFolderError(f"{run.run_dir}: no messages recorded ({T.MCAP_FILE}: {size} bytes"
+                             f"{', truncated' if run.truncated else ''}), expected a run with data")
+    data = extract(run.mcap.messages, _scenario_bounds(run.run_dir, warnings))
+    summ = run.summary or {}
+    summary_run = summ.get("run") if isinstance(summ.get("run"), dict) else None
+    metrics: dict = {
+        "run_dir": str(run.run_dir),
+        "run_name": summ.get("name", run.run_dir.name),
+        "mode": summary_run.get("mode") if summary_run else None,
+        "truncated": run.truncated,
+        "recorder_closed": bool(summ.get("closed", False)),
+        "recorder_dropped": summ.get("dropped"),
+    }
+    metrics.update(review_metrics(data, summary_run=summary_run, truncated=run.truncated, params=params))
+    all_t = [m.t_mono_ns for msgs in run.mcap.messages.values() for m in (msgs[0], msgs[-1])]
+    metrics["duration_s"] = (max(all_t) - min(all_t)) / 1e9 if all_t else None
+    metrics["messages"] = {k: len(v) for k, v in sorted(run.mcap.messages.items())}
+    metrics["mavlink_packets"] = n_tlog
+    metrics["mavlink_packets_by_sysid"] = by_sys
+    metrics["can_frames"] = n_can
+    metrics["warnings"] = warnings
+    rv = Review(run, data, metrics, warnings)
+    if plot_dir is not None:
+        from flightlog.plots import write_plots, write_report
+        out = Path(plot_dir)
+        rv.plots = write_plots(data, metrics, out)
+        rv.report = write_report(metrics, rv.plots, out / "report.html")
+    return rv
+
+
+__all__ = ["Review", "ReviewParams", "RunFolderError", "review_run"]
