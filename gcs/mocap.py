@@ -121,6 +121,7 @@ class MocapCounters:
     model_definitions: int = 0
     before_server_info: int = 0   # frames that came before the version was known (dropped)
     internal_errors: int = 0      # bugs caught by the last-resort guard; expected 0
+    callback_errors: int = 0      # exceptions raised by on_frame
 
 
 @dataclass(frozen=True)
@@ -158,11 +159,17 @@ class PoseHistory:
 
 
 class MocapClient:
-    """NatNet client. ``clock_ns`` is the host monotonic clock (injectable for tests)."""
+    """NatNet client. ``clock_ns`` is the host monotonic clock (injectable for tests).
 
-    def __init__(self, config: MocapConfig = MocapConfig(), clock_ns: Callable[[], int] = time.monotonic_ns):
+    ``on_frame(frame, snapshot)``, if given, is called on the receiving thread after each
+    decoded frame (e.g. to log it); it must be quick, and whatever it raises is counted, not propagated.
+    """
+
+    def __init__(self, config: MocapConfig = MocapConfig(), clock_ns: Callable[[], int] = time.monotonic_ns,
+                 on_frame: Callable[[nn.FrameOfData, "MocapSnapshot"], None] | None = None):
         self.config = config
         self.clock_ns = clock_ns
+        self.on_frame = on_frame
         self._M = config.axes.matrix()
         self._cmd: socket.socket | None = None
         self._data: socket.socket | None = None
@@ -188,6 +195,11 @@ class MocapClient:
     @property
     def server_info(self) -> nn.ServerInfo | None:
         return self._server_info
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """Where unicast frames arrive (the command socket's address), once open."""
+        return None if self._cmd is None else self._cmd.getsockname()
 
     def history(self, key: int | str, window_s: float | None = None) -> PoseHistory:
         """Tracked poses of a body, oldest first, times on the host's monotonic clock (s).
@@ -317,8 +329,9 @@ class MocapClient:
     def handle_datagram(self, data: bytes, rx_ns: int) -> None:
         """Decode one datagram and publish a new snapshot; never raises."""
         self._c["datagrams"] += 1
+        frame = None
         try:
-            self._handle(data, rx_ns)
+            frame = self._handle(data, rx_ns)
         except nn.MalformedPacket:
             self._c["malformed"] += 1
         except nn.UnknownMessage:
@@ -326,14 +339,21 @@ class MocapClient:
         except Exception:  # noqa: BLE001 - the reader must outlive a bug; counted, expected 0
             self._c["internal_errors"] += 1
         self._publish(rx_ns)
+        if frame is not None and self.on_frame is not None:
+            try:
+                self.on_frame(frame, self._snapshot)
+            except Exception:  # noqa: BLE001 - a consumer's bug must not stop the reader
+                self._c["callback_errors"] += 1
 
-    def _handle(self, data: bytes, rx_ns: int) -> None:
+    def _handle(self, data: bytes, rx_ns: int) -> nn.FrameOfData | None:
+        """The decoded frame if the datagram was a new frame, else None."""
         msg_id, payload = nn.decode_header(data)
         if msg_id == nn.NAT_FRAMEOFDATA:
             if self._version is None:
                 self._c["before_server_info"] += 1
-                return
-            self._on_frame(nn.decode_frame(payload, self._version), rx_ns)
+                return None
+            frame = nn.decode_frame(payload, self._version)
+            return frame if self._on_frame(frame, rx_ns) else None
         elif msg_id == nn.NAT_SERVERINFO:
             info = nn.decode_server_info(payload)
             self._server_info = info
@@ -353,6 +373,7 @@ class MocapClient:
                             for i, st in self._bodies.items()}
         elif msg_id not in nn.KNOWN_MESSAGES:
             raise nn.UnknownMessage(f"message id {msg_id}")
+        return None
 
     def _to_world(self, rb: nn.RigidBodyData):
         p, q = np.asarray(rb.p_motive_m), np.asarray(rb.q_motive)
@@ -364,12 +385,12 @@ class MocapClient:
         p_w, q_w = motive_to_world(p, q / n, self.config.axes)
         return tuple(float(x) for x in p_w), tuple(float(x) for x in q_w)
 
-    def _on_frame(self, frame: nn.FrameOfData, rx_ns: int) -> None:
+    def _on_frame(self, frame: nn.FrameOfData, rx_ns: int) -> bool:
         if self._last_frame is not None:
             gap = frame.frame_number - self._last_frame
             if gap <= 0:
                 self._c["frames_out_of_order"] += 1
-                return
+                return False
             self._c["frames_missed"] += gap - 1
         self._last_frame = frame.frame_number
         self._c["frames"] += 1
@@ -413,6 +434,7 @@ class MocapClient:
         self._bodies = bodies
         if frame.tracked_models_changed:
             self.request_model_definitions()
+        return True
 
     def _publish(self, rx_ns: int) -> None:
         ids = {name: i for i, name in self._names_by_id.items()}

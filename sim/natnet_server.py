@@ -19,6 +19,7 @@ for use with real clients on a lab network; tests use unicast on 127.0.0.1 only.
 
 from __future__ import annotations
 
+import collections
 import math
 import select
 import socket
@@ -145,6 +146,7 @@ class NatNetEmulator:
         self.frames_built = 0
         self.frames_sent = 0       # datagrams of frames sent (one per client and frame)
         self.frames_dropped = 0
+        self.dropped_frame_numbers: collections.deque[int] = collections.deque(maxlen=100_000)
         self.late_ticks = 0
         self.malformed_requests = 0
         self.send_errors = 0
@@ -344,6 +346,7 @@ class NatNetEmulator:
         frame = self.make_frame(now - self.time_origin_s)
         if cfg.frame_drop_probability > 0.0 and self._rng.random() < cfg.frame_drop_probability:
             self.frames_dropped += 1
+            self.dropped_frame_numbers.append(frame.frame_number)
             return
         data = nn.encode_frame(frame, self.version)
         for addr in list(self._clients):

@@ -1,0 +1,272 @@
+"""The mocap reader: over UDP on 127.0.0.1 against the emulator for each NatNet version, and
+frame by frame through handle_datagram with a simulated clock (staleness, dropouts, axes)."""
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from gcs import natnet as nn
+from gcs.frames import MotiveAxes, euler_to_quat, quat_to_matrix, rotation_angle_between
+from gcs.mocap import MocapClient, MocapConfig, MocapConfigError, MocapError, load_mocap_config, mocap_config_from_dict
+from planner.platform import platform_pose_series
+from planner.scenario import load_scenario, scenarios_dir
+from sim.natnet_server import EmulatedBody, EmulatorConfig, NatNetEmulator, merge_sources, motion_source
+
+VERSIONS = [(3, 0), (4, 0), (4, 1)]
+DECK = load_scenario(scenarios_dir() / "lab-deck.toml").platform
+
+
+def vehicle_source(t_s):
+    """A vehicle circling 1 m above the origin while yawing: every axis and rotation moves."""
+    p = np.array([0.5 * math.cos(t_s), 0.5 * math.sin(t_s), 1.0 + 0.1 * t_s])
+    return {"vehicle": (p, euler_to_quat([0.1, -0.2, 0.3 * t_s]))}
+
+
+def wait_until(pred, timeout_s=3.0):
+    """Poll a condition, bounded in time; returns whether it came true."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+@pytest.fixture
+def stream(request):
+    """An emulator (deck + vehicle) and a started client, closed in teardown."""
+    version, cfg_kw = request.param if isinstance(request.param, tuple) and len(request.param) == 2 and \
+        isinstance(request.param[1], dict) else (request.param, {})
+    emu = NatNetEmulator(merge_sources(motion_source(DECK), vehicle_source),
+                         (EmulatedBody("deck", 3), EmulatedBody("vehicle", 11)),
+                         EmulatorConfig(version=version, rate_hz=120, **cfg_kw)).start()
+    frames = []
+    client = MocapClient(MocapConfig(command_port=emu.command_port, connect_timeout_s=2.0),
+                         on_frame=lambda f, s: frames.append((f, s)))
+    try:
+        client.start()
+        yield emu, client, frames
+    finally:
+        client.close()
+        emu.close()
+
+
+@pytest.mark.parametrize("stream", VERSIONS, indirect=True)
+def test_reader_decodes_the_emulator_for_each_version(stream):
+    emu, client, frames = stream
+    assert wait_until(lambda: len(frames) >= 30 and client.snapshot().ids_by_name)
+    snap = client.snapshot()
+    assert snap.server_info.natnet_version[:2] == emu.version
+    assert dict(snap.ids_by_name) == {"deck": 3, "vehicle": 11}
+    assert snap.counters.malformed == 0 and snap.counters.internal_errors == 0
+    # every decoded pose equals the source at the frame's server time (float32 on the wire)
+    n_checked = 0
+    for frame, s in frames[5:30]:
+        for key, truth in (("deck", None), ("vehicle", vehicle_source)):
+            st = s.body(key)
+            if st is None or st.latest.frame_number != frame.frame_number:
+                continue
+            pose = st.latest
+            t = pose.server_time_s
+            if truth is None:
+                P, E = platform_pose_series(DECK, np.array([t]))
+                p_true, q_true = P[0], euler_to_quat(E[0])
+            else:
+                p_true, q_true = truth(t)[key]
+            assert pose.tracking_valid and pose.name == (key if s.ids_by_name else None)
+            assert np.allclose(pose.p_world_m, p_true, atol=2e-6)
+            assert rotation_angle_between(quat_to_matrix(pose.q_world_body), quat_to_matrix(q_true)) < 2e-6
+            assert pose.rx_monotonic_ns <= time.monotonic_ns() and pose.server_latency_s == pytest.approx(0.0, abs=0.05)
+            n_checked += 1
+    assert n_checked >= 30
+    assert snap.body("deck") is snap.body(3)
+    assert not snap.is_stale("vehicle", snap.last_rx_ns)
+
+
+@pytest.mark.parametrize("stream", [((4, 1), {"frame_drop_probability": 0.2, "seed": 3})], indirect=True)
+def test_frame_gaps_are_counted_exactly(stream):
+    emu, client, frames = stream
+    assert wait_until(lambda: len(frames) >= 60)
+    emu.close()  # stop the stream so the counts are final
+    first, last = frames[0][0].frame_number, frames[-1][0].frame_number
+    dropped = [n for n in emu.dropped_frame_numbers if first < n < last]
+    c = client.snapshot().counters
+    assert len(dropped) > 0
+    assert c.frames_missed == len(dropped)
+    assert c.frames == last - first + 1 - len(dropped)
+
+
+@pytest.mark.parametrize("stream", [((3, 0), {"dropouts": (("deck", 0.0, 0.4),)})], indirect=True)
+def test_scheduled_dropout_is_seen_over_udp(stream):
+    """The deck is untracked for the first 0.4 s of the emulator's clock, then tracked."""
+    emu, client, frames = stream
+    assert wait_until(lambda: (st := client.snapshot().body(3)) is not None and st.health.frames_tracked >= 10)
+    st = client.snapshot().body("deck")
+    assert st.health.frames_untracked > 0          # seen untracked first
+    assert st.last_tracked.server_time_s >= 0.4    # no pose from inside the window was used
+    assert client.snapshot().body("vehicle").health.frames_untracked == 0
+
+
+def test_disconnect_removes_the_client_and_keepalive_keeps_it():
+    with NatNetEmulator(vehicle_source, (EmulatedBody("vehicle", 1),), EmulatorConfig(rate_hz=100)) as emu:
+        client = MocapClient(MocapConfig(command_port=emu.command_port, keepalive_period_s=0.05))
+        try:
+            client.start()
+            assert wait_until(lambda: len(emu.clients) == 1)
+        finally:
+            client.close()
+        assert wait_until(lambda: len(emu.clients) == 0)
+
+
+def test_connect_timeout_names_the_server():
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))
+    client = MocapClient(MocapConfig(command_port=silent.getsockname()[1], connect_timeout_s=0.3))
+    try:
+        with pytest.raises(MocapError, match=f"127.0.0.1:{silent.getsockname()[1]}"):
+            client.connect()
+    finally:
+        client.close()
+        silent.close()
+
+
+def test_unsupported_server_version_is_reported():
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind(("127.0.0.1", 0))
+    server.settimeout(2.0)
+    client = MocapClient(MocapConfig(command_port=server.getsockname()[1], connect_timeout_s=2.0))
+    try:
+        client.open()
+        client._send(nn.encode_connect())  # what connect() sends first
+        data, addr = server.recvfrom(1024)
+        assert nn.decode_header(data)[0] == nn.NAT_CONNECT
+        server.sendto(nn.encode_server_info(nn.ServerInfo("Old Motive", (1, 9, 0, 0), (2, 9, 0, 0))), addr)
+        with pytest.raises(MocapError, match="NatNet 2.9"):
+            client.connect()
+    finally:
+        client.close()
+        server.close()
+
+
+# ---------------------------------------------------------------- frame by frame, simulated clock
+
+
+def _client_with_server(version=(4, 1), axes=MotiveAxes(), stale_after_s=0.1):
+    client = MocapClient(MocapConfig(axes=axes, stale_after_s=stale_after_s))
+    client.handle_datagram(nn.encode_server_info(nn.ServerInfo("Motive", (3, 1, 0, 0), (*version, 0, 0))), 0)
+    client.handle_datagram(nn.encode_model_definitions(nn.ModelDefinitions(
+        (nn.RigidBodyDescription("deck", 1), nn.RigidBodyDescription("vehicle", 2))), version), 0)
+    return client
+
+
+def _frame(n, bodies, version=(4, 1), t_s=0.0):
+    return nn.encode_frame(nn.FrameOfData(n, tuple(bodies), timestamp_s=t_s), version)
+
+
+def test_motive_y_up_maps_to_world_z_up():
+    """Motive's default y-up frame: world = (x_m, -z_m, y_m); a 90 deg turn about Motive's y
+    (its vertical) is a 90 deg yaw in the world."""
+    client = _client_with_server()
+    s2 = math.sqrt(0.5)
+    client.handle_datagram(_frame(1, [nn.RigidBodyData(1, (1.0, 2.0, 3.0), (s2, 0.0, s2, 0.0))]), 10)
+    pose = client.snapshot().body("deck").latest
+    assert np.allclose(pose.p_world_m, (1.0, -3.0, 2.0), atol=1e-6)
+    assert rotation_angle_between(quat_to_matrix(pose.q_world_body), quat_to_matrix(euler_to_quat([0, 0, math.pi / 2]))) < 1e-6
+
+
+def test_motive_z_up_lab_is_identity():
+    client = _client_with_server(axes=MotiveAxes("x", "y", "z"))
+    client.handle_datagram(_frame(1, [nn.RigidBodyData(1, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0))]), 10)
+    assert np.allclose(client.snapshot().body("deck").latest.p_world_m, (1.0, 2.0, 3.0), atol=1e-6)
+
+
+def test_staleness_and_dropouts_with_a_simulated_clock():
+    client = _client_with_server(stale_after_s=0.1)
+    ms = 1_000_000
+    good = nn.RigidBodyData(1, (0.0, 0.3, 0.0), (1.0, 0.0, 0.0, 0.0))
+    veh = nn.RigidBodyData(2, (0.0, 1.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    lost = nn.RigidBodyData(1, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 0.0, False)
+    client.handle_datagram(_frame(1, [good, veh]), 10 * ms)
+    client.handle_datagram(_frame(2, [good, veh]), 20 * ms)
+    snap = client.snapshot()
+    assert not snap.is_stale("deck", 20 * ms + 99 * ms) and snap.is_stale("deck", 20 * ms + 101 * ms)
+    # deck untracked (flag cleared) for 3 frames, then missing from 2 frames, then back
+    for n in range(3, 6):
+        client.handle_datagram(_frame(n, [lost, veh]), n * 10 * ms)
+    for n in range(6, 8):
+        client.handle_datagram(_frame(n, [veh]), n * 10 * ms)
+    snap = client.snapshot()
+    deck = snap.body("deck")
+    assert deck.health.frames_untracked == 3 and deck.health.frames_missing == 2 and deck.health.dropouts == 1
+    assert not deck.latest.tracking_valid and deck.last_tracked.frame_number == 2
+    assert deck.age_s(70 * ms) == pytest.approx(0.05)
+    assert snap.is_stale("deck", 130 * ms) and not snap.is_stale("vehicle", 130 * ms)
+    client.handle_datagram(_frame(8, [good, veh]), 80 * ms)
+    deck = client.snapshot().body("deck")
+    assert deck.latest.tracking_valid and deck.health.frames_tracked == 3 and deck.health.dropouts == 1
+    assert client.history("deck").p_world_m.shape == (3, 3)  # untracked frames never enter the history
+
+
+def test_non_finite_or_zero_quaternion_counts_as_untracked():
+    client = _client_with_server()
+    client.handle_datagram(_frame(1, [nn.RigidBodyData(1, (math.nan, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]), 1)
+    client.handle_datagram(_frame(2, [nn.RigidBodyData(1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))]), 2)
+    deck = client.snapshot().body("deck")
+    assert deck.health.frames_untracked == 2 and deck.last_tracked is None
+
+
+def test_frames_before_server_info_and_out_of_order_are_dropped():
+    client = MocapClient(MocapConfig())
+    client.handle_datagram(_frame(1, []), 1)
+    assert client.snapshot().counters.before_server_info == 1
+    client = _client_with_server()
+    client.handle_datagram(_frame(5, []), 1)
+    client.handle_datagram(_frame(4, []), 2)
+    client.handle_datagram(_frame(5, []), 3)
+    c = client.snapshot().counters
+    assert c.frames == 1 and c.frames_out_of_order == 2
+
+
+def test_snapshot_is_immutable():
+    client = _client_with_server()
+    client.handle_datagram(_frame(1, [nn.RigidBodyData(1, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]), 1)
+    snap = client.snapshot()
+    with pytest.raises(TypeError):
+        snap.bodies[99] = None
+    client.handle_datagram(_frame(2, []), 2)
+    assert snap.body("deck").health.frames_missing == 0  # an old snapshot does not change
+
+
+def test_history_maps_server_time_to_the_host_clock():
+    """t = server time + the smallest (receive - server latency - server time) seen: jitter-free."""
+    client = _client_with_server()
+    for n, (t_srv, rx_s) in enumerate([(0.00, 100.004), (0.01, 100.012), (0.02, 100.030)], start=1):
+        client.handle_datagram(_frame(n, [nn.RigidBodyData(1, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))], t_s=t_srv),
+                               int(rx_s * 1e9))
+    h = client.history("deck")
+    assert np.allclose(h.t_s, [100.002, 100.012, 100.022], atol=1e-9)
+
+
+# ---------------------------------------------------------------- configuration
+
+
+def test_mocap_config_from_toml(tmp_path):
+    f = tmp_path / "lab.toml"
+    f.write_text('[mocap]\nserver_ip = "192.168.1.10"\ncommand_port = 1510\naxes = ["x", "y", "z"]\nstale_after_s = 0.05\n')
+    cfg = load_mocap_config(f)
+    assert cfg.server_ip == "192.168.1.10" and cfg.axes == MotiveAxes("x", "y", "z") and cfg.stale_after_s == 0.05
+
+
+@pytest.mark.parametrize("table, key", [({"command_port": 0}, "mocap.command_port"),
+                                        ({"axes": ["x", "x", "z"]}, "mocap.axes"),
+                                        ({"server_ip": "motive"}, "mocap.server_ip"),
+                                        ({"stale_after_s": -1}, "mocap.stale_after_s"),
+                                        ({"rate": 100}, "mocap.rate")])
+def test_mocap_config_errors_name_file_and_key(table, key):
+    with pytest.raises(MocapConfigError) as exc:
+        mocap_config_from_dict(table, "lab.toml")
+    msg = str(exc.value)
+    assert msg.startswith(f"lab.toml: {key}: found ") and "expected" in msg and "\n" not in msg
