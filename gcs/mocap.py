@@ -37,6 +37,10 @@ from gcs import natnet as nn
 from gcs.frames import MotiveAxes, motive_to_world
 
 
+RESYNC_FRAMES = 1000  # a frame-number jump larger than this restarts the numbering (Motive restart, take loop)
+RESYNC_AFTER_REJECTED = 3  # this many consecutive old-numbered frames in sequence: follow them
+
+
 class MocapError(ConnectionError):
     """The server did not answer (one line for the user)."""
 
@@ -117,7 +121,9 @@ class MocapCounters:
     malformed: int = 0
     unknown: int = 0
     frames_missed: int = 0        # gaps in the frame numbers
-    frames_out_of_order: int = 0  # older or repeated frame numbers (dropped)
+    frames_out_of_order: int = 0  # slightly older or repeated frame numbers (dropped)
+    frame_resyncs: int = 0        # jumps of more than RESYNC_FRAMES either way (server restart, take loop)
+    unexpected: int = 0           # well-formed but unasked-for server info / model definitions (dropped)
     model_definitions: int = 0
     before_server_info: int = 0   # frames that came before the version was known (dropped)
     internal_errors: int = 0      # bugs caught by the last-resort guard; expected 0
@@ -184,7 +190,10 @@ class MocapClient:
         self._server_info: nn.ServerInfo | None = None
         self._version: tuple[int, int] | None = None
         self._last_frame: int | None = None
+        self._rejected: tuple[int, int] | None = None  # last dropped old frame number, run length
         self._last_keepalive_ns = 0
+        self._awaiting_server_info = False
+        self._modeldef_pending = 0
         self._snapshot = MocapSnapshot(stale_after_s=config.stale_after_s)
 
     # ------------------------------------------------------------ reading (never blocks)
@@ -237,6 +246,8 @@ class MocapClient:
             self._data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
 
     def _send(self, data: bytes) -> None:
+        if self._cmd is None:
+            return
         try:
             self._cmd.sendto(data, (self.config.server_ip, self.config.command_port))
         except OSError:
@@ -258,14 +269,20 @@ class MocapClient:
                 raise MocapError(f"no NatNet server answered at {self.config.server_ip}:{self.config.command_port} "
                                  f"within {self.config.connect_timeout_s:g} s")
             if now >= next_ping:
-                self._send(nn.encode_connect(self.config.requested_version))
+                self.send_connect()
                 next_ping = now + 250_000_000
             self.poll(min(0.05, (deadline - now) * 1e-9))
         self.request_model_definitions()
         self._last_keepalive_ns = self.clock_ns()
         return self._server_info
 
+    def send_connect(self) -> None:
+        """Send NAT_CONNECT; the next NAT_SERVERINFO is accepted as its answer (and only then)."""
+        self._awaiting_server_info = True
+        self._send(nn.encode_connect(self.config.requested_version))
+
     def request_model_definitions(self) -> None:
+        self._modeldef_pending += 1
         self._send(nn.encode_request(nn.NAT_REQUEST_MODELDEF))
 
     def start(self) -> "MocapClient":
@@ -356,6 +373,10 @@ class MocapClient:
             return frame if self._on_frame(frame, rx_ns) else None
         elif msg_id == nn.NAT_SERVERINFO:
             info = nn.decode_server_info(payload)
+            if not self._awaiting_server_info:  # only as the answer to our NAT_CONNECT
+                self._c["unexpected"] += 1
+                return None
+            self._awaiting_server_info = False
             self._server_info = info
             try:
                 self._version = nn.layout(info.natnet_version[:2])
@@ -366,6 +387,10 @@ class MocapClient:
                 self._c["before_server_info"] += 1
                 return
             defs = nn.decode_model_definitions(payload, self._version)
+            if self._modeldef_pending <= 0:  # only as the answer to our request
+                self._c["unexpected"] += 1
+                return None
+            self._modeldef_pending -= 1
             self._names_by_id = defs.names_by_id()
             self._c["model_definitions"] += 1
             named = lambda pose, i: None if pose is None else replace(pose, name=self._names_by_id.get(i))  # noqa: E731
@@ -388,11 +413,21 @@ class MocapClient:
     def _on_frame(self, frame: nn.FrameOfData, rx_ns: int) -> bool:
         if self._last_frame is not None:
             gap = frame.frame_number - self._last_frame
-            if gap <= 0:
-                self._c["frames_out_of_order"] += 1
-                return False
-            self._c["frames_missed"] += gap - 1
+            if abs(gap) > RESYNC_FRAMES:  # not a lost or late datagram: the numbering restarted
+                self._c["frame_resyncs"] += 1
+            elif gap <= 0:
+                # late or repeated: drop, unless older numbers keep coming in sequence (a stray
+                # datagram with a higher number must not blind the reader until the stream catches up)
+                run_on = self._rejected is not None and frame.frame_number == self._rejected[0] + 1
+                self._rejected = (frame.frame_number, self._rejected[1] + 1 if run_on else 1)
+                if self._rejected[1] < RESYNC_AFTER_REJECTED:
+                    self._c["frames_out_of_order"] += 1
+                    return False
+                self._c["frame_resyncs"] += 1
+            else:
+                self._c["frames_missed"] += gap - 1
         self._last_frame = frame.frame_number
+        self._rejected = None
         self._c["frames"] += 1
         info = self._server_info
         latency = None

@@ -279,8 +279,8 @@ class NatNetEmulator:
             self.malformed_requests += 1
             return
         if msg_id == nn.NAT_CONNECT:
+            self._clients[addr] = now  # frames follow on this thread only after the answer below
             self._reply(nn.encode_server_info(self.server_info()), addr)
-            self._clients[addr] = now
         elif msg_id == nn.NAT_KEEPALIVE:
             if addr in self._clients:
                 self._clients[addr] = now

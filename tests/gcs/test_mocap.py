@@ -140,7 +140,7 @@ def test_unsupported_server_version_is_reported():
     client = MocapClient(MocapConfig(command_port=server.getsockname()[1], connect_timeout_s=2.0))
     try:
         client.open()
-        client._send(nn.encode_connect())  # what connect() sends first
+        client.send_connect()  # what connect() sends first
         data, addr = server.recvfrom(1024)
         assert nn.decode_header(data)[0] == nn.NAT_CONNECT
         server.sendto(nn.encode_server_info(nn.ServerInfo("Old Motive", (1, 9, 0, 0), (2, 9, 0, 0))), addr)
@@ -155,8 +155,11 @@ def test_unsupported_server_version_is_reported():
 
 
 def _client_with_server(version=(4, 1), axes=MotiveAxes(), stale_after_s=0.1):
+    """A client without sockets that has had its handshake, driven datagram by datagram."""
     client = MocapClient(MocapConfig(axes=axes, stale_after_s=stale_after_s))
+    client.send_connect()  # no socket: only arms the client for the server info below
     client.handle_datagram(nn.encode_server_info(nn.ServerInfo("Motive", (3, 1, 0, 0), (*version, 0, 0))), 0)
+    client.request_model_definitions()
     client.handle_datagram(nn.encode_model_definitions(nn.ModelDefinitions(
         (nn.RigidBodyDescription("deck", 1), nn.RigidBodyDescription("vehicle", 2))), version), 0)
     return client
@@ -226,8 +229,31 @@ def test_frames_before_server_info_and_out_of_order_are_dropped():
     client.handle_datagram(_frame(5, []), 1)
     client.handle_datagram(_frame(4, []), 2)
     client.handle_datagram(_frame(5, []), 3)
+    client.handle_datagram(_frame(5 + 5000, []), 4)  # a restarted numbering is followed, not dropped
+    client.handle_datagram(_frame(3, []), 5)
     c = client.snapshot().counters
-    assert c.frames == 1 and c.frames_out_of_order == 2
+    assert c.frames == 3 and c.frames_out_of_order == 2 and c.frame_resyncs == 2 and c.frames_missed == 0
+
+
+def test_a_stray_high_frame_number_does_not_blind_the_reader():
+    client = _client_with_server()
+    for n in (10, 11, 250, 12, 13, 14, 15):  # 250: a stray datagram; 12.. the real stream going on
+        client.handle_datagram(_frame(n, []), n)
+    c = client.snapshot().counters
+    assert c.frames_out_of_order == 2 and c.frame_resyncs == 1 and c.frames == 5
+    assert client.snapshot().last_frame_number == 15
+
+
+def test_unasked_server_info_and_model_definitions_are_ignored():
+    """A stray SERVERINFO must not change the layout mid-stream, nor stray MODELDEF the names."""
+    client = _client_with_server(version=(4, 1))
+    client.handle_datagram(nn.encode_server_info(nn.ServerInfo("X", (1, 0, 0, 0), (3, 0, 0, 0))), 1)
+    client.handle_datagram(nn.encode_model_definitions(nn.ModelDefinitions((nn.RigidBodyDescription("evil", 1),)),
+                                                       (4, 1)), 2)
+    client.handle_datagram(_frame(1, [nn.RigidBodyData(1, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]), 3)
+    snap = client.snapshot()
+    assert snap.counters.unexpected == 2 and snap.counters.malformed == 0
+    assert snap.server_info.natnet_version[:2] == (4, 1) and snap.body("deck").latest.name == "deck"
 
 
 def test_snapshot_is_immutable():
