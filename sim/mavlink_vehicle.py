@@ -1,0 +1,624 @@
+"""The software vehicle behind a MAVLink 2 endpoint over UDP (pymavlink), behaving as PX4 does.
+
+:class:`SimVehicleEndpoint` owns one pymavlink connection and one simulated vehicle (physics of
+:mod:`sim.vehicle`, inner loops of :mod:`sim.autopilot`). Each :meth:`SimVehicleEndpoint.poll`
+reads every pending message, advances the physics to the time it is given (a monotonic clock
+passed in) and sends the telemetry that is due. :func:`run_sim_vehicle` is the loop around it.
+
+What a client sees (PX4 flavour, the default):
+
+* HEARTBEAT at 1 Hz: MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base mode with CUSTOM_MODE_ENABLED
+  (and SAFETY_ARMED when armed), PX4's custom mode (main mode << 16 | sub mode << 24);
+* SYS_STATUS, ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and EXTENDED_SYS_STATE at rates set
+  in :class:`EndpointConfig` and changeable with MAV_CMD_SET_MESSAGE_INTERVAL (511); MAV_CMD_REQUEST_MESSAGE
+  (512) for AUTOPILOT_VERSION and the streamed messages;
+* COMMAND_LONG arm/disarm (400; in the air only with the force code 21196) and DO_SET_MODE (176),
+  each answered with COMMAND_ACK; PARAM_REQUEST_LIST / _READ / PARAM_SET on a small parameter table;
+* OFFBOARD is entered only after SET_ATTITUDE_TARGET has streamed at more than 2 Hz for more than 1 s
+  (otherwise the mode command is TEMPORARILY_REJECTED); in OFFBOARD, a gap longer than
+  ``COM_OF_LOSS_T`` (1 s) falls back to the failsafe (AUTO.LAND by default, AUTO.LOITER as option);
+* STATUSTEXT for each thing it does or refuses;
+* ODOMETRY and VISION_POSITION_ESTIMATE are accepted and counted (the simulated EKF uses the true
+  state; the last external pose is kept in :attr:`SimVehicleEndpoint.external_vision`).
+
+ArduPilot flavour (``EndpointConfig(flavour="ardupilot")``): MAV_AUTOPILOT_ARDUPILOTMEGA, Copter's
+custom modes, GUIDED_NOGPS (20) takes SET_ATTITUDE_TARGET at any time; its thrust is read as thrust
+when bit 3 of GUID_OPTIONS is set, otherwise as a climb rate (0.5 = hold height); targets older
+than 1 s are replaced by level attitude and zero climb, as Copter does.
+
+Frames: the physics are world ENU / body FLU; everything on the wire is NED / FRD, converted with
+:mod:`gcs.frames` only.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs import frames
+from sim.autopilot import AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step
+from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, landed_state,
+                         step as vehicle_step)
+
+DEFAULT_URL = "udpout:127.0.0.1:14540"
+
+# PX4 main modes (custom_mode bits 16-23) and AUTO sub modes (bits 24-31)
+PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
+PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
+# ArduCopter custom modes
+APM_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "GUIDED": 4, "LOITER": 5, "LAND": 9, "BRAKE": 17, "GUIDED_NOGPS": 20}
+
+FORCE_ARM_MAGIC = 21196
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    name = next((k for k, v in PX4_MAIN.items() if v == main), f"MAIN{main}")
+    if name == "AUTO":
+        name += "." + next((k for k, v in PX4_AUTO_SUB.items() if v == sub), f"SUB{sub}")
+    return name
+
+
+def mavlink2():
+    """pymavlink's mavutil with MAVLink 2 and the ardupilotmega dialect (a superset of common)."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+    if getattr(mavutil, "current_dialect", None) != "ardupilotmega" or "v20" not in mavutil.mavlink.__name__:
+        mavutil.set_dialect("ardupilotmega")
+    return mavutil
+
+
+@dataclass(frozen=True)
+class EndpointConfig:
+    """Behaviour of the endpoint; rates in Hz (0 = off)."""
+
+    flavour: str = "px4"                      # "px4" or "ardupilot"
+    system_id: int = 1
+    component_id: int = 1
+    heartbeat_hz: float = 1.0
+    sys_status_hz: float = 1.0
+    attitude_quaternion_hz: float = 50.0
+    attitude_hz: float = 10.0
+    local_position_ned_hz: float = 30.0
+    extended_sys_state_hz: float = 5.0
+    offboard_min_rate_hz: float = 2.0         # a setpoint stream is "on" while gaps are below 1/this
+    offboard_min_stream_s: float = 1.0        # ... and must have been on this long before OFFBOARD
+    offboard_loss_timeout_s: float = 1.0      # COM_OF_LOSS_T
+    offboard_failsafe: str = "land"           # "land" (AUTO.LAND) or "hold" (AUTO.LOITER)
+    physics_hz: float = 500.0
+    land_speed_mps: float = 0.7               # MPC_LAND_SPEED
+    disarm_after_land_s: float = 2.0          # COM_DISARM_LAND
+    max_catch_up_s: float = 0.1               # a stalled caller does not make the physics run away
+    apm_climb_up_mps: float = 2.5             # PILOT_SPEED_UP
+    apm_climb_down_mps: float = 1.5           # PILOT_SPEED_DN
+    apm_attitude_timeout_s: float = 1.0
+
+
+@dataclass
+class _Stream:
+    period_s: float
+    next_s: float = 0.0
+
+
+@dataclass
+class ExternalVision:
+    count: int = 0
+    last_msg: str = ""
+    last_position_ned_m: tuple | None = None
+    last_t_s: float | None = None
+
+
+class SimVehicleEndpoint:
+    """One software vehicle speaking MAVLink on ``conn`` (a pymavlink connection)."""
+
+    def __init__(self, conn, vehicle: VehicleParams, start: VehicleState, *, t0_s: float,
+                 config: EndpointConfig = EndpointConfig(), autopilot: AutopilotParams | None = None,
+                 wind: Wind = Wind(), surfaces: Surfaces = Surfaces()):
+        self.mavutil = mavlink2()
+        self.mav = self.mavutil.mavlink
+        self.conn = conn
+        self.cfg = config
+        self.params = vehicle
+        self.ap = autopilot or autopilot_params_for(vehicle)
+        self.wind = wind
+        self.surfaces = surfaces
+        self.state = start
+        self.ap_state = AutopilotState()
+        self.t0_s = float(t0_s)          # clock value at which the vehicle's time is start.t_s
+        self.sim_t0 = start.t_s
+        self.armed = False
+        self.px4 = config.flavour == "px4"
+        if self.px4:
+            self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])
+        else:
+            self.custom_mode = APM_MODES["STABILIZE"]
+        self.setpoint: AttitudeCommand | None = None
+        self.setpoint_raw_thrust = 0.0
+        self.last_setpoint_s: float | None = None
+        self.stream_start_s: float | None = None
+        self.setpoints_received = 0
+        self.hold_target: np.ndarray | None = None
+        self.landed_since_s: float | None = 0.0
+        self.contacts: list[ContactEvent] = []
+        self.external_vision = ExternalVision()
+        self.statustexts: list[str] = []
+        self.failsafe_count = 0
+        self.param_table = self._default_params()
+        rates = {"HEARTBEAT": config.heartbeat_hz, "SYS_STATUS": config.sys_status_hz,
+                 "ATTITUDE_QUATERNION": config.attitude_quaternion_hz, "ATTITUDE": config.attitude_hz,
+                 "LOCAL_POSITION_NED": config.local_position_ned_hz,
+                 "EXTENDED_SYS_STATE": config.extended_sys_state_hz}
+        self.default_rates = dict(rates)
+        self.streams = {name: _Stream(1.0 / hz if hz > 0 else math.inf) for name, hz in rates.items()}
+        self.apm_climb_integral = 0.0
+
+    # ------------------------------------------------------------ helpers
+    def now_sim(self, now_s: float) -> float:
+        return self.sim_t0 + (now_s - self.t0_s)
+
+    def time_boot_ms(self) -> int:
+        return int(max(0.0, (self.state.t_s - self.sim_t0)) * 1000.0) & 0xFFFFFFFF
+
+    def mode_name(self) -> str:
+        if self.px4:
+            return px4_mode_name(self.custom_mode)
+        return next((k for k, v in APM_MODES.items() if v == self.custom_mode), f"MODE{self.custom_mode}")
+
+    def in_offboard(self) -> bool:
+        if self.px4:
+            return (self.custom_mode >> 16) & 0xFF == PX4_MAIN["OFFBOARD"]
+        return self.custom_mode == APM_MODES["GUIDED_NOGPS"]
+
+    def _default_params(self) -> dict:
+        if self.px4:
+            return {"COM_OF_LOSS_T": self.cfg.offboard_loss_timeout_s,
+                    "COM_OBL_RC_ACT": 2.0 if self.cfg.offboard_failsafe == "land" else 1.0,
+                    "MPC_TILTMAX_AIR": math.degrees(self.ap.tilt_max_rad), "MPC_LAND_SPEED": self.cfg.land_speed_mps,
+                    "COM_DISARM_LAND": self.cfg.disarm_after_land_s, "MAV_SYS_ID": float(self.cfg.system_id)}
+        return {"GUID_OPTIONS": 0.0, "GUID_TIMEOUT": 3.0, "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
+                "PILOT_SPEED_UP": self.cfg.apm_climb_up_mps * 100.0, "PILOT_SPEED_DN": self.cfg.apm_climb_down_mps * 100.0,
+                "SYSID_THISMAV": float(self.cfg.system_id)}
+
+    def statustext(self, text: str, severity: int | None = None):
+        sev = self.mav.MAV_SEVERITY_INFO if severity is None else severity
+        self.statustexts.append(text)
+        self.conn.mav.statustext_send(sev, text.encode()[:50])
+
+    def _ack(self, command: int, result: int):
+        self.conn.mav.command_ack_send(command, result)
+
+    # ------------------------------------------------------------ receive
+    def _handle(self, msg, now_s: float):
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            return
+        if t == "SET_ATTITUDE_TARGET":
+            if msg.target_system not in (0, self.cfg.system_id):
+                return
+            self._on_attitude_target(msg, now_s)
+        elif t == "COMMAND_LONG":
+            if msg.target_system not in (0, self.cfg.system_id):
+                return
+            self._on_command(msg, now_s)
+        elif t == "SET_MODE":
+            if msg.target_system in (0, self.cfg.system_id):
+                self._set_mode(int(msg.custom_mode), now_s, command=None)
+        elif t in ("ODOMETRY", "VISION_POSITION_ESTIMATE"):
+            ev = self.external_vision
+            if ev.count == 0:
+                self.statustext(f"EKF: using external vision ({t})")
+            ev.count += 1
+            ev.last_msg = t
+            ev.last_position_ned_m = (float(msg.x), float(msg.y), float(msg.z))
+            ev.last_t_s = now_s
+        elif t == "PARAM_REQUEST_LIST":
+            names = sorted(self.param_table)
+            for i, n in enumerate(names):
+                self._param_value(n, i, len(names))
+        elif t == "PARAM_REQUEST_READ":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            name = name.rstrip("\x00")
+            names = sorted(self.param_table)
+            if name in self.param_table:
+                self._param_value(name, names.index(name), len(names))
+            elif 0 <= msg.param_index < len(names):
+                self._param_value(names[msg.param_index], msg.param_index, len(names))
+        elif t == "PARAM_SET":
+            name = (msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()).rstrip("\x00")
+            if name in self.param_table:
+                self.param_table[name] = float(msg.param_value)
+                if name == "COM_OF_LOSS_T":
+                    pass
+                names = sorted(self.param_table)
+                self._param_value(name, names.index(name), len(names))
+
+    def _param_value(self, name: str, index: int, count: int):
+        self.conn.mav.param_value_send(name.encode(), float(self.param_table[name]),
+                                       self.mav.MAV_PARAM_TYPE_REAL32, count, index)
+
+    def _on_attitude_target(self, msg, now_s: float):
+        mask = int(msg.type_mask)
+        q_ned_frd = np.array(msg.q, float)
+        ignore_att = bool(mask & 128)
+        ignore_rates = (mask & 7) == 7
+        if ignore_att or not np.all(np.isfinite(q_ned_frd)) or np.linalg.norm(q_ned_frd) < 0.5:
+            q = self.state.q_world_body       # rate-only: no attitude error, the rates drive it
+        else:
+            q = frames.q_ned_frd_to_q_enu_flu(q_ned_frd)
+        rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], float)
+        rates = np.zeros(3) if ignore_rates or not np.all(np.isfinite(rates_frd)) else frames.frd_to_flu(rates_frd)
+        thrust = 0.0 if (mask & 64) or not math.isfinite(msg.thrust) else float(np.clip(msg.thrust, 0.0, 1.0))
+        self.setpoint = AttitudeCommand(q, rates, thrust)
+        self.setpoint_raw_thrust = thrust
+        self.setpoints_received += 1
+        gap_max = 1.0 / self.cfg.offboard_min_rate_hz
+        if self.last_setpoint_s is None or now_s - self.last_setpoint_s >= gap_max:
+            self.stream_start_s = now_s
+        self.last_setpoint_s = now_s
+
+    def stream_ok(self, now_s: float) -> bool:
+        """True while setpoints have come at more than 2 Hz for more than 1 s (PX4's offboard rule)."""
+        if self.last_setpoint_s is None or self.stream_start_s is None:
+            return False
+        fresh = now_s - self.last_setpoint_s < 1.0 / self.cfg.offboard_min_rate_hz
+        return fresh and (now_s - self.stream_start_s) > self.cfg.offboard_min_stream_s
+
+    def _on_command(self, msg, now_s: float):
+        cmd = int(msg.command)
+        R = self.mav
+        if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = msg.param1 > 0.5
+            force = int(round(msg.param2)) == FORCE_ARM_MAGIC
+            if arm:
+                if self.armed:
+                    self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+                elif not self.state.landed and not force:
+                    self.statustext("Arming denied: not landed", R.MAV_SEVERITY_CRITICAL)
+                    self._ack(cmd, R.MAV_RESULT_DENIED)
+                else:
+                    self.armed = True
+                    self.ap_state = AutopilotState()
+                    self.hold_target = None
+                    self.statustext("Armed" + (" (forced)" if force else ""))
+                    self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+            else:
+                if not self.armed:
+                    self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+                elif not self.state.landed and not force:
+                    self.statustext("Disarming denied: not landed", R.MAV_SEVERITY_CRITICAL)
+                    self._ack(cmd, R.MAV_RESULT_DENIED)
+                else:
+                    self._disarm("Disarmed" + (" (forced)" if force else ""))
+                    self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+        elif cmd == MAV_CMD_DO_SET_MODE:
+            if self.px4:
+                custom = px4_custom_mode(int(round(msg.param2)), int(round(msg.param3)))
+            else:
+                custom = int(round(msg.param2))
+            self._set_mode(custom, now_s, command=cmd)
+        elif cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._set_interval(int(round(msg.param1)), msg.param2, now_s, cmd)
+        elif cmd == MAV_CMD_REQUEST_MESSAGE:
+            mid = int(round(msg.param1))
+            name = self._name_of(mid)
+            if mid == R.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+                self._send_autopilot_version()
+            elif name in self.streams:
+                self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+                self._send(name)
+            else:
+                self._ack(cmd, R.MAV_RESULT_UNSUPPORTED)
+        elif cmd == R.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+            self._send_autopilot_version()
+        else:
+            self._ack(cmd, R.MAV_RESULT_UNSUPPORTED)
+
+    def _name_of(self, msgid: int) -> str | None:
+        cls = self.mav.mavlink_map.get(msgid)
+        return cls.msgname if cls is not None else None
+
+    def _set_interval(self, msgid: int, interval_us: float, now_s: float, cmd: int):
+        name = self._name_of(msgid)
+        if name not in self.streams:
+            self._ack(cmd, self.mav.MAV_RESULT_UNSUPPORTED)
+            return
+        if interval_us < 0:
+            period = math.inf
+        elif interval_us == 0:
+            hz = self.default_rates[name]
+            period = 1.0 / hz if hz > 0 else math.inf
+        else:
+            period = interval_us * 1e-6
+        self.streams[name] = _Stream(period, now_s if math.isfinite(period) else math.inf)
+        self._ack(cmd, self.mav.MAV_RESULT_ACCEPTED)
+
+    def _set_mode(self, custom: int, now_s: float, command: int | None):
+        R = self.mav
+        ok = True
+        if self.px4:
+            main = (custom >> 16) & 0xFF
+            if main == PX4_MAIN["OFFBOARD"] and not self.stream_ok(now_s):
+                ok = False
+                self.statustext("Offboard denied: no setpoint stream (>2 Hz for >1 s)", R.MAV_SEVERITY_WARNING)
+            elif main not in (PX4_MAIN["OFFBOARD"], PX4_MAIN["AUTO"], PX4_MAIN["POSCTL"]):
+                ok = False
+                self.statustext(f"Mode {px4_mode_name(custom)} not available (no RC)", R.MAV_SEVERITY_WARNING)
+            elif main == PX4_MAIN["AUTO"] and ((custom >> 24) & 0xFF) not in (PX4_AUTO_SUB["LOITER"], PX4_AUTO_SUB["LAND"]):
+                ok = False
+                self.statustext(f"Mode {px4_mode_name(custom)} not available", R.MAV_SEVERITY_WARNING)
+            if main == PX4_MAIN["POSCTL"]:
+                custom = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])  # no sticks: position hold
+        else:
+            if custom not in APM_MODES.values():
+                ok = False
+                self.statustext(f"Mode {custom} not available", R.MAV_SEVERITY_WARNING)
+        if ok:
+            changed = custom != self.custom_mode
+            self.custom_mode = custom
+            self.hold_target = None
+            if changed:
+                self.statustext(f"Mode: {self.mode_name()}")
+        if command is not None:
+            self._ack(command, R.MAV_RESULT_ACCEPTED if ok else R.MAV_RESULT_TEMPORARILY_REJECTED)
+
+    def _disarm(self, why: str):
+        self.armed = False
+        self.setpoint = None
+        self.statustext(why)
+
+    # ------------------------------------------------------------ control
+    def _hold_command(self, target_p: np.ndarray, target_vz: float | None = None) -> AttitudeCommand:
+        """A plain position/velocity hold (PX4's Hold and Land stand-in), ENU."""
+        s = self.state
+        m = self.params.mass_kg  # the autopilot's own mass estimate (hover thrust learnt in flight)
+        kp, kd = np.array([2.0, 2.0, 4.0]), np.array([2.5, 2.5, 4.0])
+        e_p = target_p - s.p_world_m
+        v_sp = kp * e_p
+        if target_vz is not None:
+            v_sp[2] = target_vz
+        a = kd * (v_sp - s.v_world_mps)
+        a[:2] = np.clip(a[:2], -3.0, 3.0)
+        F = m * (a + np.array([0.0, 0.0, self.params.g_mps2]))
+        F[2] = max(F[2], 0.1)
+        yaw = frames.quat_to_euler(s.q_world_body)[2]
+        b3 = F / np.linalg.norm(F)
+        y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+        b1 = np.cross(y_c, b3); b1 /= np.linalg.norm(b1)
+        Rm = np.column_stack([b1, np.cross(b3, b1), b3])
+        thrust = float(np.linalg.norm(F)) / self.ap.nominal_thrust_max_n
+        return AttitudeCommand(frames.matrix_to_quat(Rm), np.zeros(3), float(np.clip(thrust, 0.0, 1.0)))
+
+    def _apm_command(self, now_s: float) -> AttitudeCommand:
+        """GUIDED_NOGPS: attitude target; thrust as thrust (GUID_OPTIONS bit 3) or as a climb rate."""
+        sp = self.setpoint
+        stale = sp is None or self.last_setpoint_s is None or now_s - self.last_setpoint_s > self.cfg.apm_attitude_timeout_s
+        if stale:
+            yaw = frames.quat_to_euler(self.state.q_world_body)[2]
+            q, rates, raw = frames.euler_to_quat((0.0, 0.0, yaw)), np.zeros(3), 0.5
+            as_thrust = False
+        else:
+            q, rates, raw = sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized
+            as_thrust = int(self.param_table.get("GUID_OPTIONS", 0.0)) & 8 != 0
+        if as_thrust:
+            return AttitudeCommand(q, rates, raw)
+        climb = (raw - 0.5) * 2.0 * (self.cfg.apm_climb_up_mps if raw >= 0.5 else self.cfg.apm_climb_down_mps)
+        Rq = frames.quat_to_matrix(q)
+        a_z = 4.0 * (climb - self.state.v_world_mps[2])
+        thrust_n = self.params.mass_kg * (self.params.g_mps2 + a_z) / max(Rq[2, 2], 0.3)
+        return AttitudeCommand(q, rates, float(np.clip(thrust_n / self.ap.nominal_thrust_max_n, 0.0, 1.0)))
+
+    def _command(self, now_s: float) -> AttitudeCommand | None:
+        """What the inner loops track now, by mode; None: motors off."""
+        if not self.armed:
+            return None
+        s = self.state
+        if self.in_offboard():
+            if not self.px4:
+                return self._apm_command(now_s)
+            return self.setpoint
+        land = (self.px4 and self.custom_mode == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"])) or \
+               (not self.px4 and self.custom_mode == APM_MODES["LAND"])
+        if self.hold_target is None:
+            self.hold_target = s.p_world_m.copy()
+        if s.landed and not land:
+            return AttitudeCommand(s.q_world_body, np.zeros(3), 0.0)  # armed on the ground: idle
+        if land:
+            return self._hold_command(np.array([self.hold_target[0], self.hold_target[1], s.p_world_m[2]]),
+                                      -self.cfg.land_speed_mps)
+        return self._hold_command(self.hold_target)
+
+    def _failsafes(self, now_s: float):
+        R = self.mav
+        if self.px4 and self.in_offboard() and self.armed:
+            if self.last_setpoint_s is None or now_s - self.last_setpoint_s > self.cfg.offboard_loss_timeout_s:
+                land = self.cfg.offboard_failsafe == "land"
+                self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND" if land else "LOITER"])
+                self.hold_target = None
+                self.failsafe_count += 1
+                self.statustext(f"Failsafe: offboard signal lost, {'landing' if land else 'holding'}",
+                                R.MAV_SEVERITY_CRITICAL)
+        if self.px4 and self.in_offboard() and not self.armed:
+            pass
+        # auto-disarm after touching down in a land mode (COM_DISARM_LAND)
+        land_mode = (self.px4 and self.custom_mode == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"])) or \
+                    (not self.px4 and self.custom_mode == APM_MODES["LAND"])
+        if self.armed and self.state.landed and self.landed_since_s is not None and land_mode:
+            if now_s - self.landed_since_s > self.cfg.disarm_after_land_s:
+                self._disarm("Landing detected: disarmed")
+
+    def _advance(self, now_s: float):
+        t_target = self.now_sim(now_s)
+        dt = 1.0 / self.cfg.physics_hz
+        if t_target - self.state.t_s > self.cfg.max_catch_up_s:  # the caller stalled: skip ahead
+            self.sim_t0 += (t_target - self.state.t_s) - self.cfg.max_catch_up_s
+            t_target = self.now_sim(now_s)
+        cmd = self._command(now_s)
+        while self.state.t_s + dt <= t_target + 1e-9:
+            if cmd is None:
+                throttle = np.zeros(4)
+                self.ap_state = AutopilotState()
+            else:
+                self.ap_state, throttle = autopilot_step(self.ap_state, cmd, self.state.q_world_body,
+                                                         self.state.omega_body_radps, dt, self.ap)
+            was_landed = self.state.landed
+            r = vehicle_step(self.state, throttle, self.params, dt, self.wind, self.surfaces)
+            self.state = r.state
+            if r.event is not None:
+                self.contacts.append(r.event)
+                self.landed_since_s = now_s
+                ev = r.event
+                self.statustext(f"Touchdown on {ev.surface}: {ev.relative_normal_speed_mps:+.2f} m/s, "
+                                f"{math.degrees(ev.attitude_error_rad):.1f} deg")
+            elif r.lifted_off:
+                self.landed_since_s = None
+            if was_landed != self.state.landed or cmd is None:
+                cmd = self._command(now_s)
+
+    # ------------------------------------------------------------ send
+    def landed_state_code(self) -> int:
+        R = self.mav
+        if self.state.landed:
+            return R.MAV_LANDED_STATE_ON_GROUND
+        if self.px4 and self.custom_mode == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"]):
+            return R.MAV_LANDED_STATE_LANDING
+        return R.MAV_LANDED_STATE_IN_AIR
+
+    def _send(self, name: str):
+        R = self.mav
+        m = self.conn.mav
+        s = self.state
+        if name == "HEARTBEAT":
+            base = R.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | R.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if self.armed:
+                base |= R.MAV_MODE_FLAG_SAFETY_ARMED
+            if self.in_offboard():
+                base |= R.MAV_MODE_FLAG_GUIDED_ENABLED
+            status = R.MAV_STATE_ACTIVE if self.armed else R.MAV_STATE_STANDBY
+            ap = R.MAV_AUTOPILOT_PX4 if self.px4 else R.MAV_AUTOPILOT_ARDUPILOTMEGA
+            m.heartbeat_send(R.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode, status)
+        elif name == "SYS_STATUS":
+            sensors = (R.MAV_SYS_STATUS_SENSOR_3D_GYRO | R.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
+                       R.MAV_SYS_STATUS_SENSOR_3D_MAG | R.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE |
+                       R.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | R.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION |
+                       R.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | R.MAV_SYS_STATUS_SENSOR_VISION_POSITION)
+            load = 250
+            m.sys_status_send(sensors, sensors, sensors, load, 16000, 1500, 80, 0, 0, 0, 0, 0, 0)
+        elif name == "ATTITUDE_QUATERNION":
+            q = frames.q_enu_flu_to_q_ned_frd(s.q_world_body)
+            w = frames.flu_to_frd(s.omega_body_radps)
+            m.attitude_quaternion_send(self.time_boot_ms(), *[float(x) for x in q], *[float(x) for x in w])
+        elif name == "ATTITUDE":
+            e = frames.matrix_to_euler(frames.R_enu_flu_to_R_ned_frd(s.R_world_body))
+            w = frames.flu_to_frd(s.omega_body_radps)
+            m.attitude_send(self.time_boot_ms(), *[float(x) for x in e], *[float(x) for x in w])
+        elif name == "LOCAL_POSITION_NED":
+            p = frames.enu_to_ned(s.p_world_m)
+            v = frames.enu_to_ned(s.v_world_mps)
+            m.local_position_ned_send(self.time_boot_ms(), *[float(x) for x in p], *[float(x) for x in v])
+        elif name == "EXTENDED_SYS_STATE":
+            m.extended_sys_state_send(R.MAV_VTOL_STATE_UNDEFINED, self.landed_state_code())
+
+    def _send_autopilot_version(self):
+        R = self.mav
+        caps = (R.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | R.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET |
+                R.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | R.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+        self.conn.mav.autopilot_version_send(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+
+    def poll(self, now_s: float, max_messages: int = 200):
+        """Handle pending messages, advance the physics to ``now_s``, send what is due."""
+        for _ in range(max_messages):
+            msg = self.conn.recv_match(blocking=False)
+            if msg is None:
+                break
+            self._handle(msg, now_s)
+        self._failsafes(now_s)
+        self._advance(now_s)
+        for name, st in self.streams.items():
+            if now_s >= st.next_s:
+                self._send(name)
+                # stay on the grid, but never burst to catch up
+                st.next_s = max(st.next_s + st.period_s, now_s + 0.5 * st.period_s) if math.isfinite(st.period_s) else math.inf
+
+
+# ---------------------------------------------------------------- construction and the loop
+
+class SimVehicleError(ValueError):
+    """A bad URL or scenario for the software vehicle; str() is the one-line message."""
+
+
+def open_connection(url: str):
+    """A pymavlink connection for ``url`` (udpout:HOST:PORT, udpin:HOST:PORT, udp:..., tcp:...)."""
+    mavutil = mavlink2()
+    if not isinstance(url, str) or ":" not in url:
+        raise SimVehicleError(f"--mavlink {url!r}: expected a pymavlink connection string such as {DEFAULT_URL}")
+    kind, _, rest = url.partition(":")
+    if kind not in ("udpout", "udpin", "udp", "tcp", "tcpin", "udpbcast"):
+        raise SimVehicleError(f"--mavlink {url!r}: expected udpout:, udpin:, udp:, tcp: or tcpin: followed by HOST:PORT")
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise SimVehicleError(f"--mavlink {url!r}: expected HOST:PORT after {kind}: with a port 0-65535")
+    try:
+        return mavutil.mavlink_connection(url, source_system=1, source_component=1, autoreconnect=True)
+    except OSError as exc:
+        raise SimVehicleError(f"--mavlink {url!r}: cannot open ({exc.strerror or exc})") from None
+
+
+def make_endpoint(conn, scenario=None, *, t0_s: float, config: EndpointConfig = EndpointConfig(),
+                  mass_scale: float = 1.0, wind: Wind = Wind()) -> SimVehicleEndpoint:
+    """An endpoint for a scenario (planner.scenario.Scenario) or, without one, the lab-deck-like default.
+
+    The vehicle starts disarmed on the ground (z = 0) below the scenario's start position; the
+    deck follows the scenario's platform motion on the vehicle's clock (t = 0 at start).
+    """
+    from sim.vehicle import vehicle_params_from_scenario
+    if scenario is None:
+        from planner.scenario import load_scenario, scenarios_dir
+        scenario = load_scenario(scenarios_dir() / "lab-deck.toml")
+    truth = vehicle_params_from_scenario(scenario.vehicle, mass_scale=mass_scale)
+    start = landed_state(truth, scenario.start.position_m, 0.0, float(scenario.start.euler_rad[2]))
+    surfaces = Surfaces(ground_z_m=0.0, deck_motion=scenario.platform)
+    ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
+                                                                            scenario.vehicle.euler_limit_rad[0])))
+    return SimVehicleEndpoint(conn, truth, start, t0_s=t0_s, config=config, autopilot=ap, wind=wind, surfaces=surfaces)
+
+
+def run_sim_vehicle(url: str = DEFAULT_URL, scenario=None, *, should_stop=lambda: False,
+                    clock=time.monotonic, sleep=time.sleep, period_s: float = 0.002,
+                    config: EndpointConfig = EndpointConfig(), on_ready=None) -> SimVehicleEndpoint:
+    """Run the software vehicle on ``url`` until ``should_stop()`` is true; returns the endpoint.
+
+    ``clock`` is a monotonic clock in seconds and ``sleep`` its sleep; ``on_ready(endpoint)`` is
+    called once the connection is open (tests read the bound port from it).
+    """
+    conn = open_connection(url)
+    try:
+        ep = make_endpoint(conn, scenario, t0_s=clock(), config=config)
+        if on_ready is not None:
+            on_ready(ep)
+        next_t = clock()
+        while not should_stop():
+            ep.poll(clock())
+            next_t += period_s
+            delay = next_t - clock()
+            if delay > 0:
+                sleep(delay)
+            else:
+                next_t = clock()
+        return ep
+    finally:
+        conn.close()

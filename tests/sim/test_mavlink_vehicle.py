@@ -1,0 +1,217 @@
+"""The software vehicle's MAVLink endpoint over real UDP on 127.0.0.1 (pymavlink on both sides)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from gcs import frames
+from sim.mavlink_vehicle import (EndpointConfig, PX4_AUTO_SUB, PX4_MAIN, SimVehicleError, mavlink2, open_connection,
+                                 px4_custom_mode, px4_mode_name, run_sim_vehicle)
+
+mavutil = mavlink2()
+M = mavutil.mavlink
+
+
+class Client:
+    """A ground-station side: a pymavlink socket bound to an ephemeral port, helpers with bounded waits."""
+
+    def __init__(self):
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+        self.port = self.conn.port.getsockname()[1]
+        self.texts: list[str] = []
+
+    def wait(self, type_, timeout_s=3.0, cond=lambda m: True):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+            if m.get_type() == type_ and cond(m):
+                return m
+        return None
+
+    def drain(self):
+        """Drop what is queued (old telemetry), keeping the STATUSTEXTs."""
+        for _ in range(10000):
+            m = self.conn.recv_match(blocking=False)
+            if m is None:
+                return
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+
+    def fresh(self, type_, timeout_s=1.0, cond=lambda m: True):
+        self.drain()
+        return self.wait(type_, timeout_s, cond)
+
+    def command(self, cmd, *params, timeout_s=3.0):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.drain()
+        self.conn.mav.command_long_send(1, 1, cmd, 0, *p)
+        return self.wait("COMMAND_ACK", timeout_s, lambda m: m.command == cmd)
+
+    def attitude(self, euler_enu=(0.0, 0.0, 0.0), thrust=0.5):
+        q = frames.q_enu_flu_to_q_ned_frd(frames.euler_to_quat(euler_enu))
+        self.conn.mav.set_attitude_target_send(0, 1, 1, 0b00000111, [float(x) for x in q], 0.0, 0.0, 0.0, thrust)
+
+    def stream(self, seconds, thrust=0.3, rate_hz=20.0):
+        """Send attitude setpoints at rate_hz for ``seconds`` while reading; returns what came in."""
+        got = []
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < seconds:
+            if time.monotonic() - t0 >= k / rate_hz:
+                self.attitude(thrust=thrust)
+                k += 1
+            m = self.conn.recv_match(blocking=True, timeout=0.01)
+            if m is not None:
+                got.append(m)
+        return got
+
+    def close(self):
+        self.conn.close()
+
+
+@pytest.fixture()
+def vehicle():
+    client = Client()
+    box = {}
+    stop = threading.Event()
+    ready = threading.Event()
+
+    def on_ready(ep):
+        box["ep"] = ep
+        ready.set()
+
+    cfg = EndpointConfig(attitude_quaternion_hz=20.0, local_position_ned_hz=20.0)
+    th = threading.Thread(target=run_sim_vehicle, kwargs=dict(url=f"udpout:127.0.0.1:{client.port}",
+                          should_stop=stop.is_set, on_ready=on_ready, config=cfg), daemon=True)
+    th.start()
+    assert ready.wait(10.0), "software vehicle did not start"
+    try:
+        # a udpin socket answers whoever spoke last: hear the vehicle once before commanding it
+        assert client.wait("HEARTBEAT", 3.0) is not None
+        yield client, box["ep"]
+    finally:
+        stop.set()
+        th.join(5.0)
+        client.close()
+    assert not th.is_alive()
+
+
+def mode_of(hb) -> str:
+    return px4_mode_name(hb.custom_mode)
+
+
+def test_heartbeat_identifies_px4_quadrotor_and_telemetry_is_ned(vehicle):
+    client, ep = vehicle
+    hb = client.wait("HEARTBEAT", 3.0)
+    assert hb is not None
+    assert hb.autopilot == M.MAV_AUTOPILOT_PX4 and hb.type == M.MAV_TYPE_QUADROTOR
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert mode_of(hb) == "AUTO.LOITER"
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert hb.get_msgbuf()[0] == 0xFD          # MAVLink 2 framing on the wire
+    lp = client.wait("LOCAL_POSITION_NED", 2.0)
+    # lab-deck start (-0.8, 0, 1.5) ENU: on the ground below it, so NED north 0, east -0.8, down 0
+    assert lp.x == pytest.approx(0.0, abs=1e-6) and lp.y == pytest.approx(-0.8, abs=1e-6) and lp.z == pytest.approx(0.0, abs=1e-6)
+    es = client.wait("EXTENDED_SYS_STATE", 2.0)
+    assert es.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    assert client.wait("SYS_STATUS", 2.0) is not None
+    aq = client.wait("ATTITUDE_QUATERNION", 2.0)
+    R = frames.quat_to_matrix([aq.q1, aq.q2, aq.q3, aq.q4])
+    assert frames.rotation_angle_between(R, frames.R_enu_flu_to_R_ned_frd(np.eye(3))) < 1e-6
+
+
+def test_message_interval_changes_rate(vehicle):
+    client, ep = vehicle
+    ack = client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 20000.0)  # 50 Hz
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    client.wait("EXTENDED_SYS_STATE", 1.0)
+    t0, n = time.monotonic(), 0
+    while time.monotonic() - t0 < 1.0:
+        if client.wait("EXTENDED_SYS_STATE", 0.2) is not None:
+            n += 1
+    assert 30 <= n <= 60, n
+    ack = client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, -1.0)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    time.sleep(0.1)
+    assert client.wait("EXTENDED_SYS_STATE", 0.6) is None
+
+
+def test_arm_disarm_and_force(vehicle):
+    client, ep = vehicle
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
+    assert client.wait("HEARTBEAT", 2.5, lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0).result == M.MAV_RESULT_ACCEPTED
+    assert client.wait("HEARTBEAT", 2.5, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0).result == M.MAV_RESULT_ACCEPTED
+    assert "Armed (forced)" in ep.statustexts
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0).result == M.MAV_RESULT_ACCEPTED
+
+
+def test_offboard_entry_needs_a_stream_then_loss_falls_back_to_land(vehicle):
+    client, ep = vehicle
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
+    offboard = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
+    # no setpoints yet: rejected
+    ack = client.command(M.MAV_CMD_DO_SET_MODE, *offboard)
+    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # a stream at 1.5 Hz (below 2 Hz) for 2.2 s: still rejected
+    for _ in range(4):
+        client.attitude(thrust=0.3)
+        client.wait("HEARTBEAT", 0.67)
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # 20 Hz for 0.5 s: still too short
+    client.stream(0.5)
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # 20 Hz for 1.3 s in all (the command's round trip is well below the 0.5 s gap): accepted
+    client.stream(0.8)
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_ACCEPTED
+    # climb on a thrust above hover (lab-deck: hover at 0.71*9.81/20 = 0.35)
+    got = client.stream(1.5, thrust=0.45)
+    modes = {mode_of(m) for m in got if m.get_type() == "HEARTBEAT"}
+    assert modes == {"OFFBOARD"}, modes
+    lp = [m for m in got if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert lp.z < -0.2, (lp.z, ep.state)            # up is negative down
+    es = [m for m in got if m.get_type() == "EXTENDED_SYS_STATE"][-1]
+    assert es.landed_state == M.MAV_LANDED_STATE_IN_AIR
+    # stop streaming: after COM_OF_LOSS_T = 1 s it must switch to AUTO.LAND, not before 0.9 s
+    t_stop = time.monotonic()
+    hb = client.wait("HEARTBEAT", 3.5, lambda m: mode_of(m) == "AUTO.LAND")
+    assert hb is not None
+    t_switch = time.monotonic() - t_stop
+    assert t_switch > 0.9, t_switch
+    assert any("offboard signal lost" in t for t in ep.statustexts)
+    es = client.fresh("EXTENDED_SYS_STATE", 1.0)
+    assert es.landed_state in (M.MAV_LANDED_STATE_LANDING, M.MAV_LANDED_STATE_ON_GROUND)
+
+
+def test_rejects_offboard_without_stream_after_stream_stops(vehicle):
+    client, ep = vehicle
+    client.stream(1.3, thrust=0.0)
+    time.sleep(0.6)   # gap above 0.5 s: the stream is broken
+    ack = client.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
+    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_external_vision_is_accepted(vehicle):
+    client, ep = vehicle
+    for i in range(5):
+        client.conn.mav.vision_position_estimate_send(int(i * 1e4), 1.0, 2.0, -0.5, 0.0, 0.0, 0.1)
+        time.sleep(0.02)
+    client.wait("HEARTBEAT", 1.5)
+    assert ep.external_vision.count == 5
+    assert ep.external_vision.last_position_ned_m == pytest.approx((1.0, 2.0, -0.5))
+
+
+def test_bad_urls_are_one_line_errors():
+    for url in ("nonsense", "serial:/dev/ttyS0:57600", "udpout:127.0.0.1:notaport", "udpout:127.0.0.1:70000"):
+        with pytest.raises(SimVehicleError) as ei:
+            open_connection(url)
+        assert "\n" not in str(ei.value) and "--mavlink" in str(ei.value)
