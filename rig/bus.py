@@ -1,0 +1,125 @@
+"""The rig's CAN bus: a canopen Network on python-can, with SYNC, error-frame reporting and taps
+that see every frame sent and received (for the candump log).
+
+Interfaces: socketcan, pcan, slcan (hardware) and virtual (python-can's in-process bus, for
+--dry-run and the tests). Opening hardware that is not there is a :class:`RigBusError` with a
+one-line message, never a traceback.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import can
+import canopen
+
+from rig.config import BusSettings
+
+FrameTap = Callable[[can.Message], None]
+
+
+class RigBusError(RuntimeError):
+    """The CAN bus could not be opened or failed; ``str()`` is one line."""
+
+
+class _TappedNetwork(canopen.Network):
+    """canopen's Network, also handing every frame it sends to the taps (python-can does not
+    echo our own frames: receive_own_messages is off)."""
+
+    def __init__(self):
+        super().__init__()
+        self.tx_taps: list[FrameTap] = []
+
+    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+        super().send_message(can_id, data, remote)
+        if self.tx_taps:
+            msg = can.Message(timestamp=time.time(), arbitration_id=can_id, data=bytes(data),
+                              is_extended_id=can_id > 0x7FF, is_remote_frame=remote, is_rx=False)
+            for tap in self.tx_taps:
+                tap(msg)
+
+
+class _RxListener(can.Listener):
+    def __init__(self, owner: "CanBus"):
+        self.owner = owner
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame and self.owner.on_error_frame is not None:
+            self.owner.on_error_frame(msg)
+        for tap in self.owner.rx_taps:
+            tap(msg)
+
+
+class CanBus:
+    """One CAN bus for the rig's drives (canopen Network + SYNC producer + taps)."""
+
+    def __init__(self, settings: BusSettings):
+        self.settings = settings
+        self.network = _TappedNetwork()
+        self.rx_taps: list[FrameTap] = []
+        self.on_error_frame: Callable[[can.Message], None] | None = None
+        self.network.listeners.append(_RxListener(self))
+        self._sync_stop = threading.Event()
+        self._sync_thread: threading.Thread | None = None
+        self.sync_count = 0
+
+    def open(self) -> "CanBus":
+        s = self.settings
+        kwargs = dict(interface=s.interface, channel=s.channel)
+        if s.interface == "virtual":
+            kwargs["receive_own_messages"] = False
+        else:
+            kwargs["bitrate"] = s.bitrate
+        try:
+            self.network.connect(**kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise RigBusError(f"cannot open CAN bus {s.interface}:{s.channel} at {s.bitrate} bit/s ({text})") from None
+        return self
+
+    def add_tap(self, tap: FrameTap) -> None:
+        """Call ``tap(msg)`` for every frame received and every frame sent through this bus."""
+        self.rx_taps.append(tap)
+        self.network.tx_taps.append(tap)
+
+    def remove_tap(self, tap: FrameTap) -> None:
+        if tap in self.rx_taps:
+            self.rx_taps.remove(tap)
+        if tap in self.network.tx_taps:
+            self.network.tx_taps.remove(tap)
+
+    def sync(self) -> None:
+        """Send one SYNC now (synchronous PDOs are sampled and applied on it)."""
+        self.network.sync.transmit()
+        self.sync_count += 1
+
+    def start_background_sync(self, period_s: float) -> None:
+        """SYNC every period_s from a thread, so status PDOs flow while nothing streams."""
+        self.stop_background_sync()
+        self._sync_stop.clear()
+
+        def run():
+            t_next = time.monotonic()
+            while not self._sync_stop.is_set():
+                try:
+                    self.sync()
+                except Exception:  # bus gone: the watchdog reports the consequences
+                    return
+                t_next += period_s
+                self._sync_stop.wait(max(0.0, t_next - time.monotonic()))
+
+        self._sync_thread = threading.Thread(target=run, name="rig-sync", daemon=True)
+        self._sync_thread.start()
+
+    def stop_background_sync(self) -> None:
+        if self._sync_thread is not None:
+            self._sync_stop.set()
+            self._sync_thread.join(1.0)
+            self._sync_thread = None
+
+    def close(self) -> None:
+        self.stop_background_sync()
+        if self.network.bus is not None:
+            self.network.disconnect()

@@ -1,0 +1,186 @@
+"""Streaming a profile to the rig: one target per drive and one SYNC per control period.
+
+The loop takes a monotonic clock (ns) and a sleep function: it sleeps to ``spin_s`` (1 ms)
+before each deadline, then spins on the clock, sends the period's targets and the SYNC, and
+records when it did. It never touches the disk or the screen: it writes preallocated arrays and
+a snapshot reference the live display reads.
+
+Pipeline of cyclic synchronous position: the targets sent in period k take effect on SYNC k, the
+drive interpolates towards them over the next period, and the position each drive reports on
+SYNC k is therefore where it was told to be in period k - 1. :func:`tracking_errors` compares
+with that one-period delay.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.drive import DriveError
+from rig.kinematics import UnreachableError, counts_to_joints, forward_kinematics
+from rig.limits import check_profile
+from rig.profile import Profile
+from rig.rig import Rig, RigSnapshot, RigStopped
+
+
+@dataclass(frozen=True)
+class StreamResult:
+    """Everything the loop recorded (n = number of periods run)."""
+
+    t_sched_ns: np.ndarray          # (n,) deadline of each period (monotonic ns)
+    t_sent_ns: np.ndarray           # (n,) when its SYNC had been sent
+    commanded: np.ndarray           # (n, 3) poses (heave m, roll rad, pitch rad)
+    commanded_counts: np.ndarray    # (n, 3)
+    measured_counts: np.ndarray     # (n, 3) position reported on SYNC k (nan: none received)
+    measured_t_ns: np.ndarray       # (n, 3) when that report arrived (monotonic ns)
+    period_s: float
+    completed: bool
+    stop_reason: str | None
+
+
+def loop_stats(t_ns: np.ndarray, period_s: float) -> dict:
+    """Achieved rate and jitter of a loop from its event times (ns)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    if len(t) < 2:
+        return {"periods": 0}
+    d = np.diff(t) * 1e-9
+    return {"periods": int(len(d)), "rate_hz": float(1.0 / np.mean(d)), "period_median_ms": float(np.median(d) * 1e3),
+            "period_p99_ms": float(np.percentile(d, 99) * 1e3), "period_max_ms": float(np.max(d) * 1e3),
+            "jitter_std_ms": float(np.std(d) * 1e3), "late_over_half_period": int(np.sum(d > 1.5 * period_s))}
+
+
+def lateness_stats(t_sched_ns: np.ndarray, t_sent_ns: np.ndarray) -> dict:
+    late = (np.asarray(t_sent_ns) - np.asarray(t_sched_ns)) * 1e-6
+    if len(late) == 0:
+        return {}
+    return {"send_latency_median_ms": float(np.median(late)), "send_latency_p99_ms": float(np.percentile(late, 99)),
+            "send_latency_max_ms": float(np.max(late))}
+
+
+def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
+    now = clock_ns()
+    if deadline_ns - now > spin_ns:
+        sleep((deadline_ns - now - spin_ns) * 1e-9)
+    now = clock_ns()
+    while now < deadline_ns:
+        now = clock_ns()
+    return now
+
+
+def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.sleep, spin_s: float = 0.001,
+                   max_stale_periods: int = 3) -> StreamResult:
+    """Play a profile from where the rig stands (its first pose must be the rig's current pose).
+
+    The whole profile is checked first (limits, speeds, accelerations: RigLimitError, nothing
+    sent). Any exception (Ctrl-C included) quick-stops the rig and propagates; a latched stop
+    ends the loop within one period and is returned in ``stop_reason``.
+    """
+    clock_ns = clock_ns or rig.clock_ns
+    cfg = rig.cfg
+    q = check_profile(cfg, profile.t_s, profile.poses)
+    rig.require_running()
+    rig.require_homed()
+    counts = np.stack([ax.to_counts(q[:, i]) for i, ax in enumerate(cfg.axes)], axis=-1)
+    start_err = np.abs(np.array(rig.measured_counts(), dtype=float) - counts[0])
+    for i, ax in enumerate(cfg.axes):
+        window = ax.position_tolerance * ax.counts_per_unit
+        if start_err[i] > window:
+            raise RigStopped(f"the rig is not at the profile's start: {ax.name} is {start_err[i] / ax.counts_per_unit:.4g} "
+                             f"away, more than {ax.name}.position_tolerance {ax.position_tolerance:g}; move there first")
+    n = len(profile.t_s)
+    T_ns = int(round(profile.period_s * 1e9))
+    spin_ns = int(spin_s * 1e9)
+    drives = rig.drives
+    m = len(drives)
+    t_sched = np.zeros(n, dtype=np.int64)
+    t_sent = np.zeros(n, dtype=np.int64)
+    meas = np.full((n, m), np.nan)
+    meas_t = np.zeros((n, m), dtype=np.int64)
+    completed, reason, k_done = False, None, 0
+    try:
+        for d in drives:
+            d.begin_stream()
+        rig.bus.stop_background_sync()
+        time.sleep(2.0 * profile.period_s)   # let the last background-SYNC replies arrive
+        base = [d.latest_position()[2] for d in drives]
+        seen = list(base)
+        stale = [0] * m
+        t0 = clock_ns() + T_ns
+        for k in range(n):
+            deadline = t0 + k * T_ns
+            _sleep_until(deadline, clock_ns, sleep, spin_ns)
+            t_sched[k] = deadline
+            rig.check_watchdog()
+            if rig.fault is not None:
+                reason = rig.fault
+                break
+            for i, d in enumerate(drives):
+                pos, t_pos, upd = d.latest_position()
+                if upd != seen[i]:
+                    j = upd - base[i] - 1          # the j-th SYNC of this stream was answered
+                    if 0 <= j < n:
+                        meas[j, i], meas_t[j, i] = pos, t_pos
+                    seen[i], stale[i] = upd, 0
+                elif k > 0:
+                    stale[i] += 1
+                    if stale[i] > max_stale_periods:
+                        rig.latch(f"{d.name} (node {d.node_id}): no position report for {stale[i]} control periods")
+            if rig.fault is not None:
+                reason = rig.fault
+                break
+            for i, d in enumerate(drives):
+                d.stream_target(int(counts[k, i]))
+            rig.bus.sync()
+            t_sent[k] = clock_ns()
+            k_done = k + 1
+            rig.snapshot = RigSnapshot(t_sent[k] * 1e-9, tuple(profile.poses[k]), tuple(meas[k - 1]) if k else (None,) * m,
+                                       (), rig.fault, k, n)
+        else:
+            completed = True
+            time.sleep(2.0 * profile.period_s)
+            for i, d in enumerate(drives):
+                pos, t_pos, upd = d.latest_position()
+                j = upd - base[i] - 1
+                if upd != seen[i] and 0 <= j < n:
+                    meas[j, i], meas_t[j, i] = pos, t_pos
+    except DriveError as exc:
+        rig.stop(str(exc))
+        reason = rig.fault
+    except BaseException as exc:
+        rig.stop("stopped on Ctrl-C" if isinstance(exc, KeyboardInterrupt) else f"stopped on {type(exc).__name__}: {exc}")
+        raise
+    finally:
+        rig.bus.start_background_sync(cfg.timing.control_period_s)
+    return StreamResult(t_sched[:k_done], t_sent[:k_done], profile.poses[:k_done], counts[:k_done], meas[:k_done],
+                        meas_t[:k_done], profile.period_s, completed, reason)
+
+
+def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:
+    """Forward kinematics of every measured row (nan where a report is missing)."""
+    out = np.full((len(measured_counts), 3), np.nan)
+    joints = counts_to_joints(rig_cfg, measured_counts)
+    for k, jrow in enumerate(joints):
+        if np.all(np.isfinite(jrow)):
+            try:
+                p = forward_kinematics(rig_cfg, jrow)
+                out[k] = (p.heave_m, p.roll_rad, p.pitch_rad)
+            except UnreachableError:
+                pass
+    return out
+
+
+def tracking_errors(rig_cfg, result: StreamResult) -> dict:
+    """Measured pose on SYNC k against the pose commanded in period k - 1 (the CSP pipeline).
+
+    Returns the error arrays (n - 1, 3) and their max/RMS per axis (m, rad).
+    """
+    meas = measured_poses(rig_cfg, result.measured_counts)
+    err = meas[1:] - result.commanded[:-1]
+    ok = np.all(np.isfinite(err), axis=1)
+    e = err[ok]
+    if len(e) == 0:
+        return {"samples": 0, "errors": err}
+    return {"samples": int(len(e)), "missing": int(np.sum(~ok)), "errors": err, "measured": meas,
+            "max_abs": np.max(np.abs(e), axis=0), "rms": np.sqrt(np.mean(e ** 2, axis=0))}

@@ -1,0 +1,97 @@
+"""The software rig: three emulated CiA 402 drives (heave stepper, roll and pitch servos) on one
+python-can bus, whose deck pose (forward kinematics of the physical axis positions) is what the
+real deck would do. The mocap emulator reports :meth:`SoftwareRig.deck_world_pose`.
+
+Physical axis coordinates: the heave stepper starts ``start_heave_above_switch_m`` above its
+negative limit switch (where the heave is ``heave.home_position``); the servos have absolute
+encoders and rest at ``home_position`` (homing methods 35/37 take the current position).
+Un-homed drives report arbitrary positions (an encoder offset), as real incremental ones do.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import canopen
+
+from rig.config import RigConfig
+from rig.kinematics import DeckPose, deck_world_pose, forward_kinematics
+from sim.cia402_emulator import CiA402Emulator, DriveModel
+
+
+class SoftwareRig:
+    """Emulated rig on its own bus object of ``interface``/``channel`` (``virtual``: in-process)."""
+
+    def __init__(self, cfg: RigConfig, channel: str, *, interface: str = "virtual", clock=time.monotonic,
+                 tick_s: float = 0.002, start_heave_above_switch_m: float = 0.02):
+        self.cfg = cfg
+        self.clock = clock
+        self.tick_s = tick_s
+        self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+        self.network = canopen.Network(self.bus)
+        self.network.connect()
+        self.drives: dict[str, CiA402Emulator] = {}
+        for k, ax in enumerate(cfg.axes):
+            if ax.homing_method in (17, 18):
+                x0 = start_heave_above_switch_m * ax.counts_per_unit
+                if ax.homing_method == 18:
+                    x0 = -x0
+            else:
+                x0 = ax.home_position * ax.counts_per_unit
+            model = DriveModel(x=x0, encoder_offset=1000.0 * (k + 1) + 345.0,
+                               positive_switch=(ax.travel[1] - ax.travel[0]) * ax.counts_per_unit)
+            self.drives[ax.name] = CiA402Emulator(self.network, ax.node_id, eds=ax.eds, name=ax.name,
+                                                  clock=clock, model=model)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> "SoftwareRig":
+        for d in self.drives.values():
+            d.boot()
+        self._thread = threading.Thread(target=self._run, name="software-rig", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self):
+        while not self._stop.wait(self.tick_s):
+            for d in self.drives.values():
+                d.advance()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        for d in self.drives.values():
+            d.close()
+        self.network.disconnect()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ------------------------------------------------------------ what the deck does
+    def true_joints(self) -> tuple[float, float, float]:
+        """Physical joint positions (heave m, roll servo rad, pitch servo rad)."""
+        out = []
+        for ax in self.cfg.axes:
+            d = self.drives[ax.name]
+            with d.lock:
+                x = d.model.x
+            if ax.homing_method == 17:
+                out.append(ax.home_position + x / ax.counts_per_unit)
+            elif ax.homing_method == 18:
+                out.append(ax.home_position + (x - d.model.positive_switch) / ax.counts_per_unit)
+            else:
+                out.append(x / ax.counts_per_unit)
+        return tuple(out)
+
+    def deck_pose(self) -> DeckPose:
+        return forward_kinematics(self.cfg, self.true_joints())
+
+    def deck_world_pose(self):
+        """(p_world_m, q_world_deck) of the deck centre: what motion capture would see."""
+        return deck_world_pose(self.cfg, self.deck_pose())
