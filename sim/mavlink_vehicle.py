@@ -59,6 +59,15 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 
 
+def _num(x, default: float = 0.0) -> float:
+    """A COMMAND_LONG parameter; NaN (MAVLink's "unused") and junk read as ``default``."""
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return default
+    return x if math.isfinite(x) else default
+
+
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
@@ -280,8 +289,8 @@ class SimVehicleEndpoint:
         cmd = int(msg.command)
         R = self.mav
         if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = msg.param1 > 0.5
-            force = int(round(msg.param2)) == FORCE_ARM_MAGIC
+            arm = _num(msg.param1) > 0.5
+            force = int(round(_num(msg.param2))) == FORCE_ARM_MAGIC
             if arm:
                 if self.armed:
                     self._ack(cmd, R.MAV_RESULT_ACCEPTED)
@@ -305,14 +314,14 @@ class SimVehicleEndpoint:
                     self._ack(cmd, R.MAV_RESULT_ACCEPTED)
         elif cmd == MAV_CMD_DO_SET_MODE:
             if self.px4:
-                custom = px4_custom_mode(int(round(msg.param2)), int(round(msg.param3)))
+                custom = px4_custom_mode(int(round(_num(msg.param2))) & 0xFF, int(round(_num(msg.param3))) & 0xFF)
             else:
-                custom = int(round(msg.param2))
+                custom = int(round(_num(msg.param2)))
             self._set_mode(custom, now_s, command=cmd)
         elif cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
-            self._set_interval(int(round(msg.param1)), msg.param2, now_s, cmd)
+            self._set_interval(int(round(_num(msg.param1, -1))), _num(msg.param2, 0.0), now_s, cmd)
         elif cmd == MAV_CMD_REQUEST_MESSAGE:
-            mid = int(round(msg.param1))
+            mid = int(round(_num(msg.param1, -1)))
             name = self._name_of(mid)
             if mid == R.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self._ack(cmd, R.MAV_RESULT_ACCEPTED)
@@ -545,7 +554,10 @@ class SimVehicleEndpoint:
             msg = self.conn.recv_match(blocking=False)
             if msg is None:
                 break
-            self._handle(msg, now_s)
+            try:
+                self._handle(msg, now_s)
+            except (ValueError, TypeError, AttributeError, OverflowError) as exc:  # a malformed message never stops the vehicle
+                self.statustext(f"Ignored {msg.get_type()}: {exc}"[:50], self.mav.MAV_SEVERITY_WARNING)
         self._failsafes(now_s)
         self._advance(now_s)
         for name, st in self.streams.items():
