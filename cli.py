@@ -34,6 +34,176 @@ def fail(message: str, code: int = 2) -> None:
 # ==== end vehicle and controller ==============================================================
 
 # ==== rig (issue 4) ===========================================================================
+_RIG_FILE_HELP = "Rig file (TOML): geometry, limits, node ids, bus; default rigs/lab-rig.toml."
+
+
+def _rig_setup(rig_file: Optional[Path], interface: Optional[str], channel: Optional[str],
+               bitrate: Optional[int]):
+    """The rig file and the bus (command-line options override the file's [bus]); exits 2 on bad input."""
+    from rig.config import RigConfigError, bus_settings, default_rig_path, load_rig
+    try:
+        cfg = load_rig(rig_file if rig_file is not None else default_rig_path())
+        b = cfg.bus
+        bus = bus_settings(interface if interface is not None else b.interface,
+                           channel if channel is not None else b.channel,
+                           bitrate if bitrate is not None else b.bitrate)
+    except RigConfigError as exc:
+        fail(str(exc), 2)
+    return cfg, bus
+
+
+def _rig_run(fn):
+    """Run a rig action: user errors exit 2, failed runs and Ctrl-C exit 1 (the rig is quick-stopped)."""
+    from rig.bus import RigBusError
+    from rig.drive import DriveError
+    from rig.limits import RigLimitError
+    from rig.rig import RigError
+    try:
+        return fn()
+    except RigLimitError as exc:
+        fail(str(exc), 2)
+    except (RigError, RigBusError, DriveError) as exc:
+        fail(str(exc), 1)
+    except KeyboardInterrupt:
+        fail("interrupted (Ctrl-C): the rig was quick-stopped", 1)
+
+
+def _rig_status_table(statuses, title: str):
+    from rich.table import Table
+    t = Table(title=title)
+    for col in ("drive", "node", "state", "NMT", "position (counts)", "homed", "fault", "heartbeat age (s)"):
+        t.add_column(col)
+    for s in statuses:
+        t.add_row(s.name, str(s.node_id), s.state, s.nmt_state,
+                  "-" if s.position_counts is None else str(s.position_counts), "yes" if s.homed else "no",
+                  s.fault or "-", "-" if s.heartbeat_age_s is None else f"{s.heartbeat_age_s:.3f}")
+    return t
+
+
+_OPT_RIG = typer.Option(None, "--rig", help=_RIG_FILE_HELP)
+_OPT_IFACE = typer.Option(None, "--interface", help="CAN interface: socketcan, pcan, slcan or virtual (default: the rig file's).")
+_OPT_CHANNEL = typer.Option(None, "--channel", help="CAN channel, e.g. can0, PCAN_USBBUS1, /dev/ttyACM0 (default: the rig file's).")
+_OPT_BITRATE = typer.Option(None, "--bitrate", help="CAN bit rate in bit/s (default: the rig file's).")
+_OPT_DRY = typer.Option(False, "--dry-run", help="Drive the emulated rig on a virtual CAN bus inside this process.")
+
+
+@rig_app.command("status")
+def rig_status_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
+                   channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
+                   dry_run: bool = _OPT_DRY):
+    """A table of each drive's state, position, homed flag and faults (read over SDO, nothing moves)."""
+    cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
+    from rig.app import rig_status
+    statuses = _rig_run(lambda: rig_status(cfg, bus, dry_run))
+    out.print(_rig_status_table(statuses, f"{cfg.name}{' (dry run)' if dry_run else ''}"))
+
+
+@rig_app.command("stop")
+def rig_stop_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
+                 channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
+                 dry_run: bool = _OPT_DRY):
+    """Quick-stop every drive (controlword over SDO), then show their states."""
+    cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
+    from rig.app import rig_stop
+    statuses = _rig_run(lambda: rig_stop(cfg, bus, dry_run))
+    out.print(_rig_status_table(statuses, f"{cfg.name}: quick stop sent"))
+
+
+@rig_app.command("home")
+def rig_home_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
+                 channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
+                 dry_run: bool = _OPT_DRY):
+    """Home every drive with its configured method (heave first, then the servos)."""
+    cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
+    from rig.app import rig_home
+    statuses = _rig_run(lambda: rig_home(cfg, bus, dry_run))
+    out.print(_rig_status_table(statuses, f"{cfg.name}: homed"))
+
+
+def _rig_live(cfg, holder):
+    from rich.table import Table
+    from rig.app import snapshot_rows
+
+    def render():
+        rig = holder.get("rig")
+        snap = None if rig is None else rig.snapshot
+        t = Table(title=f"{cfg.name}: live" + (f" (period {snap.k}/{snap.n})" if snap is not None and snap.n else ""))
+        for col in ("axis", "commanded", "measured"):
+            t.add_column(col)
+        for row in snapshot_rows(cfg, snap):
+            t.add_row(*row)
+        if rig is not None and rig.fault:
+            t.caption = f"STOPPED: {rig.fault}"
+        return t
+    return render
+
+
+@rig_app.command("move")
+def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="Heave target in m (default: the rig's neutral)."),
+                 roll: Optional[float] = typer.Option(None, "--roll", help="Roll target in DEGREES (default 0)."),
+                 pitch: Optional[float] = typer.Option(None, "--pitch", help="Pitch target in DEGREES (default 0)."),
+                 scenario: Optional[Path] = typer.Option(None, "--scenario", help="Play this scenario's platform motion as a streamed profile."),
+                 duration: float = typer.Option(20.0, "--duration", help="With --scenario: seconds of motion to play."),
+                 fade: float = typer.Option(1.0, "--fade", help="With --scenario: seconds of fade in and out from the neutral pose."),
+                 home: bool = typer.Option(False, "--home", help="Home the rig first (needed in --dry-run: the emulated rig starts un-homed)."),
+                 log_dir: Path = typer.Option(Path("logs"), "--log-dir", help="Folder for the run folder (commanded vs measured pose, CAN log)."),
+                 rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
+                 channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
+                 dry_run: bool = _OPT_DRY):
+    """Move the deck to a pose (--heave M --roll DEG --pitch DEG) or play a scenario (--scenario FILE)."""
+    import math
+    cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
+    from rich.live import Live
+    from rig.app import move_pose, plan_scenario, play_scenario
+    from rig.kinematics import DeckPose
+    from rig.limits import RigLimitError
+    holder = {}
+    if scenario is not None:
+        if any(v is not None for v in (heave, roll, pitch)):
+            fail("--scenario: found together with --heave/--roll/--pitch, expected either a pose or a scenario", 2)
+        if not (math.isfinite(duration) and 0.1 <= duration <= 3600.0):
+            fail(f"--duration: found {duration:g}, expected seconds from 0.1 to 3600", 2)
+        if not (math.isfinite(fade) and 0.0 <= fade <= duration / 2):
+            fail(f"--fade: found {fade:g}, expected seconds from 0 to half the duration ({duration / 2:g})", 2)
+        from planner.scenario import ScenarioError, load_scenario
+        try:
+            sc = load_scenario(scenario)
+            plan_scenario(cfg, sc, duration, fade)
+        except (ScenarioError, RigLimitError) as exc:
+            fail(str(exc), 2)
+        with Live(get_renderable=_rig_live(cfg, holder), refresh_per_second=4, console=out):
+            rep = _rig_run(lambda: play_scenario(cfg, bus, sc, duration, fade_s=fade, dry_run=dry_run, home=home,
+                                                 log_dir=log_dir, on_rig=lambda r: holder.update(rig=r)))
+    else:
+        vals = {"--heave": heave, "--roll": roll, "--pitch": pitch}
+        for k, v in vals.items():
+            if v is not None and not math.isfinite(v):
+                fail(f"{k}: found {v}, expected a finite number", 2)
+        pose = DeckPose(cfg.neutral_heave_m if heave is None else heave,
+                        math.radians(roll or 0.0), math.radians(pitch or 0.0))
+        from rig.limits import check_pose
+        try:
+            check_pose(cfg, pose)
+        except RigLimitError as exc:
+            fail(str(exc), 2)
+        with Live(get_renderable=_rig_live(cfg, holder), refresh_per_second=4, console=out):
+            rep = _rig_run(lambda: move_pose(cfg, bus, pose, dry_run=dry_run, home=home, log_dir=log_dir,
+                                             on_rig=lambda r: holder.update(rig=r)))
+    if rep.loop:
+        lp = rep.loop
+        out.print(f"loop: {lp.get('periods', 0)} periods at {lp.get('rate_hz', float('nan')):.2f} Hz, "
+                  f"period p99 {lp.get('period_p99_ms', float('nan')):.2f} ms, max {lp.get('period_max_ms', float('nan')):.2f} ms")
+    if rep.tracking:
+        mx = rep.tracking["max_abs"]
+        out.print(f"tracking (vs the previous period's command): max heave {mx['heave_m'] * 1e3:.2f} mm, "
+                  f"roll {math.degrees(mx['roll_rad']):.3f} deg, pitch {math.degrees(mx['pitch_rad']):.3f} deg")
+    if rep.measured is not None and rep.target is not None:
+        m = rep.measured
+        out.print(f"reached heave {m.heave_m:.4f} m, roll {math.degrees(m.roll_rad):.3f} deg, "
+                  f"pitch {math.degrees(m.pitch_rad):.3f} deg")
+    out.print(f"log: {rep.run_dir}")
+    if not rep.completed:
+        fail(f"rig stopped: {rep.stop_reason}", 1)
 # ==== end rig =================================================================================
 
 # ==== mocap (issue 5) =========================================================================

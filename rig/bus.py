@@ -31,12 +31,14 @@ class _TappedNetwork(canopen.Network):
     def __init__(self):
         super().__init__()
         self.tx_taps: list[FrameTap] = []
+        self.channel: str | None = None
 
     def send_message(self, can_id: int, data, remote: bool = False) -> None:
         super().send_message(can_id, data, remote)
         if self.tx_taps:
             msg = can.Message(timestamp=time.time(), arbitration_id=can_id, data=bytes(data),
-                              is_extended_id=can_id > 0x7FF, is_remote_frame=remote, is_rx=False)
+                              is_extended_id=can_id > 0x7FF, is_remote_frame=remote, is_rx=False,
+                              channel=self.channel)
             for tap in self.tx_taps:
                 tap(msg)
 
@@ -61,6 +63,7 @@ class CanBus:
         self.rx_taps: list[FrameTap] = []
         self.on_error_frame: Callable[[can.Message], None] | None = None
         self.network.listeners.append(_RxListener(self))
+        self.network.channel = settings.channel
         self._sync_stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
         self.sync_count = 0

@@ -69,6 +69,7 @@ class Rig:
         self.fault_t_ns: int | None = None
         self.on_stop: list[Callable[[str], None]] = []   # called once with the reason when a stop latches
         self.snapshot: RigSnapshot | None = None
+        self.software_rig = None   # the emulated rig behind the bus in --dry-run (sim.rig_emulator)
         self._latch_lock = threading.Lock()
         self._wd_stop = threading.Event()
         self._wd_thread: threading.Thread | None = None
