@@ -60,7 +60,7 @@ class ThrustModel:
     def normalized(self, thrust_n: float) -> float:
         rel = min(max(thrust_n / self.thrust_max_n, 0.0), 1.0)
         k = self.quadratic
-        if k < 1e-9:
+        if k < 1e-9 or rel in (0.0, 1.0):  # linear, or saturated (exactly 0 or 1 on the wire)
             return rel
         b = (1.0 - k) / (2.0 * k)
         return float(min(max(-b + np.sqrt(b * b + rel / k), 0.0), 1.0))

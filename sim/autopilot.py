@@ -127,7 +127,10 @@ def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, rate_ff_radps: np.nd
                                         math.sin(P.yaw_weight * math.asin(zc))]))
     qe = quat_multiply(_quat_conj(q), qd)
     eq = 2.0 * (qe[1:] if qe[0] >= 0.0 else -qe[1:])
-    rate_sp = eq * np.array(P.att_p)
+    gain = np.array(P.att_p, float)
+    if P.yaw_weight > 1e-4:  # as PX4: the yaw gain is rescaled so the weight only shapes the path
+        gain[2] /= P.yaw_weight
+    rate_sp = eq * gain
     if P.use_rate_feedforward:
         rate_sp = rate_sp + rate_ff_radps
     else:  # PX4: only the yaw rate is fed forward, about the world z axis

@@ -1,0 +1,79 @@
+"""The tracking law's outputs: attitude, body-rate feed-forward and normalised thrust."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.model import ThrustModel
+from controller.tracking import (Reference, VehicleMeasurement, attitude_from_thrust_direction, make_controller, step)
+from gcs.frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, rotation_angle_between
+from planner.scenario import load_scenario, scenarios_dir
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    return load_scenario(scenarios_dir() / "lab-deck.toml").vehicle
+
+
+def test_on_reference_it_commands_the_feedforward(vehicle):
+    c = make_controller(vehicle, use_mrac=False)
+    ref = Reference(np.array([1.0, 2.0, 3.0]), np.zeros(3), np.zeros(3), 0.6, np.array([0.0, 0.0, 0.2]))
+    meas = VehicleMeasurement(np.array([1.0, 2.0, 3.0]), np.zeros(3))
+    c, sp = step(c, ref, meas, 0.01)
+    assert sp.thrust_n == pytest.approx(vehicle.mass_kg * G)
+    assert sp.thrust_normalized == pytest.approx(vehicle.mass_kg * G / vehicle.thrust_max_n)
+    assert rotation_angle_between(quat_to_matrix(sp.q_world_body), euler_to_matrix((0.0, 0.0, 0.6))) < 1e-12
+    np.testing.assert_array_equal(sp.body_rate_radps, [0.0, 0.0, 0.2])
+
+
+def test_position_error_tilts_towards_the_reference(vehicle):
+    c = make_controller(vehicle, use_mrac=False)
+    ref = Reference.hold((0.1, 0.0, 1.0))      # 10 cm east of the vehicle
+    c, sp = step(c, ref, VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
+    e = matrix_to_euler(quat_to_matrix(sp.q_world_body))
+    a_x = c.config.lqr.K_acc[0, 0] * 0.1
+    assert e[1] == pytest.approx(math.atan2(a_x, G), abs=1e-9)   # pitch forward (+x) with z up
+    assert abs(e[0]) < 1e-12
+    # a reference above: more thrust
+    c, sp = step(c, Reference.hold((0.0, 0.0, 1.1)), VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
+    assert sp.thrust_n == pytest.approx(vehicle.mass_kg * (G + c.config.lqr.K_acc[2, 2] * 0.1))
+
+
+@pytest.mark.parametrize("yaw", [0.0, 1.0, -2.5])
+def test_attitude_from_thrust_direction_keeps_zyx_yaw(yaw):
+    b3 = np.array([0.3, -0.4, 0.8])
+    b3 /= np.linalg.norm(b3)
+    R = attitude_from_thrust_direction(b3, yaw)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R[:, 2], b3, atol=1e-12)
+    assert matrix_to_euler(R)[2] == pytest.approx(yaw, abs=1e-12)
+
+
+def test_tilt_and_thrust_limits(vehicle):
+    c = make_controller(vehicle, use_mrac=False, tilt_max_rad=math.radians(20.0))
+    c, sp = step(c, Reference.hold((50.0, 0.0, 1.0)), VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
+    tilt = math.acos(quat_to_matrix(sp.q_world_body)[2, 2])
+    assert math.degrees(tilt) == pytest.approx(20.0, abs=1e-9)
+    c, sp = step(c, Reference.hold((0.0, 0.0, 100.0)), VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
+    assert sp.thrust_n == vehicle.thrust_max_n and sp.thrust_normalized == 1.0
+
+
+def test_normalised_thrust_follows_the_thrust_curve(vehicle):
+    c = make_controller(vehicle, use_mrac=False, thrust_model=ThrustModel(vehicle.thrust_max_n, 0.7))
+    _, sp = step(c, Reference.hold((0, 0, 1)), VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
+    s = sp.thrust_normalized
+    assert vehicle.thrust_max_n * (0.7 * s * s + 0.3 * s) == pytest.approx(vehicle.mass_kg * G)
+
+
+def test_frozen_adaptation_keeps_gains(vehicle):
+    c = make_controller(vehicle, use_mrac=True)
+    meas = VehicleMeasurement(np.array([0.0, 0.0, 0.9]), np.zeros(3))
+    c1, _ = step(c, Reference.hold((0, 0, 1)), meas, 0.01, adapt=False)
+    np.testing.assert_array_equal(c1.mrac.theta, c.mrac.theta)
+    c2, _ = step(c, Reference.hold((0, 0, 1)), meas, 0.01)
+    assert c2.mrac.theta[6, 2] > 0.0    # below the reference: the bias pushes up
