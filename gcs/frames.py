@@ -219,6 +219,15 @@ def motive_to_world(p_motive_m, q_motive, axes: MotiveAxes = MotiveAxes()):
     return p_world, matrix_to_quat(R_world)
 
 
+def motive_to_world_fast(M: np.ndarray, p_motive_m, q_motive):
+    """:func:`motive_to_world` with ``M = MotiveAxes.matrix()`` computed once (the mocap reader's
+    hot path). Conjugating by a proper rotation M turns the rotation axis by M, so the
+    quaternion is (w, M @ (x, y, z)); returned unit-norm with w >= 0 like :func:`matrix_to_quat`."""
+    q = np.asarray(q_motive, dtype=float)
+    q = np.concatenate(([q[0]], M @ q[1:])) / np.linalg.norm(q)
+    return M @ np.asarray(p_motive_m, dtype=float), (-q if q[0] < 0.0 else q)
+
+
 def world_to_motive(p_world_m, q_world_body, axes: MotiveAxes = MotiveAxes()):
     """Inverse of :func:`motive_to_world`: a world ENU pose as Motive would stream it (the emulator)."""
     M = axes.matrix()

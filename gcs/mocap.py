@@ -34,7 +34,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from gcs import natnet as nn
-from gcs.frames import MotiveAxes, motive_to_world
+from gcs.frames import MotiveAxes, motive_to_world_fast
 
 
 RESYNC_FRAMES = 1000  # a frame-number jump larger than this restarts the numbering (Motive restart, take loop)
@@ -401,14 +401,14 @@ class MocapClient:
         return None
 
     def _to_world(self, rb: nn.RigidBodyData):
-        p, q = np.asarray(rb.p_motive_m), np.asarray(rb.q_motive)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+        vals = rb.p_motive_m + rb.q_motive
+        if not all(math.isfinite(v) for v in vals):
             return None
-        n = float(np.linalg.norm(q))
+        n = math.sqrt(sum(v * v for v in rb.q_motive))
         if not (0.5 < n < 1.5):  # a zero or wild quaternion is not a pose
             return None
-        p_w, q_w = motive_to_world(p, q / n, self.config.axes)
-        return tuple(float(x) for x in p_w), tuple(float(x) for x in q_w)
+        p_w, q_w = motive_to_world_fast(self._M, rb.p_motive_m, rb.q_motive)
+        return tuple(p_w.tolist()), tuple(q_w.tolist())
 
     def _on_frame(self, frame: nn.FrameOfData, rx_ns: int) -> bool:
         if self._last_frame is not None:

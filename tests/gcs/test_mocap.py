@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gcs import natnet as nn
-from gcs.frames import MotiveAxes, euler_to_quat, quat_to_matrix, rotation_angle_between
+from gcs.frames import MotiveAxes, euler_to_quat, motive_to_world, motive_to_world_fast, quat_to_matrix, rotation_angle_between
 from gcs.mocap import MocapClient, MocapConfig, MocapConfigError, MocapError, load_mocap_config, mocap_config_from_dict
 from planner.platform import platform_pose_series
 from planner.scenario import load_scenario, scenarios_dir
@@ -178,6 +178,18 @@ def test_motive_y_up_maps_to_world_z_up():
     pose = client.snapshot().body("deck").latest
     assert np.allclose(pose.p_world_m, (1.0, -3.0, 2.0), atol=1e-6)
     assert rotation_angle_between(quat_to_matrix(pose.q_world_body), quat_to_matrix(euler_to_quat([0, 0, math.pi / 2]))) < 1e-6
+
+
+@pytest.mark.parametrize("axes", [MotiveAxes(), MotiveAxes("x", "y", "z"), MotiveAxes("-z", "-x", "y"), MotiveAxes("y", "-x", "z")])
+def test_fast_conversion_equals_the_matrix_one(axes):
+    """The reader's quaternion shortcut gives the same pose as frames.motive_to_world."""
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        p, q = rng.normal(size=3), rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        p1, q1 = motive_to_world(p, q, axes)
+        p2, q2 = motive_to_world_fast(axes.matrix(), p, q)
+        assert np.allclose(p1, p2, atol=1e-12) and np.allclose(q1, q2, atol=1e-12)
 
 
 def test_motive_z_up_lab_is_identity():
