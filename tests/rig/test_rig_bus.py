@@ -1,0 +1,241 @@
+"""The driver against the emulated drives over python-can's virtual bus: real CANopen frames.
+
+Times of frames come from the virtual bus (the sender's time.time() when it sent the frame),
+read by an independent monitor bus on the same channel.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from gcs.frames import rotation_angle_between
+from planner.scenario import load_scenario, scenarios_dir
+from rig.bus import CanBus, RigBusError
+from rig.config import BusSettings
+from rig.kinematics import DeckPose, deck_rotation, inverse_kinematics
+from rig.limits import RigLimitError
+from rig.profile import scenario_profile
+from rig.rig import Rig, RigError
+from rig.stream import loop_stats, stream_profile, tracking_errors
+
+RPDO_CW_QUICK_STOP = 0x0002
+
+
+def _quick_stop_times(frames, node_ids):
+    """First time each node got a controlword quick stop in its RPDO1 (0x200 + id)."""
+    out = {}
+    for m in frames:
+        nid = m.arbitration_id - 0x200
+        if nid in node_ids and nid not in out and len(m.data) >= 2 \
+                and struct.unpack_from("<H", m.data)[0] == RPDO_CW_QUICK_STOP:
+            out[nid] = m.timestamp
+    return out
+
+
+def _prepare(rig, prof):
+    rig.home()
+    rig.move_to(DeckPose.from_array(prof.poses[0]))
+
+
+@pytest.fixture
+def lab_profile(cfg):
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    return lambda duration_s: scenario_profile(cfg, sc.platform, duration_s, fade_s=1.0, name="lab-deck")
+
+
+@pytest.fixture
+def timers():
+    ts = []
+    yield ts
+    for t in ts:
+        t.cancel()
+        t.join(1.0)
+
+
+def _after(timers, delay_s, fn):
+    t = threading.Timer(delay_s, fn)
+    timers.append(t)
+    t.start()
+
+
+def test_home_then_move_reaches_target_within_tolerance(cfg, rig, software_rig):
+    assert not any(d.homed for d in rig.drives)
+    rig.home()
+    assert all(d.homed for d in rig.drives)
+    # after homing the drives report the physical position in counts (heave 0 at the switch)
+    np.testing.assert_allclose(software_rig.true_joints(), [0.0, 0.0, 0.0], atol=1e-9)
+    target = DeckPose(0.18, 0.15, -0.2)
+    res = rig.move_to(target)
+    q_target = inverse_kinematics(cfg, target)
+    q_true = np.array(software_rig.true_joints())
+    for i, ax in enumerate(cfg.axes):
+        assert abs(q_true[i] - q_target[i]) <= ax.position_tolerance, ax.name
+        assert abs(res.joint_error[i]) <= ax.position_tolerance, ax.name
+    deck = software_rig.deck_pose()
+    assert abs(deck.heave_m - target.heave_m) <= cfg.heave.position_tolerance
+    # a servo within its tolerance moves the deck by less than that angle (lever ratio r/d < 1)
+    assert rotation_angle_between(deck_rotation(deck.roll_rad, deck.pitch_rad),
+                                  deck_rotation(target.roll_rad, target.pitch_rad)) <= cfg.roll.position_tolerance
+    assert [s.state for s in rig.status()] == ["OPERATION ENABLED"] * 3
+
+
+def test_motion_before_homing_is_refused(rig):
+    with pytest.raises(RigError, match=r"heave \(node 1\) is not homed"):
+        rig.move_to(DeckPose(0.15, 0.0, 0.0))
+
+
+def test_out_of_range_move_is_refused_before_any_frame(cfg, rig, software_rig, monitor):
+    rig.home()
+    time.sleep(0.05)
+    n0 = len(monitor.snapshot())
+    targets_before = [d.model._target for d in software_rig.drives.values()]
+    rpdo_before = [d.frames_rpdo for d in software_rig.drives.values()]
+    with pytest.raises(RigLimitError, match=r"roll .* beyond deck.roll_max_rad .* by 0.0863 rad"):
+        rig.move_to(DeckPose(0.15, 0.35 + 0.0863, 0.0))
+    time.sleep(0.05)
+    after = monitor.snapshot()[n0:]
+    driver_frames = [m for m in after if 0x201 <= m.arbitration_id <= 0x203 or 0x601 <= m.arbitration_id <= 0x603]
+    assert driver_frames == []
+    assert any(m.arbitration_id == 0x80 for m in after)          # the bus was alive all along (SYNC)
+    assert [d.model._target for d in software_rig.drives.values()] == targets_before
+    assert [d.frames_rpdo for d in software_rig.drives.values()] == rpdo_before
+
+
+def test_emcy_during_profile_latches_quick_stop_within_one_period(cfg, rig, software_rig, monitor, lab_profile, timers):
+    prof = lab_profile(4.0)
+    _prepare(rig, prof)
+    _after(timers, 1.5, lambda: software_rig.drives["heave"].inject_emcy(0x2310))
+    res = stream_profile(rig, prof)
+    assert not res.completed
+    assert "heave (node 1): EMCY 0x2310" in res.stop_reason
+    frames = monitor.snapshot()
+    emcy = [m for m in frames if m.arbitration_id == 0x81 and struct.unpack_from("<H", m.data)[0] == 0x2310]
+    assert len(emcy) == 1
+    qs = _quick_stop_times(frames, {1, 2, 3})
+    T = cfg.timing.control_period_s
+    for nid in (1, 2, 3):
+        assert nid in qs, f"node {nid} got no quick stop"
+        assert 0.0 <= qs[nid] - emcy[0].timestamp <= T, (nid, qs[nid] - emcy[0].timestamp)
+    # no more than the one period's targets already on their way after the EMCY
+    late = [m for m in frames if m.arbitration_id in (0x202, 0x203) and m.timestamp > emcy[0].timestamp
+            and struct.unpack_from("<H", m.data)[0] == 0x000F]
+    assert len(late) <= 2
+    time.sleep(0.3)
+    assert software_rig.drives["roll"].model.state == "QUICK STOP ACTIVE"
+    assert software_rig.drives["pitch"].model.state == "QUICK STOP ACTIVE"
+    assert software_rig.drives["heave"].model.state == "FAULT"
+    assert software_rig.drives["roll"].model.v == 0.0
+
+
+def test_lost_heartbeat_stops_the_rig_within_two_heartbeat_periods(cfg, rig, software_rig, monitor, lab_profile, timers):
+    prof = lab_profile(4.0)
+    _prepare(rig, prof)
+    _after(timers, 1.5, software_rig.drives["roll"].stop_heartbeat)
+    res = stream_profile(rig, prof)
+    assert not res.completed and "roll (node 2): heartbeat lost" in res.stop_reason
+    frames = monitor.snapshot()
+    t_last_hb = max(m.timestamp for m in frames if m.arbitration_id == 0x702)
+    qs = _quick_stop_times(frames, {1, 3})
+    hb = cfg.timing.heartbeat_period_s
+    for nid in (1, 3):
+        dt = qs[nid] - t_last_hb
+        # not before the timeout (no spurious stop), and within two heartbeat periods
+        assert cfg.timing.heartbeat_timeout_s <= dt <= 2 * hb, (nid, dt)
+    time.sleep(0.3)
+    assert software_rig.drives["heave"].model.state == "QUICK STOP ACTIVE"
+
+
+def test_a_drive_that_stops_following_faults_and_stops_the_rig(rig, software_rig, lab_profile, timers):
+    prof = lab_profile(4.0)
+    _prepare(rig, prof)
+    _after(timers, 1.5, software_rig.drives["heave"].stall)
+    res = stream_profile(rig, prof)
+    assert not res.completed and "EMCY 0x8611" in res.stop_reason     # following error
+
+
+def test_ctrl_c_in_the_loop_quick_stops_the_rig(rig, software_rig, lab_profile):
+    prof = lab_profile(3.0)
+    _prepare(rig, prof)
+    calls = {"n": 0}
+
+    def sleep(s):
+        calls["n"] += 1
+        if calls["n"] == 120:
+            raise KeyboardInterrupt
+        time.sleep(s)
+    with pytest.raises(KeyboardInterrupt):
+        stream_profile(rig, prof, sleep=sleep)
+    assert rig.fault == "stopped on Ctrl-C"
+    time.sleep(0.3)
+    assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
+
+
+def test_exception_inside_the_rig_session_stops_it(cfg, channel, software_rig):
+    with pytest.raises(ZeroDivisionError):
+        with Rig(cfg, CanBus(BusSettings("virtual", channel)).open()) as r:
+            r.home()
+            1 / 0
+    time.sleep(0.2)
+    assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
+
+
+def test_error_frame_latches_a_stop(rig, monitor):
+    monitor.bus.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, is_extended_id=True, data=b"\0" * 8))
+    deadline = time.monotonic() + 1.0
+    while rig.fault is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rig.fault is not None and "CAN error frame" in rig.fault
+    with pytest.raises(RigError, match="rig stopped: CAN error frame"):
+        rig.move_to(DeckPose(0.15, 0.0, 0.0))
+
+
+def test_lab_deck_motion_is_tracked_within_the_stated_error(cfg, rig, software_rig, lab_profile):
+    """Stated error: measured on SYNC k against the command of period k-1 (the CSP pipeline),
+    at most the deck's motion in one control period at its peak speed, RMS a quarter of it."""
+    prof = lab_profile(6.0)
+    _prepare(rig, prof)
+    res = stream_profile(rig, prof)
+    assert res.completed and res.stop_reason is None
+    assert len(res.t_sent_ns) == len(prof.t_s)
+    tr = tracking_errors(cfg, res)
+    assert tr["samples"] >= len(prof.t_s) - 2
+    T = cfg.timing.control_period_s
+    peak_speed = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0) / T   # m/s, rad/s
+    bound = peak_speed * T
+    assert np.all(tr["max_abs"] <= bound), (tr["max_abs"], bound)
+    assert np.all(tr["rms"] <= 0.25 * bound), (tr["rms"], bound)
+    stats = loop_stats(res.t_sent_ns, T)
+    assert stats["periods"] == len(prof.t_s) - 1
+    # it ends where the profile ends: the neutral pose, at rest
+    time.sleep(0.1)
+    end = software_rig.deck_pose()
+    assert abs(end.heave_m - cfg.neutral_heave_m) <= cfg.heave.position_tolerance
+    assert rotation_angle_between(deck_rotation(end.roll_rad, end.pitch_rad), np.eye(3)) <= cfg.roll.position_tolerance
+
+
+def test_a_profile_not_starting_at_the_rig_pose_is_refused(rig, lab_profile, monitor):
+    prof = lab_profile(2.0)
+    rig.home()
+    rig.move_to(DeckPose(0.2, 0.0, 0.0))
+    with pytest.raises(RigError, match="not at the profile's start: heave"):
+        stream_profile(rig, prof)
+
+
+def test_socketcan_unavailable_is_one_line():
+    if hasattr(socket, "AF_CAN"):
+        try:
+            s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+            s.close()
+            pytest.skip("this machine has SocketCAN; the missing-interface message is not reachable")
+        except OSError:
+            pass
+    with pytest.raises(RigBusError) as e:
+        CanBus(BusSettings("socketcan", "can0", 500_000)).open()
+    assert str(e.value).startswith("cannot open CAN bus socketcan:can0 at 500000 bit/s (") and "\n" not in str(e.value)
