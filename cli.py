@@ -31,6 +31,46 @@ def fail(message: str, code: int = 2) -> None:
 # ==== end planner =============================================================================
 
 # ==== vehicle and controller (issue 3) ========================================================
+@land_app.command("sim-vehicle")
+def sim_vehicle_cmd(mavlink: str = typer.Option("udpout:127.0.0.1:14540", "--mavlink",
+                                                help="pymavlink connection string the vehicle speaks on (PX4 SITL's offboard link by default)."),
+                    scenario: Optional[Path] = typer.Option(None, "--scenario",
+                                                            help="Scenario file (TOML): vehicle, deck motion, start (default: scenarios/lab-deck.toml)."),
+                    flavour: str = typer.Option("px4", "--flavour", help="px4 (OFFBOARD) or ardupilot (GUIDED_NOGPS)."),
+                    mass_scale: float = typer.Option(1.0, "--mass-scale", help="True mass over the scenario's nominal mass (model error)."),
+                    wind: str = typer.Option("0,0,0", "--wind", help="Steady wind in m/s, world ENU, as EAST,NORTH,UP.")):
+    """Run the software vehicle (6-DOF physics, PX4-like inner loops, MAVLink 2 over UDP) until Ctrl-C."""
+    import math
+    import threading
+    from sim.mavlink_vehicle import SimVehicleError, describe_run, run_cli_vehicle
+    if flavour not in ("px4", "ardupilot"):
+        fail(f"--flavour: found {flavour!r}, expected px4 or ardupilot", 2)
+    if not (math.isfinite(mass_scale) and 0.2 <= mass_scale <= 5.0):
+        fail(f"--mass-scale: found {mass_scale:g}, expected a factor from 0.2 to 5", 2)
+    try:
+        w = tuple(float(x) for x in wind.split(","))
+        if len(w) != 3 or not all(math.isfinite(x) and abs(x) <= 30.0 for x in w):
+            raise ValueError
+    except ValueError:
+        fail(f"--wind: found {wind!r}, expected three numbers EAST,NORTH,UP in m/s (each within 30)", 2)
+    sc = None
+    if scenario is not None:
+        from planner.scenario import ScenarioError, load_scenario
+        try:
+            sc = load_scenario(scenario)
+        except ScenarioError as exc:
+            fail(str(exc), 2)
+    stop = threading.Event()
+    started = lambda ep: out.print(describe_run(ep, mavlink), highlight=False)  # noqa: E731
+    try:
+        ep = run_cli_vehicle(mavlink, sc, flavour=flavour, mass_scale=mass_scale, wind_mps=w,
+                             should_stop=stop.is_set, on_ready=started)
+    except SimVehicleError as exc:
+        fail(str(exc), 2)
+    except KeyboardInterrupt:
+        out.print("stopped (Ctrl-C)")
+        return
+    out.print(f"stopped after {ep.state.t_s:.1f} s simulated")
 # ==== end vehicle and controller ==============================================================
 
 # ==== rig (issue 4) ===========================================================================
@@ -207,6 +247,173 @@ def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="He
 # ==== end rig =================================================================================
 
 # ==== mocap (issue 5) =========================================================================
+
+def _mocap_version(text: str) -> tuple[int, int]:
+    if text not in ("3.0", "4.0", "4.1"):
+        fail(f"--natnet {text!r}: expected 3.0, 4.0 or 4.1")
+    return tuple(int(x) for x in text.split("."))
+
+
+def _mocap_config(config_file: Optional[Path], server: Optional[str], port: Optional[int]):
+    from dataclasses import replace
+
+    from gcs.mocap import MocapConfig, MocapConfigError, load_mocap_config, mocap_config_from_dict
+    try:
+        cfg = load_mocap_config(config_file) if config_file else MocapConfig()
+        over = {k: v for k, v in (("server_ip", server), ("command_port", port)) if v is not None}
+        if over:
+            mocap_config_from_dict(over, "the command line")  # same checks as a file's
+            cfg = replace(cfg, **over)
+    except MocapConfigError as exc:
+        fail(str(exc))
+    return cfg
+
+
+def _mocap_table(snap, now_ns: int, title: str):
+    import math
+
+    from rich.table import Table
+
+    from gcs.frames import quat_to_euler
+    t = Table(title=title)
+    for col in ("body (id)", "tracked", "x, y, z m", "roll, pitch, yaw deg", "age ms", "dropouts"):
+        t.add_column(col, justify="right")
+    for rb_id, st in sorted(snap.bodies.items()):
+        pose = st.last_tracked
+        if pose is not None:
+            xyz = ", ".join(f"{v:.3f}" for v in pose.p_world_m)
+            rpy = ", ".join(f"{math.degrees(a):.1f}" for a in quat_to_euler(pose.q_world_body))
+        else:
+            xyz = rpy = "-"
+        age = st.age_s(now_ns)
+        t.add_row(f"{st.latest.name or '?'} ({rb_id})", "yes" if st.latest.tracking_valid else "NO", xyz, rpy,
+                  "-" if age == math.inf else f"{age * 1e3:.1f}", str(st.health.dropouts))
+    c = snap.counters
+    t.caption = (f"frames {c.frames}, missed {c.frames_missed}, malformed {c.malformed}, unknown {c.unknown}"
+                 + (f", stale bodies: {', '.join(n for n in snap.ids_by_name if snap.is_stale(n, now_ns))}"
+                    if any(snap.is_stale(n, now_ns) for n in snap.ids_by_name) else ""))
+    return t
+
+
+@land_app.command("sim-mocap")
+def sim_mocap_cmd(
+    scenario: Path = typer.Option(..., "--scenario", help="Scenario TOML whose deck motion is streamed."),
+    port: int = typer.Option(1510, "--port", help="Command port on 127.0.0.1 (0: any free port)."),
+    natnet: str = typer.Option("4.1", "--natnet", help="NatNet version to speak: 3.0, 4.0 or 4.1."),
+    rate_hz: float = typer.Option(120.0, "--rate", help="Frames per second."),
+    noise_mm: float = typer.Option(0.0, "--noise-mm", help="Position noise, standard deviation in mm."),
+    noise_deg: float = typer.Option(0.0, "--noise-deg", help="Attitude noise, standard deviation in degrees."),
+    duration_s: float = typer.Option(0.0, "--duration", help="Seconds to run (0: until Ctrl-C)."),
+):
+    """Emulate Motive: stream a scenario's deck ("deck", id 1) and a hovering vehicle ("vehicle", id 2) over NatNet."""
+    import math
+
+    from planner.scenario import ScenarioError, load_scenario
+    from sim.natnet_server import EmulatorConfig, scenario_emulator, serve
+    version = _mocap_version(natnet)
+    if not 0 <= port <= 65535:
+        fail(f"--port {port}: expected 0 to 65535")
+    if duration_s < 0:
+        fail(f"--duration {duration_s}: expected seconds >= 0")
+    try:
+        sc = load_scenario(scenario)
+        cfg = EmulatorConfig(version=version, rate_hz=rate_hz, position_noise_m=noise_mm * 1e-3,
+                             angle_noise_rad=math.radians(noise_deg))
+    except ScenarioError as exc:
+        fail(str(exc))
+    except ValueError as exc:
+        fail(f"emulator option: {exc}")
+    emu = scenario_emulator(sc, cfg, command_port=port)
+    try:
+        emu.start()
+    except OSError as exc:
+        fail(f"cannot open 127.0.0.1:{port} ({exc.strerror or exc}); choose another --port", 1)
+    out.print(f"NatNet {natnet} emulator on 127.0.0.1:{emu.command_port}, {rate_hz:g} Hz, scenario {sc.name}",
+              highlight=False)
+    status = lambda e: err.print(f"clients {len(e.clients)}, frames sent {e.frames_sent}, late {e.late_ticks}",  # noqa: E731
+                                 highlight=False)
+    try:
+        serve(emu, duration_s or None, on_status=status)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.close()
+
+
+@land_app.command("mocap-echo")
+def mocap_echo_cmd(
+    server: Optional[str] = typer.Option(None, "--server", help="Motive's IPv4 address (default 127.0.0.1 or --config)."),
+    port: Optional[int] = typer.Option(None, "--port", help="Motive's command port (default 1510 or --config)."),
+    config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file with a [mocap] table (axes, ports...)."),
+    duration_s: float = typer.Option(0.0, "--duration", help="Seconds to run (0: until Ctrl-C)."),
+    every_s: float = typer.Option(1.0, "--every", help="Seconds between tables."),
+):
+    """Connect to a NatNet server and print its rigid bodies in the world frame (ENU)."""
+    from gcs.mocap import MocapError, echo
+    cfg = _mocap_config(config_file, server, port)
+    if duration_s < 0 or every_s <= 0:
+        fail(f"--duration {duration_s} / --every {every_s}: expected seconds >= 0 / > 0")
+    show = lambda snap, now: out.print(_mocap_table(snap, now, f"{cfg.server_ip}:{cfg.command_port}"))  # noqa: E731
+    try:
+        echo(cfg, duration_s or None, every_s, show)
+    except MocapError as exc:
+        fail(str(exc), 1)
+    except KeyboardInterrupt:
+        pass
+
+
+@land_app.command("mocap-estimate")
+def mocap_estimate_cmd(
+    body: str = typer.Option("deck", "--body", help="Rigid body name whose motion is estimated."),
+    window_s: float = typer.Option(8.0, "--window", help="Seconds of poses to record (two periods of the slowest motion)."),
+    server: Optional[str] = typer.Option(None, "--server", help="Motive's IPv4 address."),
+    port: Optional[int] = typer.Option(None, "--port", help="Motive's command port."),
+    config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file with a [mocap] table."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
+):
+    """Record a window of a rigid body's poses and estimate its motion (offset + sine terms per DOF)."""
+    import json
+    import math
+
+    from gcs.mocap import MocapError, collect_and_estimate
+    from gcs.motion_estimator import NotEnoughData, predict
+    cfg = _mocap_config(config_file, server, port)
+    if not window_s > 0:
+        fail(f"--window {window_s}: expected seconds > 0")
+    try:
+        est, hist = collect_and_estimate(cfg, body, window_s)
+    except MocapError as exc:
+        fail(str(exc), 1)
+    if isinstance(est, NotEnoughData):
+        if json_out:
+            out.print_json(json.dumps({"status": "not enough data", "reason": est.reason, "window_s": est.window_s,
+                                       "needed_s": est.needed_s}))
+        else:
+            err.print(f"not enough data: {est.reason}", highlight=False)
+        raise typer.Exit(1)
+    pred = predict(est, est.t0_s + 1.0)
+    rows = [(f.dof, f.offset, [(t.amplitude, t.omega_radps / (2 * math.pi), t.phase_rad) for t in f.terms],
+             f.residual_rms) for f in est.fits]
+    if json_out:
+        out.print_json(json.dumps({"status": "estimated", "window_s": est.window_s, "samples": est.n_samples,
+                                   "dofs": {d: {"offset": o, "terms": [{"amplitude": a, "frequency_hz": fr, "phase_rad": ph}
+                                                                       for a, fr, ph in ts], "residual_rms": r}
+                                            for d, o, ts, r in rows},
+                                   "deck_height_in_1s_m": float(pred.position_m[2]),
+                                   "deck_height_sigma_m": float(pred.sigma_position_m[2])}))
+        return
+    from rich.table import Table
+    t = Table(title=f"{body}: {est.n_samples} poses over {est.window_s:.2f} s (m or rad; phase at the last sample)")
+    for col in ("DOF", "offset", "amplitude", "frequency Hz", "phase rad", "residual rms"):
+        t.add_column(col, justify="right")
+    for d, o, ts, r in rows:
+        for i, (a, fr, ph) in enumerate(ts or [(None, None, None)]):
+            t.add_row(d if i == 0 else "", f"{o:.4f}" if i == 0 else "", "-" if a is None else f"{a:.4f}",
+                      "-" if fr is None else f"{fr:.4f}", "-" if ph is None else f"{ph:.3f}", f"{r:.2e}" if i == 0 else "")
+    out.print(t)
+    out.print(f"deck height 1 s after the last pose: {pred.position_m[2]:.4f} m +- {pred.sigma_position_m[2] * 1e3:.2f} mm",
+              highlight=False)
+
 # ==== end mocap ===============================================================================
 
 # ==== review (issue 6) ========================================================================
@@ -238,7 +445,11 @@ _REVIEW_ROWS = (
     ("replan solve times", "replan_solve_times_s", "s"), ("mocap dropouts", "mocap_dropouts", ""),
     ("longest mocap dropout", "mocap_dropout_longest_s", "s"), ("failsafe events", "failsafe_events", ""),
     ("rig heave error RMS", "rig_heave_rms_error_m", "m"), ("rig roll error RMS", "rig_roll_rms_error_deg", "deg"),
-    ("rig pitch error RMS", "rig_pitch_rms_error_deg", "deg"), ("rig drive faults", "rig_drive_faults", ""),
+    ("rig pitch error RMS", "rig_pitch_rms_error_deg", "deg"), ("rig lag (best fit)", "rig_lag_s", "s"),
+    ("rig heave error RMS after lag", "rig_heave_rms_error_lagged_m", "m"),
+    ("rig roll error RMS after lag", "rig_roll_rms_error_lagged_deg", "deg"),
+    ("rig pitch error RMS after lag", "rig_pitch_rms_error_lagged_deg", "deg"),
+    ("rig drive faults", "rig_drive_faults", ""),
     ("MAVLink packets (.tlog)", "mavlink_packets", ""), ("CAN frames", "can_frames", ""),
     ("recorder dropped", "recorder_dropped", ""), ("log truncated", "truncated", ""),
     ("duration", "duration_s", "s"),

@@ -546,3 +546,52 @@ def load_mocap_config(path: str | Path) -> MocapConfig:
     if not isinstance(table, dict):
         raise MocapConfigError(f"{path}: mocap: found {table!r}, expected a table [mocap]")
     return mocap_config_from_dict(table, str(path))
+
+
+# ---------------------------------------------------------------- streaming helpers (the CLI's mocap commands)
+
+def echo(config: MocapConfig, duration_s: float | None, every_s: float,
+         on_snapshot: Callable[[MocapSnapshot, int], None], sleep: Callable[[float], None] = time.sleep) -> MocapSnapshot:
+    """Connect, then hand a snapshot (and the host time, ns) to on_snapshot every every_s for
+    duration_s (None: until KeyboardInterrupt). Raises MocapError if no server answers."""
+    client = MocapClient(config)
+    try:
+        client.start()
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        while t_end is None or time.monotonic() < t_end:
+            sleep(every_s if t_end is None else max(min(every_s, t_end - time.monotonic()), 0.0))
+            on_snapshot(client.snapshot(), time.monotonic_ns())
+        return client.snapshot()
+    finally:
+        client.close()
+
+
+def collect_and_estimate(config: MocapConfig, body: str, window_s: float, timeout_s: float | None = None,
+                         estimator_config=None):
+    """Connect, record ``window_s`` of tracked poses of ``body`` and estimate its motion.
+
+    Returns (MotionEstimate or NotEnoughData, PoseHistory). Raises MocapError if no server answers
+    or ``body`` never shows up.
+    """
+    from gcs.frames import quat_to_euler
+    from gcs.motion_estimator import EstimatorConfig, estimate_motion
+
+    timeout_s = window_s + 5.0 if timeout_s is None else timeout_s
+    client = MocapClient(replace(config, history_s=max(config.history_s, window_s + 1.0)))
+    try:
+        client.start()
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            h = client.history(body)
+            if len(h.t_s) > 1 and h.t_s[-1] - h.t_s[0] >= window_s:
+                break
+            time.sleep(0.05)
+        snap = client.snapshot()
+    finally:
+        client.close()
+    if snap.body(body) is None:
+        names = ", ".join(sorted(snap.ids_by_name)) or "none"
+        raise MocapError(f"rigid body {body!r} is not streamed (streamed: {names})")
+    h = client.history(body, window_s)
+    euler = np.array([quat_to_euler(q) for q in h.q_world_body]).reshape(-1, 3)
+    return estimate_motion(h.t_s, h.p_world_m, euler, estimator_config or EstimatorConfig()), h

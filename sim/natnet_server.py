@@ -354,3 +354,28 @@ class NatNetEmulator:
             self.frames_sent += 1
         if self.multicast_group:
             self._send(data, (self.multicast_group, self.multicast_data_port))
+
+
+# ---------------------------------------------------------------- scenario streaming (the CLI's `land sim-mocap`)
+
+def scenario_emulator(scenario, config: EmulatorConfig = EmulatorConfig(), host: str = "127.0.0.1",
+                      command_port: int = 1510) -> NatNetEmulator:
+    """An emulator (not started) streaming a scenario's deck motion as "deck" (id 1) and a vehicle
+    hovering at the scenario's start as "vehicle" (id 2); t = 0 of the motion is the start."""
+    start = scenario.start
+    hover = {"vehicle": (np.asarray(start.position_m, dtype=float), euler_to_quat(start.euler_rad))}
+    source = merge_sources(motion_source(scenario.platform), lambda t_s: hover)
+    return NatNetEmulator(source, (EmulatedBody("deck", 1), EmulatedBody("vehicle", 2)), config,
+                          host=host, command_port=command_port)
+
+
+def serve(emulator: NatNetEmulator, duration_s: float | None, status_every_s: float = 1.0,
+          on_status: Callable[[NatNetEmulator], None] | None = None,
+          clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+    """Run a started emulator for duration_s (None: until KeyboardInterrupt), reporting every status_every_s."""
+    t_end = None if duration_s is None else clock() + duration_s
+    while t_end is None or clock() < t_end:
+        left = status_every_s if t_end is None else min(status_every_s, t_end - clock())
+        sleep(max(left, 0.0))
+        if on_status is not None:
+            on_status(emulator)
