@@ -611,7 +611,8 @@ def make_endpoint(conn, scenario=None, *, t0_s: float, config: EndpointConfig = 
 
 def run_sim_vehicle(url: str = DEFAULT_URL, scenario=None, *, should_stop=lambda: False,
                     clock=time.monotonic, sleep=time.sleep, period_s: float = 0.002,
-                    config: EndpointConfig = EndpointConfig(), on_ready=None) -> SimVehicleEndpoint:
+                    config: EndpointConfig = EndpointConfig(), on_ready=None, mass_scale: float = 1.0,
+                    wind: Wind = Wind()) -> SimVehicleEndpoint:
     """Run the software vehicle on ``url`` until ``should_stop()`` is true; returns the endpoint.
 
     ``clock`` is a monotonic clock in seconds and ``sleep`` its sleep; ``on_ready(endpoint)`` is
@@ -619,7 +620,7 @@ def run_sim_vehicle(url: str = DEFAULT_URL, scenario=None, *, should_stop=lambda
     """
     conn = open_connection(url)
     try:
-        ep = make_endpoint(conn, scenario, t0_s=clock(), config=config)
+        ep = make_endpoint(conn, scenario, t0_s=clock(), config=config, mass_scale=mass_scale, wind=wind)
         if on_ready is not None:
             on_ready(ep)
         next_t = clock()
@@ -634,3 +635,18 @@ def run_sim_vehicle(url: str = DEFAULT_URL, scenario=None, *, should_stop=lambda
         return ep
     finally:
         conn.close()
+
+
+def run_cli_vehicle(url: str, scenario=None, *, flavour: str = "px4", mass_scale: float = 1.0,
+                    wind_mps=(0.0, 0.0, 0.0), should_stop=lambda: False, on_ready=None) -> SimVehicleEndpoint:
+    """What ``land sim-vehicle`` runs: the software vehicle on ``url`` until Ctrl-C or ``should_stop()``."""
+    return run_sim_vehicle(url, scenario, should_stop=should_stop, on_ready=on_ready, mass_scale=mass_scale,
+                           wind=Wind(tuple(float(x) for x in wind_mps)), config=EndpointConfig(flavour=flavour))
+
+
+def describe_run(ep: SimVehicleEndpoint, url: str) -> str:
+    """One line for the operator: where the vehicle speaks, as what, where it stands."""
+    p = ep.state.p_world_m
+    kind = "PX4" if ep.px4 else "ArduPilot"
+    return (f"software vehicle ({kind}, sysid {ep.cfg.system_id}) on {url}: mass {ep.params.mass_kg:.3f} kg, "
+            f"on the ground at ENU ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m, mode {ep.mode_name()}; Ctrl-C to stop")
