@@ -23,6 +23,8 @@ class ReviewParams:
     late_fraction: float = 0.5        # sent more than this many nominal periods after its deadline: a miss
     max_pose_gap_s: float = 0.1       # no mocap pose for longer than this: a dropout
     velocity_window_s: float = 0.1    # touchdown velocities: quadratic least squares over [t_td - w, t_td]
+    rig_lag_max_s: float = 0.2        # deck tracking: delays searched for the best fit ...
+    rig_lag_step_s: float = 0.001     # ... on this grid
 
 
 # ---------------------------------------------------------------- small helpers
@@ -250,29 +252,93 @@ def failsafe_metrics(data: FlightData) -> dict:
     return {"failsafe_events": len(fs), "failsafes": [{"t_s": e.t_s, "text": e.text} for e in fs]}
 
 
-def _rms_against(cmd: RigSeries, meas: RigSeries, attr: str) -> float | None:
-    t = meas.t_s
-    m = (t >= cmd.t_s[0]) & (t <= cmd.t_s[-1])
-    c, y = getattr(cmd, attr), getattr(meas, attr)
-    if np.count_nonzero(m) == 0 or cmd.t_s.size < 2:
+def _same_tick_index(cmd: RigSeries, meas: RigSeries) -> np.ndarray | None:
+    """Index of the commanded sample logged at exactly each measured sample's time, if every
+    measured sample has one (a rig loop that logs both per tick); else None."""
+    if cmd.t_s.size < 2 or meas.t_s.size == 0:
         return None
-    e = y[m] - np.interp(t[m], cmd.t_s, c)
-    e = e[np.isfinite(e)]
+    idx = np.clip(np.searchsorted(cmd.t_s, meas.t_s), 0, cmd.t_s.size - 1)
+    return idx if np.array_equal(cmd.t_s[idx], meas.t_s) else None
+
+
+def _rig_errors(cmd: RigSeries, meas: RigSeries, attr: str, lag_s: float = 0.0, shift: int | None = None):
+    """measured - commanded, the command taken ``shift`` ticks earlier (same-tick logs) or at t - lag_s."""
+    c, y = getattr(cmd, attr), getattr(meas, attr)
+    if shift is not None:
+        idx = _same_tick_index(cmd, meas) - shift
+        ok = idx >= 0
+        e = y[ok] - c[idx[ok]]
+    else:
+        t = meas.t_s
+        m = (t - lag_s >= cmd.t_s[0]) & (t - lag_s <= cmd.t_s[-1])
+        e = y[m] - np.interp(t[m] - lag_s, cmd.t_s, c)
+    return e[np.isfinite(e)]
+
+
+def _rms(e: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(e ** 2))) if e.size else None
 
 
-def rig_metrics(data: FlightData) -> dict:
-    """Deck tracking (measured minus commanded, commanded interpolated at the measured times) and
-    drive faults (onsets of a fault per node)."""
+def _rms_against(cmd: RigSeries, meas: RigSeries, attr: str) -> float | None:
+    """RMS of measured(t) - commanded(t) over the measured samples the command covers."""
+    if cmd.t_s.size < 2:
+        return None
+    return _rms(_rig_errors(cmd, meas, attr))
+
+
+_RIG_DOFS = ("heave_m", "roll_rad", "pitch_rad")
+
+
+def rig_lag(cmd: RigSeries, meas: RigSeries, params: ReviewParams) -> tuple[float, int | None] | None:
+    """The delay by which the measured deck pose best follows the command: (lag_s, ticks or None).
+
+    When every measured sample was logged on the tick of a commanded one, the delay is a whole
+    number of ticks (measured k against commanded k - n, as a CSP pipeline pairs them) and lag_s is
+    n times the median tick; otherwise a time delay on a ``rig_lag_step_s`` grid with the command
+    interpolated. Up to ``rig_lag_max_s``; best = least sum over DOFs of the squared error, each
+    DOF scaled by its commanded spread so metres and radians weigh alike. None if nothing moves.
+    """
+    if cmd.t_s.size < 2:
+        return None
+    scale = {a: float(np.nanstd(getattr(cmd, a))) for a in _RIG_DOFS}
+    dofs = [a for a in _RIG_DOFS if scale[a] > 1e-9]
+    if not dofs:
+        return None
+    tick = float(np.median(np.diff(cmd.t_s)))
+    if _same_tick_index(cmd, meas) is not None and tick > 0:
+        cands = [(n * tick, n) for n in range(int(round(params.rig_lag_max_s / tick)) + 1)]
+    else:
+        cands = [(float(x), None) for x in np.arange(0.0, params.rig_lag_max_s + 1e-12, params.rig_lag_step_s)]
+    best, best_cost = None, np.inf
+    for lag, n in cands:
+        r = [_rms(_rig_errors(cmd, meas, a, lag, n)) for a in dofs]
+        if any(x is None for x in r):
+            continue
+        cost = sum((x / scale[a]) ** 2 for x, a in zip(r, dofs))
+        if cost < best_cost - 1e-15:
+            best, best_cost = (lag, n), cost
+    return best
+
+
+def rig_metrics(data: FlightData, params: ReviewParams = ReviewParams()) -> dict:
+    """Deck tracking (measured minus commanded at the same instant, commanded interpolated; and again
+    after removing the best-fitting delay) and drive faults (onsets of a fault per node)."""
     out = {"rig_heave_rms_error_m": None, "rig_roll_rms_error_deg": None, "rig_pitch_rms_error_deg": None,
-           "rig_drive_faults": None}
+           "rig_lag_s": None, "rig_heave_rms_error_lagged_m": None, "rig_roll_rms_error_lagged_deg": None,
+           "rig_pitch_rms_error_lagged_deg": None, "rig_drive_faults": None}
     c, m = data.rig_commanded, data.rig_measured
+    deg = lambda x: None if x is None else math.degrees(x)  # noqa: E731
     if c is not None and m is not None:
         out["rig_heave_rms_error_m"] = _rms_against(c, m, "heave_m")
-        r = _rms_against(c, m, "roll_rad")
-        out["rig_roll_rms_error_deg"] = None if r is None else math.degrees(r)
-        p = _rms_against(c, m, "pitch_rad")
-        out["rig_pitch_rms_error_deg"] = None if p is None else math.degrees(p)
+        out["rig_roll_rms_error_deg"] = deg(_rms_against(c, m, "roll_rad"))
+        out["rig_pitch_rms_error_deg"] = deg(_rms_against(c, m, "pitch_rad"))
+        best = rig_lag(c, m, params)
+        if best is not None:
+            lag, n = best
+            out["rig_lag_s"] = lag
+            out["rig_heave_rms_error_lagged_m"] = _rms(_rig_errors(c, m, "heave_m", lag, n))
+            out["rig_roll_rms_error_lagged_deg"] = deg(_rms(_rig_errors(c, m, "roll_rad", lag, n)))
+            out["rig_pitch_rms_error_lagged_deg"] = deg(_rms(_rig_errors(c, m, "pitch_rad", lag, n)))
     d = data.drives
     if d is not None:
         onsets = 0
@@ -308,5 +374,5 @@ def review_metrics(data: FlightData, *, summary_run: dict | None = None, truncat
     out.update({k: v for k, v in rp.items() if k != "planned_t_f_s"})
     out.update(mocap_metrics(data, params))
     out.update(failsafe_metrics(data))
-    out.update(rig_metrics(data))
+    out.update(rig_metrics(data, params))
     return out

@@ -81,7 +81,7 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
     metrics: dict = {
         "run_dir": str(run.run_dir),
         "run_name": summ.get("name", run.run_dir.name),
-        "mode": summary_run.get("mode") if summary_run else None,
+        "mode": (summary_run.get("mode") or summary_run.get("command")) if summary_run else None,
         "truncated": run.truncated,
         "recorder_closed": bool(summ.get("closed", False)),
         "recorder_dropped": summ.get("dropped"),

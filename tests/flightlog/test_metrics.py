@@ -73,7 +73,8 @@ def test_synthetic_flight_review_matches_closed_forms(flight):
     assert m["failsafe_events"] == truth.failsafe_events and m["failsafes"][0]["t_s"] == pytest.approx(1.6)
     assert m["mavlink_packets_by_sysid"] == {"1": truth.vehicle_heartbeats,
                                              "255": truth.gcs_heartbeats + truth.attitude_targets}
-    for k in ("rig_heave_rms_error_m", "rig_roll_rms_error_deg", "rig_pitch_rms_error_deg", "rig_drive_faults"):
+    for k in ("rig_heave_rms_error_m", "rig_roll_rms_error_deg", "rig_pitch_rms_error_deg", "rig_drive_faults",
+              "rig_lag_s", "rig_heave_rms_error_lagged_m"):
         assert m[k] is None
 
 
@@ -94,6 +95,12 @@ def test_rig_move_review_matches_closed_forms(rig_move):
     assert m["rig_heave_rms_error_m"] == pytest.approx(truth.heave_rms_error_m, rel=1e-3)
     assert m["rig_roll_rms_error_deg"] == pytest.approx(truth.roll_rms_error_deg, rel=1e-3)
     assert m["rig_pitch_rms_error_deg"] == pytest.approx(truth.pitch_rms_error_deg, rel=1e-3)
+    # the best-fitting delay is the one put in, and removing it leaves only interpolation error
+    # (commanded at 100 Hz, linear: |error| <= A w^2 h^2 / 8, h = 10 ms)
+    assert m["rig_lag_s"] == pytest.approx(truth.delay_s, abs=1e-9)
+    assert m["rig_heave_rms_error_lagged_m"] <= 0.10 * math.pi ** 2 * 0.01 ** 2 / 8
+    assert m["rig_roll_rms_error_lagged_deg"] <= math.degrees(0.1745 * 2.5132741 ** 2 * 0.01 ** 2 / 8)
+    assert m["rig_pitch_rms_error_lagged_deg"] <= math.degrees(0.1745 * 1.8849556 ** 2 * 0.01 ** 2 / 8)
     assert m["rig_drive_faults"] == truth.drive_faults
     assert m["can_frames"] == truth.can_frames
     for k in REQUIRED_KEYS:

@@ -1,0 +1,42 @@
+"""`land review` on a real `rig move --dry-run` log (the rig's own code, emulated drives on a virtual CAN bus)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from flightlog import topics as T
+from flightlog.review import review_run
+
+ROOT = Path(__file__).resolve().parents[2]
+RIG = Path(sys.executable).with_name("rig")
+
+
+def test_review_of_a_rig_move_dry_run_agrees_with_the_rigs_own_tracking(tmp_path):
+    r = subprocess.run([str(RIG), "move", "--dry-run", "--home", "--scenario", str(ROOT / "scenarios/lab-deck.toml"),
+                        "--duration", "2", "--fade", "0.6", "--log-dir", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    rv = review_run(run_dir)
+    m = rv.metrics
+    assert rv.warnings == [] and m["run_kind"] == "rig" and m["outcome"] == "done" and not m["truncated"]
+    assert m["can_frames"] == rv.run.summary["can_frames"] > 0
+    own = rv.run.summary["run"]
+    period_s = 1.0 / own["loop"]["rate_hz"]
+    # The rig compares each measured pose with the previous period's command (its CSP pipeline):
+    # review finds that one-tick delay by itself, and the error left after it is the rig's own RMS.
+    assert m["rig_lag_s"] == pytest.approx(period_s, rel=0.01)
+    rms = own["tracking"]["rms"]
+    assert m["rig_heave_rms_error_lagged_m"] == pytest.approx(rms["heave_m"], rel=1e-9)
+    assert m["rig_roll_rms_error_lagged_deg"] == pytest.approx(math.degrees(rms["roll_rad"]), rel=1e-9)
+    assert m["rig_pitch_rms_error_lagged_deg"] == pytest.approx(math.degrees(rms["pitch_rad"]), rel=1e-9)
+    # without removing the delay the error is far larger: the deck moves ~ v * 10 ms per period
+    assert m["rig_heave_rms_error_m"] > 5 * m["rig_heave_rms_error_lagged_m"]
+    assert m["rig_drive_faults"] == 0
+    assert json.loads((run_dir / T.SUMMARY_FILE).read_text())["closed"] is True
