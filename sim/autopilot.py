@@ -85,28 +85,41 @@ def _quat_conj(q):
     return np.array([q[0], -q[1], -q[2], -q[3]])
 
 
-def _quat_between(a, b) -> np.ndarray:
-    """Shortest rotation taking unit vector a onto b, as a quaternion."""
-    cr = np.cross(a, b)
-    d = float(a @ b)
+def _qmul(a, b):
+    """Hamilton product on 4-tuples of floats (the hot path: no numpy per call)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _body_z(q):
+    w, x, y, z = q
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+
+
+def _quat_between(a, b):
+    """Shortest rotation taking unit vector a onto b, as a quaternion (4-tuple)."""
+    cx, cy, cz = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
     if d < -1.0 + 1e-9:  # opposite: any perpendicular axis
         axis = np.cross(a, [1.0, 0.0, 0.0])
         if np.linalg.norm(axis) < 1e-6:
             axis = np.cross(a, [0.0, 1.0, 0.0])
         axis /= np.linalg.norm(axis)
-        return np.array([0.0, *axis])
-    q = np.array([1.0 + d, *cr])
-    return q / np.linalg.norm(q)
+        return (0.0, float(axis[0]), float(axis[1]), float(axis[2]))
+    n = math.sqrt((1.0 + d) ** 2 + cx * cx + cy * cy + cz * cz)
+    return ((1.0 + d) / n, cx / n, cy / n, cz / n)
 
 
 def limit_tilt(q_sp: np.ndarray, tilt_max_rad: float) -> np.ndarray:
     """The setpoint with its thrust axis tilted at most ``tilt_max_rad`` from vertical (yaw kept)."""
-    z = quat_to_matrix(q_sp)[:, 2]
-    tilt = math.acos(float(np.clip(z[2], -1.0, 1.0)))
+    z = _body_z(q_sp)
+    tilt = math.acos(min(max(z[2], -1.0), 1.0))
     if tilt <= tilt_max_rad:
         return q_sp
     # rotate the setpoint back about the horizontal axis e3 x z by the excess
-    axis = np.cross([0.0, 0.0, 1.0], z)
+    axis = np.array([-z[1], z[0], 0.0])
     axis /= np.linalg.norm(axis)
     back = tilt - tilt_max_rad
     qb = np.array([math.cos(-back / 2), *(math.sin(-back / 2) * axis)])
@@ -115,34 +128,45 @@ def limit_tilt(q_sp: np.ndarray, tilt_max_rad: float) -> np.ndarray:
 
 def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, rate_ff_radps: np.ndarray, P: AutopilotParams) -> np.ndarray:
     """PX4's quaternion attitude law: body-rate setpoint (FLU, rad/s)."""
-    R, Rd = quat_to_matrix(q), quat_to_matrix(q_sp)
-    e_z, e_z_d = R[:, 2], Rd[:, 2]
-    q_red = quat_multiply(_quat_between(e_z, e_z_d), q)   # q rotated to point its z where the setpoint does
-    q_mix = quat_multiply(_quat_conj(q_red), q_sp)        # what is left: a rotation about z
+    q = tuple(float(v) for v in q)
+    q_sp = tuple(float(v) for v in q_sp)
+    e_z, e_z_d = _body_z(q), _body_z(q_sp)
+    q_red = _qmul(_quat_between(e_z, e_z_d), q)        # q rotated to point its z where the setpoint does
+    q_mix = _qmul((q_red[0], -q_red[1], -q_red[2], -q_red[3]), q_sp)   # what is left: a rotation about z
     if q_mix[0] < 0.0:
-        q_mix = -q_mix
-    w = float(np.clip(q_mix[0], -1.0, 1.0))
-    zc = float(np.clip(q_mix[3], -1.0, 1.0))
-    qd = quat_multiply(q_red, np.array([math.cos(P.yaw_weight * math.acos(w)), 0.0, 0.0,
-                                        math.sin(P.yaw_weight * math.asin(zc))]))
-    qe = quat_multiply(_quat_conj(q), qd)
-    eq = 2.0 * (qe[1:] if qe[0] >= 0.0 else -qe[1:])
+        q_mix = tuple(-v for v in q_mix)
+    w = min(max(q_mix[0], -1.0), 1.0)
+    zc = min(max(q_mix[3], -1.0), 1.0)
+    qd = _qmul(q_red, (math.cos(P.yaw_weight * math.acos(w)), 0.0, 0.0, math.sin(P.yaw_weight * math.asin(zc))))
+    qe = _qmul((q[0], -q[1], -q[2], -q[3]), qd)
+    sgn = 2.0 if qe[0] >= 0.0 else -2.0
     gain = np.array(P.att_p, float)
     if P.yaw_weight > 1e-4:  # as PX4: the yaw gain is rescaled so the weight only shapes the path
         gain[2] /= P.yaw_weight
-    rate_sp = eq * gain
+    rate_sp = sgn * np.array(qe[1:]) * gain
     if P.use_rate_feedforward:
         rate_sp = rate_sp + rate_ff_radps
     else:  # PX4: only the yaw rate is fed forward, about the world z axis
-        rate_sp = rate_sp + R.T[:, 2] * float(rate_ff_radps[2])
+        w_, x_, y_, z_ = q
+        world_z_in_body = np.array([2 * (x_ * z_ - w_ * y_), 2 * (y_ * z_ + w_ * x_), 1 - 2 * (x_ * x_ + y_ * y_)])
+        rate_sp = rate_sp + world_z_in_body * float(rate_ff_radps[2])
     lim = np.array(P.rate_max_radps)
-    return np.clip(rate_sp, -lim, lim)
+    return np.minimum(np.maximum(rate_sp, -lim), lim)
+
+
+_MIX_CACHE: dict = {}
+
+
+def _mixer_inverse(arm_length_m: float, yaw_moment_per_thrust_m: float) -> np.ndarray:
+    key = (arm_length_m, yaw_moment_per_thrust_m)
+    if key not in _MIX_CACHE:
+        _MIX_CACHE[key] = np.linalg.inv(allocation_matrix(arm_length_m, yaw_moment_per_thrust_m))
+    return _MIX_CACHE[key]
 
 
 def mix(thrust_n: float, torque_nm: np.ndarray, P: AutopilotParams) -> np.ndarray:
     """Rotor thrusts (N, 4) for a collective and torques, roll/pitch first when saturated."""
-    M = allocation_matrix(P.nominal_arm_length_m, P.nominal_yaw_moment_per_thrust_m)
-    Minv = np.linalg.inv(M)
+    Minv = _mixer_inverse(P.nominal_arm_length_m, P.nominal_yaw_moment_per_thrust_m)
     fmax = P.nominal_rotor_thrust_max_n
     rp = Minv[:, 1:3] @ torque_nm[:2]
     yaw = Minv[:, 3] * torque_nm[2]

@@ -210,6 +210,8 @@ class _Model:
         self.D = np.array(P.drag_nspm, float)
         self.tau_m = P.rotor.time_constant_s
         self.g = P.g_mps2
+        self.Dl = tuple(float(d) for d in P.drag_nspm)
+        self.Il = tuple(float(i) for i in P.inertia_kgm2)
 
 
 _MODEL_CACHE: dict = {}
@@ -223,23 +225,41 @@ def _model(P: VehicleParams) -> _Model:
 
 
 def derivative(x: np.ndarray, f_cmd_n: np.ndarray, wind_mps: np.ndarray, mdl: _Model) -> np.ndarray:
-    """d/dt of the packed state x = (p 3, v 3, q 4, omega 3, rotor thrust 4) (17,)."""
-    v, q, w, f = x[3:6], x[6:10], x[10:13], x[13:17]
-    R = _quat_to_R(q)
+    """d/dt of the packed state x = (p 3, v 3, q 4, omega 3, rotor thrust 4) (17,).
+
+    Written out in scalars: this runs four times per physics step, and numpy's per-call overhead
+    on 3-vectors (np.cross above all) cost more than the arithmetic.
+    """
+    vx, vy, vz, qw, qx, qy, qz, p_, q_, r_ = x[3:13].tolist()
+    f = x[13:17]
     u = mdl.M @ f                                   # T, tau_x, tau_y, tau_z
-    drag_body = -mdl.D * (R.T @ (v - wind_mps))
-    acc = (R @ (np.array([0.0, 0.0, u[0]]) + drag_body)) / mdl.m
-    acc[2] -= mdl.g
-    qw, qx, qy, qz = q
-    p_, q_, r_ = w
-    qdot = 0.5 * np.array([-qx * p_ - qy * q_ - qz * r_,
-                           qw * p_ + qy * r_ - qz * q_,
-                           qw * q_ - qx * r_ + qz * p_,
-                           qw * r_ + qx * q_ - qy * p_])
-    Iw = mdl.I * w
-    wdot = (u[1:] - np.cross(w, Iw)) / mdl.I
-    fdot = (f_cmd_n - f) / mdl.tau_m
-    return np.concatenate([v, acc, qdot, wdot, fdot])
+    T, tx, ty, tz = u.tolist()
+    r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+    wx, wy, wz = wind_mps.tolist() if isinstance(wind_mps, np.ndarray) else wind_mps
+    ax_, ay_, az_ = vx - wx, vy - wy, vz - wz
+    dx, dy, dz = mdl.Dl
+    # body-frame drag -D R^T v_air, then back to world, plus thrust along body z
+    bx = -dx * (r00 * ax_ + r10 * ay_ + r20 * az_)
+    by = -dy * (r01 * ax_ + r11 * ay_ + r21 * az_)
+    bz = -dz * (r02 * ax_ + r12 * ay_ + r22 * az_) + T
+    m = mdl.m
+    acc_x = (r00 * bx + r01 * by + r02 * bz) / m
+    acc_y = (r10 * bx + r11 * by + r12 * bz) / m
+    acc_z = (r20 * bx + r21 * by + r22 * bz) / m - mdl.g
+    Ix, Iy, Iz = mdl.Il
+    out = np.empty(17)
+    out[0:3] = (vx, vy, vz)
+    out[3:6] = (acc_x, acc_y, acc_z)
+    out[6:10] = (0.5 * (-qx * p_ - qy * q_ - qz * r_), 0.5 * (qw * p_ + qy * r_ - qz * q_),
+                 0.5 * (qw * q_ - qx * r_ + qz * p_), 0.5 * (qw * r_ + qx * q_ - qy * p_))
+    # Euler's equations, I w' = tau - w x I w
+    out[10:13] = ((tx - (q_ * Iz * r_ - r_ * Iy * q_)) / Ix,
+                  (ty - (r_ * Ix * p_ - p_ * Iz * r_)) / Iy,
+                  (tz - (p_ * Iy * q_ - q_ * Ix * p_)) / Iz)
+    out[13:17] = (f_cmd_n - f) / mdl.tau_m
+    return out
 
 
 def pack(s: VehicleState) -> np.ndarray:
@@ -365,10 +385,30 @@ def _unpack(x, t_s, contact):
     return VehicleState(t_s, x[0:3].copy(), x[3:6].copy(), x[6:10].copy(), x[10:13].copy(), x[13:17].copy(), contact)
 
 
+_REACH_CACHE: dict = {}
+
+
+def deck_top_bound_m(surfaces: Surfaces) -> float:
+    """Highest z any point of the deck plate can reach (offset + heave amplitudes + tilt)."""
+    key = id(surfaces.deck_motion), surfaces.deck_half_size_m
+    hit = _REACH_CACHE.get(key)
+    if hit is not None and hit[0] is surfaces.deck_motion:
+        return hit[1]
+    mo = surfaces.deck_motion
+    z = mo.position_m[2] + sum(abs(t.amplitude) for t in mo.heave)
+    tilt = sum(abs(mo.euler_rad[i]) + sum(abs(t.amplitude) for t in mo.terms(d)) for i, d in ((0, "roll"), (1, "pitch")))
+    z += surfaces.deck_half_size_m * math.sqrt(2.0) * math.sin(min(tilt, math.pi / 2))
+    _REACH_CACHE[key] = (mo, z)
+    return z
+
+
 def _touchdown(s: VehicleState, params: VehicleParams, surfaces: Surfaces) -> ContactEvent | None:
     R = quat_to_matrix(s.q_world_body)
     feet = s.p_world_m - surfaces.gear_height_m * R[:, 2]
-    pose = deck_pose(surfaces, s.t_s)
+    near_deck = surfaces.deck_motion is not None and feet[2] <= deck_top_bound_m(surfaces) + 1e-6
+    if not near_deck and (surfaces.ground_z_m is None or feet[2] > surfaces.ground_z_m):
+        return None   # far above everything: skip the deck's pose (the costly part)
+    pose = deck_pose(surfaces, s.t_s) if near_deck else None
     on_deck_footprint = pose is not None and _inside(pose, s.p_world_m, surfaces.deck_half_size_m)
     if on_deck_footprint:
         n = pose.R_world_deck[:, 2]
