@@ -465,11 +465,11 @@ def review_cmd(
     """Review a run: outcome, touchdown errors, tracking, setpoint timing, replans, mocap, failsafes."""
     import json
 
-    from flightlog.review import RunFolderError, review_run
+    from flightlog.review import PlotDirError, RunFolderError, review_run
 
     try:
         rv = review_run(logdir, plot_dir=plot)
-    except RunFolderError as exc:
+    except (RunFolderError, PlotDirError) as exc:
         fail(str(exc), 2)
     except OSError as exc:
         fail(f"{logdir}: cannot read ({exc.strerror or exc})", 2)

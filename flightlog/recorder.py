@@ -221,9 +221,9 @@ class Recorder:
         """Queue a pose (position m, quaternion (w, x, y, z) world <- body) as foxglove.PoseInFrame
         on ``topic`` and as foxglove.FrameTransform on ``/tf``."""
         t = self._clock_ns() if t_mono_ns is None else int(t_mono_ns)
-        p = tuple(float(v) for v in p_world_m)
-        q = tuple(float(v) for v in q_world_body)
-        self._put(("pose", topic, p, q, t, frame_id))
+        p, q = p_world_m, q_world_body  # copied into floats now: the caller may reuse its arrays
+        self._put(("pose", topic, (float(p[0]), float(p[1]), float(p[2])),
+                   (float(q[0]), float(q[1]), float(q[2]), float(q[3])), t, frame_id))
 
     def event(self, kind: str, text: str, t_mono_ns: int | None = None, **fields) -> None:
         """Queue an event on ``/events`` (mirrored on ``/log``): outcome, touchdown, failsafe, replan, ..."""

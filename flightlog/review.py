@@ -14,6 +14,10 @@ from flightlog.reader import RunFolderError, RunLog, read_candump, read_run, rea
 from flightlog.series import FlightData, extract
 
 
+class PlotDirError(ValueError):
+    """The --plot folder cannot be used; ``str()`` is the one-line message for the user."""
+
+
 @dataclass
 class Review:
     run: RunLog
@@ -67,6 +71,8 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
                params: ReviewParams = ReviewParams()) -> Review:
     """Review one run folder. Raises :class:`RunFolderError` (one line) for a folder that is not a
     run or holds no messages; a truncated run is reviewed, with a warning."""
+    if plot_dir is not None and Path(plot_dir).exists() and not Path(plot_dir).is_dir():
+        raise PlotDirError(f"--plot {plot_dir}: is a file, expected a folder to write the plots into")
     run = read_run(run_dir)
     warnings = list(run.warnings)
     n_tlog, by_sys = _mavlink_counts(run.run_dir, warnings)
@@ -98,9 +104,12 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
     if plot_dir is not None:
         from flightlog.plots import write_plots, write_report
         out = Path(plot_dir)
-        rv.plots = write_plots(data, metrics, out)
-        rv.report = write_report(metrics, rv.plots, out / "report.html")
+        try:
+            rv.plots = write_plots(data, metrics, out)
+            rv.report = write_report(metrics, rv.plots, out / "report.html")
+        except OSError as exc:
+            raise PlotDirError(f"--plot {plot_dir}: cannot write ({exc.strerror or exc})") from None
     return rv
 
 
-__all__ = ["Review", "ReviewParams", "RunFolderError", "review_run"]
+__all__ = ["PlotDirError", "Review", "ReviewParams", "RunFolderError", "review_run"]

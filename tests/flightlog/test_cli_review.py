@@ -78,6 +78,13 @@ def test_truncated_log_is_reviewed_with_a_warning(flight, tmp_path):
     assert re.search(r"^warning: run\.mcap is truncated", r.stderr, flags=re.M)
 
 
+def test_plot_dir_that_is_a_file_one_line_exit_2(flight, tmp_path):
+    f = tmp_path / "plots"
+    f.write_text("not a folder")
+    r = land_review(flight[0], "--plot", f)
+    assert r.returncode == 2 and r.stderr.strip() == f"error: --plot {f}: is a file, expected a folder to write the plots into"
+
+
 @pytest.mark.parametrize("case", ["missing", "file", "not a run", "empty run", "folder of runs"])
 def test_bad_logdir_one_line_exit_2(case, tmp_path, flight):
     if case == "missing":
