@@ -48,6 +48,49 @@ def default_eds_path() -> Path:
     return Path(__file__).resolve().parent.parent / "rig" / "cia402_drive.eds"
 
 
+@dataclass(frozen=True)
+class _Trapezoid:
+    """Time-optimal move over ``dist`` (>= 0) in direction ``sgn`` from speed v0 (>= 0, towards
+    the target) with cruise speed vp, acceleration a and deceleration d: the closed form."""
+
+    x0: float
+    sgn: float
+    v0: float
+    vpk: float
+    a: float
+    d: float
+    t1: float
+    t2: float
+    t3: float
+
+    @staticmethod
+    def plan(x0, v0, dist, sgn, vp, a, d) -> "_Trapezoid":
+        vpk = min(max(vp, v0), math.sqrt((2.0 * a * d * dist + d * v0 * v0) / (a + d)))
+        t1 = max(0.0, (vpk - v0) / a)
+        d1 = (vpk * vpk - v0 * v0) / (2.0 * a)
+        d3 = vpk * vpk / (2.0 * d)
+        t2 = max(0.0, (dist - d1 - d3) / vpk) if vpk > 0 else 0.0
+        return _Trapezoid(x0, sgn, v0, vpk, a, d, t1, t2, vpk / d)
+
+    @property
+    def duration(self) -> float:
+        return self.t1 + self.t2 + self.t3
+
+    def at(self, t: float) -> tuple[float, float]:
+        """(position, velocity) t seconds after the start."""
+        v0, vpk, a, d = self.v0, self.vpk, self.a, self.d
+        if t <= self.t1:
+            s, v = v0 * t + 0.5 * a * t * t, v0 + a * t
+        elif t <= self.t1 + self.t2:
+            s = (vpk * vpk - v0 * v0) / (2 * a) + vpk * (t - self.t1)
+            v = vpk
+        else:
+            tau = min(t, self.duration) - self.t1 - self.t2
+            s = (vpk * vpk - v0 * v0) / (2 * a) + vpk * self.t2 + vpk * tau - 0.5 * d * tau * tau
+            v = vpk - d * tau
+        return self.x0 + self.sgn * s, self.sgn * max(v, 0.0)
+
+
 @dataclass
 class DriveModel:
     """One emulated axis. ``x`` is the physical position (counts from the negative limit switch);
@@ -69,6 +112,7 @@ class DriveModel:
     _cw: int = 0
     _target: int = 0
     _pp_target: float | None = None
+    _trap: tuple | None = None             # (target, _Trapezoid, t since its start)
     _setpoint_ack: bool = False
     _homing: bool = False
     _homing_done: bool = False
@@ -200,6 +244,7 @@ class DriveModel:
         self.state = "OPERATION ENABLED"
         self.demand = self.x
         self._pp_target = None
+        self._trap = None
         self._csp_prev = self._csp_cur = None
         self._homing = False
 
@@ -207,6 +252,7 @@ class DriveModel:
         self.v = 0.0
         self.demand = self.x
         self._pp_target = None
+        self._trap = None
         self._homing = False
 
     def _mode_bits(self, cw: int, rising: int):
@@ -217,6 +263,7 @@ class DriveModel:
                     tgt = (self._pp_target if self._pp_target is not None else self.x) + float(self._target)
                 lo, hi = self._limits()
                 self._pp_target = min(max(tgt, lo), hi)
+                self._trap = None   # re-plan from the present position and speed
                 self._setpoint_ack = True
             elif not cw & 0x10:
                 self._setpoint_ack = False
@@ -256,6 +303,7 @@ class DriveModel:
         self.error_code, self.error_register = code, register
         self.state = "FAULT REACTION ACTIVE"
         self._pp_target = None
+        self._trap = None
         self._homing = False
         return [(code, register)]
 
@@ -314,19 +362,22 @@ class DriveModel:
 
     def _profile_step(self, h: float, target: float, vprof: float):
         acc, dec = float(self.p(0x6083, 0, 1e5)), float(self.p(0x6084, 0, 1e5))
-        e = target - self.demand
-        if abs(e) < 0.5 and abs(self.v) <= dec * h:
+        if self._trap is None or self._trap[0] != target:
+            e = target - self.demand
+            sgn = 1.0 if e >= 0 else -1.0
+            v0 = self.v * sgn
+            if v0 < 0.0 or v0 * v0 / (2.0 * dec) > abs(e) + 1e-9:
+                # moving away or too fast to stop in time: brake to rest first, plan from there
+                self._ramp_to_zero(h, dec)
+                self.demand += self.v * h
+                return
+            self._trap = (target, _Trapezoid.plan(self.demand, v0, abs(e), sgn, vprof, acc, dec), 0.0)
+        tgt, trap, t = self._trap
+        t += h
+        self.demand, self.v = trap.at(t)
+        self._trap = (tgt, trap, t)
+        if t >= trap.duration:
             self.demand, self.v = target, 0.0
-            return
-        v_des = math.copysign(min(vprof, math.sqrt(2.0 * dec * abs(e))), e)
-        a = acc if abs(v_des) > abs(self.v) and v_des * self.v >= 0 else dec
-        dv = max(-a * h, min(a * h, v_des - self.v))
-        self.v += dv
-        step = self.v * h
-        if abs(step) >= abs(e) and step * e > 0:
-            self.demand, self.v = target, 0.0
-        else:
-            self.demand += step
 
     def _homing_step(self, h: float):
         method = self.p(0x6098, 0, 37)
@@ -346,8 +397,12 @@ class DriveModel:
         frac = min(1.0, max(0.0, (t - self._csp_t0) / T))
         sp = self._csp_prev + (self._csp_cur - self._csp_prev) * frac
         v_ff = (self._csp_cur - self._csp_prev) / T if frac < 1.0 else 0.0
-        v_des = max(-vmax, min(vmax, v_ff + _CSP_GAIN_PER_S * (sp - self.demand)))
         a = float(self.p(0x6083, 0, 1e5))
+        e = sp - self.demand
+        # position loop: proportional near the set-point, never faster than it can brake (sqrt(2 a e)),
+        # so the acceleration limit cannot make it overshoot into a limit cycle
+        corr = math.copysign(min(_CSP_GAIN_PER_S * abs(e), math.sqrt(2.0 * a * abs(e))), e)
+        v_des = max(-vmax, min(vmax, v_ff + corr))
         self.v += max(-a * h, min(a * h, v_des - self.v))
         self.demand += self.v * h
 

@@ -1,0 +1,193 @@
+"""The emulated CiA 402 drive: the pure model against CiA 402 and closed forms, then over the bus."""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+import uuid
+
+import can
+import canopen
+import pytest
+
+from sim.cia402_emulator import CiA402Emulator, DriveModel, EMCY_FOLLOWING_ERROR, default_eds_path
+
+STATE_MASK = 0x6F
+
+
+def _model(params=None):
+    m = DriveModel(x=0.0, encoder_offset=0.0)
+    base = {(0x607F, 0): 1000, (0x6081, 0): 1000, (0x6083, 0): 4000, (0x6084, 0): 4000, (0x6085, 0): 8000,
+            (0x6065, 0): 500, (0x6067, 0): 2, (0x605A, 0): 6, (0x6098, 0): 17, (0x6099, 1): 1000,
+            (0x609A, 0): 10000, (0x607C, 0): 0, (0x1006, 0): 10000}
+    base.update(params or {})
+    m.params.update(base)
+    return m
+
+
+def _enable(m, mode):
+    m.write(0x6060, 0, mode)
+    for cw in (0x06, 0x07, 0x0F):
+        m.controlword(cw)
+    assert m.state == "OPERATION ENABLED"
+
+
+def test_state_machine_statuswords_follow_cia402():
+    m = _model()
+    seq = [(None, 0x40), (0x06, 0x21), (0x07, 0x23), (0x0F, 0x27), (0x07, 0x23), (0x0F, 0x27), (0x02, 0x07),
+           (0x00, 0x40), (0x06, 0x21), (0x00, 0x40)]
+    for cw, expected in seq:
+        if cw is not None:
+            m.controlword(cw)
+        assert m.statusword & STATE_MASK == expected, (hex(cw or 0), hex(m.statusword))
+    # a fault: fault reaction (0x0F), then FAULT (0x08) once stopped; reset on the rising edge of bit 7
+    _enable(m, 1)
+    emcy = m.inject_fault(0x2310)
+    assert emcy == [(0x2310, 0x03)] and m.statusword & 0x4F == 0x0F
+    m.step(0.01)
+    assert m.statusword & 0x4F == 0x08
+    m.controlword(0x80)
+    assert m.controlword(0x80) == [] and m.statusword & 0x4F == 0x40  # edge, not level
+    assert m.error_code == 0
+
+
+def _run_pp(m, target, dt=0.001, t_max=20.0):
+    m.write(0x607A, 0, target)
+    m.controlword(0x1F)
+    m.controlword(0x0F)
+    t, vmax, amax, prev_v = 0.0, 0.0, 0.0, 0.0
+    while not (m.statusword & 0x0400) and t < t_max:
+        m.step(dt)
+        t += dt
+        vmax = max(vmax, abs(m.v))
+        amax = max(amax, abs(m.v - prev_v) / dt)
+        prev_v = m.v
+    return t, vmax, amax
+
+
+@pytest.mark.parametrize("distance, expected_s", [
+    (5000, 5000 / 1000 + 1000 / 4000),            # trapezoid: d/v + v/a
+    (100, 2 * math.sqrt(100 / 4000)),             # triangle: 2 sqrt(d/a)
+])
+def test_profile_position_time_matches_closed_form(distance, expected_s):
+    m = _model()
+    _enable(m, 1)
+    t, vmax, amax = _run_pp(m, distance)
+    assert m.position_actual == distance
+    assert t == pytest.approx(expected_s, abs=0.01)
+    assert vmax <= 1000 + 1e-9 and amax <= 4000 * 1.001
+
+
+def test_homing_on_the_negative_switch_sets_the_home_offset():
+    m = _model({(0x607C, 0): 777})
+    m.x = 1500.0
+    m.encoder_offset = 4242.0
+    _enable(m, 6)
+    m.controlword(0x1F)
+    t = 0.0
+    while not m.homed and t < 5.0:
+        m.step(0.005)
+        t += 0.005
+    assert m.homed and m.position_actual == 777
+    assert t == pytest.approx(1500 / 1000 + 1000 / 10000 / 2, abs=0.02)   # ramp to speed, then cruise
+    assert m.statusword & 0x1400 == 0x1400       # homing attained + target reached
+
+
+def test_csp_reports_last_periods_target_on_sync():
+    """Targets latched on SYNC k are reached by SYNC k+1 (a ramp at 300 counts/s, 100 Hz)."""
+    m = _model()
+    _enable(m, 8)
+    T, t = 0.01, 0.0
+    errors = []
+    for k in range(200):
+        m.write(0x607A, 0, int(round(3.0 * k)))
+        m.advance_to(t)
+        if k > 20:
+            errors.append(m.position_actual - round(3.0 * (k - 1)))
+        m.sync(t)
+        t += T
+    assert max(abs(e) for e in errors) <= 1
+
+
+def test_quick_stop_distance_is_v_squared_over_two_a():
+    m = _model({(0x6081, 0): 1000, (0x6085, 0): 8000})
+    _enable(m, 1)
+    m.write(0x607A, 0, 100000)
+    m.controlword(0x1F)
+    m.controlword(0x0F)
+    for _ in range(1000):
+        m.step(0.001)                           # cruising at 1000 counts/s by now
+    assert m.v == pytest.approx(1000)
+    x0 = m.x
+    m.controlword(0x02)
+    for _ in range(500):
+        m.step(0.001)
+    assert m.state == "QUICK STOP ACTIVE" and m.v == 0.0
+    assert m.x - x0 == pytest.approx(1000 ** 2 / (2 * 8000), abs=1.0)
+
+
+def test_software_limits_clamp_targets():
+    m = _model({(0x607D, 1): -50, (0x607D, 2): 300})
+    _enable(m, 1)
+    _run_pp(m, 5000)
+    assert m.position_actual == 300
+
+
+def test_a_stalled_axis_raises_a_following_error_fault():
+    m = _model()
+    _enable(m, 1)
+    m.stalled = True
+    m.write(0x607A, 0, 5000)
+    m.controlword(0x1F)
+    emcy = []
+    for _ in range(2000):
+        emcy += m.step(0.001)
+        if emcy:
+            break
+    assert emcy == [(EMCY_FOLLOWING_ERROR, 0x01)]
+    assert m.state in ("FAULT REACTION ACTIVE", "FAULT") and m.position_actual == 0
+
+
+def test_emulator_over_the_bus_sdo_heartbeat_pdo_mapping():
+    ch = f"test-emu-{uuid.uuid4().hex}"
+    emu_net = canopen.Network(can.Bus(interface="virtual", channel=ch, receive_own_messages=False))
+    emu_net.connect()
+    master = canopen.Network()
+    master.connect(interface="virtual", channel=ch, receive_own_messages=False)
+    emu = CiA402Emulator(emu_net, 5, name="axis")
+    try:
+        node = master.add_node(5, str(default_eds_path()))
+        beats = []
+        node.nmt.add_heartbeat_callback(beats.append)
+        emu.boot()
+        assert node.sdo[0x1000].raw == 0x00020192          # CiA 402 drive, device profile 402
+        node.sdo[0x1017].raw = 20
+        t = node.tpdo[1]
+        t.clear()
+        t.add_variable(0x6041)
+        t.add_variable(0x6064)
+        t.trans_type, t.enabled, t.cob_id = 1, True, 0x185
+        for m in (node.tpdo[2], node.rpdo[1], node.rpdo[2]):
+            m.clear()
+            m.cob_id, m.enabled = m.predefined_cob_id, False
+        node.tpdo.save()
+        node.rpdo.save()
+        node.nmt.state = "OPERATIONAL"
+        deadline = time.monotonic() + 2.0
+        while 5 not in beats and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert 127 in beats and 5 in beats                 # pre-operational, then operational
+        node.sdo[0x6040].raw = 0x06                        # shutdown over SDO
+        got = None
+        for _ in range(50):
+            master.sync.transmit()
+            if t.wait_for_reception(0.05):
+                got = (t["Statusword"].raw, t["Position actual value"].raw)
+                if got[0] & 0x6F == 0x21:
+                    break
+        assert got is not None and got[0] & 0x6F == 0x21 and got[1] == emu.model.position_actual
+    finally:
+        emu.close()
+        master.disconnect()
+        emu_net.disconnect()
