@@ -112,6 +112,7 @@ def loop_periods(tmp: str) -> dict[str, dict[str, float]]:
     pkt = _mav_packet()
     period_ns = 10_000_000
     periods = {"without": [], "with": []}
+    lateness = {"without": [], "with": []}  # how long after its deadline the loop got to run (GIL, OS)
     tick_cost = []
     rec = Recorder.create(tmp, "bench-loop")
     try:
@@ -130,6 +131,7 @@ def loop_periods(tmp: str) -> dict[str, dict[str, float]]:
                     if rem > 1_200_000:
                         time.sleep((rem - 1_000_000) / 1e9)
                 now = time.monotonic_ns()
+                lateness[use].append((now - t_next) / 1e3)
                 if last is not None:
                     periods[use].append((now - last) / 1e6)
                 last = now
@@ -145,8 +147,11 @@ def loop_periods(tmp: str) -> dict[str, dict[str, float]]:
     stats = {}
     for key, v in periods.items():
         a = np.asarray(v[1:])
+        late = np.asarray(lateness[key])
         stats[key] = {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
-                      "max_ms": float(np.max(a)), "n": int(a.size)}
+                      "max_ms": float(np.max(a)), "n": int(a.size),
+                      "late_p50_us": float(np.percentile(late, 50)), "late_p99_us": float(np.percentile(late, 99)),
+                      "late_max_us": float(np.max(late))}
     tc = np.asarray(tick_cost)
     stats["tick_cost_us"] = {"p50": float(np.percentile(tc, 50)), "p99": float(np.percentile(tc, 99)),
                              "max": float(np.max(tc))}
@@ -166,16 +171,16 @@ def main() -> None:
     for k, v in cost.items():
         print(f"  {k:16s} {v:12.0f} ns {cost_alone[k]:11.0f} ns")
     print(f"  (building the setpoint dict itself, outside the recorder: {dict_ns:.0f} ns)")
-    per_tick_ns = 2 * cost["log(/setpoint)"] + cost["mavlink"] + 1.2 * 2 * (cost["log_pose"] + cost["log(/setpoint)"])
-    print(f"  estimated per 10 ms tick of the flight mix: {per_tick_ns / 1e3:.1f} us "
-          f"({per_tick_ns / 1e7 * 100:.2f} % of the period)")
+    print("  (a tight loop outruns the writer, so the queue backs up to ~10^5 items and Python's cyclic GC\n"
+          "   over them shows in these figures; in the 100 Hz loop below the queue stays short)")
     print(f"writer throughput: {thr:,.0f} items/s (median of {REPEATS}); the flight needs {LOOP_RATE} items/s: "
           f"headroom x{thr / LOOP_RATE:.1f}")
     print(f"100 Hz loop, {LOOP_S:.0f} s with and {LOOP_S:.0f} s without the recorder, alternated in one run:")
     for key in ("without", "with"):
         s = loop[key]
-        print(f"  {key:8s} period p50 {s['p50_ms']:.3f} ms  p99 {s['p99_ms']:.3f} ms  max {s['max_ms']:.3f} ms  (n={s['n']})")
-    print(f"  recorder calls per tick: p50 {loop['tick_cost_us']['p50']:.1f} us, p99 {loop['tick_cost_us']['p99']:.1f} us, "
+        print(f"  {key:8s} period p50 {s['p50_ms']:.3f} ms  p99 {s['p99_ms']:.3f} ms  max {s['max_ms']:.3f} ms  (n={s['n']}); "
+              f"wake after deadline p50 {s['late_p50_us']:.0f} us  p99 {s['late_p99_us']:.0f} us  max {s['late_max_us']:.0f} us")
+    print(f"  recorder calls per tick (the whole flight mix, measured in the loop): p50 {loop['tick_cost_us']['p50']:.1f} us, p99 {loop['tick_cost_us']['p99']:.1f} us, "
           f"max {loop['tick_cost_us']['max']:.1f} us; dropped {loop['dropped']}")
     print(f"  ratio p99 with/without: {loop['with']['p99_ms'] / loop['without']['p99_ms']:.3f}")
 
