@@ -34,9 +34,18 @@ class Reference:
     body_rate_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @staticmethod
-    def from_trajectory(traj, t_s: float) -> "Reference":
-        """The planner's trajectory (planner.trajectory.Trajectory) at t_s, clamped to its span."""
+    def from_trajectory(traj, t_s: float, lookahead_s: float = 0.0) -> "Reference":
+        """The planner's trajectory (planner.trajectory.Trajectory) at t_s, clamped to its span.
+
+        ``lookahead_s`` takes the feed-forward part (acceleration, so the thrust direction, yaw and
+        body rates) that much ahead of the position and velocity: it leads the autopilot's
+        attitude loop and the rotors, which lag the command by tens of milliseconds.
+        """
         s = traj.sample(t_s)
+        if lookahead_s > 0.0:
+            a = traj.sample(t_s + lookahead_s)
+            return Reference(s["position_m"], s["velocity_mps"], a["acceleration_mps2"], float(a["euler_rad"][2]),
+                             a["body_rate_radps"])
         return Reference(s["position_m"], s["velocity_mps"], s["acceleration_mps2"], float(s["euler_rad"][2]),
                          s["body_rate_radps"])
 
@@ -96,11 +105,11 @@ def make_controller(vehicle, *, use_mrac: bool = True, weights: LqrWeights = Lqr
                     tilt_max_rad: float | None = None) -> ControllerState:
     """Initial controller for the nominal vehicle of a scenario (planner.scenario.Vehicle).
 
-    ``tilt_max_rad`` defaults to the smaller of the scenario's roll/pitch limits and 70 deg.
+    ``tilt_max_rad`` defaults to the smaller of the scenario's roll/pitch limits and 85 deg.
     """
     lqr = design_translational_lqr(vehicle.mass_kg, weights)
     tilt = tilt_max_rad if tilt_max_rad is not None else min(vehicle.euler_limit_rad[0], vehicle.euler_limit_rad[1],
-                                                             math.radians(70.0))
+                                                             math.radians(85.0))
     cfg = ControllerConfig(vehicle.mass_kg, vehicle.thrust_min_n, vehicle.thrust_max_n, tilt,
                            thrust_model or ThrustModel(vehicle.thrust_max_n), lqr,
                            design_mrac(lqr, mrac_params) if use_mrac else None)
@@ -149,3 +158,19 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
                           cfg.thrust_model.normalized(thrust), thrust, a_cmd, a_ad)
     new = replace(state, mrac=mrac, rms_accum_m2=state.rms_accum_m2 + float(e[:3] @ e[:3]), ticks=state.ticks + 1)
     return new, sp
+
+
+def press_into_deck(ref: Reference, deck_normal_world, t_to_go_s: float, depth_m: float = 0.03,
+                    window_s: float = 0.4, speed_mps: float = 0.1) -> Reference:
+    """The reference moved into the deck over the last ``window_s`` before touchdown.
+
+    The plan ends on the deck with zero relative velocity, a grazing contact that a lagging vehicle
+    reaches late, while the deck keeps moving. Aiming ``depth_m`` below the deck surface (along
+    its normal), with ``speed_mps`` of relative approach speed blended in, makes contact happen near
+    t_f at a small, chosen approach speed. ``t_to_go_s`` <= 0 gives the full offset.
+    """
+    n = np.asarray(deck_normal_world, float)
+    s = 1.0 if t_to_go_s <= 0.0 else max(0.0, 1.0 - t_to_go_s / window_s)
+    s = s * s * (3.0 - 2.0 * s)   # smoothstep: no jump in the reference
+    return replace(ref, position_m=np.asarray(ref.position_m) - depth_m * s * n,
+                   velocity_mps=np.asarray(ref.velocity_mps) - speed_mps * s * n)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controller.tracking import ControllerState, Reference, VehicleMeasurement, step as controller_step
+from controller.tracking import ControllerState, Reference, VehicleMeasurement, press_into_deck, step as controller_step
 from gcs.frames import matrix_to_euler
 from planner.platform import platform_state
 from planner.trajectory import Trajectory
@@ -120,14 +120,17 @@ def _deck_reference(scenario, t_s: float, descend_mps: float = 0.1, below_m: flo
 def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller: ControllerState,
                    wind: Wind = Wind(), autopilot: AutopilotParams | None = None, rate_hz: float = 100.0,
                    physics_hz: float = 500.0, t_extra_s: float = 1.0, deck_half_size_m: float = 0.4,
-                   ground_z_m: float | None = None, t_hover_s: float = 0.0) -> FlightResult:
+                   ground_z_m: float | None = None, t_hover_s: float = 0.0,
+                   lookahead_s: float = 0.0, press_depth_m: float = 0.02) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
     solves: the MRAC adapts to the true vehicle and wind there), then the plan's clock starts.
     The deck follows ``scenario.platform`` on the plan's clock. There is no ground unless
     ``ground_z_m`` is given (the paper's decks heave through z = 0). RMS and maximum position
-    errors are over the plan's span [0, t_f].
+    errors are over the plan's span [0, t_f]. Over the plan's last 0.4 s the reference is aimed
+    ``press_depth_m`` into the deck (controller.tracking.press_into_deck) so that contact comes
+    near t_f instead of grazing late.
     """
     # the autopilot's tilt limit (MPC_TILTMAX_AIR) set to what the controller may command
     ap = autopilot or autopilot_params_for(truth, tilt_max_rad=max(math.radians(45.0), controller.config.tilt_max_rad))
@@ -151,7 +154,11 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         if t < 0.0:
             ref = Reference.hold(traj.position_m[0], float(traj.euler_rad[0, 2]))
         elif t <= traj.t_f_s:
-            ref = Reference.from_trajectory(traj, t)
+            ref = Reference.from_trajectory(traj, t, lookahead_s)
+            if press_depth_m > 0.0:
+                from gcs.frames import euler_to_matrix
+                n_deck = euler_to_matrix(platform_state(scenario.platform, traj.t_f_s).euler_rad)[:, 2]
+                ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m)
         else:
             ref = _deck_reference(scenario, t)
         meas = VehicleMeasurement(s.p_world_m, s.v_world_mps, s.q_world_body, s.omega_body_radps)
@@ -171,3 +178,83 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         k += 1
     return FlightResult(np.array(ts), np.array(ps), np.array(rs), np.array(th), contact,
                         math.sqrt(sq / cnt) if cnt else 0.0, emax, s, ctrl)
+
+
+# ---------------------------------------------------------------- tables for the issue note and RESULTS
+
+def fastest_polynomial_plan(scenario, t_grid_s=None, margin: float = 1.0) -> Trajectory:
+    """The quickest :func:`polynomial_landing_trajectory` within the scenario's thrust, tilt and
+    body-rate limits (a stand-in for the time-optimal plan), its t_f stretched by ``margin``."""
+    v = scenario.vehicle
+    grid = np.arange(0.5, 8.0, 0.05) if t_grid_s is None else t_grid_s
+    for tf in grid:
+        tr = polynomial_landing_trajectory(scenario, float(tf), 120)
+        ok = (tr.thrust_n.min() >= v.thrust_min_n and tr.thrust_n.max() <= v.thrust_max_n and
+              np.all(np.abs(tr.euler_rad[:, :2]) <= np.array(v.euler_limit_rad[:2])))
+        if v.body_rate_limit_radps is not None:
+            ok = ok and np.all(np.abs(tr.body_rate_radps) <= np.array(v.body_rate_limit_radps))
+        if ok:
+            return polynomial_landing_trajectory(scenario, float(tf) * margin, 200)
+    raise ValueError(f"{scenario.name}: no polynomial landing within the limits below t_f = {grid[-1]:.1f} s")
+
+
+@dataclass(frozen=True)
+class LandingRow:
+    scenario: str
+    plan: str                      # "planner" or "polynomial stand-in"
+    controller: str                # "LQR" or "LQR+MRAC"
+    model_error: str               # e.g. "nominal" or "mass x1.2, wind 2 m/s"
+    t_f_s: float
+    landed_on: str | None
+    t_touchdown_s: float | None
+    position_error_m: float | None
+    relative_normal_speed_mps: float | None
+    attitude_error_deg: float | None
+    rms_position_error_m: float
+    max_position_error_m: float
+
+
+def lab_tuned_autopilot(truth: VehicleParams, nominal=None) -> AutopilotParams:
+    """The inner loops as a lab would set them up for aggressive flight: attitude P 10 1/s instead
+    of PX4's default 6.5 (the rate loop is unchanged) and, from the scenario's vehicle
+    (``nominal``, planner.scenario.Vehicle), its tilt limit (at most 85 deg) and rate limits
+    (1.2 x the plan's body-rate limit, or 12 rad/s roll/pitch and 6 rad/s yaw when it has none)."""
+    tilt = math.radians(70.0)
+    rates = (12.0, 12.0, 6.0)
+    if nominal is not None:
+        tilt = min(math.radians(85.0), nominal.euler_limit_rad[0], nominal.euler_limit_rad[1])
+        if nominal.body_rate_limit_radps is not None:
+            rates = tuple(1.2 * r for r in nominal.body_rate_limit_radps)
+    return autopilot_params_for(truth, att_p=(10.0, 10.0, 2.8), tilt_max_rad=tilt, rate_max_radps=rates)
+
+
+def landing_row(scenario, traj, plan_label: str, *, use_mrac: bool, mass_scale: float = 1.0,
+                wind_mps=(0.0, 0.0, 0.0), t_hover_s: float = 2.0, tuned: bool = True) -> LandingRow:
+    """Fly one case and summarise it (the true vehicle = nominal scaled by ``mass_scale``)."""
+    from controller.tracking import make_controller
+    from sim.vehicle import vehicle_params_from_scenario
+    truth = vehicle_params_from_scenario(scenario.vehicle, mass_scale=mass_scale)
+    r = fly_trajectory(traj, scenario, truth, make_controller(scenario.vehicle, use_mrac=use_mrac),
+                       Wind(tuple(wind_mps)), autopilot=lab_tuned_autopilot(truth, scenario.vehicle) if tuned else None,
+                       t_hover_s=t_hover_s)
+    c = r.contact
+    err = "nominal" if mass_scale == 1.0 and not any(wind_mps) else \
+        f"mass x{mass_scale:g}, wind {np.linalg.norm(wind_mps):g} m/s"
+    name = ("LQR+MRAC" if use_mrac else "LQR") + ("" if tuned else ", PX4 default att. P")
+    return LandingRow(scenario.name, plan_label, name, err, traj.t_f_s,
+                      c.surface if c else None, c.t_s if c else None, c.position_error_plane_m if c else None,
+                      c.relative_normal_speed_mps if c else None, math.degrees(c.attitude_error_rad) if c else None,
+                      r.rms_position_error_m, r.max_position_error_m)
+
+
+def rows_markdown(rows) -> str:
+    head = ("| scenario | plan | controller | model error | t_f (s) | touchdown on | t (s) | position error (m) "
+            "| rel. normal speed (m/s) | attitude error (deg) | RMS track error (m) | max track error (m) |")
+    lines = [head, "|" + "---|" * 12]
+    f = lambda x, fmt: "-" if x is None else format(x, fmt)  # noqa: E731
+    for r in rows:
+        lines.append(f"| {r.scenario} | {r.plan} | {r.controller} | {r.model_error} | {r.t_f_s:.3f} | "
+                     f"{r.landed_on or 'none'} | {f(r.t_touchdown_s, '.3f')} | {f(r.position_error_m, '.3f')} | "
+                     f"{f(r.relative_normal_speed_mps, '+.3f')} | {f(r.attitude_error_deg, '.1f')} | "
+                     f"{r.rms_position_error_m:.3f} | {r.max_position_error_m:.3f} |")
+    return "\n".join(lines)

@@ -208,6 +208,13 @@ def test_external_vision_is_accepted(vehicle):
     client.wait("HEARTBEAT", 1.5)
     assert ep.external_vision.count == 5
     assert ep.external_vision.last_position_ned_m == pytest.approx((1.0, 2.0, -0.5))
+    q = [1.0, 0.0, 0.0, 0.0]
+    client.conn.mav.odometry_send(123456, M.MAV_FRAME_LOCAL_FRD, M.MAV_FRAME_BODY_FRD, 0.5, -0.25, -1.0, q,
+                                  0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [float("nan")] * 21, [float("nan")] * 21)
+    client.wait("HEARTBEAT", 1.5)
+    assert ep.external_vision.count == 6 and ep.external_vision.last_msg == "ODOMETRY"
+    assert ep.external_vision.last_position_ned_m == pytest.approx((0.5, -0.25, -1.0))
+    assert any("external vision" in t for t in ep.statustexts)
 
 
 def test_bad_urls_are_one_line_errors():

@@ -1,0 +1,117 @@
+"""Software vehicle and controller benchmark: simulated seconds per wall second, controller tick cost,
+and the closed-loop landing tables (100 Hz controller, 500 Hz physics).
+
+Run: .venv/bin/python -m bench.bench_vehicle [--quick]
+Plans come from planner.api.plan when it exists and solves; otherwise from the polynomial stand-in
+(sim.vehicle_closed_loop.fastest_polynomial_plan), and the table says which.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from controller.tracking import Reference, VehicleMeasurement, make_controller, step as controller_step
+from planner.scenario import load_scenario, scenarios_dir
+from sim.autopilot import AttitudeCommand, AutopilotState, autopilot_params_for, autopilot_step
+from sim.vehicle import Wind, hover_state, step as vehicle_step, vehicle_params_from_scenario
+from sim.vehicle_closed_loop import fastest_polynomial_plan, fly_trajectory, landing_row, rows_markdown
+
+SCENARIOS = ("paper-fig6", "paper-fig7", "paper-experiment", "lab-deck")
+
+
+def _median(fn, runs=5):
+    return statistics.median(fn() for _ in range(runs))
+
+
+def bench_rates(runs=5):
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    P = vehicle_params_from_scenario(sc.vehicle)
+    ap = autopilot_params_for(P)
+    dt = 0.002
+    n = 1000  # 2 s simulated
+
+    def physics():
+        s = hover_state(P, (0.0, 0.0, 5.0))
+        u = np.full(4, 0.55)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            s = vehicle_step(s, u, P, dt).state
+        return n * dt / (time.perf_counter() - t0)
+
+    def physics_autopilot():
+        s = hover_state(P, (0.0, 0.0, 5.0))
+        st = AutopilotState()
+        cmd = AttitudeCommand(np.array([0.995, 0.0998, 0.0, 0.0]), np.zeros(3), 0.36)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            st, u = autopilot_step(st, cmd, s.q_world_body, s.omega_body_radps, dt, ap)
+            s = vehicle_step(s, u, P, dt).state
+        return n * dt / (time.perf_counter() - t0)
+
+    traj = fastest_polynomial_plan(sc)
+
+    def closed_loop():
+        t0 = time.perf_counter()
+        r = fly_trajectory(traj, sc, P, make_controller(sc.vehicle), t_hover_s=1.0, t_extra_s=0.5)
+        return (r.final_state.t_s + 1.0) / (time.perf_counter() - t0)
+
+    def controller_us():
+        c = make_controller(sc.vehicle)
+        ref = Reference(np.array([0.1, 0.0, 1.0]), np.zeros(3), np.zeros(3))
+        meas = VehicleMeasurement(np.zeros(3) + [0, 0, 1.0], np.array([0.1, 0.0, 0.0]))
+        t0 = time.perf_counter()
+        for _ in range(1000):
+            c, _ = controller_step(c, ref, meas, 0.01)
+        return (time.perf_counter() - t0) / 1000 * 1e6
+
+    return {"physics 500 Hz (sim s / wall s)": _median(physics, runs),
+            "physics + autopilot 500 Hz (sim s / wall s)": _median(physics_autopilot, runs),
+            "closed loop: controller 100 Hz + autopilot + physics 500 Hz (sim s / wall s)": _median(closed_loop, runs),
+            "controller.tracking.step (us per tick)": _median(controller_us, runs)}
+
+
+def plan_for(sc):
+    try:
+        from planner.api import plan
+    except ImportError:
+        return fastest_polynomial_plan(sc), "polynomial stand-in (no planner.api)"
+    t0 = time.perf_counter()
+    res = plan(sc)
+    if res.status != "solved":
+        return fastest_polynomial_plan(sc), f"polynomial stand-in (planner: {res.status})"
+    return res.trajectory, f"planner ({time.perf_counter() - t0:.1f} s solve)"
+
+
+def landing_tables(names=SCENARIOS):
+    nominal, compare = [], []
+    for name in names:
+        sc = load_scenario(scenarios_dir() / f"{name}.toml")
+        traj, label = plan_for(sc)
+        nominal.append(landing_row(sc, traj, label, use_mrac=True))
+        for mrac in (False, True):
+            compare.append(landing_row(sc, traj, label, use_mrac=mrac, mass_scale=1.2, wind_mps=(2.0, 0.0, 0.0)))
+    return nominal, compare
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    quick = "--quick" in argv
+    print("## rates (median of 5 runs)\n")
+    for k, v in bench_rates(3 if quick else 5).items():
+        print(f"- {k}: {v:.1f}")
+    if "--no-landing" in argv:
+        return
+    names = ("lab-deck",) if quick else SCENARIOS
+    nominal, compare = landing_tables(names)
+    print("\n## closed-loop landings, true vehicle = nominal, LQR+MRAC\n")
+    print(rows_markdown(nominal))
+    print("\n## 20 % heavier than the model, 2 m/s steady wind (east): LQR alone vs LQR+MRAC\n")
+    print(rows_markdown(compare))
+
+
+if __name__ == "__main__":
+    main()
