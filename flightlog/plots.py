@@ -103,14 +103,19 @@ def plot_inputs(data: FlightData):
     b = data.bounds or {}
     fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     t = sp.t_sent_s
-    ax[0].plot(t, sp.thrust_n, lw=1, label="thrust_n (setpoint)")
-    for k, p in enumerate(data.plans):
-        ax[0].plot(p.t0_s + p.traj.t_s, p.traj.thrust_n, "--", color="tab:blue", lw=0.8,
-                   alpha=0.6, label="plan u*" if k == 0 else None)
-    if b.get("thrust_n"):
-        for lim in b["thrust_n"]:
+    if np.any(np.isfinite(sp.thrust_n)):
+        ax[0].plot(t, sp.thrust_n, lw=1, label="thrust_n (setpoint)")
+        for k, p in enumerate(data.plans):
+            ax[0].plot(p.t0_s + p.traj.t_s, p.traj.thrust_n, "--", color="tab:blue", lw=0.8,
+                       alpha=0.6, label="plan u*" if k == 0 else None)
+        for lim in b.get("thrust_n") or ():
             ax[0].axhline(lim, color="tab:red", ls=":", lw=1)
-    ax[0].set_ylabel("thrust [N]")
+        ax[0].set_ylabel("thrust [N]")
+    else:  # only the normalised thrust was logged: its bounds are 0 and 1
+        ax[0].plot(t, sp.thrust_norm, lw=1, label="thrust_norm (setpoint)")
+        for lim in (0.0, 1.0):
+            ax[0].axhline(lim, color="tab:red", ls=":", lw=1)
+        ax[0].set_ylabel("thrust [0..1]")
     for i, (name, c) in enumerate(zip("pqr", ("tab:blue", "tab:orange", "tab:green"))):
         ax[1].plot(t, sp.body_rate_radps[:, i], color=c, lw=1, label=name)
         lim = (b.get("body_rate_limit_radps") or [None] * 3)[i]

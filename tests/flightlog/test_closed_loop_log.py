@@ -1,8 +1,9 @@
 """A dry-run-style log: the software vehicle's closed loop (sim.vehicle_closed_loop) recorded through
 the Recorder the way `land fly` is to log (topic contract in flightlog/topics.py), then reviewed.
 
-The review's numbers are checked against the simulation's own: its RMS tracking error over the
-plan's span and its touchdown report (the detector's numbers, carried by the touchdown event).
+The review's numbers are checked against the simulation's: its flown positions against the plan
+(sampled by the planner's own Trajectory.sample) and its touchdown report (the detector's numbers,
+carried by the touchdown event).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from planner.platform import platform_state
 from planner.scenario import load_scenario, scenarios_dir
 
 
-def test_closed_loop_flight_log_reviews_to_the_simulations_own_numbers(tmp_path):
+def test_closed_loop_flight_log_reviews_to_the_simulations_numbers(tmp_path):
     from controller.tracking import make_controller
     from sim.vehicle import vehicle_params_from_scenario
     from sim.vehicle_closed_loop import fly_trajectory, polynomial_landing_trajectory
@@ -54,8 +55,14 @@ def test_closed_loop_flight_log_reviews_to_the_simulations_own_numbers(tmp_path)
         rec.event(T.EVENT_OUTCOME, "landed", t_mono_ns=ns(c.t_s))
     m = review_run(rec.run_dir).metrics
     assert m["outcome"] == "landed" and m["touchdown_source"] == "event"
-    assert m["tracking_rms_m"] == pytest.approx(r.rms_position_error_m, rel=1e-9)
-    assert m["tracking_peak_m"] == pytest.approx(r.max_position_error_m, rel=1e-9)
+    # tracking against the plan, computed here with the planner's own sampling (Trajectory.sample)
+    # over the controller ticks inside [0, t_f]
+    inside = (r.t_s >= 0.0) & (r.t_s <= traj.t_f_s)
+    e = np.array([np.linalg.norm(r.position_m[k] - traj.sample(r.t_s[k])["position_m"])
+                  for k in np.nonzero(inside)[0]])
+    assert m["tracking_samples"] == e.size
+    assert m["tracking_rms_m"] == pytest.approx(float(np.sqrt(np.mean(e ** 2))), rel=1e-9)
+    assert m["tracking_peak_m"] == pytest.approx(float(e.max()), rel=1e-9)
     assert m["touchdown_position_error_m"] == pytest.approx(float(np.linalg.norm(c.position_error_m)))
     assert m["touchdown_relative_velocity_mps"] == pytest.approx(float(np.linalg.norm(c.relative_velocity_mps)))
     assert m["touchdown_attitude_error_deg"] == pytest.approx(math.degrees(c.attitude_error_rad))

@@ -80,6 +80,24 @@ def test_round_trip_messages_read_back_equal(tmp_path):
     assert summ["mono0_ns"] == rec.mono0_ns and summ["wall0_ns"] == rec.wall0_ns
 
 
+def test_producers_in_several_threads_keep_their_order(tmp_path):
+    import threading
+    with Recorder.create(tmp_path, "threads") as rec:
+        def produce(tid):
+            for k in range(500):
+                rec.log("/x", {"tid": tid, "k": k})
+        threads = [threading.Thread(target=produce, args=(i,)) for i in range(4)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join(timeout=10)
+    assert not any(th.is_alive() for th in threads)
+    got = [m.data for m in read_run(rec.run_dir).topic("/x")]
+    assert len(got) == 2000 and rec.dropped == 0
+    for tid in range(4):
+        assert [d["k"] for d in got if d["tid"] == tid] == list(range(500))
+
+
 def test_run_folder_name_and_collision(tmp_path):
     a = Recorder.create(tmp_path, "my run/1").close()
     b = Recorder.create(tmp_path, "my run/1").close()
