@@ -92,6 +92,8 @@ def landing_tables(names=SCENARIOS):
         sc = load_scenario(scenarios_dir() / f"{name}.toml")
         traj, label = plan_for(sc)
         nominal.append(landing_row(sc, traj, label, use_mrac=True))
+        nominal.append(landing_row(sc, traj, label, use_mrac=True, tuned=False))
+        nominal.append(landing_row(sc, traj, label, use_mrac=True, mocap_delay_ticks=1, mocap_noise=(0.001, 0.01)))
         for mrac in (False, True):
             compare.append(landing_row(sc, traj, label, use_mrac=mrac, mass_scale=1.2, wind_mps=(2.0, 0.0, 0.0)))
     return nominal, compare
@@ -107,7 +109,7 @@ def main(argv=None):
         return
     names = ("lab-deck",) if quick else SCENARIOS
     nominal, compare = landing_tables(names)
-    print("\n## closed-loop landings, true vehicle = nominal, LQR+MRAC\n")
+    print("\n## closed-loop landings, true vehicle = nominal, LQR+MRAC (lab-tuned autopilot unless said)\n")
     print(rows_markdown(nominal))
     print("\n## 20 % heavier than the model, 2 m/s steady wind (east): LQR alone vs LQR+MRAC\n")
     print(rows_markdown(compare))

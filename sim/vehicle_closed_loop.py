@@ -121,7 +121,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    wind: Wind = Wind(), autopilot: AutopilotParams | None = None, rate_hz: float = 100.0,
                    physics_hz: float = 500.0, t_extra_s: float = 1.0, deck_half_size_m: float = 0.4,
                    ground_z_m: float | None = None, t_hover_s: float = 0.0,
-                   lookahead_s: float = 0.0, press_depth_m: float = 0.02) -> FlightResult:
+                   lookahead_s: float = 0.0, press_depth_m: float = 0.02, measurement_delay_ticks: int = 0,
+                   position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
@@ -131,6 +132,9 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     errors are over the plan's span [0, t_f]. Over the plan's last 0.4 s the reference is aimed
     ``press_depth_m`` into the deck (controller.tracking.press_into_deck) so that contact comes
     near t_f instead of grazing late.
+
+    The controller sees the true state ``measurement_delay_ticks`` controller ticks old, with
+    Gaussian noise of ``position_noise_m`` and ``velocity_noise_mps`` (mocap latency and jitter).
     """
     # the autopilot's tilt limit (MPC_TILTMAX_AIR) set to what the controller may command
     ap = autopilot or autopilot_params_for(truth, tilt_max_rad=max(math.radians(45.0), controller.config.tilt_max_rad))
@@ -149,6 +153,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     contact = None
     sq, cnt, emax = 0.0, 0, 0.0
     k = -n_hover
+    history: list[VehicleState] = []
+    rng = np.random.default_rng(seed)
     while k * dt_c < t_end - 1e-9 and contact is None:
         t = k * dt_c     # plan clock; the vehicle's clock is the same (it starts at -t_hover_s)
         if t < 0.0:
@@ -161,7 +167,13 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                 ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m)
         else:
             ref = _deck_reference(scenario, t)
-        meas = VehicleMeasurement(s.p_world_m, s.v_world_mps, s.q_world_body, s.omega_body_radps)
+        history.append(s)
+        seen = history[max(0, len(history) - 1 - measurement_delay_ticks)]
+        if len(history) > measurement_delay_ticks + 1:
+            history.pop(0)
+        p_meas = seen.p_world_m + (rng.normal(0.0, position_noise_m, 3) if position_noise_m > 0 else 0.0)
+        v_meas = seen.v_world_mps + (rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps > 0 else 0.0)
+        meas = VehicleMeasurement(p_meas, v_meas, seen.q_world_body, seen.omega_body_radps)
         ctrl, sp = controller_step(ctrl, ref, meas, dt_c)
         err = float(np.linalg.norm(ref.position_m - s.p_world_m))
         if 0.0 <= t <= traj.t_f_s:
@@ -229,17 +241,21 @@ def lab_tuned_autopilot(truth: VehicleParams, nominal=None) -> AutopilotParams:
 
 
 def landing_row(scenario, traj, plan_label: str, *, use_mrac: bool, mass_scale: float = 1.0,
-                wind_mps=(0.0, 0.0, 0.0), t_hover_s: float = 2.0, tuned: bool = True) -> LandingRow:
+                wind_mps=(0.0, 0.0, 0.0), t_hover_s: float = 2.0, tuned: bool = True,
+                mocap_delay_ticks: int = 0, mocap_noise: tuple[float, float] = (0.0, 0.0)) -> LandingRow:
     """Fly one case and summarise it (the true vehicle = nominal scaled by ``mass_scale``)."""
     from controller.tracking import make_controller
     from sim.vehicle import vehicle_params_from_scenario
     truth = vehicle_params_from_scenario(scenario.vehicle, mass_scale=mass_scale)
     r = fly_trajectory(traj, scenario, truth, make_controller(scenario.vehicle, use_mrac=use_mrac),
                        Wind(tuple(wind_mps)), autopilot=lab_tuned_autopilot(truth, scenario.vehicle) if tuned else None,
-                       t_hover_s=t_hover_s)
+                       t_hover_s=t_hover_s, measurement_delay_ticks=mocap_delay_ticks,
+                       position_noise_m=mocap_noise[0], velocity_noise_mps=mocap_noise[1])
     c = r.contact
     err = "nominal" if mass_scale == 1.0 and not any(wind_mps) else \
         f"mass x{mass_scale:g}, wind {np.linalg.norm(wind_mps):g} m/s"
+    if mocap_delay_ticks or any(mocap_noise):
+        err += f"; mocap {10 * mocap_delay_ticks} ms late, noise {1000 * mocap_noise[0]:g} mm / {100 * mocap_noise[1]:g} cm/s"
     name = ("LQR+MRAC" if use_mrac else "LQR") + ("" if tuned else ", PX4 default att. P")
     return LandingRow(scenario.name, plan_label, name, err, traj.t_f_s,
                       c.surface if c else None, c.t_s if c else None, c.position_error_plane_m if c else None,
