@@ -477,7 +477,7 @@ def review_cmd(
         err.print(f"warning: {w}", markup=False, highlight=False, soft_wrap=True)
     m = rv.metrics
     if json_out:
-        print(json.dumps(m, indent=2))
+        print(json.dumps(m, indent=2, allow_nan=False))
         return
     from rich.table import Table
 

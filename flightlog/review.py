@@ -67,6 +67,24 @@ def _can_count(run_dir: Path, warnings: list[str]) -> int | None:
         return None
 
 
+def _jsonable(o):
+    """Plain JSON types only: numpy scalars to Python, NaN and inf to None (JSON has neither)."""
+    import math
+
+    import numpy as np
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(float(o)) else None
+    return o
+
+
 def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
                params: ReviewParams = ReviewParams()) -> Review:
     """Review one run folder. Raises :class:`RunFolderError` (one line) for a folder that is not a
@@ -100,6 +118,7 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
     metrics["mavlink_packets_by_sysid"] = by_sys
     metrics["can_frames"] = n_can
     metrics["warnings"] = warnings
+    metrics = _jsonable(metrics)
     rv = Review(run, data, metrics, warnings)
     if plot_dir is not None:
         from flightlog.plots import write_plots, write_report

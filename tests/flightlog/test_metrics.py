@@ -78,6 +78,12 @@ def test_synthetic_flight_review_matches_closed_forms(flight):
         assert m[k] is None
 
 
+def test_metrics_are_plain_json(flight):
+    import json
+    m = review_run(flight[0]).metrics
+    assert json.loads(json.dumps(m, allow_nan=False)) == m   # no NaN, no numpy types
+
+
 def test_touchdown_numbers_from_the_event_take_precedence(tmp_path):
     run_dir, truth = write_synthetic_flight(tmp_path, touchdown_fields=True, replans_at_s=(), replan_solve_s=())
     m = review_run(run_dir).metrics
