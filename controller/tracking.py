@@ -174,3 +174,15 @@ def press_into_deck(ref: Reference, deck_normal_world, t_to_go_s: float, depth_m
     s = s * s * (3.0 - 2.0 * s)   # smoothstep: no jump in the reference
     return replace(ref, position_m=np.asarray(ref.position_m) - depth_m * s * n,
                    velocity_mps=np.asarray(ref.velocity_mps) - speed_mps * s * n)
+
+
+def deck_following_reference(p_deck_m, v_deck_mps, a_deck_mps2, R_world_deck, body_rate_deck_radps,
+                             yaw_rad: float, descend_mps: float = 0.1, below_m: float = 0.05,
+                             g_mps2: float = G_MPS2) -> Reference:
+    """After t_f (no touchdown yet): follow the deck point, press down along its normal at
+    ``descend_mps`` towards ``below_m`` under the surface, with the thrust along the deck normal so
+    the attitude matches the deck's. Deck state in world ENU (e.g. planner.platform.platform_state)."""
+    n = np.asarray(R_world_deck, float)[:, 2]
+    c = (g_mps2 + float(a_deck_mps2[2])) / max(n[2], 0.1)
+    return Reference(np.asarray(p_deck_m, float) - below_m * n, np.asarray(v_deck_mps, float) - descend_mps * n,
+                     c * n - np.array([0.0, 0.0, g_mps2]), yaw_rad, np.asarray(body_rate_deck_radps, float))

@@ -16,7 +16,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controller.tracking import ControllerState, Reference, VehicleMeasurement, press_into_deck, step as controller_step
+from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference,
+                                 press_into_deck, step as controller_step)
 from gcs.frames import matrix_to_euler
 from planner.platform import platform_state
 from planner.trajectory import Trajectory
@@ -106,15 +107,11 @@ class FlightResult:
         return self.contact is not None and self.contact.surface == "deck"
 
 
-def _deck_reference(scenario, t_s: float, descend_mps: float = 0.1, below_m: float = 0.05) -> Reference:
-    """Past t_f: follow the deck point, press down along its normal at ``descend_mps`` until
-    touchdown, thrust along the deck normal (so the attitude matches the deck's)."""
+def _deck_reference(scenario, t_s: float) -> Reference:
     from gcs.frames import euler_to_matrix
     st = platform_state(scenario.platform, t_s)
-    nrm = euler_to_matrix(st.euler_rad)[:, 2]
-    c = (G + st.acceleration_mps2[2]) / nrm[2]
-    return Reference(st.position_m - below_m * nrm, st.velocity_mps - descend_mps * nrm, c * nrm - np.array([0, 0, G]),
-                     float(st.euler_rad[2]), st.body_rate_radps)
+    return deck_following_reference(st.position_m, st.velocity_mps, st.acceleration_mps2,
+                                    euler_to_matrix(st.euler_rad), st.body_rate_radps, float(st.euler_rad[2]))
 
 
 def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller: ControllerState,

@@ -77,3 +77,28 @@ def test_frozen_adaptation_keeps_gains(vehicle):
     np.testing.assert_array_equal(c1.mrac.theta, c.mrac.theta)
     c2, _ = step(c, Reference.hold((0, 0, 1)), meas, 0.01)
     assert c2.mrac.theta[6, 2] > 0.0    # below the reference: the bias pushes up
+
+
+def test_press_into_deck_ramps_smoothly_to_the_offset():
+    from controller.tracking import press_into_deck
+    n = euler_to_matrix((0.2, 0.0, 0.0))[:, 2]
+    ref = Reference(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))
+    far = press_into_deck(ref, n, 1.0, depth_m=0.03, window_s=0.4)
+    np.testing.assert_array_equal(far.position_m, ref.position_m)
+    mid = press_into_deck(ref, n, 0.2, depth_m=0.03, window_s=0.4)
+    np.testing.assert_allclose(mid.position_m, ref.position_m - 0.015 * n, atol=1e-12)   # smoothstep(0.5) = 0.5
+    end = press_into_deck(ref, n, 0.0, depth_m=0.03, speed_mps=0.1)
+    np.testing.assert_allclose(end.position_m, ref.position_m - 0.03 * n, atol=1e-12)
+    np.testing.assert_allclose(end.velocity_mps, -0.1 * n, atol=1e-12)
+
+
+def test_deck_following_reference_thrusts_along_the_deck_normal(vehicle):
+    from controller.tracking import deck_following_reference
+    R = euler_to_matrix((0.1, -0.15, 0.0))
+    ref = deck_following_reference(np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, 0.2]), np.array([0.0, 0.0, -0.5]),
+                                   R, np.zeros(3), 0.0)
+    c = make_controller(vehicle, use_mrac=False)
+    # on the reference point: the commanded body z is the deck normal, the vertical acceleration the deck's
+    _, sp = step(c, ref, VehicleMeasurement(ref.position_m, ref.velocity_mps), 0.01)
+    assert rotation_angle_between(quat_to_matrix(sp.q_world_body), R) < 1e-9
+    assert ref.acceleration_mps2[2] == pytest.approx(-0.5)
