@@ -15,6 +15,7 @@ Topic layout and keys: :mod:`flightlog.topics`.
 
 from __future__ import annotations
 
+import atexit
 import collections
 import json
 import os
@@ -22,6 +23,7 @@ import re
 import struct
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -95,6 +97,19 @@ def _safe_name(name: str) -> str:
     return s or "run"
 
 
+_OPEN: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_recorders() -> None:
+    """At interpreter exit, close recorders the program forgot (the writer is a daemon thread)."""
+    for rec in list(_OPEN):
+        try:
+            rec.close({"closed_by": "atexit"})
+        except Exception:  # noqa: BLE001 - exiting anyway; the files stay readable as truncated
+            pass
+
+
 class _CanQueueListener(can.Listener):
     """A python-can Listener that hands frames to the recorder's queue (the Notifier never waits)."""
 
@@ -150,6 +165,7 @@ class Recorder:
         self._write_summary({"closed": False})
         self._thread = threading.Thread(target=self._run, name=f"flightlog-{name}", daemon=True)
         self._thread.start()
+        _OPEN.add(self)
 
     # ------------------------------------------------------------ construction
 
@@ -329,11 +345,19 @@ class Recorder:
                 dirty = True
             now = time.monotonic()
             if dirty and now - last_flush >= s.flush_interval_s:
-                self._flush()
+                self._safe_flush()
                 last_flush, dirty = now, False
             self._stop.wait(s.poll_interval_s)
         self._drain()
-        self._flush()
+        self._safe_flush()
+
+    def _safe_flush(self) -> None:
+        try:
+            self._flush()
+        except Exception as exc:  # e.g. disk full: keep the thread alive, count it
+            self._write_errors += 1
+            if self._first_error is None:
+                self._first_error = f"flush: {type(exc).__name__}: {exc}"
 
     # ------------------------------------------------------------ close and summary
 
@@ -356,13 +380,23 @@ class Recorder:
         if self._closed:
             return self.run_dir
         self._closed = True
+        _OPEN.discard(self)
         self._stop.set()
         self._thread.join()
-        self._mcap.finish()
+        try:
+            self._mcap.finish()
+        except Exception as exc:  # noqa: BLE001 - the summary must still be written
+            self._write_errors += 1
+            self._first_error = self._first_error or f"finish: {type(exc).__name__}: {exc}"
         for f in (self._mcap_f, self._tlog_f, self._can_f):
-            f.flush()
-            os.fsync(f.fileno())
-            f.close()
+            try:
+                f.flush()
+                os.fsync(f.fileno())
+            except OSError as exc:
+                self._write_errors += 1
+                self._first_error = self._first_error or f"close: {exc}"
+            finally:
+                f.close()
         self._write_summary({
             "closed": True,
             "duration_s": None if self._t_first_mono is None else (self._t_last_mono - self._t_first_mono) / 1e9,

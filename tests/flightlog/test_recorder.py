@@ -288,6 +288,17 @@ _CHILD = textwrap.dedent("""
 """)
 
 
+def test_a_recorder_left_open_is_closed_at_exit(tmp_path):
+    code = ("import sys; from flightlog.recorder import Recorder\n"
+            "rec = Recorder.create(sys.argv[1], 'forgot')\n"
+            "[rec.log('/x', {'k': k}) for k in range(50)]\n")  # no close(): the program just ends
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, timeout=60, cwd=ROOT)
+    (run_dir,) = list(tmp_path.iterdir())
+    run = read_run(run_dir)
+    assert run.mcap.complete and run.summary["closed"] is True and run.summary["run"] == {"closed_by": "atexit"}
+    assert [m.data["k"] for m in run.topic("/x")] == list(range(50))
+
+
 def test_kill_9_loses_at_most_the_last_second(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(tmp_path)], stdout=subprocess.PIPE,
                             text=True, cwd=ROOT)
