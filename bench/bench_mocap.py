@@ -4,8 +4,9 @@ emulator's send to the decoded pose, and how long the platform-motion estimate t
     .venv/bin/python -m bench.bench_mocap [--quick]
 
 Figures are medians over several runs (the machines are shared and noisy). Latency is measured
-on one host: the emulator stamps each frame with time.monotonic_ns() just before encoding it,
-the reader's on_frame callback reads the same clock after decoding and publishing the snapshot.
+on one host with the emulator in its own process (as Motive is): it stamps each frame with
+time.monotonic_ns() just before encoding it, the reader's on_frame callback reads the same
+system-wide clock after decoding and publishing the snapshot.
 """
 
 from __future__ import annotations
@@ -14,8 +15,11 @@ import argparse
 import math
 import socket
 import statistics
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -64,10 +68,12 @@ def decode_rate(version, n: int, runs: int) -> tuple[float, float]:
     return statistics.median(full), statistics.median(raw)
 
 
-def udp_rate(version, n: int, runs: int) -> tuple[float, float]:
-    """(decoded frames/s, fraction received) for frames sent over 127.0.0.1 in bursts as fast as possible."""
+def udp_rate(version, n: int, runs: int, in_flight: int = 64) -> tuple[float, float]:
+    """(decoded frames/s, fraction decoded) for frames sent over 127.0.0.1 as fast as the reader
+    takes them: at most ``in_flight`` frames sent and not yet decoded (so the socket buffer, not
+    the reader, is never what limits the figure)."""
     emu = NatNetEmulator(SOURCE, BODIES, EmulatorConfig(version=version))
-    frames = [emu.make_frame(i / 120) for i in range(n)]
+    packets = [nn.encode_frame(emu.make_frame(i / 120), version) for i in range(n)]
     rates, got = [], []
     for _ in range(runs):
         server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -82,34 +88,31 @@ def udp_rate(version, n: int, runs: int) -> tuple[float, float]:
             client.connect()
             client.start()
             base = client.snapshot().counters.frames
-            packets = [nn.encode_frame(f, version) for f in frames]
             t0 = time.perf_counter()
-            for k in range(0, n, 100):
-                for p in packets[k:k + 100]:
-                    server.sendto(p, addr)
-                time.sleep(0)  # let the reader's thread run
-            end = time.monotonic() + 5.0
-            last, last_t = -1, time.perf_counter()
-            while time.monotonic() < end:  # until the count stops rising
-                c = client.snapshot().counters.frames - base
-                if c == n:
-                    last_t = time.perf_counter()
-                    last = c
-                    break
-                if c == last:
-                    break
-                last, last_t = c, time.perf_counter()
-                time.sleep(0.02)
-            rates.append(max(last, 0) / (last_t - t0))
-            got.append(max(last, 0) / n)
+            deadline = time.monotonic() + 30.0
+            sent = 0
+            while sent < n and time.monotonic() < deadline:
+                done = client.snapshot().counters.frames - base
+                if sent - done < in_flight:
+                    server.sendto(packets[sent], addr)
+                    sent += 1
+                else:
+                    time.sleep(0)  # hand the GIL to the reader's thread
+            while client.snapshot().counters.frames - base < sent and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            decoded = client.snapshot().counters.frames - base
+            rates.append(decoded / (time.perf_counter() - t0))
+            got.append(decoded / n)
         finally:
             client.close()
             server.close()
     return statistics.median(rates), statistics.median(got)
 
 
-def latency(version, rate_hz: float, n_frames: int, runs: int) -> dict:
-    """Send-to-decoded-pose latency (ms) of frames streamed by the emulator at rate_hz."""
+def latency(rate_hz: float, n_frames: int, runs: int, natnet: str = "4.1") -> dict:
+    """Send-to-decoded-pose latency (ms): the emulator (`land sim-mocap`, lab-deck) in its own
+    process, as Motive is; CLOCK_MONOTONIC is the same in both processes."""
+    root = Path(__file__).resolve().parent.parent
     med, p95, p99 = [], [], []
     for _ in range(runs):
         lat: list[int] = []
@@ -120,17 +123,21 @@ def latency(version, rate_hz: float, n_frames: int, runs: int) -> dict:
             if len(lat) >= n_frames:
                 done.set()
 
-        emu = NatNetEmulator(SOURCE, BODIES, EmulatorConfig(version=version, rate_hz=rate_hz))
+        proc = subprocess.Popen([sys.executable, "-m", "cli", "sim-mocap", "--scenario", str(root / "scenarios/lab-deck.toml"),
+                                 "--port", "0", "--rate", str(rate_hz), "--natnet", natnet,
+                                 "--duration", str(n_frames / rate_hz * 3 + 5)],
+                                cwd=root, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         client = None
         try:
-            emu.start()
-            client = MocapClient(MocapConfig(command_port=emu.command_port), on_frame=on_frame)
+            port = int(proc.stdout.readline().split("127.0.0.1:")[1].split(",")[0])
+            client = MocapClient(MocapConfig(command_port=port), on_frame=on_frame)
             client.start()
             done.wait(timeout=n_frames / rate_hz * 3 + 2)
         finally:
             if client is not None:
                 client.close()
-            emu.close()
+            proc.terminate()
+            proc.wait(timeout=5)
         a = np.asarray(lat[10:]) * 1e-6
         med.append(float(np.median(a)))
         p95.append(float(np.percentile(a, 95)))
@@ -165,11 +172,11 @@ def main() -> None:
         full, raw = decode_rate(v, n, runs)
         udp, got = udp_rate(v, n, runs)
         print(f"| {v[0]}.{v[1]} | {size} | {raw:,.0f} | {full:,.0f} | {udp:,.0f} | {got:.1%} |")
-    print("\nLatency, emulator send -> pose decoded and published (NatNet 4.1, 2 bodies):\n")
+    print("\nLatency, emulator (own process) send -> pose decoded and published (NatNet 4.1, 2 bodies):\n")
     print("| rate | median | p95 | p99 |")
     print("|---|---|---|---|")
     for rate in (120.0, 240.0):
-        r = latency((4, 1), rate, 300 if args.quick else 1000, runs)
+        r = latency(rate, 300 if args.quick else 1000, runs)
         print(f"| {rate:.0f} Hz | {r['median_ms']:.3f} ms | {r['p95_ms']:.3f} ms | {r['p99_ms']:.3f} ms |")
     print("\nPlatform-motion estimate (6 DOF, lab-deck with 1 mm / 0.2 deg noise):\n")
     print("| window | samples | time |")

@@ -5,7 +5,8 @@ Per DOF (surge, sway, heave, roll, pitch, yaw) the deck is modelled as an offset
 known in advance. For each DOF, starting from the offset alone:
 
 1. the least-squares periodogram of the residual on a grid from half a period per window up to
-   ``max_frequency_hz`` gives the strongest frequency;
+   ``max_frequency_hz`` gives the strongest frequency (a coarse pass, on thinned samples for long
+   windows, then the fine grid around its peak);
 2. nonlinear least squares (scipy, analytic Jacobian) refines offset, all amplitudes, phases and
    frequencies of the DOF together;
 3. the term is kept if the drop in the residual is significant: an F test (3 new parameters) at
@@ -177,13 +178,23 @@ def _refine(theta0: np.ndarray, tau: np.ndarray, y: np.ndarray):
     return res.x, float(np.sum(res.fun ** 2))
 
 
-def _fit_dof(tau: np.ndarray, y: np.ndarray, omegas: np.ndarray, n_independent: float, cfg: EstimatorConfig):
+def _strongest_frequency(tau: np.ndarray, r: np.ndarray, omegas: np.ndarray, stride: int, fine: int):
+    """Coarse grid (every ``fine``-th frequency) on every ``stride``-th sample, then the full
+    grid around the coarse peak on all samples: the same peak for a fraction of the work."""
+    w_c, _, _ = _periodogram_peak(tau[::stride], r[::stride], omegas[::fine])
+    dw = omegas[1] - omegas[0] if len(omegas) > 1 else 0.0
+    local = omegas[np.abs(omegas - w_c) <= fine * dw]
+    return _periodogram_peak(tau, r, local if len(local) else omegas)
+
+
+def _fit_dof(tau: np.ndarray, y: np.ndarray, omegas: np.ndarray, n_independent: float, cfg: EstimatorConfig,
+             stride: int = 1):
     n = len(y)
     theta = np.array([float(np.mean(y))])
     rss = float(np.sum((y - theta[0]) ** 2))
     for _ in range(cfg.max_terms_per_dof):
         r = y - _model(theta, tau)
-        w0, a0, b0 = _periodogram_peak(tau, r, omegas)
+        w0, a0, b0 = _strongest_frequency(tau, r, omegas, stride, fine=max(1, cfg.oversample // 3))
         cand, rss_new = _refine(np.concatenate([theta, [a0, b0, w0]]), tau, y)
         p = len(cand)
         if n - p <= 0 or rss_new <= 0.0:
@@ -239,9 +250,11 @@ def estimate_motion(t_s, p_world_m, euler_rad, config: EstimatorConfig = Estimat
     dw = 2 * math.pi / (config.oversample * window)
     omegas = np.arange(w_lo, w_hi + 0.5 * dw, dw)
     n_independent = (w_hi - w_lo) * window / (2 * math.pi)
+    # the coarse search may thin long windows to ~1000 samples, keeping 4 samples per period of max_frequency_hz
+    stride = max(1, min(len(t) // 1000, int(1.0 / (4.0 * config.max_frequency_hz * dt))))
     fits = []
     for i, dof in enumerate(PLATFORM_DOFS):
-        theta, cov, rms = _fit_dof(tau, Y[:, i], omegas, n_independent, config)
+        theta, cov, rms = _fit_dof(tau, Y[:, i], omegas, n_independent, config, stride)
         fits.append(DofFit(dof, float(theta[0]), _terms(theta, t_ref, t0), rms, float(t_ref), theta, cov))
     slowest = min(((term.omega_radps, f.dof) for f in fits for term in f.terms), default=None)
     if slowest is not None:

@@ -50,6 +50,17 @@ def test_lab_deck_after_two_periods_of_the_slowest_term(seed):
     assert 0 < pred.sigma_position_m[2] < 2e-3
 
 
+def test_long_fast_window_uses_the_thinned_search_and_stays_accurate():
+    """20 s at 240 Hz: the coarse frequency search runs on thinned samples; the result must not suffer."""
+    t, P, E = samples(LAB, 20.0, seed=12, rate_hz=240.0)
+    est = estimate_motion(t, P, E)
+    assert est.motion.structure() == (0, 0, 1, 1, 1, 0)
+    for dof, true in true_terms().items():
+        (got,) = est.motion.terms(dof)
+        assert got.omega_radps == pytest.approx(true.omega_radps, rel=1e-3)
+        assert got.amplitude == pytest.approx(true.amplitude, rel=0.01)
+
+
 @pytest.mark.parametrize("duration_s", [1.0, 3.0, 5.0, 6.0, 6.5])
 def test_not_enough_data_before_two_periods(duration_s):
     t, P, E = samples(LAB, duration_s, seed=4)
