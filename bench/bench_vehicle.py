@@ -1,7 +1,8 @@
 """Software vehicle and controller benchmark: simulated seconds per wall second, controller tick cost,
 and the closed-loop landing tables (100 Hz controller, 500 Hz physics).
 
-Run: .venv/bin/python -m bench.bench_vehicle [--quick]
+Run: .venv/bin/python -m bench.bench_vehicle [--quick] [--no-landing] [--csv DIR]
+(--csv DIR: fly DIR/<scenario>.csv, as written by `land plan --out`, where it exists)
 Plans come from planner.api.plan when it exists and solves; otherwise from the polynomial stand-in
 (sim.vehicle_closed_loop.fastest_polynomial_plan), and the table says which.
 """
@@ -74,7 +75,13 @@ def bench_rates(runs=5):
             "controller.tracking.step (us per tick)": _median(controller_us, runs)}
 
 
-def plan_for(sc):
+def plan_for(sc, csv_dir=None):
+    if csv_dir is not None:
+        from pathlib import Path
+        from planner.trajectory import read_csv
+        path = Path(csv_dir) / f"{sc.name}.csv"
+        if path.exists():
+            return read_csv(path), f"land plan CSV {path.name}"
     try:
         from planner.api import plan
     except ImportError:
@@ -86,11 +93,11 @@ def plan_for(sc):
     return res.trajectory, f"planner ({time.perf_counter() - t0:.1f} s solve)"
 
 
-def landing_tables(names=SCENARIOS):
+def landing_tables(names=SCENARIOS, csv_dir=None):
     nominal, compare = [], []
     for name in names:
         sc = load_scenario(scenarios_dir() / f"{name}.toml")
-        traj, label = plan_for(sc)
+        traj, label = plan_for(sc, csv_dir)
         nominal.append(landing_row(sc, traj, label, use_mrac=True))
         nominal.append(landing_row(sc, traj, label, use_mrac=True, tuned=False))
         nominal.append(landing_row(sc, traj, label, use_mrac=True, mocap_delay_ticks=1, mocap_noise=(0.001, 0.01)))
@@ -108,7 +115,8 @@ def main(argv=None):
     if "--no-landing" in argv:
         return
     names = ("lab-deck",) if quick else SCENARIOS
-    nominal, compare = landing_tables(names)
+    csv_dir = argv[argv.index("--csv") + 1] if "--csv" in argv else None
+    nominal, compare = landing_tables(names, csv_dir)
     print("\n## closed-loop landings, true vehicle = nominal, LQR+MRAC (lab-tuned autopilot unless said)\n")
     print(rows_markdown(nominal))
     print("\n## 20 % heavier than the model, 2 m/s steady wind (east): LQR alone vs LQR+MRAC\n")

@@ -49,6 +49,7 @@ class MracParams:
     q_position: float = 50.0      # Q = diag(q_position I, q_velocity I) of the Lyapunov equation,
     q_velocity: float = 50.0      # scaled so that P B_a is of order 1 for errors in m and m/s
     max_accel_mps2: float = 6.0   # |a_ad| is clipped to this
+    normalize_mps2: float = 0.0   # > 0: divide the rate by 1 + |a* |^2 / this^2 (slower while manoeuvring)
 
 
 @dataclass(frozen=True)
@@ -94,5 +95,9 @@ def mrac_output(design: MracDesign, state: MracState, eta: np.ndarray) -> np.nda
 def mrac_update(design: MracDesign, state: MracState, e: np.ndarray, eta: np.ndarray, dt_s: float) -> MracState:
     """One Euler step of eq. (23) followed by the projection onto the gain box."""
     theta_dot = design.mask * ((design.gamma[:, None] * eta[:, None]) @ (e @ design.PB)[None, :])
+    nz = design.params.normalize_mps2
+    if nz > 0.0:
+        a_ref = eta[:3] - np.array([0.0, 0.0, 9.81])   # u* - g e3: the reference acceleration
+        theta_dot = theta_dot / (1.0 + float(a_ref @ a_ref) / (nz * nz))
     theta = np.clip(state.theta + dt_s * theta_dot, -design.bound, design.bound)
     return MracState(theta)

@@ -13,7 +13,7 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk", reason="package mavsdk (MAVSDK-Python >= 4) cannot be imported")
 
-from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
+from mavsdk import ComponentType, Configuration, ConnectionResult, LogLevel, Mavsdk, log_subscribe, log_unsubscribe  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
@@ -41,7 +41,18 @@ def wait_for(pred, timeout_s: float, step_s: float = 0.05):
 
 
 @pytest.fixture()
-def mavsdk_and_vehicle():
+def mavsdk_log():
+    """MAVSDK's own log, kept (not printed) so a test can show what MAVSDK disliked."""
+    lines = []
+    log_subscribe(lambda level, msg, file, line: lines.append((level, msg)) or True)
+    try:
+        yield lines
+    finally:
+        log_unsubscribe()
+
+
+@pytest.fixture()
+def mavsdk_and_vehicle(mavsdk_log):
     port = free_udp_port()
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     stop = threading.Event()
@@ -102,3 +113,15 @@ def test_mavsdk_discovers_arms_flies_offboard_and_reads_telemetry(mavsdk_and_veh
     offboard.set_attitude(Attitude(0.0, 0.0, 90.0, 0.2))
     offboard.stop()
     assert wait_for(lambda: not offboard.is_active(), 3.0)
+
+
+def test_mavsdk_has_no_complaints_about_the_vehicle(mavsdk_and_vehicle, mavsdk_log):
+    """Connected for a while, MAVSDK logs no warning or error about what the vehicle sends or answers."""
+    m, system, ep = mavsdk_and_vehicle
+    telemetry = Telemetry(system)
+    Action(system)
+    telemetry.position_velocity_ned()
+    time.sleep(2.5)
+    assert any("Discovered component" in msg for _, msg in mavsdk_log)   # the log is really captured
+    bad = [msg for level, msg in mavsdk_log if level >= LogLevel.WARN]
+    assert not bad, bad
