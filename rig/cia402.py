@@ -93,6 +93,7 @@ class CiA402Drive(Drive):
         self._cw, self._target, self._mode = CW_SHUTDOWN, 0, MODE_PROFILE_POSITION
         self._fault_cbs: list[FaultCallback] = []
         self._configured = False
+        self._sink = None
         self.node.emcy.add_callback(self._on_emcy)
         self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
 
@@ -118,9 +119,13 @@ class CiA402Drive(Drive):
         prev = self._statusword
         with self._cond:
             self._statusword, self._position, self._mode_display = sw, pos, mode
-            self._t_pos_ns = self.clock_ns()
+            self._t_pos_ns = t = self.clock_ns()
             self._updates += 1
+            upd = self._updates
             self._cond.notify_all()
+        sink = self._sink
+        if sink is not None:
+            sink(pos, t, upd)
         state = decode_state(sw)
         # a fault present at connection is shown by status() and reset by enable(); a new one latches
         if state in ("FAULT", "FAULT REACTION ACTIVE") and prev is not None and decode_state(prev) != state \
@@ -344,6 +349,9 @@ class CiA402Drive(Drive):
 
     def latest_position(self):
         return self._position, self._t_pos_ns, self._updates
+
+    def set_position_sink(self, sink) -> None:
+        self._sink = sink
 
     def heartbeat_age_s(self, now_ns: int) -> float | None:
         return None if self._hb_ns is None else (now_ns - self._hb_ns) * 1e-9

@@ -103,6 +103,7 @@ class RigTiming:
     heartbeat_period_s: float = 0.1       # each drive's producer heartbeat (0x1017)
     heartbeat_timeout_s: float = 0.15     # our consumer: stop when a heartbeat is older
     move_timeout_s: float = 10.0          # point-to-point moves and homing
+    status_timeout_s: float = 0.1         # streaming: stop when a drive's position report is older
 
 
 @dataclass(frozen=True)
@@ -268,7 +269,8 @@ def rig_from_dict(data: dict, source: str = "<memory>") -> RigConfig:
                        where=f"{source}: bus.")
 
     tm = c.table(data, "timing", required=False)
-    c.check_keys(tm, "timing.", ("control_period_s", "heartbeat_period_s", "heartbeat_timeout_s", "move_timeout_s"))
+    c.check_keys(tm, "timing.", ("control_period_s", "heartbeat_period_s", "heartbeat_timeout_s", "move_timeout_s",
+                                 "status_timeout_s"))
     period = c.number(tm, "control_period_s", "timing.", default=0.01, lo=0.001, hi=0.1)
     hb = c.number(tm, "heartbeat_period_s", "timing.", default=0.1, lo=0.01, hi=10.0)
     hb_to = c.number(tm, "heartbeat_timeout_s", "timing.", default=1.5 * hb, lo=hb, lo_open=True)
@@ -276,7 +278,8 @@ def rig_from_dict(data: dict, source: str = "<memory>") -> RigConfig:
         c.fail("timing.heartbeat_timeout_s", hb_to,
                f"less than two heartbeat periods (2 * timing.heartbeat_period_s = {2 * hb:g} s)")
     move_to = c.number(tm, "move_timeout_s", "timing.", default=10.0, lo=0.1)
-    timing = RigTiming(period, hb, hb_to, move_to)
+    st_to = c.number(tm, "status_timeout_s", "timing.", default=max(0.1, 3 * period), lo=2 * period)
+    timing = RigTiming(period, hb, hb_to, move_to, st_to)
 
     d = c.table(data, "deck")
     c.check_keys(d, "deck.", ("neutral_heave_m", "world_position_m", "heave_m", "roll_max_rad", "pitch_max_rad"))

@@ -86,6 +86,11 @@ class Drive(ABC):
         """(counts, t_mono_ns, update counter) of the last received position."""
 
     @abstractmethod
+    def set_position_sink(self, sink: Callable[[int, int, int], None] | None) -> None:
+        """Call ``sink(counts, t_mono_ns, update counter)`` on every position report (bus thread;
+        keep it to a few array writes), or stop with None."""
+
+    @abstractmethod
     def heartbeat_age_s(self, now_ns: int) -> float | None:
         """Seconds since the last heartbeat (None: none heard yet)."""
 

@@ -70,12 +70,14 @@ def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
 
 
 def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.sleep, spin_s: float = 0.001,
-                   max_stale_periods: int = 3) -> StreamResult:
+                   status_timeout_s: float | None = None) -> StreamResult:
     """Play a profile from where the rig stands (its first pose must be the rig's current pose).
 
     The whole profile is checked first (limits, speeds, accelerations: RigLimitError, nothing
     sent). Any exception (Ctrl-C included) quick-stops the rig and propagates; a latched stop
-    ends the loop within one period and is returned in ``stop_reason``.
+    ends the loop within one period and is returned in ``stop_reason``, and so does a drive whose
+    position report is older than ``status_timeout_s`` (default: the rig file's
+    ``timing.status_timeout_s``) while the loop runs.
     """
     clock_ns = clock_ns or rig.clock_ns
     cfg = rig.cfg
@@ -92,6 +94,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     n = len(profile.t_s)
     T_ns = int(round(profile.period_s * 1e9))
     spin_ns = int(spin_s * 1e9)
+    stale_ns = int((cfg.timing.status_timeout_s if status_timeout_s is None else status_timeout_s) * 1e9)
     drives = rig.drives
     m = len(drives)
     t_sched = np.zeros(n, dtype=np.int64)
@@ -105,9 +108,18 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         rig.bus.stop_background_sync()
         time.sleep(2.0 * profile.period_s)   # let the last background-SYNC replies arrive
         base = [d.latest_position()[2] for d in drives]
+
+        def sink_for(i):
+            def sink(pos, t_pos, upd):   # bus thread: the report of this stream's SYNC number upd - base - 1
+                j = upd - base[i] - 1
+                if 0 <= j < n:
+                    meas[j, i], meas_t[j, i] = pos, t_pos
+            return sink
+        for i, d in enumerate(drives):
+            d.set_position_sink(sink_for(i))
         seen = list(base)
-        stale = [0] * m
         t0 = clock_ns() + T_ns
+        heard = [t0] * m
         for k in range(n):
             deadline = t0 + k * T_ns
             _sleep_until(deadline, clock_ns, sleep, spin_ns)
@@ -117,16 +129,13 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
                 reason = rig.fault
                 break
             for i, d in enumerate(drives):
-                pos, t_pos, upd = d.latest_position()
+                upd = d.latest_position()[2]
                 if upd != seen[i]:
-                    j = upd - base[i] - 1          # the j-th SYNC of this stream was answered
-                    if 0 <= j < n:
-                        meas[j, i], meas_t[j, i] = pos, t_pos
-                    seen[i], stale[i] = upd, 0
-                elif k > 0:
-                    stale[i] += 1
-                    if stale[i] > max_stale_periods:
-                        rig.latch(f"{d.name} (node {d.node_id}): no position report for {stale[i]} control periods")
+                    seen[i], heard[i] = upd, deadline
+                elif deadline - heard[i] > stale_ns:
+                    rig.latch(f"{d.name} (node {d.node_id}): no position report for "
+                              f"{(deadline - heard[i]) * 1e-9:.3f} s (limit timing.status_timeout_s "
+                              f"{stale_ns * 1e-9:g} s)")
             if rig.fault is not None:
                 reason = rig.fault
                 break
@@ -139,12 +148,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
                                        (), rig.fault, k, n)
         else:
             completed = True
-            time.sleep(2.0 * profile.period_s)
-            for i, d in enumerate(drives):
-                pos, t_pos, upd = d.latest_position()
-                j = upd - base[i] - 1
-                if upd != seen[i] and 0 <= j < n:
-                    meas[j, i], meas_t[j, i] = pos, t_pos
+            time.sleep(2.0 * profile.period_s)   # the last SYNC's reports
     except DriveError as exc:
         rig.stop(str(exc))
         reason = rig.fault
@@ -152,6 +156,8 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         rig.stop("stopped on Ctrl-C" if isinstance(exc, KeyboardInterrupt) else f"stopped on {type(exc).__name__}: {exc}")
         raise
     finally:
+        for d in drives:
+            d.set_position_sink(None)
         rig.bus.start_background_sync(cfg.timing.control_period_s)
     return StreamResult(t_sched[:k_done], t_sent[:k_done], profile.poses[:k_done], counts[:k_done], meas[:k_done],
                         meas_t[:k_done], profile.period_s, completed, reason)

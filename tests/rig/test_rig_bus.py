@@ -160,6 +160,23 @@ def test_a_drive_that_stops_following_faults_and_stops_the_rig(rig, software_rig
     assert not res.completed and "EMCY 0x8611" in res.stop_reason     # following error
 
 
+def test_a_drive_that_stops_reporting_stops_the_rig(cfg, rig, software_rig, monitor, lab_profile, timers):
+    prof = lab_profile(4.0)
+    _prepare(rig, prof)
+
+    def mute():
+        software_rig.drives["pitch"].silent = True    # heartbeat goes on, no more TPDOs
+    _after(timers, 1.5, mute)
+    res = stream_profile(rig, prof)
+    assert not res.completed and "pitch (node 3): no position report" in res.stop_reason
+    frames = monitor.snapshot()
+    t_last = max(m.timestamp for m in frames if m.arbitration_id == 0x183)
+    qs = _quick_stop_times(frames, {1, 2})
+    T = cfg.timing.control_period_s
+    for nid in (1, 2):
+        assert cfg.timing.status_timeout_s <= qs[nid] - t_last <= cfg.timing.status_timeout_s + 2 * T
+
+
 def test_ctrl_c_in_the_loop_quick_stops_the_rig(rig, software_rig, lab_profile):
     prof = lab_profile(3.0)
     _prepare(rig, prof)
