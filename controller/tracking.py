@@ -75,6 +75,11 @@ class AttitudeSetpoint:
     accel_cmd_mps2: np.ndarray    # the commanded acceleration, world (for logs)
     accel_adaptive_mps2: np.ndarray  # the MRAC's share of it
 
+    def to_ned_frd(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(q_ned_frd, body_rate_frd_radps, thrust 0..1): the fields of SET_ATTITUDE_TARGET."""
+        from gcs.frames import flu_to_frd, q_enu_flu_to_q_ned_frd
+        return q_enu_flu_to_q_ned_frd(self.q_world_body), flu_to_frd(self.body_rate_radps), float(self.thrust_normalized)
+
 
 @dataclass(frozen=True)
 class ControllerConfig:

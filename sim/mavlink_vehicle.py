@@ -108,7 +108,9 @@ class EndpointConfig:
     offboard_loss_timeout_s: float = 1.0      # COM_OF_LOSS_T
     offboard_failsafe: str = "land"           # "land" (AUTO.LAND) or "hold" (AUTO.LOITER)
     physics_hz: float = 500.0
-    land_speed_mps: float = 0.7               # MPC_LAND_SPEED
+    land_speed_mps: float = 0.7               # MPC_LAND_SPEED, below land_alt_m
+    descend_speed_mps: float = 1.5            # MPC_Z_V_AUTO_DN, above land_alt_m
+    land_alt_m: float = 2.0                   # MPC_LAND_ALT1-like: where the slow final descent starts
     disarm_after_land_s: float = 2.0          # COM_DISARM_LAND
     max_catch_up_s: float = 0.1               # a stalled caller does not make the physics run away
     apm_climb_up_mps: float = 2.5             # PILOT_SPEED_UP
@@ -447,8 +449,9 @@ class SimVehicleEndpoint:
         if s.landed and not land:
             return AttitudeCommand(s.q_world_body, np.zeros(3), 0.0)  # armed on the ground: idle
         if land:
-            return self._hold_command(np.array([self.hold_target[0], self.hold_target[1], s.p_world_m[2]]),
-                                      -self.cfg.land_speed_mps)
+            height = s.p_world_m[2] - (self.surfaces.ground_z_m or 0.0)
+            speed = self.cfg.land_speed_mps if height < self.cfg.land_alt_m else self.cfg.descend_speed_mps
+            return self._hold_command(np.array([self.hold_target[0], self.hold_target[1], s.p_world_m[2]]), -speed)
         return self._hold_command(self.hold_target)
 
     def _failsafes(self, now_s: float):

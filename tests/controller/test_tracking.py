@@ -102,3 +102,17 @@ def test_deck_following_reference_thrusts_along_the_deck_normal(vehicle):
     _, sp = step(c, ref, VehicleMeasurement(ref.position_m, ref.velocity_mps), 0.01)
     assert rotation_angle_between(quat_to_matrix(sp.q_world_body), R) < 1e-9
     assert ref.acceleration_mps2[2] == pytest.approx(-0.5)
+
+
+def test_setpoint_in_mavlink_frames(vehicle):
+    from gcs.frames import R_enu_flu_to_R_ned_frd
+    c = make_controller(vehicle, use_mrac=False)
+    ref = Reference(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.3, np.array([0.1, 0.2, 0.3]))
+    _, sp = step(c, ref, VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
+    q_ned, w_frd, thrust = sp.to_ned_frd()
+    R_ned = R_enu_flu_to_R_ned_frd(quat_to_matrix(sp.q_world_body))
+    assert rotation_angle_between(quat_to_matrix(q_ned), R_ned) < 1e-12
+    np.testing.assert_allclose(w_frd, [0.1, -0.2, -0.3])
+    assert thrust == sp.thrust_normalized
+    # accelerating east (ENU +x) pitches the nose... the thrust axis leans east: in NED, -z_body has +y (east)
+    assert (-R_ned[:, 2])[1] > 0.0

@@ -173,12 +173,12 @@ def test_offboard_entry_needs_a_stream_then_loss_falls_back_to_land(vehicle):
     # 20 Hz for 1.3 s in all (the command's round trip is well below the 0.5 s gap): accepted
     client.stream(0.8)
     assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_ACCEPTED
-    # climb on a thrust above hover (lab-deck: hover at 0.71*9.81/20 = 0.35)
-    got = client.stream(1.5, thrust=0.45)
+    # climb on a thrust above hover (lab-deck: hover at 0.71*9.81/20 = 0.35), then slow down
+    got = client.stream(0.8, thrust=0.45) + client.stream(0.7, thrust=0.30)
     modes = {mode_of(m) for m in got if m.get_type() == "HEARTBEAT"}
     assert modes == {"OFFBOARD"}, modes
     lp = [m for m in got if m.get_type() == "LOCAL_POSITION_NED"][-1]
-    assert lp.z < -0.2, (lp.z, ep.state)            # up is negative down
+    assert lp.z < -0.5, (lp.z, ep.state)            # up is negative down
     es = [m for m in got if m.get_type() == "EXTENDED_SYS_STATE"][-1]
     assert es.landed_state == M.MAV_LANDED_STATE_IN_AIR
     # stop streaming: after COM_OF_LOSS_T = 1 s it must switch to AUTO.LAND, not before 0.9 s
@@ -190,6 +190,46 @@ def test_offboard_entry_needs_a_stream_then_loss_falls_back_to_land(vehicle):
     assert any("offboard signal lost" in t for t in ep.statustexts)
     es = client.fresh("EXTENDED_SYS_STATE", 1.0)
     assert es.landed_state in (M.MAV_LANDED_STATE_LANDING, M.MAV_LANDED_STATE_ON_GROUND)
+    # the land failsafe completes: on the ground, then disarmed after COM_DISARM_LAND (2 s)
+    hb = client.wait("HEARTBEAT", 6.0, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None, ep.state
+    assert ep.state.landed and ep.contacts and ep.contacts[-1].surface == "ground"
+    assert ep.contacts[-1].relative_normal_speed_mps > -1.0      # landed at about MPC_LAND_SPEED, not dropped
+    assert "Landing detected: disarmed" in ep.statustexts
+
+
+def test_offboard_loss_with_hold_failsafe_holds_position():
+    """COM_OBL_RC_ACT-like option: the failsafe holds position instead of landing."""
+    client = Client()
+    stop, box, ready = threading.Event(), {}, threading.Event()
+    th = threading.Thread(target=run_sim_vehicle, daemon=True, kwargs=dict(
+        url=f"udpout:127.0.0.1:{client.port}", should_stop=stop.is_set,
+        on_ready=lambda ep: (box.setdefault("ep", ep), ready.set()),
+        config=EndpointConfig(offboard_failsafe="hold", local_position_ned_hz=20.0)))
+    th.start()
+    try:
+        assert ready.wait(10.0) and client.wait("HEARTBEAT", 3.0) is not None
+        ep = box["ep"]
+        assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
+        client.stream(1.3, thrust=0.0)
+        ack = client.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        client.stream(0.8, thrust=0.45)       # climb
+        client.stream(0.7, thrust=0.30)
+        hb = client.wait("HEARTBEAT", 3.5, lambda m: mode_of(m) == "AUTO.LOITER")
+        assert hb is not None
+        time.sleep(2.0)                       # it brakes and settles
+        z_hold = -client.fresh("LOCAL_POSITION_NED", 1.0).z
+        time.sleep(1.0)
+        lp = client.fresh("LOCAL_POSITION_NED", 1.0)
+        assert z_hold > 0.3 and abs(-lp.z - z_hold) < 0.05 and not ep.state.landed
+        assert abs(lp.vz) < 0.1
+        assert any("offboard signal lost, holding" in t for t in ep.statustexts)
+    finally:
+        stop.set()
+        th.join(5.0)
+        client.close()
+    assert not th.is_alive()
 
 
 def test_rejects_offboard_without_stream_after_stream_stops(vehicle):
