@@ -25,6 +25,7 @@ class ReviewParams:
     velocity_window_s: float = 0.1    # touchdown velocities: quadratic least squares over [t_td - w, t_td]
     rig_lag_max_s: float = 0.2        # deck tracking: delays searched for the best fit ...
     rig_lag_step_s: float = 0.001     # ... on this grid
+    rig_lag_ticks: int | None = None  # or a known pipeline delay in ticks (no search)
 
 
 # ---------------------------------------------------------------- small helpers
@@ -305,7 +306,11 @@ def rig_lag(cmd: RigSeries, meas: RigSeries, params: ReviewParams) -> tuple[floa
     if not dofs:
         return None
     tick = float(np.median(np.diff(cmd.t_s)))
-    if _same_tick_index(cmd, meas) is not None and tick > 0:
+    same_tick = _same_tick_index(cmd, meas) is not None
+    if params.rig_lag_ticks is not None:
+        n = int(params.rig_lag_ticks)
+        return (n * tick, n) if same_tick else (n * tick, None)
+    if same_tick and tick > 0:
         cands = [(n * tick, n) for n in range(int(round(params.rig_lag_max_s / tick)) + 1)]
     else:
         cands = [(float(x), None) for x in np.arange(0.0, params.rig_lag_max_s + 1e-12, params.rig_lag_step_s)]

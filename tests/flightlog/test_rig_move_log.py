@@ -8,9 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flightlog import topics as T
+from flightlog.metrics import ReviewParams
 from flightlog.review import review_run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -32,17 +34,28 @@ def test_review_of_a_rig_move_dry_run_agrees_with_the_rigs_own_tracking(tmp_path
     (run_dir,) = [p for p in out.iterdir() if p.is_dir()]
     rv = review_run(run_dir)
     m = rv.metrics
+    c = rv.data.rig_commanded
+    cmd_heave, cmd_roll, cmd_pitch = c.heave_m, np.degrees(c.roll_rad), np.degrees(c.pitch_rad)
     assert rv.warnings == [] and m["run_kind"] == "rig" and m["outcome"] == "done" and not m["truncated"]
     assert m["can_frames"] == rv.run.summary["can_frames"] > 0
     own = rv.run.summary["run"]
-    period_s = 1.0 / own["loop"]["rate_hz"]
-    # The rig compares each measured pose with the previous period's command (its CSP pipeline):
-    # review finds that one-tick delay by itself, and the error left after it is the rig's own RMS.
-    assert m["rig_lag_s"] == pytest.approx(period_s, rel=0.01)
+    tick_s = 1.0 / own["loop"]["rate_hz"]
+    # The rig compares each measured pose with the previous period's command (its CSP pipeline).
+    # With that one-tick delay given, review's error is the rig's own RMS, to rounding:
+    fixed = review_run(run_dir, params=ReviewParams(rig_lag_ticks=1)).metrics
+    assert fixed["rig_lag_s"] == pytest.approx(tick_s, rel=0.01)
     rms = own["tracking"]["rms"]
-    assert m["rig_heave_rms_error_lagged_m"] == pytest.approx(rms["heave_m"], rel=1e-9)
-    assert m["rig_roll_rms_error_lagged_deg"] == pytest.approx(math.degrees(rms["roll_rad"]), rel=1e-9)
-    assert m["rig_pitch_rms_error_lagged_deg"] == pytest.approx(math.degrees(rms["pitch_rad"]), rel=1e-9)
+    assert fixed["rig_heave_rms_error_lagged_m"] == pytest.approx(rms["heave_m"], rel=1e-9)
+    assert fixed["rig_roll_rms_error_lagged_deg"] == pytest.approx(math.degrees(rms["roll_rad"]), rel=1e-9)
+    assert fixed["rig_pitch_rms_error_lagged_deg"] == pytest.approx(math.degrees(rms["pitch_rad"]), rel=1e-9)
+    # Searched, the delay is whole ticks, at least the pipeline's one (a loaded machine can make the
+    # emulated drives a tick later), and fits at least as well as the one-tick pairing.
+    n = round(m["rig_lag_s"] / tick_s)
+    assert n >= 1 and m["rig_lag_s"] == pytest.approx(n * tick_s, rel=0.01)
+    cost = lambda mm: sum((mm[k] / s) ** 2 for k, s in (  # noqa: E731 - the search's objective
+        ("rig_heave_rms_error_lagged_m", np.nanstd(cmd_heave)), ("rig_roll_rms_error_lagged_deg", np.nanstd(cmd_roll)),
+        ("rig_pitch_rms_error_lagged_deg", np.nanstd(cmd_pitch))))
+    assert cost(m) <= cost(fixed) * (1 + 1e-12)
     # without removing the delay the error is far larger: the deck moves ~ v * 10 ms per period
     assert m["rig_heave_rms_error_m"] > 5 * m["rig_heave_rms_error_lagged_m"]
     assert m["rig_drive_faults"] == 0
