@@ -112,6 +112,7 @@ class EndpointConfig:
     descend_speed_mps: float = 1.5            # MPC_Z_V_AUTO_DN, above land_alt_m
     land_alt_m: float = 2.0                   # MPC_LAND_ALT1-like: where the slow final descent starts
     disarm_after_land_s: float = 2.0          # COM_DISARM_LAND
+    disarm_preflight_s: float = 10.0          # COM_DISARM_PRFLT: armed on the ground without taking off (0: never)
     max_catch_up_s: float = 0.1               # a stalled caller does not make the physics run away
     apm_climb_up_mps: float = 2.5             # PILOT_SPEED_UP
     apm_climb_down_mps: float = 1.5           # PILOT_SPEED_DN
@@ -151,6 +152,8 @@ class SimVehicleEndpoint:
         self.t0_s = float(t0_s)          # clock value at which the vehicle's time is start.t_s
         self.sim_t0 = start.t_s
         self.armed = False
+        self.armed_at_s = 0.0
+        self.flown_since_arming = False
         self.px4 = config.flavour == "px4"
         if self.px4:
             self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])
@@ -198,7 +201,8 @@ class SimVehicleEndpoint:
             return {"COM_OF_LOSS_T": self.cfg.offboard_loss_timeout_s,
                     "COM_OBL_RC_ACT": 2.0 if self.cfg.offboard_failsafe == "land" else 1.0,
                     "MPC_TILTMAX_AIR": math.degrees(self.ap.tilt_max_rad), "MPC_LAND_SPEED": self.cfg.land_speed_mps,
-                    "COM_DISARM_LAND": self.cfg.disarm_after_land_s, "MAV_SYS_ID": float(self.cfg.system_id)}
+                    "COM_DISARM_LAND": self.cfg.disarm_after_land_s, "COM_DISARM_PRFLT": self.cfg.disarm_preflight_s,
+                    "MAV_SYS_ID": float(self.cfg.system_id)}
         return {"GUID_OPTIONS": 0.0, "GUID_TIMEOUT": 3.0, "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
                 "PILOT_SPEED_UP": self.cfg.apm_climb_up_mps * 100.0, "PILOT_SPEED_DN": self.cfg.apm_climb_down_mps * 100.0,
                 "SYSID_THISMAV": float(self.cfg.system_id)}
@@ -301,6 +305,8 @@ class SimVehicleEndpoint:
                     self._ack(cmd, R.MAV_RESULT_DENIED)
                 else:
                     self.armed = True
+                    self.armed_at_s = now_s
+                    self.flown_since_arming = not self.state.landed
                     self.ap_state = AutopilotState()
                     self.hold_target = None
                     self.statustext("Armed" + (" (forced)" if force else ""))
@@ -466,6 +472,11 @@ class SimVehicleEndpoint:
                                 R.MAV_SEVERITY_CRITICAL)
         if self.px4 and self.in_offboard() and not self.armed:
             pass
+        if self.armed and not self.state.landed:
+            self.flown_since_arming = True
+        if (self.armed and self.px4 and not self.flown_since_arming and self.cfg.disarm_preflight_s > 0
+                and now_s - self.armed_at_s > self.cfg.disarm_preflight_s):
+            self._disarm(f"Disarmed: no takeoff within {self.cfg.disarm_preflight_s:g} s of arming")
         # auto-disarm after touching down in a land mode (COM_DISARM_LAND)
         land_mode = (self.px4 and self.custom_mode == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"])) or \
                     (not self.px4 and self.custom_mode == APM_MODES["LAND"])

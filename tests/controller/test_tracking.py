@@ -114,5 +114,5 @@ def test_setpoint_in_mavlink_frames(vehicle):
     assert rotation_angle_between(quat_to_matrix(q_ned), R_ned) < 1e-12
     np.testing.assert_allclose(w_frd, [0.1, -0.2, -0.3])
     assert thrust == sp.thrust_normalized
-    # accelerating east (ENU +x) pitches the nose... the thrust axis leans east: in NED, -z_body has +y (east)
+    # accelerating east (ENU +x): the thrust axis (FRD -z) leans east, NED +y
     assert (-R_ned[:, 2])[1] > 0.0

@@ -240,6 +240,27 @@ def test_rejects_offboard_without_stream_after_stream_stops(vehicle):
     assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
 
 
+def test_armed_on_the_ground_disarms_after_preflight_timeout():
+    client = Client()
+    stop, box, ready = threading.Event(), {}, threading.Event()
+    th = threading.Thread(target=run_sim_vehicle, daemon=True, kwargs=dict(
+        url=f"udpout:127.0.0.1:{client.port}", should_stop=stop.is_set,
+        on_ready=lambda ep: (box.setdefault("ep", ep), ready.set()), config=EndpointConfig(disarm_preflight_s=1.0)))
+    th.start()
+    try:
+        assert ready.wait(10.0) and client.wait("HEARTBEAT", 3.0) is not None
+        assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
+        t0 = time.monotonic()
+        hb = client.wait("HEARTBEAT", 4.0, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb is not None and time.monotonic() - t0 > 0.9
+        assert any("no takeoff" in t for t in box["ep"].statustexts)
+    finally:
+        stop.set()
+        th.join(5.0)
+        client.close()
+    assert not th.is_alive()
+
+
 def test_external_vision_is_accepted(vehicle):
     client, ep = vehicle
     for i in range(5):
