@@ -50,6 +50,8 @@ class MracParams:
     q_velocity: float = 50.0      # scaled so that P B_a is of order 1 for errors in m and m/s
     max_accel_mps2: float = 6.0   # |a_ad| is clipped to this
     normalize_mps2: float = 0.0   # > 0: divide the rate by 1 + |a* |^2 / this^2 (slower while manoeuvring)
+    shared_effectiveness: bool = False  # one gain for the three u* entries (K_r = theta I: a mass/thrust error)
+    vertical_bias: bool = True    # adapt a vertical bias (collinear with u*_z = g in hover)
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,8 @@ def design_mrac(lqr: TranslationalLqr, params: MracParams = MracParams()) -> Mra
     bound = np.vstack([np.full((3, 3), params.bound_ref), np.full((3, 3), params.bound_vel),
                        np.full((1, 3), params.bound_bias)])
     mask = np.vstack([np.eye(3), np.eye(3), np.ones((1, 3))])
+    if not params.vertical_bias:
+        mask[6, 2] = 0.0
     return MracDesign(params, P, P @ B_a, gamma, bound * mask, mask)
 
 
@@ -99,5 +103,8 @@ def mrac_update(design: MracDesign, state: MracState, e: np.ndarray, eta: np.nda
     if nz > 0.0:
         a_ref = eta[:3] - np.array([0.0, 0.0, 9.81])   # u* - g e3: the reference acceleration
         theta_dot = theta_dot / (1.0 + float(a_ref @ a_ref) / (nz * nz))
+    if design.params.shared_effectiveness:
+        # the gradient of a shared scalar is the sum over the axes; the three entries stay equal
+        theta_dot[0, 0] = theta_dot[1, 1] = theta_dot[2, 2] = theta_dot[0, 0] + theta_dot[1, 1] + theta_dot[2, 2]
     theta = np.clip(state.theta + dt_s * theta_dot, -design.bound, design.bound)
     return MracState(theta)
