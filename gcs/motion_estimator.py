@@ -43,7 +43,9 @@ class EstimatorConfig:
     """min_periods: periods of the slowest fitted term the window must span before an answer.
     max_frequency_hz: highest frequency searched (deck drives are slow; mocap noise is white).
     oversample: frequency grid spacing is 1 / (oversample * window). false_alarm_probability:
-    per DOF and added term, the chance that noise alone adds a term.
+    per DOF and added term, the chance that noise alone adds a term. outlier_sigmas: samples
+    whose residual exceeds this many robust (MAD) sigmas are left out and the DOF refitted
+    (Gaussian noise gets past 6 sigma once in 5e8 samples; a marker swap does not).
     """
 
     min_periods: float = 2.0
@@ -52,12 +54,15 @@ class EstimatorConfig:
     max_frequency_hz: float = 5.0
     oversample: int = 10
     false_alarm_probability: float = 1e-3
+    outlier_sigmas: float = 6.0
 
     def __post_init__(self):
         if not (self.min_periods > 0 and self.min_samples >= 10 and self.max_terms_per_dof >= 0
-                and self.max_frequency_hz > 0 and self.oversample >= 1 and 0 < self.false_alarm_probability < 1):
+                and self.max_frequency_hz > 0 and self.oversample >= 1 and 0 < self.false_alarm_probability < 1
+                and self.outlier_sigmas > 2):
             raise ValueError(f"{self}: expected min_periods > 0, min_samples >= 10, max_terms_per_dof >= 0, "
-                             "max_frequency_hz > 0, oversample >= 1, 0 < false_alarm_probability < 1")
+                             "max_frequency_hz > 0, oversample >= 1, 0 < false_alarm_probability < 1, "
+                             "outlier_sigmas > 2")
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,7 @@ class DofFit:
     t_ref_s: float
     theta: np.ndarray = field(compare=False, repr=False)
     cov: np.ndarray = field(compare=False, repr=False)
+    n_outliers: int = 0          # samples left out of the final fit (beyond outlier_sigmas)
 
 
 @dataclass(frozen=True)
@@ -189,6 +195,22 @@ def _strongest_frequency(tau: np.ndarray, r: np.ndarray, omegas: np.ndarray, str
 
 def _fit_dof(tau: np.ndarray, y: np.ndarray, omegas: np.ndarray, n_independent: float, cfg: EstimatorConfig,
              stride: int = 1):
+    """(theta, cov, residual rms, outliers): fit, then once more without the samples beyond
+    cfg.outlier_sigmas robust sigmas (MAD) of the first fit's residual (mocap glitches: a swapped marker)."""
+    theta, cov, rms = _select_and_fit(tau, y, omegas, n_independent, cfg, stride)
+    r = y - _model(theta, tau)
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    bad = np.abs(r) > cfg.outlier_sigmas * sigma
+    n_bad = int(np.sum(bad))
+    if 0 < n_bad <= 0.2 * len(y):
+        keep = ~bad
+        stride = max(1, min(stride, int(np.sum(keep)) // 1000))
+        theta, cov, rms = _select_and_fit(tau[keep], y[keep], omegas, n_independent, cfg, stride)
+    return theta, cov, rms, n_bad if n_bad <= 0.2 * len(y) else 0
+
+
+def _select_and_fit(tau: np.ndarray, y: np.ndarray, omegas: np.ndarray, n_independent: float, cfg: EstimatorConfig,
+                    stride: int = 1):
     n = len(y)
     theta = np.array([float(np.mean(y))])
     rss = float(np.sum((y - theta[0]) ** 2))
@@ -254,8 +276,8 @@ def estimate_motion(t_s, p_world_m, euler_rad, config: EstimatorConfig = Estimat
     stride = max(1, min(len(t) // 1000, int(1.0 / (4.0 * config.max_frequency_hz * dt))))
     fits = []
     for i, dof in enumerate(PLATFORM_DOFS):
-        theta, cov, rms = _fit_dof(tau, Y[:, i], omegas, n_independent, config, stride)
-        fits.append(DofFit(dof, float(theta[0]), _terms(theta, t_ref, t0), rms, float(t_ref), theta, cov))
+        theta, cov, rms, n_out = _fit_dof(tau, Y[:, i], omegas, n_independent, config, stride)
+        fits.append(DofFit(dof, float(theta[0]), _terms(theta, t_ref, t0), rms, float(t_ref), theta, cov, n_out))
     slowest = min(((term.omega_radps, f.dof) for f in fits for term in f.terms), default=None)
     if slowest is not None:
         needed = config.min_periods * 2 * math.pi / slowest[0]

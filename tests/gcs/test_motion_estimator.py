@@ -167,6 +167,29 @@ def test_untracked_rows_and_a_gap_are_tolerated():
     assert est.motion.heave[0].omega_radps == pytest.approx(math.pi, rel=0.01)
 
 
+def test_mocap_glitches_are_left_out():
+    """1.5 % of the samples jump 5 cm / 10 deg (a swapped marker): they are found and left out,
+    and the fit and its uncertainty are those of clean data."""
+    t, P, E = samples(LAB, 6.8, seed=13)
+    clean = estimate_motion(t, P, E)
+    rng = np.random.default_rng(14)
+    idx = rng.choice(len(t), 10, replace=False)
+    P, E = P.copy(), E.copy()
+    P[idx, 2] += rng.choice([-1.0, 1.0], 10) * 0.05
+    E[idx, 0] += rng.choice([-1.0, 1.0], 10) * math.radians(10.0)
+    est = estimate_motion(t, P, E)
+    assert est.motion.structure() == (0, 0, 1, 1, 1, 0)
+    assert [f.n_outliers for f in est.fits] == [0, 0, 10, 10, 0, 0]
+    assert [f.n_outliers for f in clean.fits] == [0] * 6
+    for dof, true in true_terms().items():
+        (got,) = est.motion.terms(dof)
+        assert got.omega_radps == pytest.approx(true.omega_radps, rel=0.01)
+        assert got.amplitude == pytest.approx(true.amplitude, rel=0.02)
+    t_pred = t[-1] + 1.0
+    s_glitch, s_clean = predict(est, t_pred).sigma_position_m[2], predict(clean, t_pred).sigma_position_m[2]
+    assert s_glitch == pytest.approx(s_clean, rel=0.1)
+
+
 def test_bad_input_is_refused():
     t, P, E = samples(LAB, 2.0, seed=0)
     with pytest.raises(ValueError, match="shapes"):
