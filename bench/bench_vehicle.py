@@ -55,9 +55,11 @@ def bench_rates(runs=5):
 
     traj = fastest_polynomial_plan(sc)
 
+    ctrl = make_controller(sc.vehicle)   # the LQR/Lyapunov design is done once, outside the timing
+
     def closed_loop():
         t0 = time.perf_counter()
-        r = fly_trajectory(traj, sc, P, make_controller(sc.vehicle), t_hover_s=1.0, t_extra_s=0.5)
+        r = fly_trajectory(traj, sc, P, ctrl, t_hover_s=1.0, t_extra_s=0.5)
         return (r.final_state.t_s + 1.0) / (time.perf_counter() - t0)
 
     def controller_us():

@@ -54,6 +54,30 @@ class Reference:
         return Reference(np.asarray(position_m, float), np.zeros(3), np.zeros(3), yaw_rad, np.zeros(3))
 
 
+class TrajectorySampler:
+    """Fast x*(t), u*(t) lookups on a planned trajectory: the table is built once, each lookup is a
+    binary search and one linear interpolation (Trajectory.sample rebuilds its table per call)."""
+
+    def __init__(self, traj):
+        self.t = np.asarray(traj.t_s, float)
+        self.table = np.column_stack([traj.position_m, traj.velocity_mps, traj.acceleration_mps2,
+                                      traj.euler_rad, traj.body_rate_radps])
+        self.t_f_s = float(self.t[-1])
+
+    def row(self, t_s: float) -> np.ndarray:
+        t = min(max(float(t_s), float(self.t[0])), self.t_f_s)
+        i = int(np.searchsorted(self.t, t, side="right")) - 1
+        i = min(max(i, 0), len(self.t) - 2)
+        h = self.t[i + 1] - self.t[i]
+        w = 0.0 if h <= 0.0 else (t - self.t[i]) / h
+        return self.table[i] + w * (self.table[i + 1] - self.table[i])
+
+    def reference(self, t_s: float, lookahead_s: float = 0.0) -> "Reference":
+        r = self.row(t_s)
+        a = self.row(t_s + lookahead_s) if lookahead_s > 0.0 else r
+        return Reference(r[0:3], r[3:6], a[6:9], float(a[11]), a[12:15])
+
+
 @dataclass(frozen=True)
 class VehicleMeasurement:
     """Measured state (mocap / estimator), world ENU, attitude world <- body FLU."""

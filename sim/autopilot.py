@@ -164,60 +164,79 @@ def _mixer_inverse(arm_length_m: float, yaw_moment_per_thrust_m: float) -> np.nd
     return _MIX_CACHE[key]
 
 
-def mix(thrust_n: float, torque_nm: np.ndarray, P: AutopilotParams) -> np.ndarray:
-    """Rotor thrusts (N, 4) for a collective and torques, roll/pitch first when saturated."""
-    Minv = _mixer_inverse(P.nominal_arm_length_m, P.nominal_yaw_moment_per_thrust_m)
+def mix(thrust_n: float, torque_nm, P: AutopilotParams) -> np.ndarray:
+    """Rotor thrusts (N, 4) for a collective and torques, roll/pitch first when saturated.
+
+    Plain floats inside: it runs at the physics rate and numpy's per-call cost on 4-vectors
+    was most of its time."""
+    Minv = _mixer_inverse_lists(P.nominal_arm_length_m, P.nominal_yaw_moment_per_thrust_m)
     fmax = P.nominal_rotor_thrust_max_n
-    rp = Minv[:, 1:3] @ torque_nm[:2]
-    yaw = Minv[:, 3] * torque_nm[2]
-    base = Minv[:, 0] * thrust_n
+    tx, ty, tz = float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])
+    rp = [row[1] * tx + row[2] * ty for row in Minv]
+    yaw = [row[3] * tz for row in Minv]
     # roll/pitch alone must fit in [0, fmax]: scale them down if their spread is too wide
-    spread = rp.max() - rp.min()
+    spread = max(rp) - min(rp)
     if spread > fmax:
-        rp *= fmax / spread
-    f = base + rp
+        rp = [x * fmax / spread for x in rp]
+    f = [row[0] * thrust_n + x for row, x in zip(Minv, rp)]
     # shift the collective to fit roll/pitch (thrust gives way, as PX4 without airmode)
-    lo, hi = f.min(), f.max()
+    lo, hi = min(f), max(f)
     if hi > fmax:
-        f -= hi - fmax
+        f = [x - (hi - fmax) for x in f]
     elif lo < 0.0:
-        f -= lo
+        f = [x - lo for x in f]
     # yaw last: scale it to whatever room is left
-    room_hi = fmax - f
-    room_lo = f
     k = 1.0
-    for i in range(4):
-        if yaw[i] > 1e-12:
-            k = min(k, room_hi[i] / yaw[i])
-        elif yaw[i] < -1e-12:
-            k = min(k, room_lo[i] / -yaw[i])
-    f += max(k, 0.0) * yaw
-    return np.clip(f, 0.0, fmax)
+    for fi, yi in zip(f, yaw):
+        if yi > 1e-12:
+            k = min(k, (fmax - fi) / yi)
+        elif yi < -1e-12:
+            k = min(k, fi / -yi)
+    k = max(k, 0.0)
+    return np.array([min(max(fi + k * yi, 0.0), fmax) for fi, yi in zip(f, yaw)])
 
 
-def throttle_of_thrust(f_n: np.ndarray, P: AutopilotParams) -> np.ndarray:
+_MIX_LISTS: dict = {}
+
+
+def _mixer_inverse_lists(arm_length_m: float, yaw_moment_per_thrust_m: float):
+    key = (arm_length_m, yaw_moment_per_thrust_m)
+    if key not in _MIX_LISTS:
+        _MIX_LISTS[key] = _mixer_inverse(arm_length_m, yaw_moment_per_thrust_m).tolist()
+    return _MIX_LISTS[key]
+
+
+def throttle_of_thrust(f_n, P: AutopilotParams) -> np.ndarray:
     """Invert the autopilot's rotor model f/f_max = k u^2 + (1 - k) u (THR_MDL_FAC)."""
-    rel = np.clip(np.asarray(f_n) / P.nominal_rotor_thrust_max_n, 0.0, 1.0)
+    fm = P.nominal_rotor_thrust_max_n
     k = P.nominal_curve_quadratic
-    if k < 1e-6:
-        return rel
-    b = (1.0 - k) / (2.0 * k)
-    return np.clip(-b + np.sqrt(b * b + rel / k), 0.0, 1.0)
+    out = []
+    for f in np.asarray(f_n, float).tolist():
+        rel = min(max(f / fm, 0.0), 1.0)
+        if k < 1e-6:
+            out.append(rel)
+            continue
+        b = (1.0 - k) / (2.0 * k)
+        out.append(min(max(-b + math.sqrt(b * b + rel / k), 0.0), 1.0))
+    return np.array(out)
 
 
 def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np.ndarray,
                    omega_body_radps: np.ndarray, dt_s: float, P: AutopilotParams) -> tuple[AutopilotState, np.ndarray]:
     """One tick of attitude + rate control: returns the new state and the rotor throttles (4,)."""
     q_sp = limit_tilt(np.asarray(cmd.q_world_body, float), P.tilt_max_rad)
-    rate_sp = attitude_rate_setpoint(q_world_body, q_sp, np.asarray(cmd.body_rate_radps, float), P)
-    err = rate_sp - omega_body_radps
-    omega_dot = np.zeros(3) if state.last_omega_radps is None else (omega_body_radps - state.last_omega_radps) / dt_s
-    thrust_norm = float(np.clip(cmd.thrust_normalized, 0.0, 1.0))
-    integ = state.rate_integral
-    if thrust_norm > 0.05:  # PX4 freezes the integrator near zero thrust (on the ground)
-        lim = np.array(P.rate_int_lim)
-        integ = np.clip(integ + np.array(P.rate_i) * err * dt_s, -lim, lim)
-    alpha = np.array(P.rate_p) * err + integ - np.array(P.rate_d) * omega_dot
-    torque = np.array(P.nominal_inertia_kgm2) * alpha
+    rate_sp = attitude_rate_setpoint(q_world_body, q_sp, np.asarray(cmd.body_rate_radps, float), P).tolist()
+    w = [float(x) for x in omega_body_radps]
+    last = state.last_omega_radps
+    thrust_norm = min(max(float(cmd.thrust_normalized), 0.0), 1.0)
+    integ = [float(x) for x in state.rate_integral]
+    torque = [0.0, 0.0, 0.0]
+    for i in range(3):
+        err = rate_sp[i] - w[i]
+        if thrust_norm > 0.05:  # PX4 freezes the integrator near zero thrust (on the ground)
+            lim = P.rate_int_lim[i]
+            integ[i] = min(max(integ[i] + P.rate_i[i] * err * dt_s, -lim), lim)
+        w_dot = 0.0 if last is None else (w[i] - float(last[i])) / dt_s
+        torque[i] = P.nominal_inertia_kgm2[i] * (P.rate_p[i] * err + integ[i] - P.rate_d[i] * w_dot)
     f = mix(thrust_norm * P.nominal_thrust_max_n, torque, P)
-    return AutopilotState(integ, np.array(omega_body_radps, float)), throttle_of_thrust(f, P)
+    return AutopilotState(np.array(integ), np.array(w)), throttle_of_thrust(f, P)

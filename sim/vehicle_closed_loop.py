@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference,
-                                 press_into_deck, step as controller_step)
+                                 TrajectorySampler, press_into_deck, step as controller_step)
 from gcs.frames import matrix_to_euler
 from planner.platform import platform_state
 from planner.trajectory import Trajectory
@@ -150,6 +150,9 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     contact = None
     sq, cnt, emax = 0.0, 0, 0.0
     k = -n_hover
+    sampler = TrajectorySampler(traj)
+    from gcs.frames import euler_to_matrix
+    n_deck = euler_to_matrix(platform_state(scenario.platform, traj.t_f_s).euler_rad)[:, 2]
     history: list[VehicleState] = []
     rng = np.random.default_rng(seed)
     while k * dt_c < t_end - 1e-9 and contact is None:
@@ -157,10 +160,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         if t < 0.0:
             ref = Reference.hold(traj.position_m[0], float(traj.euler_rad[0, 2]))
         elif t <= traj.t_f_s:
-            ref = Reference.from_trajectory(traj, t, lookahead_s)
+            ref = sampler.reference(t, lookahead_s)
             if press_depth_m > 0.0:
-                from gcs.frames import euler_to_matrix
-                n_deck = euler_to_matrix(platform_state(scenario.platform, traj.t_f_s).euler_rad)[:, 2]
                 ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m)
         else:
             ref = _deck_reference(scenario, t)

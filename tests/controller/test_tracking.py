@@ -116,3 +116,19 @@ def test_setpoint_in_mavlink_frames(vehicle):
     assert thrust == sp.thrust_normalized
     # accelerating east (ENU +x): the thrust axis (FRD -z) leans east, NED +y
     assert (-R_ned[:, 2])[1] > 0.0
+
+
+def test_sampler_agrees_with_trajectory_sample():
+    from controller.tracking import TrajectorySampler
+    from planner.trajectory import Trajectory
+    rng = np.random.default_rng(0)
+    n = 30
+    t = np.cumsum(rng.uniform(0.01, 0.1, n)) - 0.01
+    tr = Trajectory(t, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=(n, 3)),
+                    rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=n), rng.normal(size=(n, 3)))
+    smp = TrajectorySampler(tr)
+    for tq in np.concatenate([[-1.0, t[0], t[-1], t[-1] + 1.0], rng.uniform(t[0], t[-1], 50)]):
+        a, b = Reference.from_trajectory(tr, tq), smp.reference(tq)
+        for f in ("position_m", "velocity_mps", "acceleration_mps2", "body_rate_radps"):
+            np.testing.assert_allclose(getattr(b, f), getattr(a, f), atol=1e-12)
+        assert b.yaw_rad == pytest.approx(a.yaw_rad, abs=1e-12)
