@@ -38,6 +38,7 @@ from gcs.frames import MotiveAxes, motive_to_world_fast
 
 
 RESYNC_FRAMES = 1000  # a frame-number jump larger than this restarts the numbering (Motive restart, take loop)
+HISTORY_MAX_RATE_HZ = 400.0  # history deques hold history_s at up to this frame rate
 RESYNC_AFTER_REJECTED = 3  # this many consecutive old-numbered frames in sequence: follow them
 
 
@@ -55,7 +56,7 @@ class MocapConfig:
 
     stale_after_s: a body whose last tracked pose is older than this is stale (PX4 wants vision
     at 30-50 Hz; at 100-240 Hz mocap 0.1 s is 10-24 lost frames). history_s: how much tracked
-    pose history is kept per body for the estimator.
+    pose history is kept per body for the estimator (at up to HISTORY_MAX_RATE_HZ).
     """
 
     server_ip: str = "127.0.0.1"
@@ -454,8 +455,7 @@ class MocapClient:
                 with self._lock:
                     dq = self._history.get(rb.id)
                     if dq is None:
-                        rate = 250.0
-                        dq = self._history[rb.id] = collections.deque(maxlen=int(self.config.history_s * rate))
+                        dq = self._history[rb.id] = collections.deque(maxlen=int(self.config.history_s * HISTORY_MAX_RATE_HZ))
                     dq.append((frame.timestamp_s, *p_w, *q_w))
             else:
                 h = replace(h, frames_untracked=h.frames_untracked + 1, dropouts=h.dropouts + (1 if was_tracked else 0))

@@ -26,7 +26,7 @@ the returned motion's t is measured from :attr:`MotionEstimate.t0_s`, the last s
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -318,3 +318,18 @@ def predict(estimate: MotionEstimate, t_s) -> DeckPrediction:
     if scalar:
         out = [out[0][0]] + [a[0] for a in out[1:]]
     return DeckPrediction(*out)
+
+
+def with_structure(motion: PlatformMotion, structure: tuple[int, ...]) -> PlatformMotion:
+    """The same motion with exactly ``structure[i]`` terms for PLATFORM_DOFS[i], padded with
+    zero-amplitude terms (omega 1 rad/s, phase 0: the same curve), so a planner compiled for that
+    structure takes a new estimate without a rebuild. ValueError if a DOF has more terms."""
+    if len(structure) != len(PLATFORM_DOFS) or any(int(k) < 0 for k in structure):
+        raise ValueError(f"structure {structure}: expected {len(PLATFORM_DOFS)} counts >= 0 ({', '.join(PLATFORM_DOFS)})")
+    kw = {}
+    for dof, k in zip(PLATFORM_DOFS, structure):
+        terms = motion.terms(dof)
+        if len(terms) > k:
+            raise ValueError(f"{dof} has {len(terms)} sine terms, the structure allows {k}")
+        kw[dof] = tuple(terms) + (SineTerm(0.0, 1.0, 0.0),) * (int(k) - len(terms))
+    return replace(motion, **kw)

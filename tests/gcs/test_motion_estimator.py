@@ -9,7 +9,7 @@ import pytest
 
 from gcs.frames import euler_rates_to_body_rates, quat_to_euler
 from gcs.mocap import MocapClient, MocapConfig
-from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, estimate_motion, predict
+from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, estimate_motion, predict, with_structure
 from planner.platform import platform_pose_series, platform_state
 from planner.scenario import PlatformMotion, SineTerm, load_scenario, scenarios_dir
 from sim.natnet_server import EmulatedBody, EmulatorConfig, NatNetEmulator, motion_source
@@ -188,6 +188,18 @@ def test_mocap_glitches_are_left_out():
     t_pred = t[-1] + 1.0
     s_glitch, s_clean = predict(est, t_pred).sigma_position_m[2], predict(clean, t_pred).sigma_position_m[2]
     assert s_glitch == pytest.approx(s_clean, rel=0.1)
+
+
+def test_with_structure_pads_without_changing_the_curve():
+    t, P, E = samples(LAB, 6.8, seed=15)
+    est = estimate_motion(t, P, E)
+    padded = with_structure(est.motion, (0, 0, 2, 1, 2, 1))
+    assert padded.structure() == (0, 0, 2, 1, 2, 1)
+    tt = np.linspace(-3.0, 2.0, 30)
+    for a, b in zip(platform_pose_series(padded, tt), platform_pose_series(est.motion, tt)):
+        assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match="heave has 1 sine terms"):
+        with_structure(est.motion, (0, 0, 0, 1, 1, 0))
 
 
 def test_bad_input_is_refused():
