@@ -53,7 +53,7 @@ class RigSnapshot:
     fault: str | None
     k: int = 0
     n: int = 0
-    late_periods: int = 0
+    skipped_periods: int = 0
 
 
 class Rig:
@@ -74,6 +74,13 @@ class Rig:
         self._wd_stop = threading.Event()
         self._wd_thread: threading.Thread | None = None
         self._connected = False
+        # watchdog checks come every <= 10 ms (thread and streaming loop); a longer gap means this
+        # process itself stalled, and frames may still wait in the receive queue: judge again after
+        # a short grace instead of calling a drive dead for our own stall
+        self._last_check_ns: int | None = None
+        self._grace_until_ns = 0
+        self.stall_ns, self.grace_ns = 30_000_000, 20_000_000
+        self.stalls = 0
         for d in self.drives:
             d.add_fault_callback(lambda name, reason: self.latch(reason))
         bus.on_error_frame = lambda msg: self.latch(f"CAN error frame on {bus.settings.interface}:{bus.settings.channel} "
@@ -153,6 +160,12 @@ class Rig:
     def check_watchdog(self, now_ns: int | None = None) -> None:
         """Latch a stop if a drive's heartbeat is older than the timeout or it left OPERATIONAL."""
         now = self.clock_ns() if now_ns is None else now_ns
+        last, self._last_check_ns = self._last_check_ns, now
+        if last is not None and now - last > self.stall_ns:
+            self._grace_until_ns = now + self.grace_ns
+            self.stalls += 1
+        if now < self._grace_until_ns:
+            return
         limit = self.cfg.timing.heartbeat_timeout_s
         for d in self.drives:
             age = d.heartbeat_age_s(now)
@@ -167,6 +180,7 @@ class Rig:
 
     def _watchdog(self) -> None:
         period = min(0.01, self.cfg.timing.heartbeat_period_s / 10.0)
+        self._last_check_ns = None
         while not self._wd_stop.wait(period):
             if self.fault is None:
                 self.check_watchdog()

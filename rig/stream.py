@@ -5,6 +5,10 @@ before each deadline, then spins on the clock, sends the period's targets and th
 records when it did. It never touches the disk or the screen: it writes preallocated arrays and
 a snapshot reference the live display reads.
 
+When the loop finds itself more than a period late (the process stalled), it skips to the period
+of the present time instead of sending a burst of SYNCs: the deck keeps the profile's clock, and
+the skipped periods are counted.
+
 Pipeline of cyclic synchronous position: the targets sent in period k take effect on SYNC k, the
 drive interpolates towards them over the next period, and the position each drive reports on
 SYNC k is therefore where it was told to be in period k - 1. :func:`tracking_errors` compares
@@ -27,17 +31,19 @@ from rig.rig import Rig, RigSnapshot, RigStopped
 
 @dataclass(frozen=True)
 class StreamResult:
-    """Everything the loop recorded (n = number of periods run)."""
+    """Everything the loop recorded, one row per SYNC sent (s of them)."""
 
-    t_sched_ns: np.ndarray          # (n,) deadline of each period (monotonic ns)
-    t_sent_ns: np.ndarray           # (n,) when its SYNC had been sent
-    commanded: np.ndarray           # (n, 3) poses (heave m, roll rad, pitch rad)
-    commanded_counts: np.ndarray    # (n, 3)
-    measured_counts: np.ndarray     # (n, 3) position reported on SYNC k (nan: none received)
-    measured_t_ns: np.ndarray       # (n, 3) when that report arrived (monotonic ns)
+    t_sched_ns: np.ndarray          # (s,) deadline of the period each SYNC carried (monotonic ns)
+    t_sent_ns: np.ndarray           # (s,) when that SYNC had been sent
+    period_index: np.ndarray        # (s,) which profile sample it carried (gaps: skipped periods)
+    commanded: np.ndarray           # (s, 3) poses (heave m, roll rad, pitch rad)
+    commanded_counts: np.ndarray    # (s, 3)
+    measured_counts: np.ndarray     # (s, 3) position reported on that SYNC (nan: none received)
+    measured_t_ns: np.ndarray       # (s, 3) when that report arrived (monotonic ns)
     period_s: float
     completed: bool
     stop_reason: str | None
+    skipped_periods: int = 0        # periods dropped because the loop was more than a period late
 
 
 def loop_stats(t_ns: np.ndarray, period_s: float) -> dict:
@@ -97,11 +103,13 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     stale_ns = int((cfg.timing.status_timeout_s if status_timeout_s is None else status_timeout_s) * 1e9)
     drives = rig.drives
     m = len(drives)
+    # one row per SYNC sent (j); k_of[j] is the profile period it carried
     t_sched = np.zeros(n, dtype=np.int64)
     t_sent = np.zeros(n, dtype=np.int64)
+    k_of = np.zeros(n, dtype=np.int64)
     meas = np.full((n, m), np.nan)
     meas_t = np.zeros((n, m), dtype=np.int64)
-    completed, reason, k_done = False, None, 0
+    completed, reason, j, skipped = False, None, 0, 0
     try:
         for d in drives:
             d.begin_stream()
@@ -110,42 +118,49 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         base = [d.latest_position()[2] for d in drives]
 
         def sink_for(i):
-            def sink(pos, t_pos, upd):   # bus thread: the report of this stream's SYNC number upd - base - 1
-                j = upd - base[i] - 1
-                if 0 <= j < n:
-                    meas[j, i], meas_t[j, i] = pos, t_pos
+            def sink(pos, t_pos, upd):   # bus thread: the report on this stream's SYNC number upd - base - 1
+                jj = upd - base[i] - 1
+                if 0 <= jj < n:
+                    meas[jj, i], meas_t[jj, i] = pos, t_pos
             return sink
         for i, d in enumerate(drives):
             d.set_position_sink(sink_for(i))
-        seen = list(base)
         t0 = clock_ns() + T_ns
-        heard = [t0] * m
-        for k in range(n):
+        k, recovering = 0, 0
+        while k < n:
             deadline = t0 + k * T_ns
-            _sleep_until(deadline, clock_ns, sleep, spin_ns)
-            t_sched[k] = deadline
+            now = _sleep_until(deadline, clock_ns, sleep, spin_ns)
+            stalled = now - deadline >= T_ns
+            if stalled:
+                # more than a period late (the process stalled): skip to the period of now, so the
+                # deck keeps the profile's clock and the drives never see a burst of SYNCs
+                k_now = min(n - 1, (now - t0) // T_ns)
+                skipped += k_now - k
+                k = k_now
+                deadline = t0 + k * T_ns
             rig.check_watchdog()
-            if rig.fault is not None:
-                reason = rig.fault
-                break
-            for i, d in enumerate(drives):
-                upd = d.latest_position()[2]
-                if upd != seen[i]:
-                    seen[i], heard[i] = upd, deadline
-                elif deadline - heard[i] > stale_ns:
-                    rig.latch(f"{d.name} (node {d.node_id}): no position report for "
-                              f"{(deadline - heard[i]) * 1e-9:.3f} s (limit timing.status_timeout_s "
-                              f"{stale_ns * 1e-9:g} s)")
+            if stalled:
+                recovering = 2   # replies may still wait in the receive queue: judge them later
+            if rig.fault is None and recovering == 0:
+                for i, d in enumerate(drives):
+                    answered = d.latest_position()[2] - base[i]    # SYNCs of this stream answered
+                    if answered < j and now - t_sent[answered] > stale_ns:
+                        rig.latch(f"{d.name} (node {d.node_id}): no position report for "
+                                  f"{(now - t_sent[answered]) * 1e-9:.3f} s after a SYNC "
+                                  f"(limit timing.status_timeout_s {stale_ns * 1e-9:g} s)")
+                        break
             if rig.fault is not None:
                 reason = rig.fault
                 break
             for i, d in enumerate(drives):
                 d.stream_target(int(counts[k, i]))
             rig.bus.sync()
-            t_sent[k] = clock_ns()
-            k_done = k + 1
-            rig.snapshot = RigSnapshot(t_sent[k] * 1e-9, tuple(profile.poses[k]), tuple(meas[k - 1]) if k else (None,) * m,
-                                       (), rig.fault, k, n)
+            recovering = max(0, recovering - 1)
+            t_sched[j], t_sent[j], k_of[j] = deadline, clock_ns(), k
+            rig.snapshot = RigSnapshot(t_sent[j] * 1e-9, tuple(profile.poses[k]),
+                                       tuple(meas[j - 1]) if j else (None,) * m, (), rig.fault, k, n, skipped)
+            j += 1
+            k += 1
         else:
             completed = True
             time.sleep(2.0 * profile.period_s)   # the last SYNC's reports
@@ -159,8 +174,8 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         for d in drives:
             d.set_position_sink(None)
         rig.bus.start_background_sync(cfg.timing.control_period_s)
-    return StreamResult(t_sched[:k_done], t_sent[:k_done], profile.poses[:k_done], counts[:k_done], meas[:k_done],
-                        meas_t[:k_done], profile.period_s, completed, reason)
+    return StreamResult(t_sched[:j], t_sent[:j], k_of[:j], profile.poses[k_of[:j]], counts[k_of[:j]], meas[:j].copy(),
+                        meas_t[:j].copy(), profile.period_s, completed, reason, skipped)
 
 
 def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:
@@ -178,15 +193,18 @@ def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:
 
 
 def tracking_errors(rig_cfg, result: StreamResult) -> dict:
-    """Measured pose on SYNC k against the pose commanded in period k - 1 (the CSP pipeline).
+    """Measured pose on SYNC j against the pose commanded with SYNC j - 1 (the CSP pipeline).
 
-    Returns the error arrays (n - 1, 3) and their max/RMS per axis (m, rad).
+    Only pairs of consecutive periods count (a skipped period leaves a jump the drive needs time
+    for, reported as ``gaps``). Returns the error arrays (s - 1, 3) and their max/RMS per axis (m, rad).
     """
     meas = measured_poses(rig_cfg, result.measured_counts)
     err = meas[1:] - result.commanded[:-1]
-    ok = np.all(np.isfinite(err), axis=1)
+    contiguous = np.diff(result.period_index) == 1
+    ok = np.all(np.isfinite(err), axis=1) & contiguous
     e = err[ok]
     if len(e) == 0:
         return {"samples": 0, "errors": err}
-    return {"samples": int(len(e)), "missing": int(np.sum(~ok)), "errors": err, "measured": meas,
+    return {"samples": int(len(e)), "missing": int(np.sum(~np.all(np.isfinite(err), axis=1))),
+            "gaps": int(np.sum(~contiguous)), "errors": err, "measured": meas,
             "max_abs": np.max(np.abs(e), axis=0), "rms": np.sqrt(np.mean(e ** 2, axis=0))}
