@@ -12,6 +12,7 @@ solves the two rod constraints for roll and pitch by Newton's method.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,41 +89,56 @@ def inverse_kinematics(cfg: RigConfig, pose) -> np.ndarray:
     return np.stack([p[..., 0], qr, qp], axis=-1)
 
 
-def _rod_residual(cfg: RigConfig, q_roll: float, q_pitch: float, roll: float, pitch: float) -> np.ndarray:
-    R = deck_rotation(roll, pitch)
-    out = []
-    for link, q in ((cfg.roll_linkage, q_roll), (cfg.pitch_linkage, q_pitch)):
-        u = np.asarray(link.horn_zero_dir)
-        w = np.cross(link.shaft_axis, u)
-        tip = np.asarray(link.shaft_m) + link.horn_radius_m * (np.cos(q) * u + np.sin(q) * w)
-        d = R @ np.asarray(link.attachment_m) - tip
-        out.append((d @ d - link.rod_length_m ** 2) / (2.0 * link.rod_length_m))  # ~ length error (m)
-    return np.array(out)
+def _tip(link: ServoLinkage, q: float) -> tuple[float, float, float]:
+    u = link.horn_zero_dir
+    a = link.shaft_axis
+    w = (a[1] * u[2] - a[2] * u[1], a[2] * u[0] - a[0] * u[2], a[0] * u[1] - a[1] * u[0])
+    c, s_ = math.cos(q), math.sin(q)
+    r = link.horn_radius_m
+    return tuple(link.shaft_m[i] + r * (c * u[i] + s_ * w[i]) for i in range(3))
 
 
-def forward_kinematics(cfg: RigConfig, joints, *, tol_m: float = 1e-12, max_iter: int = 50) -> DeckPose:
+def _residual_jacobian(links, tips, roll: float, pitch: float):
+    """Rod-length errors f (m, scaled by 1/(2L)) and their Jacobian d f / d (roll, pitch)."""
+    ca, sa, cb, sb = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    f, J = [], []
+    for link, tip in zip(links, tips):
+        ax, ay, az = link.attachment_m
+        px = cb * ax + sb * sa * ay + sb * ca * az          # P = Ry(pitch) Rx(roll) A
+        py = ca * ay - sa * az
+        pz = -sb * ax + cb * sa * ay + cb * ca * az
+        dx, dy, dz = px - tip[0], py - tip[1], pz - tip[2]
+        L = link.rod_length_m
+        f.append((dx * dx + dy * dy + dz * dz - L * L) / (2.0 * L))
+        da = (sb * ca * ay - sb * sa * az, -sa * ay - ca * az, cb * ca * ay - cb * sa * az)
+        db = (pz, 0.0, -px)
+        J.append(((dx * da[0] + dy * da[1] + dz * da[2]) / L, (dx * db[0] + dy * db[1] + dz * db[2]) / L))
+    return f, J
+
+
+def forward_kinematics(cfg: RigConfig, joints, *, guess: tuple[float, float] | None = None,
+                       tol_m: float = 1e-12, max_iter: int = 50) -> DeckPose:
     """Deck pose of joint positions (heave m, roll servo rad, pitch servo rad) (3,).
 
-    Newton's method on the two rod-length constraints from the level deck; raises
-    :class:`UnreachableError` if it does not converge (no assembly for these servo angles).
+    Newton's method (analytic Jacobian, plain floats: ~tens of us) on the two rod-length
+    constraints, from ``guess`` (roll, pitch) or the level deck; raises :class:`UnreachableError`
+    if it does not converge (no assembly for these servo angles).
     """
     h, qr, qp = (float(x) for x in joints)
-    x = np.zeros(2)
-    eps = 1e-7
+    links = (cfg.roll_linkage, cfg.pitch_linkage)
+    tips = (_tip(links[0], qr), _tip(links[1], qp))
+    a, b = guess if guess is not None else (0.0, 0.0)
     for _ in range(max_iter):
-        f = _rod_residual(cfg, qr, qp, x[0], x[1])
-        if np.max(np.abs(f)) < tol_m:
-            return DeckPose(h, float(x[0]), float(x[1]))
-        J = np.empty((2, 2))
-        for j in range(2):
-            dx = np.zeros(2)
-            dx[j] = eps
-            J[:, j] = (_rod_residual(cfg, qr, qp, *(x + dx)) - _rod_residual(cfg, qr, qp, *(x - dx))) / (2 * eps)
-        try:
-            step = np.linalg.solve(J, f)
-        except np.linalg.LinAlgError:
+        f, J = _residual_jacobian(links, tips, a, b)
+        if abs(f[0]) < tol_m and abs(f[1]) < tol_m:
+            return DeckPose(h, a, b)
+        det = J[0][0] * J[1][1] - J[0][1] * J[1][0]
+        if abs(det) < 1e-300:
             break
-        x = x - np.clip(step, -0.2, 0.2)
+        da = (J[1][1] * f[0] - J[0][1] * f[1]) / det
+        db = (-J[1][0] * f[0] + J[0][0] * f[1]) / det
+        a -= max(-0.2, min(0.2, da))
+        b -= max(-0.2, min(0.2, db))
     raise UnreachableError(f"no deck pose for servo angles roll {qr:.4f} rad, pitch {qp:.4f} rad")
 
 

@@ -182,13 +182,15 @@ def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:
     """Forward kinematics of every measured row (nan where a report is missing)."""
     out = np.full((len(measured_counts), 3), np.nan)
     joints = counts_to_joints(rig_cfg, measured_counts)
+    guess = None
     for k, jrow in enumerate(joints):
         if np.all(np.isfinite(jrow)):
             try:
-                p = forward_kinematics(rig_cfg, jrow)
+                p = forward_kinematics(rig_cfg, jrow, guess=guess)
                 out[k] = (p.heave_m, p.roll_rad, p.pitch_rad)
+                guess = (p.roll_rad, p.pitch_rad)
             except UnreachableError:
-                pass
+                guess = None
     return out
 
 
