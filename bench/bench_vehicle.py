@@ -102,6 +102,8 @@ def landing_tables(names=SCENARIOS, csv_dir=None):
         traj, label = plan_for(sc, csv_dir)
         nominal.append(landing_row(sc, traj, label, use_mrac=True))
         nominal.append(landing_row(sc, traj, label, use_mrac=True, tuned=False))
+        nominal.append(landing_row(sc, traj, label, use_mrac=True, setpoint_mode="attitude"))
+        nominal.append(landing_row(sc, traj, label, use_mrac=True, setpoint_mode="rates"))
         nominal.append(landing_row(sc, traj, label, use_mrac=True, mocap_delay_ticks=1, mocap_noise=(0.001, 0.01)))
         for mrac in (False, True):
             compare.append(landing_row(sc, traj, label, use_mrac=mrac, mass_scale=1.2, wind_mps=(2.0, 0.0, 0.0)))

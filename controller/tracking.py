@@ -20,7 +20,7 @@ import numpy as np
 from controller.lqr import LqrWeights, TranslationalLqr, design_translational_lqr
 from controller.model import G_MPS2, ThrustModel
 from controller.mrac import MracDesign, MracParams, MracState, design_mrac, mrac_output, mrac_update, regressor
-from gcs.frames import matrix_to_quat
+from gcs.frames import matrix_to_quat, quat_multiply
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,9 @@ class AttitudeSetpoint:
     thrust_n: float               # the same as a force on the nominal vehicle
     accel_cmd_mps2: np.ndarray    # the commanded acceleration, world (for logs)
     accel_adaptive_mps2: np.ndarray  # the MRAC's share of it
+    body_rate_cmd_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # ^ for an autopilot in rate mode (attitude ignored): feed-forward + the attitude loop closed
+    #   here on the measured attitude (PX4 drops roll/pitch feed-forward when an attitude is given)
 
     def to_ned_frd(self) -> tuple[np.ndarray, np.ndarray, float]:
         """(q_ned_frd, body_rate_frd_radps, thrust 0..1): the fields of SET_ATTITUDE_TARGET."""
@@ -115,6 +118,7 @@ class ControllerConfig:
     lqr: TranslationalLqr
     mrac: MracDesign | None        # None: LQR alone
     g_mps2: float = G_MPS2
+    att_p: tuple[float, float, float] = (10.0, 10.0, 2.8)  # 1/s, for body_rate_cmd_radps (rate mode)
 
 
 @dataclass(frozen=True)
@@ -143,6 +147,13 @@ def make_controller(vehicle, *, use_mrac: bool = True, weights: LqrWeights = Lqr
                            thrust_model or ThrustModel(vehicle.thrust_max_n), lqr,
                            design_mrac(lqr, mrac_params) if use_mrac else None)
     return ControllerState(cfg)
+
+
+def attitude_error_rates(q_world_body, q_sp, att_p) -> np.ndarray:
+    """Body rates (FLU) that turn q towards q_sp: 2 sign(qe_w) qe_xyz * att_p, qe = q^-1 q_sp."""
+    w, x, y, z = np.asarray(q_world_body, float)
+    qe = quat_multiply(np.array([w, -x, -y, -z]), np.asarray(q_sp, float))
+    return (2.0 if qe[0] >= 0.0 else -2.0) * qe[1:] * np.asarray(att_p, float)
 
 
 def attitude_from_thrust_direction(b3: np.ndarray, yaw_rad: float) -> np.ndarray:
@@ -183,8 +194,10 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
     F = _limit_tilt(cfg.mass_kg * (a_cmd + np.array([0.0, 0.0, cfg.g_mps2])), cfg.tilt_max_rad)
     thrust = float(np.clip(np.linalg.norm(F), cfg.thrust_min_n, cfg.thrust_max_n))
     R = attitude_from_thrust_direction(F / np.linalg.norm(F), ref.yaw_rad)
-    sp = AttitudeSetpoint(matrix_to_quat(R), np.asarray(ref.body_rate_radps, float).copy(),
-                          cfg.thrust_model.normalized(thrust), thrust, a_cmd, a_ad)
+    q_sp = matrix_to_quat(R)
+    ff = np.asarray(ref.body_rate_radps, float).copy()
+    sp = AttitudeSetpoint(q_sp, ff, cfg.thrust_model.normalized(thrust), thrust, a_cmd, a_ad,
+                          ff + attitude_error_rates(meas.q_world_body, q_sp, cfg.att_p))
     new = replace(state, mrac=mrac, rms_accum_m2=state.rms_accum_m2 + float(e[:3] @ e[:3]), ticks=state.ticks + 1)
     return new, sp
 

@@ -70,7 +70,7 @@ def autopilot_params_for(vehicle: VehicleParams, **kw) -> AutopilotParams:
 class AttitudeCommand:
     """The content of SET_ATTITUDE_TARGET, in world ENU / body FLU."""
 
-    q_world_body: np.ndarray                 # (4,) w, x, y, z
+    q_world_body: np.ndarray | None          # (4,) w, x, y, z; None: rate mode (attitude ignored)
     body_rate_radps: np.ndarray              # (3,) feed-forward, FLU
     thrust_normalized: float                 # 0..1
 
@@ -224,8 +224,12 @@ def throttle_of_thrust(f_n, P: AutopilotParams) -> np.ndarray:
 def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np.ndarray,
                    omega_body_radps: np.ndarray, dt_s: float, P: AutopilotParams) -> tuple[AutopilotState, np.ndarray]:
     """One tick of attitude + rate control: returns the new state and the rotor throttles (4,)."""
-    q_sp = limit_tilt(np.asarray(cmd.q_world_body, float), P.tilt_max_rad)
-    rate_sp = attitude_rate_setpoint(q_world_body, q_sp, np.asarray(cmd.body_rate_radps, float), P).tolist()
+    if cmd.q_world_body is None:   # rate mode (SET_ATTITUDE_TARGET with the attitude ignored)
+        lim = P.rate_max_radps
+        rate_sp = [min(max(float(r), -l), l) for r, l in zip(cmd.body_rate_radps, lim)]
+    else:
+        q_sp = limit_tilt(np.asarray(cmd.q_world_body, float), P.tilt_max_rad)
+        rate_sp = attitude_rate_setpoint(q_world_body, q_sp, np.asarray(cmd.body_rate_radps, float), P).tolist()
     w = [float(x) for x in omega_body_radps]
     last = state.last_omega_radps
     thrust_norm = min(max(float(cmd.thrust_normalized), 0.0), 1.0)

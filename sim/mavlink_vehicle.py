@@ -270,7 +270,7 @@ class SimVehicleEndpoint:
         ignore_att = bool(mask & 128)
         ignore_rates = (mask & 7) == 7
         if ignore_att or not np.all(np.isfinite(q_ned_frd)) or np.linalg.norm(q_ned_frd) < 0.5:
-            q = self.state.q_world_body       # rate-only: no attitude error, the rates drive it
+            q = None                          # rate mode: the body rates are the setpoint
         else:
             q = frames.q_ned_frd_to_q_enu_flu(q_ned_frd)
         rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], float)
@@ -430,6 +430,8 @@ class SimVehicleEndpoint:
             as_thrust = False
         else:
             q, rates, raw = sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized
+            if q is None:
+                q = self.state.q_world_body
             as_thrust = int(self.param_table.get("GUID_OPTIONS", 0.0)) & 8 != 0
         if as_thrust:
             return AttitudeCommand(q, rates, raw)

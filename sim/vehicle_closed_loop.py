@@ -119,7 +119,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    physics_hz: float = 500.0, t_extra_s: float = 1.0, deck_half_size_m: float = 0.4,
                    ground_z_m: float | None = None, t_hover_s: float = 0.0,
                    lookahead_s: float = 0.0, press_depth_m: float = 0.02, measurement_delay_ticks: int = 0,
-                   position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0) -> FlightResult:
+                   position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
+                   setpoint_mode: str = "attitude+rates") -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
@@ -132,9 +133,19 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
 
     The controller sees the true state ``measurement_delay_ticks`` controller ticks old, with
     Gaussian noise of ``position_noise_m`` and ``velocity_noise_mps`` (mocap latency and jitter).
+
+    ``setpoint_mode`` is what the autopilot does with SET_ATTITUDE_TARGET: "attitude+rates" (the
+    issue's model: attitude with body-rate feed-forward), "attitude" (what PX4 really does when an
+    attitude is given: roll/pitch rates dropped, yaw rate fed forward) or "rates" (attitude ignored:
+    PX4's rate mode with the controller's ``body_rate_cmd_radps``, the attitude loop closed at 100 Hz).
     """
+    if setpoint_mode not in ("attitude+rates", "attitude", "rates"):
+        raise ValueError(f"setpoint_mode {setpoint_mode!r}: expected attitude+rates, attitude or rates")
     # the autopilot's tilt limit (MPC_TILTMAX_AIR) set to what the controller may command
     ap = autopilot or autopilot_params_for(truth, tilt_max_rad=max(math.radians(45.0), controller.config.tilt_max_rad))
+    if setpoint_mode == "attitude":
+        from dataclasses import replace as _replace
+        ap = _replace(ap, use_rate_feedforward=False)
     surfaces = Surfaces(ground_z_m=ground_z_m, deck_motion=scenario.platform, deck_half_size_m=deck_half_size_m)
     n_sub = max(1, int(round(physics_hz / rate_hz)))
     dt_c = 1.0 / rate_hz
@@ -177,7 +188,10 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         if 0.0 <= t <= traj.t_f_s:
             sq += err * err; cnt += 1; emax = max(emax, err)
         ts.append(t); ps.append(s.p_world_m); rs.append(ref.position_m); th.append(sp.thrust_normalized)
-        cmd = AttitudeCommand(sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized)
+        if setpoint_mode == "rates":
+            cmd = AttitudeCommand(None, sp.body_rate_cmd_radps, sp.thrust_normalized)
+        else:
+            cmd = AttitudeCommand(sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized)
         for _ in range(n_sub):
             aps, throttle = autopilot_step(aps, cmd, s.q_world_body, s.omega_body_radps, dt_p, ap)
             r = vehicle_step(s, throttle, truth, dt_p, wind, surfaces)
@@ -240,7 +254,8 @@ def lab_tuned_autopilot(truth: VehicleParams, nominal=None) -> AutopilotParams:
 
 def landing_row(scenario, traj, plan_label: str, *, use_mrac: bool, mass_scale: float = 1.0,
                 wind_mps=(0.0, 0.0, 0.0), t_hover_s: float = 2.0, tuned: bool = True,
-                mocap_delay_ticks: int = 0, mocap_noise: tuple[float, float] = (0.0, 0.0)) -> LandingRow:
+                mocap_delay_ticks: int = 0, mocap_noise: tuple[float, float] = (0.0, 0.0),
+                setpoint_mode: str = "attitude+rates") -> LandingRow:
     """Fly one case and summarise it (the true vehicle = nominal scaled by ``mass_scale``)."""
     from controller.tracking import make_controller
     from sim.vehicle import vehicle_params_from_scenario
@@ -248,13 +263,16 @@ def landing_row(scenario, traj, plan_label: str, *, use_mrac: bool, mass_scale: 
     r = fly_trajectory(traj, scenario, truth, make_controller(scenario.vehicle, use_mrac=use_mrac),
                        Wind(tuple(wind_mps)), autopilot=lab_tuned_autopilot(truth, scenario.vehicle) if tuned else None,
                        t_hover_s=t_hover_s, measurement_delay_ticks=mocap_delay_ticks,
-                       position_noise_m=mocap_noise[0], velocity_noise_mps=mocap_noise[1])
+                       position_noise_m=mocap_noise[0], velocity_noise_mps=mocap_noise[1],
+                       setpoint_mode=setpoint_mode)
     c = r.contact
     err = "nominal" if mass_scale == 1.0 and not any(wind_mps) else \
         f"mass x{mass_scale:g}, wind {np.linalg.norm(wind_mps):g} m/s"
     if mocap_delay_ticks or any(mocap_noise):
         err += f"; mocap {10 * mocap_delay_ticks} ms late, noise {1000 * mocap_noise[0]:g} mm / {100 * mocap_noise[1]:g} cm/s"
     name = ("LQR+MRAC" if use_mrac else "LQR") + ("" if tuned else ", PX4 default att. P")
+    if setpoint_mode != "attitude+rates":
+        name += {"attitude": ", attitude only (PX4 drops roll/pitch FF)", "rates": ", rate mode"}[setpoint_mode]
     return LandingRow(scenario.name, plan_label, name, err, traj.t_f_s,
                       c.surface if c else None, c.t_s if c else None, c.position_error_plane_m if c else None,
                       c.relative_normal_speed_mps if c else None, math.degrees(c.attitude_error_rad) if c else None,

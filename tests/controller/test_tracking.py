@@ -132,3 +132,17 @@ def test_sampler_agrees_with_trajectory_sample():
         for f in ("position_m", "velocity_mps", "acceleration_mps2", "body_rate_radps"):
             np.testing.assert_allclose(getattr(b, f), getattr(a, f), atol=1e-12)
         assert b.yaw_rad == pytest.approx(a.yaw_rad, abs=1e-12)
+
+
+def test_rate_command_closes_the_attitude_loop(vehicle):
+    from controller.tracking import attitude_error_rates
+    from gcs.frames import euler_to_quat
+    q = euler_to_quat((0.0, 0.0, 0.0))
+    w = attitude_error_rates(q, euler_to_quat((0.05, 0.0, 0.0)), (10.0, 10.0, 2.8))
+    np.testing.assert_allclose(w, [10.0 * 0.05, 0.0, 0.0], rtol=1e-3)
+    w = attitude_error_rates(euler_to_quat((0.0, 0.0, 1.0)), euler_to_quat((0.0, 0.0, 0.9)), (10.0, 10.0, 2.8))
+    np.testing.assert_allclose(w, [0.0, 0.0, -0.1 * 2.8], rtol=1e-3)
+    c = make_controller(vehicle, use_mrac=False)
+    ref = Reference.hold((0.0, 0.0, 1.0))
+    _, sp = step(c, ref, VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3), euler_to_quat((0.1, 0.0, 0.0))), 0.01)
+    assert sp.body_rate_cmd_radps[0] < -0.9     # rolled 0.1 rad right of a level setpoint: roll back

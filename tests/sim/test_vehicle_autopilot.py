@@ -77,3 +77,10 @@ def test_mixer_allocates_exactly_when_feasible_and_keeps_roll_pitch_when_saturat
     out = M @ f
     assert np.all(f >= 0.0) and np.all(f <= 5.0 + 1e-12)
     assert out[1] == pytest.approx(0.3, rel=1e-9) and out[0] < 19.0
+
+
+def test_rate_mode_follows_the_commanded_rates():
+    """Attitude ignored (q None): the rate loop tracks the body rates it is given."""
+    s = fly(AttitudeCommand(None, np.array([0.0, 0.0, 1.5]), hover_norm()), 2.5)
+    assert s.omega_body_radps[2] == pytest.approx(1.5, abs=0.03)
+    assert abs(s.omega_body_radps[0]) < 0.01 and abs(s.omega_body_radps[1]) < 0.01
