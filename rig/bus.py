@@ -19,6 +19,8 @@ from rig.config import BusSettings
 
 FrameTap = Callable[[can.Message], None]
 
+GCS_NODE_ID = 127   # the ground station's heartbeat goes out as node 127 (0x77F); drives consume it
+
 
 class RigBusError(RuntimeError):
     """The CAN bus could not be opened or failed; ``str()`` is one line."""
@@ -66,6 +68,8 @@ class CanBus:
         self.network.channel = settings.channel
         self._sync_stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
+        self._hb_stop = threading.Event()
+        self._hb_thread: threading.Thread | None = None
         self.sync_count = 0
 
     def open(self) -> "CanBus":
@@ -116,6 +120,31 @@ class CanBus:
         self._sync_thread = threading.Thread(target=run, name="rig-sync", daemon=True)
         self._sync_thread.start()
 
+    def start_gcs_heartbeat(self, period_s: float) -> None:
+        """Produce our own heartbeat (node GCS_NODE_ID, state operational) every period_s, for the
+        drives' heartbeat consumers: if this process dies, the drives stop by themselves."""
+        self.stop_gcs_heartbeat()
+        self._hb_stop.clear()
+
+        def run():
+            t_next = time.monotonic()
+            while not self._hb_stop.is_set():
+                try:
+                    self.network.send_message(0x700 + GCS_NODE_ID, bytes([0x05]))
+                except Exception:  # bus gone
+                    return
+                t_next += period_s
+                self._hb_stop.wait(max(0.0, t_next - time.monotonic()))
+
+        self._hb_thread = threading.Thread(target=run, name="rig-gcs-heartbeat", daemon=True)
+        self._hb_thread.start()
+
+    def stop_gcs_heartbeat(self) -> None:
+        if self._hb_thread is not None:
+            self._hb_stop.set()
+            self._hb_thread.join(1.0)
+            self._hb_thread = None
+
     def stop_background_sync(self) -> None:
         if self._sync_thread is not None:
             self._sync_stop.set()
@@ -124,5 +153,6 @@ class CanBus:
 
     def close(self) -> None:
         self.stop_background_sync()
+        self.stop_gcs_heartbeat()
         if self.network.bus is not None:
             self.network.disconnect()

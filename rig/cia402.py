@@ -22,6 +22,7 @@ import time
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
+from rig.bus import GCS_NODE_ID
 from rig.config import AxisDrive, RigTiming, default_eds_path
 from rig.drive import Drive, DriveError, DriveStatus, FaultCallback
 
@@ -93,6 +94,7 @@ class CiA402Drive(Drive):
         self._cw, self._target, self._mode = CW_SHUTDOWN, 0, MODE_PROFILE_POSITION
         self._fault_cbs: list[FaultCallback] = []
         self._configured = False
+        self.consumes_gcs_heartbeat = False
         self._sink = None
         self.node.emcy.add_callback(self._on_emcy)
         self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
@@ -140,6 +142,11 @@ class CiA402Drive(Drive):
             self.node.nmt.state = "PRE-OPERATIONAL"
             time.sleep(0.01)
             sdo[0x1017].raw = int(round(self.timing.heartbeat_period_s * 1000))
+            try:   # consume our heartbeat: the drive stops by itself if the ground station dies
+                sdo[0x1016][1].raw = (GCS_NODE_ID << 16) | int(round(self.timing.gcs_heartbeat_timeout_s * 1000))
+                self.consumes_gcs_heartbeat = True
+            except (SdoAbortedError, KeyError):
+                self.consumes_gcs_heartbeat = False
             sdo[0x1006].raw = int(round(self.timing.control_period_s * 1e6))
             sdo[0x605A].raw = 6        # quick stop: decelerate, then stay in QUICK STOP ACTIVE (holding)
             sdo[0x607D][1].raw = int(round(ax.travel[0] * cpu))
@@ -363,4 +370,13 @@ class CiA402Drive(Drive):
         self._fault_cbs.append(cb)
 
     def close(self) -> None:
+        """A normal end of the session: stop consuming our heartbeat (so the drive holds instead
+        of faulting when we go), forget callbacks."""
         self._fault_cbs.clear()
+        self._sink = None
+        if self._configured and self.consumes_gcs_heartbeat:
+            try:
+                self.node.sdo[0x1016][1].raw = 0
+            except Exception:  # noqa: BLE001 - bus already gone: the drive's consumer will act
+                pass
+        self._configured = False

@@ -104,6 +104,7 @@ class RigTiming:
     heartbeat_timeout_s: float = 0.15     # our consumer: stop when a heartbeat is older
     move_timeout_s: float = 10.0          # point-to-point moves and homing
     status_timeout_s: float = 0.1         # streaming: stop when a drive's position report is older
+    gcs_heartbeat_timeout_s: float = 0.3  # the drives' consumer of our heartbeat (0x1016): they fault beyond it
 
 
 @dataclass(frozen=True)
@@ -217,7 +218,7 @@ _SERVO_KEYS = _AXIS_KEYS + ("shaft_m", "shaft_axis", "horn_zero_dir", "horn_radi
 
 def _parse_axis(c: _Ctx, t: dict, name: str, counts_per_unit: float, base: Path) -> AxisDrive:
     p = f"{name}."
-    node_id = c.integer(t, "node_id", p, lo=1, hi=127)
+    node_id = c.integer(t, "node_id", p, lo=1, hi=126)   # 127: the ground station's heartbeat
     travel = c.interval(t, "travel", p)
     vmax = c.number(t, "velocity_max", p, lo=0.0, lo_open=True)
     amax = c.number(t, "acceleration_max", p, lo=0.0, lo_open=True)
@@ -270,7 +271,7 @@ def rig_from_dict(data: dict, source: str = "<memory>") -> RigConfig:
 
     tm = c.table(data, "timing", required=False)
     c.check_keys(tm, "timing.", ("control_period_s", "heartbeat_period_s", "heartbeat_timeout_s", "move_timeout_s",
-                                 "status_timeout_s"))
+                                 "status_timeout_s", "gcs_heartbeat_timeout_s"))
     period = c.number(tm, "control_period_s", "timing.", default=0.01, lo=0.001, hi=0.1)
     hb = c.number(tm, "heartbeat_period_s", "timing.", default=0.1, lo=0.01, hi=10.0)
     hb_to = c.number(tm, "heartbeat_timeout_s", "timing.", default=1.5 * hb, lo=hb, lo_open=True)
@@ -279,7 +280,8 @@ def rig_from_dict(data: dict, source: str = "<memory>") -> RigConfig:
                f"less than two heartbeat periods (2 * timing.heartbeat_period_s = {2 * hb:g} s)")
     move_to = c.number(tm, "move_timeout_s", "timing.", default=10.0, lo=0.1)
     st_to = c.number(tm, "status_timeout_s", "timing.", default=max(0.1, 3 * period), lo=2 * period)
-    timing = RigTiming(period, hb, hb_to, move_to, st_to)
+    gcs_to = c.number(tm, "gcs_heartbeat_timeout_s", "timing.", default=3 * hb, lo=hb, lo_open=True, hi=65.0)
+    timing = RigTiming(period, hb, hb_to, move_to, st_to, gcs_to)
 
     d = c.table(data, "deck")
     c.check_keys(d, "deck.", ("neutral_heave_m", "world_position_m", "heave_m", "roll_max_rad", "pitch_max_rad"))

@@ -90,6 +90,7 @@ class Rig:
     def connect(self) -> "Rig":
         """Configure every drive, start SYNC and the watchdog, and wait for every drive's
         heartbeat and status; raises :class:`RigError` naming a silent drive."""
+        self.bus.start_gcs_heartbeat(self.cfg.timing.heartbeat_period_s)
         for d in self.drives:
             try:
                 d.configure()
@@ -120,6 +121,7 @@ class Rig:
         self._wd_stop.set()
         if self._wd_thread is not None:
             self._wd_thread.join(1.0)
+        self.bus.stop_background_sync()
         for d in self.drives:
             d.close()
         self.bus.close()

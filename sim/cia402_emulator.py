@@ -38,7 +38,8 @@ MODE_PP, MODE_HOMING, MODE_CSP = 1, 6, 8
 
 EMCY_FOLLOWING_ERROR = 0x8611
 EMCY_OVERCURRENT = 0x2310
-_ER_GENERIC, _ER_CURRENT = 0x01, 0x02
+EMCY_HEARTBEAT = 0x8130           # life guard / heartbeat consumer error (CiA 301)
+_ER_GENERIC, _ER_CURRENT, _ER_COMMUNICATION = 0x01, 0x02, 0x10
 
 _SUBSTEP_S = 0.0005       # motion model integration step (s)
 _CSP_GAIN_PER_S = 200.0   # position loop of the emulated drive in CSP (1/s)
@@ -442,6 +443,10 @@ class CiA402Emulator:
         network.subscribe(0x80, self._on_sync)
         network.subscribe(0, self._on_nmt)
         self.model._now = clock()
+        self._consumer: tuple[int, float] | None = None   # (producer node id, timeout s) from 0x1016:1
+        self._producer_seen: float | None = None
+        self._last_advance: float | None = None
+        self._grace_until = 0.0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
 
@@ -467,9 +472,28 @@ class CiA402Emulator:
             m.stop()
 
     def advance(self) -> None:
+        now = self.clock()
         with self.lock:
-            emcy = self.model.advance_to(self.clock())
+            emcy = self.model.advance_to(now)
+            emcy += self._check_consumer(now)
         self._send_emcy(emcy)
+
+    def _check_consumer(self, now: float) -> list[tuple[int, int]]:
+        """Heartbeat consumer (0x1016): monitoring starts with the first heartbeat; a late one is
+        a communication fault (EMCY 0x8130) with the fault reaction (quick-stop ramp, then FAULT).
+        After a stall of this emulator's own thread, it looks again a little later."""
+        last, self._last_advance = self._last_advance, now
+        if last is not None and now - last > 0.03:
+            self._grace_until = now + 0.02
+        if self._consumer is None or self._producer_seen is None or now < self._grace_until:
+            return []
+        if self.node.nmt.state == "OPERATIONAL" and now - self._producer_seen > self._consumer[1]:
+            self._producer_seen = None   # one event per loss
+            return self.model.inject_fault(EMCY_HEARTBEAT, _ER_GENERIC | _ER_COMMUNICATION)
+        return []
+
+    def _on_producer_heartbeat(self, can_id, data, timestamp):
+        self._producer_seen = self.clock()
 
     # ------------------------------------------------------------ faults to inject
     def inject_emcy(self, code: int = EMCY_OVERCURRENT) -> None:
@@ -517,10 +541,23 @@ class CiA402Emulator:
         if index in _LIVE or index in (0x6061, 0x6062, 0x603F, 0x1001, 0x2000):
             return
         value = od.decode_raw(data)
+        if index == 0x1016 and subindex == 1:
+            self._set_consumer(int(value))
+            return
         with self.lock:
             self.model.advance_to(self.clock())
             emcy = self.model.write(index, subindex, value)
         self._send_emcy(emcy)
+
+    def _set_consumer(self, value: int) -> None:
+        if self._consumer is not None:
+            self.network.unsubscribe(0x700 + self._consumer[0], self._on_producer_heartbeat)
+        node, ms = (value >> 16) & 0x7F, value & 0xFFFF
+        with self.lock:
+            self._consumer = (node, ms / 1000.0) if node and ms else None
+            self._producer_seen = None
+        if self._consumer is not None:
+            self.network.subscribe(0x700 + node, self._on_producer_heartbeat)
 
     def _on_nmt(self, can_id, data, timestamp):
         cmd, node_id = data[0], data[1]

@@ -199,6 +199,27 @@ def test_a_late_loop_skips_periods_instead_of_bursting_syncs(cfg, rig, monitor, 
     assert tracking_errors(cfg, res)["gaps"] == 1
 
 
+def test_drives_stop_by_themselves_when_the_ground_station_goes_silent(cfg, rig, software_rig, monitor):
+    rig.home()
+    rig.bus.stop_gcs_heartbeat()          # as if this process had died (its bus thread with it)
+    time.sleep(cfg.timing.gcs_heartbeat_timeout_s + 0.25)
+    frames = monitor.snapshot()
+    t_last = max(m.timestamp for m in frames if m.arbitration_id == 0x77F)
+    for nid, d in zip((1, 2, 3), software_rig.drives.values()):
+        emcy = [m for m in frames if m.arbitration_id == 0x80 + nid and struct.unpack_from("<H", m.data)[0] == 0x8130]
+        assert len(emcy) == 1, nid
+        assert cfg.timing.gcs_heartbeat_timeout_s <= emcy[0].timestamp - t_last <= cfg.timing.gcs_heartbeat_timeout_s + 0.05
+        assert d.model.state == "FAULT"
+
+
+def test_a_normal_close_leaves_the_drives_holding(cfg, rig, software_rig):
+    rig.home()
+    rig.move_to(DeckPose(0.15, 0.05, 0.05))
+    rig.close()                           # ends our heartbeat, after switching the drives' consumer off
+    time.sleep(cfg.timing.gcs_heartbeat_timeout_s + 0.2)
+    assert {d.model.state for d in software_rig.drives.values()} == {"OPERATION ENABLED"}
+
+
 def test_ctrl_c_in_the_loop_quick_stops_the_rig(rig, software_rig, lab_profile):
     prof = lab_profile(3.0)
     _prepare(rig, prof)
