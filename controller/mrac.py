@@ -8,7 +8,10 @@ the matched input direction ``B_a = [0; I]`` (accelerations). The adaptive part 
 
 where u* = a* + g e3 is the reference input of eq. (22) per unit mass (thrust vector over mass),
 v the measured velocity (the K_x x term, drag) and 1 a bias (steady wind, thrust offset).
-Theta is structured: the u* and v blocks are diagonal (K_r and K_x of eq. 22 restricted to
+The error the law adapts on is e = x_m - x, x_m the state of the reference model (the nominal
+vehicle under the same LQR law, driven by x*, started at the measured state): for a feasible plan
+x_m = x*, as in the paper, but a reference that jumps (a hold point, a replan) does not read as a
+model error. With ``reference_model=False`` it is the paper's e = x* - x. Theta is structured: the u* and v blocks are diagonal (K_r and K_x of eq. 22 restricted to
 what a mass/thrust error and a drag can do: each scales its own axis), the bias row is full.
 A full Theta was tried first: in hover u*_z = g and the bias are collinear, so the x/y columns
 drifted to their bounds and the hover oscillated. The
@@ -52,6 +55,7 @@ class MracParams:
     normalize_mps2: float = 0.0   # > 0: divide the rate by 1 + |a* |^2 / this^2 (slower while manoeuvring)
     shared_effectiveness: bool = False  # one gain for the three u* entries (K_r = theta I: a mass/thrust error)
     vertical_bias: bool = True    # adapt a vertical bias (collinear with u*_z = g in hover)
+    reference_model: bool = True  # adapt on x_m - x (x_m: the nominal LQR loop driven by x*), not x* - x
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,7 @@ class MracDesign:
 @dataclass(frozen=True)
 class MracState:
     theta: np.ndarray = field(default_factory=lambda: np.zeros((N_REGRESSOR, 3)))  # (7, 3)
+    x_m: np.ndarray | None = None   # (6,) reference-model state (p, v); None until adaptation starts
 
 
 def design_mrac(lqr: TranslationalLqr, params: MracParams = MracParams()) -> MracDesign:
@@ -107,4 +112,4 @@ def mrac_update(design: MracDesign, state: MracState, e: np.ndarray, eta: np.nda
         # the gradient of a shared scalar is the sum over the axes; the three entries stay equal
         theta_dot[0, 0] = theta_dot[1, 1] = theta_dot[2, 2] = theta_dot[0, 0] + theta_dot[1, 1] + theta_dot[2, 2]
     theta = np.clip(state.theta + dt_s * theta_dot, -design.bound, design.bound)
-    return MracState(theta)
+    return MracState(theta, state.x_m)

@@ -175,6 +175,20 @@ def _limit_tilt(F: np.ndarray, tilt_max_rad: float) -> np.ndarray:
     return np.array([h[0], h[1], Fz])
 
 
+def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: VehicleMeasurement, e: np.ndarray,
+           a_ref: np.ndarray, eta: np.ndarray, dt_s: float) -> MracState:
+    """Eq. (23) on the model-following error, then one step of the reference model."""
+    if not cfg.mrac.params.reference_model:
+        return mrac_update(cfg.mrac, mrac, e, eta, dt_s)
+    x = np.concatenate([meas.position_m, meas.velocity_mps])
+    x_m = x if mrac.x_m is None else mrac.x_m
+    mrac = mrac_update(cfg.mrac, replace(mrac, x_m=x_m), x_m - x, eta, dt_s)
+    x_star = np.concatenate([ref.position_m, ref.velocity_mps])
+    a_m = a_ref + cfg.lqr.K_acc @ (x_star - x_m)
+    v_m = x_m[3:] + a_m * dt_s                 # semi-implicit Euler: stable at 100 Hz for these gains
+    return replace(mrac, x_m=np.concatenate([x_m[:3] + v_m * dt_s, v_m]))
+
+
 def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s: float,
          adapt: bool = True) -> tuple[ControllerState, AttitudeSetpoint]:
     """One tick of the tracking controller. ``adapt=False`` freezes the MRAC gains (on the ground)."""
@@ -189,7 +203,9 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
         eta = regressor(u_ref, np.asarray(meas.velocity_mps, float))
         a_ad = mrac_output(cfg.mrac, mrac, eta)
         if adapt:
-            mrac = mrac_update(cfg.mrac, mrac, e, eta, dt_s)
+            mrac = _adapt(cfg, mrac, ref, meas, e, a_ref, eta, dt_s)
+        elif mrac.x_m is not None:
+            mrac = replace(mrac, x_m=None)   # restart the reference model where the vehicle is
     a_cmd = a_cmd + a_ad
     F = _limit_tilt(cfg.mass_kg * (a_cmd + np.array([0.0, 0.0, cfg.g_mps2])), cfg.tilt_max_rad)
     thrust = float(np.clip(np.linalg.norm(F), cfg.thrust_min_n, cfg.thrust_max_n))

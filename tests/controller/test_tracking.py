@@ -76,7 +76,29 @@ def test_frozen_adaptation_keeps_gains(vehicle):
     c1, _ = step(c, Reference.hold((0, 0, 1)), meas, 0.01, adapt=False)
     np.testing.assert_array_equal(c1.mrac.theta, c.mrac.theta)
     c2, _ = step(c, Reference.hold((0, 0, 1)), meas, 0.01)
-    assert c2.mrac.theta[6, 2] > 0.0    # below the reference: the bias pushes up
+    c2, _ = step(c2, Reference.hold((0, 0, 1)), meas, 0.01)   # the reference model rises, the vehicle does not
+    assert c2.mrac.theta[6, 2] > 0.0    # it lags the model: the bias pushes up
+
+
+@pytest.mark.parametrize("reference_model", [True, False])
+def test_a_reference_step_is_no_model_error(vehicle, reference_model):
+    """A nominal vehicle (ideal inner loop: it gets the commanded acceleration) told to jump 0.5 m.
+
+    On x_m - x (the reference model) nothing is adapted; on the paper's raw x* - x the gains move
+    although the vehicle is exactly the model."""
+    from controller.mrac import MracParams
+    c = make_controller(vehicle, mrac_params=MracParams(reference_model=reference_model))
+    p, v = np.zeros(3), np.zeros(3)
+    for _ in range(300):
+        c, sp = step(c, Reference.hold((0.5, 0.0, 0.3)), VehicleMeasurement(p.copy(), v.copy()), 0.01)
+        v = v + sp.accel_cmd_mps2 * 0.01
+        p = p + v * 0.01
+    drift = np.abs(c.mrac.theta).max()
+    if reference_model:
+        assert drift < 1e-9
+        assert np.linalg.norm(p - [0.5, 0.0, 0.3]) < 0.01
+    else:
+        assert drift > 1e-2
 
 
 def test_press_into_deck_ramps_smoothly_to_the_offset():
