@@ -18,7 +18,7 @@ import numpy as np
 from controller.tracking import Reference, VehicleMeasurement, make_controller, step as controller_step
 from planner.scenario import load_scenario, scenarios_dir
 from sim.autopilot import AttitudeCommand, AutopilotState, autopilot_params_for, autopilot_step
-from sim.vehicle import Wind, hover_state, step as vehicle_step, vehicle_params_from_scenario
+from sim.vehicle import hover_state, step as vehicle_step, vehicle_params_from_scenario
 from sim.vehicle_closed_loop import fastest_polynomial_plan, fly_trajectory, landing_row, rows_markdown
 
 SCENARIOS = ("paper-fig6", "paper-fig7", "paper-experiment", "lab-deck")

@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -255,8 +255,6 @@ class SimVehicleEndpoint:
             name = (msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()).rstrip("\x00")
             if name in self.param_table:
                 self.param_table[name] = float(msg.param_value)
-                if name == "COM_OF_LOSS_T":
-                    pass
                 names = sorted(self.param_table)
                 self._param_value(name, names.index(name), len(names))
 
@@ -465,15 +463,14 @@ class SimVehicleEndpoint:
     def _failsafes(self, now_s: float):
         R = self.mav
         if self.px4 and self.in_offboard() and self.armed:
-            if self.last_setpoint_s is None or now_s - self.last_setpoint_s > self.cfg.offboard_loss_timeout_s:
+            loss_s = float(self.param_table.get("COM_OF_LOSS_T", self.cfg.offboard_loss_timeout_s))
+            if self.last_setpoint_s is None or now_s - self.last_setpoint_s > loss_s:
                 land = self.cfg.offboard_failsafe == "land"
                 self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND" if land else "LOITER"])
                 self.hold_target = None
                 self.failsafe_count += 1
                 self.statustext(f"Failsafe: offboard signal lost, {'landing' if land else 'holding'}",
                                 R.MAV_SEVERITY_CRITICAL)
-        if self.px4 and self.in_offboard() and not self.armed:
-            pass
         if self.armed and not self.state.landed:
             self.flown_since_arming = True
         if (self.armed and self.px4 and not self.flown_since_arming and self.cfg.disarm_preflight_s > 0

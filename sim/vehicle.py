@@ -24,7 +24,7 @@ The true vehicle (mass, inertia, thrust curve) is configured apart from the plan
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 

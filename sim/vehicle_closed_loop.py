@@ -12,7 +12,7 @@ at t_f), to test the loop without the NLP.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 

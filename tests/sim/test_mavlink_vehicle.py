@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from gcs import frames
-from sim.mavlink_vehicle import (EndpointConfig, PX4_AUTO_SUB, PX4_MAIN, SimVehicleError, mavlink2, open_connection,
-                                 px4_custom_mode, px4_mode_name, run_sim_vehicle)
+from sim.mavlink_vehicle import (EndpointConfig, PX4_MAIN, SimVehicleError, mavlink2, open_connection, px4_mode_name,
+                                 run_sim_vehicle)
 
 mavutil = mavlink2()
 M = mavutil.mavlink
@@ -214,8 +214,13 @@ def test_offboard_loss_with_hold_failsafe_holds_position():
         client.stream(1.3, thrust=0.0)
         ack = client.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
         assert ack.result == M.MAV_RESULT_ACCEPTED
+        client.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.5, M.MAV_PARAM_TYPE_REAL32)
         client.stream(0.8, thrust=0.45)       # climb
         client.stream(0.7, thrust=0.30)
+        t_stop = time.monotonic()
+        while ep.failsafe_count == 0 and time.monotonic() - t_stop < 2.0:
+            time.sleep(0.01)
+        assert 0.45 < time.monotonic() - t_stop < 0.9       # COM_OF_LOSS_T set to 0.5 s over PARAM_SET
         hb = client.wait("HEARTBEAT", 3.5, lambda m: mode_of(m) == "AUTO.LOITER")
         assert hb is not None
         time.sleep(2.0)                       # it brakes and settles
