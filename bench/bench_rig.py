@@ -14,6 +14,8 @@ import statistics
 import time
 import uuid
 
+import numpy as np
+
 from planner.scenario import load_scenario, scenarios_dir
 from rig.bus import CanBus
 from rig.config import BusSettings, default_rig_path, load_rig
@@ -37,10 +39,21 @@ def one_run(duration_s: float) -> dict:
             res = stream_profile(rig, prof)
             cpu = time.process_time() - c0
     tr = tracking_errors(cfg, res)
+    # the same errors away from disturbances: drop the 20 periods after any period longer than 1.5 T
+    err = tr["errors"]                               # row j-1: SYNC j against the command of SYNC j-1
+    late = np.flatnonzero(np.diff(res.t_sent_ns) > 1.5 * res.period_s * 1e9)   # SYNC late+1 came late
+    calm = np.ones(len(err), bool)
+    for i in late:
+        calm[i:i + 20] = False
+    e = err[calm & np.all(np.isfinite(err), axis=1)]
     out = {**loop_stats(res.t_sent_ns, res.period_s), **lateness_stats(res.t_sched_ns, res.t_sent_ns),
            "completed": res.completed, "stop_reason": res.stop_reason, "cpu_s_per_s": cpu / duration_s,
            "track_max_heave_mm": float(tr["max_abs"][0] * 1e3), "track_rms_heave_mm": float(tr["rms"][0] * 1e3),
-           "track_max_roll_deg": float(tr["max_abs"][1] * 57.29578), "track_max_pitch_deg": float(tr["max_abs"][2] * 57.29578)}
+           "track_max_roll_deg": float(tr["max_abs"][1] * 57.29578), "track_max_pitch_deg": float(tr["max_abs"][2] * 57.29578),
+           "calm_periods": int(len(e)), "calm_max_heave_mm": float(np.max(np.abs(e[:, 0])) * 1e3),
+           "calm_max_roll_deg": float(np.degrees(np.max(np.abs(e[:, 1])))),
+           "calm_max_pitch_deg": float(np.degrees(np.max(np.abs(e[:, 2])))),
+           "slipped_periods": res.slipped_periods}
     return out
 
 

@@ -241,7 +241,7 @@ def play_scenario(cfg: RigConfig, bus: BusSettings, scenario, duration_s: float,
             if meas is not None and np.all(np.isfinite(meas[k])):
                 rec.log("/rig/measured", _pose_dict(meas[k]), int(result.t_sent_ns[k]))
         loop = {**loop_stats(result.t_sent_ns, result.period_s), **lateness_stats(result.t_sched_ns, result.t_sent_ns)}
-        loop["skipped_periods"] = result.skipped_periods
+        loop["slipped_periods"] = result.slipped_periods
         tr = None
         if track.get("samples"):
             tr = {"samples": track["samples"], "missing": track["missing"], "gaps": track["gaps"],

@@ -53,7 +53,7 @@ class RigSnapshot:
     fault: str | None
     k: int = 0
     n: int = 0
-    skipped_periods: int = 0
+    slipped_periods: int = 0
 
 
 class Rig:

@@ -5,9 +5,10 @@ before each deadline, then spins on the clock, sends the period's targets and th
 records when it did. It never touches the disk or the screen: it writes preallocated arrays and
 a snapshot reference the live display reads.
 
-When the loop finds itself more than a period late (the process stalled), it skips to the period
-of the present time instead of sending a burst of SYNCs: the deck keeps the profile's clock, and
-the skipped periods are counted.
+When the loop finds itself more than a period late (the process stalled), the profile slips: it
+goes on from the same sample one stall later, so the drives see neither a burst of SYNCs nor a
+jump of the target; the slipped periods are counted, and every period's send time is recorded,
+so the logs show when each pose was commanded.
 
 Pipeline of cyclic synchronous position: the targets sent in period k take effect on SYNC k, the
 drive interpolates towards them over the next period, and the position each drive reports on
@@ -26,7 +27,7 @@ from rig.drive import DriveError
 from rig.kinematics import UnreachableError, counts_to_joints, forward_kinematics
 from rig.limits import check_profile
 from rig.profile import Profile
-from rig.rig import Rig, RigSnapshot, RigStopped
+from rig.rig import Rig, RigError, RigSnapshot
 
 
 @dataclass(frozen=True)
@@ -35,7 +36,7 @@ class StreamResult:
 
     t_sched_ns: np.ndarray          # (s,) deadline of the period each SYNC carried (monotonic ns)
     t_sent_ns: np.ndarray           # (s,) when that SYNC had been sent
-    period_index: np.ndarray        # (s,) which profile sample it carried (gaps: skipped periods)
+    period_index: np.ndarray        # (s,) which profile sample it carried
     commanded: np.ndarray           # (s, 3) poses (heave m, roll rad, pitch rad)
     commanded_counts: np.ndarray    # (s, 3)
     measured_counts: np.ndarray     # (s, 3) position reported on that SYNC (nan: none received)
@@ -43,7 +44,7 @@ class StreamResult:
     period_s: float
     completed: bool
     stop_reason: str | None
-    skipped_periods: int = 0        # periods dropped because the loop was more than a period late
+    slipped_periods: int = 0        # whole periods the profile was delayed by stalls of the loop
 
 
 def loop_stats(t_ns: np.ndarray, period_s: float) -> dict:
@@ -95,7 +96,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     for i, ax in enumerate(cfg.axes):
         window = ax.position_tolerance * ax.counts_per_unit
         if start_err[i] > window:
-            raise RigStopped(f"the rig is not at the profile's start: {ax.name} is {start_err[i] / ax.counts_per_unit:.4g} "
+            raise RigError(f"the rig is not at the profile's start: {ax.name} is {start_err[i] / ax.counts_per_unit:.4g} "
                              f"away, more than {ax.name}.position_tolerance {ax.position_tolerance:g}; move there first")
     n = len(profile.t_s)
     T_ns = int(round(profile.period_s * 1e9))
@@ -109,7 +110,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     k_of = np.zeros(n, dtype=np.int64)
     meas = np.full((n, m), np.nan)
     meas_t = np.zeros((n, m), dtype=np.int64)
-    completed, reason, j, skipped = False, None, 0, 0
+    completed, reason, j, slipped = False, None, 0, 0
     try:
         for d in drives:
             d.begin_stream()
@@ -132,11 +133,12 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
             now = _sleep_until(deadline, clock_ns, sleep, spin_ns)
             stalled = now - deadline >= T_ns
             if stalled:
-                # more than a period late (the process stalled): skip to the period of now, so the
-                # deck keeps the profile's clock and the drives never see a burst of SYNCs
-                k_now = min(n - 1, (now - t0) // T_ns)
-                skipped += k_now - k
-                k = k_now
+                # more than a period late (the process stalled): the profile slips by the whole
+                # periods lost and goes on from the same sample; neither a burst of SYNCs (drives
+                # reject those) nor a jump of the target (beyond the axes' speed) reaches the drives
+                lost = (now - deadline) // T_ns
+                slipped += lost
+                t0 += lost * T_ns
                 deadline = t0 + k * T_ns
             rig.check_watchdog()
             if stalled:
@@ -158,7 +160,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
             recovering = max(0, recovering - 1)
             t_sched[j], t_sent[j], k_of[j] = deadline, clock_ns(), k
             rig.snapshot = RigSnapshot(t_sent[j] * 1e-9, tuple(profile.poses[k]),
-                                       tuple(meas[j - 1]) if j else (None,) * m, (), rig.fault, k, n, skipped)
+                                       tuple(meas[j - 1]) if j else (None,) * m, (), rig.fault, k, n, slipped)
             j += 1
             k += 1
         else:
@@ -175,7 +177,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
             d.set_position_sink(None)
         rig.bus.start_background_sync(cfg.timing.control_period_s)
     return StreamResult(t_sched[:j], t_sent[:j], k_of[:j], profile.poses[k_of[:j]], counts[k_of[:j]], meas[:j].copy(),
-                        meas_t[:j].copy(), profile.period_s, completed, reason, skipped)
+                        meas_t[:j].copy(), profile.period_s, completed, reason, slipped)
 
 
 def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:
@@ -197,8 +199,8 @@ def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:
 def tracking_errors(rig_cfg, result: StreamResult) -> dict:
     """Measured pose on SYNC j against the pose commanded with SYNC j - 1 (the CSP pipeline).
 
-    Only pairs of consecutive periods count (a skipped period leaves a jump the drive needs time
-    for, reported as ``gaps``). Returns the error arrays (s - 1, 3) and their max/RMS per axis (m, rad).
+    Only pairs of consecutive profile samples count (``gaps`` counts the others; the loop itself
+    never skips a sample). Returns the error arrays (s - 1, 3) and their max/RMS per axis (m, rad).
     """
     meas = measured_poses(rig_cfg, result.measured_counts)
     err = meas[1:] - result.commanded[:-1]

@@ -177,9 +177,11 @@ def test_a_drive_that_stops_reporting_stops_the_rig(cfg, rig, software_rig, moni
         assert cfg.timing.status_timeout_s <= qs[nid] - t_last <= cfg.timing.status_timeout_s + 2 * T
 
 
-def test_a_late_loop_skips_periods_instead_of_bursting_syncs(cfg, rig, monitor, lab_profile):
-    """The loop thread stalls 45 ms once (its sleep oversleeps): the loop skips to the present
-    period, keeps the profile's clock and never sends SYNCs closer than half a period."""
+def test_a_late_loop_slips_instead_of_bursting_syncs_or_jumping(cfg, rig, monitor, lab_profile):
+    """The loop thread stalls 45 ms once (its sleep oversleeps): the profile slips by the lost
+    periods, no SYNCs come closer than half a period, no sample is skipped. During the stall the
+    drives hold their last target (CSP), so they brake and overshoot; 0.3 s later tracking is
+    back within the stated bound."""
     prof = lab_profile(2.0)
     _prepare(rig, prof)
     calls = {"n": 0}
@@ -188,15 +190,19 @@ def test_a_late_loop_skips_periods_instead_of_bursting_syncs(cfg, rig, monitor, 
         calls["n"] += 1
         time.sleep(s + (0.045 if calls["n"] == 100 else 0.0))
     res = stream_profile(rig, prof, sleep=sleep)
-    assert res.completed
-    jumps = np.diff(res.period_index)
-    assert res.skipped_periods == int(np.sum(jumps - 1)) and res.skipped_periods in (4, 5)
-    assert np.count_nonzero(jumps != 1) == 1
+    assert res.completed and res.slipped_periods in (4, 5)
+    np.testing.assert_array_equal(res.period_index, np.arange(len(prof.t_s)))
     T = cfg.timing.control_period_s
     syncs = [m.timestamp for m in monitor.snapshot() if m.arbitration_id == 0x80]
-    t_stream = syncs[-len(res.t_sent_ns):]
-    assert min(np.diff(t_stream)) >= 0.5 * T
-    assert tracking_errors(cfg, res)["gaps"] == 1
+    gaps = np.diff(syncs[-len(res.t_sent_ns):])
+    assert min(gaps) >= 0.5 * T and max(gaps) >= 0.045
+    tr = tracking_errors(cfg, res)
+    assert tr["gaps"] == 0
+    bound = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0)     # one period at peak speed
+    j_stall = int(np.argmax(np.diff(res.t_sent_ns)))                # SYNC j_stall + 1 came late
+    after = tr["errors"][j_stall + 30:]
+    after = after[np.all(np.isfinite(after), axis=1)]
+    assert len(after) > 50 and np.all(np.max(np.abs(after), axis=0) <= bound), (np.max(np.abs(after), axis=0), bound)
 
 
 def test_drives_stop_by_themselves_when_the_ground_station_goes_silent(cfg, rig, software_rig, monitor):
@@ -263,17 +269,16 @@ def test_lab_deck_motion_is_tracked_within_the_stated_error(cfg, rig, software_r
     _prepare(rig, prof)
     res = stream_profile(rig, prof)
     assert res.completed and res.stop_reason is None
-    assert len(res.t_sent_ns) + res.skipped_periods == len(prof.t_s)
-    assert res.period_index[-1] == len(prof.t_s) - 1       # the last sample (neutral) was sent
+    assert len(res.t_sent_ns) == len(prof.t_s)
     tr = tracking_errors(cfg, res)
-    assert tr["samples"] >= len(res.t_sent_ns) - 2 - 2 * tr["gaps"]
+    assert tr["samples"] >= len(prof.t_s) - 2
     T = cfg.timing.control_period_s
     peak_speed = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0) / T   # m/s, rad/s
     bound = peak_speed * T
     assert np.all(tr["max_abs"] <= bound), (tr["max_abs"], bound)
     assert np.all(tr["rms"] <= 0.25 * bound), (tr["rms"], bound)
     stats = loop_stats(res.t_sent_ns, T)
-    assert stats["periods"] == len(res.t_sent_ns) - 1
+    assert stats["periods"] == len(prof.t_s) - 1
     # it ends where the profile ends: the neutral pose, at rest
     time.sleep(0.1)
     end = software_rig.deck_pose()
