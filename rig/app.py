@@ -230,31 +230,44 @@ def play_scenario(cfg: RigConfig, bus: BusSettings, scenario, duration_s: float,
                 rig.home()
             rig.move_to(DeckPose.from_array(prof.poses[0]))
             rec.event("start", f"rig plays {scenario.name} for {duration_s:g} s (fade {fade_s:g} s)")
-            result = stream_profile(rig, prof, clock_ns=clock_ns)
+            try:
+                result = stream_profile(rig, prof, clock_ns=clock_ns)
+            except BaseException as exc:   # Ctrl-C included: the rig is stopped; log what was played
+                partial = getattr(exc, "stream_result", None)
+                if partial is not None:
+                    _log_stream(rec, cfg, partial)
+                _log_drives(rec, rig.status())
+                rec.event("outcome", f"aborted: {rig.fault}")
+                raise
             statuses = rig.status()
             _log_drives(rec, statuses)
-        # after the loop: the pose topics from the recorded arrays (timestamps of each period)
-        track = tracking_errors(cfg, result)
-        meas = track.get("measured")
-        for k in range(len(result.t_sent_ns)):
-            rec.log("/rig/commanded", _pose_dict(result.commanded[k]), int(result.t_sent_ns[k]))
-            if meas is not None and np.all(np.isfinite(meas[k])):
-                rec.log("/rig/measured", _pose_dict(meas[k]), int(result.t_sent_ns[k]))
-        loop = {**loop_stats(result.t_sent_ns, result.period_s), **lateness_stats(result.t_sched_ns, result.t_sent_ns)}
-        loop["slipped_periods"] = result.slipped_periods
-        tr = None
-        if track.get("samples"):
-            tr = {"samples": track["samples"], "missing": track["missing"], "gaps": track["gaps"],
-                  "max_abs": {"heave_m": float(track["max_abs"][0]), "roll_rad": float(track["max_abs"][1]),
-                              "pitch_rad": float(track["max_abs"][2])},
-                  "rms": {"heave_m": float(track["rms"][0]), "roll_rad": float(track["rms"][1]),
-                          "pitch_rad": float(track["rms"][2])},
-                  "compared_with": "command of the previous control period (CSP pipeline delay)"}
+        loop, tr = _log_stream(rec, cfg, result)
         rec.event("outcome", "done" if result.completed else f"aborted: {result.stop_reason}")
         rec.close({"command": "rig move --scenario", "scenario": scenario.name, "duration_s": duration_s,
                    "fade_s": fade_s, "completed": result.completed, "stop_reason": result.stop_reason,
                    "loop": loop, "tracking": tr})
     return MoveReport(result.completed, result.stop_reason, rec.run_dir, None, None, None, loop, tr, tuple(statuses))
+
+
+def _log_stream(rec, cfg: RigConfig, result) -> tuple[dict, dict | None]:
+    """The pose topics from the recorded arrays (each at its SYNC's send time), loop and tracking figures."""
+    track = tracking_errors(cfg, result)
+    meas = track.get("measured")
+    for k in range(len(result.t_sent_ns)):
+        rec.log("/rig/commanded", _pose_dict(result.commanded[k]), int(result.t_sent_ns[k]))
+        if meas is not None and np.all(np.isfinite(meas[k])):
+            rec.log("/rig/measured", _pose_dict(meas[k]), int(result.t_sent_ns[k]))
+    loop = {**loop_stats(result.t_sent_ns, result.period_s), **lateness_stats(result.t_sched_ns, result.t_sent_ns)}
+    loop["slipped_periods"] = result.slipped_periods
+    tr = None
+    if track.get("samples"):
+        tr = {"samples": track["samples"], "missing": track["missing"], "gaps": track["gaps"],
+              "max_abs": {"heave_m": float(track["max_abs"][0]), "roll_rad": float(track["max_abs"][1]),
+                          "pitch_rad": float(track["max_abs"][2])},
+              "rms": {"heave_m": float(track["rms"][0]), "roll_rad": float(track["rms"][1]),
+                      "pitch_rad": float(track["rms"][2])},
+              "compared_with": "command of the previous control period (CSP pipeline delay)"}
+    return loop, tr
 
 
 def snapshot_rows(cfg: RigConfig, snap: RigSnapshot | None) -> list[tuple[str, str, str]]:

@@ -81,7 +81,8 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     """Play a profile from where the rig stands (its first pose must be the rig's current pose).
 
     The whole profile is checked first (limits, speeds, accelerations: RigLimitError, nothing
-    sent). Any exception (Ctrl-C included) quick-stops the rig and propagates; a latched stop
+    sent). Any exception (Ctrl-C included) quick-stops the rig and propagates, carrying what was
+    recorded as its ``stream_result`` attribute; a latched stop
     ends the loop within one period and is returned in ``stop_reason``, and so does a drive whose
     position report is older than ``status_timeout_s`` (default: the rig file's
     ``timing.status_timeout_s``) while the loop runs.
@@ -111,6 +112,10 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     meas = np.full((n, m), np.nan)
     meas_t = np.zeros((n, m), dtype=np.int64)
     completed, reason, j, slipped = False, None, 0, 0
+
+    def _result(done: bool, why: str | None) -> StreamResult:
+        return StreamResult(t_sched[:j].copy(), t_sent[:j].copy(), k_of[:j].copy(), profile.poses[k_of[:j]],
+                            counts[k_of[:j]], meas[:j].copy(), meas_t[:j].copy(), profile.period_s, done, why, slipped)
     try:
         for d in drives:
             d.begin_stream()
@@ -171,13 +176,13 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         reason = rig.fault
     except BaseException as exc:
         rig.stop("stopped on Ctrl-C" if isinstance(exc, KeyboardInterrupt) else f"stopped on {type(exc).__name__}: {exc}")
+        exc.stream_result = _result(False, rig.fault)   # what was recorded, for the caller's log
         raise
     finally:
         for d in drives:
             d.set_position_sink(None)
         rig.bus.start_background_sync(cfg.timing.control_period_s)
-    return StreamResult(t_sched[:j], t_sent[:j], k_of[:j], profile.poses[k_of[:j]], counts[k_of[:j]], meas[:j].copy(),
-                        meas_t[:j].copy(), profile.period_s, completed, reason, slipped)
+    return _result(completed, reason)
 
 
 def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:

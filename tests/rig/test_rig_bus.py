@@ -236,9 +236,12 @@ def test_ctrl_c_in_the_loop_quick_stops_the_rig(rig, software_rig, lab_profile):
         if calls["n"] == 120:
             raise KeyboardInterrupt
         time.sleep(s)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt) as e:
         stream_profile(rig, prof, sleep=sleep)
     assert rig.fault == "stopped on Ctrl-C"
+    part = e.value.stream_result            # what was played so far, for the run's log
+    assert not part.completed and part.stop_reason == "stopped on Ctrl-C"
+    assert 100 <= len(part.t_sent_ns) < 120 and np.isfinite(part.measured_counts[:-2]).all()
     time.sleep(0.3)
     assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
 
