@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 import uuid
 from contextlib import contextmanager
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -24,14 +24,14 @@ import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from rig.bus import CanBus, RigBusError
+from rig.bus import CanBus
 from rig.cia402 import decode_state
 from rig.config import BusSettings, RigConfig, default_eds_path
 from rig.drive import DriveStatus
 from rig.kinematics import DeckPose
 from rig.limits import check_pose, check_profile
 from rig.profile import Profile, scenario_profile
-from rig.rig import Rig, RigError, RigSnapshot, RigStopped
+from rig.rig import Rig, RigSnapshot, RigStopped
 from rig.stream import lateness_stats, loop_stats, stream_profile, tracking_errors
 
 RIG_TOPICS = ("/rig/commanded", "/rig/measured", "/rig/drive")

@@ -16,7 +16,6 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
 
 from rig.bus import CanBus
 from rig.cia402 import CiA402Drive

@@ -9,7 +9,7 @@ import pytest
 
 from gcs.frames import quat_to_matrix, rotation_angle_between
 from rig.config import default_rig_path, load_rig
-from rig.kinematics import DeckPose, forward_kinematics, inverse_kinematics
+from rig.kinematics import DeckPose, inverse_kinematics
 from sim.rig_emulator import SoftwareRig
 
 
