@@ -130,9 +130,15 @@ class CiA402Drive(Drive):
             sink(pos, t, upd)
         state = decode_state(sw)
         # a fault present at connection is shown by status() and reset by enable(); a new one latches
-        if state in ("FAULT", "FAULT REACTION ACTIVE") and prev is not None and decode_state(prev) != state \
-                and not self._fault:
+        if prev is None or self._fault:
+            return
+        was = decode_state(prev)
+        if state in ("FAULT", "FAULT REACTION ACTIVE") and was != state:
             self._raise_fault(f"drive entered {state}")
+        elif was == "OPERATION ENABLED" and state != was and not self._stopped:
+            # someone else stopped it (`rig stop` from another terminal, a stop input on the drive):
+            # latch, or our next command would enable it again
+            self._raise_fault(f"drive left OPERATION ENABLED without our command (now {state})")
 
     # ------------------------------------------------------------ set-up
     def configure(self) -> None:

@@ -6,7 +6,6 @@ read by an independent monitor bus on the same channel.
 
 from __future__ import annotations
 
-import socket
 import struct
 import threading
 import time
@@ -255,6 +254,25 @@ def test_exception_inside_the_rig_session_stops_it(cfg, channel, software_rig):
     assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
 
 
+def test_a_stop_from_another_terminal_latches_the_rig(cfg, channel, rig, software_rig):
+    """`rig stop` run elsewhere quick-stops the drives over SDO: the streaming side must latch, or
+    its next command would enable the drives again."""
+    from rig.app import _probe
+    rig.home()
+    other = CanBus(BusSettings("virtual", channel)).open()
+    try:
+        statuses = _probe(cfg, other, quick_stop=True)
+    finally:
+        other.close()
+    assert [s.state for s in statuses] == ["QUICK STOP ACTIVE"] * 3
+    deadline = time.monotonic() + 1.0
+    while rig.fault is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rig.fault is not None and "left OPERATION ENABLED without our command" in rig.fault
+    time.sleep(0.3)
+    assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
+
+
 def test_error_frame_latches_a_stop(rig, monitor):
     monitor.bus.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, is_extended_id=True, data=b"\0" * 8))
     deadline = time.monotonic() + 1.0
@@ -297,14 +315,15 @@ def test_a_profile_not_starting_at_the_rig_pose_is_refused(rig, lab_profile, mon
         stream_profile(rig, prof)
 
 
-def test_socketcan_unavailable_is_one_line():
-    if hasattr(socket, "AF_CAN"):
-        try:
-            s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-            s.close()
-            pytest.skip("this machine has SocketCAN; the missing-interface message is not reachable")
-        except OSError:
-            pass
-    with pytest.raises(RigBusError) as e:
-        CanBus(BusSettings("socketcan", "can0", 500_000)).open()
-    assert str(e.value).startswith("cannot open CAN bus socketcan:can0 at 500000 bit/s (") and "\n" not in str(e.value)
+@pytest.mark.parametrize("iface, channel", [("socketcan", "can0"), ("pcan", "PCAN_USBBUS1"), ("slcan", "/dev/ttyACM0")])
+def test_hardware_interface_that_is_not_there_is_one_line(iface, channel):
+    """No SocketCAN (no AF_CAN), PCAN library or serial adapter here: opening one is a one-line
+    RigBusError. Where the hardware exists, this cannot be checked and is skipped."""
+    bus = CanBus(BusSettings(iface, channel, 500_000))
+    try:
+        bus.open()
+    except RigBusError as e:
+        assert str(e).startswith(f"cannot open CAN bus {iface}:{channel} at 500000 bit/s (") and "\n" not in str(e)
+        return
+    bus.close()
+    pytest.skip(f"{iface}:{channel} exists on this machine")
