@@ -170,10 +170,12 @@ def test_a_drive_that_stops_reporting_stops_the_rig(cfg, rig, software_rig, moni
     assert not res.completed and "pitch (node 3): no position report" in res.stop_reason
     frames = monitor.snapshot()
     t_last = max(m.timestamp for m in frames if m.arbitration_id == 0x183)
+    t_unanswered = min(m.timestamp for m in frames if m.arbitration_id == 0x80 and m.timestamp > t_last)
     qs = _quick_stop_times(frames, {1, 2})
     T = cfg.timing.control_period_s
     for nid in (1, 2):
-        assert cfg.timing.status_timeout_s <= qs[nid] - t_last <= cfg.timing.status_timeout_s + 2 * T
+        # judged once per period: on the first or second period after the timeout
+        assert cfg.timing.status_timeout_s <= qs[nid] - t_unanswered <= cfg.timing.status_timeout_s + 2 * T
 
 
 def test_a_late_loop_slips_instead_of_bursting_syncs_or_jumping(cfg, rig, monitor, lab_profile):
