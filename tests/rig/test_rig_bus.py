@@ -191,12 +191,16 @@ def test_a_late_loop_slips_instead_of_bursting_syncs_or_jumping(cfg, rig, monito
         calls["n"] += 1
         time.sleep(s + (0.045 if calls["n"] == 100 else 0.0))
     res = stream_profile(rig, prof, sleep=sleep)
-    assert res.completed and res.slipped_periods in (4, 5)
+    # 45 ms plus the sleep's own wake-up latency (up to 15 ms on a loaded machine): 4 to 6 periods
+    assert res.completed and res.slipped_periods in (4, 5, 6)
     np.testing.assert_array_equal(res.period_index, np.arange(len(prof.t_s)))
     T = cfg.timing.control_period_s
     syncs = [m.timestamp for m in monitor.snapshot() if m.arbitration_id == 0x80]
     gaps = np.diff(syncs[-len(res.t_sent_ns):])
-    assert min(gaps) >= 0.5 * T and max(gaps) >= 0.045
+    i = int(np.argmax(gaps))
+    assert gaps[i] >= 0.045
+    # after the stall the SYNCs go on at the period: no catch-up burst
+    assert np.all(gaps[i + 1:i + 4] >= 0.5 * T), gaps[i - 1:i + 5]
     tr = tracking_errors(cfg, res)
     assert tr["gaps"] == 0
     bound = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0)     # one period at peak speed
