@@ -473,10 +473,10 @@ class CiA402Emulator:
 
     def advance(self) -> None:
         now = self.clock()
-        with self.lock:
+        with self.lock:   # EMCY out before any TPDO can show the new state, as a drive does
             emcy = self.model.advance_to(now)
             emcy += self._check_consumer(now)
-        self._send_emcy(emcy)
+            self._send_emcy(emcy)
 
     def _check_consumer(self, now: float) -> list[tuple[int, int]]:
         """Heartbeat consumer (0x1016): monitoring starts with the first heartbeat; a late one is
@@ -501,7 +501,7 @@ class CiA402Emulator:
         with self.lock:
             self.model.advance_to(self.clock())
             emcy = self.model.inject_fault(code)
-        self._send_emcy(emcy)
+            self._send_emcy(emcy)
 
     def stop_heartbeat(self) -> None:
         """The drive's heartbeat stops (as when its CAN controller or supply dies)."""
@@ -547,7 +547,7 @@ class CiA402Emulator:
         with self.lock:
             self.model.advance_to(self.clock())
             emcy = self.model.write(index, subindex, value)
-        self._send_emcy(emcy)
+            self._send_emcy(emcy)
 
     def _set_consumer(self, value: int) -> None:
         if self._consumer is not None:
@@ -589,7 +589,7 @@ class CiA402Emulator:
             now = self.clock()
             emcy = self.model.advance_to(now)
             self.model.sync(now)
-        self._send_emcy(emcy)
+            self._send_emcy(emcy)
         if self.silent:
             return
         for m in self.node.tpdo.map.values():
