@@ -59,6 +59,9 @@ def matrix_to_euler(R) -> np.ndarray:
     if R.ndim == 3:
         return np.stack([matrix_to_euler(m) for m in R])
     pitch = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
+    if abs(R[2, 0]) > 1.0 - 1e-12:
+        # Gimbal lock: only yaw -+ roll is defined; report it all as yaw so R round-trips.
+        return np.array([0.0, pitch, np.arctan2(-R[0, 1], R[1, 1])])
     roll = np.arctan2(R[2, 1], R[2, 2])
     yaw = np.arctan2(R[1, 0], R[0, 0])
     return np.array([roll, pitch, yaw])

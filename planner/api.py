@@ -1,0 +1,157 @@
+"""What the rest of the project calls: plan a landing, and re-plan it warm in flight.
+
+``plan(scenario)`` builds (or reuses) the compiled NLP for the scenario's structure, makes the
+initial guess, solves, exports the trajectory with u* (eq. 19) and checks it independently
+(:mod:`planner.check`). :class:`Replanner` keeps one compiled NLP and the previous solution with
+its multipliers, for replanning at intervals (start state, deck motion and clock offset change).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from gcs.frames import quat_to_euler
+from planner.check import PlanCheck, check_plan
+from planner.guess import Guess, polynomial_guess, random_guess
+from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions
+from planner.scenario import Obstacle, PlatformMotion, Scenario, StartState, Vehicle
+from planner.trajectory import Trajectory
+
+_CACHE: dict[tuple, LandingNlp] = {}
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    status: str                 # "solved", or why not
+    t_f_s: float
+    solve_time_s: float         # wall time of guess + solve(s), without building the solver
+    build_time_s: float         # 0 when the compiled solver was reused
+    iterations: int             # IPOPT iterations of the kept solve
+    segments: int
+    trajectory: Trajectory
+    check: PlanCheck
+    ipopt_status: str
+    starts: int = 1             # initial guesses tried
+    starts_converged: int = 1   # of which IPOPT converged
+    solution: NlpSolution | None = None
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+    def summary(self) -> dict:
+        """The JSON contract of `land plan --json` (see README)."""
+        c = self.check
+        return {
+            "status": self.status, "t_f_s": self.t_f_s, "solve_time_s": self.solve_time_s,
+            "build_time_s": self.build_time_s, "iterations": self.iterations, "segments": self.segments,
+            "max_violation": c.max_violation, "min_obstacle_clearance_m": c.min_obstacle_clearance_m,
+            "terminal_position_error_m": c.terminal_position_error_m,
+            "terminal_velocity_error_mps": c.terminal_velocity_error_mps,
+            "terminal_attitude_error_rad": c.terminal_attitude_error_rad,
+            "terminal_body_rate_error_radps": c.terminal_body_rate_error_radps,
+            "open_loop_position_drift_m": c.open_loop_position_drift_m,
+            "open_loop_attitude_drift_rad": c.open_loop_attitude_drift_rad,
+            "violations": c.violations, "starts": self.starts, "starts_converged": self.starts_converged,
+            "ipopt_status": self.ipopt_status,
+        }
+
+
+def compiled_nlp(vehicle: Vehicle, n: int, motion: PlatformMotion, n_obstacles: int,
+                 options: SolverOptions = SolverOptions()) -> tuple[LandingNlp, float]:
+    """The compiled NLP for this structure (built once per process) and the seconds building took."""
+    key = NlpKey(vehicle, n, motion.structure(), n_obstacles)
+    cache_key = (key, options.tol, options.max_iter, options.spin_regularisation, options.mu_strategy,
+                 tuple(sorted(options.ipopt.items())))
+    if cache_key in _CACHE:
+        return _CACHE[cache_key], 0.0
+    t = time.perf_counter()
+    nlp = LandingNlp(key, options)
+    _CACHE[cache_key] = nlp
+    return nlp, time.perf_counter() - t
+
+
+def solution_trajectory(nlp: LandingNlp, sol: NlpSolution) -> Trajectory:
+    u = nlp.unpack(sol.w, sol.params)
+    n = nlp.n
+    t = np.linspace(0.0, u["t_f_s"], n)
+    euler = np.array([quat_to_euler(q) for q in u["q"]])
+    return Trajectory(t, u["p"], u["v"], u["a"], euler, u["body_rate"], u["thrust_n"], u["torque"])
+
+
+def _w0(nlp: LandingNlp, g: Guess) -> np.ndarray:
+    return nlp.pack_w(g.t_f_s, g.position_m, g.velocity_mps, g.acceleration_mps2, g.yaw_rad)
+
+
+def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = None, starts: int = 1,
+         t0_s: float = 0.0, start: StartState | None = None, options: SolverOptions = SolverOptions(),
+         on_progress=None) -> PlanResult:
+    """Time-optimal landing for a scenario.
+
+    ``seed`` None: the default initial guess (the shortest feasible quintic, :mod:`planner.guess`);
+    with a seed, the paper's randomised guesses, ``starts`` of them, the best converged one kept.
+    ``on_progress(text)`` is told what is happening (for a progress display).
+    """
+    n = segments or scenario.planner.segments
+    start = scenario.start if start is None else start
+    say = on_progress or (lambda text: None)
+    say(f"building the NLP (N={n})")
+    nlp, build_s = compiled_nlp(scenario.vehicle, n, scenario.platform, len(scenario.obstacles), options)
+    params = nlp.pack_params(start, scenario.platform, t0_s, scenario.obstacles)
+    t_start = time.perf_counter()
+    if seed is None:
+        guesses = [polynomial_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n)]
+    else:
+        rng = np.random.default_rng(seed)
+        guesses = [random_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n, rng)
+                   for _ in range(max(1, starts))]
+    best, converged = None, 0
+    for i, g in enumerate(guesses):
+        say(f"solving from guess {i + 1}/{len(guesses)} (t_f guess {g.t_f_s:.3f} s)")
+        sol = nlp.solve(params, _w0(nlp, g))
+        if sol.success:
+            converged += 1
+        if best is None or (sol.success and (not best.success or sol.t_f_s < best.t_f_s)):
+            best = sol
+    solve_s = time.perf_counter() - t_start
+    say("checking the plan")
+    traj = solution_trajectory(nlp, best)
+    chk = check_plan(traj, replace(scenario, start=start), t0_s, start)
+    status = "solved" if best.success else f"not solved: IPOPT {best.status}"
+    return PlanResult(status, best.t_f_s, solve_s, build_s, best.iterations, n, traj, chk, best.status,
+                      len(guesses), converged, best)
+
+
+class Replanner:
+    """Warm re-solves of one compiled NLP: what replanning in flight calls.
+
+    Each :meth:`replan` starts from the previous solution and its multipliers; if that fails it
+    falls back to a cold solve from the default guess, so a replan never returns a worse answer
+    than planning from scratch would.
+    """
+
+    def __init__(self, vehicle: Vehicle, n: int, motion_structure_like: PlatformMotion, n_obstacles: int,
+                 options: SolverOptions = SolverOptions()):
+        self.nlp, self.build_time_s = compiled_nlp(vehicle, n, motion_structure_like, n_obstacles, options)
+        self.vehicle = vehicle
+        self.last: NlpSolution | None = None
+
+    def replan(self, start: StartState, motion: PlatformMotion, t0_s: float,
+               obstacles: tuple[Obstacle, ...] = ()) -> tuple[NlpSolution, Trajectory, float, bool]:
+        """(solution, trajectory, wall seconds, warm) for a start state and the deck clock at t0_s."""
+        params = self.nlp.pack_params(start, motion, t0_s, obstacles)
+        t = time.perf_counter()
+        sol, warm = None, False
+        if self.last is not None:
+            sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g)
+            warm = sol.success
+        if sol is None or not sol.success:
+            g = polynomial_guess(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n)
+            sol = self.nlp.solve(params, _w0(self.nlp, g))
+        elapsed = time.perf_counter() - t
+        if sol.success:
+            self.last = sol
+        return sol, solution_trajectory(self.nlp, sol), elapsed, warm

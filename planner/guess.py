@@ -1,0 +1,160 @@
+"""Initial guesses for the landing NLP: a flatness-consistent polynomial sweep, and the paper's random starts.
+
+The default guess (:func:`polynomial_guess`) sweeps candidate final times T and, for each, joins the
+start state to the deck's state at T with a quintic per axis (position, velocity and a thrust
+direction along the deck normal at T), bent around obstacle spheres; the shortest T whose samples
+respect the thrust and tilt bounds is the guess. It costs microseconds per candidate and brings a
+near-feasible start (PLANNER-NOTES, "levers worth trying").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import Polynomial
+
+from planner.flatness import euler_from_flat
+from planner.platform import platform_state
+from planner.scenario import G_MPS2, Obstacle, PlatformMotion, StartState, Vehicle
+from gcs.frames import euler_to_matrix
+
+
+@dataclass(frozen=True)
+class Guess:
+    t_f_s: float
+    position_m: np.ndarray      # (N, 3)
+    velocity_mps: np.ndarray    # (N, 3)
+    acceleration_mps2: np.ndarray  # (N, 3)
+    yaw_rad: np.ndarray         # (N,)
+
+
+def _hover_accel(euler_rad) -> np.ndarray:
+    """Acceleration with the thrust along the body z of this attitude, vertical component zero."""
+    z = euler_to_matrix(euler_rad)[:, 2]
+    c = G_MPS2 / max(z[2], 0.2)
+    return c * z - np.array([0.0, 0.0, G_MPS2])
+
+
+def _quintic(x0, v0, a0, x1, v1, a1, T) -> Polynomial:
+    """Quintic in s = t/T (0..1) matching value, first and second time derivatives at both ends."""
+    d0, d1 = v0 * T, v1 * T
+    dd0, dd1 = a0 * T * T, a1 * T * T
+    A = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 2, 0, 0, 0],
+                  [1, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 5], [0, 0, 2, 6, 12, 20]], float)
+    return Polynomial(np.linalg.solve(A, [x0, d0, dd0, x1, d1, dd1]))
+
+
+def _bump(s_star: float) -> Polynomial:
+    """A bump with value 1 at s_star and zero value, slope and curvature at s = 0 and 1."""
+    s_star = float(np.clip(s_star, 0.15, 0.85))
+    m = int(round(3 * max(1.0, s_star / (1 - s_star))))
+    k = int(round(3 * max(1.0, (1 - s_star) / s_star)))
+    p = Polynomial([0, 1]) ** m * Polynomial([1, -1]) ** k
+    s_pk = m / (m + k)
+    return p / p(s_pk)
+
+
+def _path(start: StartState, motion: PlatformMotion, t0_s: float, T: float, obstacles, bumps=None):
+    ds = platform_state(motion, t0_s + T)
+    a0 = _hover_accel(start.euler_rad)
+    a1 = _hover_accel(ds.euler_rad)
+    polys = [_quintic(start.position_m[i], start.velocity_mps[i], a0[i],
+                      ds.position_m[i], ds.velocity_mps[i], a1[i], T) for i in range(3)]
+    if bumps is None:
+        bumps = _obstacle_bumps(polys, obstacles)
+    return polys, bumps, ds
+
+
+def _obstacle_bumps(polys, obstacles: tuple[Obstacle, ...]):
+    """Displacements (vector, bump polynomial) that take the quintic outside each sphere."""
+    s = np.linspace(0, 1, 201)
+    P = np.stack([p(s) for p in polys], axis=1)
+    bumps = []
+    for ob in obstacles:
+        c = np.asarray(ob.center_m)
+        d = np.linalg.norm(P - c, axis=1)
+        i = int(np.argmin(d))
+        need = ob.clearance_m * 1.15 + 0.05 - d[i]
+        if need <= 0:
+            continue
+        away = P[i] - c
+        tangent = np.gradient(P, axis=0)[i]
+        tangent /= np.linalg.norm(tangent) + 1e-12
+        away = away - tangent * (away @ tangent)
+        if np.linalg.norm(away) < 1e-6:  # through the centre: go round sideways
+            away = np.cross(tangent, [0.0, 0.0, 1.0])
+            if np.linalg.norm(away) < 1e-6:
+                away = np.array([1.0, 0.0, 0.0])
+        away /= np.linalg.norm(away)
+        bumps.append((away * need, _bump(s[i])))
+    return bumps
+
+
+def _sample(polys, bumps, T, s):
+    p = np.stack([q(s) for q in polys], axis=1)
+    v = np.stack([q.deriv(1)(s) for q in polys], axis=1) / T
+    a = np.stack([q.deriv(2)(s) for q in polys], axis=1) / T ** 2
+    for vec, b in bumps:
+        p = p + np.outer(b(s), vec)
+        v = v + np.outer(b.deriv(1)(s), vec) / T
+        a = a + np.outer(b.deriv(2)(s), vec) / T ** 2
+    return p, v, a
+
+
+def _feasible(vehicle: Vehicle, a: np.ndarray) -> bool:
+    f = a + np.array([0.0, 0.0, G_MPS2])
+    thrust = vehicle.mass_kg * np.linalg.norm(f, axis=1)
+    if thrust.max() > vehicle.thrust_max_n or thrust.min() < vehicle.thrust_min_n or f[:, 2].min() <= 0:
+        return False
+    roll, pitch = euler_from_flat(a.T, 0.0)
+    return bool(np.all(np.abs(roll) <= vehicle.euler_limit_rad[0]) and np.all(np.abs(pitch) <= vehicle.euler_limit_rad[1]))
+
+
+def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
+                     obstacles: tuple[Obstacle, ...], n: int, t_range_s=(0.1, 20.0)) -> Guess:
+    """Shortest-T feasible quintic (see module doc), sampled at n points."""
+    s_chk = np.linspace(0.0, 1.0, 60)
+    T_best = None
+    for T in np.geomspace(t_range_s[0], t_range_s[1], 160):
+        polys, bumps, _ = _path(start, motion, t0_s, T, obstacles)
+        _, _, a = _sample(polys, bumps, T, s_chk)
+        if _feasible(vehicle, a):
+            T_best = float(T)
+            break
+    if T_best is None:
+        T_best = float(t_range_s[1])
+    return _guess_at(start, motion, t0_s, obstacles, T_best, n)
+
+
+def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None) -> Guess:
+    polys, bumps, ds = _path(start, motion, t0_s, T, obstacles, bumps)
+    s = np.linspace(0.0, 1.0, n)
+    p, v, a = _sample(polys, bumps, T, s)
+    yaw = start.euler_rad[2] + (ds.euler_rad[2] - start.euler_rad[2]) * s
+    return Guess(T, p, v, a, yaw)
+
+
+def random_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
+                 obstacles: tuple[Obstacle, ...], n: int, rng: np.random.Generator) -> Guess:
+    """The paper's randomised initial guess: a random final time and a randomly bent path.
+
+    T is drawn in [0.5, 2] times the polynomial guess's, and the path is displaced by a random bump of
+    up to 0.5 m (seeded ``rng``: reproducible).
+    """
+    base = polynomial_guess(vehicle, start, motion, t0_s, obstacles, n)
+    T = base.t_f_s * float(rng.uniform(0.5, 2.0))
+    polys, bumps, _ = _path(start, motion, t0_s, T, obstacles)
+    vec = rng.normal(size=3)
+    vec *= rng.uniform(0.0, 0.5) / (np.linalg.norm(vec) + 1e-12)
+    bumps = list(bumps) + [(vec, _bump(float(rng.uniform(0.2, 0.8))))]
+    return _guess_at(start, motion, t0_s, obstacles, T, n, bumps)
+
+
+def resample_guess(t_f_s: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, yaw: np.ndarray, n: int) -> Guess:
+    """A solution on another grid, interpolated onto n samples (cubic Hermite in p, linear in v, a)."""
+    m = p.shape[0]
+    s_old = np.linspace(0.0, 1.0, m)
+    s_new = np.linspace(0.0, 1.0, n)
+    interp = lambda arr: np.stack([np.interp(s_new, s_old, arr[:, i]) for i in range(arr.shape[1])], axis=1)  # noqa: E731
+    return Guess(t_f_s, interp(p), interp(v), interp(a), np.interp(s_new, s_old, yaw))

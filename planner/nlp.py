@@ -1,0 +1,363 @@
+"""The time-optimal landing NLP (paper eqs. 7-16) in normalised time with a quaternion attitude.
+
+Samples k = 0..N-1 at t_k = k T/(N-1) (eq. 10). The decision variables are the final time T and,
+per sample, in normalised time tau = t/T (derivatives with respect to tau carry a factor T each):
+
+    P = p (m),  V = T v,  q (unit quaternion world<-body, w first),  C = T^2 c,  W = T Omega
+
+with c = thrust/m (m/s^2) and Omega the body rates (FLU). The acceleration follows from them,
+A = T^2 a = C z_b(q) - g T^2 e3, which is eqs. (8)-(9): the thrust acts along body z and its
+magnitude is bounded. Between samples the acceleration is linear and integrated exactly (the
+exact counterpart of eq. 12's Euler step), the attitude follows dq/dtau = q (x) (0, W)/2 by the
+implicit midpoint rule (which keeps |q| = 1 exactly), and the body angular acceleration is the
+forward difference of Omega, as eq. (12) has it; torques are eq. (8)'s I dOmega + Omega x I Omega.
+
+How this differs from the paper's 21 variables per sample (eq. 11), and why:
+* Euler angles and Euler rates are not variables: with the paper's pi/2 Euler limits the
+  time-optimal path flies with the thrust horizontal, exactly the gimbal lock of Z-Y-X angles
+  (roll and yaw become one), where Euler-angle variables are degenerate. A quaternion has no
+  such point. Euler angles are computed from q for the limits of eq. (15) and for export.
+* Normalised time makes every integration constraint linear with constant coefficients; with
+  h = T/(N-1) inside each step IPOPT crawled along a bilinear manifold for hundreds of iterations.
+* Thrust magnitude and body rates are variables, so the input maps never divide by a small
+  thrust (a flatness map from acceleration alone has Omega ~ jerk/|a + g e3|, ill-conditioned
+  at T_min).
+
+A solver is built once per :class:`NlpKey` and re-solved with new parameters (start state, deck
+motion, the deck clock's offset, obstacles), cold or warm-started with the previous multipliers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from gcs.frames import euler_to_matrix, euler_to_quat, matrix_to_quat, quat_multiply
+from planner.flatness import torque_from_rates
+from planner.platform import platform_state_generic
+from planner.scenario import (G_MPS2, PLATFORM_DOFS, Obstacle, PlatformMotion, StartState,
+                              Vehicle)
+
+NX = 14                 # per sample: P(3), V(3), q(4), C, W(3)
+C_SCALE = 10.0          # C is stored as C / C_SCALE
+T_BOUNDS_S = (0.05, 30.0)
+OBSTACLE_MARGIN_M = 1e-3    # covers the path's deviation between the constrained samples/midpoints
+HALF_PI = 0.5 * math.pi - 1e-4  # limits this close to pi/2 mean "upright" (files write 1.5707963)
+_IP, _IV, _IQ, _IC, _IW = slice(0, 3), slice(3, 6), slice(6, 10), 10, slice(11, 14)
+
+
+@dataclass(frozen=True)
+class NlpKey:
+    """What a compiled solver depends on; anything else is a parameter."""
+
+    vehicle: Vehicle
+    n: int
+    motion_structure: tuple[int, ...]
+    n_obstacles: int
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    tol: float = 1e-7
+    max_iter: int = 400
+    rate_regularisation: float = 1e-6   # weight of sum |dOmega|^2: removes singular arcs and free spin
+    thrust_regularisation: float = 1e-6  # weight of sum |dC|^2
+    effort_regularisation: float = 1e-4  # weight of mean (c/c_max)^2: picks one path where only T matters
+    spin_regularisation: float = 1e-4    # weight of mean |Omega|^2 (rad/s)^2: without it the attitude wanders where T does not care
+    mu_strategy: str = "adaptive"
+    # MUMPS' own scaling and permutation cost more than they bring on this small, well-scaled KKT.
+    ipopt: dict = field(default_factory=lambda: {"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0})
+
+
+@dataclass(frozen=True)
+class NlpSolution:
+    """Raw solver output: primal and dual vectors (for warm starts) and IPOPT's statistics."""
+
+    w: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    params: np.ndarray
+    t_f_s: float
+    success: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+
+
+def pack_motion(motion: PlatformMotion) -> list[float]:
+    vals = [motion.offset(d) for d in PLATFORM_DOFS]
+    for d in PLATFORM_DOFS:
+        for term in motion.terms(d):
+            vals += [term.amplitude, term.omega_radps, term.phase_rad]
+    return vals
+
+
+def _sym_platform(P_motion, structure, t):
+    """Deck state at time t from the parameter slice laid out by :func:`pack_motion`."""
+    offsets = [P_motion[i] for i in range(6)]
+    terms, k = {}, 6
+    for d, count in zip(PLATFORM_DOFS, structure):
+        terms[d] = []
+        for _ in range(count):
+            terms[d].append((P_motion[k], P_motion[k + 1], P_motion[k + 2]))
+            k += 3
+    return platform_state_generic(offsets, terms, t, ca)
+
+
+def _euler_axes(eul):
+    """World x and y axes of a body with Z-Y-X Euler angles (columns 0 and 1 of R)."""
+    a, b, c = eul
+    ca_, sa, cb, sb, cc, sc = ca.cos(a), ca.sin(a), ca.cos(b), ca.sin(b), ca.cos(c), ca.sin(c)
+    return (ca.vertcat(cb * cc, cb * sc, -sb),
+            ca.vertcat(cc * sa * sb - ca_ * sc, ca_ * cc + sa * sb * sc, cb * sa))
+
+
+def _quat_matrix(q):
+    """Rotation matrix (casadi 3x3) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
+def _quat_times_vec(q, v):
+    """q (x) (0, v) for a quaternion q and a vector v."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(-x * v[0] - y * v[1] - z * v[2],
+                      w * v[0] + y * v[2] - z * v[1],
+                      w * v[1] - x * v[2] + z * v[0],
+                      w * v[2] + x * v[1] - y * v[0])
+
+
+class LandingNlp:
+    """One compiled NLP; :meth:`solve` may be called many times with new parameters."""
+
+    def __init__(self, key: NlpKey, options: SolverOptions = SolverOptions()):
+        self.key = key
+        self.options = options
+        veh, n = key.vehicle, key.n
+        self.n = n
+        self.n_motion = 6 + 3 * sum(key.motion_structure)
+        self.n_params = 13 + 1 + self.n_motion + 4 * key.n_obstacles + 1   # p0 v0 q0 om0 | t0 | motion | obstacles | w_spin
+
+        T = ca.SX.sym("T")
+        X = ca.SX.sym("X", NX, n)
+        P = ca.SX.sym("P", self.n_params)
+        w = ca.vertcat(T, ca.vec(X))
+        d = 1.0 / (n - 1)
+        T2 = T * T
+
+        pos, V, Q, C, W = X[_IP, :], X[_IV, :], X[_IQ, :], X[_IC, :] * C_SCALE, X[_IW, :]
+        p0, v0, q0, om0 = P[0:3], P[3:6], P[6:10], P[10:13]
+        t0 = P[13]
+        Pm = P[14:14 + self.n_motion]
+        Pobs = P[14 + self.n_motion:-1]
+        w_spin = P[-1]
+        dpos, dvel, _, deul, _, dom = _sym_platform(Pm, key.motion_structure, t0 + T)
+
+        Rs = [_quat_matrix(Q[:, k]) for k in range(n)]
+        zb = ca.horzcat(*[R[:, 2] for R in Rs])
+        A = zb * ca.repmat(C, 3, 1) - ca.repmat(ca.vertcat(0, 0, G_MPS2) * T2, 1, n)   # T^2 a
+        dW = (W[:, 1:] - W[:, :-1]) / d
+        dW_n = ca.horzcat(dW, dW[:, -1])
+        Ix, Iy, Iz = veh.inertia_kgm2
+        tau = ca.horzcat(*[ca.vertcat(*torque_from_rates(veh.inertia_kgm2,
+                                                         [W[0, k], W[1, k], W[2, k]],
+                                                         [dW_n[0, k], dW_n[1, k], dW_n[2, k]], ca))
+                           for k in range(n)])                                   # T^2 tau
+        self._outputs = ca.Function("outputs", [w, P], [A / T2, W / T, tau / T2])
+
+        g, lbg, ubg = [], [], []
+
+        def add(expr, lo, hi):
+            expr = ca.vec(expr)
+            g.append(expr)
+            m = expr.shape[0]
+            lbg.append(np.broadcast_to(np.asarray(lo, float), (m,)).copy())
+            ubg.append(np.broadcast_to(np.asarray(hi, float), (m,)).copy())
+
+        # (12) translation: exact integration of piecewise-linear acceleration (linear in P, V, A).
+        A_k, A_k1 = A[:, :-1], A[:, 1:]
+        add((V[:, 1:] - V[:, :-1]) / d - 0.5 * (A_k + A_k1), 0.0, 0.0)
+        add((pos[:, 1:] - pos[:, :-1]) / d - V[:, :-1] - d * (2.0 * A_k + A_k1) / 6.0, 0.0, 0.0)
+        # (12) rotation: implicit midpoint on dq/dtau = q (x) (0, W)/2.
+        for k in range(n - 1):
+            q_mid = 0.5 * (Q[:, k] + Q[:, k + 1])
+            w_mid = 0.5 * (W[:, k] + W[:, k + 1])
+            add((Q[:, k + 1] - Q[:, k]) / d - 0.5 * _quat_times_vec(q_mid, w_mid), 0.0, 0.0)
+
+        # (14) initial state.
+        add(pos[:, 0] - p0, 0.0, 0.0)
+        add(V[:, 0] - T * v0, 0.0, 0.0)
+        add(Q[:, 0] - q0, 0.0, 0.0)
+        add(W[:, 0] - T * om0, 0.0, 0.0)
+
+        # (14) terminal state: the deck's state at the free final time; attitude R_N = R_deck.
+        xd, yd = _euler_axes(deul)
+        RN = Rs[-1]
+        add(pos[:, -1] - ca.vertcat(*dpos), 0.0, 0.0)
+        add(V[:, -1] - T * ca.vertcat(*dvel), 0.0, 0.0)
+        add(ca.vertcat(ca.dot(RN[:, 2], xd), ca.dot(RN[:, 2], yd), ca.dot(RN[:, 0], yd)), 0.0, 0.0)
+        add(W[:, -1] - T * ca.vertcat(*dom), 0.0, 0.0)
+
+        # (13) thrust bounds T_min/m <= c <= T_max/m, in normalised units.
+        fmax = veh.thrust_max_n / veh.mass_kg
+        fmin = veh.thrust_min_n / veh.mass_kg
+        add(ca.vertcat(fmax * T2 - C, C - fmin * T2) / fmax, 0.0, np.inf)
+
+        # (15) Euler bounds: upright (R22 >= 0) always; tighter limits as cones on R's entries.
+        R20 = ca.horzcat(*[R[2, 0] for R in Rs])
+        R21 = ca.horzcat(*[R[2, 1] for R in Rs])
+        R22 = ca.horzcat(*[R[2, 2] for R in Rs])
+        add(R22, 0.0, np.inf)
+        roll_lim, pitch_lim, yaw_lim = veh.euler_limit_rad
+        if roll_lim < HALF_PI:      # |atan2(R21, R22)| <= roll_lim
+            tr = math.tan(roll_lim)
+            add(ca.vertcat(tr * R22 - R21, tr * R22 + R21), 0.0, np.inf)
+        if pitch_lim < HALF_PI:     # |asin(R20)| <= pitch_lim
+            add(R20, -math.sin(pitch_lim), math.sin(pitch_lim))
+        if yaw_lim < math.pi - 1e-6:
+            yaw = ca.horzcat(*[ca.atan2(R[1, 0], R[0, 0]) for R in Rs])
+            add(yaw, -yaw_lim, yaw_lim)
+
+        # (13) torque bounds per axis.
+        tmax = ca.DM(np.asarray(veh.torque_max_nm, float))
+        add(ca.vertcat(ca.repmat(tmax * T2, 1, n) - tau, ca.repmat(tmax * T2, 1, n) + tau)
+            / ca.repmat(ca.vertcat(tmax, tmax), 1, n), 0.0, np.inf)
+
+        # Optional limits the paper's experiment needed.
+        if veh.body_rate_limit_radps is not None:
+            rmax = ca.DM(np.asarray(veh.body_rate_limit_radps, float))
+            lim = ca.repmat(rmax * T, 1, n)
+            add(ca.vertcat(lim - W, lim + W) / ca.repmat(ca.vertcat(rmax, rmax), 1, n), 0.0, np.inf)
+        if veh.jerk_limit_mps3 is not None:
+            jmax = ca.DM(np.asarray(veh.jerk_limit_mps3, float))
+            dA = A[:, 1:] - A[:, :-1]          # = d T^3 jerk
+            lim = ca.repmat(jmax * (d * T2 * T), 1, n - 1)
+            add(ca.vertcat(lim - dA, lim + dA) / ca.repmat(ca.vertcat(jmax, jmax) * d, 1, n - 1), 0.0, np.inf)
+
+        # (27) obstacle spheres at every sample and every interval midpoint (cubic Hermite midpoint).
+        if key.n_obstacles:
+            mid = 0.5 * (pos[:, :-1] + pos[:, 1:]) + d * (V[:, :-1] - V[:, 1:]) / 8.0
+            pts = ca.horzcat(pos, mid)
+            for i in range(key.n_obstacles):
+                c = Pobs[4 * i:4 * i + 3]
+                r = Pobs[4 * i + 3] + OBSTACLE_MARGIN_M
+                dd = pts - ca.repmat(c, 1, pts.shape[1])
+                add((ca.sum1(dd * dd) - r * r) / (r * r), 0.0, np.inf)
+
+        self._g = ca.vertcat(*g)
+        self.lbg = np.concatenate(lbg)
+        self.ubg = np.concatenate(ubg)
+        self.n_w = w.shape[0]
+        self._g_fun = ca.Function("g", [w, P], [self._g])
+
+        lbx = np.full((NX, n), -np.inf)
+        ubx = np.full((NX, n), np.inf)
+        lbx[_IC, :] = 0.0
+        self.lbx = np.r_[T_BOUNDS_S[0], lbx.ravel(order="F")]
+        self.ubx = np.r_[T_BOUNDS_S[1], ubx.ravel(order="F")]
+
+        # Objective: t_f plus tiny regularisers that make the solution unique where t_f does not care.
+        tref = float(np.max(np.asarray(veh.torque_max_nm)) / max(veh.inertia_kgm2))
+        reg = options.rate_regularisation * ca.sumsqr(dW / tref) * d
+        reg = reg + options.thrust_regularisation * ca.sumsqr((C[:, 1:] - C[:, :-1]) / fmax)
+        reg = reg + options.effort_regularisation * ca.sumsqr(C / (fmax * T2)) / n
+        reg = reg + w_spin * ca.sumsqr(W / T) / n
+        self._f = T + reg
+        nlp = {"x": w, "p": P, "f": self._f, "g": self._g}
+        base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
+                "ipopt.max_iter": options.max_iter, "ipopt.linear_solver": "mumps",
+                "ipopt.mu_strategy": options.mu_strategy}
+        base.update(options.ipopt)
+        self._cold = ca.nlpsol("landing_cold", "ipopt", nlp, base)
+        warm = dict(base)
+        warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
+                     "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+                     "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "monotone"})
+        self._warm = ca.nlpsol("landing_warm", "ipopt", nlp, warm)
+
+    # ------------------------------------------------------------------ parameters and vectors
+
+    def pack_params(self, start: StartState, motion: PlatformMotion, t0_s: float,
+                    obstacles: tuple[Obstacle, ...], spin_regularisation: float | None = None) -> np.ndarray:
+        if motion.structure() != self.key.motion_structure:
+            raise ValueError("deck motion structure differs from the compiled solver's")
+        if len(obstacles) != self.key.n_obstacles:
+            raise ValueError("obstacle count differs from the compiled solver's")
+        vals = list(start.position_m) + list(start.velocity_mps) + list(euler_to_quat(start.euler_rad))
+        vals += list(start.body_rate_radps) + [t0_s] + pack_motion(motion)
+        for ob in obstacles:
+            vals += list(ob.center_m) + [ob.clearance_m]
+        vals.append(self.options.spin_regularisation if spin_regularisation is None else spin_regularisation)
+        return np.asarray(vals, float)
+
+    def pack_w(self, t_f_s: float, p, v, a, psi) -> np.ndarray:
+        """Decision vector from physical samples: p (m), v (m/s), a (m/s^2), heading psi (Z-Y-X yaw, rad)."""
+        T = float(t_f_s)
+        p, v, a, psi = (np.asarray(x, float) for x in (p, v, a, psi))
+        n = p.shape[0]
+        f = a + np.array([0.0, 0.0, G_MPS2])
+        c = np.linalg.norm(f, axis=1)
+        qs = np.zeros((n, 4))
+        for k in range(n):
+            z_b = f[k] / max(c[k], 1e-9)
+            y_c = np.array([-np.sin(psi[k]), np.cos(psi[k]), 0.0])
+            x_b = np.cross(y_c, z_b)
+            x_b /= np.linalg.norm(x_b)
+            q = matrix_to_quat(np.column_stack([x_b, np.cross(z_b, x_b), z_b]))
+            if k and np.dot(q, qs[k - 1]) < 0:
+                q = -q
+            qs[k] = q
+        d = 1.0 / (n - 1)
+        W = np.zeros((n, 3))
+        for k in range(n - 1):   # W at the midpoints from the relative rotation, then to samples
+            dq = quat_multiply(qs[k] * np.array([1, -1, -1, -1]), qs[k + 1])
+            W[k] += dq[1:] * 2.0 / d
+        W[1:-1] = 0.5 * (W[:-2] + W[1:-1])
+        W[-1] = W[-2]
+        X = np.zeros((NX, n))
+        X[_IP] = p.T
+        X[_IV] = T * v.T
+        X[_IQ] = qs.T
+        X[_IC] = T * T * c / C_SCALE
+        X[_IW] = W.T
+        return np.r_[T, X.ravel(order="F")]
+
+    def unpack(self, w: np.ndarray, params: np.ndarray) -> dict:
+        """Physical samples of a solution: t_f_s, p, v, a (N,3), q (N,4), body_rate (N,3), torque (N,3), thrust_n (N,)."""
+        X = np.asarray(w[1:]).reshape((NX, self.n), order="F")
+        T = float(w[0])
+        a, om, tau = (np.asarray(x).T for x in self._outputs(w, params))
+        c = X[_IC] * C_SCALE / (T * T)
+        return {"t_f_s": T, "p": X[_IP].T.copy(), "v": X[_IV].T.copy() / T, "a": a, "q": X[_IQ].T.copy(),
+                "body_rate": om, "torque": tau, "thrust_n": self.key.vehicle.mass_kg * c}
+
+    # ------------------------------------------------------------------ solving
+
+    def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray | None = None,
+              lam_g0: np.ndarray | None = None) -> NlpSolution:
+        """Solve from the primal guess w0; with multipliers given, as a warm start."""
+        warm = lam_x0 is not None and lam_g0 is not None
+        solver = self._warm if warm else self._cold
+        args = {"x0": w0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}
+        if warm:
+            args["lam_x0"] = lam_x0
+            args["lam_g0"] = lam_g0
+        res = solver(**args)
+        st = solver.stats()
+        status = st.get("return_status", "unknown")
+        success = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        w = np.asarray(res["x"]).ravel()
+        return NlpSolution(w, np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel(), params,
+                           float(w[0]), success, status, int(st.get("iter_count", -1)),
+                           float(st.get("t_wall_total", float("nan"))))
+
+    def constraint_violation(self, w: np.ndarray, params: np.ndarray) -> float:
+        gval = np.asarray(self._g_fun(w, params)).ravel()
+        return float(max(np.max(self.lbg - gval, initial=0.0), np.max(gval - self.ubg, initial=0.0)))
