@@ -28,6 +28,138 @@ def fail(message: str, code: int = 2) -> None:
 
 
 # ==== planner (issue 2) =======================================================================
+
+def _load_scenario_or_fail(path: Optional[Path]):
+    from planner.scenario import ScenarioError, default_scenario_path, load_scenario
+    try:
+        return load_scenario(path or default_scenario_path())
+    except ScenarioError as exc:
+        fail(str(exc))
+
+
+def _check_out_dir(path: Optional[Path], option: str) -> None:
+    if path is not None and path.exists() and not path.is_dir():
+        fail(f"{option} {path}: is a file, expected a folder for the PNGs")
+
+
+def _check_out_file(path: Optional[Path], option: str, suffix: str) -> None:
+    if path is None:
+        return
+    if path.exists() and path.is_dir():
+        fail(f"{option} {path}: is a folder, expected a {suffix} file path")
+    if path.suffix.lower() != suffix:
+        fail(f"{option} {path}: expected a file name ending in {suffix}")
+
+
+def _plan_table(scenario, r) -> "Table":
+    from rich.table import Table
+    c = r.check
+    t = Table(title=f"land plan: {scenario.name} (N = {r.segments})")
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    rows = [
+        ("status", r.status), ("t_f", f"{r.t_f_s:.4f} s"), ("solve time", f"{r.solve_time_s:.3f} s"),
+        ("solver build (once per structure)", f"{r.build_time_s:.3f} s"), ("IPOPT iterations", str(r.iterations)),
+        ("initial guesses converged", f"{r.starts_converged}/{r.starts}"),
+        ("terminal position error", f"{c.terminal_position_error_m:.2e} m"),
+        ("terminal velocity error", f"{c.terminal_velocity_error_mps:.2e} m/s"),
+        ("terminal attitude error", f"{c.terminal_attitude_error_rad:.2e} rad"),
+        ("terminal body-rate error", f"{c.terminal_body_rate_error_radps:.2e} rad/s"),
+        ("max violation (re-checked on the samples)", f"{c.max_violation:.2e}"),
+        ("min obstacle clearance (dense)", "-" if c.min_obstacle_clearance_m is None else f"{c.min_obstacle_clearance_m:.4f} m"),
+        ("open-loop drift under u* at t_f", f"{c.open_loop_position_drift_m:.3f} m, {c.open_loop_attitude_drift_rad:.3f} rad"),
+    ]
+    for k, v in rows:
+        t.add_row(k, v)
+    return t
+
+
+@land_app.command("plan")
+def plan_cmd(
+    scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: the paper's Fig. 6 case)."),
+    segments: Optional[int] = typer.Option(None, "--segments", help="N samples (default: the scenario's planner.segments)."),
+    out_csv: Optional[Path] = typer.Option(None, "--out", help="Write the trajectory CSV (README: trajectory export)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Folder for side/top/input PNGs like the paper's figures."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Use the paper's randomised initial guesses from this seed."),
+    starts: int = typer.Option(1, "--starts", help="With --seed: how many random guesses to try (best kept)."),
+):
+    """The time-optimal landing plan (differential flatness, CasADi + IPOPT)."""
+    import json
+
+    if segments is not None and not 5 <= segments <= 2000:
+        fail(f"--segments {segments}: expected a whole number from 5 to 2000")
+    if not 1 <= starts <= 1000:
+        fail(f"--starts {starts}: expected a whole number from 1 to 1000")
+    if starts > 1 and seed is None:
+        fail("--starts needs --seed: the default guess is deterministic")
+    _check_out_file(out_csv, "--out", ".csv")
+    _check_out_dir(plot, "--plot")
+    sc = _load_scenario_or_fail(scenario)
+    from planner.api import plan
+    from planner.trajectory import write_csv
+
+    if json_out:
+        result = plan(sc, segments, seed=seed, starts=starts)
+    else:
+        with err.status("planning...") as st:
+            result = plan(sc, segments, seed=seed, starts=starts, on_progress=lambda s: st.update(s))
+    if out_csv is not None:
+        write_csv(result.trajectory, out_csv)
+    plots = []
+    if plot is not None:
+        from flightlog.plan_plots import write_plan_plots
+        plots = write_plan_plots(result.trajectory, sc, plot)
+    if json_out:
+        summary = result.summary()
+        summary["scenario"] = sc.name
+        print(json.dumps(summary, indent=2))
+    else:
+        out.print(_plan_table(sc, result))
+        if out_csv is not None:
+            out.print(f"trajectory: {out_csv}")
+        for p in plots:
+            out.print(f"plot: {p}")
+    if not result.solved:
+        err.print(f"error: {sc.source}: the solve failed ({result.status})", markup=False)
+        raise typer.Exit(1)
+
+
+@land_app.command("sweep")
+def sweep_cmd(
+    scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: paper-fig6)."),
+    segments: str = typer.Option("20:300:20", "--segments", help="START:STOP:STEP values of N."),
+    out_csv: Path = typer.Option(Path("out/sweep.csv"), "--out", help="CSV of the sweep."),
+    plot: Optional[Path] = typer.Option(Path("out/sweep.png"), "--plot", help="PNG like the paper's Fig. 5."),
+):
+    """The paper's Fig. 5: t_f and solve time against N."""
+    from rich.table import Table
+
+    from planner.sweep import parse_range, sweep, write_sweep_csv
+    try:
+        values = parse_range(segments)
+    except ValueError as exc:
+        fail(str(exc))
+    _check_out_file(out_csv, "--out", ".csv")
+    if plot is not None:
+        _check_out_file(plot, "--plot", ".png")
+    sc = _load_scenario_or_fail(scenario)
+    with err.status("sweeping...") as st:
+        rows = sweep(sc, values, on_progress=lambda s: st.update(f"solving {s}"))
+    write_sweep_csv(rows, out_csv)
+    if plot is not None:
+        from flightlog.plan_plots import write_sweep_plot
+        write_sweep_plot(rows, plot)
+    t = Table(title=f"land sweep: {sc.name}")
+    for col in ("N", "t_f [s]", "solve [s]", "iterations", "status"):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(str(r.segments), f"{r.t_f_s:.4f}", f"{r.solve_time_s:.3f}", str(r.iterations), r.status)
+    out.print(t)
+    out.print(f"csv: {out_csv}" + (f", plot: {plot}" if plot is not None else ""))
+    if any(r.status != "solved" for r in rows):
+        raise typer.Exit(1)
+
 # ==== end planner =============================================================================
 
 # ==== vehicle and controller (issue 3) ========================================================
