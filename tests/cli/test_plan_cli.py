@@ -1,0 +1,103 @@
+"""`land plan` and `land sweep` through Typer's runner: contracts, exit codes, one-line errors."""
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli import land_app
+from planner.trajectory import CSV_HEADER
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(land_app, list(args))
+
+
+def one_line_error(res, *needles):
+    assert res.exit_code == 2, res.output
+    lines = [l for l in res.output.strip().splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), res.output
+    for n in needles:
+        assert n in lines[0], lines[0]
+    assert "Traceback" not in res.output
+
+
+def test_plan_json_and_csv_contract(tmp_path):
+    csv_path = tmp_path / "lab.csv"
+    res = run("plan", "--scenario", str(SCENARIOS / "lab-deck.toml"), "--json", "--out", str(csv_path))
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.output)
+    for key in ("status", "t_f_s", "solve_time_s", "iterations", "segments", "max_violation", "min_obstacle_clearance_m"):
+        assert key in summary
+    assert summary["status"] == "solved" and summary["segments"] == 185
+    assert summary["min_obstacle_clearance_m"] is None and summary["max_violation"] < 1e-5
+    rows = csv_path.read_text().splitlines()
+    assert rows[0].split(",") == CSV_HEADER and len(rows) == 186
+    assert float(rows[-1].split(",")[0]) == pytest.approx(summary["t_f_s"])
+
+
+def test_plan_table_with_obstacle(tmp_path):
+    res = run("plan", "--scenario", str(SCENARIOS / "paper-fig7.toml"), "--segments", "60")
+    assert res.exit_code == 0, res.output
+    assert "t_f" in res.output and "min obstacle clearance" in res.output
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[vehicle\n", "not valid TOML"),
+    ('name = "x"\n', "vehicle"),
+])
+def test_plan_bad_scenario_files(tmp_path, text, key):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    one_line_error(run("plan", "--scenario", str(p)), str(p), key)
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("mass_kg = 0.71", "mass_kg = -1.0", "vehicle.mass_kg"),
+    ("mass_kg = 0.71", "masskg = 0.71", "vehicle.masskg"),
+    ("thrust_n = [1.0, 20.0]", "thrust_n = [1.0, 5.0]", "vehicle.thrust_n"),
+    ("amplitude_m = 0.10", "amplitude_m = nan", "platform.heave[0].amplitude_m"),
+    ("amplitude_m = 0.10", 'amplitude_m = "big"', "platform.heave[0].amplitude_m"),
+])
+def test_plan_bad_values_name_file_and_key(tmp_path, old, new, key):
+    text = (SCENARIOS / "lab-deck.toml").read_text()
+    assert old in text
+    p = tmp_path / "bad.toml"
+    p.write_text(text.replace(old, new))
+    one_line_error(run("plan", "--scenario", str(p)), str(p), key)
+
+
+def test_plan_bad_options(tmp_path):
+    one_line_error(run("plan", "--scenario", str(tmp_path / "none.toml")), "cannot read")
+    one_line_error(run("plan", "--segments", "3"), "--segments")
+    one_line_error(run("plan", "--starts", "4"), "--seed")
+    one_line_error(run("plan", "--out", str(tmp_path)), "--out")
+    (tmp_path / "f").write_text("")
+    one_line_error(run("plan", "--plot", str(tmp_path / "f")), "--plot")
+    one_line_error(run("sweep", "--segments", "20:10:5"), "--segments")
+    one_line_error(run("sweep", "--segments", "abc"), "--segments")
+
+
+def test_plan_infeasible_is_exit_1(tmp_path):
+    # the deck is rolled 0.9 rad for good while the vehicle may roll 0.6 rad: no landing attitude exists
+    text = (SCENARIOS / "lab-deck.toml").read_text().replace("euler_rad = [0.0, 0.0, 0.0]\n\n[[platform.heave]]",
+                                                            "euler_rad = [0.9, 0.0, 0.0]\n\n[[platform.heave]]")
+    assert "[0.9, 0.0, 0.0]" in text
+    p = tmp_path / "fast.toml"
+    p.write_text(text)
+    res = run("plan", "--scenario", str(p), "--segments", "30")
+    assert res.exit_code == 1, res.output
+    assert "the solve failed" in res.output
+
+
+def test_sweep_writes_csv_and_table(tmp_path):
+    res = run("sweep", "--scenario", str(SCENARIOS / "lab-deck.toml"), "--segments", "20:40:20",
+              "--out", str(tmp_path / "s.csv"), "--plot", str(tmp_path / "s.png"))
+    assert res.exit_code == 0, res.output
+    lines = (tmp_path / "s.csv").read_text().splitlines()
+    assert lines[0].startswith("segments,t_f_s") and [l.split(",")[0] for l in lines[1:]] == ["20", "40"]
+    assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
