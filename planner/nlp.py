@@ -68,8 +68,10 @@ class SolverOptions:
     effort_regularisation: float = 1e-4  # weight of mean (c/c_max)^2: picks one path where only T matters
     spin_regularisation: float = 1e-4    # weight of mean |Omega|^2 (rad/s)^2: without it the attitude wanders where T does not care
     mu_strategy: str = "adaptive"
-    # MUMPS' own scaling and permutation cost more than they bring on this small, well-scaled KKT.
-    ipopt: dict = field(default_factory=lambda: {"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0})
+    # MUMPS on this small banded KKT: its scaling and permutation cost more than they bring, AMD
+    # ordering beats the automatic choice, and the default 1000 % workspace is reallocated each time.
+    ipopt: dict = field(default_factory=lambda: {"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
+                                                 "ipopt.mumps_pivot_order": 0, "ipopt.mumps_mem_percent": 5})
 
 
 @dataclass(frozen=True)
@@ -270,6 +272,7 @@ class LandingNlp:
         reg = reg + w_spin * ca.sumsqr(W / T) / n
         self._f = T + reg
         nlp = {"x": w, "p": P, "f": self._f, "g": self._g}
+        self._nlp_dict = nlp
         base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
                 "ipopt.max_iter": options.max_iter, "ipopt.linear_solver": "mumps",
@@ -277,9 +280,11 @@ class LandingNlp:
         base.update(options.ipopt)
         self._cold = ca.nlpsol("landing_cold", "ipopt", nlp, base)
         warm = dict(base)
-        warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
+        # mu_init 1e-4 with the adaptive rule took 12-31 iterations on a 5 cm / 50 ms replan where a
+        # monotone 1e-5 took 34-70 and a cold start 50-140 (paper-fig6/7, lab-deck).
+        warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
                      "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                     "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "monotone"})
+                     "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "adaptive"})
         self._warm = ca.nlpsol("landing_warm", "ipopt", nlp, warm)
 
     # ------------------------------------------------------------------ parameters and vectors
