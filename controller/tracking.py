@@ -20,7 +20,7 @@ import numpy as np
 from controller.lqr import LqrWeights, TranslationalLqr, design_translational_lqr
 from controller.model import G_MPS2, ThrustModel
 from controller.mrac import MracDesign, MracParams, MracState, design_mrac, mrac_output, mrac_update, regressor
-from gcs.frames import matrix_to_quat, quat_multiply
+from gcs.frames import euler_to_matrix, matrix_to_quat, quat_multiply, quat_to_matrix
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,7 @@ class Reference:
     acceleration_mps2: np.ndarray
     yaw_rad: float = 0.0
     body_rate_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    euler_rad: np.ndarray | None = None   # the plan's attitude: its body frame is the one body_rate_radps is in
 
     @staticmethod
     def from_trajectory(traj, t_s: float, lookahead_s: float = 0.0) -> "Reference":
@@ -75,7 +76,7 @@ class TrajectorySampler:
     def reference(self, t_s: float, lookahead_s: float = 0.0) -> "Reference":
         r = self.row(t_s)
         a = self.row(t_s + lookahead_s) if lookahead_s > 0.0 else r
-        return Reference(r[0:3], r[3:6], a[6:9], float(a[11]), a[12:15])
+        return Reference(r[0:3], r[3:6], a[6:9], float(a[11]), a[12:15], a[9:12])
 
 
 @dataclass(frozen=True)
@@ -212,6 +213,10 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
     R = attitude_from_thrust_direction(F / np.linalg.norm(F), ref.yaw_rad)
     q_sp = matrix_to_quat(R)
     ff = np.asarray(ref.body_rate_radps, float).copy()
+    if ref.euler_rad is not None:
+        # the plan's rates are about the plan's body axes; the autopilot applies them about the
+        # vehicle's: pass the same angular velocity (world) in the measured body frame
+        ff = quat_to_matrix(meas.q_world_body).T @ (euler_to_matrix(ref.euler_rad) @ ff)
     sp = AttitudeSetpoint(q_sp, ff, cfg.thrust_model.normalized(thrust), thrust, a_cmd, a_ad,
                           ff + attitude_error_rates(meas.q_world_body, q_sp, cfg.att_p))
     new = replace(state, mrac=mrac, rms_accum_m2=state.rms_accum_m2 + float(e[:3] @ e[:3]), ticks=state.ticks + 1)

@@ -168,3 +168,17 @@ def test_rate_command_closes_the_attitude_loop(vehicle):
     ref = Reference.hold((0.0, 0.0, 1.0))
     _, sp = step(c, ref, VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3), euler_to_quat((0.1, 0.0, 0.0))), 0.01)
     assert sp.body_rate_cmd_radps[0] < -0.9     # rolled 0.1 rad right of a level setpoint: roll back
+
+
+def test_rate_feedforward_is_passed_in_the_vehicles_body_frame(vehicle):
+    """The plan's body rates are about the plan's axes; a vehicle yawed 90 deg away from the plan
+    gets the same angular velocity about its own axes (world x = its -y)."""
+    from gcs.frames import euler_to_quat
+    c = make_controller(vehicle, use_mrac=False)
+    ref = Reference(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 0.0, np.array([1.0, 0.0, 0.0]),
+                    np.zeros(3))
+    meas = VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3), euler_to_quat((0.0, 0.0, math.pi / 2)))
+    _, sp = step(c, ref, meas, 0.01)
+    np.testing.assert_allclose(sp.body_rate_radps, [0.0, -1.0, 0.0], atol=1e-12)
+    _, sp = step(c, ref, VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
+    np.testing.assert_allclose(sp.body_rate_radps, [1.0, 0.0, 0.0], atol=1e-12)
