@@ -1,8 +1,9 @@
 """Software vehicle and controller benchmark: simulated seconds per wall second, controller tick cost,
 and the closed-loop landing tables (100 Hz controller, 500 Hz physics).
 
-Run: .venv/bin/python -m bench.bench_vehicle [--quick] [--no-landing] [--csv DIR]
-(--csv DIR: fly DIR/<scenario>.csv, as written by `land plan --out`, where it exists)
+Run: .venv/bin/python -m bench.bench_vehicle [--quick] [--no-landing] [--csv DIR] [--standin]
+(--csv DIR: fly DIR/<scenario>.csv, as written by `land plan --out`, where it exists;
+--standin: fly the polynomial stand-in plans instead of the planner's)
 Plans come from planner.api.plan when it exists and solves; otherwise from the polynomial stand-in
 (sim.vehicle_closed_loop.fastest_polynomial_plan), and the table says which.
 """
@@ -19,7 +20,7 @@ from controller.tracking import Reference, VehicleMeasurement, make_controller, 
 from planner.scenario import load_scenario, scenarios_dir
 from sim.autopilot import AttitudeCommand, AutopilotState, autopilot_params_for, autopilot_step
 from sim.vehicle import hover_state, step as vehicle_step, vehicle_params_from_scenario
-from sim.vehicle_closed_loop import fastest_polynomial_plan, fly_trajectory, landing_row, rows_markdown
+from sim.vehicle_closed_loop import fastest_polynomial_plan, fly_trajectory, landing_row, rotor_demand, rows_markdown
 
 SCENARIOS = ("paper-fig6", "paper-fig7", "paper-experiment", "lab-deck")
 
@@ -77,7 +78,9 @@ def bench_rates(runs=5):
             "controller.tracking.step (us per tick)": _median(controller_us, runs)}
 
 
-def plan_for(sc, csv_dir=None):
+def plan_for(sc, csv_dir=None, standin=False):
+    if standin:
+        return fastest_polynomial_plan(sc), "polynomial stand-in"
     if csv_dir is not None:
         from pathlib import Path
         from planner.trajectory import read_csv
@@ -95,11 +98,16 @@ def plan_for(sc, csv_dir=None):
     return res.trajectory, f"planner ({time.perf_counter() - t0:.1f} s solve)"
 
 
-def landing_tables(names=SCENARIOS, csv_dir=None):
-    nominal, compare = [], []
+def landing_tables(names=SCENARIOS, csv_dir=None, standin=False):
+    nominal, compare, demand = [], [], []
     for name in names:
         sc = load_scenario(scenarios_dir() / f"{name}.toml")
-        traj, label = plan_for(sc, csv_dir)
+        traj, label = plan_for(sc, csv_dir, standin)
+        d = rotor_demand(traj, vehicle_params_from_scenario(sc.vehicle))
+        peak = float(np.abs(traj.body_rate_radps).max())
+        demand.append(f"| {name} | {label} | {traj.t_f_s:.3f} | {traj.thrust_n.min():.2f} .. {traj.thrust_n.max():.2f} | "
+                      f"{peak:.1f} | {d['f_min_n']:.2f} .. {d['f_max_n']:.2f} (limit 0 .. {d['rotor_limit_n']:.2f}) | "
+                      f"{100 * d['infeasible_share']:.0f} % |")
         nominal.append(landing_row(sc, traj, label, use_mrac=True))
         nominal.append(landing_row(sc, traj, label, use_mrac=True, tuned=False))
         nominal.append(landing_row(sc, traj, label, use_mrac=True, setpoint_mode="attitude"))
@@ -107,7 +115,7 @@ def landing_tables(names=SCENARIOS, csv_dir=None):
         nominal.append(landing_row(sc, traj, label, use_mrac=True, mocap_delay_ticks=1, mocap_noise=(0.001, 0.01)))
         for mrac in (False, True):
             compare.append(landing_row(sc, traj, label, use_mrac=mrac, mass_scale=1.2, wind_mps=(2.0, 0.0, 0.0)))
-    return nominal, compare
+    return nominal, compare, demand
 
 
 def main(argv=None):
@@ -120,7 +128,11 @@ def main(argv=None):
         return
     names = ("lab-deck",) if quick else SCENARIOS
     csv_dir = argv[argv.index("--csv") + 1] if "--csv" in argv else None
-    nominal, compare = landing_tables(names, csv_dir)
+    nominal, compare, demand = landing_tables(names, csv_dir, "--standin" in argv)
+    print("\n## what the plans ask of the rotors (u* through the vehicle's allocation)\n")
+    print("| scenario | plan | t_f (s) | thrust (N) | peak body rate (rad/s) | rotor thrust asked (N) | samples no rotor setting can fly |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(demand))
     print("\n## closed-loop landings, true vehicle = nominal, LQR+MRAC (lab-tuned autopilot unless said)\n")
     print(rows_markdown(nominal))
     print("\n## 20 % heavier than the model, 2 m/s steady wind (east): LQR alone vs LQR+MRAC\n")

@@ -290,3 +290,18 @@ def rows_markdown(rows) -> str:
                      f"{f(r.relative_normal_speed_mps, '+.3f')} | {f(r.attitude_error_deg, '.1f')} | "
                      f"{r.rms_position_error_m:.3f} | {r.max_position_error_m:.3f} |")
     return "\n".join(lines)
+
+
+def rotor_demand(traj: Trajectory, params: VehicleParams) -> dict:
+    """What the plan's u* = (T, tau) asks of each rotor of ``params``: f = M^-1 (T, tau).
+
+    The planner bounds thrust and torques separately (eq. 24), but they share the rotors: at
+    T_min or T_max no torque is left. Returns the lowest and highest rotor thrust asked (N), the
+    rotor limit and the share of samples that no rotor setting can produce.
+    """
+    Minv = np.linalg.inv(params.allocation())
+    f = (Minv @ np.column_stack([traj.thrust_n, traj.torque_nm]).T).T
+    fmax = params.rotor.thrust_max_n
+    bad = np.any((f < -1e-9) | (f > fmax + 1e-9), axis=1)
+    return {"f_min_n": float(f.min()), "f_max_n": float(f.max()), "rotor_limit_n": fmax,
+            "infeasible_share": float(bad.mean())}

@@ -70,3 +70,21 @@ def test_mrac_beats_lqr_alone_on_a_heavier_vehicle_in_wind(lab):
     assert mrac.rms_position_error_m < 0.4 * lqr.rms_position_error_m
     assert mrac.contact.position_error_plane_m < 0.4 * lqr.contact.position_error_plane_m
     assert mrac.contact.position_error_plane_m < 0.05
+
+
+def test_rotor_demand_of_a_hover_and_of_a_torque_beyond_the_rotors():
+    from planner.trajectory import Trajectory
+    from sim.vehicle_closed_loop import rotor_demand
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    P = vehicle_params_from_scenario(sc.vehicle)
+    n = 3
+    z = np.zeros((n, 3))
+    w = sc.vehicle.mass_kg * 9.81
+    hover = Trajectory(np.arange(n) * 0.1, z, z, z, z, z, np.full(n, w), z)
+    d = rotor_demand(hover, P)
+    assert d["f_min_n"] == pytest.approx(w / 4) and d["f_max_n"] == pytest.approx(w / 4) and d["infeasible_share"] == 0
+    # T_min with a roll torque: some rotor would have to pull negative thrust
+    tau = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    low = Trajectory(np.arange(n) * 0.1, z, z, z, z, z, np.full(n, sc.vehicle.thrust_min_n), tau)
+    d = rotor_demand(low, P)
+    assert d["f_min_n"] < 0 and d["infeasible_share"] == pytest.approx(1 / 3)
