@@ -224,7 +224,7 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
 
 
 def press_into_deck(ref: Reference, deck_normal_world, t_to_go_s: float, depth_m: float = 0.03,
-                    window_s: float = 0.4, speed_mps: float = 0.1) -> Reference:
+                    window_s: float = 0.4, speed_mps: float = 0.05) -> Reference:
     """The reference moved into the deck over the last ``window_s`` before touchdown.
 
     The plan ends on the deck with zero relative velocity, a grazing contact that a lagging vehicle

@@ -118,7 +118,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    wind: Wind = Wind(), autopilot: AutopilotParams | None = None, rate_hz: float = 100.0,
                    physics_hz: float = 500.0, t_extra_s: float = 1.0, deck_half_size_m: float = 0.4,
                    ground_z_m: float | None = None, t_hover_s: float = 0.0,
-                   lookahead_s: float = 0.0, press_depth_m: float = 0.02, measurement_delay_ticks: int = 0,
+                   lookahead_s: float = 0.0, press_depth_m: float = 0.03, measurement_delay_ticks: int = 0,
                    position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
                    setpoint_mode: str = "attitude+rates") -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
@@ -128,7 +128,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     The deck follows ``scenario.platform`` on the plan's clock. There is no ground unless
     ``ground_z_m`` is given (the paper's decks heave through z = 0). RMS and maximum position
     errors are over the plan's span [0, t_f]. Over the plan's last 0.4 s the reference is aimed
-    ``press_depth_m`` into the deck (controller.tracking.press_into_deck) so that contact comes
+    ``press_depth_m`` into the deck at 0.05 m/s (controller.tracking.press_into_deck) so that contact comes
     near t_f instead of grazing late.
 
     The controller sees the true state ``measurement_delay_ticks`` controller ticks old, with

@@ -88,3 +88,28 @@ def test_rotor_demand_of_a_hover_and_of_a_torque_beyond_the_rotors():
     low = Trajectory(np.arange(n) * 0.1, z, z, z, z, z, np.full(n, sc.vehicle.thrust_min_n), tau)
     d = rotor_demand(low, P)
     assert d["f_min_n"] < 0 and d["infeasible_share"] == pytest.approx(1 / 3)
+
+
+def test_flies_the_planners_paper_experiment_plan():
+    """The real plan (planner.api.plan, ~3 s solve) of paper-experiment, nominal and with model error."""
+    from planner.api import plan
+    from sim.vehicle_closed_loop import lab_tuned_autopilot, rotor_demand
+    sc = load_scenario(scenarios_dir() / "paper-experiment.toml")
+    res = plan(sc)
+    assert res.status == "solved"
+    traj = res.trajectory
+    assert rotor_demand(traj, vehicle_params_from_scenario(sc.vehicle))["infeasible_share"] < 0.05
+    truth = vehicle_params_from_scenario(sc.vehicle)
+    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle), autopilot=lab_tuned_autopilot(truth, sc.vehicle),
+                       t_hover_s=2.0)
+    c = r.contact
+    assert r.landed_on_deck
+    # the issue's aims: within 3 cm, below 0.15 m/s, within 3 deg of the deck
+    assert c.position_error_plane_m < 0.03 and math.degrees(c.attitude_error_rad) < 3.0
+    assert -0.15 < c.relative_normal_speed_mps < 0.0
+    heavy = vehicle_params_from_scenario(sc.vehicle, mass_scale=1.2)
+    wind = Wind(steady_mps=(2.0, 0.0, 0.0))
+    runs = {m: fly_trajectory(traj, sc, heavy, make_controller(sc.vehicle, use_mrac=m), wind,
+                              autopilot=lab_tuned_autopilot(heavy, sc.vehicle), t_hover_s=2.0) for m in (False, True)}
+    assert runs[True].rms_position_error_m < 0.5 * runs[False].rms_position_error_m
+    assert runs[True].contact.position_error_plane_m < 0.5 * runs[False].contact.position_error_plane_m
