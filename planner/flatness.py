@@ -9,9 +9,22 @@ Every function takes ``xp`` (numpy or casadi) so the NLP and the numerical check
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.scenario import G_MPS2
+
+# Rotor layout of a quad X in FLU (x forward, y left): front-right, rear-left, front-left, rear-right,
+# with the spin sign of each rotor's drag moment about +z.
+ROTOR_XY = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]]) / math.sqrt(2.0)
+ROTOR_SPIN = np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def allocation_matrix(arm_length_m: float, yaw_moment_per_thrust_m: float) -> np.ndarray:
+    """4x4 M with (T, tau_x, tau_y, tau_z) = M f for the rotor thrusts f (N) of a quad X (FLU)."""
+    xy = ROTOR_XY * arm_length_m
+    return np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], ROTOR_SPIN * yaw_moment_per_thrust_m])
 
 
 def _xp_sqrt(x, xp):

@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from gcs.frames import euler_to_matrix, euler_to_quat, matrix_to_quat, quat_multiply
-from planner.flatness import torque_from_rates
+from planner.flatness import allocation_matrix, torque_from_rates
 from planner.platform import platform_state_generic
 from planner.scenario import (G_MPS2, PLATFORM_DOFS, Obstacle, PlatformMotion, StartState,
                               Vehicle)
@@ -230,6 +230,14 @@ class LandingNlp:
         tmax = ca.DM(np.asarray(veh.torque_max_nm, float))
         add(ca.vertcat(ca.repmat(tmax * T2, 1, n) - tau, ca.repmat(tmax * T2, 1, n) + tau)
             / ca.repmat(ca.vertcat(tmax, tmax), 1, n), 0.0, np.inf)
+
+        # Optional per-rotor bounds: the four rotors make thrust and torques together.
+        if veh.arm_length_m is not None:
+            Minv = ca.DM(np.linalg.inv(allocation_matrix(veh.arm_length_m, veh.yaw_moment_per_thrust_m)))
+            u = ca.vertcat(C * veh.mass_kg, tau)                      # T^2 (T, tau)
+            f = Minv @ u                                              # T^2 f, per rotor
+            fr_min, fr_max = veh.thrust_min_n / 4.0, veh.thrust_max_n / 4.0
+            add(ca.vertcat(f - fr_min * ca.repmat(T2, 4, n), fr_max * ca.repmat(T2, 4, n) - f) / fr_max, 0.0, np.inf)
 
         # Optional limits the paper's experiment needed.
         if veh.body_rate_limit_radps is not None:

@@ -34,6 +34,11 @@ class Vehicle:
     euler_limit_rad: tuple[float, float, float]
     body_rate_limit_radps: tuple[float, float, float] | None = None
     jerk_limit_mps3: tuple[float, float, float] | None = None
+    # Optional quad-X geometry: with it, the planner bounds each rotor's thrust (f = M^-1 (T, tau)
+    # within [T_min/4, T_max/4]) instead of thrust and torques apart (eq. 24), which a real
+    # vehicle cannot do at once: at T_min or T_max there is no torque left.
+    arm_length_m: float | None = None
+    yaw_moment_per_thrust_m: float = 0.016
 
 
 @dataclass(frozen=True)
@@ -179,7 +184,7 @@ class _Ctx:
 
 
 _VEHICLE_KEYS = ("mass_kg", "inertia_kgm2", "thrust_n", "torque_nm", "euler_limit_rad",
-                 "body_rate_limit_radps", "jerk_limit_mps3")
+                 "body_rate_limit_radps", "jerk_limit_mps3", "arm_length_m", "yaw_moment_per_thrust_m")
 _START_KEYS = ("position_m", "velocity_mps", "euler_rad", "body_rate_radps")
 _PLATFORM_KEYS = ("position_m", "euler_rad") + PLATFORM_DOFS
 
@@ -204,7 +209,9 @@ def _parse_vehicle(c: _Ctx, data: dict) -> Vehicle:
     euler = c.vector(t, "euler_limit_rad", p, 3, lo=0.0, lo_open=True, hi=math.pi + 1e-6)
     rates = c.vector(t, "body_rate_limit_radps", p, 3, required=False, lo=0.0, lo_open=True)
     jerk = c.vector(t, "jerk_limit_mps3", p, 3, required=False, lo=0.0, lo_open=True)
-    return Vehicle(mass, inertia, thrust[0], thrust[1], torque, euler, rates, jerk)
+    arm = c.number(t, "arm_length_m", p, required=False, lo=0.0, lo_open=True)
+    kappa = c.number(t, "yaw_moment_per_thrust_m", p, required=False, default=0.016, lo=0.0, lo_open=True)
+    return Vehicle(mass, inertia, thrust[0], thrust[1], torque, euler, rates, jerk, arm, kappa)
 
 
 def _parse_start(c: _Ctx, data: dict, vehicle: Vehicle) -> StartState:

@@ -28,6 +28,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+# The rotor layout and allocation are the planner's: one definition for planner, vehicle and mixer.
+from planner.flatness import ROTOR_SPIN as _ROTOR_SPIN, ROTOR_XY as _ROTOR_XY, allocation_matrix  # noqa: F401
 from gcs.frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, matrix_to_quat, rotation_angle_between
 
 G_MPS2 = 9.81
@@ -68,19 +70,6 @@ class VehicleParams:
     def allocation(self) -> np.ndarray:
         """4x4 matrix M: (T, tau_x, tau_y, tau_z) = M @ f for the rotor thrusts f (N)."""
         return allocation_matrix(self.arm_length_m, self.rotor.yaw_moment_per_thrust_m)
-
-
-# Rotor layout of a quad X in FLU (x forward, y left): front-right, rear-left, front-left, rear-right;
-# spin +1 makes a yaw torque along +z (counter-clockwise seen from above reacts clockwise... the sign
-# only has to be consistent between the vehicle and the autopilot's mixer, which both use this).
-_ROTOR_XY = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]]) / math.sqrt(2.0)
-_ROTOR_SPIN = np.array([1.0, 1.0, -1.0, -1.0])
-
-
-def allocation_matrix(arm_length_m: float, yaw_moment_per_thrust_m: float) -> np.ndarray:
-    """(T, tau) = M f for a quad X; torque of rotor i is r_i x (0, 0, f_i) + spin_i k_m f_i e_z."""
-    xy = _ROTOR_XY * arm_length_m
-    return np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], _ROTOR_SPIN * yaw_moment_per_thrust_m])
 
 
 def vehicle_params_from_scenario(vehicle, *, mass_scale: float = 1.0, inertia_scale: float = 1.0,

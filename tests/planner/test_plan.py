@@ -120,3 +120,16 @@ def test_random_starts_are_reproducible_and_counted(scenario):
     b = plan(s, 60, seed=3, starts=3)
     assert a.starts == 3 and 1 <= a.starts_converged <= 3
     assert a.t_f_s == b.t_f_s and a.starts_converged == b.starts_converged
+
+
+def test_optional_rotor_bounds_keep_every_rotor_within_its_range(scenario):
+    from planner.flatness import allocation_matrix
+    s0 = scenario("lab-deck")
+    s = replace(s0, vehicle=replace(s0.vehicle, arm_length_m=0.17, yaw_moment_per_thrust_m=0.016))
+    r = plan(s)
+    assert r.solved
+    f = np.linalg.solve(allocation_matrix(0.17, 0.016), np.column_stack([r.trajectory.thrust_n, r.trajectory.torque_nm]).T)
+    tol = 1e-6 * s.vehicle.thrust_max_n
+    assert f.min() >= s.vehicle.thrust_min_n / 4 - tol and f.max() <= s.vehicle.thrust_max_n / 4 + tol
+    # sharing the rotors costs time against bounding thrust and torques apart (eq. 24)
+    assert r.t_f_s > plan(s0).t_f_s
