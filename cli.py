@@ -192,8 +192,12 @@ def sim_vehicle_cmd(mavlink: str = typer.Option("udpout:127.0.0.1:14540", "--mav
             sc = load_scenario(scenario)
         except ScenarioError as exc:
             fail(str(exc), 2)
+    import signal
     stop = threading.Event()
     started = lambda ep: out.print(describe_run(ep, mavlink), highlight=False)  # noqa: E731
+    # Ctrl-C sets the stop flag the loop checks every step: a KeyboardInterrupt raised inside a
+    # socket or numpy call could land anywhere (seen once under load: the process did not stop).
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
     try:
         ep = run_cli_vehicle(mavlink, sc, flavour=flavour, mass_scale=mass_scale, wind_mps=w,
                              should_stop=stop.is_set, on_ready=started)
@@ -202,7 +206,9 @@ def sim_vehicle_cmd(mavlink: str = typer.Option("udpout:127.0.0.1:14540", "--mav
     except KeyboardInterrupt:
         out.print("stopped (Ctrl-C)")
         return
-    out.print(f"stopped after {ep.state.t_s:.1f} s simulated")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    out.print(("stopped (Ctrl-C) " if stop.is_set() else "stopped ") + f"after {ep.state.t_s:.1f} s simulated")
 # ==== end vehicle and controller ==============================================================
 
 # ==== rig (issue 4) ===========================================================================
