@@ -64,7 +64,7 @@ def compiled_nlp(vehicle: Vehicle, n: int, motion: PlatformMotion, n_obstacles: 
                  options: SolverOptions = SolverOptions()) -> tuple[LandingNlp, float]:
     """The compiled NLP for this structure (built once per process) and the seconds building took."""
     key = NlpKey(vehicle, n, motion.structure(), n_obstacles)
-    cache_key = (key, options.tol, options.max_iter, options.spin_regularisation, options.mu_strategy,
+    cache_key = (key, options.tol, options.max_iter, options.max_wall_time_s, options.spin_regularisation, options.mu_strategy,
                  tuple(sorted(options.ipopt.items())))
     if cache_key in _CACHE:
         return _CACHE[cache_key], 0.0

@@ -63,6 +63,7 @@ class NlpKey:
 class SolverOptions:
     tol: float = 1e-7
     max_iter: int = 400
+    max_wall_time_s: float = 60.0   # a degenerate start can make each iteration slow: bound the solve
     rate_regularisation: float = 1e-6   # weight of sum |dOmega|^2: removes singular arcs and free spin
     thrust_regularisation: float = 1e-6  # weight of sum |dC|^2
     effort_regularisation: float = 1e-4  # weight of mean (c/c_max)^2: picks one path where only T matters
@@ -283,7 +284,8 @@ class LandingNlp:
         self._nlp_dict = nlp
         base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
-                "ipopt.max_iter": options.max_iter, "ipopt.linear_solver": "mumps",
+                "ipopt.max_iter": options.max_iter, "ipopt.max_wall_time": options.max_wall_time_s,
+                "ipopt.linear_solver": "mumps",
                 "ipopt.mu_strategy": options.mu_strategy}
         base.update(options.ipopt)
         self._cold = ca.nlpsol("landing_cold", "ipopt", nlp, base)

@@ -133,3 +133,9 @@ def test_optional_rotor_bounds_keep_every_rotor_within_its_range(scenario):
     assert f.min() >= s.vehicle.thrust_min_n / 4 - tol and f.max() <= s.vehicle.thrust_max_n / 4 + tol
     # sharing the rotors costs time against bounding thrust and torques apart (eq. 24)
     assert r.t_f_s > plan(s0).t_f_s
+
+
+def test_a_solve_is_bounded_in_wall_time(scenario):
+    from planner.nlp import SolverOptions
+    r = plan(scenario("lab-deck"), 30, options=SolverOptions(max_wall_time_s=1e-3))
+    assert not r.solved and "WallTime" in r.status
