@@ -1,10 +1,8 @@
-"""Differential-flatness maps of the paper's quadrotor (eqs. 1, 2, 8, 9, 19), symbolic and numeric.
+"""Vehicle-model maps shared by the NLP, the initial guess and the software vehicle.
 
-Flat outputs: position p (world ENU) and yaw psi. From the acceleration a and yaw the thrust
-direction fixes roll and pitch (Z-Y-X Euler); from the jerk j and the yaw rate the Euler rates and
-body rates follow (eq. 2); from their derivative the torques (eq. 8, second line).
-
-Every function takes ``xp`` (numpy or casadi) so the NLP and the numerical check share one formula.
+Roll and pitch of a thrust direction (the two zero rows of eq. 8), the torques of eq. (8) from body
+rates and their derivative, and the quad-X rotor allocation. Functions with ``xp`` work on numpy
+or casadi values alike.
 """
 
 from __future__ import annotations
@@ -55,24 +53,6 @@ def euler_from_flat(a, psi, xp=np):
     return roll, pitch
 
 
-def body_rates_from_euler_rates(roll, pitch, droll, dpitch, dyaw, xp=np):
-    """Eq. (2): Omega = W(roll, pitch) d(theta)/dt."""
-    sa, ca, sb, cb = xp.sin(roll), xp.cos(roll), xp.sin(pitch), xp.cos(pitch)
-    return [droll - sb * dyaw, ca * dpitch + cb * sa * dyaw, -sa * dpitch + ca * cb * dyaw]
-
-
-def euler_rates_numeric(a, j, psi, dpsi, eps=1e-6):
-    """Roll and pitch rates (rad/s) by central differences of :func:`euler_from_flat` along (j, dpsi).
-
-    Used only in the numerical check and export; the NLP differentiates symbolically.
-    """
-    a = np.asarray(a, float)
-    j = np.asarray(j, float)
-    rp = euler_from_flat(a + eps * j, psi + eps * dpsi)
-    rm = euler_from_flat(a - eps * j, psi - eps * dpsi)
-    return (rp[0] - rm[0]) / (2 * eps), (rp[1] - rm[1]) / (2 * eps)
-
-
 def torque_from_rates(inertia, omega, domega, xp=np):
     """Eq. (8), second line: tau = I dOmega + Omega x I Omega (diagonal I, body frame)."""
     Ix, Iy, Iz = inertia
@@ -80,9 +60,3 @@ def torque_from_rates(inertia, omega, domega, xp=np):
     return [Ix * domega[0] + (Iz - Iy) * w1 * w2,
             Iy * domega[1] + (Ix - Iz) * w2 * w0,
             Iz * domega[2] + (Iy - Ix) * w0 * w1]
-
-
-def thrust_from_flat(mass_kg, a, xp=np):
-    """T = m |a + g e3| (N): the thrust of eq. (19) when body z is along a + g e3."""
-    f = specific_thrust(a, xp)
-    return mass_kg * _xp_sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2], xp)

@@ -149,12 +149,3 @@ def random_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0
     vec *= rng.uniform(0.0, 0.5) / (np.linalg.norm(vec) + 1e-12)
     bumps = list(bumps) + [(vec, _bump(float(rng.uniform(0.2, 0.8))))]
     return _guess_at(start, motion, t0_s, obstacles, T, n, bumps)
-
-
-def resample_guess(t_f_s: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, yaw: np.ndarray, n: int) -> Guess:
-    """A solution on another grid, interpolated onto n samples (cubic Hermite in p, linear in v, a)."""
-    m = p.shape[0]
-    s_old = np.linspace(0.0, 1.0, m)
-    s_new = np.linspace(0.0, 1.0, n)
-    interp = lambda arr: np.stack([np.interp(s_new, s_old, arr[:, i]) for i in range(arr.shape[1])], axis=1)  # noqa: E731
-    return Guess(t_f_s, interp(p), interp(v), interp(a), np.interp(s_new, s_old, yaw))
