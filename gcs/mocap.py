@@ -25,7 +25,6 @@ import select
 import socket
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -535,13 +534,9 @@ def mocap_config_from_dict(table: dict, source: str = "<memory>") -> MocapConfig
 
 def load_mocap_config(path: str | Path) -> MocapConfig:
     """The [mocap] table of a TOML file (a lab file or a scenario); defaults if it has none."""
+    from planner.scenario import read_toml
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise MocapConfigError(f"{path}: cannot read the file ({exc.strerror or exc}), expected a TOML file") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise MocapConfigError(f"{path}: not valid TOML ({exc}), expected a TOML file") from None
+    data = read_toml(path, "TOML file", MocapConfigError)
     table = data.get("mocap", {})
     if not isinstance(table, dict):
         raise MocapConfigError(f"{path}: mocap: found {table!r}, expected a table [mocap]")

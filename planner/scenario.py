@@ -292,20 +292,28 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
     return Scenario(name, vehicle, start, platform, obstacles, planner, source, data)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and check a scenario file; raises :class:`ScenarioError` with a one-line message."""
+def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict:
+    """The parsed TOML file at ``path``; ``error`` with a one-line message naming the file if not.
+
+    ``what`` names the expected file in the message ("TOML scenario", "TOML rig file", ...); every
+    config loader of the project reads its file through this.
+    """
     path = Path(path)
     try:
         text = path.read_bytes()
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read the file ({exc.strerror or exc}), expected a readable TOML scenario") from None
+        raise error(f"{path}: cannot read the file ({exc.strerror or exc}), expected a readable {what}") from None
     try:
-        data = tomllib.loads(text.decode("utf-8"))
+        return tomllib.loads(text.decode("utf-8"))
     except UnicodeDecodeError:
-        raise ScenarioError(f"{path}: not UTF-8 text, expected a TOML scenario") from None
+        raise error(f"{path}: not UTF-8 text, expected a {what}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML ({exc}), expected a TOML scenario") from None
-    return scenario_from_dict(data, str(path))
+        raise error(f"{path}: not valid TOML ({exc}), expected a {what}") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file; raises :class:`ScenarioError` with a one-line message."""
+    return scenario_from_dict(read_toml(path, "TOML scenario", ScenarioError), str(path))
 
 
 def scenarios_dir() -> Path:

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import difflib
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from planner.scenario import read_toml
 
 INTERFACES = ("socketcan", "pcan", "slcan", "virtual")
 HOMING_METHODS = (17, 18, 35, 37)  # neg./pos. limit switch, home on current position (CiA 402)
@@ -316,18 +317,7 @@ def rig_from_dict(data: dict, source: str = "<memory>") -> RigConfig:
 
 def load_rig(path: str | Path) -> RigConfig:
     """Read and check a rig file; raises :class:`RigConfigError` with a one-line message."""
-    path = Path(path)
-    try:
-        text = path.read_bytes()
-    except OSError as exc:
-        raise RigConfigError(f"{path}: cannot read the file ({exc.strerror or exc}), expected a readable TOML rig file") from None
-    try:
-        data = tomllib.loads(text.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise RigConfigError(f"{path}: not UTF-8 text, expected a TOML rig file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigConfigError(f"{path}: not valid TOML ({exc}), expected a TOML rig file") from None
-    return rig_from_dict(data, str(path))
+    return rig_from_dict(read_toml(path, "TOML rig file", RigConfigError), str(path))
 
 
 def bus_settings(interface, channel, bitrate, where: str = "--") -> BusSettings:
