@@ -9,7 +9,7 @@ its multipliers, for replanning at intervals (start state, deck motion and clock
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -119,7 +119,7 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     solve_s = time.perf_counter() - t_start
     say("checking the plan")
     traj = solution_trajectory(nlp, best)
-    chk = check_plan(traj, replace(scenario, start=start), t0_s, start)
+    chk = check_plan(traj, scenario, t0_s, start)
     status = "solved" if best.success else f"not solved: IPOPT {best.status}"
     return PlanResult(status, best.t_f_s, solve_s, build_s, best.iterations, n, traj, chk, best.status,
                       len(guesses), converged, best)

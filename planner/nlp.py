@@ -167,7 +167,6 @@ class LandingNlp:
         A = zb * ca.repmat(C, 3, 1) - ca.repmat(ca.vertcat(0, 0, G_MPS2) * T2, 1, n)   # T^2 a
         dW = (W[:, 1:] - W[:, :-1]) / d
         dW_n = ca.horzcat(dW, dW[:, -1])
-        Ix, Iy, Iz = veh.inertia_kgm2
         tau = ca.horzcat(*[ca.vertcat(*torque_from_rates(veh.inertia_kgm2,
                                                          [W[0, k], W[1, k], W[2, k]],
                                                          [dW_n[0, k], dW_n[1, k], dW_n[2, k]], ca))

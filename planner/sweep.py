@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 from planner.api import plan
 from planner.scenario import Scenario
@@ -45,7 +46,6 @@ def sweep(scenario: Scenario, segments: list[int], on_progress=None) -> list[Swe
 
 
 def write_sweep_csv(rows: list[SweepRow], path) -> None:
-    from pathlib import Path
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w") as f:
