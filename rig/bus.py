@@ -1,9 +1,10 @@
 """The rig's CAN bus: a canopen Network on python-can, with SYNC, error-frame reporting and taps
 that see every frame sent and received (for the candump log).
 
-Interfaces: socketcan, pcan, slcan (hardware) and virtual (python-can's in-process bus, for
---dry-run and the tests). Opening hardware that is not there is a :class:`RigBusError` with a
-one-line message, never a traceback.
+Interfaces: socketcan, pcan, slcan (hardware), virtual (python-can's in-process bus, for
+--dry-run inside one process and the tests) and udp (:mod:`rig.udp_can`, unicast UDP between
+the processes of the dry-run world: channel ``HOST:PORT`` of the emulated rig). Opening hardware
+that is not there is a :class:`RigBusError` with a one-line message, never a traceback.
 """
 
 from __future__ import annotations
@@ -80,6 +81,9 @@ class CanBus:
         else:
             kwargs["bitrate"] = s.bitrate
         try:
+            if s.interface == "udp":   # not a python-can interface name: open it ourselves
+                from rig.udp_can import UdpCanBus
+                self.network.bus = UdpCanBus(s.channel, bitrate=s.bitrate)
             self.network.connect(**kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

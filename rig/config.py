@@ -25,7 +25,7 @@ import numpy as np
 
 from planner.scenario import read_toml
 
-INTERFACES = ("socketcan", "pcan", "slcan", "virtual")
+INTERFACES = ("socketcan", "pcan", "slcan", "virtual", "udp")   # udp: the dry-run world (rig/udp_can.py)
 HOMING_METHODS = (17, 18, 35, 37)  # neg./pos. limit switch, home on current position (CiA 402)
 
 
@@ -326,6 +326,12 @@ def bus_settings(interface, channel, bitrate, where: str = "--") -> BusSettings:
         raise RigConfigError(f"{where}interface: found {interface!r}, expected one of {', '.join(INTERFACES)}")
     if not isinstance(channel, str) or not channel:
         raise RigConfigError(f"{where}channel: found {channel!r}, expected a channel name such as can0, PCAN_USBBUS1 or /dev/ttyACM0")
+    if interface == "udp":
+        from rig.udp_can import UdpCanError, parse_address
+        try:
+            parse_address(channel[len("listen:"):] if channel.startswith("listen:") else channel)
+        except UdpCanError as exc:
+            raise RigConfigError(f"{where}channel: {exc}") from None
     if isinstance(bitrate, bool) or not isinstance(bitrate, int) or not 10_000 <= bitrate <= 1_000_000:
         raise RigConfigError(f"{where}bitrate: found {bitrate!r}, expected a bit rate from 10000 to 1000000 bit/s")
     return BusSettings(interface, channel, bitrate)

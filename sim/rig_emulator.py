@@ -22,14 +22,17 @@ from sim.cia402_emulator import CiA402Emulator, DriveModel
 
 
 class SoftwareRig:
-    """Emulated rig on its own bus object of ``interface``/``channel`` (``virtual``: in-process)."""
+    """Emulated rig on its own bus object of ``interface``/``channel`` (``virtual``: in-process),
+    or on ``bus``, a python-can bus opened by the caller (e.g. :class:`rig.udp_can.UdpCanBus` in
+    the dry-run world); the rig shuts it down on :meth:`close`."""
 
-    def __init__(self, cfg: RigConfig, channel: str, *, interface: str = "virtual", clock=time.monotonic,
-                 tick_s: float = 0.002, start_heave_above_switch_m: float = 0.02):
+    def __init__(self, cfg: RigConfig, channel: str | None = None, *, interface: str = "virtual",
+                 clock=time.monotonic, tick_s: float = 0.002, start_heave_above_switch_m: float = 0.02,
+                 bus: can.BusABC | None = None):
         self.cfg = cfg
         self.clock = clock
         self.tick_s = tick_s
-        self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+        self.bus = bus if bus is not None else can.Bus(interface=interface, channel=channel, receive_own_messages=False)
         self.network = canopen.Network(self.bus)
         self.network.connect()
         self.drives: dict[str, CiA402Emulator] = {}
