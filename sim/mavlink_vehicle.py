@@ -23,8 +23,12 @@ What a client sees (PX4 flavour, the default):
 
 ArduPilot flavour (``EndpointConfig(flavour="ardupilot")``): MAV_AUTOPILOT_ARDUPILOTMEGA, Copter's
 custom modes, GUIDED_NOGPS (20) takes SET_ATTITUDE_TARGET at any time; its thrust is read as thrust
-when bit 3 of GUID_OPTIONS is set, otherwise as a climb rate (0.5 = hold height); targets older
-than 1 s are replaced by level attitude and zero climb, as Copter does.
+when bit 3 of GUID_OPTIONS is set (the default here, as the lab sets it up), otherwise as a climb
+rate (0.5 = hold height); targets older than 1 s are replaced by level attitude and zero climb, as
+Copter does.
+
+MAVLink 2 signing: ``EndpointConfig(signing_key=<32 bytes>)`` signs what the vehicle sends and
+refuses unsigned or wrongly signed messages.
 
 Frames: the physics are world ENU / body FLU; everything on the wire is NED / FRD, converted with
 :mod:`gcs.frames` only.
@@ -117,6 +121,7 @@ class EndpointConfig:
     apm_climb_up_mps: float = 2.5             # PILOT_SPEED_UP
     apm_climb_down_mps: float = 1.5           # PILOT_SPEED_DN
     apm_attitude_timeout_s: float = 1.0
+    signing_key: bytes | None = None          # 32 bytes: sign what it sends, refuse unsigned messages
 
 
 @dataclass
@@ -198,12 +203,14 @@ class SimVehicleEndpoint:
 
     def _default_params(self) -> dict:
         if self.px4:
+            # COM_OBL_RC_ACT as PX4 numbers it (v1.14+): 4 Land mode, 5 Hold mode
             return {"COM_OF_LOSS_T": self.cfg.offboard_loss_timeout_s,
-                    "COM_OBL_RC_ACT": 2.0 if self.cfg.offboard_failsafe == "land" else 1.0,
+                    "COM_OBL_RC_ACT": 4.0 if self.cfg.offboard_failsafe == "land" else 5.0,
                     "MPC_TILTMAX_AIR": math.degrees(self.ap.tilt_max_rad), "MPC_LAND_SPEED": self.cfg.land_speed_mps,
                     "COM_DISARM_LAND": self.cfg.disarm_after_land_s, "COM_DISARM_PRFLT": self.cfg.disarm_preflight_s,
                     "MAV_SYS_ID": float(self.cfg.system_id)}
-        return {"GUID_OPTIONS": 0.0, "GUID_TIMEOUT": 3.0, "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
+        # GUID_OPTIONS bit 3 (8): SET_ATTITUDE_TARGET thrust read as thrust, as the lab's vehicle is set up
+        return {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": 3.0, "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
                 "PILOT_SPEED_UP": self.cfg.apm_climb_up_mps * 100.0, "PILOT_SPEED_DN": self.cfg.apm_climb_down_mps * 100.0,
                 "SYSID_THISMAV": float(self.cfg.system_id)}
 
@@ -586,8 +593,12 @@ class SimVehicleError(ValueError):
     """A bad URL or scenario for the software vehicle; str() is the one-line message."""
 
 
-def open_connection(url: str):
-    """A pymavlink connection for ``url`` (udpout:HOST:PORT, udpin:HOST:PORT, udp:..., tcp:...)."""
+def open_connection(url: str, signing_key: bytes | None = None):
+    """A pymavlink connection for ``url`` (udpout:HOST:PORT, udpin:HOST:PORT, udp:..., tcp:...).
+
+    With a 32-byte ``signing_key``, MAVLink 2 signing: what it sends is signed, and unsigned or
+    wrongly signed messages are refused (pymavlink hands them over as BAD_DATA, which is ignored).
+    """
     mavutil = mavlink2()
     if not isinstance(url, str) or ":" not in url:
         raise SimVehicleError(f"--mavlink {url!r}: expected a pymavlink connection string such as {DEFAULT_URL}")
@@ -597,10 +608,15 @@ def open_connection(url: str):
     host, _, port = rest.rpartition(":")
     if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise SimVehicleError(f"--mavlink {url!r}: expected HOST:PORT after {kind}: with a port 0-65535")
+    if signing_key is not None and (not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32):
+        raise SimVehicleError("signing key: expected 32 bytes")
     try:
-        return mavutil.mavlink_connection(url, source_system=1, source_component=1, autoreconnect=True)
+        conn = mavutil.mavlink_connection(url, source_system=1, source_component=1, autoreconnect=True)
     except OSError as exc:
         raise SimVehicleError(f"--mavlink {url!r}: cannot open ({exc.strerror or exc})") from None
+    if signing_key is not None:
+        conn.setup_signing(bytes(signing_key), sign_outgoing=True)   # no allow_unsigned_callback: refuse unsigned
+    return conn
 
 
 def make_endpoint(conn, scenario=None, *, t0_s: float, config: EndpointConfig = EndpointConfig(),
@@ -631,7 +647,7 @@ def run_sim_vehicle(url: str = DEFAULT_URL, scenario=None, *, should_stop=lambda
     ``clock`` is a monotonic clock in seconds and ``sleep`` its sleep; ``on_ready(endpoint)`` is
     called once the connection is open (tests read the bound port from it).
     """
-    conn = open_connection(url)
+    conn = open_connection(url, signing_key=config.signing_key)
     try:
         ep = make_endpoint(conn, scenario, t0_s=clock(), config=config, mass_scale=mass_scale, wind=wind)
         if on_ready is not None:
