@@ -98,3 +98,13 @@ class SoftwareRig:
     def deck_world_pose(self):
         """(p_world_m, q_world_deck) of the deck centre: what motion capture would see."""
         return deck_world_pose(self.cfg, self.deck_pose())
+
+    def true_joint_rates(self) -> tuple[float, float, float]:
+        """Physical joint velocities (heave m/s, roll servo rad/s, pitch servo rad/s); 0 for a jammed axis."""
+        out = []
+        for ax in self.cfg.axes:
+            d = self.drives[ax.name]
+            with d.lock:
+                v = 0.0 if d.model.stalled else d.model.v
+            out.append(v / ax.counts_per_unit)
+        return tuple(out)

@@ -277,6 +277,11 @@ class Surfaces:
     ``deck_half_size_m`` in its own x/y. ``gear_height_m`` is the distance from the centre of mass
     to the feet along body z: 0 matches the planner, whose terminal condition puts the vehicle's
     position on the deck point.
+
+    ``deck_provider`` instead of ``deck_motion``: a callable ``t_s -> DeckPose | None`` (vehicle
+    clock) giving the deck's pose live, e.g. from the emulated rig in the dry-run world
+    (sim/world.py); ``deck_top_m`` bounds the highest z the plate can reach (None: the provider is
+    asked at every step).
     """
 
     ground_z_m: float | None = 0.0
@@ -284,6 +289,12 @@ class Surfaces:
     deck_t0_s: float = 0.0
     deck_half_size_m: float = 0.4
     gear_height_m: float = 0.0
+    deck_provider: object | None = None
+    deck_top_m: float | None = None
+
+    @property
+    def has_deck(self) -> bool:
+        return self.deck_motion is not None or self.deck_provider is not None
 
 
 @dataclass(frozen=True)
@@ -295,6 +306,8 @@ class DeckPose:
 
 
 def deck_pose(surfaces: Surfaces, t_s: float) -> DeckPose | None:
+    if surfaces.deck_provider is not None:
+        return surfaces.deck_provider(t_s)
     if surfaces.deck_motion is None:
         return None
     from planner.platform import platform_state  # the deck's motion is the planner's model of it
@@ -379,6 +392,8 @@ _REACH_CACHE: dict = {}
 
 def deck_top_bound_m(surfaces: Surfaces) -> float:
     """Highest z any point of the deck plate can reach (offset + heave amplitudes + tilt)."""
+    if surfaces.deck_motion is None:
+        return math.inf if surfaces.deck_top_m is None else surfaces.deck_top_m
     key = id(surfaces.deck_motion), surfaces.deck_half_size_m
     hit = _REACH_CACHE.get(key)
     if hit is not None and hit[0] is surfaces.deck_motion:
@@ -394,7 +409,7 @@ def deck_top_bound_m(surfaces: Surfaces) -> float:
 def _touchdown(s: VehicleState, params: VehicleParams, surfaces: Surfaces) -> ContactEvent | None:
     R = quat_to_matrix(s.q_world_body)
     feet = s.p_world_m - surfaces.gear_height_m * R[:, 2]
-    near_deck = surfaces.deck_motion is not None and feet[2] <= deck_top_bound_m(surfaces) + 1e-6
+    near_deck = surfaces.has_deck and feet[2] <= deck_top_bound_m(surfaces) + 1e-6
     if not near_deck and (surfaces.ground_z_m is None or feet[2] > surfaces.ground_z_m):
         return None   # far above everything: skip the deck's pose (the costly part)
     pose = deck_pose(surfaces, s.t_s) if near_deck else None

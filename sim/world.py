@@ -1,0 +1,655 @@
+"""The dry-run world: software vehicle, mocap emulator and emulated rig as three processes on 127.0.0.1.
+
+``land fly --dry-run`` runs the ground station's real code against this world, so every protocol
+crosses a process boundary as in a flight:
+
+* **vehicle** -- :class:`sim.mavlink_vehicle.SimVehicleEndpoint` on MAVLink over UDP. It binds
+  ``udpin:127.0.0.1:<ephemeral>`` and reports the port; the ground station connects with
+  ``udpout:127.0.0.1:PORT`` and must speak first (its 1 Hz heartbeat does): the vehicle answers
+  the address it heard. It starts disarmed on the ground below the scenario's start, as
+  ``land sim-vehicle`` does. Its deck contact uses the deck's *true* pose from the rig process
+  (:mod:`sim.truth_feed`), so touchdown follows what the rig actually does; it sends its own
+  true state to the mocap process at 250 Hz and writes a JSON report (contact events, armed and
+  mode history) on every change and at exit.
+* **mocap** -- :class:`sim.natnet_server.NatNetEmulator` (NatNet unicast on 127.0.0.1, command
+  port ephemeral) whose rigid bodies ``vehicle`` (id 1) and ``deck`` (id 2) are the latest true
+  poses from the truth feed; a body whose truth is older than 0.5 s is sent untracked.
+* **rig** -- the CiA 402 drive emulators of :class:`sim.rig_emulator.SoftwareRig` on CAN over
+  unicast UDP (:mod:`rig.udp_can`, server side, port ephemeral); the ground station opens
+  ``BusSettings("udp", "127.0.0.1:PORT")``. It sends the deck's true world pose (forward
+  kinematics of the drives' physical positions, and its rates) at 250 Hz to the vehicle and
+  the mocap process.
+
+Processes, not threads: each owns its GIL and its timing, as the real vehicle, Motive and the
+drives do, and a test can kill one. They are started as ``python -m sim.world <role> ...``
+(``subprocess``, each in its own session so the operator's Ctrl-C reaches the ground station
+only, which then still has a vehicle and a rig to command its failsafes to), so a role can also
+be run by hand. Each writes ``<workdir>/<role>.ready.json`` with its ports when ready, logs to
+``<workdir>/<role>.log``, stops on SIGTERM, and stops by itself when its parent process dies.
+Ports are all ephemeral and reported, so there are no port races. Start order follows the truth
+feed: mocap, then the vehicle (sends to mocap), then the rig (sends to both).
+
+:class:`DryRunWorld` starts, watches and stops the three; :func:`dry_run_rig_config` picks the
+rig: the lab's (rigs/lab-rig.toml) when it plays the scenario at the scenario's deck position,
+else a rig of the same build sized to the scenario's motion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import dataclasses
+import json
+import math
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+from gcs.frames import MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
+from rig.config import AxisDrive, BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
+from sim.natnet_server import EmulatedBody, EmulatorConfig
+from sim.truth_feed import TruthReceiver, TruthSender
+
+ROLES = ("mocap", "vehicle", "rig")
+BODIES = (("vehicle", 1), ("deck", 2))
+VEHICLE_TRUTH_HZ = 250.0
+DECK_TRUTH_HZ = 250.0
+MOCAP_STALE_S = 0.5          # truth older than this: the body is sent untracked
+DECK_EXTRAPOLATE_S = 0.1     # the vehicle extrapolates the deck this far past its newest sample, then holds it
+PROFILE_CHECK_S = 60.0       # how much of a scenario's motion the rig must play (s)
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+class WorldError(RuntimeError):
+    """The dry-run world could not start or was used wrongly; ``str()`` is one line."""
+
+
+# ---------------------------------------------------------------- the rig for a scenario
+
+def _plays(cfg: RigConfig, scenario, fade_s: float = 1.0) -> bool:
+    from rig.app import plan_scenario
+    from rig.limits import RigLimitError
+    try:
+        plan_scenario(cfg, scenario, PROFILE_CHECK_S, fade_s)
+    except RigLimitError:
+        return False
+    return True
+
+
+def _bounds(motion, dof: str) -> float:
+    """Largest |offset + sum of sines| of one DOF (rad or m about the offset for heave)."""
+    return sum(abs(t.amplitude) for t in motion.terms(dof))
+
+
+def sized_rig_config(scenario, base: RigConfig | None = None) -> RigConfig:
+    """A rig built like ``base`` (default the lab's) sized to play ``scenario``'s deck motion.
+
+    Same stepper-and-gimbal structure and timing; the deck's world position is the scenario's
+    platform offset; heave travel, tilt limits, joint travel, speeds and accelerations cover
+    the motion (faded in over 0.5 s, twice as fast as rig.app's default fade) with margin: 25 %
+    on the pose bounds, 50 % on the joints' sampled speeds and accelerations. The servos drive
+    the deck through parallelogram linkages (horn radius = attachment radius = 0.1 m), so a
+    servo angle is the deck angle about its axis and tilts up to ~1.3 rad are reachable.
+    """
+    from rig.kinematics import inverse_kinematics
+    from rig.profile import scenario_profile
+    base = base or load_rig(default_rig_path())
+    mo = scenario.platform
+    heave_amp = _bounds(mo, "heave")
+    tilt = [abs(mo.euler_rad[0]) + _bounds(mo, "roll"), abs(mo.euler_rad[1]) + _bounds(mo, "pitch")]
+    neutral = max(base.neutral_heave_m, 1.25 * heave_amp + 0.05)
+    tilt_max = [min(math.pi / 2, 1.25 * t + 0.05) for t in tilt]
+    if max(tilt) > 1.2:
+        raise WorldError(f"scenario {scenario.name}: tilts of {max(tilt):.2f} rad are more than a dry-run rig plays (1.2 rad)")
+    r = 0.1
+    roll_link = ServoLinkage((0.0, 0.0, -0.15), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), r, 0.15, (0.0, r, 0.0))
+    pitch_link = ServoLinkage((0.0, 0.0, -0.20), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0), r, 0.20, (r, 0.0, 0.0))
+    wide = [replace(base.heave, travel=(0.0, 2.0 * neutral), velocity_max=1e3, acceleration_max=1e4),
+            replace(base.roll, travel=(-math.pi, math.pi), velocity_max=1e3, acceleration_max=1e4),
+            replace(base.pitch, travel=(-math.pi, math.pi), velocity_max=1e3, acceleration_max=1e4)]
+    cfg = replace(base, name=f"dry-run-{scenario.name}", source="<memory>",
+                  limits=DeckLimits((0.01, 2.0 * neutral - 0.01), tilt_max[0], tilt_max[1]), neutral_heave_m=neutral,
+                  world_position_m=tuple(float(x) for x in mo.position_m), heave=wide[0], roll=wide[1], pitch=wide[2],
+                  roll_linkage=roll_link, pitch_linkage=pitch_link)
+    prof = scenario_profile(cfg, mo, PROFILE_CHECK_S, fade_s=0.5)
+    q = inverse_kinematics(cfg, prof.poses)
+    dt = prof.period_s
+    axes = []
+    for i, (ax, lab) in enumerate(zip(cfg.axes, base.axes)):
+        v = float(np.max(np.abs(np.diff(q[:, i])))) / dt
+        a = float(np.max(np.abs(np.diff(q[:, i], 2)))) / dt ** 2
+        vmax = max(lab.velocity_max, 1.5 * v)
+        amax = max(lab.acceleration_max, 1.5 * a)
+        if i == 0:
+            travel = ax.travel
+        else:
+            lo, hi = float(np.min(q[:, i])), float(np.max(q[:, i]))
+            m = 0.25 * (hi - lo) + 0.1
+            travel = (min(lo - m, -0.1), max(hi + m, 0.1))
+        axes.append(replace(ax, travel=travel, velocity_max=vmax, acceleration_max=amax, quick_stop_deceleration=2.0 * amax,
+                            following_error_max=lab.following_error_max * max(1.0, vmax / lab.velocity_max)))
+    return replace(cfg, heave=axes[0], roll=axes[1], pitch=axes[2])
+
+
+def dry_run_rig_config(scenario) -> RigConfig:
+    """The rig of a dry run: rigs/lab-rig.toml if it plays the scenario's motion (rig.app's
+    checks, 60 s, default fade) with its deck where the scenario has it, else :func:`sized_rig_config`."""
+    lab = load_rig(default_rig_path())
+    if np.allclose(lab.world_position_m, scenario.platform.position_m, atol=1e-6) and _plays(lab, scenario):
+        return lab
+    return sized_rig_config(scenario, lab)
+
+
+def _deck_top_m(cfg: RigConfig, half_size_m: float) -> float:
+    """Highest z any point of the deck can reach on this rig (heave at the top of its travel, any tilt)."""
+    return cfg.world_position_m[2] + cfg.heave.travel[1] - cfg.neutral_heave_m + half_size_m * math.sqrt(2.0) + 0.05
+
+
+# ---------------------------------------------------------------- process plumbing
+
+def _write_json(path: Path, data: dict) -> None:
+    """Atomically (a reader never sees half a file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def _load(path: str):
+    """A scenario or rig from a .toml file or a pickle written by :class:`DryRunWorld`."""
+    p = Path(path)
+    if p.suffix == ".pickle":
+        with open(p, "rb") as f:
+            return pickle.load(f)   # our own file, written by the parent a moment ago
+    raise WorldError(f"{path}: expected a .pickle written by DryRunWorld (use --scenario-toml / --rig-toml for TOML)")
+
+
+class _Stopper:
+    """Set by SIGTERM/SIGINT, or when the parent process is gone (no orphans)."""
+
+    def __init__(self, parent_pid: int | None):
+        self.event = threading.Event()
+        self.parent_pid = parent_pid
+        self._next_check = 0.0
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self.event.set())
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if self.parent_pid is not None and now >= self._next_check:
+            self._next_check = now + 0.2
+            if os.getppid() != self.parent_pid:
+                self.event.set()
+        return self.event.is_set()
+
+    def wait(self, s: float) -> bool:
+        self.event.wait(s)
+        return self()
+
+
+def _parse_hostport(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    return host, int(port)
+
+
+# ---------------------------------------------------------------- vehicle process
+
+class LiveDeck:
+    """``Surfaces.deck_provider`` from the truth feed: the deck's pose at a vehicle time ``t_s``.
+
+    Vehicle time maps to the monotonic clock through the endpoint (``t0_s``, ``sim_t0``). The
+    deck is looked up ``lag_s`` in the past, between received samples, so its velocity is
+    interpolated and changes smoothly (the landed vehicle's lift-off test differentiates it);
+    the ~8 ms lag is two samples of the rig's feed. Before the first sample there is no deck;
+    once seen, it never vanishes (a stopped rig leaves the deck where it stopped).
+    """
+
+    def __init__(self, receiver: TruthReceiver, name: str = "deck", lag_s: float = 2.0 / DECK_TRUTH_HZ):
+        self.rx = receiver
+        self.name = name
+        self.lag_ns = int(lag_s * 1e9)
+        self.endpoint = None
+
+    def __call__(self, t_s: float):
+        from sim.vehicle import DeckPose
+        ep = self.endpoint
+        if ep is None:
+            return None
+        t_ns = int((ep.t0_s + (t_s - ep.sim_t0)) * 1e9) - self.lag_ns
+        s = self.rx.at(self.name, t_ns, DECK_EXTRAPOLATE_S)
+        if s is None:
+            return None
+        return DeckPose(s.p_world_m, s.v_world_mps, quat_to_matrix(s.q_world_body), s.omega_world_radps)
+
+
+def _contact_json(ev, t_mono_ns: int) -> dict:
+    return {"t_s": ev.t_s, "t_monotonic_ns": t_mono_ns, "surface": ev.surface,
+            "position_error_m": [float(x) for x in ev.position_error_m],
+            "position_error_plane_m": ev.position_error_plane_m,
+            "relative_velocity_mps": [float(x) for x in ev.relative_velocity_mps],
+            "relative_normal_speed_mps": ev.relative_normal_speed_mps,
+            "attitude_error_rad": ev.attitude_error_rad, "tilt_error_rad": ev.tilt_error_rad}
+
+
+def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], report_path: Path, flavour: str = "px4",
+                mass_scale: float = 1.0, wind_mps=(0.0, 0.0, 0.0), hover_at_m=None, on_ready=None,
+                should_stop=lambda: False, clock=time.monotonic, period_s: float = 0.002) -> None:
+    """The vehicle role (see the module doc) until ``should_stop()``.
+
+    ``hover_at_m`` (tests only): start there in the air, armed and holding position (PX4
+    AUTO.LOITER), instead of disarmed on the ground.
+    """
+    from sim.autopilot import autopilot_params_for
+    from sim.mavlink_vehicle import EndpointConfig, SimVehicleEndpoint, open_connection, px4_custom_mode, PX4_AUTO_SUB, PX4_MAIN
+    from sim.vehicle import Surfaces, Wind, hover_state, landed_state, vehicle_params_from_scenario
+
+    conn = open_connection("udpin:127.0.0.1:0")
+    rx = TruthReceiver()
+    tx = TruthSender([truth_to])
+    try:
+        deck = LiveDeck(rx)
+        truth = vehicle_params_from_scenario(scenario.vehicle, mass_scale=mass_scale)
+        yaw = float(scenario.start.euler_rad[2])
+        if hover_at_m is None:
+            start = landed_state(truth, scenario.start.position_m, 0.0, yaw)
+        else:
+            start = hover_state(truth, hover_at_m, (0.0, 0.0, yaw))
+        half = Surfaces().deck_half_size_m
+        surfaces = Surfaces(ground_z_m=0.0, deck_provider=deck, deck_top_m=_deck_top_m(rig_cfg, half))
+        # the same inner-loop tilt limit as make_endpoint (sim/mavlink_vehicle.py)
+        ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
+                                                                                scenario.vehicle.euler_limit_rad[0])))
+        ep = SimVehicleEndpoint(conn, truth, start, t0_s=clock(), config=EndpointConfig(flavour=flavour), autopilot=ap,
+                                wind=Wind(tuple(float(x) for x in wind_mps)), surfaces=surfaces)
+        deck.endpoint = ep
+        if hover_at_m is not None:
+            ep.armed, ep.armed_at_s, ep.flown_since_arming, ep.landed_since_s = True, clock(), True, None
+            if ep.px4:
+                ep.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])
+        t0_ns = time.monotonic_ns()
+        history: list[dict] = []
+        contacts: list[dict] = []
+
+        def report(why: str) -> None:
+            s = ep.state
+            _write_json(report_path, {
+                "written_on": why, "scenario": scenario.name, "flavour": flavour, "mass_scale": mass_scale,
+                "t0_monotonic_ns": t0_ns, "armed": ep.armed, "mode": ep.mode_name(), "history": history,
+                "contacts": contacts, "failsafe_count": ep.failsafe_count, "setpoints_received": ep.setpoints_received,
+                "deck_truth_received": rx.received, "statustexts": ep.statustexts[-50:],
+                "state": {"t_s": s.t_s, "p_world_m": [float(x) for x in s.p_world_m],
+                          "v_world_mps": [float(x) for x in s.v_world_mps],
+                          "q_world_body": [float(x) for x in s.q_world_body],
+                          "landed_on": None if s.contact is None else s.contact.surface}})
+
+        def note(now_s: float) -> bool:
+            """Record mode/arming changes and new contacts; True if something changed."""
+            changed = False
+            if not history or (history[-1]["armed"], history[-1]["mode"]) != (ep.armed, ep.mode_name()):
+                history.append({"t_s": ep.state.t_s, "t_monotonic_ns": int(now_s * 1e9), "armed": ep.armed,
+                                "mode": ep.mode_name()})
+                changed = True
+            while len(contacts) < len(ep.contacts):
+                ev = ep.contacts[len(contacts)]
+                contacts.append(_contact_json(ev, int((ep.t0_s + ev.t_s - ep.sim_t0) * 1e9)))
+                changed = True
+            return changed
+
+        note(clock())
+        report("start")
+        if on_ready is not None:
+            on_ready({"mavlink_port": conn.port.getsockname()[1], "truth_port": rx.port})
+        truth_period_ns = int(1e9 / VEHICLE_TRUTH_HZ)
+        next_truth_ns = 0
+        next_t = clock()
+        while not should_stop():
+            rx.poll()
+            now = clock()
+            ep.poll(now)
+            s = ep.state
+            t_state_ns = int((ep.t0_s + (s.t_s - ep.sim_t0)) * 1e9)
+            if t_state_ns >= next_truth_ns:
+                next_truth_ns = max(next_truth_ns + truth_period_ns, t_state_ns)
+                tx.send("vehicle", t_state_ns, s.p_world_m, s.q_world_body, s.v_world_mps,
+                        s.R_world_body @ s.omega_body_radps)
+            n_contacts = len(contacts)
+            if note(now):
+                report("touchdown" if len(contacts) > n_contacts else "change")
+            next_t += period_s
+            delay = next_t - clock()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = clock()
+        note(clock())
+        report("exit")
+    finally:
+        conn.close()
+        rx.close()
+        tx.close()
+
+
+# ---------------------------------------------------------------- mocap process
+
+def mocap_source(rx: TruthReceiver, names, time_origin_s, stale_s: float = MOCAP_STALE_S):
+    """A NatNet PoseSource of the truth feed: ``t_s`` since ``time_origin_s()`` (monotonic s)."""
+    stale_ns = int(stale_s * 1e9)
+
+    def source(t_s: float):
+        rx.poll()
+        t_ns = int((time_origin_s() + t_s) * 1e9)
+        out = {}
+        for name in names:
+            last = rx.latest(name)
+            if last is None or t_ns - last.t_ns > stale_ns:
+                continue   # nothing asserts where it is: untracked
+            s = rx.at(name, t_ns, 0.05)
+            out[name] = (s.p_world_m, s.q_world_body)
+        return out
+
+    return source
+
+
+def run_mocap(config: EmulatorConfig, *, bodies=BODIES, on_ready=None, should_stop=lambda: False) -> None:
+    """The mocap role until ``should_stop()``."""
+    from sim.natnet_server import NatNetEmulator
+    rx = TruthReceiver()
+    holder: list = []
+    src = mocap_source(rx, [n for n, _ in bodies], lambda: holder[0].time_origin_s)
+    emu = NatNetEmulator(src, tuple(EmulatedBody(n, i) for n, i in bodies), config, host="127.0.0.1", command_port=0)
+    holder.append(emu)
+    emu.start()
+    try:
+        if on_ready is not None:
+            on_ready({"truth_port": rx.port, "command_port": emu.command_port, "data_port": emu.data_port})
+        while not should_stop():
+            time.sleep(0.05)
+    finally:
+        emu.close()
+        rx.close()
+
+
+# ---------------------------------------------------------------- rig process
+
+def deck_truth(sr, guess=None, h_s: float = 1e-3):
+    """(pose, p_world_m, q_world_deck, v_world_mps, omega_world_radps) of a SoftwareRig's deck now.
+
+    Rates by central differences of the forward kinematics along the drives' joint velocities.
+    """
+    from rig.kinematics import deck_world_pose, forward_kinematics
+    cfg = sr.cfg
+    q = np.array(sr.true_joints())
+    qd = np.array(sr.true_joint_rates())
+    pose = forward_kinematics(cfg, q, guess=guess)
+    g = (pose.roll_rad, pose.pitch_rad)
+    a = forward_kinematics(cfg, q + qd * h_s, guess=g).as_array()
+    b = forward_kinematics(cfg, q - qd * h_s, guess=g).as_array()
+    rate = (a - b) / (2.0 * h_s)                      # heave m/s, roll and pitch rad/s
+    p, qwd = deck_world_pose(cfg, pose)
+    euler = (pose.roll_rad, pose.pitch_rad, 0.0)
+    omega_world = euler_to_matrix(euler) @ euler_rates_to_body_rates(euler, (rate[1], rate[2], 0.0))
+    return pose, p, qwd, np.array([0.0, 0.0, rate[0]]), omega_world
+
+
+def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: False) -> None:
+    """The rig role until ``should_stop()``."""
+    from rig.kinematics import UnreachableError
+    from rig.udp_can import UdpCanBus
+    from sim.rig_emulator import SoftwareRig
+    bus = UdpCanBus("listen:127.0.0.1:0")
+    port = bus.local_address[1]
+    sr = SoftwareRig(cfg, bus=bus).start()
+    tx = TruthSender(truth_to)
+    try:
+        if on_ready is not None:
+            on_ready({"can_port": port})
+        period = 1.0 / DECK_TRUTH_HZ
+        guess = None
+        next_t = time.monotonic()
+        while not should_stop():
+            try:
+                pose, p, q, v, w = deck_truth(sr, guess)
+                guess = (pose.roll_rad, pose.pitch_rad)
+                tx.send("deck", time.monotonic_ns(), p, q, v, w)
+            except UnreachableError:
+                guess = None
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+    finally:
+        tx.close()
+        sr.close()
+
+
+# ---------------------------------------------------------------- the orchestrator's view
+
+@dataclass(frozen=True)
+class WorldEndpoints:
+    """Where the ground station finds the world (all on 127.0.0.1)."""
+
+    mavlink_url: str                       # for pymavlink, e.g. "udpout:127.0.0.1:40123"
+    natnet_server: tuple[str, int]         # (host, command port) for gcs.mocap.MocapConfig
+    natnet_bodies: Mapping[str, int]       # rigid body name -> streaming id
+    rig_config: RigConfig                  # the rig the world emulates (its bus: rig_bus)
+    rig_bus: BusSettings                   # BusSettings("udp", "127.0.0.1:PORT")
+    vehicle_report_path: Path
+    pids: Mapping[str, int]
+
+
+def _config_json(cfg: EmulatorConfig) -> str:
+    return json.dumps(dataclasses.asdict(cfg))
+
+
+def _config_from_json(text: str) -> EmulatorConfig:
+    d = json.loads(text)
+    d["version"] = tuple(d["version"])
+    d["app_version"] = tuple(d["app_version"])
+    d["dropouts"] = tuple((str(n), float(a), float(b)) for n, a, b in d["dropouts"])
+    d["axes"] = MotiveAxes(**d["axes"])
+    return EmulatorConfig(**d)
+
+
+class DryRunWorld:
+    """The three world processes for one scenario; use as a context manager (stops on exit,
+    Ctrl-C included) or call :meth:`start` and :meth:`stop`.
+
+    ``scenario``: a planner.scenario.Scenario or a path to its TOML file. ``workdir``: where the
+    logs, ready files and the vehicle report go. ``rig_config``: None for
+    :func:`dry_run_rig_config`. ``vehicle_hover_at_m``: tests only (see :func:`run_vehicle`).
+    """
+
+    def __init__(self, scenario, *, workdir: Path, flavour: str = "px4", mass_scale: float = 1.0,
+                 wind_mps=(0.0, 0.0, 0.0), mocap: EmulatorConfig = EmulatorConfig(),
+                 rig_config: RigConfig | None = None, vehicle_hover_at_m=None, python: str = sys.executable):
+        if isinstance(scenario, (str, Path)):
+            from planner.scenario import load_scenario
+            scenario = load_scenario(scenario)
+        if flavour not in ("px4", "ardupilot"):
+            raise WorldError(f"flavour {flavour!r}: expected px4 or ardupilot")
+        self.scenario = scenario
+        self.workdir = Path(workdir)
+        self.flavour = flavour
+        self.mass_scale = float(mass_scale)
+        self.wind_mps = tuple(float(x) for x in wind_mps)
+        self.mocap_config = mocap
+        self.rig_config = rig_config or dry_run_rig_config(scenario)
+        self.hover_at_m = None if vehicle_hover_at_m is None else tuple(float(x) for x in vehicle_hover_at_m)
+        self.python = python
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs: dict[str, object] = {}
+        self._endpoints: WorldEndpoints | None = None
+
+    # ------------------------------------------------------------ lifecycle
+    @property
+    def endpoints(self) -> WorldEndpoints:
+        if self._endpoints is None:
+            raise WorldError("the dry-run world is not started: call start() first")
+        return self._endpoints
+
+    @property
+    def vehicle_report_path(self) -> Path:
+        return self.workdir / "vehicle-report.json"
+
+    def log_path(self, role: str) -> Path:
+        return self.workdir / f"{role}.log"
+
+    def _spawn(self, role: str, args: list[str], deadline: float) -> dict:
+        ready = self.workdir / f"{role}.ready.json"
+        ready.unlink(missing_ok=True)
+        log = open(self.log_path(role), "w")
+        self._logs[role] = log
+        cmd = [self.python, "-m", "sim.world", role, "--ready-file", str(ready), "--parent-pid", str(os.getpid()), *args]
+        self.procs[role] = p = subprocess.Popen(cmd, cwd=_ROOT, stdin=subprocess.DEVNULL, stdout=log,
+                                                stderr=subprocess.STDOUT, start_new_session=True)
+        while True:
+            if ready.exists():
+                return json.loads(ready.read_text())
+            if p.poll() is not None:
+                raise WorldError(f"the {role} process exited with code {p.returncode} before it was ready: "
+                                 f"{self._last_line(role)} (log: {self.log_path(role)})")
+            if time.monotonic() > deadline:
+                raise WorldError(f"the {role} process was not ready in time (log: {self.log_path(role)})")
+            time.sleep(0.02)
+
+    def _last_line(self, role: str) -> str:
+        try:
+            lines = [ln for ln in self.log_path(role).read_text().splitlines() if ln.strip()]
+        except OSError:
+            return "no log"
+        return lines[-1] if lines else "no output"
+
+    def start(self, timeout_s: float = 20.0) -> WorldEndpoints:
+        """Spawn mocap, vehicle and rig (in that order) and wait until each is ready (bounded)."""
+        if self.procs:
+            raise WorldError("the dry-run world is already started")
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        deadline = time.monotonic() + timeout_s
+        sc_path, rig_path = self.workdir / "scenario.pickle", self.workdir / "rig-config.pickle"
+        sc_path.write_bytes(pickle.dumps(self.scenario))
+        rig_path.write_bytes(pickle.dumps(self.rig_config))
+        self.vehicle_report_path.unlink(missing_ok=True)
+        atexit.register(self.stop)
+        try:
+            m = self._spawn("mocap", ["--config", _config_json(self.mocap_config)], deadline)
+            hover = [] if self.hover_at_m is None else ["--hover-at", ",".join(repr(x) for x in self.hover_at_m)]
+            v = self._spawn("vehicle", ["--scenario", str(sc_path), "--rig", str(rig_path),
+                                        "--truth-to", f"127.0.0.1:{m['truth_port']}",
+                                        "--report", str(self.vehicle_report_path), "--flavour", self.flavour,
+                                        "--mass-scale", repr(self.mass_scale),
+                                        "--wind", ",".join(repr(x) for x in self.wind_mps), *hover], deadline)
+            r = self._spawn("rig", ["--rig", str(rig_path), "--truth-to", f"127.0.0.1:{m['truth_port']}",
+                                    "--truth-to", f"127.0.0.1:{v['truth_port']}"], deadline)
+        except BaseException:
+            self.stop()
+            raise
+        bus = BusSettings("udp", f"127.0.0.1:{r['can_port']}", self.rig_config.bus.bitrate)
+        self._endpoints = WorldEndpoints(
+            mavlink_url=f"udpout:127.0.0.1:{v['mavlink_port']}", natnet_server=("127.0.0.1", m["command_port"]),
+            natnet_bodies=MappingProxyType(dict(BODIES)), rig_config=replace(self.rig_config, bus=bus), rig_bus=bus,
+            vehicle_report_path=self.vehicle_report_path,
+            pids=MappingProxyType({k: p.pid for k, p in self.procs.items()}))
+        return self._endpoints
+
+    def alive(self) -> dict[str, bool]:
+        return {role: role in self.procs and self.procs[role].poll() is None for role in ROLES}
+
+    def kill(self, role: str) -> None:
+        """Kill one process at once (SIGKILL: a crash, no exit report), for failsafe tests."""
+        if role not in ROLES:
+            raise WorldError(f"role {role!r}: expected one of {', '.join(ROLES)}")
+        p = self.procs.get(role)
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait(5.0)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGTERM every process (rig, vehicle, mocap), SIGKILL what is left after ``timeout_s``; reaps all."""
+        atexit.unregister(self.stop)
+        procs = [self.procs[r] for r in reversed(ROLES) if r in self.procs]
+        for p in procs:
+            if p.poll() is None:
+                try:
+                    p.terminate()
+                except OSError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for p in procs:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5.0)
+        for log in self._logs.values():
+            log.close()
+        self._logs.clear()
+
+    def read_vehicle_report(self) -> dict:
+        """The vehicle's last JSON report (see :func:`run_vehicle`)."""
+        try:
+            return json.loads(self.vehicle_report_path.read_text())
+        except FileNotFoundError:
+            raise WorldError(f"no vehicle report at {self.vehicle_report_path} (was the vehicle started?)") from None
+
+    def __enter__(self) -> "DryRunWorld":
+        if not self.procs:
+            self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# ---------------------------------------------------------------- python -m sim.world <role>
+
+def _vec3(text: str) -> tuple[float, float, float]:
+    v = tuple(float(x) for x in text.split(","))
+    if len(v) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected x,y,z")
+    return v
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sim.world", description="One process of the dry-run world.")
+    ap.add_argument("role", choices=ROLES)
+    ap.add_argument("--ready-file", type=Path, required=True)
+    ap.add_argument("--parent-pid", type=int, default=None, help="stop when this process is gone")
+    ap.add_argument("--scenario")
+    ap.add_argument("--rig")
+    ap.add_argument("--truth-to", action="append", default=[], type=_parse_hostport)
+    ap.add_argument("--report", type=Path)
+    ap.add_argument("--flavour", default="px4")
+    ap.add_argument("--mass-scale", type=float, default=1.0)
+    ap.add_argument("--wind", type=_vec3, default=(0.0, 0.0, 0.0))
+    ap.add_argument("--hover-at", type=_vec3, default=None)
+    ap.add_argument("--config", default=None, help="EmulatorConfig as JSON (mocap)")
+    a = ap.parse_args(argv)
+    stop = _Stopper(a.parent_pid)
+
+    def ready(info: dict) -> None:
+        _write_json(a.ready_file, {"role": a.role, "pid": os.getpid(), **info})
+
+    if a.role == "mocap":
+        cfg = _config_from_json(a.config) if a.config else EmulatorConfig()
+        run_mocap(cfg, on_ready=ready, should_stop=stop)
+    elif a.role == "vehicle":
+        run_vehicle(_load(a.scenario), _load(a.rig), truth_to=a.truth_to[0], report_path=a.report, flavour=a.flavour,
+                    mass_scale=a.mass_scale, wind_mps=a.wind, hover_at_m=a.hover_at, on_ready=ready, should_stop=stop)
+    else:
+        run_rig(_load(a.rig), truth_to=a.truth_to, on_ready=ready, should_stop=stop)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
