@@ -205,7 +205,8 @@ class VehicleLink:
                  on_message=None, sleep=time.sleep, heartbeat_period_s: float = 1.0, keep_statustexts: int = 20):
         kind, url = parse_link_url(url)
         if signing_key is not None and (not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32):
-            raise LinkError(f"signing key: expected 32 bytes, found {len(signing_key) if hasattr(signing_key, '__len__') else type(signing_key).__name__}")
+            found = f"{len(signing_key)} bytes" if isinstance(signing_key, (bytes, bytearray)) else type(signing_key).__name__
+            raise LinkError(f"signing key: expected 32 bytes, found {found}")
         if kind == "serial" and (not isinstance(baud, int) or baud <= 0):
             raise LinkError(f"mavlink url {url!r}: expected a positive integer baud, found {baud!r}")
         self.url = url
@@ -289,7 +290,6 @@ class VehicleLink:
         never blocks. Returns the number of messages read. ``now_ns`` (the link's clock) stamps
         them; by default the clock is read per message."""
         n = 0
-        t = self._tel
         for _ in range(max_messages):
             try:
                 msg = self.conn.recv_match(blocking=False)
