@@ -98,6 +98,31 @@ def plan_for(sc, csv_dir=None, standin=False):
     return res.trajectory, f"planner ({time.perf_counter() - t0:.1f} s solve)"
 
 
+def flyable_tables(names=SCENARIOS):
+    """`land fly`'s plans (planner.flyable: rotor bounds with margins, rate/jerk limits, touchdown
+    approach) flown in rate mode with the 1 cm touchdown press `land fly` uses."""
+    from planner.api import plan
+    from planner.flyable import flyable
+    nominal, compare, demand = [], [], []
+    for name in names:
+        sc = load_scenario(scenarios_dir() / f"{name}.toml")
+        t0 = time.perf_counter()
+        res = plan(flyable(sc))
+        label = f"flyable ({time.perf_counter() - t0:.1f} s solve, {res.status})"
+        traj = res.trajectory
+        d = rotor_demand(traj, vehicle_params_from_scenario(sc.vehicle))
+        peak = float(np.abs(traj.body_rate_radps).max())
+        demand.append(f"| {name} | {label} | {traj.t_f_s:.3f} | {traj.thrust_n.min():.2f} .. {traj.thrust_n.max():.2f} | "
+                      f"{peak:.1f} | {d['f_min_n']:.2f} .. {d['f_max_n']:.2f} (limit 0 .. {d['rotor_limit_n']:.2f}) | "
+                      f"{100 * d['infeasible_share']:.0f} % |")
+        kw = dict(setpoint_mode="rates", press_depth_m=0.01)
+        nominal.append(landing_row(sc, traj, label, use_mrac=True, **kw))
+        nominal.append(landing_row(sc, traj, label, use_mrac=True, mocap_delay_ticks=1, mocap_noise=(0.001, 0.01), **kw))
+        for mrac in (False, True):
+            compare.append(landing_row(sc, traj, label, use_mrac=mrac, mass_scale=1.2, wind_mps=(2.0, 0.0, 0.0), **kw))
+    return nominal, compare, demand
+
+
 def landing_tables(names=SCENARIOS, csv_dir=None, standin=False):
     nominal, compare, demand = [], [], []
     for name in names:
@@ -128,7 +153,10 @@ def main(argv=None):
         return
     names = ("lab-deck",) if quick else SCENARIOS
     csv_dir = argv[argv.index("--csv") + 1] if "--csv" in argv else None
-    nominal, compare, demand = landing_tables(names, csv_dir, "--standin" in argv)
+    if "--flyable" in argv:
+        nominal, compare, demand = flyable_tables(names)
+    else:
+        nominal, compare, demand = landing_tables(names, csv_dir, "--standin" in argv)
     print("\n## what the plans ask of the rotors (u* through the vehicle's allocation)\n")
     print("| scenario | plan | t_f (s) | thrust (N) | peak body rate (rad/s) | rotor thrust asked (N) | samples no rotor setting can fly |")
     print("|---|---|---|---|---|---|---|")

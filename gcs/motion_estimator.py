@@ -218,6 +218,8 @@ def _select_and_fit(tau: np.ndarray, y: np.ndarray, omegas: np.ndarray, n_indepe
         r = y - _model(theta, tau)
         w0, a0, b0 = _strongest_frequency(tau, r, omegas, stride, fine=max(1, cfg.oversample // 3))
         cand, rss_new = _refine(np.concatenate([theta, [a0, b0, w0]]), tau, y)
+        if not _resolvable(cand, tau, y):
+            break
         p = len(cand)
         if n - p <= 0 or rss_new <= 0.0:
             break
@@ -230,6 +232,21 @@ def _select_and_fit(tau: np.ndarray, y: np.ndarray, omegas: np.ndarray, n_indepe
     J = _jacobian(theta, tau)
     cov = sigma2 * np.linalg.pinv(J.T @ J)
     return theta, cov, math.sqrt(rss / n)
+
+
+def _resolvable(theta: np.ndarray, tau: np.ndarray, y: np.ndarray) -> bool:
+    """A fit the window can tell apart: terms at least one Rayleigh resolution (2 pi / window)
+    apart in frequency, and none larger than twice the data's range. Two unresolved terms fit
+    timing jitter with huge amplitudes that cancel inside the window and not outside it
+    (seen: two 4.9 rad roll terms 0.004 rad/s apart on a 9 s window of a 0.17 rad roll)."""
+    w = np.abs(theta[3::3])
+    amp = np.hypot(theta[1::3], theta[2::3])
+    span = float(tau[-1] - tau[0]) if len(tau) > 1 else 0.0
+    if span <= 0.0:
+        return False
+    if len(w) > 1 and np.min(np.diff(np.sort(w))) < 2.0 * math.pi / span:
+        return False
+    return bool(np.all(amp <= 2.0 * (float(np.max(y) - np.min(y)) + 1e-9)))
 
 
 def _terms(theta: np.ndarray, t_ref: float, t0: float) -> tuple[SineTerm, ...]:

@@ -17,7 +17,7 @@ from gcs.frames import quat_to_euler
 from planner.check import PlanCheck, check_plan
 from planner.guess import Guess, polynomial_guess, random_guess
 from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions
-from planner.scenario import Obstacle, PlatformMotion, Scenario, StartState, Vehicle
+from planner.scenario import Approach, Obstacle, PlatformMotion, Scenario, StartState, Vehicle
 from planner.trajectory import Trajectory
 
 _CACHE: dict[tuple, LandingNlp] = {}
@@ -61,9 +61,9 @@ class PlanResult:
 
 
 def compiled_nlp(vehicle: Vehicle, n: int, motion: PlatformMotion, n_obstacles: int,
-                 options: SolverOptions = SolverOptions()) -> tuple[LandingNlp, float]:
+                 options: SolverOptions = SolverOptions(), approach: Approach | None = None) -> tuple[LandingNlp, float]:
     """The compiled NLP for this structure (built once per process) and the seconds building took."""
-    key = NlpKey(vehicle, n, motion.structure(), n_obstacles)
+    key = NlpKey(vehicle, n, motion.structure(), n_obstacles, approach)
     cache_key = (key, options.tol, options.max_iter, options.max_wall_time_s, options.spin_regularisation, options.mu_strategy,
                  tuple(sorted(options.ipopt.items())))
     if cache_key in _CACHE:
@@ -99,14 +99,17 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     start = scenario.start if start is None else start
     say = on_progress or (lambda text: None)
     say(f"building the NLP (N={n})")
-    nlp, build_s = compiled_nlp(scenario.vehicle, n, scenario.platform, len(scenario.obstacles), options)
+    nlp, build_s = compiled_nlp(scenario.vehicle, n, scenario.platform, len(scenario.obstacles), options,
+                                  scenario.planner.approach)
     params = nlp.pack_params(start, scenario.platform, t0_s, scenario.obstacles)
     t_start = time.perf_counter()
     if seed is None:
-        guesses = [polynomial_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n)]
+        guesses = [polynomial_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n,
+                                    approach=scenario.planner.approach)]
     else:
         rng = np.random.default_rng(seed)
-        guesses = [random_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n, rng)
+        guesses = [random_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n, rng,
+                                scenario.planner.approach)
                    for _ in range(max(1, starts))]
     best, converged = None, 0
     for i, g in enumerate(guesses):
@@ -134,9 +137,10 @@ class Replanner:
     """
 
     def __init__(self, vehicle: Vehicle, n: int, motion_structure_like: PlatformMotion, n_obstacles: int,
-                 options: SolverOptions = SolverOptions()):
-        self.nlp, self.build_time_s = compiled_nlp(vehicle, n, motion_structure_like, n_obstacles, options)
+                 options: SolverOptions = SolverOptions(), approach: Approach | None = None):
+        self.nlp, self.build_time_s = compiled_nlp(vehicle, n, motion_structure_like, n_obstacles, options, approach)
         self.vehicle = vehicle
+        self.approach = approach
         self.last: NlpSolution | None = None
 
     def replan(self, start: StartState, motion: PlatformMotion, t0_s: float,
@@ -149,7 +153,7 @@ class Replanner:
             sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g)
             warm = sol.success
         if sol is None or not sol.success:
-            g = polynomial_guess(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n)
+            g = polynomial_guess(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, approach=self.approach)
             sol = self.nlp.solve(params, _w0(self.nlp, g))
         elapsed = time.perf_counter() - t
         if sol.success:

@@ -16,7 +16,7 @@ from numpy.polynomial import Polynomial
 
 from planner.flatness import euler_from_flat
 from planner.platform import platform_state
-from planner.scenario import G_MPS2, Obstacle, PlatformMotion, StartState, Vehicle
+from planner.scenario import G_MPS2, Approach, Obstacle, PlatformMotion, StartState, Vehicle
 from gcs.frames import euler_to_matrix
 
 
@@ -102,24 +102,51 @@ def _sample(polys, bumps, T, s):
     return p, v, a
 
 
-def _feasible(vehicle: Vehicle, a: np.ndarray) -> bool:
+def _feasible(vehicle: Vehicle, a: np.ndarray, T: float) -> bool:
     f = a + np.array([0.0, 0.0, G_MPS2])
-    thrust = vehicle.mass_kg * np.linalg.norm(f, axis=1)
+    c = np.linalg.norm(f, axis=1)
+    thrust = vehicle.mass_kg * c
     if thrust.max() > vehicle.thrust_max_n or thrust.min() < vehicle.thrust_min_n or f[:, 2].min() <= 0:
         return False
+    dt = T / (len(a) - 1)
+    if vehicle.jerk_limit_mps3 is not None or vehicle.body_rate_limit_radps is not None:
+        j = np.diff(a, axis=0) / dt
+        if vehicle.jerk_limit_mps3 is not None and np.any(np.abs(j) > np.asarray(vehicle.jerk_limit_mps3)):
+            return False
+        if vehicle.body_rate_limit_radps is not None:
+            # |Omega_xy| = |jerk across the thrust axis| / c (flatness, eq. 19)
+            zb = f[:-1] / c[:-1, None]
+            j_perp = j - (np.sum(j * zb, axis=1))[:, None] * zb
+            if np.any(np.linalg.norm(j_perp, axis=1) / c[:-1] > min(vehicle.body_rate_limit_radps[:2])):
+                return False
     roll, pitch = euler_from_flat(a.T, 0.0)
     return bool(np.all(np.abs(roll) <= vehicle.euler_limit_rad[0]) and np.all(np.abs(pitch) <= vehicle.euler_limit_rad[1]))
 
 
+def _inside_approach(approach: Approach, motion: PlatformMotion, t0_s: float, T: float, s, p, v) -> bool:
+    """The samples before t_f within planner.scenario.Approach's cone and sink-rate bound."""
+    for k in range(len(s) - 1):
+        st = platform_state(motion, t0_s + s[k] * T)
+        nrm = euler_to_matrix(st.euler_rad)[:, 2]
+        rel = p[k] - st.position_m
+        h = float(nrm @ rel)
+        r = float(np.linalg.norm(rel - h * nrm))
+        if h < approach.cone_slope * r or nrm @ (v[k] - st.velocity_mps) < -(approach.speed_mps + h / approach.time_constant_s):
+            return False
+    return True
+
+
 def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
-                     obstacles: tuple[Obstacle, ...], n: int, t_range_s=(0.1, 20.0)) -> Guess:
-    """Shortest-T feasible quintic (see module doc), sampled at n points."""
+                     obstacles: tuple[Obstacle, ...], n: int, t_range_s=(0.1, 20.0),
+                     approach: Approach | None = None) -> Guess:
+    """Shortest-T feasible quintic (see module doc), sampled at n points; with ``approach``, also
+    inside its cone and sink-rate bound."""
     s_chk = np.linspace(0.0, 1.0, 60)
     T_best = None
     for T in np.geomspace(t_range_s[0], t_range_s[1], 160):
         polys, bumps, _ = _path(start, motion, t0_s, T, obstacles)
-        _, _, a = _sample(polys, bumps, T, s_chk)
-        if _feasible(vehicle, a):
+        p, v, a = _sample(polys, bumps, T, s_chk)
+        if _feasible(vehicle, a, T) and (approach is None or _inside_approach(approach, motion, t0_s, T, s_chk, p, v)):
             T_best = float(T)
             break
     if T_best is None:
@@ -136,13 +163,14 @@ def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None) -> Guess:
 
 
 def random_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
-                 obstacles: tuple[Obstacle, ...], n: int, rng: np.random.Generator) -> Guess:
+                 obstacles: tuple[Obstacle, ...], n: int, rng: np.random.Generator,
+                 approach: Approach | None = None) -> Guess:
     """The paper's randomised initial guess: a random final time and a randomly bent path.
 
     T is drawn in [0.5, 2] times the polynomial guess's, and the path is displaced by a random bump of
     up to 0.5 m (seeded ``rng``: reproducible).
     """
-    base = polynomial_guess(vehicle, start, motion, t0_s, obstacles, n)
+    base = polynomial_guess(vehicle, start, motion, t0_s, obstacles, n, approach=approach)
     T = base.t_f_s * float(rng.uniform(0.5, 2.0))
     polys, bumps, _ = _path(start, motion, t0_s, T, obstacles)
     vec = rng.normal(size=3)

@@ -38,7 +38,7 @@ import numpy as np
 from gcs.frames import euler_to_matrix, euler_to_quat, matrix_to_quat, quat_multiply
 from planner.flatness import allocation_matrix, torque_from_rates
 from planner.platform import platform_state_generic
-from planner.scenario import (G_MPS2, PLATFORM_DOFS, Obstacle, PlatformMotion, StartState,
+from planner.scenario import (G_MPS2, PLATFORM_DOFS, Approach, Obstacle, PlatformMotion, StartState,
                               Vehicle)
 
 NX = 14                 # per sample: P(3), V(3), q(4), C, W(3)
@@ -57,6 +57,7 @@ class NlpKey:
     n: int
     motion_structure: tuple[int, ...]
     n_obstacles: int
+    approach: Approach | None = None
 
 
 @dataclass(frozen=True)
@@ -259,6 +260,25 @@ class LandingNlp:
                 r = Pobs[4 * i + 3] + OBSTACLE_MARGIN_M
                 dd = pts - ca.repmat(c, 1, pts.shape[1])
                 add((ca.sum1(dd * dd) - r * r) / (r * r), 0.0, np.inf)
+
+        # Optional touchdown envelope (planner.scenario.Approach): inside a cone above the deck centre,
+        # sink rate towards it at most v_td + h / tau_c, with the deck's pose at each sample's own time.
+        if key.approach is not None:
+            v_td, tau_c = key.approach.speed_mps, key.approach.time_constant_s
+            slope, eps = key.approach.cone_slope, 0.01   # eps (m) smooths the cone's tip
+            hs, sinks = [], []
+            for k in range(n - 1):
+                dp_k, dv_k, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
+                xk, yk = _euler_axes(de_k)
+                nk = ca.cross(xk, yk)
+                rel = pos[:, k] - ca.vertcat(*dp_k)
+                h = ca.dot(nk, rel)
+                lat = rel - h * nk
+                hs.append(h - slope * (ca.sqrt(ca.dot(lat, lat) + eps * eps) - eps))
+                # n . (V - T v_deck) is T times the normal speed; >= -T (v_td + h / tau_c)
+                sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
+            add(ca.vertcat(*hs), 0.0, np.inf)
+            add(ca.vertcat(*sinks), 0.0, np.inf)
 
         self._g = ca.vertcat(*g)
         self.lbg = np.concatenate(lbg)

@@ -98,8 +98,22 @@ class Obstacle:
 
 
 @dataclass(frozen=True)
+class Approach:
+    """A touchdown envelope the paper does not have. At every sample before t_f the vehicle is inside
+    a cone above the deck centre, h >= cone_slope * r (h its height along the deck normal, r its
+    distance from the normal through the centre, m), and sinks towards the deck no faster than
+    ``speed_mps + h / time_constant_s``. A time-optimal plan otherwise skims the deck and brakes onto
+    it at the last instant, so a vehicle lagging it by a centimetre hits the deck at ~1 m/s."""
+
+    speed_mps: float = 0.1
+    time_constant_s: float = 0.25
+    cone_slope: float = 1.0       # tan of the cone's elevation above the deck plane (1.0: 45 deg)
+
+
+@dataclass(frozen=True)
 class PlannerSettings:
     segments: int = 185  # N: samples of the trajectory, t_s = t_f / (N - 1) (paper eq. 10)
+    approach: Approach | None = None   # optional [planner] approach_speed_mps, approach_time_constant_s
 
 
 @dataclass(frozen=True)
@@ -272,11 +286,16 @@ def _parse_obstacles(c: _Ctx, data: dict) -> tuple[Obstacle, ...]:
 
 def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
     t = c.table(data, "planner", required=False)
-    c.check_keys(t, "planner.", ("segments",))
+    c.check_keys(t, "planner.", ("segments", "approach_speed_mps", "approach_time_constant_s"))
     n = t.get("segments", PlannerSettings.segments)
     if isinstance(n, bool) or not isinstance(n, int) or n < 5 or n > 2000:
         c.fail("planner.segments", n, "a whole number from 5 to 2000")
-    return PlannerSettings(n)
+    speed = c.number(t, "approach_speed_mps", "planner.", required=False, lo=0.0, lo_open=True)
+    tau = c.number(t, "approach_time_constant_s", "planner.", required=False, lo=0.0, lo_open=True)
+    if (speed is None) != (tau is None):
+        missing = "approach_time_constant_s" if tau is None else "approach_speed_mps"
+        c.fail("planner." + missing, "<missing>", "both approach_speed_mps and approach_time_constant_s, or neither")
+    return PlannerSettings(n, None if speed is None else Approach(speed, tau))
 
 
 def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:

@@ -255,7 +255,7 @@ def lab_tuned_autopilot(truth: VehicleParams, nominal=None) -> AutopilotParams:
 def landing_row(scenario, traj, plan_label: str, *, use_mrac: bool, mass_scale: float = 1.0,
                 wind_mps=(0.0, 0.0, 0.0), t_hover_s: float = 2.0, tuned: bool = True,
                 mocap_delay_ticks: int = 0, mocap_noise: tuple[float, float] = (0.0, 0.0),
-                setpoint_mode: str = "attitude+rates") -> LandingRow:
+                setpoint_mode: str = "attitude+rates", press_depth_m: float = 0.03) -> LandingRow:
     """Fly one case and summarise it (the true vehicle = nominal scaled by ``mass_scale``)."""
     from controller.tracking import make_controller
     from sim.vehicle import vehicle_params_from_scenario
@@ -264,7 +264,7 @@ def landing_row(scenario, traj, plan_label: str, *, use_mrac: bool, mass_scale: 
                        Wind(tuple(wind_mps)), autopilot=lab_tuned_autopilot(truth, scenario.vehicle) if tuned else None,
                        t_hover_s=t_hover_s, measurement_delay_ticks=mocap_delay_ticks,
                        position_noise_m=mocap_noise[0], velocity_noise_mps=mocap_noise[1],
-                       setpoint_mode=setpoint_mode)
+                       setpoint_mode=setpoint_mode, press_depth_m=press_depth_m)
     c = r.contact
     err = "nominal" if mass_scale == 1.0 and not any(wind_mps) else \
         f"mass x{mass_scale:g}, wind {np.linalg.norm(wind_mps):g} m/s"

@@ -241,3 +241,30 @@ def test_end_to_end_through_the_emulator_and_reader():
     for dof, true in true_terms().items():
         assert est.motion.terms(dof)[0].omega_radps == pytest.approx(true.omega_radps, rel=0.01)
         assert est.motion.terms(dof)[0].amplitude == pytest.approx(true.amplitude, rel=0.02)
+
+
+def test_timing_jitter_does_not_make_cancelling_terms():
+    """Poses stamped up to 30 ms off their true time, a 9 s window of lab-deck: no pair of huge,
+    unresolved terms (seen in a flight: two 4.9 rad roll terms 0.004 rad/s apart)."""
+    from planner.platform import platform_pose_series
+    from planner.scenario import load_scenario, scenarios_dir
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 9.0, 1 / 120)
+    P, E = platform_pose_series(sc.platform, t + rng.uniform(0.0, 0.03, t.size))
+    est = estimate_motion(t, P, E)
+    roll = est.motion.terms("roll")
+    assert max(x.amplitude for x in roll) <= 2 * 2 * 0.1745
+    assert roll[0].amplitude == pytest.approx(0.1745, rel=0.05)
+    assert roll[0].omega_radps == pytest.approx(2.5132741, rel=0.01)
+
+
+def test_unresolvable_fits_are_refused():
+    from gcs.motion_estimator import _resolvable
+    tau = np.linspace(-4.5, 4.5, 1000)
+    y = 0.17 * np.sin(2.5 * tau)
+    # the fit seen in a flight: two 4.9 rad terms 0.004 rad/s apart, cancelling inside the window
+    assert not _resolvable(np.array([0.0, 4.9, 0.0, 2.664, -4.74, 0.0, 2.668]), tau, y)
+    assert not _resolvable(np.array([0.0, 0.1, 0.0, 2.5, 0.05, 0.0, 2.9]), tau, y)   # 0.4 < 2 pi / 9 s
+    assert not _resolvable(np.array([0.0, 0.8, 0.0, 2.5]), tau, y)                   # larger than 2 x range
+    assert _resolvable(np.array([0.0, 0.17, 0.0, 2.5, 0.02, 0.0, 4.0]), tau, y)

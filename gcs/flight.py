@@ -1,0 +1,628 @@
+"""The flight orchestrator: `land fly` from preflight to disarm, with the failsafes of DESIGN.md.
+
+Threads and processes (the 100 Hz loop waits on none of them):
+
+* the **loop** thread (:meth:`Flight.tick` on :func:`gcs.loop.run_deadline_loop`) owns the MAVLink
+  link: it reads mocap's latest snapshot, runs the phase machine and the controller, sends
+  SET_ATTITUDE_TARGET every tick and ODOMETRY every other tick, and publishes a :class:`FlightStatus`;
+* the **supervisor** thread estimates the deck's motion from mocap and asks the planner for plans
+  (first plan, then replans at intervals); answers are handed to the loop through a lock-free slot;
+* the **planner** process (gcs.planner_worker) solves; the **rig** thread streams the deck motion
+  over CAN (rig.stream); mocap has its own receiving thread (gcs.mocap); the recorder its writer.
+
+Plans are time-consistent: a replan asked at t starts at t + handover_lead_s from the current
+plan's own state there, and takes over at that instant only if it arrived before it.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, deck_following_reference,
+                                 make_controller, press_into_deck, step as controller_step)
+from flightlog.topics import plan_record
+from gcs import frames
+from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
+                              failsafe_cause, is_touchdown, min_jerk_reference, velocity_from_poses)
+from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, estimate_motion, with_structure
+from gcs.planner_worker import PlanAnswer, PlannerWorker, PlanRequest
+from planner.flyable import FlightEnvelope, flyable
+from planner.platform import platform_state
+from planner.scenario import PLATFORM_DOFS, PlatformMotion, Scenario, SineTerm, StartState
+
+# Deck-motion structure the planner is compiled for (terms per surge, sway, heave, roll, pitch, yaw):
+# an estimate with fewer terms is padded, one with more keeps its strongest terms.
+MOTION_STRUCTURE = (1, 1, 2, 2, 2, 1)
+
+
+@dataclass(frozen=True)
+class FlightSettings:
+    """How `land fly` flies (units in the names; defaults as measured in bench/RESULTS.md)."""
+
+    segments: int = 100                 # N of the flight's NLP (replans must be quick)
+    envelope: FlightEnvelope = FlightEnvelope()
+    rate_hz: float = 100.0
+    odometry_every: int = 2             # ODOMETRY every 2nd tick: 50 Hz
+    rate_mode: bool = True              # PX4 rate mode with the controller's rate command
+    use_mrac: bool = True
+    climb_s: float = 4.0                # take-off: ground to the scenario's start
+    hover_min_s: float = 1.0            # at the start before executing (the MRAC adapts)
+    estimate_window_s: float = 20.0     # deck history given to the estimator
+    estimate_every_s: float = 1.0
+    replan_every_s: float = 0.5
+    handover_lead_s: float = 0.6        # a replan starts this far ahead of asking
+    no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
+    offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
+    limits: FailsafeLimits = FailsafeLimits()
+    touchdown_height_m: float = 0.02    # vehicle origin this close to the deck plane = contact (+ gear height)
+    touchdown_ticks: int = 3
+    deck_half_size_m: float = 0.4
+    cut_thrust_s: float = 0.3           # zero thrust on the deck, then disarm
+    press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s
+    climb_away_m: float = 0.5
+    climb_away_s: float = 2.0
+    max_flight_s: float = 120.0         # from arming; beyond it: climb away and land
+    vehicle_body: str = "vehicle"
+    deck_body: str = "deck"
+
+
+@dataclass(frozen=True)
+class FlightStatus:
+    """What the dashboard shows; replaced whole by the loop each tick (safe to read from any thread)."""
+
+    t_s: float = 0.0
+    phase: str = "preflight"
+    mode: str = ""
+    armed: bool = False
+    p_world_m: tuple = (math.nan,) * 3
+    v_world_mps: tuple = (math.nan,) * 3
+    deck_height_m: float = math.nan
+    tracking_error_m: float = math.nan
+    thrust_01: float = 0.0
+    plans: int = 0
+    replans_late: int = 0
+    replans_failed: int = 0
+    last_solve_s: float = math.nan
+    estimate: str = "waiting"
+    next_event: str = ""
+    failsafe: str | None = None
+    vehicle_pose_age_s: float = math.inf
+    deck_pose_age_s: float = math.inf
+    heartbeat_age_s: float = math.inf
+    ticks: int = 0
+
+
+@dataclass
+class _Plan:
+    traj: object
+    t0_ns: int
+    sampler: TrajectorySampler
+    answer: PlanAnswer
+
+
+def _fit_structure(motion: PlatformMotion, structure=MOTION_STRUCTURE) -> PlatformMotion:
+    kw = {}
+    for dof, k in zip(PLATFORM_DOFS, structure):
+        terms = sorted(motion.terms(dof), key=lambda s: -abs(s.amplitude))[:k]
+        kw[dof] = tuple(terms)
+    return with_structure(replace(motion, **kw), structure)
+
+
+def structure_template(structure=MOTION_STRUCTURE) -> PlatformMotion:
+    """A motion with the planner's compiled structure (values do not matter)."""
+    kw = {d: (SineTerm(0.0, 1.0, 0.0),) * k for d, k in zip(PLATFORM_DOFS, structure)}
+    return PlatformMotion(position_m=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0), **kw)
+
+
+class Flight:
+    """One landing. Build it, call :meth:`run` (blocks until done, Ctrl-C included), read :attr:`outcome`.
+
+    ``link`` (gcs.link.VehicleLink), ``mocap`` (gcs.mocap.MocapClient, started), ``planner``
+    (gcs.planner_worker.PlannerWorker, started), ``rig`` (an object with ``fault``: str or None,
+    or None for a fixed deck), ``recorder`` (flightlog.recorder.Recorder).
+    """
+
+    def __init__(self, scenario: Scenario, settings: FlightSettings, link, mocap, planner: PlannerWorker, recorder,
+                 rig=None, clock_ns=time.monotonic_ns):
+        self.sc = scenario
+        self.s = settings
+        self.link = link
+        self.mocap = mocap
+        self.planner = planner
+        self.rec = recorder
+        self.rig = rig
+        self.clock_ns = clock_ns
+        self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
+        self.phase = "arming"
+        self.phase_t_ns = clock_ns()
+        self.t_start_ns = clock_ns()
+        self.stop_event = threading.Event()
+        self.interrupted = False
+        self.outcome: str | None = None
+        self.failsafe: tuple[str, str] | None = None
+        self.failsafe_t_ns: int | None = None
+        self.touchdown: dict | None = None
+        self.status = FlightStatus()
+        self._active: _Plan | None = None
+        self._pending: _Plan | None = None
+        self._incoming: list[PlanAnswer] = []     # supervisor -> loop (list append/pop are atomic)
+        self._plan_state = None                    # loop -> supervisor: (t_ns, Reference or None)
+        self._estimate: MotionEstimate | None = None
+        self._estimate_text = "waiting for deck poses"
+        self._waiting_since_ns: int | None = None
+        self._last_sp_ns = None
+        self._ground_p = None
+        self._climb_from = None
+        self._hold_ref: Reference | None = None
+        self._td_count = 0
+        self._req_id = 0
+        self._requests: dict[int, PlanRequest] = {}
+        self.plans_accepted = 0
+        self.replans_late = 0
+        self.replans_failed = 0
+        self.last_solve_s = math.nan
+        self.loop_record = None
+        self._yaw = float(scenario.start.euler_rad[2])
+        self._plan_vehicle = planning_problem(scenario, settings).vehicle
+        self._vring: collections.deque = collections.deque(maxlen=64)
+        self._dring: collections.deque = collections.deque(maxlen=64)
+        self._solve_times: collections.deque = collections.deque(maxlen=5)
+
+    # ------------------------------------------------------------ helpers
+    def _t(self, t_ns: int) -> float:
+        return (t_ns - self.t_start_ns) * 1e-9
+
+    def _enter(self, phase: str, t_ns: int, text: str | None = None):
+        self.phase, self.phase_t_ns = phase, t_ns
+        self.rec.event("phase", text or phase, t_mono_ns=t_ns, phase=phase)
+
+    def _measure(self, snap, now_ns):
+        """Vehicle measurement from mocap (position, velocity by regression, attitude) and the
+        autopilot's body rates; None if the vehicle has never been seen."""
+        st = snap.body(self.s.vehicle_body)
+        if st is None or st.last_tracked is None:
+            return None, math.inf
+        pose = st.last_tracked
+        v = self._velocity(self._vring, pose)
+        tel = self.link.telemetry
+        om = np.zeros(3)
+        if tel.body_rate_frd_radps is not None:
+            om = frames.frd_to_flu(tel.body_rate_frd_radps)
+        elif len(self._vring) >= 2:
+            (t0, _, q0), (t1, _, q1) = self._vring[-2], self._vring[-1]
+            om = body_rates_from_quats(t0, q0, t1, q1)
+        m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
+                               np.asarray(pose.q_world_body, float), np.asarray(om, float))
+        return m, st.age_s(now_ns)
+
+    def _deck(self, snap, now_ns):
+        st = snap.body(self.s.deck_body)
+        if st is None or st.last_tracked is None:
+            return None, math.inf
+        return st.last_tracked, st.age_s(now_ns)
+
+    def _velocity(self, ring, pose) -> np.ndarray:
+        """Velocity from the last 50 ms of this body's poses, on the server's frame clock (no
+        network jitter). The ring holds (server time, position, quaternion); O(1) per tick."""
+        if not ring or pose.server_time_s > ring[-1][0]:
+            ring.append((pose.server_time_s, np.asarray(pose.p_world_m, float), np.asarray(pose.q_world_body, float)))
+            while len(ring) > 2 and ring[0][0] < pose.server_time_s - 0.05:
+                ring.popleft()
+        if len(ring) < 2:
+            return np.zeros(3)
+        return velocity_from_poses([r[0] for r in ring], [r[1] for r in ring])
+
+    def _deck_velocity(self, deck):
+        return self._velocity(self._dring, deck)
+
+    # ------------------------------------------------------------ the 100 Hz tick
+    def tick(self, k: int, t_deadline_ns: int, t_start_ns: int) -> bool:
+        now = t_start_ns
+        link, s = self.link, self.s
+        try:
+            link.poll(now)
+        except Exception as exc:   # the link itself failed: nothing more can be sent
+            self._failsafe(("heartbeat_lost", f"link failed: {exc}"), now)
+            return False
+        tel = link.telemetry
+        snap = self.mocap.snapshot()
+        meas, v_age = self._measure(snap, now)
+        deck, d_age = self._deck(snap, now)
+        while self._incoming:
+            self._accept(*self._incoming.pop(0), now)
+        if self._pending is not None and now >= self._pending.t0_ns:
+            self._active, self._pending = self._pending, None
+            self.rec.event("handover", f"plan {self._active.answer.id} takes over", t_mono_ns=now,
+                           plan=self._active.answer.id)
+        ref, err = None, None
+        if self.failsafe is None:
+            ref = self._reference(now, meas, deck, tel)
+            if self._active is not None and self.phase == "execute" and meas is not None and ref is not None:
+                err = float(np.linalg.norm(ref.position_m - meas.position_m))
+            waiting = None
+            if self.phase in ("hover",) and self._waiting_since_ns is not None:
+                waiting = (now - self._waiting_since_ns) * 1e-9
+            fs = failsafe_cause(Health(v_age if self.phase != "arming" else min(v_age, 0.0),
+                                       d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
+                                       tel.heartbeat_age_s, err, waiting,
+                                       self.planner.error is not None or not self.planner.alive,
+                                       getattr(self.rig, "fault", None) if self.phase in ("takeoff", "hover", "execute", "follow") else None,
+                                       self.interrupted), s.limits)
+            if self.phase == "arming" and fs is not None and fs[0] in ("mocap_stale",) and v_age < math.inf:
+                fs = None
+            if fs is not None:
+                self._failsafe(fs, now)
+                ref = None
+            elif meas is None and self.phase != "arming":
+                self._failsafe(("mocap_stale", "vehicle never seen by mocap"), now)
+                ref = None
+        else:
+            ref = self._failsafe_reference(now, meas, v_age)
+        if self.phase == "done":
+            self._publish(now, tel, meas, deck, err, None)
+            return False
+        sp = None
+        if ref is not None and meas is not None:
+            self.ctrl, sp = controller_step(self.ctrl, ref, meas, 1.0 / s.rate_hz,
+                                            adapt=self.phase in ("hover", "execute", "follow") and tel.armed)
+            thrust = sp.thrust_normalized
+            if self.phase == "touchdown" or (self.phase == "arming" and not self._offboard_ok(tel)) \
+                    or (self.phase in ("arming", "takeoff") and not tel.armed):
+                thrust = 0.0 if self.phase == "touchdown" else min(thrust, 0.0)
+            q_ned, w_frd, _ = sp.to_ned_frd()
+            rates = frames.flu_to_frd(sp.body_rate_cmd_radps) if s.rate_mode else w_frd
+            if self.phase == "touchdown":
+                rates = np.zeros(3)
+            try:
+                link.send_attitude_target(None if s.rate_mode else q_ned, rates, thrust, rate_mode=s.rate_mode,
+                                          time_boot_ms=int((now - self.t_start_ns) * 1e-6))
+            except ValueError as exc:   # never send NaN: fail safe instead
+                self._failsafe(("tracking_error", f"controller output not finite ({exc})"), now)
+                sp = None
+            else:
+                self._last_sp_ns = now
+                self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),
+                                           "body_rate_radps": list(map(float, sp.body_rate_cmd_radps if s.rate_mode
+                                                                       else sp.body_rate_radps)),
+                                           "thrust_norm": float(thrust), "thrust_n": float(sp.thrust_n),
+                                           "t_sched_ns": int(t_deadline_ns), "t_sent_ns": int(self.clock_ns()),
+                                           "failsafe": self.failsafe is not None}, t_mono_ns=now)
+                self.rec.log("/controller", {"position_error_m": list(map(float, ref.position_m - meas.position_m)),
+                                             "velocity_error_mps": list(map(float, ref.velocity_mps - meas.velocity_mps)),
+                                             "adaptive_accel_mps2": list(map(float, sp.accel_adaptive_mps2)),
+                                             "phase": self.phase}, t_mono_ns=now)
+        if meas is not None and k % s.odometry_every == 0 and v_age < s.limits.mocap_stale_s:
+            try:
+                link.send_odometry(int((now - self.t_start_ns) // 1000), frames.enu_to_ned(meas.position_m),
+                                   frames.q_enu_flu_to_q_ned_frd(meas.q_world_body), frames.enu_to_ned(meas.velocity_mps))
+            except ValueError:
+                pass
+        if meas is not None and v_age < s.limits.mocap_stale_s:
+            self.rec.log_pose("/vehicle/pose", meas.position_m, meas.q_world_body, t_mono_ns=now)
+        if deck is not None and d_age < s.limits.mocap_stale_s:
+            self.rec.log_pose("/deck/pose", deck.p_world_m, deck.q_world_body, t_mono_ns=now)
+        self._publish(now, tel, meas, deck, err, sp)
+        return not self.stop_event.is_set()
+
+    def _offboard_ok(self, tel) -> bool:
+        return self.link.in_mode("offboard")
+
+    def _reference(self, now, meas, deck, tel) -> Reference | None:
+        """The phase machine: what to track this tick (None: send nothing)."""
+        s = self.s
+        t_phase = (now - self.phase_t_ns) * 1e-9
+        start_p = np.asarray(self.sc.start.position_m, float)
+        if meas is None:
+            return None
+        if self.phase == "arming":
+            if self._ground_p is None:
+                self._ground_p = meas.position_m.copy()
+            # stream "stay on the ground" (zero thrust) so that OFFBOARD may be entered
+            if t_phase >= s.offboard_after_s and not self._offboard_ok(tel) and int(t_phase * 10) % 10 == 0:
+                self.link.request_mode("offboard")
+            if self._offboard_ok(tel) and not tel.armed and int(t_phase * 10) % 10 == 5:
+                self.link.request_arm()
+            if self._offboard_ok(tel) and tel.armed:
+                self._climb_from = meas.position_m.copy()
+                self._enter("takeoff", now, f"armed in OFFBOARD: climbing to the start {start_p.round(3).tolist()} m")
+            return Reference.hold(self._ground_p, self._yaw)
+        if self.phase == "takeoff":
+            ref = min_jerk_reference(t_phase, self._climb_from, start_p, s.climb_s, self._yaw)
+            if t_phase >= s.climb_s:
+                self._enter("hover", now, "hovering at the start; waiting for the deck estimate and a plan")
+                self._waiting_since_ns = now
+            return ref
+        if self.phase == "hover":
+            ref = Reference.hold(start_p, self._yaw)
+            p = self._pending
+            if p is not None and t_phase >= s.hover_min_s:
+                self._enter("execute", p.t0_ns, f"executing plan {p.answer.id} (t_f {p.traj.t_f_s:.3f} s)")
+                self.rec.event("start", "landing plan starts", t_mono_ns=p.t0_ns)
+            elif self._active is not None and t_phase >= s.hover_min_s:
+                # a plan that took over while still hovering would start from the wrong place; the
+                # supervisor asks again
+                self._active = None
+            return ref
+        if self.phase in ("execute", "follow"):
+            if deck is not None:
+                c = deck_contact(meas.position_m, meas.velocity_mps, meas.q_world_body, deck.p_world_m,
+                                 self._deck_velocity(deck), deck.q_world_body)
+                self._td_count = self._td_count + 1 if is_touchdown(c, s.touchdown_height_m, s.deck_half_size_m) else 0
+                if self._td_count >= s.touchdown_ticks:
+                    self.touchdown = {"t_s": self._t(now), "position_error_m": c.lateral_m,
+                                      "relative_velocity_mps": c.normal_speed_mps,
+                                      "attitude_error_deg": math.degrees(c.attitude_error_rad), "height_m": c.height_m}
+                    self.rec.event("touchdown", f"touchdown {c.lateral_m * 100:.1f} cm from the centre at "
+                                   f"{c.normal_speed_mps:+.2f} m/s, attitude {math.degrees(c.attitude_error_rad):.1f} deg",
+                                   t_mono_ns=now, **{k: v for k, v in self.touchdown.items() if k != "t_s"})
+                    self._enter("touchdown", now, "touchdown: thrust cut")
+                    return Reference.hold(meas.position_m, self._yaw)
+            plan = self._active
+            if plan is None:
+                return Reference.hold(start_p, self._yaw)
+            t_plan = (now - plan.t0_ns) * 1e-9
+            if t_plan <= plan.traj.t_f_s:
+                ref = plan.sampler.reference(t_plan)
+                if s.press_depth_m > 0 and deck is not None:
+                    n_deck = self._predicted_deck_normal(plan.t0_ns + int(plan.traj.t_f_s * 1e9))
+                    ref = press_into_deck(ref, n_deck, plan.traj.t_f_s - t_plan, s.press_depth_m)
+                self._plan_state = (now, plan)
+                return ref
+            if self.phase == "execute":
+                self._enter("follow", now, "plan ended without contact: following the deck down")
+            if t_plan > plan.traj.t_f_s + 2.0:
+                self._failsafe(("planner_failed", "no touchdown 2 s after the plan's end"), now)
+                return None
+            return self._deck_follow(now)
+        if self.phase == "touchdown":
+            if t_phase >= s.cut_thrust_s:
+                if tel.armed and int(t_phase * 10) % 5 == 0:
+                    self.link.request_disarm(force=False)
+                if not tel.armed:
+                    self.outcome = "landed"
+                    self._enter("done", now, "disarmed on the deck")
+                    return None
+                if t_phase > s.cut_thrust_s + 3.0:
+                    self.link.request_disarm(force=True)
+            return Reference.hold(meas.position_m, self._yaw)
+        return None
+
+    def _predicted_deck_normal(self, t_ns: int) -> np.ndarray:
+        est = self._estimate
+        if est is None:
+            return np.array([0.0, 0.0, 1.0])
+        st = platform_state(est.motion, t_ns * 1e-9 - est.t0_s)
+        return frames.euler_to_matrix(st.euler_rad)[:, 2]
+
+    def _deck_follow(self, now) -> Reference:
+        est = self._estimate
+        st = platform_state(est.motion, now * 1e-9 - est.t0_s)
+        return deck_following_reference(st.position_m, st.velocity_mps, st.acceleration_mps2,
+                                        frames.euler_to_matrix(st.euler_rad), st.body_rate_radps, self._yaw)
+
+    # ------------------------------------------------------------ failsafes
+    def _failsafe(self, fs: tuple[str, str], now: int):
+        if self.failsafe is not None:
+            return
+        cause, reason = fs
+        action = ACTIONS[cause]
+        self.failsafe, self.failsafe_t_ns = (cause, reason), now
+        self.rec.event("failsafe", f"{cause}: {reason} -> {action}", t_mono_ns=now, cause=cause, action=action)
+        self.outcome = f"aborted: {cause} ({reason})"
+        snap = self.mocap.snapshot().body(self.s.vehicle_body)
+        p = np.asarray(snap.last_tracked.p_world_m, float) if snap is not None and snap.last_tracked else None
+        if action == "climb_away" and p is not None and self.link.telemetry.armed:
+            self._climb_from = p
+            self._hold_ref = None
+            self._enter("climb_away", now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
+        elif action in ("land", "climb_away"):
+            self._request_land(now)
+        else:
+            self._enter("done", now, "failsafe: streaming stopped, the autopilot's own failsafe takes over")
+
+    def _request_land(self, now):
+        try:
+            self.link.request_mode("land")
+        except Exception:  # noqa: BLE001 - the link may be the thing that failed
+            pass
+        self._enter("land_mode", now, "failsafe: LAND requested, streaming stopped")
+
+    def _failsafe_reference(self, now, meas, v_age) -> Reference | None:
+        """Climb away on fresh mocap only (never a stale setpoint); LAND mode when done or stale."""
+        t_phase = (now - self.phase_t_ns) * 1e-9
+        if self.phase == "climb_away":
+            if meas is None or v_age > self.s.limits.mocap_stale_s:
+                self._request_land(now)
+                return None
+            top = self._climb_from + np.array([0.0, 0.0, self.s.climb_away_m])
+            if t_phase >= self.s.climb_away_s + 0.5:
+                self._request_land(now)
+                return None
+            return min_jerk_reference(t_phase, self._climb_from, top, self.s.climb_away_s, self._yaw)
+        if self.phase == "land_mode":
+            tel = self.link.telemetry
+            if self.link.in_mode("land") or t_phase > 5.0 or not tel.armed:
+                self._enter("done", now, "failsafe handed to the autopilot's LAND" if tel.armed else "disarmed")
+            elif int(t_phase * 10) % 10 == 0:
+                self.link.request_mode("land")
+            return None
+        return None
+
+    # ------------------------------------------------------------ plans
+    def _accept(self, ans: PlanAnswer, record: dict | None, now: int):
+        self.last_solve_s = ans.solve_time_s
+        self._solve_times.append(ans.solve_time_s)
+        req = self._requests.pop(ans.id, None)
+        self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
+                       + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
+                       status=ans.status, plan=ans.id)
+        if not ans.solved:
+            self.replans_failed += 1
+            return
+        if ans.t0_mono_ns <= now:
+            self.replans_late += 1
+            self.rec.event("replan", f"plan {ans.id} arrived {(now - ans.t0_mono_ns) * 1e-3:.0f} us after its start: dropped",
+                           t_mono_ns=now, status="late", plan=ans.id)
+            return
+        if self.phase not in ("hover", "execute"):
+            return
+        plan = _Plan(ans.trajectory, ans.t0_mono_ns, TrajectorySampler(ans.trajectory), ans)
+        self._pending = plan
+        self.plans_accepted += 1
+        if record is not None:
+            self.rec.log("/plan", record, t_mono_ns=now)
+
+    def supervise(self):
+        """Supervisor thread: deck estimate and plan requests, until the flight stops."""
+        s = self.s
+        last_est = -math.inf
+        last_req = -math.inf
+        est_cfg = EstimatorConfig()
+        while not self.stop_event.wait(0.05):
+            now = self.clock_ns()
+            ts = now * 1e-9
+            for ans in self.planner.poll():
+                record = None
+                if ans.solved:   # built here, not in the loop (lists of N x 3 numbers)
+                    v = self._plan_vehicle
+                    record = plan_record(ans.trajectory, ans.t0_mono_ns, solve_time_s=ans.solve_time_s,
+                                         bounds={"thrust_n": [v.thrust_min_n, v.thrust_max_n],
+                                                 "body_rate_limit_radps": list(v.body_rate_limit_radps or ()) or None,
+                                                 "euler_limit_rad": list(v.euler_limit_rad)})
+                self._incoming.append((ans, record))
+            if ts - last_est >= s.estimate_every_s and self.phase not in ("done", "touchdown", "land_mode", "climb_away"):
+                last_est = ts
+                h = self.mocap.history(s.deck_body, window_s=s.estimate_window_s)
+                if len(h.t_s) >= 10:
+                    eul = np.array([frames.quat_to_euler(q) for q in h.q_world_body])
+                    try:
+                        est = estimate_motion(h.t_s, h.p_world_m, eul, est_cfg)
+                    except (ValueError, np.linalg.LinAlgError) as exc:
+                        est = NotEnoughData(f"estimator: {exc}", 0.0)
+                    if isinstance(est, MotionEstimate):
+                        first = self._estimate is None
+                        self._estimate = est
+                        self._estimate_text = f"{est.window_s:.1f} s window, {est.n_samples} poses"
+                        if first:
+                            self.rec.event("estimate", "deck motion estimated: " + self._estimate_text, t_mono_ns=now,
+                                           motion=_motion_dict(est.motion))
+                    elif self._estimate is None:
+                        self._estimate_text = est.reason
+            if self._estimate is None or self.planner.in_flight > 0:
+                continue
+            slow = max(self._solve_times) if self._solve_times else 4.0
+            if self.phase == "hover" and self._pending is None:
+                # hovering, the plan may start any time: leave room for the slowest recent solve
+                lead = max(s.handover_lead_s, 1.5 * slow + 0.3)
+                self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
+                                         (0.0, 0.0, self._yaw)), now + int(lead * 1e9))
+                last_req = ts
+            elif self.phase == "execute" and ts - last_req >= s.replan_every_s and self._plan_state is not None:
+                _, plan = self._plan_state
+                t_h = now + int(max(s.handover_lead_s, 1.2 * slow) * 1e9)
+                t_plan = (t_h - plan.t0_ns) * 1e-9
+                if plan.traj.t_f_s - t_plan < s.no_replan_last_s:
+                    continue
+                r = plan.sampler.row(t_plan)
+                self._request(StartState(tuple(r[0:3]), tuple(r[3:6]), tuple(r[9:12]), tuple(r[12:15])), t_h)
+                last_req = ts
+
+    planner_warm = False
+
+    def _request(self, start: StartState, t0_ns: int):
+        est = self._estimate
+        motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
+        self._req_id += 1
+        req = PlanRequest(self._req_id, start, motion, int(t0_ns))
+        self._requests[req.id] = req
+        if self._waiting_since_ns is None:
+            self._waiting_since_ns = self.clock_ns()
+        self.planner.submit(req)
+        self.planner_warm = True
+
+    # ------------------------------------------------------------ status
+    def _publish(self, now, tel, meas, deck, err, sp):
+        h = math.nan
+        if meas is not None and deck is not None:
+            R = frames.quat_to_matrix(deck.q_world_body)
+            h = float(R[:, 2] @ (meas.position_m - np.asarray(deck.p_world_m)))
+        snap = self.mocap.snapshot()
+        vb, db = snap.body(self.s.vehicle_body), snap.body(self.s.deck_body)
+        nxt = {"arming": "OFFBOARD and arm", "takeoff": "hover at the start", "hover": "first plan",
+               "execute": "touchdown", "follow": "touchdown", "touchdown": "disarm",
+               "climb_away": "LAND mode", "land_mode": "autopilot lands"}.get(self.phase, "")
+        if self.phase == "execute" and self._active is not None:
+            left = self._active.traj.t_f_s - (now - self._active.t0_ns) * 1e-9
+            nxt = f"touchdown in {max(left, 0.0):.2f} s"
+        self.status = FlightStatus(
+            self._t(now), self.phase, tel.mode, tel.armed,
+            tuple(meas.position_m) if meas is not None else (math.nan,) * 3,
+            tuple(meas.velocity_mps) if meas is not None else (math.nan,) * 3,
+            h, err if err is not None else math.nan, sp.thrust_normalized if sp is not None else 0.0,
+            self.plans_accepted, self.replans_late, self.replans_failed, self.last_solve_s, self._estimate_text, nxt,
+            None if self.failsafe is None else f"{self.failsafe[0]}: {self.failsafe[1]}",
+            vb.age_s(now) if vb else math.inf, db.age_s(now) if db else math.inf, tel.heartbeat_age_s,
+            self.status.ticks + 1)
+
+    # ------------------------------------------------------------ running
+    def run(self) -> "Flight":
+        """Run the loop and the supervisor until done (blocks). Ctrl-C: :meth:`interrupt` from the caller."""
+        from gcs.loop import run_deadline_loop
+        self.t_start_ns = self.clock_ns()
+        self.phase_t_ns = self.t_start_ns
+        self.rec.event("phase", "streaming setpoints; OFFBOARD, arming", phase="arming")
+        sup = threading.Thread(target=self.supervise, name="flight-supervisor", daemon=True)
+        sup.start()
+        deadline = self.t_start_ns + int(self.s.max_flight_s * 1e9)
+
+        def tick(k, t_deadline_ns, t_start_ns):
+            if t_start_ns > deadline and self.failsafe is None and self.phase not in ("done", "touchdown"):
+                self._failsafe(("planner_late", f"flight longer than {self.s.max_flight_s:g} s"), t_start_ns)
+            try:
+                return self.tick(k, t_deadline_ns, t_start_ns)
+            except Exception as exc:   # noqa: BLE001 - a bug must not leave the vehicle on a dead stream
+                import traceback
+                self.rec.event("error", "flight loop: " + "".join(traceback.format_exception_only(exc)).strip(),
+                               detail=traceback.format_exc())
+                if self.failsafe is None:
+                    self._failsafe(("internal_error", f"{type(exc).__name__}: {exc}"), t_start_ns)
+                    return True
+                return False
+        try:
+            self.loop_record = run_deadline_loop(tick, 1.0 / self.s.rate_hz, clock_ns=self.clock_ns,
+                                                 should_stop=self.stop_event.is_set,
+                                                 max_ticks=int((self.s.max_flight_s + 30.0) * self.s.rate_hz))
+        finally:
+            self.stop_event.set()
+            sup.join(2.0)
+        if self.outcome is None:
+            self.outcome = "aborted: stopped"
+        self.rec.event("outcome", self.outcome)
+        return self
+
+    def interrupt(self):
+        """Ctrl-C: the next tick takes the interrupt failsafe (LAND); the loop then ends."""
+        self.interrupted = True
+
+
+def _motion_dict(m: PlatformMotion) -> dict:
+    return {"position_m": list(m.position_m), "euler_rad": list(m.euler_rad),
+            **{d: [[t.amplitude, t.omega_radps, t.phase_rad] for t in m.terms(d)] for d in PLATFORM_DOFS}}
+
+
+def planning_problem(scenario: Scenario, settings: FlightSettings) -> Scenario:
+    """The problem the flight's planner solves: the scenario made flyable (planner.flyable)."""
+    return flyable(scenario, settings.envelope)
+
+
+def start_planner(scenario: Scenario, settings: FlightSettings, timeout_s: float = 120.0) -> PlannerWorker:
+    prob = planning_problem(scenario, settings)
+    w = PlannerWorker(prob.vehicle, settings.segments, structure_template(), len(prob.obstacles),
+                      prob.planner.approach).start()
+    return w

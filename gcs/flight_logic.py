@@ -1,0 +1,140 @@
+"""The flight's decisions as pure functions: failsafes, touchdown, take-off reference, velocity from mocap.
+
+No clocks, sockets or threads here: :mod:`gcs.flight` calls these each tick with what it measured.
+World frame ENU (z up), body FLU, quaternions w first.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.tracking import Reference
+from gcs.frames import quat_multiply, quat_to_matrix
+
+# What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
+# streaming (nothing fresh can be sent); "climb_away": abort the landing, fly to climb_away_m above
+# where the vehicle is and hold there, then LAND; "stop": stop streaming and leave the vehicle to its
+# own offboard-loss failsafe (the link itself is gone).
+ACTIONS = {
+    "mocap_stale": "land",
+    "heartbeat_lost": "stop",
+    "planner_failed": "climb_away",
+    "planner_late": "climb_away",
+    "tracking_error": "climb_away",
+    "rig_fault": "climb_away",
+    "interrupted": "land",
+    "internal_error": "land",
+}
+
+
+@dataclass(frozen=True)
+class FailsafeLimits:
+    mocap_stale_s: float = 0.2          # vehicle or deck pose older than this (DESIGN: PX4 wants 30-50 Hz)
+    heartbeat_timeout_s: float = 1.5    # 1 Hz heartbeats: one lost is normal, 1.5 s is not
+    tracking_error_max_m: float = 0.35  # |p* - p| while executing a plan
+    first_plan_timeout_s: float = 30.0  # from asking for the first plan to having one in hand
+
+
+@dataclass(frozen=True)
+class Health:
+    """What the loop knows this tick (ages in s; inf when never seen)."""
+
+    vehicle_pose_age_s: float
+    deck_pose_age_s: float
+    heartbeat_age_s: float
+    tracking_error_m: float | None     # None when no plan is being tracked
+    waiting_for_plan_s: float | None   # None unless waiting for the first plan
+    planner_failed: bool = False       # the planner process died or refused every start
+    rig_fault: str | None = None
+    interrupted: bool = False
+
+
+def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
+    """(cause, one-line reason) of the first failsafe that applies, in order of severity."""
+    if h.interrupted:
+        return "interrupted", "operator interrupt (Ctrl-C)"
+    if h.heartbeat_age_s > lim.heartbeat_timeout_s:
+        return "heartbeat_lost", f"no HEARTBEAT for {h.heartbeat_age_s:.2f} s (limit {lim.heartbeat_timeout_s:g} s)"
+    worst = max(h.vehicle_pose_age_s, h.deck_pose_age_s)
+    if worst > lim.mocap_stale_s:
+        which = "vehicle" if h.vehicle_pose_age_s >= h.deck_pose_age_s else "deck"
+        return "mocap_stale", f"{which} pose {worst:.3f} s old (limit {lim.mocap_stale_s:g} s)"
+    if h.rig_fault is not None:
+        return "rig_fault", f"rig fault: {h.rig_fault}"
+    if h.planner_failed:
+        return "planner_failed", "the planner failed"
+    if h.waiting_for_plan_s is not None and h.waiting_for_plan_s > lim.first_plan_timeout_s:
+        return "planner_late", f"no plan after {h.waiting_for_plan_s:.1f} s (limit {lim.first_plan_timeout_s:g} s)"
+    if h.tracking_error_m is not None and h.tracking_error_m > lim.tracking_error_max_m:
+        return "tracking_error", f"tracking error {h.tracking_error_m:.3f} m (limit {lim.tracking_error_max_m:g} m)"
+    return None
+
+
+def min_jerk_reference(t_s: float, p0_m, p1_m, duration_s: float, yaw_rad: float = 0.0) -> Reference:
+    """Minimum-jerk move from p0 to p1 (world ENU) over duration_s, held at p1 afterwards."""
+    p0, p1 = np.asarray(p0_m, float), np.asarray(p1_m, float)
+    s = min(max(t_s / duration_s, 0.0), 1.0)
+    pos = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+    vel = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / duration_s
+    acc = (60 * s - 180 * s ** 2 + 120 * s ** 3) / duration_s ** 2
+    d = p1 - p0
+    return Reference(p0 + pos * d, vel * d, acc * d, yaw_rad, np.zeros(3))
+
+
+def velocity_from_poses(t_s, p_world_m, window_s: float = 0.05) -> np.ndarray:
+    """Velocity (m/s, world) as the least-squares slope of the positions in the last window_s."""
+    t = np.asarray(t_s, float)
+    p = np.asarray(p_world_m, float)
+    if len(t) < 2:
+        return np.zeros(3)
+    keep = t >= t[-1] - window_s
+    if keep.sum() < 2:
+        keep[-2:] = True
+    t, p = t[keep], p[keep]
+    tc = t - t.mean()
+    den = float(tc @ tc)
+    return np.zeros(3) if den <= 0 else (tc @ (p - p.mean(axis=0))) / den
+
+
+def body_rates_from_quats(t0_s: float, q0, t1_s: float, q1) -> np.ndarray:
+    """Body rates (rad/s, FLU) that turn q0 into q1 in t1 - t0 (both world <- body)."""
+    dt = t1_s - t0_s
+    if dt <= 0:
+        return np.zeros(3)
+    a = np.asarray(q0, float)
+    dq = quat_multiply(np.array([a[0], -a[1], -a[2], -a[3]]), np.asarray(q1, float))
+    if dq[0] < 0:
+        dq = -dq
+    angle = 2.0 * math.atan2(float(np.linalg.norm(dq[1:])), float(dq[0]))
+    n = float(np.linalg.norm(dq[1:]))
+    return np.zeros(3) if n < 1e-12 else dq[1:] / n * angle / dt
+
+
+@dataclass(frozen=True)
+class DeckContact:
+    """The vehicle against the deck, from the two mocap poses (world ENU)."""
+
+    height_m: float             # vehicle origin above the deck plane, along the deck normal
+    lateral_m: float            # distance from the deck centre in the deck plane
+    normal_speed_mps: float     # relative velocity along the normal (negative: approaching)
+    attitude_error_rad: float   # angle of R_deck^T R_vehicle
+
+
+def deck_contact(p_vehicle_m, v_vehicle_mps, q_vehicle, p_deck_m, v_deck_mps, q_deck) -> DeckContact:
+    R_d = quat_to_matrix(q_deck)
+    n = R_d[:, 2]
+    rel = np.asarray(p_vehicle_m, float) - np.asarray(p_deck_m, float)
+    h = float(n @ rel)
+    lat = float(np.linalg.norm(rel - h * n))
+    vn = float(n @ (np.asarray(v_vehicle_mps, float) - np.asarray(v_deck_mps, float)))
+    R_rel = R_d.T @ quat_to_matrix(q_vehicle)
+    ang = math.acos(max(-1.0, min(1.0, (np.trace(R_rel) - 1.0) / 2.0)))
+    return DeckContact(h, lat, vn, ang)
+
+
+def is_touchdown(c: DeckContact, touchdown_height_m: float, deck_half_size_m: float) -> bool:
+    """The vehicle's origin within touchdown_height_m of the deck plane, over the deck."""
+    return c.height_m <= touchdown_height_m and c.lateral_m <= deck_half_size_m

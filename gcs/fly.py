@@ -1,0 +1,240 @@
+"""What `land fly` runs: open the vehicle link, mocap, rig and planner, preflight, fly, close, review.
+
+:func:`fly` is the same for hardware and for ``--dry-run``; :func:`dry_run` starts the software
+vehicle, the NatNet emulator and the emulated rig as separate processes on 127.0.0.1
+(sim.world.DryRunWorld) and calls :func:`fly` with their endpoints.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gcs.flight import Flight, FlightSettings, FlightStatus, start_planner
+
+
+class FlyError(RuntimeError):
+    """A preflight or set-up failure: ``str()`` is the one-line message for the operator."""
+
+
+@dataclass(frozen=True)
+class FlyEndpoints:
+    """Where the parts are: a pymavlink URL, the NatNet server, the rig (None: a fixed deck)."""
+
+    mavlink_url: str
+    natnet_server: tuple[str, int]
+    natnet_local_ip: str = "127.0.0.1"
+    rig_config: object | None = None      # rig.config.RigConfig
+    rig_bus: object | None = None         # rig.config.BusSettings
+    signing_key: bytes | None = None
+    baud: int = 921600
+
+
+@dataclass(frozen=True)
+class FlyReport:
+    outcome: str
+    run_dir: Path
+    touchdown: dict | None
+    failsafe: tuple[str, str] | None
+    failsafe_t_s: float | None
+    loop: dict = field(default_factory=dict)
+    plans: int = 0
+    replans_late: int = 0
+    replans_failed: int = 0
+    preflight: dict = field(default_factory=dict)
+
+
+class RigRunner:
+    """The rig in its own thread: home, go to the profile's start, stream the scenario's motion.
+
+    ``fault`` is the first stop reason that was not ours (EMCY, drive heartbeat lost, watchdog).
+    """
+
+    def __init__(self, cfg, bus, scenario, duration_s: float, recorder=None):
+        self.cfg, self.bus, self.scenario, self.duration_s = cfg, bus, scenario, duration_s
+        self.rec = recorder
+        self.fault: str | None = None
+        self.error: str | None = None
+        self.moving = threading.Event()
+        self.done = threading.Event()
+        self._stopping = False
+        self.rig = None
+        self._thread = threading.Thread(target=self._run, name="rig", daemon=True)
+
+    def start(self) -> "RigRunner":
+        self._thread.start()
+        return self
+
+    def _on_stop(self, reason: str):
+        if not self._stopping and self.fault is None:
+            self.fault = reason
+            if self.rec is not None:
+                self.rec.event("rig", f"rig stopped: {reason}", kind_detail="fault")
+
+    def _run(self):
+        from rig.app import open_rig, plan_scenario
+        from rig.kinematics import DeckPose
+        from rig.stream import stream_profile
+        try:
+            prof = plan_scenario(self.cfg, self.scenario, self.duration_s, fade_s=1.0)
+            taps = (self.rec.can_listener().on_message_received,) if self.rec is not None else ()
+            with open_rig(self.cfg, self.bus, False, taps=taps) as rig:
+                self.rig = rig
+                rig.on_stop.append(self._on_stop)
+                rig.home()
+                rig.move_to(DeckPose.from_array(prof.poses[0]))
+                self.moving.set()
+                result = stream_profile(rig, prof)
+                if not result.completed and not self._stopping and self.fault is None:
+                    self.fault = result.stop_reason or "stream ended"
+        except Exception as exc:   # noqa: BLE001 - any rig failure is a rig fault for the flight
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            if not self._stopping:
+                self.error = msg
+                self.fault = self.fault or msg
+        finally:
+            self.done.set()
+
+    def stop(self, timeout_s: float = 3.0):
+        self._stopping = True
+        if self.rig is not None:
+            try:
+                self.rig.stop("flight finished")
+            except Exception:  # noqa: BLE001
+                pass
+        self._thread.join(timeout_s)
+
+
+def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(step_s)
+    return bool(cond())
+
+
+def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),
+        on_flight=None, on_wait=None, files: dict | None = None, name: str | None = None) -> FlyReport:
+    """One landing against ``endpoints``. ``on_flight(flight)`` is called once before the loop
+    starts (tests inject faults), ``on_wait(flight)`` about 4 times a second from this thread while
+    it flies (the CLI's dashboard reads ``flight.status``). Ctrl-C in this thread is the interrupt
+    failsafe. Raises FlyError when preflight refuses (nothing armed)."""
+    from flightlog.recorder import Recorder
+    from gcs.link import LinkError, VehicleLink
+    from gcs.mocap import MocapClient, MocapConfig, MocapError
+    from gcs.preflight import run_preflight
+    rec = Recorder.create(log_dir, name or f"fly-{scenario.name}", files=files or {})
+    link = mocap = planner = rig = None
+    flight = None
+    pre = {}
+    try:
+        rec.event("preflight", "starting the planner process")
+        planner = start_planner(scenario, settings)
+        try:
+            link = VehicleLink(endpoints.mavlink_url, signing_key=endpoints.signing_key, baud=endpoints.baud,
+                               on_message=lambda d, m, t: rec.mavlink("in" if d == "rx" else "out", m.get_msgbuf()))
+            link.wait_heartbeat(10.0)
+            report = run_preflight(link, timeout_s=10.0)
+        except LinkError as exc:
+            raise FlyError(str(exc)) from None
+        pre = {"autopilot": report.autopilot, "mode": report.mode, "params": dict(report.params),
+               "problems": list(report.problems)}
+        rec.event("preflight", f"vehicle: {report.autopilot}, mode {report.mode}", **pre)
+        if not report.ok:
+            raise FlyError("preflight refused: " + "; ".join(report.problems))
+        if report.armed:
+            raise FlyError("preflight refused: the vehicle is already armed (expected disarmed on the ground)")
+        try:
+            link.request_message_intervals({"ATTITUDE_QUATERNION": 100, "LOCAL_POSITION_NED": 50,
+                                            "EXTENDED_SYS_STATE": 5, "SYS_STATUS": 2})
+        except LinkError as exc:
+            rec.event("preflight", f"message intervals not set: {exc}")
+        host, port = endpoints.natnet_server
+        mocap = MocapClient(MocapConfig(server_ip=host, local_ip=endpoints.natnet_local_ip, command_port=port,
+                                        stale_after_s=settings.limits.mocap_stale_s))
+        try:
+            mocap.start()
+        except (MocapError, OSError) as exc:
+            raise FlyError(f"mocap: {exc}") from None
+        if not _wait(lambda: not mocap.snapshot().is_stale(settings.vehicle_body, time.monotonic_ns()), 5.0):
+            raise FlyError(f"preflight refused: no fresh mocap pose of rigid body {settings.vehicle_body!r} "
+                           f"(bodies seen: {sorted(mocap.snapshot().ids_by_name)})")
+        if endpoints.rig_config is not None:
+            rig = RigRunner(endpoints.rig_config, endpoints.rig_bus, scenario, settings.max_flight_s + 30.0, rec).start()
+            if not _wait(lambda: rig.moving.is_set() or rig.done.is_set(), 30.0) or not rig.moving.is_set():
+                raise FlyError(f"preflight refused: the rig did not home and start moving ({rig.error or 'timeout'})")
+            rec.event("preflight", "rig homed and moving")
+        if not _wait(lambda: not mocap.snapshot().is_stale(settings.deck_body, time.monotonic_ns()), 5.0):
+            raise FlyError(f"preflight refused: no fresh mocap pose of rigid body {settings.deck_body!r}")
+        if not planner.wait_ready(120.0):
+            raise FlyError(f"preflight refused: the planner did not start ({planner.error or 'timeout'})")
+        rec.event("preflight", f"planner ready (NLP built in {planner.build_time_s:.2f} s)")
+        flight = Flight(scenario, settings, link, mocap, planner, rec, rig=rig)
+        if on_flight is not None:
+            on_flight(flight)
+        # the loop runs in its own thread; this (main) thread takes Ctrl-C and draws the dashboard
+        th = threading.Thread(target=flight.run, name="flight-loop", daemon=True)
+        th.start()
+        while th.is_alive():
+            try:
+                th.join(0.25)
+                if on_wait is not None:
+                    on_wait(flight)
+            except KeyboardInterrupt:
+                flight.interrupt()
+    finally:
+        if rig is not None:
+            rig.stop()
+        if planner is not None:
+            planner.close()
+        if mocap is not None:
+            mocap.close()
+        if link is not None:
+            link.close()
+        summary = {"command": "land fly", "scenario": scenario.name}
+        if flight is not None:
+            from gcs.loop import period_stats
+            loop = period_stats(flight.loop_record) if flight.loop_record is not None and flight.loop_record.ticks > 1 else {}
+            summary.update({"outcome": flight.outcome, "touchdown": flight.touchdown,
+                            "failsafe": list(flight.failsafe) if flight.failsafe else None,
+                            "loop": loop, "plans": flight.plans_accepted, "replans_late": flight.replans_late,
+                            "replans_failed": flight.replans_failed, "preflight": pre})
+        run_dir = rec.close(summary)
+    fs_t = None
+    if flight.failsafe_t_ns is not None:
+        fs_t = (flight.failsafe_t_ns - flight.t_start_ns) * 1e-9
+    return FlyReport(flight.outcome, run_dir, flight.touchdown, flight.failsafe, fs_t, summary.get("loop", {}),
+                     flight.plans_accepted, flight.replans_late, flight.replans_failed, pre)
+
+
+def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettings(), workdir=None,
+            on_flight=None, on_wait=None, on_world=None, files: dict | None = None, mass_scale: float = 1.0,
+            wind_mps=(0.0, 0.0, 0.0)) -> tuple[FlyReport, dict | None]:
+    """`land fly --dry-run`: the world as separate processes, then :func:`fly` against it.
+    Returns the flight's report and the software vehicle's own (true) report."""
+    import tempfile
+    from sim.world import DryRunWorld
+    tmp = None
+    if workdir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="land-dry-run-")
+        workdir = tmp.name
+    try:
+        with DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps) as world:
+            world.start()
+            if on_world is not None:
+                on_world(world)
+            ep = world.endpoints
+            report = fly(scenario, FlyEndpoints(ep.mavlink_url, tuple(ep.natnet_server), rig_config=ep.rig_config,
+                                                rig_bus=ep.rig_bus),
+                         log_dir=log_dir, settings=settings, on_flight=on_flight, on_wait=on_wait, files=files,
+                         name=f"fly-dry-run-{scenario.name}")
+            time.sleep(0.3)
+            truth = world.read_vehicle_report()
+        return report, truth
+    finally:
+        if tmp is not None:
+            tmp.cleanup()

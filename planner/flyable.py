@@ -1,0 +1,51 @@
+"""What `land fly` plans: the scenario's problem tightened so that a real vehicle can track it.
+
+The paper's problem (eq. 24) bounds thrust and torques apart and nothing else, and its optimum is
+bang-bang: thrust at T_min or T_max with full torques and body rates of 10-35 rad/s. A quadrotor
+makes thrust and torques with the same four rotors, its rotors lag, and its rate loop saturates:
+such a plan asks negative or over-limit rotor thrust on nearly every sample (bench/RESULTS.md).
+:func:`flyable` adds what the vehicle needs, each as data with units in :class:`FlightEnvelope`:
+per-rotor thrust bounds (quad-X geometry), body-rate and jerk limits where the scenario sets none
+or looser ones, and a touchdown approach (planner.scenario.Approach). Pure: scenario in, scenario out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from planner.scenario import Approach, Scenario
+
+
+@dataclass(frozen=True)
+class FlightEnvelope:
+    """Limits a plan must keep to be flown (defaults: a ~0.5-0.7 kg lab quadrotor, PX4 inner loops)."""
+
+    arm_length_m: float = 0.17                   # centre to rotor axis, X configuration
+    yaw_moment_per_thrust_m: float = 0.016       # rotor drag moment per thrust (N m / N)
+    body_rate_limit_radps: tuple[float, float, float] = (3.0, 3.0, 3.0)   # what the rate loop follows closely
+    jerk_limit_mps3: tuple[float, float, float] = (20.0, 20.0, 40.0)      # rotor lag: thrust cannot jump
+    approach: Approach = Approach()
+    # Share of T_max a plan may use, per rotor: the rest is the feedback's (wind, model error). At
+    # the rotor limits the mixer saturates and attitude control is lost; with 10 % at the bottom the
+    # nominal lab-deck vehicle lost control in the descent, 20 % landed at -0.31 m/s, 17 deg.
+    thrust_fraction: tuple[float, float] = (0.3, 0.8)
+
+
+def _tighter(a, b):
+    return b if a is None else tuple(min(x, y) for x, y in zip(a, b))
+
+
+def flyable(scenario: Scenario, envelope: FlightEnvelope = FlightEnvelope()) -> Scenario:
+    """``scenario`` with the envelope's limits added (the tighter of the scenario's and the envelope's)."""
+    v = scenario.vehicle
+    lo, hi = envelope.thrust_fraction
+    vehicle = replace(v,
+                      thrust_min_n=max(v.thrust_min_n, lo * v.thrust_max_n),
+                      thrust_max_n=hi * v.thrust_max_n,
+                      arm_length_m=v.arm_length_m if v.arm_length_m is not None else envelope.arm_length_m,
+                      yaw_moment_per_thrust_m=(v.yaw_moment_per_thrust_m if v.arm_length_m is not None
+                                               else envelope.yaw_moment_per_thrust_m),
+                      body_rate_limit_radps=_tighter(v.body_rate_limit_radps, envelope.body_rate_limit_radps),
+                      jerk_limit_mps3=_tighter(v.jerk_limit_mps3, envelope.jerk_limit_mps3))
+    planner = replace(scenario.planner, approach=scenario.planner.approach or envelope.approach)
+    return replace(scenario, vehicle=vehicle, planner=planner)

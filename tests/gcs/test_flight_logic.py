@@ -1,0 +1,81 @@
+"""gcs.flight_logic: failsafe causes and their order, touchdown geometry, references, velocity."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
+                              failsafe_cause, is_touchdown, min_jerk_reference, velocity_from_poses)
+from gcs.frames import euler_to_quat
+
+LIM = FailsafeLimits()
+
+
+def _h(**kw):
+    base = dict(vehicle_pose_age_s=0.01, deck_pose_age_s=0.01, heartbeat_age_s=0.5, tracking_error_m=0.05,
+                waiting_for_plan_s=None)
+    base.update(kw)
+    return Health(**base)
+
+
+def test_healthy_is_no_failsafe():
+    assert failsafe_cause(_h(), LIM) is None
+
+
+@pytest.mark.parametrize("kw, cause, action", [
+    (dict(vehicle_pose_age_s=0.25), "mocap_stale", "land"),
+    (dict(deck_pose_age_s=0.21), "mocap_stale", "land"),
+    (dict(heartbeat_age_s=1.6), "heartbeat_lost", "stop"),
+    (dict(planner_failed=True), "planner_failed", "climb_away"),
+    (dict(waiting_for_plan_s=30.5), "planner_late", "climb_away"),
+    (dict(tracking_error_m=0.36), "tracking_error", "climb_away"),
+    (dict(rig_fault="EMCY 0x8611 on heave"), "rig_fault", "climb_away"),
+    (dict(interrupted=True), "interrupted", "land"),
+])
+def test_each_cause_and_its_action(kw, cause, action):
+    c = failsafe_cause(_h(**kw), LIM)
+    assert c is not None and c[0] == cause and ACTIONS[cause] == action
+
+
+def test_limits_are_strict_and_order_is_by_severity():
+    assert failsafe_cause(_h(vehicle_pose_age_s=0.2, tracking_error_m=0.35, heartbeat_age_s=1.5), LIM) is None
+    # Ctrl-C first, then the link, then mocap (without which nothing fresh can be sent)
+    assert failsafe_cause(_h(interrupted=True, heartbeat_age_s=9), LIM)[0] == "interrupted"
+    assert failsafe_cause(_h(heartbeat_age_s=9, vehicle_pose_age_s=9), LIM)[0] == "heartbeat_lost"
+    assert failsafe_cause(_h(vehicle_pose_age_s=9, tracking_error_m=9), LIM)[0] == "mocap_stale"
+    assert "0.250 s old" in failsafe_cause(_h(vehicle_pose_age_s=0.25), LIM)[1]
+
+
+def test_deck_contact_against_closed_form():
+    # deck rolled 0.2 rad about x at the origin; vehicle 0.1 m along its normal and 0.05 m along its x
+    qd = euler_to_quat((0.2, 0.0, 0.0))
+    n = np.array([0.0, -math.sin(0.2), math.cos(0.2)])
+    p = 0.1 * n + np.array([0.05, 0.0, 0.0])
+    c = deck_contact(p, -0.3 * n, euler_to_quat((0.0, 0.0, 0.0)), np.zeros(3), np.zeros(3), qd)
+    assert c.height_m == pytest.approx(0.1) and c.lateral_m == pytest.approx(0.05)
+    assert c.normal_speed_mps == pytest.approx(-0.3) and c.attitude_error_rad == pytest.approx(0.2)
+    assert not is_touchdown(c, 0.02, 0.4)
+    c2 = deck_contact(0.01 * n, np.zeros(3), qd, np.zeros(3), np.zeros(3), qd)
+    assert is_touchdown(c2, 0.02, 0.4) and c2.attitude_error_rad == pytest.approx(0.0, abs=1e-7)
+    c3 = deck_contact(0.01 * n + np.array([0.5, 0, 0]), np.zeros(3), qd, np.zeros(3), np.zeros(3), qd)
+    assert not is_touchdown(c3, 0.02, 0.4)    # off the deck
+
+
+def test_min_jerk_reference_ends_and_midpoint():
+    r0 = min_jerk_reference(0.0, [0, 0, 0], [1, 2, 3], 4.0)
+    r1 = min_jerk_reference(4.0, [0, 0, 0], [1, 2, 3], 4.0)
+    rm = min_jerk_reference(2.0, [0, 0, 0], [1, 2, 3], 4.0)
+    assert np.allclose(r0.position_m, 0) and np.allclose(r0.velocity_mps, 0) and np.allclose(r0.acceleration_mps2, 0)
+    assert np.allclose(r1.position_m, [1, 2, 3]) and np.allclose(r1.velocity_mps, 0)
+    assert np.allclose(rm.position_m, [0.5, 1, 1.5])
+    assert np.allclose(rm.velocity_mps, np.array([1, 2, 3]) * 1.875 / 4.0)   # peak of 30 s^2 (1-s)^2 / T
+    assert np.allclose(min_jerk_reference(9.0, [0, 0, 0], [1, 2, 3], 4.0).position_m, [1, 2, 3])
+
+
+def test_velocity_and_rates_from_poses():
+    t = np.arange(0, 0.2, 1 / 120)
+    p = np.column_stack([0.3 * t, -0.1 * t, 1 + 0.0 * t])
+    assert np.allclose(velocity_from_poses(t, p), [0.3, -0.1, 0.0])
+    q0, q1 = euler_to_quat((0, 0, 0.0)), euler_to_quat((0, 0, 0.05))
+    assert np.allclose(body_rates_from_quats(0.0, q0, 0.01, q1), [0, 0, 5.0])

@@ -1,0 +1,82 @@
+"""planner.flyable and the touchdown approach (planner.scenario.Approach) of the NLP."""
+
+import numpy as np
+import pytest
+
+from gcs.frames import euler_to_matrix
+from planner.api import plan
+from planner.flatness import allocation_matrix
+from planner.flyable import FlightEnvelope, flyable
+from planner.platform import platform_state
+from planner.scenario import Approach, ScenarioError, load_scenario, scenarios_dir
+
+
+def _approach_margins(traj, motion, ap: Approach):
+    """Per sample before t_f: h - slope * r (cone) and sink bound - sink (both >= 0 when kept)."""
+    cone, sink = [], []
+    for k in range(len(traj.t_s) - 1):
+        st = platform_state(motion, traj.t_s[k])
+        n = euler_to_matrix(st.euler_rad)[:, 2]
+        rel = traj.position_m[k] - st.position_m
+        h = float(n @ rel)
+        r = float(np.linalg.norm(rel - h * n))
+        cone.append(h - ap.cone_slope * r)
+        sink.append(float(n @ (traj.velocity_mps[k] - st.velocity_mps)) + ap.speed_mps + h / ap.time_constant_s)
+    return np.array(cone), np.array(sink)
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_scenario(scenarios_dir() / "lab-deck.toml")
+
+
+@pytest.fixture(scope="module")
+def lab_plans(lab):
+    return plan(lab, 100), plan(flyable(lab), 100)
+
+
+def test_flyable_tightens_and_keeps_the_scenario(lab):
+    env = FlightEnvelope()
+    f = flyable(lab, env)
+    v = f.vehicle
+    assert v.thrust_max_n == pytest.approx(env.thrust_fraction[1] * lab.vehicle.thrust_max_n)
+    assert v.thrust_min_n == pytest.approx(env.thrust_fraction[0] * lab.vehicle.thrust_max_n)
+    assert v.body_rate_limit_radps == env.body_rate_limit_radps and v.jerk_limit_mps3 == env.jerk_limit_mps3
+    assert v.arm_length_m == env.arm_length_m and f.planner.approach == env.approach
+    assert f.platform == lab.platform and f.start == lab.start and v.mass_kg == lab.vehicle.mass_kg
+    # a scenario's own tighter limit wins
+    exp = load_scenario(scenarios_dir() / "paper-experiment.toml")
+    g = flyable(exp, FlightEnvelope(body_rate_limit_radps=(5.0, 5.0, 5.0)))
+    assert g.vehicle.body_rate_limit_radps == (3.0, 3.0, 3.0)
+
+
+def test_flyable_plan_keeps_the_approach_and_the_rotors(lab, lab_plans):
+    plain, fly = lab_plans
+    assert fly.solved, fly.status
+    ap = flyable(lab).planner.approach
+    cone, sink = _approach_margins(fly.trajectory, lab.platform, ap)
+    assert cone.min() >= -1e-4 and sink.min() >= -1e-4
+    # the paper's plan skims the deck and brakes at the last instant: it breaks both
+    cone0, sink0 = _approach_margins(plain.trajectory, lab.platform, ap)
+    assert cone0.min() < -0.01 and sink0.min() < -0.3
+    # every rotor within the envelope's share of its range (quad X, arm 0.17 m)
+    tr = fly.trajectory
+    f = np.linalg.solve(allocation_matrix(0.17, 0.016), np.column_stack([tr.thrust_n, tr.torque_nm]).T).T
+    fmax = lab.vehicle.thrust_max_n / 4
+    assert f.min() >= 0.3 * fmax - 1e-3 and f.max() <= 0.8 * fmax + 1e-3
+    assert np.abs(tr.body_rate_radps).max() <= 3.0 + 1e-3
+    assert fly.t_f_s > plain.t_f_s     # what flyability costs
+
+
+def test_approach_keys_in_the_scenario_file(tmp_path, lab):
+    text = (scenarios_dir() / "lab-deck.toml").read_text()
+    p = tmp_path / "a.toml"
+    p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3"))
+    sc = load_scenario(p)
+    assert sc.planner.approach == Approach(0.2, 0.3)
+    p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2"))
+    with pytest.raises(ScenarioError, match="approach_time_constant_s"):
+        load_scenario(p)
+    p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = -1\napproach_time_constant_s = 0.3"))
+    with pytest.raises(ScenarioError, match="approach_speed_mps"):
+        load_scenario(p)
