@@ -23,7 +23,7 @@ Channels:
 Wire format, one datagram per message, little-endian::
 
     header  "<2sBB"   magic b"CU", version 1, kind (0 frame, 1 hello, 2 goodbye)
-    frame   "<IBBd"   arbitration id, flags, dlc, timestamp (s, the sender's time.time())
+    frame   "<IBBd"   arbitration id, flags, dlc, timestamp (s, the sender's time.time() at send)
             data      the remaining bytes (0-8, CAN FD 0-64)
 
 flags: bit 0 extended id, 1 remote (RTR), 2 error frame, 3 FD, 4 bit-rate switch, 5 error state
@@ -71,14 +71,15 @@ def parse_address(text: str, what: str = "channel") -> tuple[str, int]:
     return str(ip), int(port)
 
 
-def encode_message(msg: can.Message) -> bytes:
-    """One CAN frame as a datagram (see the module doc)."""
+def encode_message(msg: can.Message, timestamp: float | None = None) -> bytes:
+    """One CAN frame as a datagram (see the module doc); ``timestamp`` (s) instead of the message's."""
     flags = ((F_EXTENDED if msg.is_extended_id else 0) | (F_REMOTE if msg.is_remote_frame else 0)
              | (F_ERROR if msg.is_error_frame else 0) | (F_FD if msg.is_fd else 0)
              | (F_BRS if msg.bitrate_switch else 0) | (F_ESI if msg.error_state_indicator else 0))
     data = bytes(msg.data or b"")
     return (_HEADER.pack(MAGIC, VERSION, KIND_FRAME)
-            + _FRAME.pack(msg.arbitration_id, flags, msg.dlc, float(msg.timestamp)) + data)
+            + _FRAME.pack(msg.arbitration_id, flags, msg.dlc, float(msg.timestamp if timestamp is None else timestamp))
+            + data)
 
 
 def decode_datagram(data: bytes, channel=None) -> tuple[int, can.Message | None]:
@@ -175,7 +176,8 @@ class UdpCanBus(can.BusABC):
         return self._sock.fileno()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._sendto(encode_message(msg), self.peers(), count=True)
+        # stamped when sent, as python-can's virtual bus does (canopen leaves timestamps at 0)
+        self._sendto(encode_message(msg, time.time()), self.peers(), count=True)
 
     def _sendto(self, data: bytes, addresses, *, count: bool = False) -> None:
         if count and not addresses:

@@ -117,7 +117,7 @@ def sized_rig_config(scenario, base: RigConfig | None = None) -> RigConfig:
     wide = [replace(base.heave, travel=(0.0, 2.0 * neutral), velocity_max=1e3, acceleration_max=1e4),
             replace(base.roll, travel=(-math.pi, math.pi), velocity_max=1e3, acceleration_max=1e4),
             replace(base.pitch, travel=(-math.pi, math.pi), velocity_max=1e3, acceleration_max=1e4)]
-    cfg = replace(base, name=f"dry-run-{scenario.name}", source="<memory>",
+    cfg = replace(base, name=f"sized-{scenario.name}", source="<memory>",
                   limits=DeckLimits((0.01, 2.0 * neutral - 0.01), tilt_max[0], tilt_max[1]), neutral_heave_m=neutral,
                   world_position_m=tuple(float(x) for x in mo.position_m), heave=wide[0], roll=wide[1], pitch=wide[2],
                   roll_linkage=roll_link, pitch_linkage=pitch_link)
@@ -141,13 +141,31 @@ def sized_rig_config(scenario, base: RigConfig | None = None) -> RigConfig:
     return replace(cfg, heave=axes[0], roll=axes[1], pitch=axes[2])
 
 
+def dry_run_timing(cfg: RigConfig) -> RigConfig:
+    """``cfg`` with watchdog margins for emulated drives (named ``<name>-dry-run``).
+
+    The emulated drives are Python threads on the same, possibly loaded, machine as the ground
+    station, not hardware: their heartbeats left up to 80 ms late (at a load of 1.5 on 2 CPUs,
+    measured at the sender) where a real drive's are punctual to the millisecond. Every watchdog
+    stays on: the heartbeat timeout becomes 1.9 periods (still "a lost heartbeat is noticed
+    before the second"), the status timeout at least 0.25 s, the drives' timeout on our
+    heartbeat at least 0.6 s.
+    """
+    t = cfg.timing
+    timing = replace(t, heartbeat_timeout_s=max(t.heartbeat_timeout_s, 1.9 * t.heartbeat_period_s),
+                     status_timeout_s=max(t.status_timeout_s, 0.25),
+                     gcs_heartbeat_timeout_s=max(t.gcs_heartbeat_timeout_s, 0.6))
+    return replace(cfg, name=f"{cfg.name}-dry-run", timing=timing)
+
+
 def dry_run_rig_config(scenario) -> RigConfig:
     """The rig of a dry run: rigs/lab-rig.toml if it plays the scenario's motion (rig.app's
-    checks, 60 s, default fade) with its deck where the scenario has it, else :func:`sized_rig_config`."""
+    checks, 60 s, default fade) with its deck where the scenario has it, else
+    :func:`sized_rig_config`; either with :func:`dry_run_timing`."""
     lab = load_rig(default_rig_path())
     if np.allclose(lab.world_position_m, scenario.platform.position_m, atol=1e-6) and _plays(lab, scenario):
-        return lab
-    return sized_rig_config(scenario, lab)
+        return dry_run_timing(lab)
+    return dry_run_timing(sized_rig_config(scenario, lab))
 
 
 def _deck_top_m(cfg: RigConfig, half_size_m: float) -> float:
@@ -405,6 +423,9 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
     from rig.kinematics import UnreachableError
     from rig.udp_can import UdpCanBus
     from sim.rig_emulator import SoftwareRig
+    # the drives' heartbeat and PDO threads wait for the GIL behind the emulator and truth
+    # threads: hand it over every 1 ms instead of 5 ms
+    sys.setswitchinterval(0.001)
     bus = UdpCanBus("listen:127.0.0.1:0")
     port = bus.local_address[1]
     sr = SoftwareRig(cfg, bus=bus).start()

@@ -70,9 +70,11 @@ def test_frames_flow_both_ways_and_a_server_relays_between_clients(server):
         while len(server.peers()) < 2 and time.monotonic() < deadline:   # the hellos arrive
             server.recv(0.05)
         assert set(server.peers()) == {a.local_address, b.local_address}
-        a.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False, timestamp=time.time()))
+        a.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False))
+        t_sent = time.time()
         got = _recv(server)
         assert got.arbitration_id == 0x701 and bytes(got.data) == b"\x05" and got.is_rx
+        assert abs(got.timestamp - t_sent) < 0.5                # stamped by the sender when sent
         relayed = _recv(b)                      # b is on the same "bus" and hears a's frame
         assert relayed.arbitration_id == 0x701
         server.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
