@@ -14,6 +14,7 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/land plan --scenario scenarios/paper-fig6.toml --out out/paper-fig6.csv --plot out/
+	$(VENV)/bin/land fly --dry-run --no-dashboard
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -637,6 +637,119 @@ def review_cmd(
 # ==== end review ==============================================================================
 
 # ==== fly (issue 7) ===========================================================================
+
+def _dashboard(st):
+    from rich.table import Table
+    t = Table(title=f"land fly: {st.phase}", show_header=False, expand=False)
+    t.add_column("what", style="bold")
+    t.add_column("value")
+    f = lambda v, fmt: "-" if v is None or (isinstance(v, float) and v != v) else format(v, fmt)  # noqa: E731
+    t.add_row("time", f"{st.t_s:.2f} s")
+    t.add_row("vehicle", f"{st.mode or '?'}, {'armed' if st.armed else 'disarmed'}, heartbeat {f(st.heartbeat_age_s, '.2f')} s ago")
+    t.add_row("position (ENU)", " ".join(f(x, "+.3f") for x in st.p_world_m) + " m")
+    t.add_row("velocity (ENU)", " ".join(f(x, "+.2f") for x in st.v_world_mps) + " m/s")
+    t.add_row("above deck", f(st.deck_height_m, ".3f") + " m")
+    t.add_row("tracking error", f(st.tracking_error_m, ".3f") + " m")
+    t.add_row("thrust", f"{st.thrust_01:.2f}")
+    t.add_row("mocap age", f"vehicle {f(st.vehicle_pose_age_s * 1e3, '.0f')} ms, deck {f(st.deck_pose_age_s * 1e3, '.0f')} ms")
+    t.add_row("deck estimate", st.estimate)
+    t.add_row("plans", f"{st.plans} accepted, {st.replans_late} late, {st.replans_failed} failed, last solve {f(st.last_solve_s, '.3f')} s")
+    t.add_row("next", st.next_event)
+    if st.failsafe:
+        t.add_row("FAILSAFE", st.failsafe, style="red")
+    return t
+
+
+@land_app.command("fly")
+def fly_cmd(
+    scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: lab-deck)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Fly the software vehicle, NatNet emulator and emulated rig (separate processes on 127.0.0.1)."),
+    log_dir: Path = typer.Option(Path("logs"), "--log-dir", help="The run's log folder is made inside this folder."),
+    mavlink: Optional[str] = typer.Option(None, "--mavlink", help="pymavlink URL of the vehicle, e.g. udpin:0.0.0.0:14550 or /dev/ttyACM0."),
+    baud: int = typer.Option(921600, "--baud", help="Serial baud rate."),
+    natnet: Optional[str] = typer.Option(None, "--natnet", help="Motive's address HOST[:COMMAND_PORT] (default port 1510)."),
+    local_ip: str = typer.Option("0.0.0.0", "--local-ip", help="This computer's address on the mocap network."),
+    rig: Optional[Path] = typer.Option(None, "--rig", help="Rig file (default rigs/lab-rig.toml); --no-rig for a fixed deck."),
+    no_rig: bool = typer.Option(False, "--no-rig", help="The deck does not move (no rig to drive)."),
+    signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file (32 bytes or 64 hex)."),
+    dashboard: bool = typer.Option(True, "--dashboard/--no-dashboard", help="Live dashboard while flying."),
+) -> None:
+    """Fly one landing: preflight, take-off, plan, execute with replans, touchdown, disarm; then review."""
+    from gcs.fly import FlyEndpoints, FlyError, dry_run as run_dry, fly
+    from gcs.flight import FlightSettings
+    from planner.scenario import scenarios_dir
+    scenario = scenario or scenarios_dir() / "lab-deck.toml"
+    sc = _load_scenario_or_fail(scenario)
+    if log_dir.exists() and not log_dir.is_dir():
+        fail(f"--log-dir {log_dir}: is a file, expected a folder")
+    settings = FlightSettings()
+    files = {"scenario.toml": Path(scenario).read_text()}
+    live = None
+    if dashboard and out.is_terminal:
+        from rich.live import Live
+        live = Live(_dashboard(settings and __import__("gcs.flight", fromlist=["FlightStatus"]).FlightStatus()),
+                    console=out, refresh_per_second=4)
+    on_wait = (lambda fl: live.update(_dashboard(fl.status))) if live is not None else None
+    try:
+        if live is not None:
+            live.start()
+        if dry_run:
+            if mavlink or natnet or rig:
+                fail("--dry-run starts its own vehicle, mocap and rig: drop --mavlink, --natnet and --rig")
+            report, truth = run_dry(sc, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files)
+        else:
+            if not mavlink or not natnet:
+                fail("a real flight needs --mavlink URL and --natnet HOST (or use --dry-run)")
+            from gcs.link import LinkError, load_signing_key
+            key = None
+            if signing_key is not None:
+                try:
+                    key = load_signing_key(signing_key)
+                except LinkError as exc:
+                    fail(str(exc))
+            host, _, port = natnet.partition(":")
+            if port and not port.isdigit():
+                fail(f"--natnet {natnet}: expected HOST or HOST:PORT with a numeric port")
+            rig_cfg = bus = None
+            if not no_rig:
+                from rig.config import RigConfigError, default_rig_path, load_rig
+                try:
+                    rig_cfg = load_rig(rig or default_rig_path())
+                except RigConfigError as exc:
+                    fail(str(exc))
+                bus = rig_cfg.bus
+            ep = FlyEndpoints(mavlink, (host, int(port or 1510)), local_ip, rig_cfg, bus, key, baud)
+            report, truth = fly(sc, ep, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files), None
+    except FlyError as exc:
+        if live is not None:
+            live.stop()
+        fail(str(exc), 1)
+    finally:
+        if live is not None:
+            live.stop()
+    out.print(f"outcome: {report.outcome}", markup=False, highlight=False)
+    if report.touchdown:
+        td = report.touchdown
+        out.print(f"touchdown (mocap): {td['position_error_m'] * 100:.1f} cm from the deck centre, "
+                  f"{td['relative_velocity_mps']:+.3f} m/s along the normal, attitude {td['attitude_error_deg']:.1f} deg",
+                  markup=False, highlight=False)
+    if truth and truth.get("contacts"):
+        c = truth["contacts"][0]
+        out.print(f"touchdown (software vehicle, truth): {c}", markup=False, highlight=False)
+    lp = report.loop
+    if lp:
+        out.print(f"setpoint loop: period p50 {lp.get('period_ms_p50', float('nan')):.2f} ms, p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "
+                  f"max {lp.get('period_ms_max', float('nan')):.2f} ms, misses {lp.get('misses')}", markup=False, highlight=False)
+    plots = report.run_dir / "plots"
+    try:
+        from flightlog.review import review_run
+        rv = review_run(report.run_dir, plot_dir=plots)
+        out.print(f"log: {report.run_dir}; plots and report: {plots}", markup=False, highlight=False)
+    except Exception as exc:  # noqa: BLE001 - the flight is over; say why the review failed
+        out.print(f"log: {report.run_dir} (review failed: {exc})", markup=False, highlight=False)
+    if report.outcome != "landed":
+        raise typer.Exit(1)
+
 # ==== end fly =================================================================================
 
 

@@ -217,14 +217,18 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
     """`land fly --dry-run`: the world as separate processes, then :func:`fly` against it.
     Returns the flight's report and the software vehicle's own (true) report."""
     import tempfile
-    from sim.world import DryRunWorld
+    from sim.world import DryRunWorld, WorldError
     tmp = None
     if workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="land-dry-run-")
         workdir = tmp.name
     try:
-        with DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps) as world:
-            world.start()
+        try:
+            world_cm = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps)
+            world = world_cm.__enter__()
+        except WorldError as exc:
+            raise FlyError(f"dry run: {exc}") from None
+        with world_cm:
             if on_world is not None:
                 on_world(world)
             ep = world.endpoints

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from planner.scenario import Approach, Scenario
+from planner.scenario import G_MPS2, Approach, Scenario
 
 
 @dataclass(frozen=True)
@@ -25,10 +25,13 @@ class FlightEnvelope:
     body_rate_limit_radps: tuple[float, float, float] = (3.0, 3.0, 3.0)   # what the rate loop follows closely
     jerk_limit_mps3: tuple[float, float, float] = (20.0, 20.0, 40.0)      # rotor lag: thrust cannot jump
     approach: Approach = Approach()
-    # Share of T_max a plan may use, per rotor: the rest is the feedback's (wind, model error). At
-    # the rotor limits the mixer saturates and attitude control is lost; with 10 % at the bottom the
-    # nominal lab-deck vehicle lost control in the descent, 20 % landed at -0.31 m/s, 17 deg.
-    thrust_fraction: tuple[float, float] = (0.3, 0.8)
+    # What a plan may use of the thrust: at least hover_fraction_min of the hover thrust m g, at most
+    # max_fraction of T_max (per rotor with the geometry); the rest is the feedback's (wind, model
+    # error). At the rotor limits the mixer saturates and attitude control is lost: lab-deck with
+    # T >= 0.29 m g lost control in the descent, 0.57 m g landed at -0.31 m/s and 17 deg, 0.86 m g
+    # at -0.16 m/s and 3 deg (bench/RESULTS.md).
+    hover_fraction_min: float = 0.85
+    max_fraction: float = 0.8
 
 
 def _tighter(a, b):
@@ -38,10 +41,9 @@ def _tighter(a, b):
 def flyable(scenario: Scenario, envelope: FlightEnvelope = FlightEnvelope()) -> Scenario:
     """``scenario`` with the envelope's limits added (the tighter of the scenario's and the envelope's)."""
     v = scenario.vehicle
-    lo, hi = envelope.thrust_fraction
     vehicle = replace(v,
-                      thrust_min_n=max(v.thrust_min_n, lo * v.thrust_max_n),
-                      thrust_max_n=hi * v.thrust_max_n,
+                      thrust_min_n=max(v.thrust_min_n, envelope.hover_fraction_min * v.mass_kg * G_MPS2),
+                      thrust_max_n=envelope.max_fraction * v.thrust_max_n,
                       arm_length_m=v.arm_length_m if v.arm_length_m is not None else envelope.arm_length_m,
                       yaw_moment_per_thrust_m=(v.yaw_moment_per_thrust_m if v.arm_length_m is not None
                                                else envelope.yaw_moment_per_thrust_m),

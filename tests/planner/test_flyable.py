@@ -39,8 +39,8 @@ def test_flyable_tightens_and_keeps_the_scenario(lab):
     env = FlightEnvelope()
     f = flyable(lab, env)
     v = f.vehicle
-    assert v.thrust_max_n == pytest.approx(env.thrust_fraction[1] * lab.vehicle.thrust_max_n)
-    assert v.thrust_min_n == pytest.approx(env.thrust_fraction[0] * lab.vehicle.thrust_max_n)
+    assert v.thrust_max_n == pytest.approx(env.max_fraction * lab.vehicle.thrust_max_n)
+    assert v.thrust_min_n == pytest.approx(env.hover_fraction_min * lab.vehicle.mass_kg * 9.81, rel=1e-3)
     assert v.body_rate_limit_radps == env.body_rate_limit_radps and v.jerk_limit_mps3 == env.jerk_limit_mps3
     assert v.arm_length_m == env.arm_length_m and f.planner.approach == env.approach
     assert f.platform == lab.platform and f.start == lab.start and v.mass_kg == lab.vehicle.mass_kg
@@ -63,7 +63,7 @@ def test_flyable_plan_keeps_the_approach_and_the_rotors(lab, lab_plans):
     tr = fly.trajectory
     f = np.linalg.solve(allocation_matrix(0.17, 0.016), np.column_stack([tr.thrust_n, tr.torque_nm]).T).T
     fmax = lab.vehicle.thrust_max_n / 4
-    assert f.min() >= 0.3 * fmax - 1e-3 and f.max() <= 0.8 * fmax + 1e-3
+    assert f.min() >= 0.85 * lab.vehicle.mass_kg * 9.81 / 4 - 1e-3 and f.max() <= 0.8 * fmax + 1e-3
     assert np.abs(tr.body_rate_radps).max() <= 3.0 + 1e-3
     assert fly.t_f_s > plain.t_f_s     # what flyability costs
 

@@ -1,0 +1,66 @@
+"""`land fly --dry-run` end to end: separate vehicle, mocap and rig processes on 127.0.0.1.
+
+The deck's motion is estimated from mocap (the flight is never given it). Each flight is bounded by
+FlightSettings.max_flight_s and the world's processes are stopped on exit.
+"""
+
+import math
+import time
+
+import pytest
+
+from gcs.flight import FlightSettings
+from gcs.fly import dry_run
+from planner.scenario import load_scenario, scenarios_dir
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_scenario(scenarios_dir() / "lab-deck.toml")
+
+
+def test_lands_on_the_moving_deck_and_disarms(lab, tmp_path):
+    report, truth = dry_run(lab, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
+                            workdir=tmp_path / "world")
+    assert report.outcome == "landed", report.outcome
+    assert report.failsafe is None and report.plans >= 1
+    deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
+    assert deck, truth["contacts"]
+    c = deck[0]
+    # On the deck plate (0.4 m half size) and disarmed there. The controller issue's touchdown aims
+    # (3 cm, 0.15 m/s, 3 deg) are NOT met through the whole chain yet: two runs touched 8.5 cm off at
+    # -0.44 m/s and at -1.18 m/s (issue 7 note); this test does not claim them.
+    assert c["position_error_plane_m"] < 0.4
+    assert c["relative_normal_speed_mps"] < 0.0
+    assert truth["armed"] is False
+    # the ground station's own touchdown detection agrees with the truth
+    assert report.touchdown is not None
+    assert abs(report.touchdown["position_error_m"] - c["position_error_plane_m"]) < 0.03
+    assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
+
+
+def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_path):
+    box = {}
+
+    def on_world(world):
+        box["world"] = world
+
+    def on_wait(flight):
+        box["flight"] = flight
+        if flight.phase == "hover" and "killed_ns" not in box:
+            box["world"].kill("mocap")
+            box["killed_ns"] = time.monotonic_ns()
+
+    s = FlightSettings(max_flight_s=40.0)
+    report, truth = dry_run(lab, log_dir=tmp_path / "logs", settings=s, workdir=tmp_path / "world",
+                            on_world=on_world, on_wait=on_wait)
+    assert "killed_ns" in box
+    assert report.failsafe is not None and report.failsafe[0] == "mocap_stale", report.failsafe
+    assert report.outcome.startswith("aborted: mocap_stale")
+    took_s = (box["flight"].failsafe_t_ns - box["killed_ns"]) * 1e-9
+    # the last frame before the kill is at most 1/120 s old; the stale limit is 0.2 s; one tick more
+    assert s.limits.mocap_stale_s - 1 / 120 - 0.01 <= took_s <= s.limits.mocap_stale_s + 0.05
+    # the autopilot was asked for LAND and went there (the software vehicle's own record)
+    modes = [h["mode"] for h in truth["history"]]
+    assert "AUTO.LAND" in modes, modes
+    assert modes.index("AUTO.LAND") > modes.index("OFFBOARD")
