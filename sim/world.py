@@ -56,7 +56,7 @@ from typing import Mapping
 import numpy as np
 
 from gcs.frames import MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
-from rig.config import AxisDrive, BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
+from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
 from sim.natnet_server import EmulatedBody, EmulatorConfig
 from sim.truth_feed import TruthReceiver, TruthSender
 
@@ -182,13 +182,16 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def _load(path: str):
-    """A scenario or rig from a .toml file or a pickle written by :class:`DryRunWorld`."""
+def _load(path: str, kind: str):
+    """A scenario or rig (``kind``) from its .toml file or a pickle written by :class:`DryRunWorld`."""
     p = Path(path)
     if p.suffix == ".pickle":
         with open(p, "rb") as f:
             return pickle.load(f)   # our own file, written by the parent a moment ago
-    raise WorldError(f"{path}: expected a .pickle written by DryRunWorld (use --scenario-toml / --rig-toml for TOML)")
+    if p.suffix == ".toml":
+        from planner.scenario import load_scenario
+        return load_scenario(p) if kind == "scenario" else dry_run_timing(load_rig(p))
+    raise WorldError(f"--{kind} {path}: expected a .toml file or a .pickle written by DryRunWorld")
 
 
 class _Stopper:
@@ -208,10 +211,6 @@ class _Stopper:
             if os.getppid() != self.parent_pid:
                 self.event.set()
         return self.event.is_set()
-
-    def wait(self, s: float) -> bool:
-        self.event.wait(s)
-        return self()
 
 
 def _parse_hostport(text: str) -> tuple[str, int]:
@@ -665,10 +664,10 @@ def main(argv=None) -> int:
         cfg = _config_from_json(a.config) if a.config else EmulatorConfig()
         run_mocap(cfg, on_ready=ready, should_stop=stop)
     elif a.role == "vehicle":
-        run_vehicle(_load(a.scenario), _load(a.rig), truth_to=a.truth_to[0], report_path=a.report, flavour=a.flavour,
+        run_vehicle(_load(a.scenario, "scenario"), _load(a.rig, "rig"), truth_to=a.truth_to[0], report_path=a.report, flavour=a.flavour,
                     mass_scale=a.mass_scale, wind_mps=a.wind, hover_at_m=a.hover_at, on_ready=ready, should_stop=stop)
     else:
-        run_rig(_load(a.rig), truth_to=a.truth_to, on_ready=ready, should_stop=stop)
+        run_rig(_load(a.rig, "rig"), truth_to=a.truth_to, on_ready=ready, should_stop=stop)
     return 0
 
 
