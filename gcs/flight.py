@@ -31,7 +31,7 @@ from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
                               failsafe_cause, is_touchdown, min_jerk_reference, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, estimate_motion, with_structure
-from gcs.planner_worker import PlanAnswer, PlannerWorker, PlanRequest
+from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
 from planner.platform import platform_state
 from planner.scenario import PLATFORM_DOFS, PlatformMotion, Scenario, SineTerm, StartState
@@ -55,6 +55,10 @@ class FlightSettings:
     hover_min_s: float = 1.0            # at the start before executing (the MRAC adapts)
     estimate_window_s: float = 20.0     # deck history given to the estimator
     estimate_every_s: float = 1.0
+    estimate_min_window_s: float = 8.0  # no plan on a shorter deck history (a still deck fits "constant")
+    negligible_deck_position_m: float = 0.005   # deck-motion terms smaller than these are left out
+    negligible_deck_angle_rad: float = 0.02
+    rig_fade_s: float = 1.5             # the rig's fade-in (1 s) and a margin, left out of the estimate
     replan_every_s: float = 0.5
     handover_lead_s: float = 0.6        # a replan starts this far ahead of asking
     no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
@@ -64,6 +68,7 @@ class FlightSettings:
     touchdown_ticks: int = 3
     deck_half_size_m: float = 0.4
     cut_thrust_s: float = 0.3           # zero thrust on the deck, then disarm
+    autopilot_velocity_max_age_s: float = 0.05   # LOCAL_POSITION_NED velocity used when this fresh
     press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s
     climb_away_m: float = 0.5
     climb_away_s: float = 2.0
@@ -191,13 +196,20 @@ class Flight:
         pose = st.last_tracked
         v = self._velocity(self._vring, pose)
         tel = self.link.telemetry
+        if tel.v_ned_mps is not None and tel.local_position_t_ns is not None \
+                and now_ns - tel.local_position_t_ns < self.s.autopilot_velocity_max_age_s * 1e9:
+            # the autopilot's estimate fuses the forwarded mocap with its IMU: no differencing lag
+            v = frames.ned_to_enu(tel.v_ned_mps)
         om = np.zeros(3)
         if tel.body_rate_frd_radps is not None:
             om = frames.frd_to_flu(tel.body_rate_frd_radps)
         elif len(self._vring) >= 2:
             (t0, _, q0), (t1, _, q1) = self._vring[-2], self._vring[-1]
             om = body_rates_from_quats(t0, q0, t1, q1)
-        m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
+        # the pose is as old as the frame's transit and the server's own latency: carry it forward
+        age_s = max(0.0, (now_ns - pose.rx_monotonic_ns) * 1e-9 + (pose.server_latency_s or 0.0))
+        p = np.asarray(pose.p_world_m, float) + np.asarray(v, float) * min(age_s, 0.05)
+        m = VehicleMeasurement(p, np.asarray(v, float),
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
         return m, st.age_s(now_ns)
 
@@ -208,11 +220,11 @@ class Flight:
         return st.last_tracked, st.age_s(now_ns)
 
     def _velocity(self, ring, pose) -> np.ndarray:
-        """Velocity from the last 50 ms of this body's poses, on the server's frame clock (no
+        """Velocity from the last 30 ms of this body's poses, on the server's frame clock (no
         network jitter). The ring holds (server time, position, quaternion); O(1) per tick."""
         if not ring or pose.server_time_s > ring[-1][0]:
             ring.append((pose.server_time_s, np.asarray(pose.p_world_m, float), np.asarray(pose.q_world_body, float)))
-            while len(ring) > 2 and ring[0][0] < pose.server_time_s - 0.05:
+            while len(ring) > 2 and ring[0][0] < pose.server_time_s - 0.03:
                 ring.popleft()
         if len(ring) < 2:
             return np.zeros(3)
@@ -235,7 +247,9 @@ class Flight:
         meas, v_age = self._measure(snap, now)
         deck, d_age = self._deck(snap, now)
         while self._incoming:
-            self._accept(*self._incoming.pop(0), now)
+            # accept before removing: the supervisor sees an answer as outstanding until it is handled
+            self._accept(*self._incoming[0], now)
+            self._incoming.pop(0)
         if self._pending is not None and now >= self._pending.t0_ns:
             self._active, self._pending = self._pending, None
             self.rec.event("handover", f"plan {self._active.answer.id} takes over", t_mono_ns=now,
@@ -457,7 +471,8 @@ class Flight:
     # ------------------------------------------------------------ plans
     def _accept(self, ans: PlanAnswer, record: dict | None, now: int):
         self.last_solve_s = ans.solve_time_s
-        self._solve_times.append(ans.solve_time_s)
+        if ans.warm:
+            self._solve_times.append(ans.solve_time_s)
         req = self._requests.pop(ans.id, None)
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
                        + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
@@ -483,7 +498,15 @@ class Flight:
         s = self.s
         last_est = -math.inf
         last_req = -math.inf
-        est_cfg = EstimatorConfig()
+        estimator = EstimatorWorker(EstimatorConfig(negligible_position_m=s.negligible_deck_position_m,
+                                                    negligible_angle_rad=s.negligible_deck_angle_rad)).start()
+        try:
+            self._supervise(estimator, last_est, last_req)
+        finally:
+            estimator.close()
+
+    def _supervise(self, estimator, last_est, last_req):
+        s = self.s
         while not self.stop_event.wait(0.05):
             now = self.clock_ns()
             ts = now * 1e-9
@@ -496,30 +519,34 @@ class Flight:
                                                  "body_rate_limit_radps": list(v.body_rate_limit_radps or ()) or None,
                                                  "euler_limit_rad": list(v.euler_limit_rad)})
                 self._incoming.append((ans, record))
-            if ts - last_est >= s.estimate_every_s and self.phase not in ("done", "touchdown", "land_mode", "climb_away"):
+            got = estimator.poll()
+            if got is not None:
+                if isinstance(got, MotionEstimate):
+                    first = self._estimate is None
+                    self._estimate = got
+                    self._estimate_text = f"{got.window_s:.1f} s window, {got.n_samples} poses"
+                    if first:
+                        self.rec.event("estimate", "deck motion estimated: " + self._estimate_text, t_mono_ns=now,
+                                       motion=_motion_dict(got.motion))
+                elif self._estimate is None:
+                    self._estimate_text = got.reason if isinstance(got, NotEnoughData) else f"estimator: {got}"
+            if (ts - last_est >= s.estimate_every_s and not estimator.busy
+                    and self.phase not in ("done", "touchdown", "land_mode", "climb_away")):
                 last_est = ts
-                h = self.mocap.history(s.deck_body, window_s=s.estimate_window_s)
+                window = s.estimate_window_s
+                since = getattr(self.rig, "moving_since_ns", None)
+                if since is not None:   # leave out the rig's fade-in: it is not the motion that follows
+                    window = min(window, max(0.0, ts - since * 1e-9 - s.rig_fade_s))
+                h = self.mocap.history(s.deck_body, window_s=window)
                 if len(h.t_s) >= 10:
-                    eul = np.array([frames.quat_to_euler(q) for q in h.q_world_body])
-                    try:
-                        est = estimate_motion(h.t_s, h.p_world_m, eul, est_cfg)
-                    except (ValueError, np.linalg.LinAlgError) as exc:
-                        est = NotEnoughData(f"estimator: {exc}", 0.0)
-                    if isinstance(est, MotionEstimate):
-                        first = self._estimate is None
-                        self._estimate = est
-                        self._estimate_text = f"{est.window_s:.1f} s window, {est.n_samples} poses"
-                        if first:
-                            self.rec.event("estimate", "deck motion estimated: " + self._estimate_text, t_mono_ns=now,
-                                           motion=_motion_dict(est.motion))
-                    elif self._estimate is None:
-                        self._estimate_text = est.reason
-            if self._estimate is None or self.planner.in_flight > 0:
+                    estimator.submit(h.t_s, h.p_world_m, h.q_world_body)
+            if (self._estimate is None or self._estimate.window_s < s.estimate_min_window_s
+                    or self.planner.in_flight > 0 or self._incoming):
                 continue
-            slow = max(self._solve_times) if self._solve_times else 4.0
+            slow = max(self._solve_times) if self._solve_times else 0.5     # recent warm solves
             if self.phase == "hover" and self._pending is None:
-                # hovering, the plan may start any time: leave room for the slowest recent solve
-                lead = max(s.handover_lead_s, 1.5 * slow + 0.3)
+                # hovering, the plan may start any time: room for a cold solve first, then a warm one
+                lead = max(s.handover_lead_s, 1.5 * slow + 0.3) if self.plans_accepted or self._solve_times else 8.0
                 self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
                                          (0.0, 0.0, self._yaw)), now + int(lead * 1e9))
                 last_req = ts

@@ -8,6 +8,7 @@ vehicle, the NatNet emulator and the emulated rig as separate processes on 127.0
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -62,6 +63,7 @@ class RigRunner:
         self.done = threading.Event()
         self._stopping = False
         self.rig = None
+        self.moving_since_ns: int | None = None
         self._thread = threading.Thread(target=self._run, name="rig", daemon=True)
 
     def start(self) -> "RigRunner":
@@ -86,6 +88,7 @@ class RigRunner:
                 rig.on_stop.append(self._on_stop)
                 rig.home()
                 rig.move_to(DeckPose.from_array(prof.poses[0]))
+                self.moving_since_ns = time.monotonic_ns()
                 self.moving.set()
                 result = stream_profile(rig, prof)
                 if not result.completed and not self._stopping and self.fault is None:
@@ -127,6 +130,10 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
     from gcs.link import LinkError, VehicleLink
     from gcs.mocap import MocapClient, MocapConfig, MocapError
     from gcs.preflight import run_preflight
+    # The loop thread shares the GIL with the mocap, rig and recorder threads: with Python's default
+    # 5 ms switch interval a tick can wait 5 ms for it (measured: tick p99 5.4 ms, lateness p99 4 ms).
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
     rec = Recorder.create(log_dir, name or f"fly-{scenario.name}", files=files or {})
     link = mocap = planner = rig = None
     flight = None
@@ -204,6 +211,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                             "loop": loop, "plans": flight.plans_accepted, "replans_late": flight.replans_late,
                             "replans_failed": flight.replans_failed, "preflight": pre})
         run_dir = rec.close(summary)
+        sys.setswitchinterval(switch)
     fs_t = None
     if flight.failsafe_t_ns is not None:
         fs_t = (flight.failsafe_t_ns - flight.t_start_ns) * 1e-9

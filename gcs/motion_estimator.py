@@ -55,6 +55,11 @@ class EstimatorConfig:
     oversample: int = 10
     false_alarm_probability: float = 1e-3
     outlier_sigmas: float = 6.0
+    # Terms smaller than these are left out of the returned motion and of the periods rule: a
+    # gimbal's Z-Y-X yaw has a ~0.9 deg term at the difference of the roll and pitch frequencies
+    # (0.1 Hz on lab-deck) that would hold the answer back for 20 s and matters nothing for a landing.
+    negligible_position_m: float = 0.0
+    negligible_angle_rad: float = 0.0
 
     def __post_init__(self):
         if not (self.min_periods > 0 and self.min_samples >= 10 and self.max_terms_per_dof >= 0
@@ -295,6 +300,11 @@ def estimate_motion(t_s, p_world_m, euler_rad, config: EstimatorConfig = Estimat
     for i, dof in enumerate(PLATFORM_DOFS):
         theta, cov, rms, n_out = _fit_dof(tau, Y[:, i], omegas, n_independent, config, stride)
         fits.append(DofFit(dof, float(theta[0]), _terms(theta, t_ref, t0), rms, float(t_ref), theta, cov, n_out))
+    if config.negligible_position_m > 0.0 or config.negligible_angle_rad > 0.0:
+        def keep(dof, term):
+            lim = config.negligible_angle_rad if dof in _ANGLE_DOFS else config.negligible_position_m
+            return term.amplitude >= lim
+        fits = [replace(f, terms=tuple(x for x in f.terms if keep(f.dof, x))) for f in fits]
     slowest = min(((term.omega_radps, f.dof) for f in fits for term in f.terms), default=None)
     if slowest is not None:
         needed = config.min_periods * 2 * math.pi / slowest[0]

@@ -37,11 +37,26 @@ class PlanAnswer:
     trajectory: Trajectory | None
 
 
+def _background() -> None:
+    """Lower this process's CPU priority: a solve may take a whole core for seconds, and the loop,
+    mocap and (in a dry run) the emulators must win the CPU over it (seen on 2 cores: mocap frames
+    starved for 0.2 s during a cold solve, which is the mocap-stale failsafe)."""
+    import os
+    try:
+        os.nice(10)
+    except (AttributeError, OSError):
+        pass
+
+
 def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int,
            approach: Approach | None) -> None:
+    _background()
     try:
         from planner.api import Replanner
-        rp = Replanner(vehicle, n, motion_like, n_obstacles, approach=approach)
+        from planner.nlp import SolverOptions
+        # flyable problems from a cold guess took up to 380 IPOPT iterations (8 deck phases of
+        # lab-deck, N=100): 400 was too close; the wall-time bound (60 s) still caps a solve
+        rp = Replanner(vehicle, n, motion_like, n_obstacles, SolverOptions(max_iter=1000), approach=approach)
         answers.put(("ready", rp.build_time_s))
     except Exception as exc:   # a solver that cannot be built: tell the flight, which fails safe
         answers.put(("error", f"{type(exc).__name__}: {exc}"))
@@ -107,6 +122,78 @@ class PlannerWorker:
             self.in_flight -= 1
             out.append(item)
         return out
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def close(self, timeout_s: float = 3.0) -> None:
+        try:
+            self._requests.put(None)
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout_s)
+        for q in (self._requests, self._answers):
+            q.cancel_join_thread()
+            q.close()
+
+
+def _estimate_serve(requests, answers, config) -> None:
+    _background()
+    import numpy as np
+    from gcs.frames import quat_to_euler
+    from gcs.motion_estimator import estimate_motion
+    answers.put(("ready", 0.0))
+    while True:
+        req = requests.get()
+        if req is None:
+            return
+        rid, t_s, p, q = req
+        try:
+            eul = np.array([quat_to_euler(x) for x in q])
+            answers.put((rid, estimate_motion(t_s, p, eul, config)))
+        except Exception as exc:   # noqa: BLE001 - reported, the flight keeps its last estimate
+            answers.put((rid, f"{type(exc).__name__}: {exc}"))
+
+
+class EstimatorWorker:
+    """gcs.motion_estimator in its own 'spawn' process: a fit of 20 s of deck poses costs ~0.1-0.3 s
+    of CPU, which in the flight's process would take the GIL from the 100 Hz loop."""
+
+    def __init__(self, config):
+        ctx = mp.get_context("spawn")
+        self._requests = ctx.Queue()
+        self._answers = ctx.Queue()
+        self._proc = ctx.Process(target=_estimate_serve, name="estimator", daemon=True,
+                                 args=(self._requests, self._answers, config))
+        self.busy = False
+        self._id = 0
+
+    def start(self) -> "EstimatorWorker":
+        self._proc.start()
+        return self
+
+    def submit(self, t_s, p_world_m, q_world_body) -> None:
+        """Deck poses: t (n,) s, p (n, 3) m world ENU, q (n, 4) world <- deck (w first)."""
+        self._id += 1
+        self.busy = True
+        self._requests.put((self._id, t_s, p_world_m, q_world_body))
+
+    def poll(self):
+        """The latest answer (MotionEstimate, NotEnoughData or an error string) or None; never blocks."""
+        out = None
+        while True:
+            try:
+                item = self._answers.get_nowait()
+            except queue.Empty:
+                return out
+            if item[0] == "ready":
+                continue
+            self.busy = False
+            out = item[1]
 
     @property
     def alive(self) -> bool:

@@ -142,15 +142,23 @@ def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion
     """Shortest-T feasible quintic (see module doc), sampled at n points; with ``approach``, also
     inside its cone and sink-rate bound."""
     s_chk = np.linspace(0.0, 1.0, 60)
-    T_best = None
+    T_best, T_dyn = None, None
     for T in np.geomspace(t_range_s[0], t_range_s[1], 160):
         polys, bumps, _ = _path(start, motion, t0_s, T, obstacles)
         p, v, a = _sample(polys, bumps, T, s_chk)
-        if _feasible(vehicle, a, T) and (approach is None or _inside_approach(approach, motion, t0_s, T, s_chk, p, v)):
+        if not _feasible(vehicle, a, T):
+            continue
+        if T_dyn is None:
+            T_dyn = float(T)
+        if approach is None or _inside_approach(approach, motion, t0_s, T, s_chk, p, v):
             T_best = float(T)
             break
+        if T > 3.0 * T_dyn:
+            break     # a quintic that never enters the approach: IPOPT does better from a quick one
     if T_best is None:
-        T_best = float(t_range_s[1])
+        # the quickest dynamically feasible quintic, a little slower: a slow guess (e.g. 20 s) far
+        # from the optimum made IPOPT run out of iterations (3 of 8 deck phases on lab-deck)
+        T_best = 1.2 * T_dyn if T_dyn is not None else float(t_range_s[1])
     return _guess_at(start, motion, t0_s, obstacles, T_best, n)
 
 

@@ -268,3 +268,21 @@ def test_unresolvable_fits_are_refused():
     assert not _resolvable(np.array([0.0, 0.1, 0.0, 2.5, 0.05, 0.0, 2.9]), tau, y)   # 0.4 < 2 pi / 9 s
     assert not _resolvable(np.array([0.0, 0.8, 0.0, 2.5]), tau, y)                   # larger than 2 x range
     assert _resolvable(np.array([0.0, 0.17, 0.0, 2.5, 0.02, 0.0, 4.0]), tau, y)
+
+
+def test_negligible_terms_do_not_hold_the_estimate_back():
+    """A 0.01 rad yaw term at 0.1 Hz (a gimbal's Z-Y-X coupling) needs a 20 s window to resolve;
+    with negligible_angle_rad = 0.02 the 8 s window answers, without the term."""
+    motion = PlatformMotion(position_m=(0.0, 0.0, 0.3), euler_rad=(0.0, 0.0, 0.0),
+                            heave=(SineTerm(0.1, 3.1416, 0.0),), roll=(SineTerm(0.1745, 2.513, 0.7),),
+                            yaw=(SineTerm(0.01, 0.628, 0.3),))
+    t = np.arange(0.0, 8.0, 1 / 120)
+    P, E = platform_pose_series(motion, t)
+    rng = np.random.default_rng(0)
+    P = P + rng.normal(0, 1e-4, P.shape)
+    E = E + rng.normal(0, 2e-4, E.shape)
+    assert isinstance(estimate_motion(t, P, E), NotEnoughData)
+    est = estimate_motion(t, P, E, EstimatorConfig(negligible_position_m=0.005, negligible_angle_rad=0.02))
+    assert isinstance(est, MotionEstimate)
+    assert est.motion.terms("yaw") == ()
+    assert est.motion.terms("roll")[0].amplitude == pytest.approx(0.1745, rel=0.02)
