@@ -103,11 +103,12 @@ def flyable_tables(names=SCENARIOS):
     approach) flown in rate mode with the 1 cm touchdown press `land fly` uses."""
     from planner.api import plan
     from planner.flyable import flyable
+    from planner.nlp import SolverOptions
     nominal, compare, demand = [], [], []
     for name in names:
         sc = load_scenario(scenarios_dir() / f"{name}.toml")
         t0 = time.perf_counter()
-        res = plan(flyable(sc))
+        res = plan(flyable(sc), 100, options=SolverOptions(max_iter=1000))   # as `land fly` plans (N = 100)
         label = f"flyable ({time.perf_counter() - t0:.1f} s solve, {res.status})"
         traj = res.trajectory
         d = rotor_demand(traj, vehicle_params_from_scenario(sc.vehicle))

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, deck_following_reference,
+from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, descent_reference,
                                  make_controller, press_into_deck, step as controller_step)
 from flightlog.topics import plan_record
 from gcs import frames
@@ -54,7 +54,7 @@ class FlightSettings:
     climb_s: float = 4.0                # take-off: ground to the scenario's start
     hover_min_s: float = 1.0            # at the start before executing (the MRAC adapts)
     estimate_window_s: float = 20.0     # deck history given to the estimator
-    estimate_every_s: float = 1.0
+    estimate_every_s: float = 2.0
     estimate_min_window_s: float = 8.0  # no plan on a shorter deck history (a still deck fits "constant")
     negligible_deck_position_m: float = 0.005   # deck-motion terms smaller than these are left out
     negligible_deck_angle_rad: float = 0.02
@@ -69,6 +69,8 @@ class FlightSettings:
     deck_half_size_m: float = 0.4
     cut_thrust_s: float = 0.3           # zero thrust on the deck, then disarm
     autopilot_velocity_max_age_s: float = 0.05   # LOCAL_POSITION_NED velocity used when this fresh
+    descent_mps: float = 0.1            # after the plan (which ends above the deck): sink speed relative to it
+    descent_below_m: float = 0.05       # the descent aims down to this far below the deck surface
     press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s
     climb_away_m: float = 0.5
     climb_away_s: float = 2.0
@@ -174,7 +176,10 @@ class Flight:
         self.last_solve_s = math.nan
         self.loop_record = None
         self._yaw = float(scenario.start.euler_rad[2])
-        self._plan_vehicle = planning_problem(scenario, settings).vehicle
+        prob = planning_problem(scenario, settings)
+        self._plan_vehicle = prob.vehicle
+        self._h_td = prob.planner.approach.terminal_height_m if prob.planner.approach is not None else 0.0
+        self._follow_h0 = self._h_td
         self._vring: collections.deque = collections.deque(maxlen=64)
         self._dring: collections.deque = collections.deque(maxlen=64)
         self._solve_times: collections.deque = collections.deque(maxlen=5)
@@ -383,17 +388,24 @@ class Flight:
             t_plan = (now - plan.t0_ns) * 1e-9
             if t_plan <= plan.traj.t_f_s:
                 ref = plan.sampler.reference(t_plan)
-                if s.press_depth_m > 0 and deck is not None:
+                if s.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
                     n_deck = self._predicted_deck_normal(plan.t0_ns + int(plan.traj.t_f_s * 1e9))
                     ref = press_into_deck(ref, n_deck, plan.traj.t_f_s - t_plan, s.press_depth_m)
                 self._plan_state = (now, plan)
                 return ref
             if self.phase == "execute":
-                self._enter("follow", now, "plan ended without contact: following the deck down")
-            if t_plan > plan.traj.t_f_s + 2.0:
-                self._failsafe(("planner_failed", "no touchdown 2 s after the plan's end"), now)
+                # descend from where the vehicle is (not where the plan ended): no catch-up dive
+                h0 = self._h_td
+                if deck is not None:
+                    h0 = float(frames.quat_to_matrix(deck.q_world_body)[:, 2] @ (meas.position_m - np.asarray(deck.p_world_m)))
+                self._follow_h0 = min(max(h0, 0.0), self._h_td + 0.05)
+                self._enter("follow", now, f"plan ended {self._follow_h0 * 100:.1f} cm above the deck: "
+                            f"descending at {s.descent_mps:g} m/s")
+            t_after = t_plan - plan.traj.t_f_s
+            if t_after > (self._follow_h0 + s.descent_below_m) / s.descent_mps + 1.0:
+                self._failsafe(("planner_failed", f"no touchdown {t_after:.1f} s after the plan's end"), now)
                 return None
-            return self._deck_follow(now)
+            return self._deck_follow(now, max(-s.descent_below_m, self._follow_h0 - s.descent_mps * t_after))
         if self.phase == "touchdown":
             if t_phase >= s.cut_thrust_s:
                 if tel.armed and int(t_phase * 10) % 5 == 0:
@@ -414,11 +426,12 @@ class Flight:
         st = platform_state(est.motion, t_ns * 1e-9 - est.t0_s)
         return frames.euler_to_matrix(st.euler_rad)[:, 2]
 
-    def _deck_follow(self, now) -> Reference:
+    def _deck_follow(self, now, height_m: float) -> Reference:
         est = self._estimate
         st = platform_state(est.motion, now * 1e-9 - est.t0_s)
-        return deck_following_reference(st.position_m, st.velocity_mps, st.acceleration_mps2,
-                                        frames.euler_to_matrix(st.euler_rad), st.body_rate_radps, self._yaw)
+        return descent_reference(st.position_m, st.velocity_mps, st.acceleration_mps2,
+                                 frames.euler_to_matrix(st.euler_rad), st.body_rate_radps, self._yaw,
+                                 height_m, self.s.descent_mps)
 
     # ------------------------------------------------------------ failsafes
     def _failsafe(self, fs: tuple[str, str], now: int):
@@ -530,8 +543,10 @@ class Flight:
                                        motion=_motion_dict(got.motion))
                 elif self._estimate is None:
                     self._estimate_text = got.reason if isinstance(got, NotEnoughData) else f"estimator: {got}"
+            # before the landing only: a fit costs ~0.5 s of a core, and during the 2 s landing the CPU
+            # belongs to the loop, the replans and (in a dry run) the emulators
             if (ts - last_est >= s.estimate_every_s and not estimator.busy
-                    and self.phase not in ("done", "touchdown", "land_mode", "climb_away")):
+                    and self.phase in ("arming", "takeoff", "hover")):
                 last_est = ts
                 window = s.estimate_window_s
                 since = getattr(self.rig, "moving_since_ns", None)

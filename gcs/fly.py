@@ -221,9 +221,10 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
 
 def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettings(), workdir=None,
             on_flight=None, on_wait=None, on_world=None, files: dict | None = None, mass_scale: float = 1.0,
-            wind_mps=(0.0, 0.0, 0.0)) -> tuple[FlyReport, dict | None]:
+            wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3) -> tuple[FlyReport, dict | None]:
     """`land fly --dry-run`: the world as separate processes, then :func:`fly` against it.
-    Returns the flight's report and the software vehicle's own (true) report."""
+    Returns the flight's report and the software vehicle's own (true) report, read ``settle_s``
+    after the flight (longer to see what the autopilot does on its own after a failsafe)."""
     import tempfile
     from sim.world import DryRunWorld, WorldError
     tmp = None
@@ -244,7 +245,7 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
                                                 rig_bus=ep.rig_bus),
                          log_dir=log_dir, settings=settings, on_flight=on_flight, on_wait=on_wait, files=files,
                          name=f"fly-dry-run-{scenario.name}")
-            time.sleep(0.3)
+            time.sleep(settle_s)
             truth = world.read_vehicle_report()
         return report, truth
     finally:

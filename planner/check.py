@@ -139,7 +139,9 @@ def check_plan(traj: Trajectory, scenario: Scenario, t0_s: float = 0.0, start=No
 
     # Terminal state against the deck at the plan's final time.
     ds = platform_state(scenario.platform, t0_s + traj.t_f_s)
-    e_p = float(np.linalg.norm(p[-1] - ds.position_m))
+    ap = scenario.planner.approach
+    target = ds.position_m + (ap.terminal_height_m * euler_to_matrix(ds.euler_rad)[:, 2] if ap is not None else 0.0)
+    e_p = float(np.linalg.norm(p[-1] - target))
     e_v = float(np.linalg.norm(v[-1] - ds.velocity_mps))
     e_R = rotation_angle_between(Rs[-1], euler_to_matrix(ds.euler_rad))
     e_w = float(np.linalg.norm(traj.body_rate_radps[-1] - ds.body_rate_radps))

@@ -9,7 +9,7 @@ near-feasible start (PLANNER-NOTES, "levers worth trying").
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.polynomial import Polynomial
@@ -55,8 +55,11 @@ def _bump(s_star: float) -> Polynomial:
     return p / p(s_pk)
 
 
-def _path(start: StartState, motion: PlatformMotion, t0_s: float, T: float, obstacles, bumps=None):
+def _path(start: StartState, motion: PlatformMotion, t0_s: float, T: float, obstacles, bumps=None,
+          terminal_height_m: float = 0.0):
     ds = platform_state(motion, t0_s + T)
+    if terminal_height_m:
+        ds = replace(ds, position_m=ds.position_m + terminal_height_m * euler_to_matrix(ds.euler_rad)[:, 2])
     a0 = _hover_accel(start.euler_rad)
     a1 = _hover_accel(ds.euler_rad)
     polys = [_quintic(start.position_m[i], start.velocity_mps[i], a0[i],
@@ -126,6 +129,8 @@ def _feasible(vehicle: Vehicle, a: np.ndarray, T: float) -> bool:
 def _inside_approach(approach: Approach, motion: PlatformMotion, t0_s: float, T: float, s, p, v) -> bool:
     """The samples before t_f within planner.scenario.Approach's cone and sink-rate bound."""
     for k in range(len(s) - 1):
+        if s[k] < 1.0 - approach.share:
+            continue
         st = platform_state(motion, t0_s + s[k] * T)
         nrm = euler_to_matrix(st.euler_rad)[:, 2]
         rel = p[k] - st.position_m
@@ -142,9 +147,10 @@ def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion
     """Shortest-T feasible quintic (see module doc), sampled at n points; with ``approach``, also
     inside its cone and sink-rate bound."""
     s_chk = np.linspace(0.0, 1.0, 60)
+    h_td = 0.0 if approach is None else approach.terminal_height_m
     T_best, T_dyn = None, None
     for T in np.geomspace(t_range_s[0], t_range_s[1], 160):
-        polys, bumps, _ = _path(start, motion, t0_s, T, obstacles)
+        polys, bumps, _ = _path(start, motion, t0_s, T, obstacles, terminal_height_m=h_td)
         p, v, a = _sample(polys, bumps, T, s_chk)
         if not _feasible(vehicle, a, T):
             continue
@@ -159,11 +165,11 @@ def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion
         # the quickest dynamically feasible quintic, a little slower: a slow guess (e.g. 20 s) far
         # from the optimum made IPOPT run out of iterations (3 of 8 deck phases on lab-deck)
         T_best = 1.2 * T_dyn if T_dyn is not None else float(t_range_s[1])
-    return _guess_at(start, motion, t0_s, obstacles, T_best, n)
+    return _guess_at(start, motion, t0_s, obstacles, T_best, n, terminal_height_m=h_td)
 
 
-def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None) -> Guess:
-    polys, bumps, ds = _path(start, motion, t0_s, T, obstacles, bumps)
+def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None, terminal_height_m: float = 0.0) -> Guess:
+    polys, bumps, ds = _path(start, motion, t0_s, T, obstacles, bumps, terminal_height_m)
     s = np.linspace(0.0, 1.0, n)
     p, v, a = _sample(polys, bumps, T, s)
     yaw = start.euler_rad[2] + (ds.euler_rad[2] - start.euler_rad[2]) * s
@@ -180,8 +186,9 @@ def random_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0
     """
     base = polynomial_guess(vehicle, start, motion, t0_s, obstacles, n, approach=approach)
     T = base.t_f_s * float(rng.uniform(0.5, 2.0))
-    polys, bumps, _ = _path(start, motion, t0_s, T, obstacles)
+    h_td = 0.0 if approach is None else approach.terminal_height_m
+    polys, bumps, _ = _path(start, motion, t0_s, T, obstacles, terminal_height_m=h_td)
     vec = rng.normal(size=3)
     vec *= rng.uniform(0.0, 0.5) / (np.linalg.norm(vec) + 1e-12)
     bumps = list(bumps) + [(vec, _bump(float(rng.uniform(0.2, 0.8))))]
-    return _guess_at(start, motion, t0_s, obstacles, T, n, bumps)
+    return _guess_at(start, motion, t0_s, obstacles, T, n, bumps, h_td)

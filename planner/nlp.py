@@ -111,6 +111,12 @@ def _sym_platform(P_motion, structure, t):
     return platform_state_generic(offsets, terms, t, ca)
 
 
+def approach_first_sample(n: int, approach: Approach) -> int:
+    """First sample the approach constraints hold at: the plan's last ``approach.share`` (a start
+    far and low beside the deck, as paper-experiment's, is outside any cone above it)."""
+    return int(math.floor((n - 1) * (1.0 - approach.share)))
+
+
 def _euler_axes(eul):
     """World x and y axes of a body with Z-Y-X Euler angles (columns 0 and 1 of R)."""
     a, b, c = eul
@@ -202,7 +208,11 @@ class LandingNlp:
         # (14) terminal state: the deck's state at the free final time; attitude R_N = R_deck.
         xd, yd = _euler_axes(deul)
         RN = Rs[-1]
-        add(pos[:, -1] - ca.vertcat(*dpos), 0.0, 0.0)
+        h_td = 0.0 if key.approach is None else key.approach.terminal_height_m
+        if h_td > 0.0:   # a point above the deck centre (its velocity's omega x h n term, < 3 cm/s here, is left out)
+            add(pos[:, -1] - ca.vertcat(*dpos) - h_td * ca.cross(xd, yd), 0.0, 0.0)
+        else:
+            add(pos[:, -1] - ca.vertcat(*dpos), 0.0, 0.0)
         add(V[:, -1] - T * ca.vertcat(*dvel), 0.0, 0.0)
         add(ca.vertcat(ca.dot(RN[:, 2], xd), ca.dot(RN[:, 2], yd), ca.dot(RN[:, 0], yd)), 0.0, 0.0)
         add(W[:, -1] - T * ca.vertcat(*dom), 0.0, 0.0)
@@ -267,7 +277,7 @@ class LandingNlp:
             v_td, tau_c = key.approach.speed_mps, key.approach.time_constant_s
             slope, eps = key.approach.cone_slope, 0.01   # eps (m) smooths the cone's tip
             hs, sinks = [], []
-            for k in range(n - 1):
+            for k in range(approach_first_sample(n, key.approach), n - 1):
                 dp_k, dv_k, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
                 xk, yk = _euler_axes(de_k)
                 nk = ca.cross(xk, yk)

@@ -99,7 +99,8 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class Approach:
-    """A touchdown envelope the paper does not have. At every sample before t_f the vehicle is inside
+    """A touchdown envelope the paper does not have. At every sample of the plan's last ``share``
+    before t_f the vehicle is inside
     a cone above the deck centre, h >= cone_slope * r (h its height along the deck normal, r its
     distance from the normal through the centre, m), and sinks towards the deck no faster than
     ``speed_mps + h / time_constant_s``. A time-optimal plan otherwise skims the deck and brakes onto
@@ -108,6 +109,11 @@ class Approach:
     speed_mps: float = 0.1
     time_constant_s: float = 0.25
     cone_slope: float = 1.0       # tan of the cone's elevation above the deck plane (1.0: 45 deg)
+    share: float = 0.5            # over the plan's last half (in samples) only
+    # The plan ends this far above the deck centre (along its normal) with the deck's velocity and
+    # attitude; the last centimetres are a slow descent along the normal (controller.tracking.
+    # descent_reference), so contact comes at a chosen speed with the attitude already matched.
+    terminal_height_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -286,16 +292,20 @@ def _parse_obstacles(c: _Ctx, data: dict) -> tuple[Obstacle, ...]:
 
 def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
     t = c.table(data, "planner", required=False)
-    c.check_keys(t, "planner.", ("segments", "approach_speed_mps", "approach_time_constant_s"))
+    c.check_keys(t, "planner.", ("segments", "approach_speed_mps", "approach_time_constant_s",
+                                 "approach_terminal_height_m"))
     n = t.get("segments", PlannerSettings.segments)
     if isinstance(n, bool) or not isinstance(n, int) or n < 5 or n > 2000:
         c.fail("planner.segments", n, "a whole number from 5 to 2000")
     speed = c.number(t, "approach_speed_mps", "planner.", required=False, lo=0.0, lo_open=True)
     tau = c.number(t, "approach_time_constant_s", "planner.", required=False, lo=0.0, lo_open=True)
+    h = c.number(t, "approach_terminal_height_m", "planner.", required=False, default=0.0, lo=0.0, hi=1.0)
     if (speed is None) != (tau is None):
         missing = "approach_time_constant_s" if tau is None else "approach_speed_mps"
         c.fail("planner." + missing, "<missing>", "both approach_speed_mps and approach_time_constant_s, or neither")
-    return PlannerSettings(n, None if speed is None else Approach(speed, tau))
+    if speed is None and "approach_terminal_height_m" in t:
+        c.fail("planner.approach_speed_mps", "<missing>", "approach_speed_mps and approach_time_constant_s with approach_terminal_height_m")
+    return PlannerSettings(n, None if speed is None else Approach(speed, tau, terminal_height_m=h))
 
 
 def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:

@@ -13,8 +13,9 @@ from planner.scenario import Approach, ScenarioError, load_scenario, scenarios_d
 
 def _approach_margins(traj, motion, ap: Approach):
     """Per sample before t_f: h - slope * r (cone) and sink bound - sink (both >= 0 when kept)."""
+    from planner.nlp import approach_first_sample
     cone, sink = [], []
-    for k in range(len(traj.t_s) - 1):
+    for k in range(approach_first_sample(len(traj.t_s), ap), len(traj.t_s) - 1):
         st = platform_state(motion, traj.t_s[k])
         n = euler_to_matrix(st.euler_rad)[:, 2]
         rel = traj.position_m[k] - st.position_m
@@ -80,3 +81,16 @@ def test_approach_keys_in_the_scenario_file(tmp_path, lab):
     p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = -1\napproach_time_constant_s = 0.3"))
     with pytest.raises(ScenarioError, match="approach_speed_mps"):
         load_scenario(p)
+
+
+def test_terminal_height_ends_above_the_deck(lab):
+    import dataclasses
+    f = flyable(lab, FlightEnvelope(approach=Approach(terminal_height_m=0.05)))
+    r = plan(f, 60)
+    assert r.solved, r.status
+    st = platform_state(lab.platform, r.t_f_s)
+    n = euler_to_matrix(st.euler_rad)[:, 2]
+    rel = r.trajectory.position_m[-1] - st.position_m
+    assert float(n @ rel) == pytest.approx(0.05, abs=1e-4)
+    assert np.linalg.norm(rel - (n @ rel) * n) < 1e-4
+    assert r.check.terminal_position_error_m < 1e-4      # the check knows the offset

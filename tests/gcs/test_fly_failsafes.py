@@ -1,0 +1,144 @@
+"""Each failsafe of `land fly` through the whole dry run: the fault, the action, and how long it took.
+
+The world (vehicle, mocap, rig) runs as separate processes on 127.0.0.1; faults are injected from
+the flight's main thread (``on_wait``, 4 Hz) or by settings. Times come from the flight's own
+monotonic stamps and the log's /events.
+"""
+
+import json
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from gcs.flight import FlightSettings
+from gcs.flight_logic import FailsafeLimits
+from gcs.fly import dry_run
+from planner.scenario import load_scenario, scenarios_dir
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_scenario(scenarios_dir() / "lab-deck.toml")
+
+
+def _events(run_dir):
+    out = []
+    with open(run_dir / "run.mcap", "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages(topics=["/events", "/setpoint"]):
+            d = json.loads(m.data)
+            out.append((ch.topic, m.publish_time, d))
+    return out
+
+
+def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3):
+    box = {}
+
+    def on_world(world):
+        box["world"] = world
+
+    def on_wait(flight):
+        box["flight"] = flight
+        if inject is not None and "t_ns" not in box:
+            if inject(flight, box["world"]):
+                box["t_ns"] = time.monotonic_ns()
+
+    report, truth = dry_run(lab, log_dir=tmp_path / "logs", settings=settings, workdir=tmp_path / "world",
+                            on_world=on_world, on_wait=on_wait, settle_s=settle_s)
+    return report, truth, box
+
+
+def _after(box):
+    return (box["flight"].failsafe_t_ns - box["t_ns"]) * 1e-9
+
+
+def _no_setpoint_after(events, t_ns, slack_ns=15_000_000):
+    sent = [d["t_sent_ns"] for topic, _, d in events if topic == "/setpoint" and not d.get("failsafe")]
+    return max(sent) <= t_ns + slack_ns
+
+
+def _modes(truth):
+    return [h["mode"] for h in truth["history"]]
+
+
+def test_ctrl_c_lands_at_once(lab, tmp_path):
+    def inject(flight, world):
+        if flight.phase == "hover":
+            flight.interrupt()
+            return True
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject)
+    assert report.failsafe[0] == "interrupted"
+    assert 0.0 <= _after(box) <= 0.05            # the next tick
+    assert "AUTO.LAND" in _modes(truth)
+    assert _no_setpoint_after(_events(report.run_dir), box["flight"].failsafe_t_ns)
+
+
+def test_heartbeat_lost_stops_streaming(lab, tmp_path):
+    # The downlink goes deaf (a radio fade): nothing more is received from the vehicle, which keeps
+    # flying and hearing us. (Killing the vehicle process would also stop its mocap truth, and
+    # mocap-stale would come first.) Injected at the connection's receive call, the one fake here.
+    def inject(flight, world):
+        if flight.phase == "hover":
+            flight.link.conn.recv_match = lambda *a, **k: None
+            return True
+    s = FlightSettings(max_flight_s=40.0)
+    report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0)
+    assert report.failsafe[0] == "heartbeat_lost", report.failsafe
+    took = _after(box)
+    # heartbeats come at 1 Hz: the last one was 0..1 s before the kill
+    assert s.limits.heartbeat_timeout_s - 1.05 <= took <= s.limits.heartbeat_timeout_s + 0.05
+    ev = _events(report.run_dir)
+    assert _no_setpoint_after(ev, box["flight"].failsafe_t_ns)
+    assert report.outcome.startswith("aborted: heartbeat_lost")
+    # without our stream the vehicle's own offboard-loss failsafe (COM_OF_LOSS_T 1 s) landed it
+    assert "AUTO.LAND" in _modes(truth)
+
+
+def test_rig_fault_climbs_away_then_lands(lab, tmp_path):
+    def inject(flight, world):
+        if flight.phase == "hover":
+            world.kill("rig")
+            return True
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject)
+    assert report.failsafe[0] == "rig_fault", report.failsafe
+    # the rig's watchdog: drive heartbeats older than its limit (dry run: 0.19 s), then one tick
+    assert _after(box) <= 0.19 + 0.1
+    ev = _events(report.run_dir)
+    phases = [d.get("phase") for topic, _, d in ev if topic == "/events" and d["kind"] == "phase"]
+    assert phases.index("climb_away") < phases.index("land_mode")
+    # climbed: the setpoints after the failsafe aim 0.5 m above where it was
+    assert "AUTO.LAND" in _modes(truth)
+
+
+def test_planner_process_dies(lab, tmp_path):
+    def inject(flight, world):
+        if flight.phase == "hover":
+            flight.planner._proc.kill()
+            return True
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject)
+    assert report.failsafe[0] == "planner_failed", report.failsafe
+    assert _after(box) <= 0.1
+    assert "AUTO.LAND" in _modes(truth)
+
+
+def test_planner_late(lab, tmp_path):
+    s = FlightSettings(max_flight_s=40.0, limits=FailsafeLimits(first_plan_timeout_s=1.0))
+    report, truth, box = _fly(lab, tmp_path, s)
+    assert report.failsafe[0] == "planner_late", report.failsafe
+    ev = _events(report.run_dir)
+    t_hover = next(t for topic, t, d in ev if topic == "/events" and d.get("phase") == "hover")
+    t_fs = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "failsafe")
+    assert 1.0 <= (t_fs - t_hover) * 1e-9 <= 1.0 + 0.03
+
+
+def test_tracking_error_aborts_the_landing(lab, tmp_path):
+    s = FlightSettings(max_flight_s=60.0, limits=FailsafeLimits(tracking_error_max_m=0.004))
+    report, truth, box = _fly(lab, tmp_path, s)
+    assert report.failsafe[0] == "tracking_error", report.failsafe
+    ev = _events(report.run_dir)
+    t_start = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "start")
+    t_fs = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "failsafe")
+    assert t_fs > t_start                        # while executing the plan
+    phases = [d.get("phase") for topic, _, d in ev if topic == "/events" and d["kind"] == "phase"]
+    assert "climb_away" in phases and "AUTO.LAND" in _modes(truth)
+    assert not [c for c in truth["contacts"] if c["surface"] == "deck"]
