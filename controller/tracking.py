@@ -254,10 +254,13 @@ def deck_following_reference(p_deck_m, v_deck_mps, a_deck_mps2, R_world_deck, bo
 def descent_reference(p_deck_m, v_deck_mps, a_deck_mps2, R_world_deck, body_rate_deck_radps, yaw_rad: float,
                       height_m: float, descend_mps: float, g_mps2: float = G_MPS2) -> Reference:
     """The last centimetres: ``height_m`` above the deck centre along its normal (the caller
-    lowers it at ``descend_mps``), moving with the deck and sinking at ``descend_mps`` relative to
-    it, with the thrust along the deck normal (so the attitude is the deck's) and the deck's body
-    rates. Deck state in world ENU (e.g. planner.platform.platform_state or a mocap estimate)."""
+    lowers it at ``descend_mps``), moving with the deck centre and sinking at ``descend_mps``
+    relative to it. Deck state in world ENU (e.g. planner.platform.platform_state or an estimate).
+
+    The acceleration is the deck centre's: a reference with the thrust along a tilted deck's
+    normal (its attitude) while holding the centre asks for g tan(tilt) sideways that the position
+    and velocity refuse (on paper-fig6's 0.6 rad tilt, 6.7 m/s^2: the vehicle was pushed off the
+    deck and never touched). So the attitude here is level-ish, not the deck's."""
     n = np.asarray(R_world_deck, float)[:, 2]
-    c = (g_mps2 + float(a_deck_mps2[2])) / max(n[2], 0.1)
     return Reference(np.asarray(p_deck_m, float) + height_m * n, np.asarray(v_deck_mps, float) - descend_mps * n,
-                     c * n - np.array([0.0, 0.0, g_mps2]), yaw_rad, np.asarray(body_rate_deck_radps, float))
+                     np.asarray(a_deck_mps2, float), yaw_rad, np.zeros(3))

@@ -183,6 +183,7 @@ class Flight:
         self._vring: collections.deque = collections.deque(maxlen=64)
         self._dring: collections.deque = collections.deque(maxlen=64)
         self._solve_times: collections.deque = collections.deque(maxlen=5)
+        self._contacts: collections.deque = collections.deque(maxlen=10)
 
     # ------------------------------------------------------------ helpers
     def _t(self, t_ns: int) -> float:
@@ -264,8 +265,8 @@ class Flight:
             ref = self._reference(now, meas, deck, tel)
             if self._active is not None and self.phase == "execute" and meas is not None and ref is not None:
                 err = float(np.linalg.norm(ref.position_m - meas.position_m))
-            waiting = None
-            if self.phase in ("hover",) and self._waiting_since_ns is not None:
+            waiting = None    # only until the first plan is in hand (replans in hover keep it fresh)
+            if self.phase == "hover" and self._waiting_since_ns is not None and self.plans_accepted == 0:
                 waiting = (now - self._waiting_since_ns) * 1e-9
             fs = failsafe_cause(Health(v_age if self.phase != "arming" else min(v_age, 0.0),
                                        d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
@@ -361,6 +362,8 @@ class Flight:
             ref = Reference.hold(start_p, self._yaw)
             p = self._pending
             if p is not None and t_phase >= s.hover_min_s:
+                # a plan that took over while hovering started from the hover long ago: hold until p
+                self._active = None
                 self._enter("execute", p.t0_ns, f"executing plan {p.answer.id} (t_f {p.traj.t_f_s:.3f} s)")
                 self.rec.event("start", "landing plan starts", t_mono_ns=p.t0_ns)
             elif self._active is not None and t_phase >= s.hover_min_s:
@@ -372,13 +375,19 @@ class Flight:
             if deck is not None:
                 c = deck_contact(meas.position_m, meas.velocity_mps, meas.q_world_body, deck.p_world_m,
                                  self._deck_velocity(deck), deck.q_world_body)
+                self._contacts.append(c)
                 self._td_count = self._td_count + 1 if is_touchdown(c, s.touchdown_height_m, s.deck_half_size_m) else 0
                 if self._td_count >= s.touchdown_ticks:
-                    self.touchdown = {"t_s": self._t(now), "position_error_m": c.lateral_m,
-                                      "relative_velocity_mps": c.normal_speed_mps,
-                                      "attitude_error_deg": math.degrees(c.attitude_error_rad), "height_m": c.height_m}
+                    # at the first tick within touchdown height; the approach speed is the fastest of the
+                    # 100 ms before (by the third tick the vehicle rests on the deck and moves with it)
+                    first = list(self._contacts)[-s.touchdown_ticks]
+                    vn = min(x.normal_speed_mps for x in self._contacts)
+                    self.touchdown = {"t_s": self._t(now), "position_error_m": first.lateral_m,
+                                      "relative_velocity_mps": vn,
+                                      "attitude_error_deg": math.degrees(first.attitude_error_rad), "height_m": first.height_m}
+                    c = first
                     self.rec.event("touchdown", f"touchdown {c.lateral_m * 100:.1f} cm from the centre at "
-                                   f"{c.normal_speed_mps:+.2f} m/s, attitude {math.degrees(c.attitude_error_rad):.1f} deg",
+                                   f"{vn:+.2f} m/s, attitude {math.degrees(c.attitude_error_rad):.1f} deg",
                                    t_mono_ns=now, **{k: v for k, v in self.touchdown.items() if k != "t_s"})
                     self._enter("touchdown", now, "touchdown: thrust cut")
                     return Reference.hold(meas.position_m, self._yaw)

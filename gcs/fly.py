@@ -7,6 +7,7 @@ vehicle, the NatNet emulator and the emulated rig as separate processes on 127.0
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -183,6 +184,10 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         flight = Flight(scenario, settings, link, mocap, planner, rec, rig=rig)
         if on_flight is not None:
             on_flight(flight)
+        # what exists now (code, solver handles, scenario) never becomes garbage: keep the collector
+        # from walking it during the flight (a full collection paused the process ~0.1-0.2 s)
+        gc.collect()
+        gc.freeze()
         # the loop runs in its own thread; this (main) thread takes Ctrl-C and draws the dashboard
         th = threading.Thread(target=flight.run, name="flight-loop", daemon=True)
         th.start()
@@ -212,6 +217,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                             "replans_failed": flight.replans_failed, "preflight": pre})
         run_dir = rec.close(summary)
         sys.setswitchinterval(switch)
+        gc.unfreeze()
     fs_t = None
     if flight.failsafe_t_ns is not None:
         fs_t = (flight.failsafe_t_ns - flight.t_start_ns) * 1e-9

@@ -168,6 +168,16 @@ def dry_run_rig_config(scenario) -> RigConfig:
     return dry_run_timing(sized_rig_config(scenario, lab))
 
 
+def floor_z_m(scenario, half_size_m: float = 0.4, margin_m: float = 0.3) -> float:
+    """The lab floor of the dry run (m, world z): z = 0, or lower when the scenario's deck reaches
+    below it (paper-fig6 heaves to z = -1 m, an abstract case no lab floor allows), so that the
+    vehicle can follow the deck down; the vehicle then takes off from there."""
+    mo = scenario.platform
+    tilt = sum(abs(mo.euler_rad[i]) + sum(abs(t.amplitude) for t in mo.terms(d)) for i, d in ((0, "roll"), (1, "pitch")))
+    low = mo.position_m[2] - sum(abs(t.amplitude) for t in mo.heave) - half_size_m * math.sqrt(2.0) * math.sin(min(tilt, math.pi / 2))
+    return 0.0 if low >= 0.0 else low - margin_m
+
+
 def _deck_top_m(cfg: RigConfig, half_size_m: float) -> float:
     """Highest z any point of the deck can reach on this rig (heave at the top of its travel, any tilt)."""
     return cfg.world_position_m[2] + cfg.heave.travel[1] - cfg.neutral_heave_m + half_size_m * math.sqrt(2.0) + 0.05
@@ -276,12 +286,13 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
         deck = LiveDeck(rx)
         truth = vehicle_params_from_scenario(scenario.vehicle, mass_scale=mass_scale)
         yaw = float(scenario.start.euler_rad[2])
+        floor = floor_z_m(scenario)
         if hover_at_m is None:
-            start = landed_state(truth, scenario.start.position_m, 0.0, yaw)
+            start = landed_state(truth, scenario.start.position_m, floor, yaw)
         else:
             start = hover_state(truth, hover_at_m, (0.0, 0.0, yaw))
         half = Surfaces().deck_half_size_m
-        surfaces = Surfaces(ground_z_m=0.0, deck_provider=deck, deck_top_m=_deck_top_m(rig_cfg, half))
+        surfaces = Surfaces(ground_z_m=floor, deck_provider=deck, deck_top_m=_deck_top_m(rig_cfg, half))
         # the same inner-loop tilt limit as make_endpoint (sim/mavlink_vehicle.py)
         ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
                                                                                 scenario.vehicle.euler_limit_rad[0])))

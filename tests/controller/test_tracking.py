@@ -182,3 +182,16 @@ def test_rate_feedforward_is_passed_in_the_vehicles_body_frame(vehicle):
     np.testing.assert_allclose(sp.body_rate_radps, [0.0, -1.0, 0.0], atol=1e-12)
     _, sp = step(c, ref, VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
     np.testing.assert_allclose(sp.body_rate_radps, [1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_descent_reference_is_consistent_over_a_tilted_deck():
+    """Above a deck tilted 0.6 rad: h along its normal, sinking relative to it, and the deck centre's
+    own acceleration (a thrust along the normal would push the vehicle sideways off the deck)."""
+    from controller.tracking import descent_reference
+    from gcs.frames import euler_to_matrix
+    R = euler_to_matrix((0.6, 0.0, 0.0))
+    n = R[:, 2]
+    ref = descent_reference([1.0, 1.0, -0.5], [0.0, 0.0, 0.8], [0.0, 0.0, -0.3], R, [0.4, 0.0, 0.0], 0.2, 0.05, 0.1)
+    assert np.allclose(ref.position_m, np.array([1.0, 1.0, -0.5]) + 0.05 * n)
+    assert np.allclose(ref.velocity_mps, np.array([0.0, 0.0, 0.8]) - 0.1 * n)
+    assert np.allclose(ref.acceleration_mps2, [0.0, 0.0, -0.3]) and ref.yaw_rad == 0.2

@@ -19,8 +19,10 @@ def lab():
     return load_scenario(scenarios_dir() / "lab-deck.toml")
 
 
-def test_lands_on_the_moving_deck_and_disarms(lab, tmp_path):
-    report, truth = dry_run(lab, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
+@pytest.mark.parametrize("name", ["lab-deck", "paper-fig6"])
+def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
+    sc = load_scenario(scenarios_dir() / f"{name}.toml")
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
                             workdir=tmp_path / "world")
     assert report.outcome == "landed", report.outcome
     assert report.failsafe is None and report.plans >= 1
@@ -28,14 +30,15 @@ def test_lands_on_the_moving_deck_and_disarms(lab, tmp_path):
     assert deck, truth["contacts"]
     c = deck[0]
     # On the deck plate (0.4 m half size) and disarmed there. The controller issue's touchdown aims
-    # (3 cm, 0.15 m/s, 3 deg) are NOT met through the whole chain yet: two runs touched 8.5 cm off at
-    # -0.44 m/s and at -1.18 m/s (issue 7 note); this test does not claim them.
+    # (3 cm, 0.15 m/s, 3 deg) are NOT met through the whole chain yet (issue 7 note, bench/RESULTS.md
+    # "land fly"): lab-deck touches ~5 cm off at -0.26..-0.37 m/s, 13-15 deg; this test does not claim them.
     assert c["position_error_plane_m"] < 0.4
     assert c["relative_normal_speed_mps"] < 0.0
     assert truth["armed"] is False
     # the ground station's own touchdown detection agrees with the truth
     assert report.touchdown is not None
     assert abs(report.touchdown["position_error_m"] - c["position_error_plane_m"]) < 0.03
+    assert report.touchdown["relative_velocity_mps"] < 0.0
     assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
 
 

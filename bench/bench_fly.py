@@ -1,0 +1,86 @@
+"""`land fly --dry-run` benchmark: a ~60 s dry run with replanning, on lab-deck.
+
+    .venv/bin/python -m bench.bench_fly [--runs 3] [--hover 40]
+
+Each run is the whole dry run (software vehicle, NatNet emulator and emulated rig as separate
+processes on 127.0.0.1; planner and estimator processes; the ground station's loop, mocap, rig
+and recorder threads). The vehicle hovers ``--hover`` seconds at the start while the planner
+replans continuously (each plan hands over to the next, warm-started, as in flight), then lands.
+Reported per run and as medians: setpoint period p50 / p99 / max, p99 |period - 10 ms|, deadline
+misses (period > 15 ms), skipped slots, the tick's own time p99, replan solve time p50 / p90 / max,
+replans that arrived after their start (dropped), the outcome and the touchdown (truth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def _replans(run_dir: Path) -> list[dict]:
+    from mcap.reader import make_reader
+    out = []
+    with open(run_dir / "run.mcap", "rb") as f:
+        for _, _, m in make_reader(f).iter_messages(topics=["/events"]):
+            d = json.loads(m.data)
+            if d.get("kind") == "replan":
+                out.append(d)
+    return out
+
+
+def one_run(hover_s: float) -> dict:
+    from gcs.flight import FlightSettings
+    from gcs.fly import dry_run
+    from planner.scenario import load_scenario, scenarios_dir
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    with tempfile.TemporaryDirectory() as tmp:
+        rep, truth = dry_run(sc, log_dir=Path(tmp) / "logs", workdir=Path(tmp) / "world",
+                             settings=FlightSettings(hover_min_s=hover_s, max_flight_s=hover_s + 40.0))
+        ev = _replans(rep.run_dir)
+        loop = dict(rep.loop)
+    solves = [e["solve_time_s"] for e in ev if e.get("status") == "solved" and e.get("solve_time_s")]
+    warm = solves[1:]   # the first is the cold solve
+    deck = [c for c in (truth or {}).get("contacts", []) if c["surface"] == "deck"]
+    return {"outcome": rep.outcome, "ticks": loop.get("ticks"), "duration_s": loop.get("ticks", 0) / 100.0,
+            "period_ms_p50": loop.get("period_ms_p50"), "period_ms_p99": loop.get("period_ms_p99"),
+            "period_ms_max": loop.get("period_ms_max"), "abs_error_ms_p99": loop.get("abs_error_ms_p99"),
+            "misses": loop.get("misses"), "skipped_slots": loop.get("skipped_slots"),
+            "tick_ms_p99": loop.get("tick_ms_p99"), "cold_solve_s": solves[0] if solves else None,
+            "replans": len(warm), "replan_s_p50": float(np.median(warm)) if warm else None,
+            "replan_s_p90": float(np.percentile(warm, 90)) if warm else None,
+            "replan_s_max": float(max(warm)) if warm else None, "replans_late": rep.replans_late,
+            "touchdown": None if not deck else {k: deck[0][k] for k in
+                                                ("position_error_plane_m", "relative_normal_speed_mps", "attitude_error_rad")}}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--hover", type=float, default=40.0)
+    a = ap.parse_args(argv)
+    rows = []
+    for i in range(a.runs):
+        r = one_run(a.hover)
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+    keys = ("duration_s", "period_ms_p50", "period_ms_p99", "period_ms_max", "abs_error_ms_p99", "misses",
+            "skipped_slots", "tick_ms_p99", "cold_solve_s", "replans", "replan_s_p50", "replan_s_p90",
+            "replan_s_max", "replans_late")
+    print("\n| figure | " + " | ".join(f"run {i + 1}" for i in range(len(rows))) + " | median |")
+    print("|---|" + "---|" * (len(rows) + 1))
+    for k in keys:
+        vals = [r[k] for r in rows]
+        ok = [v for v in vals if v is not None]
+        med = statistics.median(ok) if ok else None
+        f = lambda v: "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v))  # noqa: E731
+        print(f"| {k} | " + " | ".join(f(v) for v in vals) + f" | {f(med)} |")
+    print("| outcome | " + " | ".join(r["outcome"] for r in rows) + " | |")
+
+
+if __name__ == "__main__":
+    main()
