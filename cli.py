@@ -83,6 +83,7 @@ def plan_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Use the paper's randomised initial guesses from this seed."),
     starts: int = typer.Option(1, "--starts", help="With --seed: how many random guesses to try (best kept)."),
+    flyable: bool = typer.Option(False, "--flyable", help="Plan what `land fly` flies: the scenario plus rotor, rate, jerk and touchdown-approach limits (planner/flyable.py)."),
 ):
     """The time-optimal landing plan (differential flatness, CasADi + IPOPT)."""
     import json
@@ -96,6 +97,9 @@ def plan_cmd(
     _check_out_file(out_csv, "--out", ".csv")
     _check_out_dir(plot, "--plot")
     sc = _load_scenario_or_fail(scenario)
+    if flyable:
+        from planner.flyable import flyable as make_flyable
+        sc = make_flyable(sc)
     from planner.api import plan
     from planner.trajectory import write_csv
 

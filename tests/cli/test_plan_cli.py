@@ -101,3 +101,22 @@ def test_sweep_writes_csv_and_table(tmp_path):
     lines = (tmp_path / "s.csv").read_text().splitlines()
     assert lines[0].startswith("segments,t_f_s") and [l.split(",")[0] for l in lines[1:]] == ["20", "40"]
     assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_flyable_is_what_land_fly_plans(tmp_path):
+    plain = run("plan", "--scenario", str(SCENARIOS / "lab-deck.toml"), "--segments", "60", "--json")
+    fly = run("plan", "--scenario", str(SCENARIOS / "lab-deck.toml"), "--segments", "60", "--json", "--flyable")
+    assert plain.exit_code == 0 and fly.exit_code == 0, fly.output
+    a, b = json.loads(plain.output), json.loads(fly.output)
+    assert a["status"] == b["status"] == "solved"
+    assert b["t_f_s"] > a["t_f_s"] + 0.5        # flyability costs time (bench/RESULTS.md: 0.74 -> 1.8 s)
+    assert b["max_violation"] < 1e-4            # re-checked against the flyable limits
+
+
+def test_fly_bad_input_is_one_line(tmp_path):
+    one_line_error(run("fly", "--scenario", str(tmp_path / "nope.toml"), "--dry-run", "--no-dashboard"), "nope.toml")
+    f = tmp_path / "file"
+    f.write_text("x")
+    one_line_error(run("fly", "--dry-run", "--log-dir", str(f), "--no-dashboard"), "--log-dir")
+    one_line_error(run("fly", "--no-dashboard"), "--mavlink")
+    one_line_error(run("fly", "--dry-run", "--mavlink", "udpin:0.0.0.0:14550", "--no-dashboard"), "--dry-run")
