@@ -11,6 +11,7 @@ or looser ones, and a touchdown approach (planner.scenario.Approach). Pure: scen
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from planner.scenario import G_MPS2, Approach, Scenario
@@ -24,7 +25,9 @@ class FlightEnvelope:
     yaw_moment_per_thrust_m: float = 0.016       # rotor drag moment per thrust (N m / N)
     body_rate_limit_radps: tuple[float, float, float] = (3.0, 3.0, 3.0)   # what the rate loop follows closely
     jerk_limit_mps3: tuple[float, float, float] = (20.0, 20.0, 40.0)      # rotor lag: thrust cannot jump
-    approach: Approach = Approach()
+    # sink at most 0.05 m/s + h / 0.5 s, within 3 deg of the deck normal over the last 10 %: the
+    # touchdown aims (bench/RESULTS.md: 0.1 + h / 0.25 s touched at -0.16 m/s with model error, 7 deg)
+    approach: Approach = Approach(0.05, 0.5, final_tilt_rad=math.radians(3.0))
     # What a plan may use of the thrust: at least hover_fraction_min of the hover thrust m g, at most
     # max_fraction of T_max (per rotor with the geometry); the rest is the feedback's (wind, model
     # error). At the rotor limits the mixer saturates and attitude control is lost: lab-deck with

@@ -289,6 +289,14 @@ class LandingNlp:
                 sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
             add(ca.vertcat(*hs), 0.0, np.inf)
             add(ca.vertcat(*sinks), 0.0, np.inf)
+            if key.approach.final_tilt_rad is not None:
+                k0 = int(math.floor((n - 1) * (1.0 - key.approach.final_share)))
+                tilts = []
+                for k in range(k0, n - 1):
+                    _, _, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
+                    xk, yk = _euler_axes(de_k)
+                    tilts.append(ca.dot(zb[:, k], ca.cross(xk, yk)) - math.cos(key.approach.final_tilt_rad))
+                add(ca.vertcat(*tilts) * 100.0, 0.0, np.inf)
 
         self._g = ca.vertcat(*g)
         self.lbg = np.concatenate(lbg)

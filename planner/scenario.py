@@ -114,6 +114,10 @@ class Approach:
     # attitude; the last centimetres are a slow descent along the normal (controller.tracking.
     # descent_reference), so contact comes at a chosen speed with the attitude already matched.
     terminal_height_m: float = 0.0
+    # Over the plan's last ``final_share`` the thrust axis stays within ``final_tilt_rad`` of the
+    # deck normal (None: only at t_f), so that a vehicle touching a little early has the deck's attitude.
+    final_tilt_rad: float | None = None
+    final_share: float = 0.1
 
 
 @dataclass(frozen=True)

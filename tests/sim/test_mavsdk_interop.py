@@ -6,6 +6,7 @@ over real UDP on 127.0.0.1 with ephemeral ports."""
 from __future__ import annotations
 
 import socket
+import math
 import threading
 import time
 
@@ -87,7 +88,10 @@ def test_mavsdk_discovers_arms_flies_offboard_and_reads_telemetry(mavsdk_and_veh
     pv = wait_for(lambda: (lambda p: p if abs(p.position.east_m + 0.8) < 1e-3 else None)(telemetry.position_velocity_ned()), 5.0)
     assert pv is not None
     assert abs(pv.position.north_m) < 1e-3 and abs(pv.position.down_m) < 1e-3
-    q = telemetry.attitude_quaternion()
+    # the first ATTITUDE_QUATERNION may come after the first LOCAL_POSITION_NED (MAVSDK reports NaN
+    # until then: seen under load in CI)
+    q = wait_for(lambda: (lambda q: q if math.isfinite(q.w) else None)(telemetry.attitude_quaternion()), 5.0)
+    assert q is not None
     assert abs(abs(q.w) - 0.70710678) < 1e-3     # level, yaw 0 ENU = heading 90 deg (east) in NED
 
     action.arm()
