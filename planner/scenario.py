@@ -108,7 +108,7 @@ class Approach:
 
     speed_mps: float = 0.1
     time_constant_s: float = 0.25
-    cone_slope: float = 1.0       # tan of the cone's elevation above the deck plane (1.0: 45 deg)
+    cone_slope: float = 1.0       # tan of the cone's elevation above the deck plane (1.0: 45 deg; its tip rounded over 1 cm)
     share: float = 0.5            # over the plan's last half (in samples) only
     # The plan ends this far above the deck centre (along its normal) with the deck's velocity and
     # attitude; the last centimetres are a slow descent along the normal (controller.tracking.

@@ -12,7 +12,7 @@ from planner.scenario import Approach, ScenarioError, load_scenario, scenarios_d
 
 
 def _approach_margins(traj, motion, ap: Approach):
-    """Per sample before t_f: h - slope * r (cone) and sink bound - sink (both >= 0 when kept)."""
+    """Per sample of the approach window: cone margin and sink bound - sink (both >= 0 when kept)."""
     from planner.nlp import approach_first_sample
     cone, sink = [], []
     for k in range(approach_first_sample(len(traj.t_s), ap), len(traj.t_s) - 1):
@@ -21,7 +21,7 @@ def _approach_margins(traj, motion, ap: Approach):
         rel = traj.position_m[k] - st.position_m
         h = float(n @ rel)
         r = float(np.linalg.norm(rel - h * n))
-        cone.append(h - ap.cone_slope * r)
+        cone.append(h - ap.cone_slope * (np.hypot(r, 0.01) - 0.01))   # the NLP's cone, tip rounded over 1 cm
         sink.append(float(n @ (traj.velocity_mps[k] - st.velocity_mps)) + ap.speed_mps + h / ap.time_constant_s)
     return np.array(cone), np.array(sink)
 
@@ -67,6 +67,17 @@ def test_flyable_plan_keeps_the_approach_and_the_rotors(lab, lab_plans):
     assert f.min() >= 0.85 * lab.vehicle.mass_kg * 9.81 / 4 - 1e-3 and f.max() <= 0.8 * fmax + 1e-3
     assert np.abs(tr.body_rate_radps).max() <= 3.0 + 1e-3
     assert fly.t_f_s > plain.t_f_s     # what flyability costs
+    # over the last 10 % the thrust axis is within 3 deg of the deck normal; the paper's plan is not
+    def tilt_deg(traj):
+        n = len(traj.t_s)
+        out = []
+        for k in range(int((n - 1) * 0.9), n):
+            nd = euler_to_matrix(platform_state(lab.platform, traj.t_s[k]).euler_rad)[:, 2]
+            zb = euler_to_matrix(traj.euler_rad[k])[:, 2]
+            out.append(np.degrees(np.arccos(np.clip(zb @ nd, -1, 1))))
+        return np.array(out)
+    assert tilt_deg(fly.trajectory).max() <= 3.0 + 0.05
+    assert tilt_deg(plain.trajectory).max() > 10.0
 
 
 def test_approach_keys_in_the_scenario_file(tmp_path, lab):
