@@ -73,7 +73,32 @@ def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMot
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, False, f"{type(exc).__name__}: {exc}", 0.0, False, None))
 
 
-class PlannerWorker:
+class _Worker:
+    """A 'spawn' process serving requests from a queue (None ends it) through two queues."""
+
+    _proc: mp.Process
+    _requests: mp.Queue
+    _answers: mp.Queue
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def close(self, timeout_s: float = 3.0) -> None:
+        try:
+            self._requests.put(None)
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout_s)
+        for q in (self._requests, self._answers):
+            q.cancel_join_thread()
+            q.close()
+
+
+class PlannerWorker(_Worker):
     """One planner process for one NLP structure (vehicle, N, deck-motion structure, obstacles)."""
 
     def __init__(self, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int = 0,
@@ -123,22 +148,6 @@ class PlannerWorker:
             out.append(item)
         return out
 
-    @property
-    def alive(self) -> bool:
-        return self._proc.is_alive()
-
-    def close(self, timeout_s: float = 3.0) -> None:
-        try:
-            self._requests.put(None)
-        except (OSError, ValueError):
-            pass
-        self._proc.join(timeout_s)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout_s)
-        for q in (self._requests, self._answers):
-            q.cancel_join_thread()
-            q.close()
 
 
 def _estimate_serve(requests, answers, config) -> None:
@@ -159,7 +168,7 @@ def _estimate_serve(requests, answers, config) -> None:
             answers.put((rid, f"{type(exc).__name__}: {exc}"))
 
 
-class EstimatorWorker:
+class EstimatorWorker(_Worker):
     """gcs.motion_estimator in its own 'spawn' process: a fit of 20 s of deck poses costs ~0.1-0.3 s
     of CPU, which in the flight's process would take the GIL from the 100 Hz loop."""
 
@@ -195,19 +204,3 @@ class EstimatorWorker:
             self.busy = False
             out = item[1]
 
-    @property
-    def alive(self) -> bool:
-        return self._proc.is_alive()
-
-    def close(self, timeout_s: float = 3.0) -> None:
-        try:
-            self._requests.put(None)
-        except (OSError, ValueError):
-            pass
-        self._proc.join(timeout_s)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout_s)
-        for q in (self._requests, self._answers):
-            q.cancel_join_thread()
-            q.close()
