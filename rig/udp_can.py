@@ -130,6 +130,7 @@ class UdpCanBus(can.BusABC):
             self.peer = parse_address(channel)
             if self.peer[1] == 0:
                 raise UdpCanError(f"udp channel {channel!r}: expected the server's port, not 0")
+        self.channel = channel
         self.channel_info = f"udp {'server on' if self.listening else 'client of'} {channel}"
         self.keepalive_s = float(keepalive_s)
         self.peer_timeout_s = float(peer_timeout_s)
@@ -227,7 +228,8 @@ class UdpCanBus(can.BusABC):
             self.foreign += 1
             return None
         try:
-            kind, msg = decode_datagram(data, self.channel_info)
+            # the channel as given (no spaces): candump logs put it in one column
+            kind, msg = decode_datagram(data, self.channel)
         except ValueError:
             self.malformed += 1
             return None

@@ -186,3 +186,29 @@ def test_probe_pdo_sync_and_motion_against_the_emulated_drives_over_udp(cfg):
             assert rig.fault is None
     finally:
         sr.close()
+
+
+def test_received_frames_log_to_candump_and_read_back(tmp_path):
+    """Received frames carry the channel as given (one token), so a candump -L log reads back."""
+    import can
+    from rig.udp_can import UdpCanBus
+    from flightlog.reader import read_candump
+    srv = UdpCanBus("listen:127.0.0.1:0")
+    cli = UdpCanBus(f"127.0.0.1:{srv.local_address[1]}")
+    try:
+        path = tmp_path / "can.log"
+        w = can.CanutilsLogWriter(str(path))
+        cli.send(can.Message(arbitration_id=0x601, data=b"\x40\x00\x10\x00", is_extended_id=False))
+        msg = None
+        for _ in range(200):
+            msg = srv.recv(0.01)
+            if msg is not None and msg.arbitration_id == 0x601:
+                break
+        assert msg is not None and " " not in str(msg.channel)
+        w.on_message_received(msg)
+        w.stop()
+        frames = read_candump(path)
+        assert len(frames) == 1 and frames[0].arbitration_id == 0x601 and bytes(frames[0].data) == b"\x40\x00\x10\x00"
+    finally:
+        cli.shutdown()
+        srv.shutdown()
