@@ -120,3 +120,19 @@ def test_fly_bad_input_is_one_line(tmp_path):
     one_line_error(run("fly", "--dry-run", "--log-dir", str(f), "--no-dashboard"), "--log-dir")
     one_line_error(run("fly", "--no-dashboard"), "--mavlink")
     one_line_error(run("fly", "--dry-run", "--mavlink", "udpin:0.0.0.0:14550", "--no-dashboard"), "--dry-run")
+
+
+def test_fly_dashboard_renders_a_status():
+    from rich.console import Console
+
+    from cli import _dashboard
+    from gcs.flight import FlightStatus
+    st = FlightStatus(t_s=12.5, phase="execute", mode="OFFBOARD", armed=True, p_world_m=(0.1, -0.2, 0.9),
+                      deck_height_m=0.61, tracking_error_m=0.012, plans=3, next_event="touchdown in 0.84 s",
+                      failsafe="mocap_stale: vehicle pose 0.250 s old (limit 0.2 s)")
+    con = Console(record=True, width=120)
+    con.print(_dashboard(st))
+    text = con.export_text()
+    for needle in ("land fly: execute", "OFFBOARD, armed", "+0.100 -0.200 +0.900 m", "0.610 m", "0.012 m",
+                   "3 accepted", "touchdown in 0.84 s", "FAILSAFE", "mocap_stale"):
+        assert needle in text, (needle, text)
