@@ -395,15 +395,9 @@ class DriveModel:
 
     def _csp_step(self, h: float, t: float, vmax: float):
         T = self._csp_period
-        # A late SYNC (the master's period jitters) is bridged by extrapolating the last segment for
-        # up to one more period, as interpolating drives do; stopping at the target instead made the
-        # axis halt and then jump when the SYNC came (deck heave spikes of 0.5 m/s against 0.31 m/s
-        # of motion, seen through mocap in a dry run).
-        frac = min(2.0, max(0.0, (t - self._csp_t0) / T))
+        frac = min(1.0, max(0.0, (t - self._csp_t0) / T))
         sp = self._csp_prev + (self._csp_cur - self._csp_prev) * frac
-        v_ff = (self._csp_cur - self._csp_prev) / T if frac < 2.0 else 0.0
-        if frac >= 2.0:
-            sp = self._csp_cur + (self._csp_cur - self._csp_prev)
+        v_ff = (self._csp_cur - self._csp_prev) / T if frac < 1.0 else 0.0
         a = float(self.p(0x6083, 0, 1e5))
         e = sp - self.demand
         # position loop: proportional near the set-point, never faster than it can brake (sqrt(2 a e)),
