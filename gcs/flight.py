@@ -162,7 +162,8 @@ class Flight:
         self._plan_state = None                    # loop -> supervisor: (t_ns, Reference or None)
         self._estimate: MotionEstimate | None = None
         self._estimate_text = "waiting for deck poses"
-        self._waiting_since_ns: int | None = None
+        self._waiting_since_ns: int | None = None   # the first plan request
+        self._hover_since_ns: int | None = None
         self._last_sp_ns = None
         self._ground_p = None
         self._climb_from = None
@@ -268,14 +269,15 @@ class Flight:
             waiting = None    # only until the first plan is in hand (replans in hover keep it fresh)
             if self.phase == "hover" and self._waiting_since_ns is not None and self.plans_accepted == 0:
                 waiting = (now - self._waiting_since_ns) * 1e-9
+            waiting_est = None
+            if self.phase == "hover" and self._estimate is None and self._hover_since_ns is not None:
+                waiting_est = (now - self._hover_since_ns) * 1e-9
             fs = failsafe_cause(Health(v_age if self.phase != "arming" else min(v_age, 0.0),
                                        d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
                                        tel.heartbeat_age_s, err, waiting,
                                        self.planner.error is not None or not self.planner.alive,
                                        getattr(self.rig, "fault", None) if self.phase in ("takeoff", "hover", "execute", "follow") else None,
-                                       self.interrupted), s.limits)
-            if self.phase == "arming" and fs is not None and fs[0] in ("mocap_stale",) and v_age < math.inf:
-                fs = None
+                                       self.interrupted, waiting_est), s.limits)
             if fs is not None:
                 self._failsafe(fs, now)
                 ref = None
@@ -356,7 +358,7 @@ class Flight:
             ref = min_jerk_reference(t_phase, self._climb_from, start_p, s.climb_s, self._yaw)
             if t_phase >= s.climb_s:
                 self._enter("hover", now, "hovering at the start; waiting for the deck estimate and a plan")
-                self._waiting_since_ns = now
+                self._hover_since_ns = now
             return ref
         if self.phase == "hover":
             ref = Reference.hold(start_p, self._yaw)
@@ -592,8 +594,11 @@ class Flight:
         self._req_id += 1
         req = PlanRequest(self._req_id, start, motion, int(t0_ns))
         self._requests[req.id] = req
+        now = self.clock_ns()
         if self._waiting_since_ns is None:
-            self._waiting_since_ns = self.clock_ns()
+            self._waiting_since_ns = now
+        self.rec.event("plan_request", f"plan {req.id} asked, to start in {(t0_ns - now) * 1e-9:.2f} s",
+                       t_mono_ns=now, plan=req.id, t0_mono_ns=int(t0_ns))
         self.planner.submit(req)
         self.planner_warm = True
 

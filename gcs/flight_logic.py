@@ -36,6 +36,7 @@ class FailsafeLimits:
     heartbeat_timeout_s: float = 1.5    # 1 Hz heartbeats: one lost is normal, 1.5 s is not
     tracking_error_max_m: float = 0.35  # |p* - p| while executing a plan
     first_plan_timeout_s: float = 30.0  # from asking for the first plan to having one in hand
+    estimate_timeout_s: float = 60.0    # hovering without a deck-motion estimate (the deck still, or too slow)
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,7 @@ class Health:
     planner_failed: bool = False       # the planner process died or refused every start
     rig_fault: str | None = None
     interrupted: bool = False
+    waiting_for_estimate_s: float | None = None   # None unless hovering without a deck estimate
 
 
 def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
@@ -68,6 +70,9 @@ def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
         return "planner_failed", "the planner failed"
     if h.waiting_for_plan_s is not None and h.waiting_for_plan_s > lim.first_plan_timeout_s:
         return "planner_late", f"no plan after {h.waiting_for_plan_s:.1f} s (limit {lim.first_plan_timeout_s:g} s)"
+    if h.waiting_for_estimate_s is not None and h.waiting_for_estimate_s > lim.estimate_timeout_s:
+        return "planner_late", (f"no deck-motion estimate after {h.waiting_for_estimate_s:.1f} s of hover "
+                                f"(limit {lim.estimate_timeout_s:g} s)")
     if h.tracking_error_m is not None and h.tracking_error_m > lim.tracking_error_max_m:
         return "tracking_error", f"tracking error {h.tracking_error_m:.3f} m (limit {lim.tracking_error_max_m:g} m)"
     return None

@@ -49,67 +49,118 @@ class FlyReport:
     preflight: dict = field(default_factory=dict)
 
 
-class RigRunner:
-    """The rig in its own thread: home, go to the profile's start, stream the scenario's motion.
+def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events, stop, moving, moving_since) -> None:
+    """The rig process: home, go to the profile's start, stream the scenario's motion until the
+    profile ends or ``stop`` is set; stop reasons and errors go to ``events`` as (kind, text)."""
+    import can
 
-    ``fault`` is the first stop reason that was not ours (EMCY, drive heartbeat lost, watchdog).
+    from rig.app import open_rig, plan_scenario
+    from rig.kinematics import DeckPose
+    from rig.stream import stream_profile
+    stopping = threading.Event()
+    writer = None
+    try:
+        if can_log is not None:
+            writer = can.CanutilsLogWriter(open(can_log, "a"))
+        prof = plan_scenario(cfg, scenario, duration_s, fade_s=1.0)
+        taps = (writer.on_message_received,) if writer is not None else ()
+        with open_rig(cfg, bus, False, taps=taps) as rig:
+            rig.on_stop.append(lambda reason: None if stopping.is_set() else events.put(("fault", reason)))
+            rig.home()
+            rig.move_to(DeckPose.from_array(prof.poses[0]))
+            moving_since.value = time.monotonic_ns()
+            moving.set()
+            box = {}
+            th = threading.Thread(target=lambda: box.setdefault("r", stream_profile(rig, prof)), daemon=True)
+            th.start()
+            while th.is_alive():
+                if stop.wait(0.05):
+                    stopping.set()
+                    rig.stop("flight finished")
+                    break
+            th.join(3.0)
+            r = box.get("r")
+            if r is not None and not r.completed and not stopping.is_set():
+                events.put(("fault", r.stop_reason or "stream ended"))
+    except Exception as exc:   # noqa: BLE001 - any rig failure is a rig fault for the flight
+        if not stopping.is_set():
+            events.put(("error", str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
+    finally:
+        if writer is not None:
+            writer.stop()
+        events.put(("done", ""))
+
+
+class RigRunner:
+    """The rig in its own process: home, go to the profile's start, stream the scenario's motion.
+
+    Its own process, because in a thread of the flight's process its 100 Hz SYNC stream and the
+    drives' heartbeat watchdog shared the GIL with the setpoint loop: under load both jittered, and
+    the rig's watchdog tripped on late reports (a false rig fault). CAN frames are written to the
+    run's ``can.log`` by that process. ``fault`` is the first stop reason that was not ours (EMCY,
+    drive heartbeat lost, watchdog), read without blocking.
     """
 
     def __init__(self, cfg, bus, scenario, duration_s: float, recorder=None):
-        self.cfg, self.bus, self.scenario, self.duration_s = cfg, bus, scenario, duration_s
+        import multiprocessing as mp
+        ctx = mp.get_context("spawn")
         self.rec = recorder
-        self.fault: str | None = None
+        self._fault: str | None = None
         self.error: str | None = None
-        self.moving = threading.Event()
+        self._events = ctx.Queue()
+        self._stop = ctx.Event()
+        self.moving = ctx.Event()
+        self._moving_since = ctx.Value("q", 0)
         self.done = threading.Event()
-        self._stopping = False
-        self.rig = None
-        self.moving_since_ns: int | None = None
-        self._thread = threading.Thread(target=self._run, name="rig", daemon=True)
+        can_log = str(recorder.run_dir / "can.log") if recorder is not None else None
+        self._proc = ctx.Process(target=_rig_main, name="rig", daemon=True,
+                                 args=(cfg, bus, scenario, duration_s, can_log, self._events, self._stop,
+                                       self.moving, self._moving_since))
 
     def start(self) -> "RigRunner":
-        self._thread.start()
+        self._proc.start()
         return self
 
-    def _on_stop(self, reason: str):
-        if not self._stopping and self.fault is None:
-            self.fault = reason
-            if self.rec is not None:
-                self.rec.event("rig", f"rig stopped: {reason}", kind_detail="fault")
+    @property
+    def moving_since_ns(self) -> int | None:
+        v = self._moving_since.value
+        return int(v) if v else None
 
-    def _run(self):
-        from rig.app import open_rig, plan_scenario
-        from rig.kinematics import DeckPose
-        from rig.stream import stream_profile
-        try:
-            prof = plan_scenario(self.cfg, self.scenario, self.duration_s, fade_s=1.0)
-            taps = (self.rec.can_listener().on_message_received,) if self.rec is not None else ()
-            with open_rig(self.cfg, self.bus, False, taps=taps) as rig:
-                self.rig = rig
-                rig.on_stop.append(self._on_stop)
-                rig.home()
-                rig.move_to(DeckPose.from_array(prof.poses[0]))
-                self.moving_since_ns = time.monotonic_ns()
-                self.moving.set()
-                result = stream_profile(rig, prof)
-                if not result.completed and not self._stopping and self.fault is None:
-                    self.fault = result.stop_reason or "stream ended"
-        except Exception as exc:   # noqa: BLE001 - any rig failure is a rig fault for the flight
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            if not self._stopping:
-                self.error = msg
-                self.fault = self.fault or msg
-        finally:
+    def _drain(self) -> None:
+        import queue
+        while True:
+            try:
+                kind, text = self._events.get_nowait()
+            except (queue.Empty, OSError, ValueError):
+                break
+            if kind == "done":
+                self.done.set()
+            elif kind == "error":
+                self.error = text
+                self._fault = self._fault or text
+            elif self._fault is None:
+                self._fault = text
+                if self.rec is not None:
+                    self.rec.event("rig", f"rig stopped: {text}", kind_detail="fault")
+        if not self._proc.is_alive() and self._proc.exitcode not in (None, 0) and self._fault is None \
+                and not self._stop.is_set():
+            self._fault = f"the rig process died (exit code {self._proc.exitcode})"
             self.done.set()
 
-    def stop(self, timeout_s: float = 3.0):
-        self._stopping = True
-        if self.rig is not None:
-            try:
-                self.rig.stop("flight finished")
-            except Exception:  # noqa: BLE001
-                pass
-        self._thread.join(timeout_s)
+    @property
+    def fault(self) -> str | None:
+        self._drain()
+        return self._fault
+
+    def stop(self, timeout_s: float = 5.0):
+        self._stop.set()
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout_s)
+        self._drain()
+        self._events.cancel_join_thread()
+        self._events.close()
 
 
 def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
@@ -173,7 +224,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                            f"(bodies seen: {sorted(mocap.snapshot().ids_by_name)})")
         if endpoints.rig_config is not None:
             rig = RigRunner(endpoints.rig_config, endpoints.rig_bus, scenario, settings.max_flight_s + 30.0, rec).start()
-            if not _wait(lambda: rig.moving.is_set() or rig.done.is_set(), 30.0) or not rig.moving.is_set():
+            if not _wait(lambda: rig.moving.is_set() or rig.fault is not None, 30.0) or not rig.moving.is_set():
                 raise FlyError(f"preflight refused: the rig did not home and start moving ({rig.error or 'timeout'})")
             rec.event("preflight", "rig homed and moving")
         if not _wait(lambda: not mocap.snapshot().is_stale(settings.deck_body, time.monotonic_ns()), 5.0):

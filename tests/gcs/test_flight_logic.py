@@ -29,6 +29,7 @@ def test_healthy_is_no_failsafe():
     (dict(heartbeat_age_s=1.6), "heartbeat_lost", "stop"),
     (dict(planner_failed=True), "planner_failed", "climb_away"),
     (dict(waiting_for_plan_s=30.5), "planner_late", "climb_away"),
+    (dict(waiting_for_estimate_s=60.5), "planner_late", "climb_away"),
     (dict(tracking_error_m=0.36), "tracking_error", "climb_away"),
     (dict(rig_fault="EMCY 0x8611 on heave"), "rig_fault", "climb_away"),
     (dict(interrupted=True), "interrupted", "land"),

@@ -122,13 +122,15 @@ def test_planner_process_dies(lab, tmp_path):
 
 
 def test_planner_late(lab, tmp_path):
-    s = FlightSettings(max_flight_s=40.0, limits=FailsafeLimits(first_plan_timeout_s=1.0))
+    # 50 ms: no cold solve is that quick (0.6-6 s measured), so the first plan is always late
+    s = FlightSettings(max_flight_s=40.0, limits=FailsafeLimits(first_plan_timeout_s=0.05))
     report, truth, box = _fly(lab, tmp_path, s)
     assert report.failsafe[0] == "planner_late", report.failsafe
     ev = _events(report.run_dir)
-    t_hover = next(t for topic, t, d in ev if topic == "/events" and d.get("phase") == "hover")
+    # measured from the first plan request (the planner cannot be late before it is asked)
+    t_ask = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "plan_request")
     t_fs = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "failsafe")
-    assert 1.0 <= (t_fs - t_hover) * 1e-9 <= 1.0 + 0.03
+    assert 0.05 <= (t_fs - t_ask) * 1e-9 <= 0.05 + 0.03
 
 
 def test_tracking_error_aborts_the_landing(lab, tmp_path):
