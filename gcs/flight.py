@@ -495,7 +495,7 @@ class Flight:
     # ------------------------------------------------------------ plans
     def _accept(self, ans: PlanAnswer, record: dict | None, now: int):
         self.last_solve_s = ans.solve_time_s
-        if ans.warm:
+        if ans.solved:
             self._solve_times.append(ans.solve_time_s)
         req = self._requests.pop(ans.id, None)
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
@@ -569,12 +569,14 @@ class Flight:
             if (self._estimate is None or self._estimate.window_s < s.estimate_min_window_s
                     or self.planner.in_flight > 0 or self._incoming):
                 continue
-            slow = max(self._solve_times) if self._solve_times else 0.5     # recent warm solves
+            slow = max(self._solve_times) if self._solve_times else 1.0     # recent solves
             if self.phase == "hover" and self._pending is None:
                 # hovering, the plan may start any time: room for a cold solve first, then a warm one
-                lead = max(s.handover_lead_s, 1.5 * slow + 0.3) if self.plans_accepted or self._solve_times else 8.0
+                lead = max(s.handover_lead_s, 1.5 * slow + 0.3) if self._solve_times else 8.0
+                # cold: a plan for another deck phase is a worse start than the guess (warm replans
+                # in a 40 s hover failed at the 6 s wall-time bound; cold ones take 0.4-0.7 s)
                 self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
-                                         (0.0, 0.0, self._yaw)), now + int(lead * 1e9))
+                                         (0.0, 0.0, self._yaw)), now + int(lead * 1e9), warm=False)
                 last_req = ts
             elif self.phase == "execute" and ts - last_req >= s.replan_every_s and self._plan_state is not None:
                 _, plan = self._plan_state
@@ -588,11 +590,11 @@ class Flight:
 
     planner_warm = False
 
-    def _request(self, start: StartState, t0_ns: int):
+    def _request(self, start: StartState, t0_ns: int, warm: bool = True):
         est = self._estimate
         motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
         self._req_id += 1
-        req = PlanRequest(self._req_id, start, motion, int(t0_ns))
+        req = PlanRequest(self._req_id, start, motion, int(t0_ns), warm=warm)
         self._requests[req.id] = req
         now = self.clock_ns()
         if self._waiting_since_ns is None:

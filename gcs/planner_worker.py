@@ -24,6 +24,7 @@ class PlanRequest:
     motion: PlatformMotion       # t measured from the plan's start (t0_s = 0 in the NLP's terms)
     t0_mono_ns: int              # the monotonic instant the plan's t = 0 stands for
     obstacles: tuple[Obstacle, ...] = ()
+    warm: bool = True            # warm-start from the previous solution (a replan of the same flight)
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,10 @@ def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMot
         from planner.nlp import SolverOptions
         # flyable problems from a cold guess took up to 380 IPOPT iterations (8 deck phases of
         # lab-deck, N=100): 400 was too close; the wall-time bound (60 s) still caps a solve
-        rp = Replanner(vehicle, n, motion_like, n_obstacles, SolverOptions(max_iter=1000), approach=approach)
+        # and a plan that comes after seconds is no use in flight: each solve is bounded to 6 s of wall
+        # time (the default 60 s once held the hover for a minute on a degenerate warm start)
+        rp = Replanner(vehicle, n, motion_like, n_obstacles, SolverOptions(max_iter=1000, max_wall_time_s=6.0),
+                       approach=approach)
         answers.put(("ready", rp.build_time_s))
     except Exception as exc:   # a solver that cannot be built: tell the flight, which fails safe
         answers.put(("error", f"{type(exc).__name__}: {exc}"))
@@ -66,7 +70,7 @@ def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMot
         if req is None:
             return
         try:
-            sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles)
+            sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm)
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, sol.success, "solved" if sol.success else sol.status,
                                    secs, warm, traj if sol.success else None))
         except Exception as exc:

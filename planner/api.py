@@ -144,12 +144,14 @@ class Replanner:
         self.last: NlpSolution | None = None
 
     def replan(self, start: StartState, motion: PlatformMotion, t0_s: float,
-               obstacles: tuple[Obstacle, ...] = ()) -> tuple[NlpSolution, Trajectory, float, bool]:
-        """(solution, trajectory, wall seconds, warm) for a start state and the deck clock at t0_s."""
+               obstacles: tuple[Obstacle, ...] = (), allow_warm: bool = True) -> tuple[NlpSolution, Trajectory, float, bool]:
+        """(solution, trajectory, wall seconds, warm) for a start state and the deck clock at t0_s.
+        ``allow_warm=False`` solves from the default guess (a previous plan for another deck phase
+        can be a worse start than the guess)."""
         params = self.nlp.pack_params(start, motion, t0_s, obstacles)
         t = time.perf_counter()
         sol, warm = None, False
-        if self.last is not None:
+        if self.last is not None and allow_warm:
             sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g)
             warm = sol.success
         if sol is None or not sol.success:
