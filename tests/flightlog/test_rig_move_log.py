@@ -39,7 +39,11 @@ def test_review_of_a_rig_move_dry_run_agrees_with_the_rigs_own_tracking(tmp_path
     assert rv.warnings == [] and m["run_kind"] == "rig" and m["outcome"] == "done" and not m["truncated"]
     assert m["can_frames"] == rv.run.summary["can_frames"] > 0
     own = rv.run.summary["run"]
-    tick_s = 1.0 / own["loop"]["rate_hz"]
+    # the control period of the rig's absolute-deadline schedule (rigs/lab-rig.toml): review's tick is
+    # the median commanded period, which is that; 1 / the mean rate is not under load (late ticks
+    # lengthen the mean: 10.1 ms against 10.0, seen in CI)
+    from rig.config import default_rig_path, load_rig
+    tick_s = load_rig(default_rig_path()).timing.control_period_s
     # The rig compares each measured pose with the previous period's command (its CSP pipeline).
     # With that one-tick delay given, review's error is the rig's own RMS, to rounding:
     fixed = review_run(run_dir, params=ReviewParams(rig_lag_ticks=1)).metrics
