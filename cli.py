@@ -691,8 +691,8 @@ def fly_cmd(
     live = None
     if dashboard and out.is_terminal:
         from rich.live import Live
-        live = Live(_dashboard(settings and __import__("gcs.flight", fromlist=["FlightStatus"]).FlightStatus()),
-                    console=out, refresh_per_second=4)
+        from gcs.flight import FlightStatus
+        live = Live(_dashboard(FlightStatus()), console=out, refresh_per_second=4)
     on_wait = (lambda fl: live.update(_dashboard(fl.status))) if live is not None else None
     try:
         if live is not None:
@@ -747,7 +747,7 @@ def fly_cmd(
     plots = report.run_dir / "plots"
     try:
         from flightlog.review import review_run
-        rv = review_run(report.run_dir, plot_dir=plots)
+        review_run(report.run_dir, plot_dir=plots)
         out.print(f"log: {report.run_dir}; plots and report: {plots}", markup=False, highlight=False)
     except Exception as exc:  # noqa: BLE001 - the flight is over; say why the review failed
         out.print(f"log: {report.run_dir} (review failed: {exc})", markup=False, highlight=False)

@@ -20,7 +20,7 @@ import collections
 import math
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
                               failsafe_cause, is_touchdown, min_jerk_reference, velocity_from_poses)
-from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, estimate_motion, with_structure
+from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
 from planner.platform import platform_state
@@ -111,6 +111,7 @@ class _Plan:
     t0_ns: int
     sampler: TrajectorySampler
     answer: PlanAnswer
+    deck_normal_world: np.ndarray    # the estimated deck normal at the plan's t_f (for the touchdown press)
 
 
 def _fit_structure(motion: PlatformMotion, structure=MOTION_STRUCTURE) -> PlatformMotion:
@@ -170,7 +171,6 @@ class Flight:
         self._hold_ref: Reference | None = None
         self._td_count = 0
         self._req_id = 0
-        self._requests: dict[int, PlanRequest] = {}
         self.plans_accepted = 0
         self.replans_late = 0
         self.replans_failed = 0
@@ -272,7 +272,8 @@ class Flight:
             waiting_est = None
             if self.phase == "hover" and self._estimate is None and self._hover_since_ns is not None:
                 waiting_est = (now - self._hover_since_ns) * 1e-9
-            fs = failsafe_cause(Health(v_age if self.phase != "arming" else min(v_age, 0.0),
+            # while arming nothing flies yet: the vehicle's pose age is not a failsafe (no pose: no stream)
+            fs = failsafe_cause(Health(v_age if self.phase != "arming" else 0.0,
                                        d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
                                        tel.heartbeat_age_s, err, waiting,
                                        self.planner.error is not None or not self.planner.alive,
@@ -287,7 +288,7 @@ class Flight:
         else:
             ref = self._failsafe_reference(now, meas, v_age)
         if self.phase == "done":
-            self._publish(now, tel, meas, deck, err, None)
+            self._publish(now, tel, meas, deck, err, None, v_age, d_age)
             return False
         sp = None
         if ref is not None and meas is not None:
@@ -329,7 +330,7 @@ class Flight:
             self.rec.log_pose("/vehicle/pose", meas.position_m, meas.q_world_body, t_mono_ns=now)
         if deck is not None and d_age < s.limits.mocap_stale_s:
             self.rec.log_pose("/deck/pose", deck.p_world_m, deck.q_world_body, t_mono_ns=now)
-        self._publish(now, tel, meas, deck, err, sp)
+        self._publish(now, tel, meas, deck, err, sp, v_age, d_age)
         return not self.stop_event.is_set()
 
     def _offboard_ok(self, tel) -> bool:
@@ -400,15 +401,12 @@ class Flight:
             if t_plan <= plan.traj.t_f_s:
                 ref = plan.sampler.reference(t_plan)
                 if s.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
-                    n_deck = self._predicted_deck_normal(plan.t0_ns + int(plan.traj.t_f_s * 1e9))
-                    ref = press_into_deck(ref, n_deck, plan.traj.t_f_s - t_plan, s.press_depth_m)
+                    ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.press_depth_m)
                 self._plan_state = (now, plan)
                 return ref
             if self.phase == "execute":
                 # descend from where the vehicle is (not where the plan ended): no catch-up dive
-                h0 = self._h_td
-                if deck is not None:
-                    h0 = float(frames.quat_to_matrix(deck.q_world_body)[:, 2] @ (meas.position_m - np.asarray(deck.p_world_m)))
+                h0 = self._h_td if deck is None else _height_above(meas, deck)
                 self._follow_h0 = min(max(h0, 0.0), self._h_td + 0.05)
                 self._enter("follow", now, f"plan ended {self._follow_h0 * 100:.1f} cm above the deck: "
                             f"descending at {s.descent_mps:g} m/s")
@@ -497,7 +495,6 @@ class Flight:
         self.last_solve_s = ans.solve_time_s
         if ans.solved:
             self._solve_times.append(ans.solve_time_s)
-        req = self._requests.pop(ans.id, None)
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
                        + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
                        status=ans.status, plan=ans.id)
@@ -511,7 +508,8 @@ class Flight:
             return
         if self.phase not in ("hover", "execute"):
             return
-        plan = _Plan(ans.trajectory, ans.t0_mono_ns, TrajectorySampler(ans.trajectory), ans)
+        plan = _Plan(ans.trajectory, ans.t0_mono_ns, TrajectorySampler(ans.trajectory), ans,
+                     self._predicted_deck_normal(ans.t0_mono_ns + int(ans.trajectory.t_f_s * 1e9)))
         self._pending = plan
         self.plans_accepted += 1
         if record is not None:
@@ -520,17 +518,16 @@ class Flight:
     def supervise(self):
         """Supervisor thread: deck estimate and plan requests, until the flight stops."""
         s = self.s
-        last_est = -math.inf
-        last_req = -math.inf
         estimator = EstimatorWorker(EstimatorConfig(negligible_position_m=s.negligible_deck_position_m,
                                                     negligible_angle_rad=s.negligible_deck_angle_rad)).start()
         try:
-            self._supervise(estimator, last_est, last_req)
+            self._supervise(estimator)
         finally:
             estimator.close()
 
-    def _supervise(self, estimator, last_est, last_req):
+    def _supervise(self, estimator):
         s = self.s
+        last_est = last_req = -math.inf
         while not self.stop_event.wait(0.05):
             now = self.clock_ns()
             ts = now * 1e-9
@@ -588,30 +585,21 @@ class Flight:
                 self._request(StartState(tuple(r[0:3]), tuple(r[3:6]), tuple(r[9:12]), tuple(r[12:15])), t_h)
                 last_req = ts
 
-    planner_warm = False
-
     def _request(self, start: StartState, t0_ns: int, warm: bool = True):
         est = self._estimate
         motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
         self._req_id += 1
         req = PlanRequest(self._req_id, start, motion, int(t0_ns), warm=warm)
-        self._requests[req.id] = req
         now = self.clock_ns()
         if self._waiting_since_ns is None:
             self._waiting_since_ns = now
         self.rec.event("plan_request", f"plan {req.id} asked, to start in {(t0_ns - now) * 1e-9:.2f} s",
                        t_mono_ns=now, plan=req.id, t0_mono_ns=int(t0_ns))
         self.planner.submit(req)
-        self.planner_warm = True
 
     # ------------------------------------------------------------ status
-    def _publish(self, now, tel, meas, deck, err, sp):
-        h = math.nan
-        if meas is not None and deck is not None:
-            R = frames.quat_to_matrix(deck.q_world_body)
-            h = float(R[:, 2] @ (meas.position_m - np.asarray(deck.p_world_m)))
-        snap = self.mocap.snapshot()
-        vb, db = snap.body(self.s.vehicle_body), snap.body(self.s.deck_body)
+    def _publish(self, now, tel, meas, deck, err, sp, v_age, d_age):
+        h = _height_above(meas, deck) if meas is not None and deck is not None else math.nan
         nxt = {"arming": "OFFBOARD and arm", "takeoff": "hover at the start", "hover": "first plan",
                "execute": "touchdown", "follow": "touchdown", "touchdown": "disarm",
                "climb_away": "LAND mode", "land_mode": "autopilot lands"}.get(self.phase, "")
@@ -625,7 +613,7 @@ class Flight:
             h, err if err is not None else math.nan, sp.thrust_normalized if sp is not None else 0.0,
             self.plans_accepted, self.replans_late, self.replans_failed, self.last_solve_s, self._estimate_text, nxt,
             None if self.failsafe is None else f"{self.failsafe[0]}: {self.failsafe[1]}",
-            vb.age_s(now) if vb else math.inf, db.age_s(now) if db else math.inf, tel.heartbeat_age_s,
+            v_age, d_age, tel.heartbeat_age_s,
             self.status.ticks + 1)
 
     # ------------------------------------------------------------ running
@@ -667,6 +655,11 @@ class Flight:
     def interrupt(self):
         """Ctrl-C: the next tick takes the interrupt failsafe (LAND); the loop then ends."""
         self.interrupted = True
+
+
+def _height_above(meas: VehicleMeasurement, deck) -> float:
+    """The vehicle's origin above the deck plane along the deck normal (m), from mocap poses."""
+    return float(frames.quat_to_matrix(deck.q_world_body)[:, 2] @ (meas.position_m - np.asarray(deck.p_world_m)))
 
 
 def _motion_dict(m: PlatformMotion) -> dict:

@@ -8,14 +8,13 @@ vehicle, the NatNet emulator and the emulated rig as separate processes on 127.0
 from __future__ import annotations
 
 import gc
-import math
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gcs.flight import Flight, FlightSettings, FlightStatus, start_planner
+from gcs.flight import Flight, FlightSettings, start_planner
 
 
 class FlyError(RuntimeError):
@@ -289,12 +288,8 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
         tmp = tempfile.TemporaryDirectory(prefix="land-dry-run-")
         workdir = tmp.name
     try:
-        try:
-            world_cm = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps)
-            world = world_cm.__enter__()
-        except WorldError as exc:
-            raise FlyError(f"dry run: {exc}") from None
-        with world_cm:
+        world = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps)
+        with world:   # starts the three processes; stops them on the way out, Ctrl-C included
             if on_world is not None:
                 on_world(world)
             ep = world.endpoints
@@ -305,6 +300,8 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
             time.sleep(settle_s)
             truth = world.read_vehicle_report()
         return report, truth
+    except WorldError as exc:
+        raise FlyError(f"dry run: {exc}") from None
     finally:
         if tmp is not None:
             tmp.cleanup()

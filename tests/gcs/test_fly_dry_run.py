@@ -4,7 +4,6 @@ The deck's motion is estimated from mocap (the flight is never given it). Each f
 FlightSettings.max_flight_s and the world's processes are stopped on exit.
 """
 
-import math
 import time
 
 import pytest

@@ -48,6 +48,15 @@ def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3):
     return report, truth, box
 
 
+def _first(ev, kind):
+    """Monotonic time (ns) of the first /events message of this kind."""
+    return next(t for topic, t, d in ev if topic == "/events" and d["kind"] == kind)
+
+
+def _phases(ev):
+    return [d.get("phase") for topic, _, d in ev if topic == "/events" and d["kind"] == "phase"]
+
+
 def _after(box):
     return (box["flight"].failsafe_t_ns - box["t_ns"]) * 1e-9
 
@@ -104,7 +113,7 @@ def test_rig_fault_climbs_away_then_lands(lab, tmp_path):
     # the rig's watchdog: drive heartbeats older than its limit (dry run: 0.19 s), then one tick
     assert _after(box) <= 0.19 + 0.1
     ev = _events(report.run_dir)
-    phases = [d.get("phase") for topic, _, d in ev if topic == "/events" and d["kind"] == "phase"]
+    phases = _phases(ev)
     assert phases.index("climb_away") < phases.index("land_mode")
     # climbed: the setpoints after the failsafe aim 0.5 m above where it was
     assert "AUTO.LAND" in _modes(truth)
@@ -128,8 +137,8 @@ def test_planner_late(lab, tmp_path):
     assert report.failsafe[0] == "planner_late", report.failsafe
     ev = _events(report.run_dir)
     # measured from the first plan request (the planner cannot be late before it is asked)
-    t_ask = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "plan_request")
-    t_fs = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "failsafe")
+    t_ask = _first(ev, "plan_request")
+    t_fs = _first(ev, "failsafe")
     assert 0.05 <= (t_fs - t_ask) * 1e-9 <= 0.05 + 0.03
 
 
@@ -138,9 +147,9 @@ def test_tracking_error_aborts_the_landing(lab, tmp_path):
     report, truth, box = _fly(lab, tmp_path, s)
     assert report.failsafe[0] == "tracking_error", report.failsafe
     ev = _events(report.run_dir)
-    t_start = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "start")
-    t_fs = next(t for topic, t, d in ev if topic == "/events" and d["kind"] == "failsafe")
+    t_start = _first(ev, "start")
+    t_fs = _first(ev, "failsafe")
     assert t_fs > t_start                        # while executing the plan
-    phases = [d.get("phase") for topic, _, d in ev if topic == "/events" and d["kind"] == "phase"]
+    phases = _phases(ev)
     assert "climb_away" in phases and "AUTO.LAND" in _modes(truth)
     assert not [c for c in truth["contacts"] if c["surface"] == "deck"]

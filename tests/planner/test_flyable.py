@@ -95,7 +95,6 @@ def test_approach_keys_in_the_scenario_file(tmp_path, lab):
 
 
 def test_terminal_height_ends_above_the_deck(lab):
-    import dataclasses
     f = flyable(lab, FlightEnvelope(approach=Approach(terminal_height_m=0.05)))
     r = plan(f, 60)
     assert r.solved, r.status
