@@ -89,6 +89,31 @@ class VehicleMeasurement:
     body_rate_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
+def predict_measurement(meas: VehicleMeasurement, thrust_accel_mps2: float, dt_s: float,
+                        g_mps2: float = G_MPS2) -> VehicleMeasurement:
+    """The measurement carried ``dt_s`` (s) forward, to when the setpoint computed from it acts:
+    the attitude turned by its body rates, velocity and position by the acceleration of
+    ``thrust_accel_mps2`` (thrust / mass, the last command) along body z plus gravity (drag left
+    out). Mocap, the link and the autopilot add 20-30 ms between the pose and its setpoint taking
+    effect; without this, lab-deck's plans through such a delay were tracked to 13-30 cm instead
+    of 3-8 cm (sim/vehicle_closed_loop)."""
+    if dt_s <= 0.0:
+        return meas
+    w = np.asarray(meas.body_rate_radps, float)
+    ang = float(np.linalg.norm(w)) * dt_s
+    q = np.asarray(meas.q_world_body, float)
+    if ang > 1e-12:
+        axis = w / np.linalg.norm(w)
+        q = quat_multiply(q, np.r_[math.cos(0.5 * ang), math.sin(0.5 * ang) * axis])
+    # the thrust axis over the interval: the mean of the two ends
+    z0 = quat_to_matrix(meas.q_world_body)[:, 2]
+    z1 = quat_to_matrix(q)[:, 2]
+    a = thrust_accel_mps2 * 0.5 * (z0 + z1) - np.array([0.0, 0.0, g_mps2])
+    v = np.asarray(meas.velocity_mps, float)
+    return replace(meas, position_m=np.asarray(meas.position_m, float) + v * dt_s + 0.5 * a * dt_s * dt_s,
+                   velocity_mps=v + a * dt_s, q_world_body=q / np.linalg.norm(q))
+
+
 @dataclass(frozen=True)
 class AttitudeSetpoint:
     """What goes into SET_ATTITUDE_TARGET (after the frames module turns it into NED/FRD)."""

@@ -24,12 +24,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from controller.model import G_MPS2
 from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, descent_reference,
-                                 make_controller, press_into_deck, step as controller_step)
+                                 make_controller, predict_measurement, press_into_deck, step as controller_step)
 from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
-                              failsafe_cause, is_touchdown, min_jerk_reference, velocity_from_poses)
+                              failsafe_cause, min_jerk_reference, resting_touchdown, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
@@ -61,14 +62,18 @@ class FlightSettings:
     rig_fade_s: float = 1.5             # the rig's fade-in (1 s) and a margin, left out of the estimate
     replan_every_s: float = 0.5
     handover_lead_s: float = 0.6        # a replan starts this far ahead of asking
+    first_plan_lead_s: float = 8.0      # a plan asked in the hover starts at most this far ahead
     no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
     offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
     limits: FailsafeLimits = FailsafeLimits()
-    touchdown_height_m: float = 0.02    # vehicle origin this close to the deck plane = contact (+ gear height)
-    touchdown_ticks: int = 3
+    touchdown_band_m: float = 0.005     # resting: the origin this close to its height on the deck (gear height) ...
+    touchdown_still_mps: float = 0.04   # ... and sinking no faster than this relative to the deck ...
+    touchdown_rest_s: float = 0.08      # ... for this long; then the thrust is cut
+    touchdown_approach_s: float = 0.1   # the approach speed reported: over this long before contact
     deck_half_size_m: float = 0.4
     cut_thrust_s: float = 0.3           # zero thrust on the deck, then disarm
     autopilot_velocity_max_age_s: float = 0.05   # LOCAL_POSITION_NED velocity used when this fresh
+    actuation_delay_s: float = 0.005    # setpoint sent -> acting on the rotors (link + autopilot), predicted over
     descent_mps: float = 0.1            # after the plan (which ends above the deck): sink speed relative to it
     descent_below_m: float = 0.05       # the descent aims down to this far below the deck surface
     press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s
@@ -169,7 +174,6 @@ class Flight:
         self._ground_p = None
         self._climb_from = None
         self._hold_ref: Reference | None = None
-        self._td_count = 0
         self._req_id = 0
         self.plans_accepted = 0
         self.replans_late = 0
@@ -181,10 +185,13 @@ class Flight:
         self._plan_vehicle = prob.vehicle
         self._h_td = prob.planner.approach.terminal_height_m if prob.planner.approach is not None else 0.0
         self._follow_h0 = self._h_td
+        self._thrust_accel_mps2 = G_MPS2   # the last thrust command / mass; g on the ground (nothing moves)
         self._vring: collections.deque = collections.deque(maxlen=64)
         self._dring: collections.deque = collections.deque(maxlen=64)
-        self._solve_times: collections.deque = collections.deque(maxlen=5)
-        self._contacts: collections.deque = collections.deque(maxlen=10)
+        # recent solve times, cold and warm apart: one slow cold solve (a guess that stalled, then
+        # the next) must not push the warm replans' hand-over beyond the plan's end
+        self._solve_times = {False: collections.deque(maxlen=5), True: collections.deque(maxlen=5)}
+        self._contacts: collections.deque = collections.deque(maxlen=60)   # (t_s, DeckContact)
 
     # ------------------------------------------------------------ helpers
     def _t(self, t_ns: int) -> float:
@@ -213,11 +220,12 @@ class Flight:
         elif len(self._vring) >= 2:
             (t0, _, q0), (t1, _, q1) = self._vring[-2], self._vring[-1]
             om = body_rates_from_quats(t0, q0, t1, q1)
-        # the pose is as old as the frame's transit and the server's own latency: carry it forward
+        # the pose is as old as the frame's transit and the server's own latency, and the setpoint
+        # acts a little later still: carry the state forward to then (controller.tracking.predict_measurement)
         age_s = max(0.0, (now_ns - pose.rx_monotonic_ns) * 1e-9 + (pose.server_latency_s or 0.0))
-        p = np.asarray(pose.p_world_m, float) + np.asarray(v, float) * min(age_s, 0.05)
-        m = VehicleMeasurement(p, np.asarray(v, float),
+        m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
+        m = predict_measurement(m, self._thrust_accel_mps2, min(age_s + self.s.actuation_delay_s, 0.1))
         return m, st.age_s(now_ns)
 
     def _deck(self, snap, now_ns):
@@ -310,6 +318,8 @@ class Flight:
                 sp = None
             else:
                 self._last_sp_ns = now
+                flying = self.phase in ("takeoff", "hover", "execute", "follow", "climb_away") and thrust > 0.0
+                self._thrust_accel_mps2 = sp.thrust_n / self.ctrl.config.mass_kg if flying else G_MPS2
                 self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),
                                            "body_rate_radps": list(map(float, sp.body_rate_cmd_radps if s.rate_mode
                                                                        else sp.body_rate_radps)),
@@ -378,17 +388,16 @@ class Flight:
             if deck is not None:
                 c = deck_contact(meas.position_m, meas.velocity_mps, meas.q_world_body, deck.p_world_m,
                                  self._deck_velocity(deck), deck.q_world_body)
-                self._contacts.append(c)
-                self._td_count = self._td_count + 1 if is_touchdown(c, s.touchdown_height_m, s.deck_half_size_m) else 0
-                if self._td_count >= s.touchdown_ticks:
-                    # at the first tick within touchdown height; the approach speed is the fastest of the
-                    # 100 ms before (by the third tick the vehicle rests on the deck and moves with it)
-                    first = list(self._contacts)[-s.touchdown_ticks]
-                    vn = min(x.normal_speed_mps for x in self._contacts)
-                    self.touchdown = {"t_s": self._t(now), "position_error_m": first.lateral_m,
+                self._contacts.append((now * 1e-9, c))
+                td = resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
+                                       gear_height_m=self._h_td, band_m=s.touchdown_band_m,
+                                       still_mps=s.touchdown_still_mps, rest_s=s.touchdown_rest_s,
+                                       approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m)
+                if td is not None:
+                    c, vn = td.contact, td.approach_speed_mps
+                    self.touchdown = {"t_s": self._t(int(td.t_contact_s * 1e9)), "position_error_m": c.lateral_m,
                                       "relative_velocity_mps": vn,
-                                      "attitude_error_deg": math.degrees(first.attitude_error_rad), "height_m": first.height_m}
-                    c = first
+                                      "attitude_error_deg": math.degrees(c.attitude_error_rad), "height_m": c.height_m}
                     self.rec.event("touchdown", f"touchdown {c.lateral_m * 100:.1f} cm from the centre at "
                                    f"{vn:+.2f} m/s, attitude {math.degrees(c.attitude_error_rad):.1f} deg",
                                    t_mono_ns=now, **{k: v for k, v in self.touchdown.items() if k != "t_s"})
@@ -494,7 +503,7 @@ class Flight:
     def _accept(self, ans: PlanAnswer, record: dict | None, now: int):
         self.last_solve_s = ans.solve_time_s
         if ans.solved:
-            self._solve_times.append(ans.solve_time_s)
+            self._solve_times[bool(ans.warm)].append(ans.solve_time_s)
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
                        + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
                        status=ans.status, plan=ans.id)
@@ -566,10 +575,12 @@ class Flight:
             if (self._estimate is None or self._estimate.window_s < s.estimate_min_window_s
                     or self.planner.in_flight > 0 or self._incoming):
                 continue
-            slow = max(self._solve_times) if self._solve_times else 1.0     # recent solves
+            cold, warm = self._solve_times[False], self._solve_times[True]
             if self.phase == "hover" and self._pending is None:
-                # hovering, the plan may start any time: room for a cold solve first, then a warm one
-                lead = max(s.handover_lead_s, 1.5 * slow + 0.3) if self._solve_times else 8.0
+                # hovering, the plan may start any time: room for a cold solve, at most first_plan_lead_s
+                # ahead (the deck is predicted that far; an answer later than its start is asked again)
+                lead = min(max(s.handover_lead_s, 1.5 * max(cold) + 0.3), s.first_plan_lead_s) if cold \
+                    else s.first_plan_lead_s
                 # cold: a plan for another deck phase is a worse start than the guess (warm replans
                 # in a 40 s hover failed at the 6 s wall-time bound; cold ones take 0.4-0.7 s)
                 self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
@@ -577,7 +588,7 @@ class Flight:
                 last_req = ts
             elif self.phase == "execute" and ts - last_req >= s.replan_every_s and self._plan_state is not None:
                 _, plan = self._plan_state
-                t_h = now + int(max(s.handover_lead_s, 1.2 * slow) * 1e9)
+                t_h = now + int(max(s.handover_lead_s, 1.2 * max(warm, default=0.0)) * 1e9)
                 t_plan = (t_h - plan.t0_ns) * 1e-9
                 if plan.traj.t_f_s - t_plan < s.no_replan_last_s:
                     continue

@@ -140,6 +140,45 @@ def deck_contact(p_vehicle_m, v_vehicle_mps, q_vehicle, p_deck_m, v_deck_mps, q_
     return DeckContact(h, lat, vn, ang)
 
 
-def is_touchdown(c: DeckContact, touchdown_height_m: float, deck_half_size_m: float) -> bool:
-    """The vehicle's origin within touchdown_height_m of the deck plane, over the deck."""
-    return c.height_m <= touchdown_height_m and c.lateral_m <= deck_half_size_m
+def height_rate_mps(t_s, height_m) -> float:
+    """Least-squares slope (m/s) of height over time: a relative normal speed from positions,
+    less noisy than differencing two poses."""
+    t = np.asarray(t_s, float)
+    h = np.asarray(height_m, float)
+    tc = t - t.mean()
+    den = float(tc @ tc)
+    return 0.0 if den <= 0.0 else float(tc @ (h - h.mean())) / den
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """A confirmed touchdown: the vehicle at rest on the deck, and how it arrived."""
+
+    t_contact_s: float          # the first tick of the resting stretch (s, the caller's clock)
+    contact: DeckContact        # the contact geometry at that tick
+    approach_speed_mps: float   # relative normal speed over ``approach_s`` before contact (negative: down)
+
+
+def resting_touchdown(t_s, contacts, *, gear_height_m: float, band_m: float, still_mps: float,
+                      rest_s: float, approach_s: float, deck_half_size_m: float) -> Touchdown | None:
+    """The touchdown, once the vehicle rests on the deck; None while it is still flying.
+
+    ``t_s``/``contacts``: the recent ticks, oldest first. Resting means: every tick of the last
+    ``rest_s`` has the origin within ``band_m`` of its height on the deck (``gear_height_m`` above
+    the plane), over the deck, and the height's slope over that stretch is no faster than
+    ``still_mps`` downwards. Proximity alone is not contact: cutting the thrust 2 cm above a deck
+    drops the vehicle onto it at ~0.5 m/s.
+    """
+    t = np.asarray(t_s, float)
+    if len(t) < 2 or t[-1] - t[0] < rest_s:
+        return None
+    h = np.array([c.height_m for c in contacts]) - gear_height_m
+    ok = np.array([c.lateral_m <= deck_half_size_m for c in contacts]) & (h <= band_m)
+    rest = t >= t[-1] - rest_s
+    if not ok[rest].all() or height_rate_mps(t[rest], h[rest]) < -still_mps:
+        return None
+    i = len(t) - 1
+    while i > 0 and ok[i - 1]:      # the first tick of this stretch within the band: contact
+        i -= 1
+    before = (t >= t[i] - approach_s) & (t <= t[i])
+    return Touchdown(float(t[i]), contacts[i], height_rate_mps(t[before], h[before]) if before.sum() >= 2 else 0.0)

@@ -15,7 +15,7 @@ import numpy as np
 
 from gcs.frames import quat_to_euler
 from planner.check import PlanCheck, check_plan
-from planner.guess import Guess, polynomial_guess, random_guess
+from planner.guess import Guess, default_guesses, random_guess
 from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions
 from planner.scenario import Approach, Obstacle, PlatformMotion, Scenario, StartState, Vehicle
 from planner.trajectory import Trajectory
@@ -103,9 +103,11 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
                                   scenario.planner.approach)
     params = nlp.pack_params(start, scenario.platform, t0_s, scenario.obstacles)
     t_start = time.perf_counter()
+    fallback = []
     if seed is None:
-        guesses = [polynomial_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n,
-                                    approach=scenario.planner.approach)]
+        guesses, *fallback = default_guesses(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n,
+                                             scenario.planner.approach)
+        guesses = [guesses]
     else:
         rng = np.random.default_rng(seed)
         guesses = [random_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n, rng,
@@ -119,6 +121,8 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
             converged += 1
         if best is None or (sol.success and (not best.success or sol.t_f_s < best.t_f_s)):
             best = sol
+        if i == len(guesses) - 1 and not best.success and fallback:
+            guesses.append(fallback.pop(0))    # the default guess stalled: the next one
     solve_s = time.perf_counter() - t_start
     say("checking the plan")
     traj = solution_trajectory(nlp, best)
@@ -155,8 +159,10 @@ class Replanner:
             sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g)
             warm = sol.success
         if sol is None or not sol.success:
-            g = polynomial_guess(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, approach=self.approach)
-            sol = self.nlp.solve(params, _w0(self.nlp, g))
+            for g in default_guesses(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, self.approach):
+                sol = self.nlp.solve(params, _w0(self.nlp, g))
+                if sol.success:
+                    break
         elapsed = time.perf_counter() - t
         if sol.success:
             self.last = sol

@@ -5,13 +5,12 @@ bang-bang: thrust at T_min or T_max with full torques and body rates of 10-35 ra
 makes thrust and torques with the same four rotors, its rotors lag, and its rate loop saturates:
 such a plan asks negative or over-limit rotor thrust on nearly every sample (bench/RESULTS.md).
 :func:`flyable` adds what the vehicle needs, each as data with units in :class:`FlightEnvelope`:
-per-rotor thrust bounds (quad-X geometry), body-rate and jerk limits where the scenario sets none
-or looser ones, and a touchdown approach (planner.scenario.Approach). Pure: scenario in, scenario out.
+per-rotor thrust bounds (quad-X geometry), body-rate, jerk and angular-acceleration limits where
+the scenario sets none or looser ones, and a touchdown approach (planner.scenario.Approach). Pure: scenario in, scenario out.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 from planner.scenario import G_MPS2, Approach, Scenario
@@ -25,9 +24,16 @@ class FlightEnvelope:
     yaw_moment_per_thrust_m: float = 0.016       # rotor drag moment per thrust (N m / N)
     body_rate_limit_radps: tuple[float, float, float] = (3.0, 3.0, 3.0)   # what the rate loop follows closely
     jerk_limit_mps3: tuple[float, float, float] = (20.0, 20.0, 40.0)      # rotor lag: thrust cannot jump
-    # sink at most 0.05 m/s + h / 0.5 s, within 3 deg of the deck normal over the last 10 %: the
-    # touchdown aims (bench/RESULTS.md: 0.1 + h / 0.25 s touched at -0.16 m/s with model error, 7 deg)
-    approach: Approach = Approach(0.05, 0.5, final_tilt_rad=math.radians(3.0))
+    # what the attitude loop follows: the torque bound becomes at most I * this (rad/s^2). Without
+    # it lab-deck's plan swung its rates by 50 rad/s^2 in the approach, and through the dry run
+    # the vehicle lagged its attitude by up to 20 deg and touched the deck at 17-21 deg.
+    angular_accel_limit_radps2: tuple[float, float, float] = (15.0, 15.0, 8.0)
+    # sink at most 0.05 m/s + h / 0.5 s: the touchdown speed aim (bench/RESULTS.md: 0.1 + h / 0.25 s
+    # touched at -0.16 m/s with model error). No final tilt window (Approach.final_tilt_rad): holding
+    # the thrust axis within 3 deg of a rolling deck's normal over the last 10 % left IPOPT stalled
+    # or infeasible for 3 of 8 lab-deck deck phases and made the plan swing its attitude before it;
+    # the terminal constraint matches the deck's attitude at t_f.
+    approach: Approach = Approach(0.05, 0.5)
     # What a plan may use of the thrust: at least hover_fraction_min of the hover thrust m g, at most
     # max_fraction of T_max (per rotor with the geometry); the rest is the feedback's (wind, model
     # error). At the rotor limits the mixer saturates and attitude control is lost: lab-deck with
@@ -51,6 +57,8 @@ def flyable(scenario: Scenario, envelope: FlightEnvelope = FlightEnvelope()) -> 
                       yaw_moment_per_thrust_m=(v.yaw_moment_per_thrust_m if v.arm_length_m is not None
                                                else envelope.yaw_moment_per_thrust_m),
                       body_rate_limit_radps=_tighter(v.body_rate_limit_radps, envelope.body_rate_limit_radps),
-                      jerk_limit_mps3=_tighter(v.jerk_limit_mps3, envelope.jerk_limit_mps3))
+                      jerk_limit_mps3=_tighter(v.jerk_limit_mps3, envelope.jerk_limit_mps3),
+                      torque_max_nm=_tighter(v.torque_max_nm, tuple(i * a for i, a in zip(
+                          v.inertia_kgm2, envelope.angular_accel_limit_radps2))))
     planner = replace(scenario.planner, approach=scenario.planner.approach or envelope.approach)
     return replace(scenario, vehicle=vehicle, planner=planner)

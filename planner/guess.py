@@ -141,6 +141,53 @@ def _inside_approach(approach: Approach, motion: PlatformMotion, t0_s: float, T:
     return True
 
 
+def _smooth_fall(u):
+    """1 at u <= 0 to 0 at u >= 1 (quintic smoothstep reversed: zero slope and curvature at both ends)."""
+    u = np.clip(u, 0.0, 1.0)
+    return 1.0 - u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u), -30.0 * u * u * (1.0 - u) ** 2
+
+
+def _approach_path(start: StartState, motion: PlatformMotion, t0_s: float, T: float, approach: Approach, s):
+    """A path that is inside the approach by construction (samples at s = t/T in 0..1).
+
+    Over the approach (the last ``share`` of the plan) it rides the deck: the point ``h`` above
+    the deck centre along the deck's own normal, h falling smoothly to the terminal height at 80 %
+    of the sink-rate bound. Before it, a quintic joins the start to that point's state. A quintic
+    from the start straight to the deck (the default guess) enters the approach's cone late or
+    not at all for some deck phases, and IPOPT then stalls in the restoration phase.
+    """
+    s_g = 1.0 - approach.share
+    D = approach.share * T
+    tau, v_td, h_td = approach.time_constant_s, approach.speed_mps, approach.terminal_height_m
+    u = np.linspace(0.0, 1.0, 101)
+    f, df = _smooth_fall(u)
+    k = -df / D - f / tau           # descent speed per metre of drop beyond what the bound allows
+    dh = 0.8 * float(np.min((v_td + h_td / tau) / k[k > 0])) if np.any(k > 0) else 1.0
+    dh = min(dh, 2.0)
+
+    def ride(t):
+        st = platform_state(motion, t)
+        h = h_td + dh * _smooth_fall((t - t0_s - s_g * T) / D)[0]
+        return st.position_m + h * euler_to_matrix(st.euler_rad)[:, 2]
+
+    def state(t, dt=1e-3):
+        a, b, c = ride(t - dt), ride(t), ride(t + dt)
+        return b, (c - a) / (2 * dt), (c - 2 * b + a) / (dt * dt)
+
+    pg, vg, ag = state(t0_s + s_g * T)
+    a0 = _hover_accel(start.euler_rad)
+    Tg = s_g * T
+    polys = [_quintic(start.position_m[i], start.velocity_mps[i], a0[i], pg[i], vg[i], ag[i], Tg) for i in range(3)]
+    s = np.asarray(s, float)
+    p, v, a = np.zeros((len(s), 3)), np.zeros((len(s), 3)), np.zeros((len(s), 3))
+    before = s < s_g
+    if before.any():
+        p[before], v[before], a[before] = _sample(polys, [], Tg, s[before] / s_g)
+    for i in np.nonzero(~before)[0]:
+        p[i], v[i], a[i] = state(t0_s + s[i] * T)
+    return p, v, a
+
+
 def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
                      obstacles: tuple[Obstacle, ...], n: int, t_range_s=(0.1, 20.0),
                      approach: Approach | None = None) -> Guess:
@@ -166,6 +213,37 @@ def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion
         # from the optimum made IPOPT run out of iterations (3 of 8 deck phases on lab-deck)
         T_best = 1.2 * T_dyn if T_dyn is not None else float(t_range_s[1])
     return _guess_at(start, motion, t0_s, obstacles, T_best, n, terminal_height_m=h_td)
+
+
+def approach_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float, n: int,
+                   approach: Approach, t_range_s=(0.1, 20.0)) -> Guess | None:
+    """The shortest-T path that rides the deck through the approach (see :func:`_approach_path`)
+    and keeps the thrust, jerk, rate and tilt bounds, sampled at n points; None if there is none.
+    Obstacles are not bent around: it is the second guess, for the deck phases where the default
+    one leaves IPOPT stalled."""
+    if not 0.0 < approach.share < 1.0:
+        return None
+    s_chk = np.linspace(0.0, 1.0, 60)
+    for T in np.geomspace(t_range_s[0], t_range_s[1], 160):
+        _, _, a = _approach_path(start, motion, t0_s, T, approach, s_chk)
+        if _feasible(vehicle, a, T):
+            s = np.linspace(0.0, 1.0, n)
+            p, v, a = _approach_path(start, motion, t0_s, T, approach, s)
+            yaw_f = platform_state(motion, t0_s + T).euler_rad[2]
+            return Guess(float(T), p, v, a, start.euler_rad[2] + (yaw_f - start.euler_rad[2]) * s)
+    return None
+
+
+def default_guesses(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
+                    obstacles: tuple[Obstacle, ...], n: int, approach: Approach | None = None) -> list[Guess]:
+    """The guesses a cold solve tries in turn: the polynomial guess, then (with an approach and no
+    obstacles) the deck-riding one."""
+    out = [polynomial_guess(vehicle, start, motion, t0_s, obstacles, n, approach=approach)]
+    if approach is not None and not obstacles:
+        g = approach_guess(vehicle, start, motion, t0_s, n, approach)
+        if g is not None:
+            out.append(g)
+    return out
 
 
 def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None, terminal_height_m: float = 0.0) -> Guess:

@@ -44,6 +44,7 @@ from planner.scenario import (G_MPS2, PLATFORM_DOFS, Approach, Obstacle, Platfor
 NX = 14                 # per sample: P(3), V(3), q(4), C, W(3)
 C_SCALE = 10.0          # C is stored as C / C_SCALE
 T_BOUNDS_S = (0.05, 30.0)
+ACCEPTABLE_VIOLATION = 1e-4   # an "acceptable" IPOPT point is solved only this feasible (IPOPT's own constr_viol_tol)
 OBSTACLE_MARGIN_M = 1e-3    # covers the path's deviation between the constrained samples/midpoints
 HALF_PI = 0.5 * math.pi - 1e-4  # limits this close to pi/2 mean "upright" (files write 1.5707963)
 _IP, _IV, _IQ, _IC, _IW = slice(0, 3), slice(3, 6), slice(6, 10), 10, slice(11, 14)
@@ -404,8 +405,11 @@ class LandingNlp:
         res = solver(**args)
         st = solver.stats()
         status = st.get("return_status", "unknown")
-        success = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         w = np.asarray(res["x"]).ravel()
+        success = status == "Solve_Succeeded"
+        if status == "Solved_To_Acceptable_Level":
+            # IPOPT's "acceptable" admits constraint violations up to 1e-2: a plan only if it is feasible
+            success = self.constraint_violation(w, params) <= ACCEPTABLE_VIOLATION
         return NlpSolution(w, np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel(), params,
                            float(w[0]), success, status, int(st.get("iter_count", -1)),
                            float(st.get("t_wall_total", float("nan"))))

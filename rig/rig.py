@@ -25,6 +25,10 @@ from rig.kinematics import DeckPose, UnreachableError, counts_to_joints, forward
 from rig.limits import check_pose
 
 
+
+def _age_s(t_ns: int | None, now_ns: int) -> float | None:
+    return None if t_ns is None else (now_ns - t_ns) * 1e-9
+
 class RigError(RuntimeError):
     """The rig could not do what was asked (not homed, no heartbeat, a timeout); one line."""
 
@@ -168,6 +172,14 @@ class Rig:
         if now < self._grace_until_ns:
             return
         limit = self.cfg.timing.heartbeat_timeout_s
+        # SYNC runs while connected, so every drive reports every control period: when nothing at
+        # all has arrived for three, it is our receive thread that stalled (or the whole bus is
+        # down, which the stream's status timeout also catches), and the frames are still queued.
+        # Give them one more heartbeat period; a drive that falls silent alone is judged as before.
+        heard = [a for d in self.drives for a in (d.heartbeat_age_s(now), _age_s(d.latest_position()[1], now))
+                 if a is not None]
+        if heard and min(heard) > 3.0 * self.cfg.timing.control_period_s:
+            limit += self.cfg.timing.heartbeat_period_s
         for d in self.drives:
             age = d.heartbeat_age_s(now)
             if age is None or age > limit:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference,
+from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference, predict_measurement,
                                  TrajectorySampler, press_into_deck, step as controller_step)
 from gcs.frames import matrix_to_euler
 from planner.platform import platform_state
@@ -120,7 +120,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    ground_z_m: float | None = None, t_hover_s: float = 0.0,
                    lookahead_s: float = 0.0, press_depth_m: float = 0.03, measurement_delay_ticks: int = 0,
                    position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
-                   setpoint_mode: str = "attitude+rates") -> FlightResult:
+                   setpoint_mode: str = "attitude+rates", predict_s: float = 0.0) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
@@ -166,6 +166,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     n_deck = euler_to_matrix(platform_state(scenario.platform, traj.t_f_s).euler_rad)[:, 2]
     history: list[VehicleState] = []
     rng = np.random.default_rng(seed)
+    last_c = G
     while k * dt_c < t_end - 1e-9 and contact is None:
         t = k * dt_c     # plan clock; the vehicle's clock is the same (it starts at -t_hover_s)
         if t < 0.0:
@@ -183,7 +184,10 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         p_meas = seen.p_world_m + (rng.normal(0.0, position_noise_m, 3) if position_noise_m > 0 else 0.0)
         v_meas = seen.v_world_mps + (rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps > 0 else 0.0)
         meas = VehicleMeasurement(p_meas, v_meas, seen.q_world_body, seen.omega_body_radps)
+        if predict_s > 0.0:
+            meas = predict_measurement(meas, last_c, predict_s)
         ctrl, sp = controller_step(ctrl, ref, meas, dt_c)
+        last_c = sp.thrust_n / ctrl.config.mass_kg
         err = float(np.linalg.norm(ref.position_m - s.p_world_m))
         if 0.0 <= t <= traj.t_f_s:
             sq += err * err; cnt += 1; emax = max(emax, err)

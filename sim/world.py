@@ -145,14 +145,16 @@ def dry_run_timing(cfg: RigConfig) -> RigConfig:
     """``cfg`` with watchdog margins for emulated drives (named ``<name>-dry-run``).
 
     The emulated drives are Python threads on the same, possibly loaded, machine as the ground
-    station, not hardware: their heartbeats left up to 80 ms late (at a load of 1.5 on 2 CPUs,
-    measured at the sender) where a real drive's are punctual to the millisecond. Every watchdog
-    stays on: the heartbeat timeout becomes 1.9 periods (still "a lost heartbeat is noticed
-    before the second"), the status timeout at least 0.25 s, the drives' timeout on our
-    heartbeat at least 0.6 s.
+    station, not hardware: one drive's heartbeat left up to 100 ms late while the others' were on
+    time (sender's timestamps in can.log, two busy loops on 2 CPUs; a CI run saw 91 ms), where a
+    real drive's are punctual to the millisecond. So the emulated drives beat twice as often, and
+    a lost heartbeat is still noticed within 1.9 of the rig file's periods (0.19 s for the lab rig):
+    the time to notice is the same, a single late beat is not called a loss. Every other watchdog
+    stays on: the status timeout at least 0.25 s, the drives' timeout on our heartbeat at least 0.6 s.
     """
     t = cfg.timing
-    timing = replace(t, heartbeat_timeout_s=max(t.heartbeat_timeout_s, 1.9 * t.heartbeat_period_s),
+    timing = replace(t, heartbeat_period_s=0.5 * t.heartbeat_period_s,
+                     heartbeat_timeout_s=max(t.heartbeat_timeout_s, 1.9 * t.heartbeat_period_s),
                      status_timeout_s=max(t.status_timeout_s, 0.25),
                      gcs_heartbeat_timeout_s=max(t.gcs_heartbeat_timeout_s, 0.6))
     return replace(cfg, name=f"{cfg.name}-dry-run", timing=timing)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -195,3 +196,45 @@ def test_descent_reference_is_consistent_over_a_tilted_deck():
     assert np.allclose(ref.position_m, np.array([1.0, 1.0, -0.5]) + 0.05 * n)
     assert np.allclose(ref.velocity_mps, np.array([0.0, 0.0, 0.8]) - 0.1 * n)
     assert np.allclose(ref.acceleration_mps2, [0.0, 0.0, -0.3]) and ref.yaw_rad == 0.2
+
+
+def test_prediction_against_closed_forms():
+    from controller.tracking import predict_measurement
+    q0 = np.array([1.0, 0.0, 0.0, 0.0])
+    m = VehicleMeasurement(np.array([1.0, 2.0, 3.0]), np.array([0.5, 0.0, -0.2]), q0, np.array([0.0, 0.0, 2.0]))
+    # level, hover thrust: no acceleration, yaw turns by w dt
+    p = predict_measurement(m, 9.81, 0.03)
+    assert np.allclose(p.position_m, m.position_m + 0.03 * m.velocity_mps)
+    assert np.allclose(p.velocity_mps, m.velocity_mps)
+    assert rotation_angle_between(quat_to_matrix(p.q_world_body), euler_to_matrix((0.0, 0.0, 0.06))) < 1e-9
+    # no thrust: free fall
+    f = predict_measurement(replace(m, body_rate_radps=np.zeros(3)), 0.0, 0.05)
+    assert np.allclose(f.velocity_mps, m.velocity_mps + np.array([0.0, 0.0, -9.81 * 0.05]))
+    assert np.allclose(f.position_m, m.position_m + 0.05 * m.velocity_mps + np.array([0.0, 0.0, -0.5 * 9.81 * 0.05 ** 2]))
+    # rolling at 3 rad/s for 20 ms with 1 g of thrust: the attitude turns 0.06 rad about x, and the
+    # thrust's sideways pull is along the mean axis (-y for a positive roll)
+    r = predict_measurement(replace(m, body_rate_radps=np.array([3.0, 0.0, 0.0])), 9.81, 0.02)
+    assert rotation_angle_between(quat_to_matrix(r.q_world_body), euler_to_matrix((0.06, 0.0, 0.0))) < 1e-9
+    assert r.velocity_mps[1] == pytest.approx(-9.81 * math.sin(0.03) * 0.02, rel=1e-3)
+    assert predict_measurement(m, 9.81, 0.0) is m
+
+
+def test_prediction_makes_tracking_insensitive_to_latency():
+    # the lab-deck flyable plan flown with the state 30 ms late (mocap + link + autopilot): without
+    # prediction the error grows several-fold, with it the plan is tracked as with no delay
+    from planner.api import plan
+    from planner.flyable import flyable
+    from sim.vehicle import vehicle_params_from_scenario
+    from sim.vehicle_closed_loop import fly_trajectory
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    r = plan(flyable(sc), 100)
+    assert r.solved
+    truth = vehicle_params_from_scenario(sc.vehicle)
+
+    def fly(delay_ticks, predict_s):
+        return fly_trajectory(r.trajectory, sc, truth, make_controller(sc.vehicle), t_hover_s=2.0,
+                              setpoint_mode="rates", measurement_delay_ticks=delay_ticks, predict_s=predict_s,
+                              press_depth_m=0.01, t_extra_s=0.0).max_position_error_m
+    e0, e_late, e_pred = fly(0, 0.0), fly(3, 0.0), fly(3, 0.03)
+    assert e_late > 1.5 * e0 and e_pred < 0.5 * e_late     # (4.6 cm, 9.4 cm, 3.9 cm on the dev machine)
+    assert e_pred < 1.1 * e0 and e_pred < 0.05

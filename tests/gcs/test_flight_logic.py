@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
-                              failsafe_cause, is_touchdown, min_jerk_reference, velocity_from_poses)
+                              DeckContact, failsafe_cause, height_rate_mps, min_jerk_reference, resting_touchdown,
+                              velocity_from_poses)
 from gcs.frames import euler_to_quat
 
 LIM = FailsafeLimits()
@@ -56,11 +57,64 @@ def test_deck_contact_against_closed_form():
     c = deck_contact(p, -0.3 * n, euler_to_quat((0.0, 0.0, 0.0)), np.zeros(3), np.zeros(3), qd)
     assert c.height_m == pytest.approx(0.1) and c.lateral_m == pytest.approx(0.05)
     assert c.normal_speed_mps == pytest.approx(-0.3) and c.attitude_error_rad == pytest.approx(0.2)
-    assert not is_touchdown(c, 0.02, 0.4)
-    c2 = deck_contact(0.01 * n, np.zeros(3), qd, np.zeros(3), np.zeros(3), qd)
-    assert is_touchdown(c2, 0.02, 0.4) and c2.attitude_error_rad == pytest.approx(0.0, abs=1e-7)
-    c3 = deck_contact(0.01 * n + np.array([0.5, 0, 0]), np.zeros(3), qd, np.zeros(3), np.zeros(3), qd)
-    assert not is_touchdown(c3, 0.02, 0.4)    # off the deck
+    c2 = deck_contact(0.01 * n + np.array([0.5, 0, 0]), np.zeros(3), qd, np.zeros(3), np.zeros(3), qd)
+    assert c2.height_m == pytest.approx(0.01) and c2.lateral_m == pytest.approx(0.5)
+    assert c2.attitude_error_rad == pytest.approx(0.0, abs=1e-7)
+
+
+TD = dict(gear_height_m=0.0, band_m=0.005, still_mps=0.04, rest_s=0.08, approach_s=0.1, deck_half_size_m=0.4)
+
+
+def _descent(heights, lateral_m=0.01):
+    t = 0.01 * np.arange(len(heights))
+    return t, [DeckContact(float(h), lateral_m, 0.0, 0.02) for h in heights]
+
+
+def _first_confirmed(t, contacts, **kw):
+    """The first tick at which the detector, fed the ticks so far (as the loop does), confirms."""
+    for k in range(1, len(t) + 1):
+        td = resting_touchdown(t[:k], contacts[:k], **{**TD, **kw})
+        if td is not None:
+            return t[k - 1], td
+    return None, None
+
+
+def test_height_rate_is_the_least_squares_slope():
+    t = np.linspace(0.0, 0.09, 10)
+    assert height_rate_mps(t, 0.3 - 0.13 * t) == pytest.approx(-0.13)
+    assert height_rate_mps([1.0, 1.0], [0.0, 1.0]) == 0.0
+
+
+def test_touchdown_waits_for_rest_not_proximity():
+    # sinking at 0.13 m/s from 5 cm to contact at t = 0.38 s, then resting; 1.5 mm of seeded noise
+    rng = np.random.default_rng(7)
+    t = 0.01 * np.arange(80)
+    h = np.maximum(0.05 - 0.13 * t, 0.0) + rng.normal(0.0, 0.0015, t.size)
+    t_contact = 0.05 / 0.13
+    t_conf, td = _first_confirmed(t, _descent(h)[1])
+    assert td is not None
+    # not before contact (2 cm above is proximity, not contact), and within 0.15 s of it
+    assert t_contact <= t_conf <= t_contact + 0.15
+    assert abs(td.t_contact_s - t_contact) <= 0.05
+    assert td.approach_speed_mps == pytest.approx(-0.13, abs=0.04)
+
+
+@pytest.mark.parametrize("heights, why", [
+    (np.full(40, 0.012), "hovering 12 mm above the deck is not resting on it"),
+    (np.maximum(0.004 - 0.06 * 0.01 * np.arange(40), -0.02), "still sinking at 0.06 m/s within the band"),
+])
+def test_no_touchdown_while_flying(heights, why):
+    t, cs = _descent(heights)
+    assert _first_confirmed(t, cs)[1] is None, why
+
+
+def test_no_touchdown_off_the_deck_or_too_soon():
+    t, cs = _descent(np.zeros(40), lateral_m=0.45)
+    assert _first_confirmed(t, cs)[1] is None
+    t, cs = _descent(np.zeros(8))          # 70 ms of ticks: not yet rest_s
+    assert _first_confirmed(t, cs)[1] is None
+    t, cs = _descent(np.full(20, 0.02))    # resting on 2 cm of gear
+    assert _first_confirmed(t, cs, gear_height_m=0.02)[1] is not None
 
 
 def test_min_jerk_reference_ends_and_midpoint():

@@ -11,12 +11,12 @@ from planner.platform import platform_state
 from planner.scenario import Approach, ScenarioError, load_scenario, scenarios_dir
 
 
-def _approach_margins(traj, motion, ap: Approach):
+def _approach_margins(traj, motion, ap: Approach, t0_s: float = 0.0):
     """Per sample of the approach window: cone margin and sink bound - sink (both >= 0 when kept)."""
     from planner.nlp import approach_first_sample
     cone, sink = [], []
     for k in range(approach_first_sample(len(traj.t_s), ap), len(traj.t_s) - 1):
-        st = platform_state(motion, traj.t_s[k])
+        st = platform_state(motion, t0_s + traj.t_s[k])
         n = euler_to_matrix(st.euler_rad)[:, 2]
         rel = traj.position_m[k] - st.position_m
         h = float(n @ rel)
@@ -67,17 +67,42 @@ def test_flyable_plan_keeps_the_approach_and_the_rotors(lab, lab_plans):
     assert f.min() >= 0.85 * lab.vehicle.mass_kg * 9.81 / 4 - 1e-3 and f.max() <= 0.8 * fmax + 1e-3
     assert np.abs(tr.body_rate_radps).max() <= 3.0 + 1e-3
     assert fly.t_f_s > plain.t_f_s     # what flyability costs
-    # over the last 10 % the thrust axis is within 3 deg of the deck normal; the paper's plan is not
-    def tilt_deg(traj):
-        n = len(traj.t_s)
-        out = []
-        for k in range(int((n - 1) * 0.9), n):
-            nd = euler_to_matrix(platform_state(lab.platform, traj.t_s[k]).euler_rad)[:, 2]
-            zb = euler_to_matrix(traj.euler_rad[k])[:, 2]
-            out.append(np.degrees(np.arccos(np.clip(zb @ nd, -1, 1))))
-        return np.array(out)
-    assert tilt_deg(fly.trajectory).max() <= 3.0 + 0.05
-    assert tilt_deg(plain.trajectory).max() > 10.0
+    # angular acceleration within the envelope's (15 rad/s^2 roll/pitch): the torque bound I * alpha
+    dw = np.diff(tr.body_rate_radps, axis=0) / np.diff(tr.t_s)[:, None]
+    assert np.abs(dw[:, :2]).max() <= 15.0 * 1.05
+    assert np.abs(plain.trajectory.body_rate_radps).max() > 10.0
+
+
+def _final_tilt_deg(traj, motion, share=0.1):
+    n = len(traj.t_s)
+    out = []
+    for k in range(int((n - 1) * (1.0 - share)), n):
+        nd = euler_to_matrix(platform_state(motion, traj.t_s[k]).euler_rad)[:, 2]
+        zb = euler_to_matrix(traj.euler_rad[k])[:, 2]
+        out.append(np.degrees(np.arccos(np.clip(zb @ nd, -1, 1))))
+    return np.array(out)
+
+
+def test_final_tilt_window_when_asked(lab, lab_plans):
+    # not in the default envelope (it left IPOPT stalled for some deck phases), but available
+    env = FlightEnvelope(approach=Approach(0.05, 0.5, final_tilt_rad=np.radians(3.0)))
+    r = plan(flyable(lab, env), 100)
+    assert r.solved, r.status
+    assert _final_tilt_deg(r.trajectory, lab.platform).max() <= 3.0 + 0.05
+    assert _final_tilt_deg(lab_plans[0].trajectory, lab.platform).max() > 10.0   # the paper's plan
+
+
+def test_flyable_plan_solves_at_every_deck_phase(lab):
+    # the polynomial guess alone left IPOPT stalled (wall time) or "infeasible" at some phases;
+    # the deck-riding guess takes over then (planner.guess.default_guesses)
+    from planner.nlp import SolverOptions
+    f = flyable(lab)
+    opts = SolverOptions(max_iter=400, max_wall_time_s=6.0)
+    results = [plan(f, 100, t0_s=float(t0), options=opts) for t0 in np.arange(0.0, 4.0, 0.5)]
+    assert all(r.solved for r in results), [(t0, r.status) for t0, r in zip(np.arange(0.0, 4.0, 0.5), results)]
+    for t0, r in zip(np.arange(0.0, 4.0, 0.5), results):
+        cone, sink = _approach_margins(r.trajectory, lab.platform, f.planner.approach, float(t0))
+        assert cone.min() >= -1e-4 and sink.min() >= -1e-4 and r.t_f_s < 8.0, (t0, cone.min(), sink.min(), r.t_f_s)
 
 
 def test_approach_keys_in_the_scenario_file(tmp_path, lab):

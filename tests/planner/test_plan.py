@@ -139,3 +139,16 @@ def test_a_solve_is_bounded_in_wall_time(scenario):
     from planner.nlp import SolverOptions
     r = plan(scenario("lab-deck"), 30, options=SolverOptions(max_wall_time_s=1e-3))
     assert not r.solved and "WallTime" in r.status
+
+
+def test_an_acceptable_but_infeasible_point_is_not_a_plan(scenario):
+    # IPOPT stops "acceptable" on loose criteria (here: any point after one iteration); such a
+    # point breaks the dynamics by far more than IPOPT's own 1e-4, and must not be flown
+    from planner.nlp import ACCEPTABLE_VIOLATION, SolverOptions
+    loose = {**SolverOptions().ipopt, "ipopt.acceptable_tol": 1e20, "ipopt.acceptable_iter": 1,
+             "ipopt.acceptable_constr_viol_tol": 1e20, "ipopt.acceptable_dual_inf_tol": 1e20,
+             "ipopt.acceptable_compl_inf_tol": 1e20}
+    r = plan(scenario("lab-deck"), 30, options=SolverOptions(ipopt=loose))
+    assert r.ipopt_status == "Solved_To_Acceptable_Level"
+    assert r.check.max_violation > 100 * ACCEPTABLE_VIOLATION
+    assert not r.solved

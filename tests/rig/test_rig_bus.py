@@ -38,6 +38,17 @@ def _quick_stop_times(frames, node_ids):
     return out
 
 
+def _frames_with_quick_stops(monitor, node_ids, timeout_s: float = 1.0):
+    """The monitor's frames once it has heard a quick stop for each node (its notifier thread can
+    be a little behind the rig's under load; bounded wait)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        frames = monitor.snapshot()
+        if set(node_ids) <= set(_quick_stop_times(frames, node_ids)) or time.monotonic() > deadline:
+            return frames
+        time.sleep(0.01)
+
+
 def _prepare(rig, prof):
     rig.home()
     rig.move_to(DeckPose.from_array(prof.poses[0]))
@@ -114,7 +125,7 @@ def test_emcy_during_profile_latches_quick_stop_within_one_period(cfg, rig, soft
     res = stream_profile(rig, prof)
     assert not res.completed
     assert "heave (node 1): EMCY 0x2310" in res.stop_reason
-    frames = monitor.snapshot()
+    frames = _frames_with_quick_stops(monitor, {1, 2, 3})
     emcy = [m for m in frames if m.arbitration_id == 0x81 and struct.unpack_from("<H", m.data)[0] == 0x2310]
     assert len(emcy) == 1
     qs = _quick_stop_times(frames, {1, 2, 3})
@@ -139,7 +150,7 @@ def test_lost_heartbeat_stops_the_rig_within_two_heartbeat_periods(cfg, rig, sof
     _after(timers, 1.5, software_rig.drives["roll"].stop_heartbeat)
     res = stream_profile(rig, prof)
     assert not res.completed and "roll (node 2): heartbeat lost" in res.stop_reason
-    frames = monitor.snapshot()
+    frames = _frames_with_quick_stops(monitor, {1, 3})
     t_last_hb = max(m.timestamp for m in frames if m.arbitration_id == 0x702)
     qs = _quick_stop_times(frames, {1, 3})
     hb = cfg.timing.heartbeat_period_s
@@ -149,6 +160,33 @@ def test_lost_heartbeat_stops_the_rig_within_two_heartbeat_periods(cfg, rig, sof
         assert cfg.timing.heartbeat_timeout_s <= dt <= 2 * hb, (nid, dt)
     time.sleep(0.3)
     assert software_rig.drives["heave"].model.state == "QUICK STOP ACTIVE"
+
+
+def test_a_stall_of_our_receive_thread_is_not_a_lost_heartbeat(cfg, rig, software_rig):
+    # our CAN receive thread stops for longer than the heartbeat timeout (as a loaded machine did
+    # to the dry run's rig process: every frame sent on time, heard 0.19 s late); the drives were
+    # fine all along, and the frames were only queued
+    stall_s = cfg.timing.heartbeat_timeout_s + 0.03
+    assert stall_s < cfg.timing.heartbeat_timeout_s + cfg.timing.heartbeat_period_s
+    stalled = threading.Event()
+
+    def stall_once(can_id, data, timestamp):
+        if not stalled.is_set():
+            stalled.set()
+            time.sleep(stall_s)
+    time.sleep(0.2)
+    rig.bus.network.subscribe(0x181, stall_once)
+    deadline = time.monotonic() + 2.0
+    while not stalled.is_set() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(stall_s + 0.2)
+    assert stalled.is_set() and rig.fault is None, rig.fault
+    # a drive that really falls silent is still stopped for (the other drives keep reporting)
+    software_rig.drives["roll"].stop_heartbeat()
+    deadline = time.monotonic() + 2.0
+    while rig.fault is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rig.fault is not None and "roll (node 2): heartbeat lost" in rig.fault
 
 
 def test_a_drive_that_stops_following_faults_and_stops_the_rig(rig, software_rig, lab_profile, timers):
@@ -168,7 +206,7 @@ def test_a_drive_that_stops_reporting_stops_the_rig(cfg, rig, software_rig, moni
     _after(timers, 1.5, mute)
     res = stream_profile(rig, prof)
     assert not res.completed and "pitch (node 3): no position report" in res.stop_reason
-    frames = monitor.snapshot()
+    frames = _frames_with_quick_stops(monitor, {1, 2})
     t_last = max(m.timestamp for m in frames if m.arbitration_id == 0x183)
     t_unanswered = min(m.timestamp for m in frames if m.arbitration_id == 0x80 and m.timestamp > t_last)
     qs = _quick_stop_times(frames, {1, 2})

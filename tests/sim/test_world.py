@@ -157,7 +157,11 @@ def test_dry_run_rig_plays_lab_deck_and_paper_fig6(lab_deck):
     lab = load_rig(default_rig_path())
     cfg = dry_run_rig_config(lab_deck)
     assert cfg.name == "lab-rig-dry-run" and cfg.limits == lab.limits and cfg.heave == lab.heave
-    assert cfg.timing.heartbeat_timeout_s < 2 * cfg.timing.heartbeat_period_s
+    # a lost emulated heartbeat is noticed as soon as the lab rig's own rule has it (< 2 of its
+    # periods), while the emulated drives beat twice as often: one beat late by a whole lab period
+    # (measured under load) is not a loss
+    assert cfg.timing.heartbeat_timeout_s < 2 * lab.timing.heartbeat_period_s
+    assert cfg.timing.heartbeat_timeout_s - cfg.timing.heartbeat_period_s >= lab.timing.heartbeat_period_s
     plan_scenario(cfg, lab_deck, 60.0)
     fig6 = load_scenario(scenarios_dir() / "paper-fig6.toml")
     with pytest.raises(RigLimitError):
