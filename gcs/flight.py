@@ -63,6 +63,7 @@ class FlightSettings:
     replan_every_s: float = 0.5
     handover_lead_s: float = 0.6        # a replan starts this far ahead of asking
     first_plan_lead_s: float = 8.0      # a plan asked in the hover starts at most this far ahead
+    planner_stuck_s: float = 16.0       # a request unanswered this long: the planner is restarted (2 guesses x 6 s + slack)
     no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
     offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
     limits: FailsafeLimits = FailsafeLimits()
@@ -572,6 +573,14 @@ class Flight:
                 h = self.mocap.history(s.deck_body, window_s=window)
                 if len(h.t_s) >= 10:
                     estimator.submit(h.t_s, h.p_world_m, h.q_world_body)
+            busy = self.planner.busy_s()
+            if busy > s.planner_stuck_s:
+                # stuck inside one IPOPT iteration, where the wall-time bound is not looked at
+                self.rec.event("planner_restart", f"a solve has run {busy:.1f} s (limit {s.planner_stuck_s:g} s): "
+                               "planner process restarted", t_mono_ns=now)
+                self.replans_failed += 1
+                self.planner.restart()
+                continue
             if (self._estimate is None or self._estimate.window_s < s.estimate_min_window_s
                     or self.planner.in_flight > 0 or self._incoming):
                 continue

@@ -107,19 +107,53 @@ class PlannerWorker(_Worker):
 
     def __init__(self, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int = 0,
                  approach: Approach | None = None):
+        self._args = (vehicle, n, motion_like, n_obstacles, approach)
+        self._make()
+        self.error: str | None = None
+        self.build_time_s: float | None = None
+        self.restarts = 0
+        self._restarting = False
+
+    def _make(self) -> None:
         ctx = mp.get_context("spawn")
         self._requests = ctx.Queue()
         self._answers = ctx.Queue()
         self._proc = ctx.Process(target=_serve, name="planner", daemon=True,
-                                 args=(self._requests, self._answers, vehicle, n, motion_like, n_obstacles, approach))
+                                 args=(self._requests, self._answers) + self._args)
         self.ready = False
-        self.error: str | None = None
-        self.build_time_s: float | None = None
         self.in_flight = 0
+        self._submitted: dict[int, float] = {}    # request id -> monotonic s when submitted
+        self._ready_at: float | None = None        # monotonic s when the solver was built
 
     def start(self) -> "PlannerWorker":
         self._proc.start()
         return self
+
+    def busy_s(self, now_s: float | None = None) -> float:
+        """How long the oldest unanswered request has been served (s): since it was submitted or
+        since the solver was ready, whichever is later; 0 when none or while the solver is built."""
+        if not self._submitted or self._ready_at is None:
+            return 0.0
+        return (time.monotonic() if now_s is None else now_s) - max(min(self._submitted.values()), self._ready_at)
+
+    def restart(self) -> None:
+        """Kill the process and start a fresh one (the unanswered requests are lost). For a solve
+        stuck inside one IPOPT iteration, where the wall-time bound is not looked at: a
+        pathological factorisation once took 206 s for 35 iterations under a 15 s bound."""
+        self._restarting = True     # `alive` stays true: this is not the planner dying
+        self._proc.kill()
+        self._proc.join(2.0)
+        for q in (self._requests, self._answers):
+            q.cancel_join_thread()
+            q.close()
+        self._make()
+        self.restarts += 1
+        self._proc.start()
+        self._restarting = False
+
+    @property
+    def alive(self) -> bool:
+        return self._restarting or self._proc.is_alive()
 
     def wait_ready(self, timeout_s: float) -> bool:
         """Block (before the flight loop starts) until the solver is compiled, bounded by timeout_s."""
@@ -131,6 +165,7 @@ class PlannerWorker(_Worker):
 
     def submit(self, req: PlanRequest) -> None:
         self.in_flight += 1
+        self._submitted[req.id] = time.monotonic()
         self._requests.put(req)
 
     def poll(self) -> list[PlanAnswer]:
@@ -145,10 +180,12 @@ class PlannerWorker(_Worker):
                 kind, val = item
                 if kind == "ready":
                     self.ready, self.build_time_s = True, float(val)
+                    self._ready_at = time.monotonic()
                 else:
                     self.error = str(val)
                 continue
             self.in_flight -= 1
+            self._submitted.pop(item.id, None)
             out.append(item)
         return out
 

@@ -130,6 +130,27 @@ def test_planner_process_dies(lab, tmp_path):
     assert "AUTO.LAND" in _modes(truth)
 
 
+def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path):
+    # the planner process frozen mid-request (SIGSTOP: a solve stuck inside one IPOPT iteration,
+    # where its wall-time bound is not looked at); the flight restarts it and lands
+    import os
+    import signal
+
+    def inject(flight, world):
+        if flight.phase == "hover" and flight.planner.in_flight > 0:
+            os.kill(flight.planner._proc.pid, signal.SIGSTOP)
+            return True
+    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=13.0)   # above a slow cold solve (2 guesses x 6 s)
+    report, truth, box = _fly(lab, tmp_path, s, inject)
+    assert "t_ns" in box
+    ev = _events(report.run_dir)
+    t_restart = _first(ev, "planner_restart")
+    # the request was at most 0.25 s old when frozen (on_wait runs at 4 Hz); the supervisor looks every 50 ms
+    assert s.planner_stuck_s - 0.25 <= (t_restart - box["t_ns"]) * 1e-9 <= s.planner_stuck_s + 0.15
+    assert box["flight"].planner.restarts == 1
+    assert report.failsafe is None and report.outcome == "landed", report.outcome
+
+
 def test_planner_late(lab, tmp_path):
     # 50 ms: no cold solve is that quick (0.6-6 s measured), so the first plan is always late
     s = FlightSettings(max_flight_s=40.0, limits=FailsafeLimits(first_plan_timeout_s=0.05))
