@@ -56,6 +56,9 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
     from rig.app import open_rig, plan_scenario
     from rig.kinematics import DeckPose
     from rig.stream import stream_profile
+    # the stream's thread spins the last 1 ms of each period for an exact SYNC: with Python's 5 ms
+    # GIL interval the CAN receive thread waits behind it; hand the GIL over every 0.5 ms
+    sys.setswitchinterval(0.0005)
     stopping = threading.Event()
     writer = None
     try:

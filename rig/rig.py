@@ -171,15 +171,7 @@ class Rig:
             self.stalls += 1
         if now < self._grace_until_ns:
             return
-        limit = self.cfg.timing.heartbeat_timeout_s
-        # SYNC runs while connected, so every drive reports every control period: when nothing at
-        # all has arrived for three, it is our receive thread that stalled (or the whole bus is
-        # down, which the stream's status timeout also catches), and the frames are still queued.
-        # Give them one more heartbeat period; a drive that falls silent alone is judged as before.
-        heard = [a for d in self.drives for a in (d.heartbeat_age_s(now), _age_s(d.latest_position()[1], now))
-                 if a is not None]
-        if heard and min(heard) > 3.0 * self.cfg.timing.control_period_s:
-            limit += self.cfg.timing.heartbeat_period_s
+        limit = self.cfg.timing.heartbeat_timeout_s + self.receive_grace_s(now)
         for d in self.drives:
             age = d.heartbeat_age_s(now)
             if age is None or age > limit:
@@ -190,6 +182,22 @@ class Rig:
             if nmt != 5:
                 self.latch(f"{d.name} (node {d.node_id}): left OPERATIONAL (NMT state {nmt})")
                 return
+
+    def receive_grace_s(self, now_ns: int | None = None) -> float:
+        """Extra time (s) before silence counts as a fault: one heartbeat period when nothing at
+        all has arrived from any drive for three control periods, else 0.
+
+        SYNC runs while connected, so every drive reports every control period. When all of them
+        go quiet together it is our receive thread that stalled (a loaded machine did this to the
+        dry run's rig process: every frame sent on time, heard 0.19-0.26 s late), and the frames are
+        still queued; or the whole bus is down, which is then noticed one period later. A drive
+        that falls silent alone is judged without grace."""
+        now = self.clock_ns() if now_ns is None else now_ns
+        heard = [a for d in self.drives for a in (d.heartbeat_age_s(now), _age_s(d.latest_position()[1], now))
+                 if a is not None]
+        if heard and min(heard) > 3.0 * self.cfg.timing.control_period_s:
+            return self.cfg.timing.heartbeat_period_s
+        return 0.0
 
     def _watchdog(self) -> None:
         period = min(0.01, self.cfg.timing.heartbeat_period_s / 10.0)

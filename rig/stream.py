@@ -149,9 +149,10 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
             if stalled:
                 recovering = 2   # replies may still wait in the receive queue: judge them later
             if rig.fault is None and recovering == 0:
+                late_ns = stale_ns + int(rig.receive_grace_s(now) * 1e9)   # our receive thread stalled: later
                 for i, d in enumerate(drives):
                     answered = d.latest_position()[2] - base[i]    # SYNCs of this stream answered
-                    if answered < j and now - t_sent[answered] > stale_ns:
+                    if answered < j and now - t_sent[answered] > late_ns:
                         rig.latch(f"{d.name} (node {d.node_id}): no position report for "
                                   f"{(now - t_sent[answered]) * 1e-9:.3f} s after a SYNC "
                                   f"(limit timing.status_timeout_s {stale_ns * 1e-9:g} s)")

@@ -19,9 +19,10 @@ def lab():
 
 
 @pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
-    reason="known defect (issue 7 note): through the dry run, fig6's flyable plan dives after the deck "
-           "(heave 1 m) and the vehicle lags it by up to 0.36 m, so the tracking-error failsafe aborts the "
-           "landing (3 of 3 runs at commit 016ed08; 3 of 3 landed before the final-tilt window)", strict=False))])
+    reason="known defect (issue 7 note): paper-fig6 lands in some dry runs only; of 5 at commit 381634e, 3 "
+           "landed (1.6-2.2 cm, -0.10..-0.22 m/s, 8-22 deg), one was stopped by a false rig fault (the rig "
+           "process's receive thread stalled; now given one heartbeat period of grace) and one by a solve stuck "
+           "30 s inside one IPOPT iteration (now restarted after 16 s)", strict=False))])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
     report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),

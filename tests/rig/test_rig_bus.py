@@ -162,31 +162,44 @@ def test_lost_heartbeat_stops_the_rig_within_two_heartbeat_periods(cfg, rig, sof
     assert software_rig.drives["heave"].model.state == "QUICK STOP ACTIVE"
 
 
-def test_a_stall_of_our_receive_thread_is_not_a_lost_heartbeat(cfg, rig, software_rig):
-    # our CAN receive thread stops for longer than the heartbeat timeout (as a loaded machine did
-    # to the dry run's rig process: every frame sent on time, heard 0.19 s late); the drives were
-    # fine all along, and the frames were only queued
-    stall_s = cfg.timing.heartbeat_timeout_s + 0.03
-    assert stall_s < cfg.timing.heartbeat_timeout_s + cfg.timing.heartbeat_period_s
-    stalled = threading.Event()
-
-    def stall_once(can_id, data, timestamp):
-        if not stalled.is_set():
-            stalled.set()
-            time.sleep(stall_s)
+def test_receive_grace_only_when_every_drive_is_quiet(cfg, rig, software_rig):
+    # connected, SYNC runs: every drive reports every control period, so no grace now; seen from
+    # 50 ms later (nothing heard from anyone for 5 periods) the heartbeats get one more period
     time.sleep(0.2)
-    rig.bus.network.subscribe(0x181, stall_once)
-    deadline = time.monotonic() + 2.0
-    while not stalled.is_set() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    time.sleep(stall_s + 0.2)
-    assert stalled.is_set() and rig.fault is None, rig.fault
-    # a drive that really falls silent is still stopped for (the other drives keep reporting)
+    now = rig.clock_ns()
+    assert rig.receive_grace_s(now) == 0.0
+    assert rig.receive_grace_s(now + 50_000_000) == cfg.timing.heartbeat_period_s
+    # one drive silent while the others report: no grace, it is that drive
+    software_rig.drives["roll"].silent = True
     software_rig.drives["roll"].stop_heartbeat()
+    time.sleep(0.2)
+    assert rig.receive_grace_s() == 0.0
     deadline = time.monotonic() + 2.0
     while rig.fault is None and time.monotonic() < deadline:
         time.sleep(0.01)
     assert rig.fault is not None and "roll (node 2): heartbeat lost" in rig.fault
+
+
+def test_a_receive_stall_while_streaming_is_not_a_missing_report(cfg, rig, lab_profile, timers):
+    # our CAN receive thread stops in the middle of a profile (as a loaded machine did to the dry
+    # run's rig process: every frame sent on time, heard 0.19-0.26 s late): no position report is
+    # heard for longer than timing.status_timeout_s and the heartbeats age, but the drives were fine
+    # and the stream's own loop ran on time; the frames were only queued
+    prof = lab_profile(3.0)
+    _prepare(rig, prof)
+    stall_s = cfg.timing.status_timeout_s + 0.03
+    assert stall_s < cfg.timing.status_timeout_s + cfg.timing.heartbeat_period_s
+    armed, stalled = threading.Event(), threading.Event()
+
+    def stall_once(can_id, data, timestamp):
+        if armed.is_set() and not stalled.is_set():
+            stalled.set()
+            time.sleep(stall_s)
+    rig.bus.network.subscribe(0x181, stall_once)
+    _after(timers, 1.0, armed.set)
+    res = stream_profile(rig, prof)
+    assert stalled.is_set()
+    assert res.completed and res.stop_reason is None, res.stop_reason
 
 
 def test_a_drive_that_stops_following_faults_and_stops_the_rig(rig, software_rig, lab_profile, timers):
