@@ -19,7 +19,7 @@ def lab():
 
 
 @pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
-    reason="known defect (issue 7 note): paper-fig6 lands in some dry runs only; of 5 at commit 381634e, 3 "
+    reason="known defect (issue 7 note): paper-fig6 lands in some dry runs only; of 5 this session (2026-12-13), 3 "
            "landed (1.6-2.2 cm, -0.10..-0.22 m/s, 8-22 deg), one was stopped by a false rig fault (the rig "
            "process's receive thread stalled; now given one heartbeat period of grace) and one by a solve stuck "
            "30 s inside one IPOPT iteration (now restarted after 16 s)", strict=False))])
