@@ -10,7 +10,10 @@ seconds and 1000 iterations, as the flight's planner process bounds them. Varian
 * ``final tilt, 1 guess``: the envelope before this bench (thrust axis within 3 deg of the deck
   normal over the last 10 %, no angular-acceleration bound), the polynomial guess alone;
 * ``no tilt window, 1 guess``: today's envelope, the polynomial guess alone;
-* ``today``: today's envelope, the polynomial guess and then the deck-riding guess.
+* ``today``: today's envelope, the polynomial guess and then the deck-riding guess;
+* ``today + final tilt 3 / 6 deg``: the same with a final tilt window put back.
+
+``--only K`` runs the K-th variant alone (0-based).
 """
 
 from __future__ import annotations
@@ -35,17 +38,22 @@ SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 def _variants(envelope: FlightEnvelope):
     old = replace(envelope, approach=Approach(0.05, 0.5, final_tilt_rad=math.radians(3.0)),
                   angular_accel_limit_radps2=(1e6, 1e6, 1e6))
+    tilt3 = replace(envelope, approach=Approach(0.05, 0.5, final_tilt_rad=math.radians(3.0)))
+    tilt6 = replace(envelope, approach=Approach(0.05, 0.5, final_tilt_rad=math.radians(6.0)))
     return [("final tilt, 1 guess", old, False), ("no tilt window, 1 guess", envelope, False),
-            ("today", envelope, True)]
+            ("today", envelope, True), ("today + final tilt 3 deg", tilt3, True),
+            ("today + final tilt 6 deg", tilt6, True)]
 
 
-def run(name: str, n: int, phases: int, wall_s: float) -> list[dict]:
+def run(name: str, n: int, phases: int, wall_s: float, only: int | None = None) -> list[dict]:
     s = load_scenario(SCENARIOS / f"{name}.toml")
     opts = SolverOptions(max_iter=1000, max_wall_time_s=wall_s)
     rows = []
     original = guess_mod.approach_guess
     try:
-        for label, env, second_guess in _variants(FlightEnvelope()):
+        for i, (label, env, second_guess) in enumerate(_variants(FlightEnvelope())):
+            if only is not None and i != only:
+                continue
             guess_mod.approach_guess = original if second_guess else (lambda *a, **k: None)
             f = flyable(s, env)
             res = [plan(f, n, t0_s=float(t0), options=opts) for t0 in np.linspace(0.0, 4.0, phases, endpoint=False)]
@@ -67,8 +75,9 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=100)
     ap.add_argument("--phases", type=int, default=8)
     ap.add_argument("--wall", type=float, default=6.0)
+    ap.add_argument("--only", type=int, default=None)
     a = ap.parse_args()
-    rows = run(a.scenario, a.n, a.phases, a.wall)
+    rows = run(a.scenario, a.n, a.phases, a.wall, a.only)
     print(f"| variant ({a.scenario}, N = {a.n}) | solved | solve p50 (s) | solve max (s) | t_f range (s) | failed at |")
     print("|---|---|---|---|---|---|")
     for r in rows:

@@ -61,8 +61,16 @@ class FlightSettings:
     negligible_deck_angle_rad: float = 0.02
     rig_fade_s: float = 1.5             # the rig's fade-in (1 s) and a margin, left out of the estimate
     replan_every_s: float = 0.5
-    handover_lead_s: float = 0.6        # a replan starts this far ahead of asking
-    first_plan_lead_s: float = 8.0      # a plan asked in the hover starts at most this far ahead
+    # Replans after the plan has started are off: a replan from a state inside the approach is
+    # held to the approach envelope over its own last half only (planner.scenario.Approach.share
+    # counts each plan's samples), and one skimmed the deck 20 cm off its centre; the vehicle hit
+    # the deck and fell at 1.3 m/s (2 of 3 dry runs once its hand-over lead let replans take over).
+    # While the vehicle holds for the plan's start the plan is refreshed warm with each new deck
+    # estimate (every 2 s, the last ~0.6 s before the start), so the deck it flies to is fresh.
+    replan_in_flight: bool = False
+    handover_lead_s: float = 0.6        # a replan starts at least this far ahead of asking ...
+    first_replan_lead_s: float = 1.0    # ... the landing's first one this far (no replan timed yet)
+    first_plan_lead_s: float = 13.0     # a plan asked in the hover starts this far ahead (2 guesses x 6 s + 1 s)
     planner_stuck_s: float = 16.0       # a request unanswered this long: the planner is restarted (2 guesses x 6 s + slack)
     no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
     offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
@@ -165,6 +173,7 @@ class Flight:
         self.status = FlightStatus()
         self._active: _Plan | None = None
         self._pending: _Plan | None = None
+        self._requested_with = None        # the deck estimate the last request used
         self._incoming: list[PlanAnswer] = []     # supervisor -> loop (list append/pop are atomic)
         self._plan_state = None                    # loop -> supervisor: (t_ns, Reference or None)
         self._estimate: MotionEstimate | None = None
@@ -191,7 +200,8 @@ class Flight:
         self._dring: collections.deque = collections.deque(maxlen=64)
         # recent solve times, cold and warm apart: one slow cold solve (a guess that stalled, then
         # the next) must not push the warm replans' hand-over beyond the plan's end
-        self._solve_times = {False: collections.deque(maxlen=5), True: collections.deque(maxlen=5)}
+        self._solve_times = {k: collections.deque(maxlen=5) for k in ("cold", "refresh", "replan")}
+        self._req_kind: dict[int, str] = {}   # request id -> "cold", "refresh" (same start, newer deck estimate) or "replan"
         self._contacts: collections.deque = collections.deque(maxlen=60)   # (t_s, DeckContact)
 
     # ------------------------------------------------------------ helpers
@@ -504,7 +514,8 @@ class Flight:
     def _accept(self, ans: PlanAnswer, record: dict | None, now: int):
         self.last_solve_s = ans.solve_time_s
         if ans.solved:
-            self._solve_times[bool(ans.warm)].append(ans.solve_time_s)
+            self._solve_times[self._req_kind.get(ans.id, "replan")].append(ans.solve_time_s)
+        self._req_kind.pop(ans.id, None)
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
                        + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
                        status=ans.status, plan=ans.id)
@@ -563,8 +574,9 @@ class Flight:
                     self._estimate_text = got.reason if isinstance(got, NotEnoughData) else f"estimator: {got}"
             # before the landing only: a fit costs ~0.5 s of a core, and during the 2 s landing the CPU
             # belongs to the loop, the replans and (in a dry run) the emulators
+            waiting = self.phase == "execute" and self._active is None   # holding the hover until the plan starts
             if (ts - last_est >= s.estimate_every_s and not estimator.busy
-                    and self.phase in ("arming", "takeoff", "hover")):
+                    and (self.phase in ("arming", "takeoff", "hover") or waiting)):
                 last_est = ts
                 window = s.estimate_window_s
                 since = getattr(self.rig, "moving_since_ns", None)
@@ -584,20 +596,35 @@ class Flight:
             if (self._estimate is None or self._estimate.window_s < s.estimate_min_window_s
                     or self.planner.in_flight > 0 or self._incoming):
                 continue
-            cold, warm = self._solve_times[False], self._solve_times[True]
+            cold, refresh, replan = (self._solve_times[k] for k in ("cold", "refresh", "replan"))
             if self.phase == "hover" and self._pending is None:
-                # hovering, the plan may start any time: room for a cold solve, at most first_plan_lead_s
-                # ahead (the deck is predicted that far; an answer later than its start is asked again)
-                lead = min(max(s.handover_lead_s, 1.5 * max(cold) + 0.3), s.first_plan_lead_s) if cold \
+                # hovering, the plan may start any time: room for the slowest cold solve, two guesses
+                # of up to 6 s each (a plan asked 8 s ahead came 4.3 s after its start and was dropped,
+                # and the flight ran out of its 30 s). The deck is predicted that far, and the warm
+                # replans of the landing correct it from the newest estimate.
+                lead = max(s.first_plan_lead_s, min(1.5 * max(cold) + 0.3, s.planner_stuck_s)) if cold \
                     else s.first_plan_lead_s
                 # cold: a plan for another deck phase is a worse start than the guess (warm replans
                 # in a 40 s hover failed at the 6 s wall-time bound; cold ones take 0.4-0.7 s)
                 self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
-                                         (0.0, 0.0, self._yaw)), now + int(lead * 1e9), warm=False)
+                                         (0.0, 0.0, self._yaw)), now + int(lead * 1e9), warm=False, kind="cold")
                 last_req = ts
-            elif self.phase == "execute" and ts - last_req >= s.replan_every_s and self._plan_state is not None:
+            elif (self.phase in ("hover", "execute") and self._active is None and self._pending is not None
+                  and self._estimate is not self._requested_with
+                  and ts - last_req >= s.replan_every_s
+                  and (self._pending.t0_ns - now) * 1e-9 > 1.5 * max(refresh, default=1.5) + 0.3):
+                # waiting for the plan's start: the same start and instant, warm, with the newest
+                # deck estimate (the cold plan predicted the deck ~13 s ahead; the landing's own
+                # replans come too late to correct it when one is dropped)
+                self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
+                                         (0.0, 0.0, self._yaw)), self._pending.t0_ns, warm=True, kind="refresh")
+                last_req = ts
+            elif (self.phase == "execute" and s.replan_in_flight and ts - last_req >= s.replan_every_s
+                  and self._plan_state is not None):
                 _, plan = self._plan_state
-                t_h = now + int(max(s.handover_lead_s, 1.2 * max(warm, default=0.0)) * 1e9)
+                # from a moving start a warm replan takes 0.5-0.9 s (a refresh in the hover, 0.05-0.1 s)
+                lead = max(s.handover_lead_s, 1.2 * max(replan)) if replan else s.first_replan_lead_s
+                t_h = now + int(lead * 1e9)
                 t_plan = (t_h - plan.t0_ns) * 1e-9
                 if plan.traj.t_f_s - t_plan < s.no_replan_last_s:
                     continue
@@ -605,8 +632,10 @@ class Flight:
                 self._request(StartState(tuple(r[0:3]), tuple(r[3:6]), tuple(r[9:12]), tuple(r[12:15])), t_h)
                 last_req = ts
 
-    def _request(self, start: StartState, t0_ns: int, warm: bool = True):
+    def _request(self, start: StartState, t0_ns: int, warm: bool = True, kind: str = "replan"):
         est = self._estimate
+        self._requested_with = est
+        self._req_kind[self._req_id + 1] = kind
         motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
         self._req_id += 1
         req = PlanRequest(self._req_id, start, motion, int(t0_ns), warm=warm)
