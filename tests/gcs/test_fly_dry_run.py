@@ -32,11 +32,15 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
     assert deck, truth["contacts"]
     c = deck[0]
-    # On the deck plate (0.4 m half size) and disarmed there. The controller issue's touchdown aims
-    # (3 cm, 0.15 m/s, 3 deg) are NOT met through the whole chain yet (issue 7 note, bench/RESULTS.md
-    # "land fly"): lab-deck touches ~5 cm off at -0.26..-0.37 m/s, 13-15 deg; this test does not claim them.
+    # On the deck plate (0.4 m half size) and disarmed there. Of the controller issue's touchdown
+    # aims (3 cm, 0.15 m/s, 3 deg) lab-deck meets the speed through the whole chain (-0.09..-0.10 m/s
+    # in 3 runs; -0.36..-0.49 m/s when the thrust was cut 2 cm above the deck), and the position only
+    # just (2.2-2.9 cm), so it is not asserted here; the attitude is not met (10-12 deg; issue 7 note,
+    # bench/RESULTS.md "land fly").
     assert c["position_error_plane_m"] < 0.4
     assert c["relative_normal_speed_mps"] < 0.0
+    if name == "lab-deck":
+        assert c["relative_normal_speed_mps"] >= -0.15, c
     assert truth["armed"] is False
     # the ground station's own touchdown detection agrees with the truth
     assert report.touchdown is not None
