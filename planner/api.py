@@ -103,33 +103,34 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
                                   scenario.planner.approach)
     params = nlp.pack_params(start, scenario.platform, t0_s, scenario.obstacles)
     t_start = time.perf_counter()
-    fallback = []
     if seed is None:
-        guesses, *fallback = default_guesses(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n,
-                                             scenario.planner.approach)
-        guesses = [guesses]
+        # in turn, each only if the one before did not converge (planner.guess.default_guesses)
+        guesses, until_solved = default_guesses(scenario.vehicle, start, scenario.platform, t0_s,
+                                                scenario.obstacles, n, scenario.planner.approach), True
     else:
         rng = np.random.default_rng(seed)
         guesses = [random_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n, rng,
                                 scenario.planner.approach)
                    for _ in range(max(1, starts))]
-    best, converged = None, 0
-    for i, g in enumerate(guesses):
-        say(f"solving from guess {i + 1}/{len(guesses)} (t_f guess {g.t_f_s:.3f} s)")
+        until_solved = False
+    best, converged, tried = None, 0, 0
+    for g in guesses:
+        tried += 1
+        say(f"solving from guess {tried}" + ("" if until_solved else f"/{len(guesses)}") + f" (t_f guess {g.t_f_s:.3f} s)")
         sol = nlp.solve(params, _w0(nlp, g))
         if sol.success:
             converged += 1
         if best is None or (sol.success and (not best.success or sol.t_f_s < best.t_f_s)):
             best = sol
-        if i == len(guesses) - 1 and not best.success and fallback:
-            guesses.append(fallback.pop(0))    # the default guess stalled: the next one
+        if until_solved and sol.success:
+            break
     solve_s = time.perf_counter() - t_start
     say("checking the plan")
     traj = solution_trajectory(nlp, best)
     chk = check_plan(traj, scenario, t0_s, start)
     status = "solved" if best.success else f"not solved: IPOPT {best.status}"
     return PlanResult(status, best.t_f_s, solve_s, build_s, best.iterations, n, traj, chk, best.status,
-                      len(guesses), converged, best)
+                      tried, converged, best)
 
 
 class Replanner:

@@ -9,6 +9,7 @@ near-feasible start (PLANNER-NOTES, "levers worth trying").
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -235,15 +236,15 @@ def approach_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, 
 
 
 def default_guesses(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
-                    obstacles: tuple[Obstacle, ...], n: int, approach: Approach | None = None) -> list[Guess]:
+                    obstacles: tuple[Obstacle, ...], n: int, approach: Approach | None = None) -> Iterator[Guess]:
     """The guesses a cold solve tries in turn: the polynomial guess, then (with an approach and no
-    obstacles) the deck-riding one."""
-    out = [polynomial_guess(vehicle, start, motion, t0_s, obstacles, n, approach=approach)]
+    obstacles) the deck-riding one. Lazy: the second is built only if the caller asks for it (its
+    T sweep costs up to ~0.5 s)."""
+    yield polynomial_guess(vehicle, start, motion, t0_s, obstacles, n, approach=approach)
     if approach is not None and not obstacles:
         g = approach_guess(vehicle, start, motion, t0_s, n, approach)
         if g is not None:
-            out.append(g)
-    return out
+            yield g
 
 
 def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None, terminal_height_m: float = 0.0) -> Guess:

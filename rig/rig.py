@@ -25,9 +25,9 @@ from rig.kinematics import DeckPose, UnreachableError, counts_to_joints, forward
 from rig.limits import check_pose
 
 
-
 def _age_s(t_ns: int | None, now_ns: int) -> float | None:
     return None if t_ns is None else (now_ns - t_ns) * 1e-9
+
 
 class RigError(RuntimeError):
     """The rig could not do what was asked (not homed, no heartbeat, a timeout); one line."""
