@@ -8,13 +8,18 @@ and recorder threads). The vehicle hovers ``--hover`` seconds at the start while
 replans continuously (each plan hands over to the next, warm-started, as in flight), then lands.
 Reported per run and as medians: setpoint period p50 / p99 / max, p99 |period - 10 ms|, deadline
 misses (period > 15 ms), skipped slots, the tick's own time p99, replan solve time p50 / p90 / max,
-replans that arrived after their start (dropped), the outcome and the touchdown (truth).
+replans that arrived after their start (dropped), the outcome and the touchdown (truth). For the
+replans asked while the landing flies: how many were asked, solved and took over, their solve
+times, and the largest shift of the landing instant a plan that took over brought (time-consistent
+hand-over: ~0). And how often the host itself stalled for >= 120 ms (sim.host_stall: a separate
+process that sleeps 5 ms at a time), which explains a long period or a mocap-stale abort.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import tempfile
 from pathlib import Path
@@ -33,15 +38,38 @@ def _replans(run_dir: Path) -> list[dict]:
     return out
 
 
+def _in_flight(run_dir: Path) -> dict:
+    """Replans asked after the landing started: how many, solved, took over, their solve times,
+    and how far each plan that took over lands from when the executed plan did (s)."""
+    from flightlog.reader import read_run
+    from flightlog.series import extract
+    d = extract(read_run(run_dir).mcap.messages)
+    starts = [e.t_s for e in d.events if e.kind == "start"]
+    t_start = starts[0] if starts else float("inf")
+    asked = {e.fields.get("plan") for e in d.events if e.kind == "plan_request" and e.t_s > t_start}
+    solved = [e.fields.get("solve_time_s") for e in d.events
+              if e.kind == "replan" and e.fields.get("plan") in asked and e.fields.get("status") == "solved"]
+    first = [p for p in d.plans if abs(p.t0_s - t_start) < 1e-6]     # the plan that started
+    took = [p for p in d.plans if p.t0_s > t_start + 1e-6]
+    end_err = [abs(p.t0_s + p.t_f_s - first[-1].t0_s - first[-1].t_f_s) for p in took] if first else []
+    return {"flight_replans_asked": len(asked), "flight_replans_solved": len(solved),
+            "flight_replans_took_over": len(took),
+            "flight_replan_s_p50": float(np.median(solved)) if solved else None,
+            "flight_replan_s_max": float(max(solved)) if solved else None,
+            "flight_replan_end_shift_s_max": float(max(end_err)) if end_err else None}
+
+
 def one_run(hover_s: float) -> dict:
     from gcs.flight import FlightSettings
     from gcs.fly import dry_run
     from planner.scenario import load_scenario, scenarios_dir
+    from sim.host_stall import HostStallWitness
     sc = load_scenario(scenarios_dir() / "lab-deck.toml")
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, HostStallWitness() as witness:
         rep, truth = dry_run(sc, log_dir=Path(tmp) / "logs", workdir=Path(tmp) / "world",
                              settings=FlightSettings(hover_min_s=hover_s, max_flight_s=hover_s + 40.0))
         ev = _replans(rep.run_dir)
+        flight_replans = _in_flight(rep.run_dir)
         loop = dict(rep.loop)
     solves = [e["solve_time_s"] for e in ev if e.get("status") == "solved" and e.get("solve_time_s")]
     warm = solves[1:]   # the first is the cold solve
@@ -54,8 +82,11 @@ def one_run(hover_s: float) -> dict:
             "replans": len(warm), "replan_s_p50": float(np.median(warm)) if warm else None,
             "replan_s_p90": float(np.percentile(warm, 90)) if warm else None,
             "replan_s_max": float(max(warm)) if warm else None, "replans_late": rep.replans_late,
-            "touchdown": None if not deck else {k: deck[0][k] for k in
-                                                ("position_error_plane_m", "relative_normal_speed_mps", "attitude_error_rad")}}
+            **flight_replans,
+            "host_stalls": len(witness.stalls), "host_stall_ms_max": 1e3 * max((g for _, g in witness.stalls), default=0.0),
+            "touchdown_cm": 100.0 * deck[0]["position_error_plane_m"] if deck else None,
+            "touchdown_normal_mps": deck[0]["relative_normal_speed_mps"] if deck else None,
+            "touchdown_attitude_deg": math.degrees(deck[0]["attitude_error_rad"]) if deck else None}
 
 
 def main(argv=None):
@@ -70,7 +101,9 @@ def main(argv=None):
         print(json.dumps(r), flush=True)
     keys = ("duration_s", "period_ms_p50", "period_ms_p99", "period_ms_max", "abs_error_ms_p99", "misses",
             "skipped_slots", "tick_ms_p99", "cold_solve_s", "replans", "replan_s_p50", "replan_s_p90",
-            "replan_s_max", "replans_late")
+            "replan_s_max", "replans_late", "flight_replans_asked", "flight_replans_solved",
+            "flight_replans_took_over", "flight_replan_s_p50", "flight_replan_s_max", "flight_replan_end_shift_s_max",
+            "touchdown_cm", "touchdown_normal_mps", "touchdown_attitude_deg", "host_stalls", "host_stall_ms_max")
     print("\n| figure | " + " | ".join(f"run {i + 1}" for i in range(len(rows))) + " | median |")
     print("|---|" + "---|" * (len(rows) + 1))
     for k in keys:

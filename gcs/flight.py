@@ -30,10 +30,13 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
 from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
-                              failsafe_cause, min_jerk_reference, resting_touchdown, velocity_from_poses)
+                              failsafe_cause, min_jerk_reference, replan_approach_share, resting_touchdown,
+                              velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
+from planner.guess import tail_guess
+from planner.nlp import approach_first_sample
 from planner.platform import platform_state
 from planner.scenario import PLATFORM_DOFS, PlatformMotion, Scenario, SineTerm, StartState
 
@@ -61,13 +64,12 @@ class FlightSettings:
     negligible_deck_angle_rad: float = 0.02
     rig_fade_s: float = 1.5             # the rig's fade-in (1 s) and a margin, left out of the estimate
     replan_every_s: float = 0.5
-    # Replans after the plan has started are off: a replan from a state inside the approach is
-    # held to the approach envelope over its own last half only (planner.scenario.Approach.share
-    # counts each plan's samples), and one skimmed the deck 20 cm off its centre; the vehicle hit
-    # the deck and fell at 1.3 m/s (2 of 3 dry runs once its hand-over lead let replans take over).
-    # While the vehicle holds for the plan's start the plan is refreshed warm with each new deck
-    # estimate (every 2 s, the last ~0.6 s before the start), so the deck it flies to is fresh.
-    replan_in_flight: bool = False
+    # Replans while the landing flies start on the flown plan (its state at the hand-over), guessed
+    # from its rest (planner.guess.tail_guess) and held to the landing's approach from where it
+    # began (flight_logic.replan_approach_share). Warm from the last solution and held to their own
+    # last half only, one skimmed the deck 20 cm off centre and hit it at 1.3 m/s. While the vehicle
+    # holds for the plan's start the plan is refreshed warm with each new deck estimate.
+    replan_in_flight: bool = True
     handover_lead_s: float = 0.6        # a replan starts at least this far ahead of asking ...
     first_replan_lead_s: float = 1.0    # ... the landing's first one this far (no replan timed yet)
     first_plan_lead_s: float = 13.0     # a plan asked in the hover starts this far ahead (2 guesses x 6 s + 1 s)
@@ -126,6 +128,7 @@ class _Plan:
     sampler: TrajectorySampler
     answer: PlanAnswer
     deck_normal_world: np.ndarray    # the estimated deck normal at the plan's t_f (for the touchdown press)
+    approach_t0_ns: int | None = None   # the instant its approach constraints start to hold (monotonic)
 
 
 def _fit_structure(motion: PlatformMotion, structure=MOTION_STRUCTURE) -> PlatformMotion:
@@ -202,6 +205,8 @@ class Flight:
         # the next) must not push the warm replans' hand-over beyond the plan's end
         self._solve_times = {k: collections.deque(maxlen=5) for k in ("cold", "refresh", "replan")}
         self._req_kind: dict[int, str] = {}   # request id -> "cold", "refresh" (same start, newer deck estimate) or "replan"
+        self._req_share: dict[int, float | None] = {}   # request id -> its approach share (None: Approach.share)
+        self._approach = prob.planner.approach
         self._contacts: collections.deque = collections.deque(maxlen=60)   # (t_s, DeckContact)
 
     # ------------------------------------------------------------ helpers
@@ -516,6 +521,7 @@ class Flight:
         if ans.solved:
             self._solve_times[self._req_kind.get(ans.id, "replan")].append(ans.solve_time_s)
         self._req_kind.pop(ans.id, None)
+        share = self._req_share.pop(ans.id, None)
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
                        + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
                        status=ans.status, plan=ans.id)
@@ -529,8 +535,13 @@ class Flight:
             return
         if self.phase not in ("hover", "execute"):
             return
+        approach_t0 = None
+        if self._approach is not None:
+            n = len(ans.trajectory.t_s)
+            k0 = approach_first_sample(n, self._approach if share is None else replace(self._approach, share=share))
+            approach_t0 = ans.t0_mono_ns + int(float(ans.trajectory.t_s[min(k0, n - 1)]) * 1e9)
         plan = _Plan(ans.trajectory, ans.t0_mono_ns, TrajectorySampler(ans.trajectory), ans,
-                     self._predicted_deck_normal(ans.t0_mono_ns + int(ans.trajectory.t_f_s * 1e9)))
+                     self._predicted_deck_normal(ans.t0_mono_ns + int(ans.trajectory.t_f_s * 1e9)), approach_t0)
         self._pending = plan
         self.plans_accepted += 1
         if record is not None:
@@ -629,16 +640,24 @@ class Flight:
                 if plan.traj.t_f_s - t_plan < s.no_replan_last_s:
                     continue
                 r = plan.sampler.row(t_plan)
-                self._request(StartState(tuple(r[0:3]), tuple(r[3:6]), tuple(r[9:12]), tuple(r[12:15])), t_h)
+                tr = plan.traj
+                self._request(StartState(tuple(r[0:3]), tuple(r[3:6]), tuple(r[9:12]), tuple(r[12:15])), t_h,
+                              approach_share=replan_approach_share(plan.t0_ns, tr.t_f_s, plan.approach_t0_ns,
+                                                                   t_h, self._approach),
+                              guess=tail_guess(tr.position_m, tr.velocity_mps, tr.acceleration_mps2,
+                                               tr.euler_rad[:, 2], tr.t_s, t_plan, len(tr.t_s)))
                 last_req = ts
 
-    def _request(self, start: StartState, t0_ns: int, warm: bool = True, kind: str = "replan"):
+    def _request(self, start: StartState, t0_ns: int, warm: bool = True, kind: str = "replan",
+                 approach_share: float | None = None, guess=None):
         est = self._estimate
         self._requested_with = est
         self._req_kind[self._req_id + 1] = kind
+        self._req_share[self._req_id + 1] = approach_share
         motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
         self._req_id += 1
-        req = PlanRequest(self._req_id, start, motion, int(t0_ns), warm=warm)
+        req = PlanRequest(self._req_id, start, motion, int(t0_ns), warm=warm, approach_share=approach_share,
+                          guess=guess)
         now = self.clock_ns()
         if self._waiting_since_ns is None:
             self._waiting_since_ns = now

@@ -13,6 +13,7 @@ import numpy as np
 
 from controller.tracking import Reference
 from gcs.frames import quat_multiply, quat_to_matrix
+from planner.scenario import Approach
 
 # What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
 # streaming (nothing fresh can be sent); "climb_away": abort the landing, fly to climb_away_m above
@@ -167,7 +168,8 @@ def resting_touchdown(t_s, contacts, *, gear_height_m: float, band_m: float, sti
     ``rest_s`` has the origin within ``band_m`` of its height on the deck (``gear_height_m`` above
     the plane), over the deck, and the height's slope over that stretch is no faster than
     ``still_mps`` downwards. Proximity alone is not contact: cutting the thrust 2 cm above a deck
-    drops the vehicle onto it at ~0.5 m/s.
+    drops the vehicle onto it at ~0.5 m/s. The contact reported is the first tick within the band
+    (over the deck) among those given (the flight gives the last 0.6 s), bounces included.
     """
     t = np.asarray(t_s, float)
     if len(t) < 2 or t[-1] - t[0] < rest_s:
@@ -177,8 +179,24 @@ def resting_touchdown(t_s, contacts, *, gear_height_m: float, band_m: float, sti
     rest = t >= t[-1] - rest_s
     if not ok[rest].all() or height_rate_mps(t[rest], h[rest]) < -still_mps:
         return None
-    i = len(t) - 1
-    while i > 0 and ok[i - 1]:      # the first tick of this stretch within the band: contact
-        i -= 1
+    # contact: the first tick within the band over the ticks given, not the start of this resting
+    # stretch: after a bounce that start is the settling (+0.02 m/s once, for a -0.17 m/s impact)
+    i = int(np.argmax(ok))
     before = (t >= t[i] - approach_s) & (t <= t[i])
     return Touchdown(float(t[i]), contacts[i], height_rate_mps(t[before], h[before]) if before.sum() >= 2 else 0.0)
+
+
+def replan_approach_share(plan_t0_ns: int, plan_t_f_s: float, approach_t0_ns: int | None, handover_ns: int,
+                          approach: Approach | None) -> float | None:
+    """The share of a replan's samples its approach constraints must hold over, so that they start
+    where the landing's did (``approach_t0_ns``) and not over the replan's own last ``share``: a
+    replan from inside the approach, held to it over its last half only, skimmed the deck 20 cm
+    off centre. The replan is taken to end when the plan it replaces ends (its t_f is not known
+    until solved); None when there is no approach to keep."""
+    if approach is None or approach_t0_ns is None:
+        return None
+    end_ns = plan_t0_ns + int(plan_t_f_s * 1e9)
+    left_s = (end_ns - handover_ns) * 1e-9
+    if left_s <= 0.0:
+        return 1.0
+    return min(1.0, max(approach.share, (end_ns - approach_t0_ns) * 1e-9 / left_s))

@@ -13,6 +13,7 @@ import queue
 import time
 from dataclasses import dataclass
 
+from planner.guess import Guess
 from planner.scenario import Approach, Obstacle, PlatformMotion, StartState, Vehicle
 from planner.trajectory import Trajectory
 
@@ -25,6 +26,8 @@ class PlanRequest:
     t0_mono_ns: int              # the monotonic instant the plan's t = 0 stands for
     obstacles: tuple[Obstacle, ...] = ()
     warm: bool = True            # warm-start from the previous solution (a replan of the same flight)
+    approach_share: float | None = None   # the approach over this last share of the plan (None: Approach.share)
+    guess: Guess | None = None   # the rest of the plan flown (planner.guess.tail_guess), for a replan
 
 
 @dataclass(frozen=True)
@@ -70,7 +73,8 @@ def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMot
         if req is None:
             return
         try:
-            sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm)
+            sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm,
+                                              approach_share=req.approach_share, guess=req.guess)
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, sol.success, "solved" if sol.success else sol.status,
                                    secs, warm, traj if sol.success else None))
         except Exception as exc:

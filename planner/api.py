@@ -9,14 +9,14 @@ its multipliers, for replanning at intervals (start state, deck motion and clock
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from gcs.frames import quat_to_euler
 from planner.check import PlanCheck, check_plan
 from planner.guess import Guess, default_guesses, random_guess
-from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions
+from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions, approach_first_sample
 from planner.scenario import Approach, Obstacle, PlatformMotion, Scenario, StartState, Vehicle
 from planner.trajectory import Trajectory
 
@@ -137,8 +137,9 @@ class Replanner:
     """Warm re-solves of one compiled NLP: what replanning in flight calls.
 
     Each :meth:`replan` starts from the previous solution and its multipliers; if that fails it
-    falls back to a cold solve from the default guess, so a replan never returns a worse answer
-    than planning from scratch would.
+    falls back to a cold solve from the default guesses, so a replan never returns a worse answer
+    than planning from scratch would. A replan given the rest of the plan in flight as its guess
+    is solved once from it (see :meth:`replan`).
     """
 
     def __init__(self, vehicle: Vehicle, n: int, motion_structure_like: PlatformMotion, n_obstacles: int,
@@ -149,19 +150,36 @@ class Replanner:
         self.last: NlpSolution | None = None
 
     def replan(self, start: StartState, motion: PlatformMotion, t0_s: float,
-               obstacles: tuple[Obstacle, ...] = (), allow_warm: bool = True) -> tuple[NlpSolution, Trajectory, float, bool]:
+               obstacles: tuple[Obstacle, ...] = (), allow_warm: bool = True,
+               approach_share: float | None = None, guess: Guess | None = None) -> tuple[NlpSolution, Trajectory, float, bool]:
         """(solution, trajectory, wall seconds, warm) for a start state and the deck clock at t0_s.
         ``allow_warm=False`` solves from the default guess (a previous plan for another deck phase
-        can be a worse start than the guess)."""
+        can be a worse start than the guess). ``approach_share``: the approach holds over this last
+        share of the plan's samples (None: the compiled ``Approach.share``); a replan from inside
+        the landing's approach keeps it from its own start. ``guess``: the rest of the plan being
+        flown (planner.guess.tail_guess), solved once with the last multipliers and nothing else
+        tried: warm-started from the last solution instead, 9 of 24 lab-deck replans from inside a
+        landing converged to plans up to 3.9 x longer than what was left (bench/bench_replan.py)."""
         params = self.nlp.pack_params(start, motion, t0_s, obstacles)
+        approach, k0 = self.approach, None
+        if approach is not None and approach_share is not None:
+            approach = replace(approach, share=min(1.0, max(0.0, float(approach_share))))
+            k0 = approach_first_sample(self.nlp.n, approach)
         t = time.perf_counter()
         sol, warm = None, False
-        if self.last is not None and allow_warm:
-            sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g)
+        if guess is not None:
+            # one solve only: a replan that does not converge from the rest of the plan is not worth
+            # waiting for (the flight keeps flying that plan); with the cold and default fallbacks
+            # an in-flight replan took 10-13 s in a dry run
+            lam = (self.last.lam_x, self.last.lam_g) if self.last is not None and allow_warm else (None, None)
+            sol = self.nlp.solve(params, _w0(self.nlp, guess), *lam, approach_from=k0)
+            warm = sol.success and lam[0] is not None
+        elif self.last is not None and allow_warm:
+            sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g, approach_from=k0)
             warm = sol.success
-        if sol is None or not sol.success:
-            for g in default_guesses(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, self.approach):
-                sol = self.nlp.solve(params, _w0(self.nlp, g))
+        if guess is None and (sol is None or not sol.success):
+            for g in default_guesses(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, approach):
+                sol = self.nlp.solve(params, _w0(self.nlp, g), approach_from=k0)
                 if sol.success:
                     break
         elapsed = time.perf_counter() - t

@@ -247,6 +247,25 @@ def default_guesses(vehicle: Vehicle, start: StartState, motion: PlatformMotion,
             yield g
 
 
+def tail_guess(position_m, velocity_mps, acceleration_mps2, yaw_rad, t_s, t_from_s: float, n: int) -> Guess:
+    """The rest of a plan from ``t_from_s`` (s into it) to its end, resampled at n points: the guess
+    for a replan that starts on that plan at that instant. Warm-starting from the previous solution
+    instead, whose samples start at its own start, took one lab-deck replan to a local optimum
+    twice as long as what was left of the plan. Arrays as in :class:`Guess`, samples at ``t_s``."""
+    t = np.asarray(t_s, float)
+    t_from = min(max(float(t_from_s), float(t[0])), float(t[-1]))
+    T = float(t[-1]) - t_from
+    if T <= 0.0:
+        raise ValueError(f"tail_guess: t_from_s {t_from_s} is at or after the plan's end {t[-1]}")
+    tn = t_from + np.linspace(0.0, T, n)
+
+    def col(a):
+        a = np.asarray(a, float)
+        return np.column_stack([np.interp(tn, t, a[:, j]) for j in range(a.shape[1])])
+    yaw = np.interp(tn, t, np.unwrap(np.asarray(yaw_rad, float)))
+    return Guess(T, col(position_m), col(velocity_mps), col(acceleration_mps2), yaw)
+
+
 def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None, terminal_height_m: float = 0.0) -> Guess:
     polys, bumps, ds = _path(start, motion, t0_s, T, obstacles, bumps, terminal_height_m)
     s = np.linspace(0.0, 1.0, n)

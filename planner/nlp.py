@@ -182,6 +182,7 @@ class LandingNlp:
         self._outputs = ca.Function("outputs", [w, P], [A / T2, W / T, tau / T2])
 
         g, lbg, ubg = [], [], []
+        self._approach_rows: tuple[int, int] | None = None
 
         def add(expr, lo, hi):
             expr = ca.vec(expr)
@@ -277,8 +278,11 @@ class LandingNlp:
         if key.approach is not None:
             v_td, tau_c = key.approach.speed_mps, key.approach.time_constant_s
             slope, eps = key.approach.cone_slope, 0.01   # eps (m) smooths the cone's tip
+            # Rows for every sample after the start; which ones hold is a bound chosen per solve
+            # (:meth:`approach_bounds`): a replan from inside the approach keeps the landing's
+            # approach, not the last ``share`` of its own samples (that replan skimmed the deck).
             hs, sinks = [], []
-            for k in range(approach_first_sample(n, key.approach), n - 1):
+            for k in range(1, n - 1):
                 dp_k, dv_k, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
                 xk, yk = _euler_axes(de_k)
                 nk = ca.cross(xk, yk)
@@ -288,6 +292,7 @@ class LandingNlp:
                 hs.append(h - slope * (ca.sqrt(ca.dot(lat, lat) + eps * eps) - eps))
                 # n . (V - T v_deck) is T times the normal speed; >= -T (v_td + h / tau_c)
                 sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
+            self._approach_rows = (sum(x.shape[0] for x in g), n - 2)   # first row, rows per kind
             add(ca.vertcat(*hs), 0.0, np.inf)
             add(ca.vertcat(*sinks), 0.0, np.inf)
             if key.approach.final_tilt_rad is not None:
@@ -393,12 +398,27 @@ class LandingNlp:
 
     # ------------------------------------------------------------------ solving
 
+    def approach_bounds(self, first_sample: int | None = None) -> np.ndarray:
+        """Lower constraint bounds with the approach holding from ``first_sample`` on (None: the
+        plan's last ``approach.share``, :func:`approach_first_sample`); no approach: ``lbg``."""
+        if self._approach_rows is None:
+            return self.lbg
+        k0 = approach_first_sample(self.n, self.key.approach) if first_sample is None else int(first_sample)
+        off = max(0, min(k0, self.n - 1) - 1)     # rows start at sample 1
+        row0, per = self._approach_rows
+        lbg = self.lbg.copy()
+        for r in (row0, row0 + per):
+            lbg[r:r + off] = -np.inf
+        return lbg
+
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None) -> NlpSolution:
-        """Solve from the primal guess w0; with multipliers given, as a warm start."""
+              lam_g0: np.ndarray | None = None, approach_from: int | None = None) -> NlpSolution:
+        """Solve from the primal guess w0; with multipliers given, as a warm start.
+        ``approach_from``: the first sample the approach holds at (None: the plan's last share)."""
         warm = lam_x0 is not None and lam_g0 is not None
         solver = self._warm if warm else self._cold
-        args = {"x0": w0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}
+        lbg = self.approach_bounds(approach_from)
+        args = {"x0": w0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": lbg, "ubg": self.ubg}
         if warm:
             args["lam_x0"] = lam_x0
             args["lam_g0"] = lam_g0
@@ -409,11 +429,12 @@ class LandingNlp:
         success = status == "Solve_Succeeded"
         if status == "Solved_To_Acceptable_Level":
             # IPOPT's "acceptable" admits constraint violations up to 1e-2: a plan only if it is feasible
-            success = self.constraint_violation(w, params) <= ACCEPTABLE_VIOLATION
+            success = self.constraint_violation(w, params, approach_from) <= ACCEPTABLE_VIOLATION
         return NlpSolution(w, np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel(), params,
                            float(w[0]), success, status, int(st.get("iter_count", -1)),
                            float(st.get("t_wall_total", float("nan"))))
 
-    def constraint_violation(self, w: np.ndarray, params: np.ndarray) -> float:
+    def constraint_violation(self, w: np.ndarray, params: np.ndarray, approach_from: int | None = None) -> float:
         gval = np.asarray(self._g_fun(w, params)).ravel()
-        return float(max(np.max(self.lbg - gval, initial=0.0), np.max(gval - self.ubg, initial=0.0)))
+        lbg = self.approach_bounds(approach_from)
+        return float(max(np.max(lbg - gval, initial=0.0), np.max(gval - self.ubg, initial=0.0)))

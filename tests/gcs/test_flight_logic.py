@@ -99,6 +99,18 @@ def test_touchdown_waits_for_rest_not_proximity():
     assert td.approach_speed_mps == pytest.approx(-0.13, abs=0.04)
 
 
+def test_touchdown_after_a_bounce_reports_the_first_impact():
+    # down at 0.17 m/s to contact at t = 0.3 s, a 4 mm hop out of the band and back, then resting
+    t = 0.01 * np.arange(80)
+    h = np.maximum(0.051 - 0.17 * t, 0.0)
+    hop = (t > 0.33) & (t < 0.41)
+    h[hop] = 0.008 * np.sin(np.pi * (t[hop] - 0.33) / 0.08) + 0.006
+    t_conf, td = _first_confirmed(t, _descent(h)[1])
+    assert td is not None and t_conf >= 0.41 + TD["rest_s"]     # resting only after the hop
+    assert td.t_contact_s == pytest.approx(0.051 / 0.17 - 0.005 / 0.17, abs=0.015)   # entering the 5 mm band
+    assert td.approach_speed_mps == pytest.approx(-0.17, abs=0.02)
+
+
 @pytest.mark.parametrize("heights, why", [
     (np.full(40, 0.012), "hovering 12 mm above the deck is not resting on it"),
     (np.maximum(0.004 - 0.06 * 0.01 * np.arange(40), -0.02), "still sinking at 0.06 m/s within the band"),

@@ -11,6 +11,7 @@ import pytest
 from gcs.flight import FlightSettings
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
+from tests.host_stall import fly_unless_host_stalled
 
 
 @pytest.fixture(scope="module")
@@ -25,8 +26,8 @@ def lab():
            "30 s inside one IPOPT iteration (now restarted after 16 s)", strict=False))])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
-    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
-                            workdir=tmp_path / "world")
+    report, truth = fly_unless_host_stalled(lambda i: dry_run(
+        sc, log_dir=tmp_path / f"logs{i}", settings=FlightSettings(max_flight_s=60.0), workdir=tmp_path / f"world{i}"))
     assert report.outcome == "landed", report.outcome
     assert report.failsafe is None and report.plans >= 1
     deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
@@ -47,6 +48,23 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     assert abs(report.touchdown["position_error_m"] - c["position_error_plane_m"]) < 0.03
     assert report.touchdown["relative_velocity_mps"] < 0.0
     assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
+    _assert_replans_in_flight_are_time_consistent(report.run_dir)
+
+
+def _assert_replans_in_flight_are_time_consistent(run_dir):
+    """Replans were asked while the landing flew, and each one that took over lands when the plan
+    it replaced would have (a replan that did not once landed 1.2 s later, 22 deg off the deck)."""
+    from flightlog.reader import read_run
+    from flightlog.series import extract
+    d = extract(read_run(run_dir).mcap.messages)
+    t_start = [e.t_s for e in d.events if e.kind == "start"][0]
+    asked = [e for e in d.events if e.kind == "plan_request" and e.t_s > t_start]
+    assert asked, "no replan was asked after the landing started"
+    end = [p for p in d.plans if abs(p.t0_s - t_start) < 1e-6][-1]    # the plan that started
+    end_s = end.t0_s + end.t_f_s
+    for p in d.plans:
+        if p.t0_s > t_start + 1e-6:
+            assert abs(p.t0_s + p.t_f_s - end_s) < 0.1, (p.t0_s, p.t_f_s, end_s)
 
 
 def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_path):

@@ -15,6 +15,7 @@ from gcs.flight import FlightSettings
 from gcs.flight_logic import FailsafeLimits
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
+from tests.host_stall import fly_unless_host_stalled
 
 
 @pytest.fixture(scope="module")
@@ -31,21 +32,25 @@ def _events(run_dir):
     return out
 
 
-def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3):
-    box = {}
+def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3, expect=None):
+    """One dry run with ``inject`` called from the flight's main thread; flown again once only if
+    it ended on another stall-type failsafe than ``expect`` while the host stalled (tests/host_stall)."""
+    def attempt(i):
+        box = {}
 
-    def on_world(world):
-        box["world"] = world
+        def on_world(world):
+            box["world"] = world
 
-    def on_wait(flight):
-        box["flight"] = flight
-        if inject is not None and "t_ns" not in box:
-            if inject(flight, box["world"]):
-                box["t_ns"] = time.monotonic_ns()
+        def on_wait(flight):
+            box["flight"] = flight
+            if inject is not None and "t_ns" not in box:
+                if inject(flight, box["world"]):
+                    box["t_ns"] = time.monotonic_ns()
 
-    report, truth = dry_run(lab, log_dir=tmp_path / "logs", settings=settings, workdir=tmp_path / "world",
-                            on_world=on_world, on_wait=on_wait, settle_s=settle_s)
-    return report, truth, box
+        report, truth = dry_run(lab, log_dir=tmp_path / f"logs{i}", settings=settings, workdir=tmp_path / f"world{i}",
+                                on_world=on_world, on_wait=on_wait, settle_s=settle_s)
+        return report, truth, box
+    return fly_unless_host_stalled(attempt, expect)
 
 
 def _first(ev, kind):
@@ -75,7 +80,7 @@ def test_ctrl_c_lands_at_once(lab, tmp_path):
         if flight.phase == "hover":
             flight.interrupt()
             return True
-    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject)
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="interrupted")
     assert report.failsafe[0] == "interrupted"
     assert 0.0 <= _after(box) <= 0.05            # the next tick
     assert "AUTO.LAND" in _modes(truth)
@@ -91,7 +96,7 @@ def test_heartbeat_lost_stops_streaming(lab, tmp_path):
             flight.link.conn.recv_match = lambda *a, **k: None
             return True
     s = FlightSettings(max_flight_s=40.0)
-    report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0)
+    report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0, expect="heartbeat_lost")
     assert report.failsafe[0] == "heartbeat_lost", report.failsafe
     took = _after(box)
     # heartbeats come at 1 Hz: the last one was 0..1 s before the kill
@@ -108,7 +113,7 @@ def test_rig_fault_climbs_away_then_lands(lab, tmp_path):
         if flight.phase == "hover":
             world.kill("rig")
             return True
-    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject)
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="rig_fault")
     assert report.failsafe[0] == "rig_fault", report.failsafe
     # the rig's watchdog: drive heartbeats older than its limit (dry run: 0.19 s), then one tick
     assert _after(box) <= 0.19 + 0.1
@@ -124,7 +129,7 @@ def test_planner_process_dies(lab, tmp_path):
         if flight.phase == "hover":
             flight.planner._proc.kill()
             return True
-    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject)
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="planner_failed")
     assert report.failsafe[0] == "planner_failed", report.failsafe
     assert _after(box) <= 0.1
     assert "AUTO.LAND" in _modes(truth)
@@ -160,7 +165,7 @@ def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path
 def test_planner_late(lab, tmp_path):
     # 50 ms: no cold solve is that quick (0.6-6 s measured), so the first plan is always late
     s = FlightSettings(max_flight_s=40.0, limits=FailsafeLimits(first_plan_timeout_s=0.05))
-    report, truth, box = _fly(lab, tmp_path, s)
+    report, truth, box = _fly(lab, tmp_path, s, expect="planner_late")
     assert report.failsafe[0] == "planner_late", report.failsafe
     ev = _events(report.run_dir)
     # measured from the first plan request (the planner cannot be late before it is asked)
@@ -171,7 +176,7 @@ def test_planner_late(lab, tmp_path):
 
 def test_tracking_error_aborts_the_landing(lab, tmp_path):
     s = FlightSettings(max_flight_s=60.0, limits=FailsafeLimits(tracking_error_max_m=0.004))
-    report, truth, box = _fly(lab, tmp_path, s)
+    report, truth, box = _fly(lab, tmp_path, s, expect="tracking_error")
     assert report.failsafe[0] == "tracking_error", report.failsafe
     ev = _events(report.run_dir)
     t_start = _first(ev, "start")

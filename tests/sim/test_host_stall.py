@@ -1,0 +1,68 @@
+"""tests/host_stall: the witness sees a stall it is put through, and the retry rule."""
+
+import os
+import signal
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from tests import host_stall
+from sim.host_stall import HostStallWitness
+from tests.host_stall import fly_unless_host_stalled
+
+
+def test_the_witness_reports_a_stall_and_nothing_else():
+    with HostStallWitness(min_gap_s=0.12) as w:
+        time.sleep(0.3)
+    assert w.stalls == []
+    with HostStallWitness(min_gap_s=0.12) as w:
+        time.sleep(0.1)
+        os.kill(w._p.pid, signal.SIGSTOP)     # what the host's stall does to every process
+        time.sleep(0.3)
+        os.kill(w._p.pid, signal.SIGCONT)
+        time.sleep(0.1)
+    assert len(w.stalls) == 1 and 0.25 <= w.stalls[0][1] <= 0.6, w.stalls
+
+
+def _report(cause):
+    return (SimpleNamespace(failsafe=None if cause is None else (cause, "why")),)
+
+
+def test_flown_again_only_on_another_stall_cause_while_the_host_stalled(monkeypatch):
+    class Stalled(HostStallWitness):
+        def __exit__(self, *exc):
+            super().__exit__(*exc)
+            self.stalls = [(0.0, 0.2)]
+    calls = []
+
+    def fly(seq):
+        def f(i):
+            calls.append(i)
+            return _report(seq[i])
+        return f
+    monkeypatch.setattr(host_stall, "HostStallWitness", Stalled)
+    with pytest.warns(UserWarning, match="host stalled 200 ms"):
+        assert fly_unless_host_stalled(fly(["mocap_stale", None]))[0].failsafe is None
+    assert calls == [0, 1]
+    calls.clear()
+    # the failsafe the test provokes, a landing, or a cause a stall does not make: not flown again
+    for seq, expect in ((["mocap_stale"], "mocap_stale"), ([None], None), (["planner_failed"], None)):
+        fly_unless_host_stalled(fly(seq), expect)
+    assert calls == [0, 0, 0]
+    calls.clear()
+    # a second failure stands
+    with pytest.warns(UserWarning):
+        assert fly_unless_host_stalled(fly(["rig_fault", "rig_fault"]))[0].failsafe[0] == "rig_fault"
+    assert calls == [0, 1]
+
+
+def test_not_flown_again_when_the_host_did_not_stall(monkeypatch):
+    class Quiet(HostStallWitness):
+        def __exit__(self, *exc):
+            super().__exit__(*exc)
+            self.stalls = []
+    monkeypatch.setattr(host_stall, "HostStallWitness", Quiet)
+    calls = []
+    out = fly_unless_host_stalled(lambda i: calls.append(i) or _report("mocap_stale"))
+    assert out[0].failsafe[0] == "mocap_stale" and calls == [0]
