@@ -73,10 +73,16 @@ class TrajectorySampler:
         w = 0.0 if h <= 0.0 else (t - self.t[i]) / h
         return self.table[i] + w * (self.table[i + 1] - self.table[i])
 
-    def reference(self, t_s: float, lookahead_s: float = 0.0) -> "Reference":
+    def reference(self, t_s: float, lookahead_s: float = 0.0, rate_lead_s: float = 0.0) -> "Reference":
+        """x*(t_s); the feed-forward (acceleration, yaw, attitude) from ``lookahead_s`` later and
+        the body rates from ``rate_lead_s`` later (s): the rates the vehicle reaches that much
+        after they are asked (its rate loop and rotors, ~50 ms for PX4's defaults). Without the
+        lead the vehicle lagged the plan's last swing into the deck's attitude by 5-10 deg and
+        touched 8 deg off (median of 8 lab-deck deck phases); with 50 ms, 3.3 deg (bench/RESULTS.md)."""
         r = self.row(t_s)
         a = self.row(t_s + lookahead_s) if lookahead_s > 0.0 else r
-        return Reference(r[0:3], r[3:6], a[6:9], float(a[11]), a[12:15], a[9:12])
+        w = self.row(t_s + rate_lead_s) if rate_lead_s > 0.0 else a
+        return Reference(r[0:3], r[3:6], a[6:9], float(a[11]), w[12:15], a[9:12])
 
 
 @dataclass(frozen=True)
@@ -277,7 +283,8 @@ def deck_following_reference(p_deck_m, v_deck_mps, a_deck_mps2, R_world_deck, bo
 
 
 def descent_reference(p_deck_m, v_deck_mps, a_deck_mps2, R_world_deck, body_rate_deck_radps, yaw_rad: float,
-                      height_m: float, descend_mps: float, g_mps2: float = G_MPS2) -> Reference:
+                      height_m: float, descend_mps: float, g_mps2: float = G_MPS2,
+                      match_attitude: bool = False) -> Reference:
     """The last centimetres: ``height_m`` above the deck centre along its normal (the caller
     lowers it at ``descend_mps``), moving with the deck centre and sinking at ``descend_mps``
     relative to it. Deck state in world ENU (e.g. planner.platform.platform_state or an estimate).
@@ -285,7 +292,15 @@ def descent_reference(p_deck_m, v_deck_mps, a_deck_mps2, R_world_deck, body_rate
     The acceleration is the deck centre's: a reference with the thrust along a tilted deck's
     normal (its attitude) while holding the centre asks for g tan(tilt) sideways that the position
     and velocity refuse (on paper-fig6's 0.6 rad tilt, 6.7 m/s^2: the vehicle was pushed off the
-    deck and never touched). So the attitude here is level-ish, not the deck's."""
+    deck and never touched). So the attitude here is level-ish, not the deck's, unless
+    ``match_attitude``: then the thrust is along the deck normal and the body rates are the deck's,
+    for the moment just after a plan that ended a few millimetres above the deck (switching to
+    level-ish there turned a vehicle 1 deg off the deck's attitude into one touching 12 deg off)."""
     n = np.asarray(R_world_deck, float)[:, 2]
+    a = np.asarray(a_deck_mps2, float)
+    rates = np.zeros(3)
+    if match_attitude:
+        a = (g_mps2 + float(a[2])) / max(float(n[2]), 0.1) * n - np.array([0.0, 0.0, g_mps2])
+        rates = np.asarray(body_rate_deck_radps, float)
     return Reference(np.asarray(p_deck_m, float) + height_m * n, np.asarray(v_deck_mps, float) - descend_mps * n,
-                     np.asarray(a_deck_mps2, float), yaw_rad, np.zeros(3))
+                     a, yaw_rad, rates)

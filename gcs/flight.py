@@ -85,7 +85,14 @@ class FlightSettings:
     cut_thrust_s: float = 0.3           # zero thrust on the deck, then disarm
     autopilot_velocity_max_age_s: float = 0.05   # LOCAL_POSITION_NED velocity used when this fresh
     actuation_delay_s: float = 0.005    # setpoint sent -> acting on the rotors (link + autopilot), predicted over
+    # the plan's body rates fed forward this much early: the autopilot's rate loop and the rotors
+    # reach a rate ~50 ms after it is asked (TrajectorySampler.reference)
+    rate_lead_s: float = 0.05
     descent_mps: float = 0.1            # after the plan (which ends above the deck): sink speed relative to it
+    # ... with the thrust along the deck normal (its attitude) this long after the plan's end, then
+    # level-ish (a tilted thrust held long pushes the vehicle off a steep deck: controller.tracking.
+    # descent_reference); a plan ends a few millimetres above the deck, ~0.05-0.2 s from contact
+    follow_match_s: float = 0.3
     descent_below_m: float = 0.05       # the descent aims down to this far below the deck surface
     press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s
     climb_away_m: float = 0.5
@@ -424,7 +431,7 @@ class Flight:
                 return Reference.hold(start_p, self._yaw)
             t_plan = (now - plan.t0_ns) * 1e-9
             if t_plan <= plan.traj.t_f_s:
-                ref = plan.sampler.reference(t_plan)
+                ref = plan.sampler.reference(t_plan, rate_lead_s=s.rate_lead_s)
                 if s.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
                     ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.press_depth_m)
                 self._plan_state = (now, plan)
@@ -439,7 +446,8 @@ class Flight:
             if t_after > (self._follow_h0 + s.descent_below_m) / s.descent_mps + 1.0:
                 self._failsafe(("planner_failed", f"no touchdown {t_after:.1f} s after the plan's end"), now)
                 return None
-            return self._deck_follow(now, max(-s.descent_below_m, self._follow_h0 - s.descent_mps * t_after))
+            return self._deck_follow(now, max(-s.descent_below_m, self._follow_h0 - s.descent_mps * t_after),
+                                     match_attitude=t_after <= s.follow_match_s, deck=deck)
         if self.phase == "touchdown":
             if t_phase >= s.cut_thrust_s:
                 if tel.armed and int(t_phase * 10) % 5 == 0:
@@ -460,12 +468,17 @@ class Flight:
         st = platform_state(est.motion, t_ns * 1e-9 - est.t0_s)
         return frames.euler_to_matrix(st.euler_rad)[:, 2]
 
-    def _deck_follow(self, now, height_m: float) -> Reference:
+    def _deck_follow(self, now, height_m: float, match_attitude: bool = False, deck=None) -> Reference:
+        """The descent onto the deck: its pose from mocap when given (the height the descent
+        starts from is measured against it; the estimate's heave was 9 mm off once, and the vehicle
+        held 1 cm above the deck for 0.3 s), its velocity, acceleration and rates from the estimate."""
         est = self._estimate
         st = platform_state(est.motion, now * 1e-9 - est.t0_s)
-        return descent_reference(st.position_m, st.velocity_mps, st.acceleration_mps2,
-                                 frames.euler_to_matrix(st.euler_rad), st.body_rate_radps, self._yaw,
-                                 height_m, self.s.descent_mps)
+        p, R = st.position_m, frames.euler_to_matrix(st.euler_rad)
+        if deck is not None:
+            p, R = np.asarray(deck.p_world_m, float), frames.quat_to_matrix(deck.q_world_body)
+        return descent_reference(p, st.velocity_mps, st.acceleration_mps2, R, st.body_rate_radps, self._yaw,
+                                 height_m, self.s.descent_mps, match_attitude=match_attitude)
 
     # ------------------------------------------------------------ failsafes
     def _failsafe(self, fs: tuple[str, str], now: int):

@@ -120,7 +120,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    ground_z_m: float | None = None, t_hover_s: float = 0.0,
                    lookahead_s: float = 0.0, press_depth_m: float = 0.03, measurement_delay_ticks: int = 0,
                    position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
-                   setpoint_mode: str = "attitude+rates", predict_s: float = 0.0) -> FlightResult:
+                   setpoint_mode: str = "attitude+rates", predict_s: float = 0.0,
+                   rate_lead_s: float = 0.0) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
@@ -130,6 +131,9 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     errors are over the plan's span [0, t_f]. Over the plan's last 0.4 s the reference is aimed
     ``press_depth_m`` into the deck at 0.05 m/s (controller.tracking.press_into_deck) so that contact comes
     near t_f instead of grazing late.
+
+    ``lookahead_s`` and ``rate_lead_s``: the plan's feed-forward and its body rates taken that much
+    later (TrajectorySampler.reference).
 
     The controller sees the true state ``measurement_delay_ticks`` controller ticks old, with
     Gaussian noise of ``position_noise_m`` and ``velocity_noise_mps`` (mocap latency and jitter).
@@ -172,7 +176,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         if t < 0.0:
             ref = Reference.hold(traj.position_m[0], float(traj.euler_rad[0, 2]))
         elif t <= traj.t_f_s:
-            ref = sampler.reference(t, lookahead_s)
+            ref = sampler.reference(t, lookahead_s, rate_lead_s)
             if press_depth_m > 0.0:
                 ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m)
         else:

@@ -238,3 +238,64 @@ def test_prediction_makes_tracking_insensitive_to_latency():
     e0, e_late, e_pred = fly(0, 0.0), fly(3, 0.0), fly(3, 0.03)
     assert e_late > 1.5 * e0 and e_pred < 0.5 * e_late     # (4.6 cm, 9.4 cm, 3.9 cm on the dev machine)
     assert e_pred < 1.1 * e0 and e_pred < 0.05
+
+
+def test_rate_lead_takes_only_the_body_rates_later():
+    from controller.tracking import TrajectorySampler
+    from planner.trajectory import Trajectory
+    t = np.linspace(0.0, 1.0, 11)
+    z = np.zeros((11, 3))
+    lin = np.column_stack([t, 2 * t, 3 * t])
+    traj = Trajectory(t, lin, lin + 1, lin + 2, lin * 0.1, lin * 10, np.ones(11), z)
+    s = TrajectorySampler(traj)
+    r0, r = s.reference(0.4), s.reference(0.4, rate_lead_s=0.05)
+    assert np.allclose(r.body_rate_radps, 10 * np.array([0.45, 0.9, 1.35]))
+    for a, b in ((r.position_m, r0.position_m), (r.velocity_mps, r0.velocity_mps),
+                 (r.acceleration_mps2, r0.acceleration_mps2), (r.euler_rad, r0.euler_rad)):
+        assert np.allclose(a, b)
+    assert np.allclose(s.reference(0.98, rate_lead_s=0.05).body_rate_radps, 10 * np.array([1.0, 2.0, 3.0]))   # held at t_f
+
+
+def test_descent_reference_matching_the_deck_attitude():
+    """With match_attitude: the thrust along the deck normal (tilted 0.3 rad), the vertical
+    acceleration the deck centre's, and the deck's rates; position and velocity as without."""
+    from controller.tracking import descent_reference
+    R = euler_to_matrix((0.3, 0.0, 0.0))
+    n = R[:, 2]
+    args = ([1.0, 1.0, -0.5], [0.0, 0.0, 0.8], [0.0, 0.0, -0.3], R, [0.4, 0.0, 0.0], 0.2, 0.05, 0.1)
+    plain, matched = descent_reference(*args), descent_reference(*args, match_attitude=True)
+    assert np.allclose(matched.position_m, plain.position_m) and np.allclose(matched.velocity_mps, plain.velocity_mps)
+    f = matched.acceleration_mps2 + np.array([0.0, 0.0, 9.81])
+    assert np.linalg.norm(np.cross(f, n)) < 1e-12 and f @ n > 0           # thrust along the normal
+    assert matched.acceleration_mps2[2] == pytest.approx(-0.3)
+    assert np.allclose(matched.body_rate_radps, [0.4, 0.0, 0.0]) and np.allclose(plain.body_rate_radps, 0.0)
+    # what the controller makes of it at rest on the reference: the deck's attitude
+    st = make_controller(load_scenario(scenarios_dir() / "lab-deck.toml").vehicle)
+    _, sp = step(st, matched, VehicleMeasurement(matched.position_m, matched.velocity_mps), 0.01, adapt=False)
+    assert math.acos(min(1.0, float(quat_to_matrix(sp.q_world_body)[:, 2] @ n))) < 1e-6
+
+
+def test_rate_lead_brings_the_touchdown_attitude_to_the_deck():
+    """lab-deck's flyable plan at 4 deck phases, flown in rate mode through 30 ms of latency (predicted):
+    the vehicle lags the plan's last swing into the deck's attitude by the rate loop's and rotors'
+    response unless the rates are fed forward that much early (8.1 -> 3.3 deg median over 8 phases
+    on the dev machine, bench/RESULTS.md)."""
+    from planner.api import plan
+    from planner.flyable import flyable
+    from sim.vehicle import vehicle_params_from_scenario
+    from sim.vehicle_closed_loop import fly_trajectory
+    sc = flyable(load_scenario(scenarios_dir() / "lab-deck.toml"))
+    truth = vehicle_params_from_scenario(sc.vehicle)
+    att = {0.0: [], 0.05: []}
+    for t0 in (0.0, 1.0, 2.0, 3.0):
+        s = replace(sc, platform=sc.platform.shifted(t0))
+        r = plan(s, 100)
+        assert r.solved
+        for lead in att:
+            res = fly_trajectory(r.trajectory, s, truth, make_controller(s.vehicle), t_hover_s=2.0,
+                                 setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03,
+                                 press_depth_m=0.01, rate_lead_s=lead)
+            assert res.landed_on_deck
+            att[lead].append(math.degrees(res.contact.attitude_error_rad))
+    assert max(att[0.05]) < 5.0 and np.median(att[0.05]) < 3.0, att
+    assert np.median(att[0.0]) > 1.5 * np.median(att[0.05]), att

@@ -4,6 +4,7 @@ The deck's motion is estimated from mocap (the flight is never given it). Each f
 FlightSettings.max_flight_s and the world's processes are stopped on exit.
 """
 
+import math
 import time
 
 import pytest
@@ -20,10 +21,10 @@ def lab():
 
 
 @pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
-    reason="known defect (issue 7 note): paper-fig6 lands in some dry runs only; of 5 this session (2026-12-13), 3 "
-           "landed (1.6-2.2 cm, -0.10..-0.22 m/s, 8-22 deg), one was stopped by a false rig fault (the rig "
-           "process's receive thread stalled; now given one heartbeat period of grace) and one by a solve stuck "
-           "30 s inside one IPOPT iteration (now restarted after 16 s)", strict=False))])
+    reason="known defect (issue 7 note): paper-fig6 lands in every dry run since 2026-12-14 (15 of 15 with "
+           "enough flight time) but touches within 3 deg of its deck in 2 of the last 5 only (1.2-26.9 deg): its "
+           "deck heaves 1 m and tilts 0.6 rad, and when the deck comes up into the vehicle 0.1-0.3 s early the "
+           "plan's last swing into the deck's attitude is not done; once the first contact separated (+0.013 m/s)", strict=False))])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
     report, truth = fly_unless_host_stalled(lambda i: dry_run(
@@ -33,15 +34,12 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
     assert deck, truth["contacts"]
     c = deck[0]
-    # On the deck plate (0.4 m half size) and disarmed there. Of the controller issue's touchdown
-    # aims (3 cm, 0.15 m/s, 3 deg) lab-deck meets the speed through the whole chain (-0.09..-0.10 m/s
-    # in 3 runs; -0.36..-0.49 m/s when the thrust was cut 2 cm above the deck), and the position only
-    # just (2.2-2.9 cm), so it is not asserted here; the attitude is not met (10-12 deg; issue 7 note,
-    # bench/RESULTS.md "land fly").
-    assert c["position_error_plane_m"] < 0.4
-    assert c["relative_normal_speed_mps"] < 0.0
-    if name == "lab-deck":
-        assert c["relative_normal_speed_mps"] >= -0.15, c
+    # within the controller issue's touchdown aims: 3 cm from the centre, 0.15 m/s towards the deck,
+    # 3 deg from its attitude (lab-deck, 5 dry runs on 2026-12-14: 0.1-0.35 cm, -0.05..-0.07 m/s,
+    # 0.8-1.1 deg; before the body-rate lead and the deck-attitude follow: 7-12 deg)
+    assert c["position_error_plane_m"] < 0.03, c
+    assert -0.15 <= c["relative_normal_speed_mps"] < 0.0, c
+    assert math.degrees(c["attitude_error_rad"]) < 3.0, c
     assert truth["armed"] is False
     # the ground station's own touchdown detection agrees with the truth
     assert report.touchdown is not None
