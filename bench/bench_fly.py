@@ -1,6 +1,6 @@
 """`land fly --dry-run` benchmark: a ~60 s dry run with replanning, on lab-deck.
 
-    .venv/bin/python -m bench.bench_fly [--runs 3] [--hover 40] [--scenario lab-deck] [--keep DIR]
+    .venv/bin/python -m bench.bench_fly [--runs 3] [--hover 40] [--scenario lab-deck] [--keep DIR] [--rt-priority none|N]
 
 Each run is the whole dry run (software vehicle, NatNet emulator and emulated rig as separate
 processes on 127.0.0.1; planner and estimator processes; the ground station's loop, mocap, rig
@@ -59,7 +59,8 @@ def _in_flight(run_dir: Path) -> dict:
             "flight_replan_end_shift_s_max": float(max(end_err)) if end_err else None}
 
 
-def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = None) -> dict:
+def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = None,
+            rt_priority: int | None = None) -> dict:
     from gcs.flight import FlightSettings
     from gcs.fly import dry_run
     from planner.scenario import load_scenario, scenarios_dir
@@ -67,7 +68,8 @@ def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = N
     sc = load_scenario(scenarios_dir() / f"{scenario}.toml")
     with tempfile.TemporaryDirectory() as tmp, HostStallWitness() as witness:
         rep, truth = dry_run(sc, log_dir=Path(keep_dir or tmp) / "logs", workdir=Path(tmp) / "world",
-                             settings=FlightSettings(hover_min_s=hover_s, max_flight_s=hover_s + 60.0))
+                             settings=FlightSettings(hover_min_s=hover_s, max_flight_s=hover_s + 60.0,
+                                                     loop_rt_priority=rt_priority))
         ev = _replans(rep.run_dir)
         flight_replans = _in_flight(rep.run_dir)
         loop = dict(rep.loop)
@@ -95,10 +97,11 @@ def main(argv=None):
     ap.add_argument("--hover", type=float, default=40.0)
     ap.add_argument("--scenario", default="lab-deck")
     ap.add_argument("--keep", default=None, help="keep the runs' logs in this folder")
+    ap.add_argument("--rt-priority", default="none", help="the loop thread's SCHED_FIFO priority, or 'none'")
     a = ap.parse_args(argv)
     rows = []
     for i in range(a.runs):
-        r = one_run(a.hover, a.scenario, a.keep)
+        r = one_run(a.hover, a.scenario, a.keep, None if a.rt_priority.lower() == "none" else int(a.rt_priority))
         rows.append(r)
         print(json.dumps(r), flush=True)
     keys = ("duration_s", "period_ms_p50", "period_ms_p99", "period_ms_max", "abs_error_ms_p99", "misses",

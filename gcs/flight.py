@@ -88,6 +88,11 @@ class FlightSettings:
     # the plan's body rates fed forward this much early: the autopilot's rate loop and the rotors
     # reach a rate ~50 ms after it is asked (TrajectorySampler.reference)
     rate_lead_s: float = 0.05
+    # the loop thread's SCHED_FIFO priority (None: normal); refused without CAP_SYS_NICE or an
+    # rtprio limit, and then the loop runs at normal priority (the run's /events say which). Off:
+    # on the 2-core dry-run host, SCHED_FIFO 20 made the tick quicker (p99 1.5 against 3.5 ms) but
+    # other processes stopped for 0.2-0.26 s in 2 of 3 dry runs (none without), ending them
+    loop_rt_priority: int | None = None
     descent_mps: float = 0.1            # after the plan (which ends above the deck): sink speed relative to it
     # ... with the thrust along the deck normal (its attitude) this long after the plan's end, then
     # level-ish (a tilted thrust held long pushes the vehicle off a steep deck: controller.tracking.
@@ -700,12 +705,17 @@ class Flight:
     # ------------------------------------------------------------ running
     def run(self) -> "Flight":
         """Run the loop and the supervisor until done (blocks). Ctrl-C: :meth:`interrupt` from the caller."""
-        from gcs.loop import run_deadline_loop
+        from gcs.loop import realtime_priority, run_deadline_loop
         self.t_start_ns = self.clock_ns()
         self.phase_t_ns = self.t_start_ns
         self.rec.event("phase", "streaming setpoints; OFFBOARD, arming", phase="arming")
         sup = threading.Thread(target=self.supervise, name="flight-supervisor", daemon=True)
         sup.start()
+        # after the supervisor has started: a thread (and the estimator process it starts) made
+        # from a SCHED_FIFO thread would inherit it, and an estimator fit at real-time priority
+        # stopped every other process on its core for 0.2-0.27 s
+        _, how = realtime_priority(self.s.loop_rt_priority)
+        self.rec.event("loop", f"setpoint loop thread: {how}")
         deadline = self.t_start_ns + int(self.s.max_flight_s * 1e9)
 
         def tick(k, t_deadline_ns, t_start_ns):

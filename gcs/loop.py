@@ -121,3 +121,24 @@ def period_stats(record: LoopRecord, miss_factor: float = 1.5) -> dict:
         "late_ms_p99": pct(late_ms, 99),
         "late_ms_max": float(late_ms.max()) if late_ms.size else float("nan"),
     }
+
+
+def realtime_priority(priority: int | None) -> tuple[bool, str]:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1-99; None: leave it). Returns
+    (done, what happened). Needs CAP_SYS_NICE or an rtprio limit (``ulimit -r``, limits.conf);
+    without it the thread stays at normal priority and the reason is returned, not raised. On a
+    2-core host running the dry run's seven processes, a normal-priority loop thread waited for a
+    core often enough to miss 1-5 deadlines in 30 s."""
+    import os
+    import threading
+    if priority is None:
+        return False, "normal priority (not asked for real-time)"
+    if not hasattr(os, "sched_setscheduler"):
+        return False, "normal priority (no SCHED_FIFO on this system)"
+    # reset-on-fork: a thread or process started from this one does not inherit real-time priority
+    policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+    try:
+        os.sched_setscheduler(threading.get_native_id(), policy, os.sched_param(int(priority)))
+    except (OSError, ValueError) as exc:
+        return False, f"normal priority (SCHED_FIFO {priority} refused: {exc})"
+    return True, f"SCHED_FIFO {priority}"

@@ -125,3 +125,31 @@ def test_period_stats_hand_computed():
 def test_bad_period():
     with pytest.raises(ValueError, match="period_s"):
         run_deadline_loop(lambda k, d, s: True, 0.0, max_ticks=1)
+
+
+def test_realtime_priority_for_the_calling_thread_only_or_a_reason():
+    import os
+    import threading
+
+    from gcs.loop import realtime_priority
+    assert realtime_priority(None) == (False, "normal priority (not asked for real-time)")
+    out = {}
+
+    def worker():
+        out["bad"] = realtime_priority(1000)        # outside 1-99: refused with the reason, not raised
+        out["ok"] = realtime_priority(5)
+        out["policy"] = os.sched_getscheduler(threading.get_native_id())
+        child = threading.Thread(target=lambda: out.setdefault("child", os.sched_getscheduler(threading.get_native_id())))
+        child.start()
+        child.join(5.0)
+    th = threading.Thread(target=worker)
+    th.start()
+    th.join(5.0)
+    assert out["bad"][0] is False and "SCHED_FIFO 1000 refused" in out["bad"][1]
+    done, how = out["ok"]
+    if done:    # allowed here (CAP_SYS_NICE or an rtprio limit): that thread, and not this one
+        assert how == "SCHED_FIFO 5" and out["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+        assert out["child"] == os.SCHED_OTHER       # not inherited by what it starts
+        assert os.sched_getscheduler(threading.get_native_id()) == os.SCHED_OTHER
+    else:
+        assert how.startswith("normal priority (SCHED_FIFO 5 refused") and out["policy"] == os.SCHED_OTHER
