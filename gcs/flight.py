@@ -91,7 +91,7 @@ class FlightSettings:
     # the loop thread's SCHED_FIFO priority (None: normal); refused without CAP_SYS_NICE or an
     # rtprio limit, and then the loop runs at normal priority (the run's /events say which). Off:
     # on the 2-core dry-run host, SCHED_FIFO 20 made the tick quicker (p99 1.5 against 3.5 ms) but
-    # other processes stopped for 0.2-0.26 s in 2 of 3 dry runs (none without), ending them
+    # other processes stopped for 0.2-0.27 s in 7 of 8 dry runs (0 of 4 without), ending most
     loop_rt_priority: int | None = None
     descent_mps: float = 0.1            # after the plan (which ends above the deck): sink speed relative to it
     # ... with the thrust along the deck normal (its attitude) this long after the plan's end, then
