@@ -32,7 +32,7 @@ from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
                               failsafe_cause, min_jerk_reference, replan_approach_share, resting_touchdown,
                               velocity_from_poses)
-from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_structure
+from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
 from planner.guess import tail_guess
@@ -70,6 +70,11 @@ class FlightSettings:
     # last half only, one skimmed the deck 20 cm off centre and hit it at 1.3 m/s. While the vehicle
     # holds for the plan's start the plan is refreshed warm with each new deck estimate.
     replan_in_flight: bool = True
+    # ... each from the deck estimate with its offsets moved to the mean residual of this much of the
+    # latest deck poses (0: not moved; gcs.motion_estimator.with_offsets_at). Off: it answers one
+    # paper-fig6 run whose estimate was 1.9 cm low all landing, but in 5 dry runs with it (on a
+    # busy host) the estimate's error at t_f was no smaller (+-0.5 cm) and lab-deck touched 2-6 deg off
+    replan_deck_offset_s: float = 0.0
     handover_lead_s: float = 0.6        # a replan starts at least this far ahead of asking ...
     first_replan_lead_s: float = 1.0    # ... the landing's first one this far (no replan timed yet)
     first_plan_lead_s: float = 13.0     # a plan asked in the hover starts this far ahead (2 guesses x 6 s + 1 s)
@@ -673,6 +678,12 @@ class Flight:
         self._req_kind[self._req_id + 1] = kind
         self._req_share[self._req_id + 1] = approach_share
         motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
+        if kind == "replan" and self.s.replan_deck_offset_s > 0.0:
+            # while the landing flies: the prediction moved to where mocap sees the deck now
+            h = self.mocap.history(self.s.deck_body, window_s=self.s.replan_deck_offset_s)
+            if len(h.t_s):
+                eul = np.array([frames.quat_to_euler(q) for q in h.q_world_body])
+                motion = with_offsets_at(motion, np.asarray(h.t_s) - t0_ns * 1e-9, h.p_world_m, eul)
         self._req_id += 1
         req = PlanRequest(self._req_id, start, motion, int(t0_ns), warm=warm, approach_share=approach_share,
                           guess=guess)

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import f as f_dist
 
-from planner.platform import platform_state_generic
+from planner.platform import platform_state, platform_state_generic
 from planner.scenario import PLATFORM_DOFS, PlatformMotion, SineTerm
 
 _ANGLE_DOFS = ("roll", "pitch", "yaw")
@@ -360,3 +360,22 @@ def with_structure(motion: PlatformMotion, structure: tuple[int, ...]) -> Platfo
             raise ValueError(f"{dof} has {len(terms)} sine terms, the structure allows {k}")
         kw[dof] = tuple(terms) + (SineTerm(0.0, 1.0, 0.0),) * (int(k) - len(terms))
     return replace(motion, **kw)
+
+
+def with_offsets_at(motion: PlatformMotion, t_s, p_world_m, euler_rad) -> PlatformMotion:
+    """``motion`` with its constant offsets moved by the mean residual of the poses given (deck
+    poses at ``t_s``, s on the motion's clock; p (n, 3) m world ENU, Z-Y-X Euler (n, 3) rad): the
+    prediction made to agree with where the deck is now. Pure.
+
+    A fit of a 20 s window predicted paper-fig6's deck (1 m heave) 1.9 cm low over a whole
+    landing; the vehicle met the deck 0.25 s early, 27 deg off its attitude. Only the offsets move:
+    the residual of a few tenths of a second says nothing about amplitudes or phases."""
+    t = np.asarray(t_s, float)
+    if t.size == 0:
+        return motion
+    pred_p = np.array([platform_state(motion, float(x)).position_m for x in t])
+    pred_e = np.array([platform_state(motion, float(x)).euler_rad for x in t])
+    dp = (np.asarray(p_world_m, float) - pred_p).mean(axis=0)
+    de = np.angle(np.exp(1j * (np.asarray(euler_rad, float) - pred_e))).mean(axis=0)   # wrapped to +-pi
+    return replace(motion, position_m=tuple(float(x) for x in np.asarray(motion.position_m) + dp),
+                   euler_rad=tuple(float(x) for x in np.asarray(motion.euler_rad) + de))

@@ -2,9 +2,9 @@
 
 The flight takes the failsafe it must when the whole host stalls (sim.host_stall), and a test
 expecting a landing then fails on the host, not on the code. :func:`fly_unless_host_stalled` flies
-again, once, only when a flight ended on a stall-type failsafe other than the one the test
-provokes *and* the witness saw the host stall during it; every such retry is reported as a
-warning. A second failure stands.
+again, once, only when the witness saw the host stall during a flight that ended on a stall-type failsafe other
+than the one the test provokes, or whose reaction time the test's ``check`` refused; every such
+retry is reported as a warning. A second failure stands.
 """
 
 from __future__ import annotations
@@ -16,16 +16,29 @@ from sim.host_stall import HostStallWitness
 STALL_CAUSES = ("mocap_stale", "heartbeat_lost", "rig_fault", "tracking_error")
 
 
-def fly_unless_host_stalled(fly, expect: str | None = None, tries: int = 2):
-    """``fly(attempt) -> (report, ...)``, flown again (up to ``tries`` in all) only while a flight
-    ends on a failsafe in STALL_CAUSES other than ``expect`` and the host stalled during it."""
+def fly_unless_host_stalled(fly, expect: str | None = None, tries: int = 2, check=None, min_gap_s: float = 0.06):
+    """``fly(attempt) -> (report, ...)``, flown again (up to ``tries`` in all) only while the host
+    stalled (>= ``min_gap_s``) during a flight that either ended on a failsafe in STALL_CAUSES
+    other than ``expect``, or failed ``check(out)`` (which raises AssertionError: a reaction time
+    measured across a stall measures the host). On the last try ``check`` raises as it is."""
     for attempt in range(tries):
-        with HostStallWitness() as w:
+        with HostStallWitness(min_gap_s) as w:
             out = fly(attempt)
+        last = attempt == tries - 1
         fs = out[0].failsafe
-        if fs is None or fs[0] == expect or fs[0] not in STALL_CAUSES or not w.stalls or attempt == tries - 1:
+        why = None
+        if fs is not None and fs[0] != expect and fs[0] in STALL_CAUSES:
+            why = f"ended on {fs[0]} ({fs[1]})"
+        elif check is not None:
+            try:
+                check(out)
+            except AssertionError as exc:
+                if last or not w.stalls:
+                    raise
+                why = f"failed {str(exc).splitlines()[0] if str(exc) else 'a check'}"
+        if why is None or not w.stalls or last:
             return out
         worst = max(g for _, g in w.stalls)
-        warnings.warn(f"dry run ended on {fs[0]} ({fs[1]}) while the host stalled {worst * 1e3:.0f} ms "
+        warnings.warn(f"dry run {why} while the host stalled {worst * 1e3:.0f} ms "
                       f"({len(w.stalls)} stall(s) >= {w.min_gap_s * 1e3:.0f} ms): flown again")
     return out

@@ -32,9 +32,10 @@ def _events(run_dir):
     return out
 
 
-def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3, expect=None):
+def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3, expect=None, took=None):
     """One dry run with ``inject`` called from the flight's main thread; flown again once only if
-    it ended on another stall-type failsafe than ``expect`` while the host stalled (tests/host_stall)."""
+    the host stalled during it and it ended on another stall-type failsafe than ``expect``, or its
+    reaction time from the injection was outside ``took`` = (lo, hi) s (tests/host_stall)."""
     def attempt(i):
         box = {}
 
@@ -50,7 +51,12 @@ def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3, expect=None):
         report, truth = dry_run(lab, log_dir=tmp_path / f"logs{i}", settings=settings, workdir=tmp_path / f"world{i}",
                                 on_world=on_world, on_wait=on_wait, settle_s=settle_s)
         return report, truth, box
-    return fly_unless_host_stalled(attempt, expect)
+
+    def check(out):
+        report, _, box = out
+        if took is not None and report.failsafe is not None and report.failsafe[0] == expect and "t_ns" in box:
+            assert took[0] <= _after(box) <= took[1], f"reaction {_after(box):.3f} s outside {took}"
+    return fly_unless_host_stalled(attempt, expect, check=check)
 
 
 def _first(ev, kind):
@@ -80,7 +86,8 @@ def test_ctrl_c_lands_at_once(lab, tmp_path):
         if flight.phase == "hover":
             flight.interrupt()
             return True
-    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="interrupted")
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="interrupted",
+                              took=(0.0, 0.05))
     assert report.failsafe[0] == "interrupted"
     assert 0.0 <= _after(box) <= 0.05            # the next tick
     assert "AUTO.LAND" in _modes(truth)
@@ -96,7 +103,9 @@ def test_heartbeat_lost_stops_streaming(lab, tmp_path):
             flight.link.conn.recv_match = lambda *a, **k: None
             return True
     s = FlightSettings(max_flight_s=40.0)
-    report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0, expect="heartbeat_lost")
+    hb = s.limits.heartbeat_timeout_s
+    report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0, expect="heartbeat_lost",
+                              took=(hb - 1.05, hb + 0.05))
     assert report.failsafe[0] == "heartbeat_lost", report.failsafe
     took = _after(box)
     # heartbeats come at 1 Hz: the last one was 0..1 s before the kill
@@ -113,7 +122,8 @@ def test_rig_fault_climbs_away_then_lands(lab, tmp_path):
         if flight.phase == "hover":
             world.kill("rig")
             return True
-    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="rig_fault")
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="rig_fault",
+                              took=(0.0, 0.19 + 0.1))
     assert report.failsafe[0] == "rig_fault", report.failsafe
     # the rig's watchdog: drive heartbeats older than its limit (dry run: 0.19 s), then one tick
     assert _after(box) <= 0.19 + 0.1
@@ -129,7 +139,8 @@ def test_planner_process_dies(lab, tmp_path):
         if flight.phase == "hover":
             flight.planner._proc.kill()
             return True
-    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="planner_failed")
+    report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="planner_failed",
+                              took=(0.0, 0.1))
     assert report.failsafe[0] == "planner_failed", report.failsafe
     assert _after(box) <= 0.1
     assert "AUTO.LAND" in _modes(truth)

@@ -286,3 +286,25 @@ def test_negligible_terms_do_not_hold_the_estimate_back():
     assert isinstance(est, MotionEstimate)
     assert est.motion.terms("yaw") == ()
     assert est.motion.terms("roll")[0].amplitude == pytest.approx(0.1745, rel=0.02)
+
+
+def test_offsets_moved_to_where_the_deck_is_now():
+    from dataclasses import replace
+
+    from gcs.motion_estimator import with_offsets_at
+    from planner.platform import platform_state
+    from planner.scenario import PlatformMotion, SineTerm
+    truth = PlatformMotion((0.1, -0.2, 0.3), (0.02, -0.01, 0.0), heave=(SineTerm(1.0, 3.0, 0.4),),
+                           roll=(SineTerm(0.6, 1.5, 0.1),))
+    off = replace(truth, position_m=(0.1, -0.2, 0.281), euler_rad=(0.035, -0.01, 0.0))   # 1.9 cm low, 0.86 deg
+    t = np.linspace(-0.1, 0.0, 13)
+    p = np.array([platform_state(truth, x).position_m for x in t])
+    e = np.array([platform_state(truth, x).euler_rad for x in t])
+    fixed = with_offsets_at(off, t, p, e)
+    assert np.allclose(fixed.position_m, truth.position_m, atol=1e-12)
+    assert np.allclose(fixed.euler_rad, truth.euler_rad, atol=1e-12)
+    assert fixed.heave == truth.heave and fixed.roll == truth.roll      # amplitudes and phases kept
+    # 2 s later the corrected prediction is the truth's; the uncorrected one is 1.9 cm low
+    assert platform_state(fixed, 2.0).position_m[2] == pytest.approx(platform_state(truth, 2.0).position_m[2])
+    assert platform_state(off, 2.0).position_m[2] == pytest.approx(platform_state(truth, 2.0).position_m[2] - 0.019)
+    assert with_offsets_at(off, np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))) is off

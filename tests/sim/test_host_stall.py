@@ -66,3 +66,42 @@ def test_not_flown_again_when_the_host_did_not_stall(monkeypatch):
     calls = []
     out = fly_unless_host_stalled(lambda i: calls.append(i) or _report("mocap_stale"))
     assert out[0].failsafe[0] == "mocap_stale" and calls == [0]
+
+
+def test_a_refused_reaction_time_is_flown_again_only_across_a_stall(monkeypatch):
+    class Stalled(HostStallWitness):
+        def __exit__(self, *exc):
+            super().__exit__(*exc)
+            self.stalls = [(0.0, 0.09)]
+
+    def check(out):
+        assert out[0].failsafe[1] == "quick", "too slow"
+    calls = []
+
+    def fly(seq):
+        def f(i):
+            calls.append(i)
+            return (SimpleNamespace(failsafe=("heartbeat_lost", seq[i])),)
+        return f
+    monkeypatch.setattr(host_stall, "HostStallWitness", Stalled)
+    with pytest.warns(UserWarning, match="failed too slow while the host stalled 90 ms"):
+        out = fly_unless_host_stalled(fly(["slow", "quick"]), "heartbeat_lost", check=check)
+    assert out[0].failsafe[1] == "quick" and calls == [0, 1]
+    calls.clear()
+    with pytest.warns(UserWarning), pytest.raises(AssertionError, match="too slow"):   # twice: it stands
+        fly_unless_host_stalled(fly(["slow", "slow"]), "heartbeat_lost", check=check)
+    assert calls == [0, 1]
+
+
+def test_a_refused_reaction_time_stands_without_a_stall(monkeypatch):
+    class Quiet(HostStallWitness):
+        def __exit__(self, *exc):
+            super().__exit__(*exc)
+            self.stalls = []
+    monkeypatch.setattr(host_stall, "HostStallWitness", Quiet)
+
+    def check(out):
+        raise AssertionError("too slow")
+    with pytest.raises(AssertionError, match="too slow"):
+        fly_unless_host_stalled(lambda i: (SimpleNamespace(failsafe=("heartbeat_lost", "")),), "heartbeat_lost",
+                                check=check)
