@@ -5,12 +5,14 @@ Every user mistake ends in one line on stderr and exit code 2; a failed solve or
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import typer
 from rich.console import Console
+
+if TYPE_CHECKING:     # rich.table is imported where a table is drawn
+    from rich.table import Table
 
 land_app = typer.Typer(help="Time-optimal landing onto moving platforms: plan, fly, review.",
                        no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
