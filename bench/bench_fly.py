@@ -27,36 +27,21 @@ from pathlib import Path
 import numpy as np
 
 
-def _replans(run_dir: Path) -> list[dict]:
-    from mcap.reader import make_reader
-    out = []
-    with open(run_dir / "run.mcap", "rb") as f:
-        for _, _, m in make_reader(f).iter_messages(topics=["/events"]):
-            d = json.loads(m.data)
-            if d.get("kind") == "replan":
-                out.append(d)
-    return out
-
-
-def _in_flight(run_dir: Path) -> dict:
-    """Replans asked after the landing started: how many, solved, took over, their solve times,
-    and how far each plan that took over lands from when the executed plan did (s)."""
+def _run_figures(run_dir: Path) -> tuple[list[dict], dict]:
+    """From the run's log, read once: every ``replan`` event's fields, and the replans asked after
+    the landing started (flightlog.metrics.in_flight_replans) as this bench reports them."""
+    from flightlog.metrics import in_flight_replans
     from flightlog.reader import read_run
     from flightlog.series import extract
     d = extract(read_run(run_dir).mcap.messages)
-    starts = [e.t_s for e in d.events if e.kind == "start"]
-    t_start = starts[0] if starts else float("inf")
-    asked = {e.fields.get("plan") for e in d.events if e.kind == "plan_request" and e.t_s > t_start}
-    solved = [e.fields.get("solve_time_s") for e in d.events
-              if e.kind == "replan" and e.fields.get("plan") in asked and e.fields.get("status") == "solved"]
-    first = [p for p in d.plans if abs(p.t0_s - t_start) < 1e-6]     # the plan that started
-    took = [p for p in d.plans if p.t0_s > t_start + 1e-6]
-    end_err = [abs(p.t0_s + p.t_f_s - first[-1].t0_s - first[-1].t_f_s) for p in took] if first else []
-    return {"flight_replans_asked": len(asked), "flight_replans_solved": len(solved),
-            "flight_replans_took_over": len(took),
-            "flight_replan_s_p50": float(np.median(solved)) if solved else None,
-            "flight_replan_s_max": float(max(solved)) if solved else None,
-            "flight_replan_end_shift_s_max": float(max(end_err)) if end_err else None}
+    r = in_flight_replans(d)
+    solved, shifts = r["solved_s"], [abs(x) for x in r["end_shift_s"]]
+    return [e.fields for e in d.events if e.kind == "replan"], {
+        "flight_replans_asked": len(r["asked"]), "flight_replans_solved": len(solved),
+        "flight_replans_took_over": len(r["took_over"]),
+        "flight_replan_s_p50": float(np.median(solved)) if solved else None,
+        "flight_replan_s_max": float(max(solved)) if solved else None,
+        "flight_replan_end_shift_s_max": float(max(shifts)) if shifts else None}
 
 
 def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = None,
@@ -70,8 +55,7 @@ def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = N
         rep, truth = dry_run(sc, log_dir=Path(keep_dir or tmp) / "logs", workdir=Path(tmp) / "world",
                              settings=FlightSettings(hover_min_s=hover_s, max_flight_s=hover_s + 60.0,
                                                      loop_rt_priority=rt_priority))
-        ev = _replans(rep.run_dir)
-        flight_replans = _in_flight(rep.run_dir)
+        ev, flight_replans = _run_figures(rep.run_dir)
         loop = dict(rep.loop)
     solves = [e["solve_time_s"] for e in ev if e.get("status") == "solved" and e.get("solve_time_s")]
     warm = solves[1:]   # the first is the cold solve

@@ -26,22 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.flight_logic import replan_approach_share
+from controller.tracking import TrajectorySampler
+from gcs.flight_logic import replan_approach_share, start_on_plan
 from planner.api import Replanner, _w0
 from planner.flyable import flyable
 from planner.guess import tail_guess
 from planner.nlp import SolverOptions, approach_first_sample
-from planner.scenario import StartState, load_scenario
+from planner.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 HANDOVERS_S = (0.6, 1.0, 1.4)
 VARIANTS = ("warm, last solution", "cold, tail guess", "warm, tail guess")
-
-
-def _state_at(traj, t_s: float) -> StartState:
-    def ip(a):
-        return tuple(float(np.interp(t_s, traj.t_s, a[:, j])) for j in range(3))
-    return StartState(ip(traj.position_m), ip(traj.velocity_mps), ip(traj.euler_rad), ip(traj.body_rate_radps))
 
 
 def run(name: str, phases: int, n: int) -> dict:
@@ -59,7 +54,7 @@ def run(name: str, phases: int, n: int) -> dict:
             if left < 0.8:
                 continue
             share = replan_approach_share(0, traj.t_f_s, int(traj.t_s[k0] * 1e9), int(th * 1e9), ap)
-            start = _state_at(traj, th)
+            start = start_on_plan(TrajectorySampler(traj), th)
             rp.last = first
             sol, _, secs, _ = rp.replan(start, sc.platform, float(t0) + th, approach_share=share)
             res[VARIANTS[0]].append((sol.success, sol.t_f_s / left, secs))

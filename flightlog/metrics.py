@@ -210,6 +210,28 @@ def replan_metrics(data: FlightData) -> dict:
     return out
 
 
+def in_flight_replans(data: FlightData) -> dict:
+    """The replans asked after the landing's ``start`` event: ``asked`` (their plan ids), the solve
+    times of those ``solved`` (s), ``took_over`` (the plans that started after the landing's
+    start) and, for each of those, ``end_shift_s``: how far from the started plan's end it lands
+    (a time-consistent hand-over: ~0). Empty when there was no start."""
+    starts = [e.t_s for e in data.events if e.kind == T.EVENT_START]
+    out = {"asked": [], "solved_s": [], "took_over": [], "end_shift_s": []}
+    if not starts:
+        return out
+    t_start = starts[0]
+    asked = [e.fields.get("plan") for e in data.events if e.kind == "plan_request" and e.t_s > t_start]
+    out["asked"] = asked
+    out["solved_s"] = [e.fields.get("solve_time_s") for e in data.events if e.kind == T.EVENT_REPLAN
+                       and e.fields.get("plan") in asked and e.fields.get("status") == "solved"]
+    started = [p for p in data.plans if abs(p.t0_s - t_start) < 1e-6]
+    out["took_over"] = [p for p in data.plans if p.t0_s > t_start + 1e-6]
+    if started:
+        end = started[-1].t0_s + started[-1].t_f_s
+        out["end_shift_s"] = [p.t0_s + p.t_f_s - end for p in out["took_over"]]
+    return out
+
+
 def mocap_metrics(data: FlightData, params: ReviewParams) -> dict:
     """Dropouts: intervals in which a tracked body had no pose for longer than ``max_pose_gap_s`` or
     was flagged ``tracking_valid = false``; overlapping intervals of one body count once."""

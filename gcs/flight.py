@@ -31,7 +31,7 @@ from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
                               failsafe_cause, min_jerk_reference, replan_approach_share, resting_touchdown,
-                              velocity_from_poses)
+                              start_on_plan, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
@@ -221,8 +221,9 @@ class Flight:
         # recent solve times, cold and warm apart: one slow cold solve (a guess that stalled, then
         # the next) must not push the warm replans' hand-over beyond the plan's end
         self._solve_times = {k: collections.deque(maxlen=5) for k in ("cold", "refresh", "replan")}
-        self._req_kind: dict[int, str] = {}   # request id -> "cold", "refresh" (same start, newer deck estimate) or "replan"
-        self._req_share: dict[int, float | None] = {}   # request id -> its approach share (None: Approach.share)
+        # request id -> (kind: "cold", "refresh" (same start, newer deck estimate) or "replan",
+        #                its approach share, None: Approach.share)
+        self._req_meta: dict[int, tuple[str, float | None]] = {}
         self._approach = prob.planner.approach
         self._contacts: collections.deque = collections.deque(maxlen=60)   # (t_s, DeckContact)
 
@@ -541,10 +542,9 @@ class Flight:
     # ------------------------------------------------------------ plans
     def _accept(self, ans: PlanAnswer, record: dict | None, now: int):
         self.last_solve_s = ans.solve_time_s
+        kind, share = self._req_meta.pop(ans.id, ("replan", None))
         if ans.solved:
-            self._solve_times[self._req_kind.get(ans.id, "replan")].append(ans.solve_time_s)
-        self._req_kind.pop(ans.id, None)
-        share = self._req_share.pop(ans.id, None)
+            self._solve_times[kind].append(ans.solve_time_s)
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
                        + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
                        status=ans.status, plan=ans.id)
@@ -662,9 +662,8 @@ class Flight:
                 t_plan = (t_h - plan.t0_ns) * 1e-9
                 if plan.traj.t_f_s - t_plan < s.no_replan_last_s:
                     continue
-                r = plan.sampler.row(t_plan)
                 tr = plan.traj
-                self._request(StartState(tuple(r[0:3]), tuple(r[3:6]), tuple(r[9:12]), tuple(r[12:15])), t_h,
+                self._request(start_on_plan(plan.sampler, t_plan), t_h,
                               approach_share=replan_approach_share(plan.t0_ns, tr.t_f_s, plan.approach_t0_ns,
                                                                    t_h, self._approach),
                               guess=tail_guess(tr.position_m, tr.velocity_mps, tr.acceleration_mps2,
@@ -675,8 +674,7 @@ class Flight:
                  approach_share: float | None = None, guess=None):
         est = self._estimate
         self._requested_with = est
-        self._req_kind[self._req_id + 1] = kind
-        self._req_share[self._req_id + 1] = approach_share
+        self._req_meta[self._req_id + 1] = (kind, approach_share)
         motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
         if kind == "replan" and self.s.replan_deck_offset_s > 0.0:
             # while the landing flies: the prediction moved to where mocap sees the deck now

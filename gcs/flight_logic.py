@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.tracking import Reference
+from controller.tracking import Reference, TrajectorySampler
 from gcs.frames import quat_multiply, quat_to_matrix
-from planner.scenario import Approach
+from planner.scenario import Approach, StartState
 
 # What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
 # streaming (nothing fresh can be sent); "climb_away": abort the landing, fly to climb_away_m above
@@ -184,6 +184,13 @@ def resting_touchdown(t_s, contacts, *, gear_height_m: float, band_m: float, sti
     i = int(np.argmax(ok))
     before = (t >= t[i] - approach_s) & (t <= t[i])
     return Touchdown(float(t[i]), contacts[i], height_rate_mps(t[before], h[before]) if before.sum() >= 2 else 0.0)
+
+
+def start_on_plan(sampler: TrajectorySampler, t_s: float) -> StartState:
+    """The plan's own state ``t_s`` into it (position, velocity, Z-Y-X Euler angles, body rates):
+    where a time-consistent replan handed over at that instant starts."""
+    r = sampler.row(t_s)
+    return StartState(tuple(r[0:3]), tuple(r[3:6]), tuple(r[9:12]), tuple(r[12:15]))
 
 
 def replan_approach_share(plan_t0_ns: int, plan_t_f_s: float, approach_t0_ns: int | None, handover_ns: int,

@@ -59,17 +59,14 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
 def _assert_replans_in_flight_are_time_consistent(run_dir):
     """Replans were asked while the landing flew, and each one that took over lands when the plan
     it replaced would have (a replan that did not once landed 1.2 s later, 22 deg off the deck)."""
+    from flightlog.metrics import in_flight_replans
     from flightlog.reader import read_run
     from flightlog.series import extract
-    d = extract(read_run(run_dir).mcap.messages)
-    t_start = [e.t_s for e in d.events if e.kind == "start"][0]
-    asked = [e for e in d.events if e.kind == "plan_request" and e.t_s > t_start]
-    assert asked, "no replan was asked after the landing started"
-    end = [p for p in d.plans if abs(p.t0_s - t_start) < 1e-6][-1]    # the plan that started
-    end_s = end.t0_s + end.t_f_s
-    for p in d.plans:
-        if p.t0_s > t_start + 1e-6:
-            assert abs(p.t0_s + p.t_f_s - end_s) < 0.1, (p.t0_s, p.t_f_s, end_s)
+    r = in_flight_replans(extract(read_run(run_dir).mcap.messages))
+    assert r["asked"], "no replan was asked after the landing started"
+    assert len(r["end_shift_s"]) == len(r["took_over"])         # measured against the plan that started
+    for p, shift in zip(r["took_over"], r["end_shift_s"]):
+        assert abs(shift) < 0.1, (p.t0_s, p.t_f_s, shift)
 
 
 def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_path):

@@ -9,12 +9,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.flight_logic import replan_approach_share
+from controller.tracking import TrajectorySampler
+from gcs.flight_logic import replan_approach_share, start_on_plan
 from planner.api import Replanner
 from planner.flyable import flyable
 from planner.guess import tail_guess
 from planner.nlp import SolverOptions, approach_first_sample
-from planner.scenario import StartState, load_scenario, scenarios_dir
+from planner.scenario import load_scenario, scenarios_dir
 from tests.planner.test_flyable import _approach_margins
 
 N = 100
@@ -30,12 +31,6 @@ def landing():
     sol, traj, _, _ = rp.replan(sc.start, sc.platform, T0_DECK_S, allow_warm=False)
     assert sol.success, sol.status
     return sc, rp, sol, traj
-
-
-def _state_at(traj, t_s):
-    def ip(a):
-        return tuple(float(np.interp(t_s, traj.t_s, a[:, j])) for j in range(3))
-    return StartState(ip(traj.position_m), ip(traj.velocity_mps), ip(traj.euler_rad), ip(traj.body_rate_radps))
 
 
 def test_tail_guess_is_the_rest_of_the_plan():
@@ -89,7 +84,7 @@ def test_replan_from_inside_the_landing_lands_when_the_plan_does(landing):
     ap = sc.planner.approach
     t_f = traj.t_f_s
     left = t_f - HANDOVER_S
-    start = _state_at(traj, HANDOVER_S)
+    start = start_on_plan(TrajectorySampler(traj), HANDOVER_S)
     k0 = approach_first_sample(N, ap)
     share = replan_approach_share(0, t_f, int(traj.t_s[k0] * 1e9), int(HANDOVER_S * 1e9), ap)
     assert share > ap.share
@@ -115,7 +110,7 @@ def test_without_the_tail_guess_that_replan_lands_far_later(landing):
     k0 = approach_first_sample(N, ap)
     share = replan_approach_share(0, traj.t_f_s, int(traj.t_s[k0] * 1e9), int(HANDOVER_S * 1e9), ap)
     rp.last = sol
-    new, new_traj, _, warm = rp.replan(_state_at(traj, HANDOVER_S), sc.platform, T0_DECK_S + HANDOVER_S,
-                                       approach_share=share)
+    start = start_on_plan(TrajectorySampler(traj), HANDOVER_S)
+    new, new_traj, _, warm = rp.replan(start, sc.platform, T0_DECK_S + HANDOVER_S, approach_share=share)
     assert new.success and warm
     assert new_traj.t_f_s > 1.3 * left

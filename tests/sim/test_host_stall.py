@@ -25,15 +25,21 @@ def test_the_witness_reports_a_stall_and_nothing_else():
     assert len(w.stalls) == 1 and 0.25 <= w.stalls[0][1] <= 0.6, w.stalls
 
 
+def _witness_seeing(stalls):
+    """A real witness process whose report is replaced by ``stalls``: the retry rule alone."""
+    class Witness(HostStallWitness):
+        def __exit__(self, *exc):
+            super().__exit__(*exc)
+            self.stalls = list(stalls)
+    return Witness
+
+
 def _report(cause):
     return (SimpleNamespace(failsafe=None if cause is None else (cause, "why")),)
 
 
 def test_flown_again_only_on_another_stall_cause_while_the_host_stalled(monkeypatch):
-    class Stalled(HostStallWitness):
-        def __exit__(self, *exc):
-            super().__exit__(*exc)
-            self.stalls = [(0.0, 0.2)]
+    Stalled = _witness_seeing([(0.0, 0.2)])
     calls = []
 
     def fly(seq):
@@ -58,10 +64,7 @@ def test_flown_again_only_on_another_stall_cause_while_the_host_stalled(monkeypa
 
 
 def test_not_flown_again_when_the_host_did_not_stall(monkeypatch):
-    class Quiet(HostStallWitness):
-        def __exit__(self, *exc):
-            super().__exit__(*exc)
-            self.stalls = []
+    Quiet = _witness_seeing([])
     monkeypatch.setattr(host_stall, "HostStallWitness", Quiet)
     calls = []
     out = fly_unless_host_stalled(lambda i: calls.append(i) or _report("mocap_stale"))
@@ -69,10 +72,7 @@ def test_not_flown_again_when_the_host_did_not_stall(monkeypatch):
 
 
 def test_a_refused_reaction_time_is_flown_again_only_across_a_stall(monkeypatch):
-    class Stalled(HostStallWitness):
-        def __exit__(self, *exc):
-            super().__exit__(*exc)
-            self.stalls = [(0.0, 0.09)]
+    Stalled = _witness_seeing([(0.0, 0.09)])
 
     def check(out):
         assert out[0].failsafe[1] == "quick", "too slow"
@@ -94,10 +94,7 @@ def test_a_refused_reaction_time_is_flown_again_only_across_a_stall(monkeypatch)
 
 
 def test_a_refused_reaction_time_stands_without_a_stall(monkeypatch):
-    class Quiet(HostStallWitness):
-        def __exit__(self, *exc):
-            super().__exit__(*exc)
-            self.stalls = []
+    Quiet = _witness_seeing([])
     monkeypatch.setattr(host_stall, "HostStallWitness", Quiet)
 
     def check(out):
