@@ -75,17 +75,30 @@ def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = N
             "touchdown_attitude_deg": math.degrees(deck[0]["attitude_error_rad"]) if deck else None}
 
 
+def _priority(text: str) -> int | None:
+    if text.strip().lower() == "none":
+        return None
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if not 1 <= v <= 99:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a SCHED_FIFO priority 1-99 or 'none'")
+    return v
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--hover", type=float, default=40.0)
     ap.add_argument("--scenario", default="lab-deck")
     ap.add_argument("--keep", default=None, help="keep the runs' logs in this folder")
-    ap.add_argument("--rt-priority", default="none", help="the loop thread's SCHED_FIFO priority, or 'none'")
+    ap.add_argument("--rt-priority", default=None, type=_priority,
+                    help="the loop thread's SCHED_FIFO priority 1-99, or 'none' (the default)")
     a = ap.parse_args(argv)
     rows = []
     for i in range(a.runs):
-        r = one_run(a.hover, a.scenario, a.keep, None if a.rt_priority.lower() == "none" else int(a.rt_priority))
+        r = one_run(a.hover, a.scenario, a.keep, a.rt_priority)
         rows.append(r)
         print(json.dumps(r), flush=True)
     keys = ("duration_s", "period_ms_p50", "period_ms_p99", "period_ms_max", "abs_error_ms_p99", "misses",
