@@ -5,7 +5,6 @@ FlightSettings.max_flight_s and the world's processes are stopped on exit.
 """
 
 import math
-import time
 
 import pytest
 
@@ -13,11 +12,6 @@ from gcs.flight import FlightSettings
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
 from tests.host_stall import fly_unless_host_stalled
-
-
-@pytest.fixture(scope="module")
-def lab():
-    return load_scenario(scenarios_dir() / "lab-deck.toml")
 
 
 @pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
@@ -67,30 +61,3 @@ def _assert_replans_in_flight_are_time_consistent(run_dir):
     assert len(r["end_shift_s"]) == len(r["took_over"])         # measured against the plan that started
     for p, shift in zip(r["took_over"], r["end_shift_s"]):
         assert abs(shift) < 0.1, (p.t0_s, p.t_f_s, shift)
-
-
-def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_path):
-    box = {}
-
-    def on_world(world):
-        box["world"] = world
-
-    def on_wait(flight):
-        box["flight"] = flight
-        if flight.phase == "hover" and "killed_ns" not in box:
-            box["world"].kill("mocap")
-            box["killed_ns"] = time.monotonic_ns()
-
-    s = FlightSettings(max_flight_s=40.0)
-    report, truth = dry_run(lab, log_dir=tmp_path / "logs", settings=s, workdir=tmp_path / "world",
-                            on_world=on_world, on_wait=on_wait)
-    assert "killed_ns" in box
-    assert report.failsafe is not None and report.failsafe[0] == "mocap_stale", report.failsafe
-    assert report.outcome.startswith("aborted: mocap_stale")
-    took_s = (box["flight"].failsafe_t_ns - box["killed_ns"]) * 1e-9
-    # the last frame before the kill is at most 1/120 s old; the stale limit is 0.2 s; one tick more
-    assert s.limits.mocap_stale_s - 1 / 120 - 0.01 <= took_s <= s.limits.mocap_stale_s + 0.05
-    # the autopilot was asked for LAND and went there (the software vehicle's own record)
-    modes = [h["mode"] for h in truth["history"]]
-    assert "AUTO.LAND" in modes, modes
-    assert modes.index("AUTO.LAND") > modes.index("OFFBOARD")

@@ -54,6 +54,10 @@ def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3, expect=None, took=N
 
     def check(out):
         report, _, box = out
+        # a flight that ended before the fault could be injected (once in CI: the hover was never
+        # seen) tested nothing; across a host stall it is flown again, otherwise it fails here
+        assert inject is None or "t_ns" in box, \
+            f"the fault was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
         if took is not None and report.failsafe is not None and report.failsafe[0] == expect and "t_ns" in box:
             assert took[0] <= _after(box) <= took[1], f"reaction {_after(box):.3f} s outside {took}"
     return fly_unless_host_stalled(attempt, expect, check=check)
@@ -79,6 +83,24 @@ def _no_setpoint_after(events, t_ns, slack_ns=15_000_000):
 
 def _modes(truth):
     return [h["mode"] for h in truth["history"]]
+
+
+def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_path):
+    def inject(flight, world):
+        if flight.phase == "hover":
+            world.kill("mocap")
+            return True
+    s = FlightSettings(max_flight_s=40.0)
+    # the last frame before the kill is at most 1/120 s old; the stale limit is 0.2 s; one tick more
+    lo, hi = s.limits.mocap_stale_s - 1 / 120 - 0.01, s.limits.mocap_stale_s + 0.05
+    report, truth, box = _fly(lab, tmp_path, s, inject, expect="mocap_stale", took=(lo, hi))
+    assert report.failsafe is not None and report.failsafe[0] == "mocap_stale", report.failsafe
+    assert report.outcome.startswith("aborted: mocap_stale")
+    assert lo <= _after(box) <= hi
+    # the autopilot was asked for LAND and went there (the software vehicle's own record)
+    modes = _modes(truth)
+    assert "AUTO.LAND" in modes, modes
+    assert modes.index("AUTO.LAND") > modes.index("OFFBOARD")
 
 
 def test_ctrl_c_lands_at_once(lab, tmp_path):

@@ -9,6 +9,8 @@ from __future__ import annotations
 import struct
 import threading
 import time
+import uuid
+import warnings
 
 import can
 import numpy as np
@@ -23,6 +25,8 @@ from rig.limits import RigLimitError
 from rig.profile import scenario_profile
 from rig.rig import Rig, RigError
 from rig.stream import loop_stats, stream_profile, tracking_errors
+from sim.host_stall import HostStallWitness
+from sim.rig_emulator import SoftwareRig
 
 RPDO_CW_QUICK_STOP = 0x0002
 
@@ -340,28 +344,54 @@ def test_error_frame_latches_a_stop(rig, monitor):
         rig.move_to(DeckPose(0.15, 0.0, 0.0))
 
 
-def test_lab_deck_motion_is_tracked_within_the_stated_error(cfg, rig, software_rig, lab_profile):
+def test_lab_deck_motion_is_tracked_within_the_stated_error(cfg, lab_profile):
     """Stated error: measured on SYNC k against the command of period k-1 (the CSP pipeline),
-    at most the deck's motion in one control period at its peak speed, RMS a quarter of it."""
+    at most the deck's motion in one control period at its peak speed, RMS a quarter of it.
+
+    The statement is for a loop that keeps its period. When the host stalls, the loop slips (it
+    holds the target), the drives brake to it and must accelerate again: 2-6 x the bound for a few
+    periods after a 35-90 ms stall, in 5 of 32 runs on this VM, and once a drive heartbeat 0.157 s old
+    stopped the stream (limit 0.15 s). Such a run is streamed again, once, with a warning."""
     prof = lab_profile(6.0)
-    _prepare(rig, prof)
-    res = stream_profile(rig, prof)
-    assert res.completed and res.stop_reason is None
-    assert len(res.t_sent_ns) == len(prof.t_s)
-    tr = tracking_errors(cfg, res)
-    assert tr["samples"] >= len(prof.t_s) - 2
     T = cfg.timing.control_period_s
-    peak_speed = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0) / T   # m/s, rad/s
-    bound = peak_speed * T
-    assert np.all(tr["max_abs"] <= bound), (tr["max_abs"], bound)
-    assert np.all(tr["rms"] <= 0.25 * bound), (tr["rms"], bound)
-    stats = loop_stats(res.t_sent_ns, T)
-    assert stats["periods"] == len(prof.t_s) - 1
-    # it ends where the profile ends: the neutral pose, at rest
-    time.sleep(0.1)
-    end = software_rig.deck_pose()
-    assert abs(end.heave_m - cfg.neutral_heave_m) <= cfg.heave.position_tolerance
-    assert rotation_angle_between(deck_rotation(end.roll_rad, end.pitch_rad), np.eye(3)) <= cfg.roll.position_tolerance
+    bound = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0)    # peak speed x one period (m, rad)
+
+    def attempt():
+        # a rig of its own each time: a stopped rig stays latched (its watchdog is the point)
+        ch = f"test-rig-{uuid.uuid4().hex}"
+        sr = SoftwareRig(cfg, ch).start()
+        try:
+            with Rig(cfg, CanBus(BusSettings("virtual", ch)).open()) as r:
+                _prepare(r, prof)
+                res = stream_profile(r, prof)
+                time.sleep(0.1)
+                return res, sr.deck_pose()
+        finally:
+            sr.close()
+
+    def check(res, end):
+        assert res.completed and res.stop_reason is None, res.stop_reason
+        assert len(res.t_sent_ns) == len(prof.t_s)
+        tr = tracking_errors(cfg, res)
+        assert tr["samples"] >= len(prof.t_s) - 2
+        assert np.all(tr["max_abs"] <= bound), (tr["max_abs"], bound)
+        assert np.all(tr["rms"] <= 0.25 * bound), (tr["rms"], bound)
+        assert loop_stats(res.t_sent_ns, T)["periods"] == len(prof.t_s) - 1
+        # it ends where the profile ends: the neutral pose, at rest
+        assert abs(end.heave_m - cfg.neutral_heave_m) <= cfg.heave.position_tolerance
+        assert rotation_angle_between(deck_rotation(end.roll_rad, end.pitch_rad), np.eye(3)) <= cfg.roll.position_tolerance
+
+    with HostStallWitness(0.06) as w:
+        res, end = attempt()
+    try:
+        check(res, end)
+    except AssertionError as exc:
+        if not (res.slipped_periods or w.stalls):
+            raise
+        worst = max((g for _, g in w.stalls), default=0.0)
+        warnings.warn(f"rig stream failed {str(exc).splitlines()[0]!r} after {res.slipped_periods} slipped "
+                      f"period(s), host stall {worst * 1e3:.0f} ms: streamed again")
+        check(*attempt())
 
 
 def test_a_profile_not_starting_at_the_rig_pose_is_refused(rig, lab_profile, monitor):
