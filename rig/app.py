@@ -259,6 +259,7 @@ def _log_stream(rec, cfg: RigConfig, result) -> tuple[dict, dict | None]:
             rec.log("/rig/measured", _pose_dict(meas[k]), int(result.t_sent_ns[k]))
     loop = {**loop_stats(result.t_sent_ns, result.period_s), **lateness_stats(result.t_sched_ns, result.t_sent_ns)}
     loop["slipped_periods"] = result.slipped_periods
+    loop["lag_at_end_periods"] = float(result.lag_periods)     # 0: caught up with its schedule
     tr = None
     if track.get("samples"):
         tr = {"samples": track["samples"], "missing": track["missing"], "gaps": track["gaps"],

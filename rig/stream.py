@@ -8,7 +8,10 @@ a snapshot reference the live display reads.
 When the loop finds itself more than a period late (the process stalled), the profile slips: it
 goes on from the same sample one stall later, so the drives see neither a burst of SYNCs nor a
 jump of the target; the slipped periods are counted, and every period's send time is recorded,
-so the logs show when each pose was commanded.
+so the logs show when each pose was commanded. Then it catches up: the profile plays up to
+``catch_up`` (20 %) faster, ramped in and out, until it is back on its schedule, so a deck whose
+motion is predicted from mocap does not keep a phase step per stall (one of 50 ms moved the
+lab-deck's heave fit 0.3 % off in frequency and its prediction ~1 cm at the landing).
 
 Pipeline of cyclic synchronous position: the targets sent in period k take effect on SYNC k, the
 drive interpolates towards them over the next period, and the position each drive reports on
@@ -18,6 +21,7 @@ with that one-period delay.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -25,7 +29,7 @@ import numpy as np
 
 from rig.drive import DriveError
 from rig.kinematics import UnreachableError, counts_to_joints, forward_kinematics
-from rig.limits import check_profile
+from rig.limits import RigLimitError, check_profile
 from rig.profile import Profile
 from rig.rig import Rig, RigError, RigSnapshot
 
@@ -36,7 +40,7 @@ class StreamResult:
 
     t_sched_ns: np.ndarray          # (s,) deadline of the period each SYNC carried (monotonic ns)
     t_sent_ns: np.ndarray           # (s,) when that SYNC had been sent
-    period_index: np.ndarray        # (s,) which profile sample it carried
+    period_index: np.ndarray        # (s,) profile time it carried, in periods (fractional while catching up)
     commanded: np.ndarray           # (s, 3) poses (heave m, roll rad, pitch rad)
     commanded_counts: np.ndarray    # (s, 3)
     measured_counts: np.ndarray     # (s, 3) position reported on that SYNC (nan: none received)
@@ -45,6 +49,32 @@ class StreamResult:
     completed: bool
     stop_reason: str | None
     slipped_periods: int = 0        # whole periods the profile was delayed by stalls of the loop
+    lag_periods: float = 0.0        # how far behind its schedule it ended (0: caught up)
+    catch_up: float = 0.0           # catching up it plays at most 1 + catch_up times as fast (0: only slips)
+
+
+def catch_up_rate(cfg, profile: Profile, wanted: float) -> float:
+    """The largest of wanted, wanted/2, wanted/4 at which the profile played faster (speeds x (1 + r),
+    accelerations x (1 + r)^2) stays inside the rig's limits; 0.0 if none (then it only slips)."""
+    for r in (wanted, wanted / 2, wanted / 4):
+        if r <= 0.0:
+            break
+        try:
+            check_profile(cfg, profile.t_s / (1.0 + r), profile.poses)
+        except RigLimitError:
+            continue
+        return float(r)
+    return 0.0
+
+
+def next_catch_up(rate: float, lag: float, rate_max: float, ramp: float) -> float:
+    """The extra profile periods to play in the next period (pure): changed by at most ``ramp``
+    per period, never more than ``rate_max``, and slow enough to ramp out as ``lag`` (periods
+    behind) is used up: a ramp down from r in steps of ``ramp`` plays r (r + ramp) / (2 ramp)."""
+    if lag <= 0.0 or rate_max <= 0.0:
+        return 0.0
+    brake = 0.5 * (math.sqrt(ramp * ramp + 8.0 * ramp * lag) - ramp)
+    return max(0.0, min(rate_max, rate + ramp, brake, lag))
 
 
 def loop_stats(t_ns: np.ndarray, period_s: float) -> dict:
@@ -77,7 +107,7 @@ def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
 
 
 def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.sleep, spin_s: float = 0.001,
-                   status_timeout_s: float | None = None) -> StreamResult:
+                   status_timeout_s: float | None = None, catch_up: float = 0.20) -> StreamResult:
     """Play a profile from where the rig stands (its first pose must be the rig's current pose).
 
     The whole profile is checked first (limits, speeds, accelerations: RigLimitError, nothing
@@ -85,7 +115,9 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     recorded as its ``stream_result`` attribute; a latched stop
     ends the loop within one period and is returned in ``stop_reason``, and so does a drive whose
     position report is older than ``status_timeout_s`` (default: the rig file's
-    ``timing.status_timeout_s``) while the loop runs.
+    ``timing.status_timeout_s``) while the loop runs. After a stall the profile plays up to
+    ``catch_up`` faster (as far as :func:`catch_up_rate` finds the limits allow; 0: never) until it
+    is back on the schedule it started with.
     """
     clock_ns = clock_ns or rig.clock_ns
     cfg = rig.cfg
@@ -106,16 +138,31 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     drives = rig.drives
     m = len(drives)
     # one row per SYNC sent (j); k_of[j] is the profile period it carried
+    # catching up, the targets lie between samples: no more SYNCs than samples are ever sent
+    rate_max = catch_up_rate(cfg, profile, catch_up) if catch_up > 0.0 else 0.0
+    ramp = rate_max / 50.0      # in and out over 50 periods: the extra acceleration is speed x ramp / T
     t_sched = np.zeros(n, dtype=np.int64)
     t_sent = np.zeros(n, dtype=np.int64)
-    k_of = np.zeros(n, dtype=np.int64)
+    k_of = np.zeros(n, dtype=float)
+    sent_counts = np.zeros((n, m), dtype=np.int64)
+    sent_poses = np.zeros((n, 3))
     meas = np.full((n, m), np.nan)
     meas_t = np.zeros((n, m), dtype=np.int64)
     completed, reason, j, slipped = False, None, 0, 0
+    lag, rate = 0.0, 0.0
 
     def _result(done: bool, why: str | None) -> StreamResult:
-        return StreamResult(t_sched[:j].copy(), t_sent[:j].copy(), k_of[:j].copy(), profile.poses[k_of[:j]],
-                            counts[k_of[:j]], meas[:j].copy(), meas_t[:j].copy(), profile.period_s, done, why, slipped)
+        return StreamResult(t_sched[:j].copy(), t_sent[:j].copy(), k_of[:j].copy(), sent_poses[:j].copy(),
+                            sent_counts[:j].copy(), meas[:j].copy(), meas_t[:j].copy(), profile.period_s, done, why,
+                            slipped, lag, rate_max)
+
+    def _at(tau: float):
+        k0 = min(int(tau), n - 1)
+        f = tau - k0
+        if f <= 1e-12 or k0 == n - 1:
+            return counts[k0], profile.poses[k0]
+        return (np.rint(counts[k0] + f * (counts[k0 + 1] - counts[k0])).astype(np.int64),
+                profile.poses[k0] + f * (profile.poses[k0 + 1] - profile.poses[k0]))
     try:
         for d in drives:
             d.begin_stream()
@@ -132,9 +179,9 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         for i, d in enumerate(drives):
             d.set_position_sink(sink_for(i))
         t0 = clock_ns() + T_ns
-        k, recovering = 0, 0
-        while k < n:
-            deadline = t0 + k * T_ns
+        tau, recovering = 0.0, 0
+        while j < n:
+            deadline = t0 + j * T_ns
             now = _sleep_until(deadline, clock_ns, sleep, spin_ns)
             stalled = now - deadline >= T_ns
             if stalled:
@@ -143,8 +190,9 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
                 # reject those) nor a jump of the target (beyond the axes' speed) reaches the drives
                 lost = (now - deadline) // T_ns
                 slipped += lost
+                lag += lost
                 t0 += lost * T_ns
-                deadline = t0 + k * T_ns
+                deadline = t0 + j * T_ns
             rig.check_watchdog()
             if stalled:
                 recovering = 2   # replies may still wait in the receive queue: judge them later
@@ -160,16 +208,22 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
             if rig.fault is not None:
                 reason = rig.fault
                 break
+            c, pose = _at(tau)
             for i, d in enumerate(drives):
-                d.stream_target(int(counts[k, i]))
+                d.stream_target(int(c[i]))
             rig.bus.sync()
             recovering = max(0, recovering - 1)
-            t_sched[j], t_sent[j], k_of[j] = deadline, clock_ns(), k
-            rig.snapshot = RigSnapshot(t_sent[j] * 1e-9, tuple(profile.poses[k]),
-                                       tuple(meas[j - 1]) if j else (None,) * m, (), rig.fault, k, n, slipped)
+            t_sched[j], t_sent[j], k_of[j] = deadline, clock_ns(), tau
+            sent_counts[j], sent_poses[j] = c, pose
+            rig.snapshot = RigSnapshot(t_sent[j] * 1e-9, tuple(pose),
+                                       tuple(meas[j - 1]) if j else (None,) * m, (), rig.fault, int(tau), n, slipped)
             j += 1
-            k += 1
-        else:
+            if tau >= n - 1:
+                break
+            rate = next_catch_up(rate, lag, rate_max, ramp)
+            lag = lag - rate if lag - rate > 1e-9 else 0.0
+            tau = min(tau + 1.0 + rate, float(n - 1))
+        if tau >= n - 1 and rig.fault is None and reason is None:
             completed = True
             time.sleep(2.0 * profile.period_s)   # the last SYNC's reports
     except DriveError as exc:
@@ -205,12 +259,14 @@ def measured_poses(rig_cfg, measured_counts: np.ndarray) -> np.ndarray:
 def tracking_errors(rig_cfg, result: StreamResult) -> dict:
     """Measured pose on SYNC j against the pose commanded with SYNC j - 1 (the CSP pipeline).
 
-    Only pairs of consecutive profile samples count (``gaps`` counts the others; the loop itself
-    never skips a sample). Returns the error arrays (s - 1, 3) and their max/RMS per axis (m, rad).
+    Only pairs of consecutive SYNCs that moved on by at most one period, or 1 + catch_up while
+    catching up, count (``gaps`` counts the others; the loop itself never skips a sample).
+    Returns the error arrays (s - 1, 3) and their max/RMS per axis (m, rad).
     """
     meas = measured_poses(rig_cfg, result.measured_counts)
     err = meas[1:] - result.commanded[:-1]
-    contiguous = np.diff(result.period_index) == 1
+    step = np.diff(result.period_index)
+    contiguous = (step > 0.0) & (step <= 1.0 + result.catch_up + 1e-9)
     ok = np.all(np.isfinite(err), axis=1) & contiguous
     e = err[ok]
     if len(e) == 0:

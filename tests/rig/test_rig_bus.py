@@ -233,12 +233,13 @@ def test_a_drive_that_stops_reporting_stops_the_rig(cfg, rig, software_rig, moni
         assert cfg.timing.status_timeout_s <= qs[nid] - t_unanswered <= cfg.timing.status_timeout_s + 2 * T
 
 
-def test_a_late_loop_slips_instead_of_bursting_syncs_or_jumping(cfg, rig, monitor, lab_profile):
+def test_a_late_loop_slips_then_catches_up_without_bursting_syncs_or_jumping(cfg, rig, monitor, lab_profile):
     """The loop thread stalls 45 ms once (its sleep oversleeps): the profile slips by the lost
     periods, no SYNCs come closer than half a period, no sample is skipped. During the stall the
     drives hold their last target (CSP), so they brake and overshoot; 0.3 s later tracking is
-    back within the stated bound."""
-    prof = lab_profile(2.0)
+    back within the stated bound. Then the profile plays 20 % faster, ramped, until every SYNC
+    carries the sample of its own time again (a deck predicted from mocap keeps its phase)."""
+    prof = lab_profile(4.0)
     _prepare(rig, prof)
     calls = {"n": 0}
 
@@ -246,9 +247,35 @@ def test_a_late_loop_slips_instead_of_bursting_syncs_or_jumping(cfg, rig, monito
         calls["n"] += 1
         time.sleep(s + (0.045 if calls["n"] == 100 else 0.0))
     res = stream_profile(rig, prof, sleep=sleep)
+    n = len(prof.t_s)
     # 45 ms plus the sleep's own wake-up latency (up to 15 ms on a loaded machine): 4 to 6 periods
     assert res.completed and res.slipped_periods in (4, 5, 6)
-    np.testing.assert_array_equal(res.period_index, np.arange(len(prof.t_s)))
+    assert res.catch_up == 0.2 and res.lag_periods == 0.0              # the lab rig's limits allow 20 %
+    tau = res.period_index
+    step = np.diff(tau)
+    assert tau[0] == 0.0 and tau[-1] == n - 1
+    assert np.all(step[:-1] >= 1.0) and np.all(step <= 1.2 + 1e-12)    # no sample skipped, at most 20 % faster
+    T_ns = int(round(cfg.timing.control_period_s * 1e9))
+    wall = (res.t_sched_ns - res.t_sched_ns[0]) / T_ns      # each SYNC's own instant, in periods
+    lost = np.rint(np.diff(wall)) - 1                        # periods lost before each SYNC (a slip)
+    assert lost.min() >= 0 and lost.sum() == res.slipped_periods
+    j_stall = int(np.argmax(lost))                           # the injected one (others: the host)
+    assert lost[j_stall] >= 4
+    lag = wall - tau                                         # how far behind its own instant
+    assert np.all(lag[:j_stall + 1] == 0.0) and np.all(lag >= -1e-9)
+    dlag = np.diff(lag)
+    # the lag grows by the periods lost and by nothing else; it shrinks by at most 20 % of a period
+    np.testing.assert_allclose(dlag[lost > 0] + step[lost > 0] - 1, lost[lost > 0], atol=1e-9)
+    assert np.all((dlag[lost == 0] <= 1e-9) & (dlag[lost == 0] >= -0.2 - 1e-9))
+    # back on its schedule in 50 + 49 periods of ramps plus the cruise at 20 % (closed form in
+    # test_catch_up) per slip, and at the end
+    back = j_stall + 1 + int(np.argmax(lag[j_stall + 1:] <= 1e-9))
+    assert lag[back] <= 1e-9 and back - j_stall <= res.slipped_periods / 0.2 + 100 * int(np.sum(lost > 0))
+    assert lag[-1] <= 1e-9
+    # the targets never jump: per period at most 20 % more than the profile's largest step (1 count of rounding)
+    assert np.all(np.abs(np.diff(res.commanded_counts, axis=0)) <= 1.2 * np.max(np.abs(np.diff(
+        np.stack([ax.to_counts(q) for ax, q in zip(cfg.axes, inverse_kinematics(cfg, prof.poses).T)], axis=-1),
+        axis=0)), axis=0) + 1)
     T = cfg.timing.control_period_s
     syncs = [m.timestamp for m in monitor.snapshot() if m.arbitration_id == 0x80]
     gaps = np.diff(syncs[-len(res.t_sent_ns):])
@@ -258,8 +285,7 @@ def test_a_late_loop_slips_instead_of_bursting_syncs_or_jumping(cfg, rig, monito
     assert np.all(gaps[i + 1:i + 4] >= 0.5 * T), gaps[i - 1:i + 5]
     tr = tracking_errors(cfg, res)
     assert tr["gaps"] == 0
-    bound = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0)     # one period at peak speed
-    j_stall = int(np.argmax(np.diff(res.t_sent_ns)))                # SYNC j_stall + 1 came late
+    bound = np.max(np.abs(np.diff(res.commanded, axis=0)), axis=0)     # one period at peak speed, as played
     after = tr["errors"][j_stall + 30:]
     after = after[np.all(np.isfinite(after), axis=1)]
     assert len(after) > 50 and np.all(np.max(np.abs(after), axis=0) <= bound), (np.max(np.abs(after), axis=0), bound)
