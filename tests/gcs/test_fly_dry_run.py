@@ -14,11 +14,7 @@ from planner.scenario import load_scenario, scenarios_dir
 from tests.host_stall import fly_unless_host_stalled
 
 
-@pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
-    reason="known defect (issue 7 note): paper-fig6 lands in every dry run since 2026-12-14 (18 of 18 with "
-           "enough flight time) but touches within 3 deg of its deck in 3 of the last 9 only (1.2-26.9 deg): its "
-           "deck heaves 1 m and tilts 0.6 rad, and when the deck comes up into the vehicle 0.1-0.3 s early the "
-           "plan's last swing into the deck's attitude is not done; once the first contact separated (+0.013 m/s)", strict=False))])
+@pytest.mark.parametrize("name", ["lab-deck", "paper-fig6"])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
     report, truth = fly_unless_host_stalled(lambda i: dry_run(
@@ -39,15 +35,16 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
     _assert_replans_in_flight_are_time_consistent(report.run_dir)
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
-    # attitude: lab-deck met them in 11 of 14 dry runs of the final code on 2026-12-14 (0.02-0.8 cm,
-    # 0.8-2.4 deg). In the other three the deck-motion estimate was off at t_f: by 2.2 cm, and the
-    # deck met the vehicle 0.41 s early (5.5 cm, 20.7 deg); by 0.7 and 1.1 cm, and the vehicle met it
-    # 0.26-0.27 s late (1.9 cm, 3.8 deg; 2.2 cm, 4.8 deg). A miss is reported as an expected failure with its numbers, not hidden and
-    # not a red suite (issue 7 note).
+    # attitude. Since the rig catches up after a stall (2026-12-14, issue 7 note): paper-fig6 met
+    # them in 8 of 8 dry runs (0.02-0.25 cm, 0.2-2.7 deg; 3 of 9 before), lab-deck in 9 of 12
+    # (0.06-0.73 cm, 0.6-1.6 deg). lab-deck's three misses (3.2, 5.7, 5.9 deg) came 0.03-0.07 s early,
+    # while the plan's last swing into the deck's attitude was still under way. A miss is reported
+    # as an expected failure with its numbers, not hidden and not a red suite (issue 7 note).
     att_deg = math.degrees(c["attitude_error_rad"])
     if c["position_error_plane_m"] >= 0.03 or att_deg >= 3.0:
         pytest.xfail(f"{name} touched {100 * c['position_error_plane_m']:.1f} cm and {att_deg:.1f} deg off "
-                     "(aims 3 cm, 3 deg): known defect, the deck-motion estimate (issue 7 note)")
+                     "(aims 3 cm, 3 deg): known defect (issue 7 note), a contact before the plan's last swing "
+                     "into the deck's attitude was done, or a deck-motion estimate off at t_f")
 
 
 def _assert_replans_in_flight_are_time_consistent(run_dir):
