@@ -10,8 +10,9 @@ goes on from the same sample one stall later, so the drives see neither a burst 
 jump of the target; the slipped periods are counted, and every period's send time is recorded,
 so the logs show when each pose was commanded. Then it catches up: the profile plays up to
 ``catch_up`` (20 %) faster, ramped in and out, until it is back on its schedule, so a deck whose
-motion is predicted from mocap does not keep a phase step per stall (one of 50 ms moved the
-lab-deck's heave fit 0.3 % off in frequency and its prediction ~1 cm at the landing).
+motion is predicted from mocap does not keep a phase step per stall (one of 38-50 ms moved the
+lab-deck's fit 0.3 % off in frequency; a slipped deck was predicted 0.6 cm off 2 s ahead,
+bench/bench_catch_up.py).
 
 Pipeline of cyclic synchronous position: the targets sent in period k take effect on SYNC k, the
 drive interpolates towards them over the next period, and the position each drive reports on
@@ -137,7 +138,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     stale_ns = int((cfg.timing.status_timeout_s if status_timeout_s is None else status_timeout_s) * 1e9)
     drives = rig.drives
     m = len(drives)
-    # one row per SYNC sent (j); k_of[j] is the profile period it carried
+    # one row per SYNC sent (j); k_of[j] is the profile time it carried (periods)
     # catching up, the targets lie between samples: no more SYNCs than samples are ever sent
     rate_max = catch_up_rate(cfg, profile, catch_up) if catch_up > 0.0 else 0.0
     ramp = rate_max / 50.0      # in and out over 50 periods: the extra acceleration is speed x ramp / T
