@@ -6,7 +6,8 @@ The deck's true motion is the scenario's, played by a rig whose streaming loop s
 ``stall`` s at a random instant inside the estimator's 20 s window (at least 0.5 s before its
 end). ``slip``: the profile goes on from the same sample, a phase step for ever after (what
 rig.stream did before). ``catch up r``: then plays up to r faster by rig.stream.next_catch_up (ramped over 50 periods)
-until it is back on schedule. ``none``: no stall. Mocap: 120 Hz, 0.2 mm and 1 mrad of white noise.
+until it is back on schedule; ``left out``: and the stall and catch-up (with 0.05 s before and 0.3 s
+after) are left out of the window, as the flight does. ``none``: no stall. Mocap: 120 Hz, 0.2 mm and 1 mrad of white noise.
 The flight's estimator (its configuration and negligible-term limits, fitted to the planner's
 structure) predicts the deck 1, 2 and 3 s past the window; the figure is the deck centre's
 position error there (cm) against the stalled rig's own motion, median and max over the trials
@@ -25,6 +26,7 @@ from gcs.flight import FlightSettings, _fit_structure
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, estimate_motion
 from planner.platform import platform_pose_series
 from planner.scenario import load_scenario
+from gcs.flight_logic import outside_rig_disturbances
 from rig.stream import next_catch_up
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -47,6 +49,16 @@ def lag_s(t_s: np.ndarray, t_stall_s: float, stall_s: float, catch_up: float) ->
     return np.where(t_s >= t_stall_s, np.interp(t_s, ts, ls), 0.0)
 
 
+def back_on_schedule_s(t_stall_s: float, stall_s: float, catch_up: float) -> float:
+    """When a catch-up at up to ``catch_up`` ends (s)."""
+    lag, rate, t = stall_s / PERIOD_S, 0.0, t_stall_s
+    while lag > 0.0:
+        rate = next_catch_up(rate, lag, catch_up, catch_up / 50)
+        lag = lag - rate if lag - rate > 1e-9 else 0.0
+        t += PERIOD_S
+    return t
+
+
 def run(scenario: str, trials: int, seed: int, stalls_s=(0.05, 0.15), rates=(0.05,)) -> list[dict]:
     sc = load_scenario(SCENARIOS / f"{scenario}.toml")
     fs = FlightSettings()
@@ -58,18 +70,23 @@ def run(scenario: str, trials: int, seed: int, stalls_s=(0.05, 0.15), rates=(0.0
     rows = []
     for stall in stalls_s:
         seed_stall = int(rng.integers(1 << 32))
-        for kind in ("none", "slip") + tuple(f"catch up {100 * x:g} %" for x in rates):
+        kinds = ("none", "slip") + tuple(f"catch up {100 * x:g} %" for x in rates) \
+            + tuple(f"catch up {100 * x:g} %, left out" for x in rates)
+        for kind in kinds:
             errs, fit_s, refused = {h: [] for h in HORIZONS_S}, [], 0
             r = np.random.default_rng(seed_stall)      # the same stall instants and noise for every kind
             for _ in range(trials):
                 t_stall = r.uniform(t_end - win, t_end - 0.5)
-                rate = float(kind.split()[-2]) / 100 if kind.startswith("catch up") else 0.0
+                rate = float(kind.split()[2]) / 100 if kind.startswith("catch up") else 0.0
                 played = lambda tt: tt - (lag_s(tt, t_stall, stall, rate) if kind != "none" else 0.0)  # noqa: E731
                 p, e = platform_pose_series(sc.platform, played(t))
                 p = p + r.normal(0.0, 2e-4, p.shape)
                 e = e + r.normal(0.0, 1e-3, e.shape)
                 t0 = time.perf_counter()
-                est = estimate_motion(t, p, e, cfg)
+                keep = np.ones(len(t), bool)
+                if kind.endswith("left out"):   # as the flight does with the rig's report (gcs.fly.RigRunner)
+                    keep = outside_rig_disturbances(t, [(t_stall, back_on_schedule_s(t_stall, stall, rate))], t[-1])
+                est = estimate_motion(t[keep], p[keep], e[keep], cfg)
                 fit_s.append(time.perf_counter() - t0)
                 if not isinstance(est, MotionEstimate):
                     refused += 1            # e.g. a slow term fitted to the phase step: no answer

@@ -31,7 +31,7 @@ from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
                               failsafe_cause, min_jerk_reference, replan_approach_share, resting_touchdown,
-                              start_on_plan, velocity_from_poses)
+                              outside_rig_disturbances, start_on_plan, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
@@ -200,6 +200,7 @@ class Flight:
         self._estimate_text = "waiting for deck poses"
         self._waiting_since_ns: int | None = None   # the first plan request
         self._hover_since_ns: int | None = None
+        self._rig_disturbed: dict[int, int | None] = {}   # since -> until (monotonic ns) of the rig's stalls
         self._last_sp_ns = None
         self._ground_p = None
         self._climb_from = None
@@ -617,6 +618,13 @@ class Flight:
                 if since is not None:   # leave out the rig's fade-in: it is not the motion that follows
                     window = min(window, max(0.0, ts - since * 1e-9 - s.rig_fade_s))
                 h = self.mocap.history(s.deck_body, window_s=window)
+                dist = getattr(self.rig, "disturbed_ns", None)
+                if dist is not None:     # a rig stall and its catch-up are not the motion that follows
+                    self._rig_disturbed[dist[0]] = dist[1]
+                if self._rig_disturbed and len(h.t_s):
+                    keep = outside_rig_disturbances(h.t_s, [(a * 1e-9, None if b is None else b * 1e-9)
+                                                            for a, b in self._rig_disturbed.items()], ts)
+                    h = replace(h, t_s=h.t_s[keep], p_world_m=h.p_world_m[keep], q_world_body=h.q_world_body[keep])
                 if len(h.t_s) >= 10:
                     estimator.submit(h.t_s, h.p_world_m, h.q_world_body)
             busy = self.planner.busy_s()

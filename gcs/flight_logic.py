@@ -207,3 +207,18 @@ def replan_approach_share(plan_t0_ns: int, plan_t_f_s: float, approach_t0_ns: in
     if left_s <= 0.0:
         return 1.0
     return min(1.0, max(approach.share, (end_ns - approach_t0_ns) * 1e-9 / left_s))
+
+
+def outside_rig_disturbances(t_s, intervals_s, now_s: float, before_s: float = 0.05,
+                             after_s: float = 0.3) -> np.ndarray:
+    """Mask of the deck-pose times t_s (s, host monotonic) that lie outside every interval
+    (since_s, until_s) in which the rig was off its schedule (a stall and its catch-up; until_s
+    None: still catching up at now_s), widened by ``before_s`` and by ``after_s`` for the drives
+    to settle. Pure. A catch-up transient of paper-fig6's 1 m heave left up to 19 cm off the sine
+    for ~1.5 s in the estimator's window, and its fit was 6 cm off at the landing."""
+    t = np.asarray(t_s, float)
+    keep = np.ones(t.shape, bool)
+    for since_s, until_s in intervals_s:
+        end = now_s if until_s is None else until_s
+        keep &= ~((t >= since_s - before_s) & (t <= end + after_s))
+    return keep

@@ -48,9 +48,12 @@ class FlyReport:
     preflight: dict = field(default_factory=dict)
 
 
-def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events, stop, moving, moving_since) -> None:
+def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events, stop, moving, moving_since,
+              disturbed) -> None:
     """The rig process: home, go to the profile's start, stream the scenario's motion until the
-    profile ends or ``stop`` is set; stop reasons and errors go to ``events`` as (kind, text)."""
+    profile ends or ``stop`` is set; stop reasons and errors go to ``events`` as (kind, text).
+    ``disturbed`` (two shared int64, monotonic ns): the latest interval the deck was off its
+    schedule (a stall and its catch-up), until = 0 while it lasts."""
     import can
 
     from rig.app import open_rig, plan_scenario
@@ -73,7 +76,8 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
             moving_since.value = time.monotonic_ns()
             moving.set()
             box = {}
-            th = threading.Thread(target=lambda: box.setdefault("r", stream_profile(rig, prof)), daemon=True)
+            th = threading.Thread(target=lambda: box.setdefault("r", stream_profile(
+                rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b))), daemon=True)
             th.start()
             while th.is_alive():
                 if stop.wait(0.05):
@@ -91,6 +95,13 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
         if writer is not None:
             writer.stop()
         events.put(("done", ""))
+
+
+def publish_disturbed(shared, since_ns: int, until_ns: int | None) -> None:
+    """Write an off-schedule interval of the rig (rig.stream's on_disturbed) to the shared int64
+    pair that :attr:`RigRunner.disturbed_ns` reads (0: none / still ongoing)."""
+    with shared.get_lock():
+        shared[0], shared[1] = int(since_ns), 0 if until_ns is None else int(until_ns)
 
 
 class RigRunner:
@@ -113,15 +124,23 @@ class RigRunner:
         self._stop = ctx.Event()
         self.moving = ctx.Event()
         self._moving_since = ctx.Value("q", 0)
+        self._disturbed = ctx.Array("q", 2)     # (since, until) ns of the latest off-schedule interval
         self.done = threading.Event()
         can_log = str(recorder.run_dir / "can.log") if recorder is not None else None
         self._proc = ctx.Process(target=_rig_main, name="rig", daemon=True,
                                  args=(cfg, bus, scenario, duration_s, can_log, self._events, self._stop,
-                                       self.moving, self._moving_since))
+                                       self.moving, self._moving_since, self._disturbed))
 
     def start(self) -> "RigRunner":
         self._proc.start()
         return self
+
+    @property
+    def disturbed_ns(self) -> tuple[int, int | None] | None:
+        """The latest interval the deck was off its schedule (since, until; None: ongoing), or None."""
+        with self._disturbed.get_lock():
+            since, until = self._disturbed[0], self._disturbed[1]
+        return (int(since), int(until) if until else None) if since else None
 
     @property
     def moving_since_ns(self) -> int | None:

@@ -108,7 +108,8 @@ def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
 
 
 def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.sleep, spin_s: float = 0.001,
-                   status_timeout_s: float | None = None, catch_up: float = 0.20) -> StreamResult:
+                   status_timeout_s: float | None = None, catch_up: float = 0.20,
+                   on_disturbed=None) -> StreamResult:
     """Play a profile from where the rig stands (its first pose must be the rig's current pose).
 
     The whole profile is checked first (limits, speeds, accelerations: RigLimitError, nothing
@@ -118,7 +119,9 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
     position report is older than ``status_timeout_s`` (default: the rig file's
     ``timing.status_timeout_s``) while the loop runs. After a stall the profile plays up to
     ``catch_up`` faster (as far as :func:`catch_up_rate` finds the limits allow; 0: never) until it
-    is back on the schedule it started with.
+    is back on the schedule it started with. ``on_disturbed(since_ns, until_ns)`` (called from the
+    loop, so it must be quick) hears when the deck left its schedule (the last SYNC on time before a
+    stall) with ``until_ns`` None, then again with the last SYNC sent behind it.
     """
     clock_ns = clock_ns or rig.clock_ns
     cfg = rig.cfg
@@ -190,6 +193,9 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
                 # periods lost and goes on from the same sample; neither a burst of SYNCs (drives
                 # reject those) nor a jump of the target (beyond the axes' speed) reaches the drives
                 lost = (now - deadline) // T_ns
+                if lag == 0.0 and on_disturbed is not None:
+                    since_ns = int(t_sent[j - 1]) if j else int(deadline)
+                    on_disturbed(since_ns, None)
                 slipped += lost
                 lag += lost
                 t0 += lost * T_ns
@@ -222,7 +228,10 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
             if tau >= n - 1:
                 break
             rate = next_catch_up(rate, lag, rate_max, ramp)
+            was_behind = lag > 0.0
             lag = lag - rate if lag - rate > 1e-9 else 0.0
+            if was_behind and lag == 0.0 and on_disturbed is not None:
+                on_disturbed(since_ns, int(t_sent[j - 1]))
             tau = min(tau + 1.0 + rate, float(n - 1))
         if tau >= n - 1 and rig.fault is None and reason is None:
             completed = True

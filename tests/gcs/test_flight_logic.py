@@ -7,7 +7,7 @@ import pytest
 
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
                               DeckContact, failsafe_cause, height_rate_mps, min_jerk_reference, resting_touchdown,
-                              velocity_from_poses)
+                              outside_rig_disturbances, velocity_from_poses)
 from gcs.frames import euler_to_quat
 
 LIM = FailsafeLimits()
@@ -146,3 +146,29 @@ def test_velocity_and_rates_from_poses():
     assert np.allclose(velocity_from_poses(t, p), [0.3, -0.1, 0.0])
     q0, q1 = euler_to_quat((0, 0, 0.0)), euler_to_quat((0, 0, 0.05))
     assert np.allclose(body_rates_from_quats(0.0, q0, 0.01, q1), [0, 0, 5.0])
+
+
+def test_rig_stalls_and_catch_ups_are_left_out_of_the_deck_history():
+    t = np.arange(0.0, 10.0, 0.01)
+    keep = outside_rig_disturbances(t, [(2.0, 3.5), (8.0, None)], now_s=9.0, before_s=0.05, after_s=0.3)
+    gone = t[~keep]
+    # [1.95, 3.8] and, still catching up, [7.95, now + 0.3]
+    assert gone.min() == pytest.approx(1.95) and np.all((gone <= 3.8 + 1e-9) | (gone >= 7.95 - 1e-9))
+    assert np.sum((gone > 1.9) & (gone < 3.9)) == pytest.approx((3.8 - 1.95) / 0.01 + 1, abs=1)
+    assert gone.max() == pytest.approx(9.3) and np.all(keep[(t > 3.81) & (t < 7.94)])
+    assert np.all(outside_rig_disturbances(t, [], now_s=9.0))
+
+
+def test_the_rig_process_tells_the_flight_its_latest_stall():
+    """What the rig process writes (publish_disturbed, from rig.stream's on_disturbed) is what the
+    flight reads (RigRunner.disturbed_ns), through the same shared memory; the process is not started."""
+    from gcs.fly import RigRunner, publish_disturbed
+    from planner.scenario import load_scenario, scenarios_dir
+    from rig.config import default_rig_path, load_rig
+    cfg = load_rig(default_rig_path())
+    rr = RigRunner(cfg, cfg.bus, load_scenario(scenarios_dir() / "lab-deck.toml"), 10.0)
+    assert rr.disturbed_ns is None
+    publish_disturbed(rr._disturbed, 123_000_000_000, None)
+    assert rr.disturbed_ns == (123_000_000_000, None)          # still catching up
+    publish_disturbed(rr._disturbed, 123_000_000_000, 124_500_000_000)
+    assert rr.disturbed_ns == (123_000_000_000, 124_500_000_000)
