@@ -41,8 +41,8 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     _assert_replans_in_flight_are_time_consistent(report.run_dir)
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
     # attitude. Since the rig catches up after a stall (2026-12-14, issue 7 note): paper-fig6 met
-    # them in 9 of 11 dry-run landings (0.02-0.25 cm, 0.2-2.7 deg; 3 of 9 before), lab-deck in 11 of 14
-    # (0.06-0.73 cm, 0.6-1.6 deg). lab-deck's three misses (3.2, 5.7, 5.9 deg) came 0.03-0.07 s early,
+    # them in 9 of 11 dry-run landings (0.02-0.25 cm, 0.2-2.7 deg; 3 of 9 before), lab-deck in 12 of 15
+    # (0.05-0.73 cm, 0.6-1.6 deg). lab-deck's three misses (3.2, 5.7, 5.9 deg) came 0.03-0.07 s early,
     # while the plan's last swing into the deck's attitude was still under way. A miss is reported
     # as an expected failure with its numbers, not hidden and not a red suite (issue 7 note).
     att_deg = math.degrees(c["attitude_error_rad"])
