@@ -178,7 +178,12 @@ def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path
         if flight.phase == "hover" and flight.planner.in_flight > 0:
             os.kill(flight.planner._proc.pid, signal.SIGSTOP)
             return True
-    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=13.0)   # above a slow cold solve (2 guesses x 6 s)
+    # The stuck limit must be above what a restarted planner needs: its NLP rebuilt (1.6 s) and a
+    # slow cold solve (2 guesses x 6 s); answers came 2.7-10.2 s after a restart, and at 13 s one
+    # clean-clone run restarted it a second time. The first-plan limit leaves the restarted planner
+    # that long after the restart (it runs from the first request).
+    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=15.0,
+                       limits=FailsafeLimits(first_plan_timeout_s=45.0))
     report, truth, box = _fly(lab, tmp_path, s, inject)
     assert "t_ns" in box
     ev = _events(report.run_dir)
