@@ -15,11 +15,12 @@ from tests.host_stall import fly_unless_host_stalled
 
 
 @pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
-    reason="known defect (issue 7 note): paper-fig6 met every aim in 9 of 11 dry-run landings since the rig catches up "
+    reason="known defect (issue 7 note): paper-fig6 met every aim in 9 of 12 dry-run landings since the rig catches up "
            "after a stall. In one a rig stall 15 s before the landing left a 19 cm catch-up transient in "
            "the estimator's 20 s window (now left out), the estimate was 6 cm off at t_f, and the deck met the "
-           "vehicle 0.48 s early at -0.19 m/s and 20.8 deg. In the other, an 82 ms stall of the flight's loop "
-           "2 s before t_f left it tracking 3-6 cm off: contact 0.5 s early, 4.5 cm, 21.5 deg", strict=False))])
+           "vehicle 0.48 s early at -0.19 m/s and 20.8 deg. In the other two, a gap of 82 or 50 ms in the flight's "
+           "loop 2.2-2.5 s before t_f left it tracking 3-10 cm off: contact 0.5-0.67 s early, 21.5 and 31.8 deg",
+    strict=False))])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
     report, truth = fly_unless_host_stalled(lambda i: dry_run(
@@ -41,8 +42,8 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     _assert_replans_in_flight_are_time_consistent(report.run_dir)
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
     # attitude. Since the rig catches up after a stall (2026-12-14, issue 7 note): paper-fig6 met
-    # them in 9 of 11 dry-run landings (0.02-0.25 cm, 0.2-2.7 deg; 3 of 9 before), lab-deck in 12 of 15
-    # (0.05-0.73 cm, 0.6-1.6 deg). lab-deck's three misses (3.2, 5.7, 5.9 deg) came 0.03-0.07 s early,
+    # them in 9 of 12 dry-run landings (0.02-0.25 cm, 0.2-2.7 deg; 3 of 9 before), lab-deck in 13 of 16
+    # (0.05-0.87 cm, 0.6-1.6 deg). lab-deck's three misses (3.2, 5.7, 5.9 deg) came 0.03-0.07 s early,
     # while the plan's last swing into the deck's attitude was still under way. A miss is reported
     # as an expected failure with its numbers, not hidden and not a red suite (issue 7 note).
     att_deg = math.degrees(c["attitude_error_rad"])
