@@ -37,26 +37,21 @@ PERIOD_S = 0.01
 def lag_s(t_s: np.ndarray, t_stall_s: float, stall_s: float, catch_up: float) -> np.ndarray:
     """How far the played profile is behind its schedule at each t_s (s), catching up at up to
     ``catch_up`` faster (0: never)."""
-    out = np.where(t_s >= t_stall_s, stall_s, 0.0)
     if catch_up <= 0.0:
-        return out
+        return np.where(t_s >= t_stall_s, stall_s, 0.0)
+    ts, ls = _catch_up_curve(t_stall_s, stall_s, catch_up)
+    return np.where(t_s >= t_stall_s, np.interp(t_s, ts, ls), 0.0)
+
+
+def _catch_up_curve(t_stall_s: float, stall_s: float, catch_up: float) -> tuple[list, list]:
+    """Times (s) and lags (s), one per period, from the stall until back on schedule (the last time)."""
     lag, rate, ts, ls = stall_s / PERIOD_S, 0.0, [t_stall_s], [stall_s]
     while lag > 0.0:
         rate = next_catch_up(rate, lag, catch_up, catch_up / 50)
         lag = lag - rate if lag - rate > 1e-9 else 0.0
         ts.append(ts[-1] + PERIOD_S)
         ls.append(lag * PERIOD_S)
-    return np.where(t_s >= t_stall_s, np.interp(t_s, ts, ls), 0.0)
-
-
-def back_on_schedule_s(t_stall_s: float, stall_s: float, catch_up: float) -> float:
-    """When a catch-up at up to ``catch_up`` ends (s)."""
-    lag, rate, t = stall_s / PERIOD_S, 0.0, t_stall_s
-    while lag > 0.0:
-        rate = next_catch_up(rate, lag, catch_up, catch_up / 50)
-        lag = lag - rate if lag - rate > 1e-9 else 0.0
-        t += PERIOD_S
-    return t
+    return ts, ls
 
 
 def run(scenario: str, trials: int, seed: int, stalls_s=(0.05, 0.15), rates=(0.05,)) -> list[dict]:
@@ -85,7 +80,7 @@ def run(scenario: str, trials: int, seed: int, stalls_s=(0.05, 0.15), rates=(0.0
                 t0 = time.perf_counter()
                 keep = np.ones(len(t), bool)
                 if kind.endswith("left out"):   # as the flight does with the rig's report (gcs.fly.RigRunner)
-                    keep = outside_rig_disturbances(t, [(t_stall, back_on_schedule_s(t_stall, stall, rate))], t[-1])
+                    keep = outside_rig_disturbances(t, [(t_stall, _catch_up_curve(t_stall, stall, rate)[0][-1])], t[-1])
                 est = estimate_motion(t[keep], p[keep], e[keep], cfg)
                 fit_s.append(time.perf_counter() - t0)
                 if not isinstance(est, MotionEstimate):

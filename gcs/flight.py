@@ -200,7 +200,7 @@ class Flight:
         self._estimate_text = "waiting for deck poses"
         self._waiting_since_ns: int | None = None   # the first plan request
         self._hover_since_ns: int | None = None
-        self._rig_disturbed: dict[int, int | None] = {}   # since -> until (monotonic ns) of the rig's stalls
+        self._rig_disturbed: dict[float, float | None] = {}   # since -> until (monotonic s) of the rig's stalls
         self._last_sp_ns = None
         self._ground_p = None
         self._climb_from = None
@@ -620,10 +620,9 @@ class Flight:
                 h = self.mocap.history(s.deck_body, window_s=window)
                 dist = getattr(self.rig, "disturbed_ns", None)
                 if dist is not None:     # a rig stall and its catch-up are not the motion that follows
-                    self._rig_disturbed[dist[0]] = dist[1]
+                    self._rig_disturbed[dist[0] * 1e-9] = None if dist[1] is None else dist[1] * 1e-9
                 if self._rig_disturbed and len(h.t_s):
-                    keep = outside_rig_disturbances(h.t_s, [(a * 1e-9, None if b is None else b * 1e-9)
-                                                            for a, b in self._rig_disturbed.items()], ts)
+                    keep = outside_rig_disturbances(h.t_s, self._rig_disturbed.items(), ts)
                     h = replace(h, t_s=h.t_s[keep], p_world_m=h.p_world_m[keep], q_world_body=h.q_world_body[keep])
                 if len(h.t_s) >= 10:
                     estimator.submit(h.t_s, h.p_world_m, h.q_world_body)
