@@ -23,6 +23,7 @@ class Client:
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
         self.port = self.conn.port.getsockname()[1]
         self.texts: list[str] = []
+        self.last_sent_t = float("nan")     # monotonic s of the last attitude setpoint sent
 
     def wait(self, type_, timeout_s=3.0, cond=lambda m: True):
         end = time.monotonic() + timeout_s
@@ -58,6 +59,7 @@ class Client:
     def attitude(self, euler_enu=(0.0, 0.0, 0.0), thrust=0.5):
         q = frames.q_enu_flu_to_q_ned_frd(frames.euler_to_quat(euler_enu))
         self.conn.mav.set_attitude_target_send(0, 1, 1, 0b00000111, [float(x) for x in q], 0.0, 0.0, 0.0, thrust)
+        self.last_sent_t = time.monotonic()
 
     def stream(self, seconds, thrust=0.3, rate_hz=20.0):
         """Send attitude setpoints at rate_hz for ``seconds`` while reading; returns what came in."""
@@ -181,8 +183,10 @@ def test_offboard_entry_needs_a_stream_then_loss_falls_back_to_land(vehicle):
     assert lp.z < -0.5, (lp.z, ep.state)            # up is negative down
     es = [m for m in got if m.get_type() == "EXTENDED_SYS_STATE"][-1]
     assert es.landed_state == M.MAV_LANDED_STATE_IN_AIR
-    # stop streaming: after COM_OF_LOSS_T = 1 s it must switch to AUTO.LAND, not before 0.9 s
-    t_stop = time.monotonic()
+    # stop streaming: after COM_OF_LOSS_T = 1 s it must switch to AUTO.LAND, not before 0.9 s.
+    # The loss is timed from the last setpoint sent: the stream's loop ends up to one send period
+    # (50 ms) plus one read timeout after it.
+    t_stop = client.last_sent_t
     hb = client.wait("HEARTBEAT", 3.5, lambda m: mode_of(m) == "AUTO.LAND")
     assert hb is not None
     t_switch = time.monotonic() - t_stop
@@ -217,7 +221,7 @@ def test_offboard_loss_with_hold_failsafe_holds_position():
         client.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.5, M.MAV_PARAM_TYPE_REAL32)
         client.stream(0.8, thrust=0.45)       # climb
         client.stream(0.7, thrust=0.30)
-        t_stop = time.monotonic()
+        t_stop = client.last_sent_t           # the loss counts from the last setpoint, not the loop's end
         while ep.failsafe_count == 0 and time.monotonic() - t_stop < 2.0:
             time.sleep(0.01)
         assert 0.45 < time.monotonic() - t_stop < 0.9       # COM_OF_LOSS_T set to 0.5 s over PARAM_SET
