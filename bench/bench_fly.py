@@ -41,7 +41,8 @@ def _run_figures(run_dir: Path) -> tuple[list[dict], dict]:
         "flight_replans_took_over": len(r["took_over"]),
         "flight_replan_s_p50": float(np.median(solved)) if solved else None,
         "flight_replan_s_max": float(max(solved)) if solved else None,
-        "flight_replan_end_shift_s_max": float(max(shifts)) if shifts else None}
+        "flight_replan_end_shift_s_max": float(max(shifts)) if shifts else None,
+        "flight_replan_start_jump_m_max": float(max(r["start_jump_m"])) if r["start_jump_m"] else None}
 
 
 def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = None,
@@ -105,6 +106,7 @@ def main(argv=None):
             "skipped_slots", "tick_ms_p99", "cold_solve_s", "replans", "replan_s_p50", "replan_s_p90",
             "replan_s_max", "replans_late", "flight_replans_asked", "flight_replans_solved",
             "flight_replans_took_over", "flight_replan_s_p50", "flight_replan_s_max", "flight_replan_end_shift_s_max",
+            "flight_replan_start_jump_m_max",
             "touchdown_cm", "touchdown_normal_mps", "touchdown_attitude_deg", "host_stalls", "host_stall_ms_max")
     print("\n| figure | " + " | ".join(f"run {i + 1}" for i in range(len(rows))) + " | median |")
     print("|---|" + "---|" * (len(rows) + 1))

@@ -23,7 +23,7 @@ whatever the excitation, without the steady bias that sigma-modification would a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import control
 import numpy as np
@@ -72,6 +72,9 @@ class MracDesign:
 class MracState:
     theta: np.ndarray = field(default_factory=lambda: np.zeros((N_REGRESSOR, 3)))  # (7, 3)
     x_m: np.ndarray | None = None   # (6,) reference-model state (p, v); None until adaptation starts
+    a_m: np.ndarray | None = None   # (3,) the model's acceleration over its last step (m/s^2)
+    ahead_s: float = 0.0            # how far that step carried x_m past the tick that made it (s)
+    error: np.ndarray | None = None  # (6,) x_m - x (p, v) that step adapted on (for logs)
 
 
 def design_mrac(lqr: TranslationalLqr, params: MracParams = MracParams()) -> MracDesign:
@@ -112,4 +115,4 @@ def mrac_update(design: MracDesign, state: MracState, e: np.ndarray, eta: np.nda
         # the gradient of a shared scalar is the sum over the axes; the three entries stay equal
         theta_dot[0, 0] = theta_dot[1, 1] = theta_dot[2, 2] = theta_dot[0, 0] + theta_dot[1, 1] + theta_dot[2, 2]
     theta = np.clip(state.theta + dt_s * theta_dot, -design.bound, design.bound)
-    return MracState(theta, state.x_m)
+    return replace(state, theta=theta)

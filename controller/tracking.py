@@ -151,6 +151,8 @@ class ControllerConfig:
     mrac: MracDesign | None        # None: LQR alone
     g_mps2: float = G_MPS2
     att_p: tuple[float, float, float] = (10.0, 10.0, 2.8)  # 1/s, for body_rate_cmd_radps (rate mode)
+    model_step_s: float = 0.01     # the MRAC reference model's step (the loop's period); the longest adaptation step
+    model_restart_s: float = 0.25  # a tick this long after the last restarts the reference model at the measurement
 
 
 @dataclass(frozen=True)
@@ -209,21 +211,36 @@ def _limit_tilt(F: np.ndarray, tilt_max_rad: float) -> np.ndarray:
 
 def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: VehicleMeasurement, e: np.ndarray,
            a_ref: np.ndarray, eta: np.ndarray, dt_s: float) -> MracState:
-    """Eq. (23) on the model-following error, then one step of the reference model."""
+    """Eq. (23) on the model-following error, then one step of the reference model.
+
+    Each step carries the model one ``model_step_s`` ahead, as the vehicle flies the command of
+    this tick until the next. When the next tick comes later (a stall of the loop: ``dt_s`` is the
+    real time since the last one) the model first flies the rest of the interval on its last
+    acceleration, as the vehicle held its last setpoint, so that both are compared at the same
+    instant. Left one period behind per stall, the model's lag read as a model error and the
+    gains pushed the vehicle off the plan (80 ms stalls on lab-deck: contact 0.2-0.5 s early at
+    5-13 deg, bench/RESULTS.md). Beyond ``model_restart_s`` it restarts at the measured state."""
+    h = cfg.model_step_s
     if not cfg.mrac.params.reference_model:
-        return mrac_update(cfg.mrac, mrac, e, eta, dt_s)
+        return mrac_update(cfg.mrac, mrac, e, eta, min(dt_s, h))
     x = np.concatenate([meas.position_m, meas.velocity_mps])
-    x_m = x if mrac.x_m is None else mrac.x_m
-    mrac = mrac_update(cfg.mrac, replace(mrac, x_m=x_m), x_m - x, eta, dt_s)
+    x_m = mrac.x_m
+    if x_m is None or dt_s > cfg.model_restart_s:
+        x_m = x                                 # (re)started where the vehicle is
+    elif mrac.a_m is not None and dt_s != mrac.ahead_s:
+        rest = dt_s - mrac.ahead_s              # < 0 for an early tick: the same motion, back
+        x_m = np.concatenate([x_m[:3] + x_m[3:] * rest + 0.5 * mrac.a_m * rest * rest, x_m[3:] + mrac.a_m * rest])
+    mrac = mrac_update(cfg.mrac, replace(mrac, x_m=x_m, error=x_m - x), x_m - x, eta, min(dt_s, h))
     x_star = np.concatenate([ref.position_m, ref.velocity_mps])
     a_m = a_ref + cfg.lqr.K_acc @ (x_star - x_m)
-    v_m = x_m[3:] + a_m * dt_s                 # semi-implicit Euler: stable at 100 Hz for these gains
-    return replace(mrac, x_m=np.concatenate([x_m[:3] + v_m * dt_s, v_m]))
+    v_m = x_m[3:] + a_m * h                    # semi-implicit Euler: stable at 100 Hz for these gains
+    return replace(mrac, x_m=np.concatenate([x_m[:3] + v_m * h, v_m]), a_m=a_m, ahead_s=h)
 
 
 def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s: float,
          adapt: bool = True) -> tuple[ControllerState, AttitudeSetpoint]:
-    """One tick of the tracking controller. ``adapt=False`` freezes the MRAC gains (on the ground)."""
+    """One tick of the tracking controller; ``dt_s`` (s) is the time since the previous tick (the
+    loop's period, longer after a stall). ``adapt=False`` freezes the MRAC gains (on the ground)."""
     cfg = state.config
     e = np.concatenate([np.asarray(ref.position_m) - meas.position_m, np.asarray(ref.velocity_mps) - meas.velocity_mps])
     a_ref = np.asarray(ref.acceleration_mps2, float)
@@ -237,7 +254,7 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
         if adapt:
             mrac = _adapt(cfg, mrac, ref, meas, e, a_ref, eta, dt_s)
         elif mrac.x_m is not None:
-            mrac = replace(mrac, x_m=None)   # restart the reference model where the vehicle is
+            mrac = replace(mrac, x_m=None, a_m=None, error=None)   # restart the reference model where the vehicle is
     a_cmd = a_cmd + a_ad
     F = _limit_tilt(cfg.mass_kg * (a_cmd + np.array([0.0, 0.0, cfg.g_mps2])), cfg.tilt_max_rad)
     thrust = float(np.clip(np.linalg.norm(F), cfg.thrust_min_n, cfg.thrust_max_n))
@@ -252,6 +269,13 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
                           ff + attitude_error_rates(meas.q_world_body, q_sp, cfg.att_p))
     new = replace(state, mrac=mrac, rms_accum_m2=state.rms_accum_m2 + float(e[:3] @ e[:3]), ticks=state.ticks + 1)
     return new, sp
+
+
+def model_error_m(state: ControllerState) -> list[float]:
+    """The MRAC's model-following error at its last step, reference model less vehicle position
+    (m, world): what the gains adapted on; NaN while the model is not running (for logs)."""
+    e = state.mrac.error
+    return [math.nan] * 3 if e is None else [float(v) for v in e[:3]]
 
 
 def press_into_deck(ref: Reference, deck_normal_world, t_to_go_s: float, depth_m: float = 0.03,

@@ -214,9 +214,11 @@ def in_flight_replans(data: FlightData) -> dict:
     """The replans asked after the landing's ``start`` event: ``asked`` (their plan ids), the solve
     times of those ``solved`` (s), ``took_over`` (the plans that started after the landing's
     start) and, for each of those, ``end_shift_s``: how far from the started plan's end it lands
-    (a time-consistent hand-over: ~0). Empty when there was no start."""
+    (a time-consistent hand-over: ~0), and ``start_jump_m``: how far its first position is from
+    the plan before it (by start time) at that instant (a replan that starts on the flown plan: ~0).
+    Empty when there was no start."""
     starts = [e.t_s for e in data.events if e.kind == T.EVENT_START]
-    out = {"asked": [], "solved_s": [], "took_over": [], "end_shift_s": []}
+    out = {"asked": [], "solved_s": [], "took_over": [], "end_shift_s": [], "start_jump_m": []}
     if not starts:
         return out
     t_start = starts[0]
@@ -229,6 +231,14 @@ def in_flight_replans(data: FlightData) -> dict:
     if started:
         end = started[-1].t0_s + started[-1].t_f_s
         out["end_shift_s"] = [p.t0_s + p.t_f_s - end for p in out["took_over"]]
+    for p in out["took_over"]:
+        prev = None
+        for q in data.plans:      # the latest start before p's; of equal ones the last logged
+            if t_start - 1e-6 <= q.t0_s < p.t0_s - 1e-6 and (prev is None or q.t0_s >= prev.t0_s):
+                prev = q
+        t = p.t0_s - prev.t0_s
+        at = [np.interp(t, prev.traj.t_s, prev.traj.position_m[:, i]) for i in range(3)]
+        out["start_jump_m"].append(float(np.linalg.norm(p.traj.position_m[0] - np.asarray(at))))
     return out
 
 

@@ -26,7 +26,8 @@ import numpy as np
 
 from controller.model import G_MPS2
 from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, descent_reference,
-                                 make_controller, predict_measurement, press_into_deck, step as controller_step)
+                                 make_controller, model_error_m, predict_measurement, press_into_deck,
+                                 step as controller_step)
 from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
@@ -181,6 +182,7 @@ class Flight:
         self.rig = rig
         self.clock_ns = clock_ns
         self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
+        self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
         self.phase = "arming"
         self.phase_t_ns = clock_ns()
         self.t_start_ns = clock_ns()
@@ -294,6 +296,10 @@ class Flight:
             return False
         tel = link.telemetry
         snap = self.mocap.snapshot()
+        # the tick's time from here on is after its inputs were read: a tick held up reading them
+        # (a GIL or host stall) computes its reference for when it computes, not for when it began
+        # (80 ms held up in the landing, the first setpoint after was 5 cm off the vehicle)
+        now = max(now, self.clock_ns())
         meas, v_age = self._measure(snap, now)
         deck, d_age = self._deck(snap, now)
         while self._incoming:
@@ -335,7 +341,11 @@ class Flight:
             return False
         sp = None
         if ref is not None and meas is not None:
-            self.ctrl, sp = controller_step(self.ctrl, ref, meas, 1.0 / s.rate_hz,
+            # the time since the last step, not the nominal period: after a stall of this loop the
+            # controller's reference model must be carried over the whole gap (controller.tracking._adapt)
+            dt_s = 1.0 / s.rate_hz if self._last_step_ns is None else (now - self._last_step_ns) * 1e-9
+            self._last_step_ns = now
+            self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
                                             adapt=self.phase in ("hover", "execute", "follow") and tel.armed)
             thrust = sp.thrust_normalized
             if self.phase == "touchdown" or (self.phase == "arming" and not self._offboard_ok(tel)) \
@@ -364,6 +374,8 @@ class Flight:
                 self.rec.log("/controller", {"position_error_m": list(map(float, ref.position_m - meas.position_m)),
                                              "velocity_error_mps": list(map(float, ref.velocity_mps - meas.velocity_mps)),
                                              "adaptive_accel_mps2": list(map(float, sp.accel_adaptive_mps2)),
+                                             # the MRAC adapts on this: its reference model's position less the vehicle's
+                                             "model_error_m": model_error_m(self.ctrl),
                                              "phase": self.phase}, t_mono_ns=now)
         if meas is not None and k % s.odometry_every == 0 and v_age < s.limits.mocap_stale_s:
             try:
@@ -666,6 +678,14 @@ class Flight:
                 # from a moving start a warm replan takes 0.5-0.9 s (a refresh in the hover, 0.05-0.1 s)
                 lead = max(s.handover_lead_s, 1.2 * max(replan)) if replan else s.first_replan_lead_s
                 t_h = now + int(lead * 1e9)
+                pending = self._pending
+                if pending is not None:
+                    # a plan waiting for its start flies at t_h if it starts before: start on it
+                    # (started on the plan flying now, a replan asked in that wait began 4 cm off
+                    # the vehicle); one that starts later would be replaced unflown: wait for it
+                    if pending.t0_ns > t_h:
+                        continue
+                    plan = pending
                 t_plan = (t_h - plan.t0_ns) * 1e-9
                 if plan.traj.t_f_s - t_plan < s.no_replan_last_s:
                     continue

@@ -121,7 +121,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    lookahead_s: float = 0.0, press_depth_m: float = 0.03, measurement_delay_ticks: int = 0,
                    position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
                    setpoint_mode: str = "attitude+rates", predict_s: float = 0.0,
-                   rate_lead_s: float = 0.0) -> FlightResult:
+                   rate_lead_s: float = 0.0, loop_gaps_s: tuple[tuple[float, float], ...] = ()) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
@@ -137,6 +137,10 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
 
     The controller sees the true state ``measurement_delay_ticks`` controller ticks old, with
     Gaussian noise of ``position_noise_m`` and ``velocity_noise_mps`` (mocap latency and jitter).
+
+    ``loop_gaps_s``: (start, duration) pairs (s, plan clock) in which the controller does not run
+    and the autopilot keeps the last setpoint (a stall of the ground station's loop); the next
+    step is told the time since the previous one, as the flight does.
 
     ``setpoint_mode`` is what the autopilot does with SET_ATTITUDE_TARGET: "attitude+rates" (the
     issue's model: attitude with body-rate feed-forward), "attitude" (what PX4 really does when an
@@ -171,6 +175,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     history: list[VehicleState] = []
     rng = np.random.default_rng(seed)
     last_c = G
+    t_last_step = None
+    cmd = None
     while k * dt_c < t_end - 1e-9 and contact is None:
         t = k * dt_c     # plan clock; the vehicle's clock is the same (it starts at -t_hover_s)
         if t < 0.0:
@@ -190,16 +196,19 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         meas = VehicleMeasurement(p_meas, v_meas, seen.q_world_body, seen.omega_body_radps)
         if predict_s > 0.0:
             meas = predict_measurement(meas, last_c, predict_s)
-        ctrl, sp = controller_step(ctrl, ref, meas, dt_c)
-        last_c = sp.thrust_n / ctrl.config.mass_kg
+        stalled = cmd is not None and any(g0 - 1e-9 <= t < g0 + gd - 1e-9 for g0, gd in loop_gaps_s)
+        if not stalled:
+            ctrl, sp = controller_step(ctrl, ref, meas, dt_c if t_last_step is None else t - t_last_step)
+            t_last_step = t
+            last_c = sp.thrust_n / ctrl.config.mass_kg
+            if setpoint_mode == "rates":
+                cmd = AttitudeCommand(None, sp.body_rate_cmd_radps, sp.thrust_normalized)
+            else:
+                cmd = AttitudeCommand(sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized)
         err = float(np.linalg.norm(ref.position_m - s.p_world_m))
         if 0.0 <= t <= traj.t_f_s:
             sq += err * err; cnt += 1; emax = max(emax, err)
-        ts.append(t); ps.append(s.p_world_m); rs.append(ref.position_m); th.append(sp.thrust_normalized)
-        if setpoint_mode == "rates":
-            cmd = AttitudeCommand(None, sp.body_rate_cmd_radps, sp.thrust_normalized)
-        else:
-            cmd = AttitudeCommand(sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized)
+        ts.append(t); ps.append(s.p_world_m); rs.append(ref.position_m); th.append(cmd.thrust_normalized)
         for _ in range(n_sub):
             aps, throttle = autopilot_step(aps, cmd, s.q_world_body, s.omega_body_radps, dt_p, ap)
             r = vehicle_step(s, throttle, truth, dt_p, wind, surfaces)

@@ -67,9 +67,10 @@ def test_translational_lqr_is_three_decoupled_double_integrators():
     off = lqr.K.copy()
     off[1, [0, 3]] = off[0, [1, 4]] = off[2, [2, 5]] = 0.0
     assert np.abs(off).max() < 1e-9
-    # as accelerations the vertical loop does not depend on the mass
+    # as accelerations the vertical loop does not depend on the mass (the cross terms are rounding
+    # noise, ~1e-15, whose digits change with the BLAS: compared absolutely)
     lqr2 = design_translational_lqr(2 * m, w)
-    np.testing.assert_allclose(lqr.K_acc, lqr2.K_acc, rtol=1e-8)
+    np.testing.assert_allclose(lqr.K_acc, lqr2.K_acc, rtol=1e-8, atol=1e-12)
     assert np.all(np.linalg.eigvals(lqr.A_cl).real < 0)
 
 

@@ -299,3 +299,97 @@ def test_rate_lead_brings_the_touchdown_attitude_to_the_deck():
             att[lead].append(math.degrees(res.contact.attitude_error_rad))
     assert max(att[0.05]) < 5.0 and np.median(att[0.05]) < 3.0, att
     assert np.median(att[0.0]) > 1.5 * np.median(att[0.05]), att
+
+
+def _sine_reference(t_s: float) -> Reference:
+    amp_m, w = np.array([0.6, 0.3, 0.4]), 2.0
+    return Reference(amp_m * np.sin(w * t_s) + [0.0, 0.0, 1.0], amp_m * w * np.cos(w * t_s),
+                     -amp_m * w * w * np.sin(w * t_s))
+
+
+def _fly_ideal(vehicle, stalls_s=()):
+    """A vehicle that gets exactly the commanded acceleration (the controller's own model) flying
+    a 2 rad/s sine for 4 s; in a stall (start, duration) the controller does not run, the vehicle
+    keeps the last command and the next step is told the time since the previous one, as the
+    flight's loop does. Returns (largest |Theta|, largest position error m)."""
+    c = make_controller(vehicle)
+    r0 = _sine_reference(0.0)
+    p, v, a_cmd = r0.position_m.copy(), r0.velocity_mps.copy(), np.zeros(3)
+    t_last, e_max = None, 0.0
+    for k in range(400):
+        t = k * 0.01
+        if not any(s <= t < s + d - 1e-9 for s, d in stalls_s):
+            c, sp = step(c, _sine_reference(t), VehicleMeasurement(p.copy(), v.copy()),
+                         0.01 if t_last is None else t - t_last)
+            a_cmd, t_last = sp.accel_cmd_mps2, t
+        for _ in range(10):
+            v = v + a_cmd * 0.001
+            p = p + v * 0.001
+        e_max = max(e_max, float(np.linalg.norm(p - _sine_reference(t + 0.01).position_m)))
+    return float(np.abs(c.mrac.theta).max()), e_max
+
+
+def test_a_loop_stall_is_no_model_error(vehicle):
+    """Told the real time since its last step, the MRAC flies its reference model through a stall
+    of the loop as the vehicle flew it (on the last command): the gains move as little as without
+    one. Stepping the model by one period whatever the time (the flight's old way) left it 70 ms
+    behind after each 80 ms stall and the gains drifted 13x as far (0.070 against 0.0055), the
+    vehicle 5 cm off; integrating the whole stall in one Euler step and adapting over all of it,
+    3.4x and 1.8 cm."""
+    theta0, e0 = _fly_ideal(vehicle)
+    theta, e = _fly_ideal(vehicle, ((1.0, 0.08), (2.03, 0.08), (3.1, 0.05)))
+    assert theta0 < 0.01 and e0 < 0.005, (theta0, e0)     # the vehicle is the model: little to adapt
+    assert theta < 1.5 * theta0, (theta, theta0)          # (0.0057 against 0.0055 on the dev machine)
+    assert e < 0.005, e                                   # (2.6 mm; 3.8 mm without the stalls)
+
+
+def test_a_stall_longer_than_the_restart_limit_restarts_the_reference_model(vehicle):
+    c = make_controller(vehicle)
+    meas = VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3))
+    c, _ = step(c, Reference.hold((0.0, 0.0, 1.0)), meas, 0.01)
+    far = VehicleMeasurement(np.array([0.5, 0.0, 1.2]), np.array([0.3, 0.0, 0.0]))
+    ref = Reference.hold((0.5, 0.0, 1.2))
+    theta = c.mrac.theta.copy()
+    # 0.3 s unseen (beyond model_restart_s): the model starts again from the measurement, one period on
+    c1, _ = step(c, ref, far, 0.3)
+    x_m = c1.mrac.x_m
+    np.testing.assert_allclose(x_m[:3], far.position_m + 0.01 * x_m[3:], atol=1e-12)
+    assert np.linalg.norm(x_m[3:] - far.velocity_mps) < 0.01 * 10.0     # one 10 ms step of at most 10 m/s^2
+    np.testing.assert_allclose(c1.mrac.theta, theta, atol=1e-12)       # no model error at the restart
+    # 0.2 s (within the limit): the model flew on from where it was, on its last acceleration (the
+    # hold's: none), and is compared with the vehicle there
+    c2, _ = step(c, ref, far, 0.2)
+    np.testing.assert_allclose(c2.mrac.x_m[:3], [0.0, 0.0, 1.0], atol=0.01 * 10.0 * 0.01)
+
+
+def test_loop_gaps_near_the_deck_do_not_cost_the_touchdown():
+    """lab-deck's flyable plan flown as the flight flies it (rate mode, 30 ms latency predicted,
+    rates led, 1 cm press) with one 80 ms stall of the loop at each of seven instants in the last
+    2 s: every flight touches within 0.1 s of t_f and within the controller issue's aims (with no
+    stall -0.02 s, 0.4 cm, 1.2 deg on the dev machine; with one, -0.04..+0.02 s, at most 1.25 cm
+    and 2.7 deg). Before the reference model flew through stalls, the same stalls brought contact
+    0.2-0.54 s early at 4.7-13 deg (the flight's fixed step), or 1.3-3.0 cm off and up to 0.16 s
+    late (one Euler step over the stall)."""
+    from planner.api import plan
+    from planner.flyable import flyable
+    from sim.vehicle import vehicle_params_from_scenario
+    from sim.vehicle_closed_loop import fly_trajectory
+    sc0 = load_scenario(scenarios_dir() / "lab-deck.toml")
+    sc = flyable(sc0)
+    r = plan(sc, 100)
+    assert r.solved
+    traj = r.trajectory
+    truth = vehicle_params_from_scenario(sc0.vehicle)
+    for before_s in (None, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0):
+        gaps = () if before_s is None else ((traj.t_f_s - before_s, 0.08),)
+        res = fly_trajectory(traj, sc, truth, make_controller(sc0.vehicle), t_hover_s=2.0, setpoint_mode="rates",
+                             measurement_delay_ticks=3, predict_s=0.03, press_depth_m=0.01, rate_lead_s=0.05,
+                             loop_gaps_s=gaps)
+        c = res.contact
+        assert res.landed_on_deck, (before_s, c)
+        if gaps:   # the stall held the last setpoint: no new thrust in it
+            held = res.thrust_normalized[(res.t_s >= gaps[0][0] - 1e-9) & (res.t_s < gaps[0][0] + 0.08 - 1e-9)]
+            assert held.size == 8 and np.ptp(held) == 0.0
+        dt_s, att_deg = c.t_s - traj.t_f_s, math.degrees(c.attitude_error_rad)
+        assert abs(dt_s) < 0.1 and c.position_error_plane_m < 0.03 and att_deg < 3.0, (before_s, dt_s, c)
+        assert -0.15 <= c.relative_normal_speed_mps < 0.0, (before_s, c)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from flightlog import topics as T
-from flightlog.metrics import (ReviewParams, active_plan_reference, mocap_metrics, outcome, review_metrics,
-                               setpoint_metrics, velocity_before)
+from flightlog.metrics import (ReviewParams, active_plan_reference, in_flight_replans, mocap_metrics, outcome,
+                               review_metrics, setpoint_metrics, velocity_before)
 from flightlog.review import review_run
 from flightlog.series import (EventRecord, FlightData, PlanRecord, PoseSeries, QualitySeries, SetpointSeries)
 from flightlog.synthetic import poly_eval, write_synthetic_flight
@@ -173,6 +173,26 @@ def test_active_plan_reference_switches_to_the_latest_plan():
     assert ref[1] == pytest.approx([1.0, 0.5, 0.0])                # plan 0, 0.5 s into it
     assert ref[2] == pytest.approx([5.0, 0.5, 0.0])                # plan 1 took over at t = 1 s
     assert ref[3] == pytest.approx([5.0, 1.9, 0.0])
+
+
+def test_in_flight_replans_measure_the_hand_over_against_the_plan_before():
+    ts = np.linspace(0, 2, 21)
+
+    def plan(t0, x0, t_f):   # along x at 1 m/s from x0, landing at t0 + t_f
+        tr = Trajectory(ts, np.column_stack([x0 + ts, 0 * ts, 0 * ts]), np.zeros((21, 3)), np.zeros((21, 3)),
+                        np.zeros((21, 3)), np.zeros((21, 3)), np.ones(21), np.zeros((21, 3)))
+        return PlanRecord(t0, t_f, 0.5, "solved", tr, None)
+    # a refresh at the start instant, a replan on it (0.5 s in: x 0.5), one 3 cm off the one before it
+    plans = (plan(0.0, 0.0, 2.0), plan(0.0, 0.0, 2.0), plan(0.5, 0.5, 1.5), plan(1.2, 1.23, 0.85))
+    ev = (EventRecord(0.0, T.EVENT_START, "landing plan starts", {}),
+          EventRecord(0.1, "plan_request", "", {"plan": 3}), EventRecord(0.45, T.EVENT_REPLAN, "", {"plan": 3,
+                                                                                                   "status": "solved",
+                                                                                                   "solve_time_s": 0.35}))
+    r = in_flight_replans(_empty(plans=plans, events=ev))
+    assert r["asked"] == [3] and r["solved_s"] == [0.35]
+    assert [p.t0_s for p in r["took_over"]] == [0.5, 1.2]
+    assert r["end_shift_s"] == pytest.approx([0.0, 0.05])
+    assert r["start_jump_m"] == pytest.approx([0.0, 0.03])     # plan 3 was at x = 0.5 + 0.7 there
 
 
 def test_outcome_precedence():

@@ -64,3 +64,75 @@ def _assert_replans_in_flight_are_time_consistent(run_dir):
     assert len(r["end_shift_s"]) == len(r["took_over"])         # measured against the plan that started
     for p, shift in zip(r["took_over"], r["end_shift_s"]):
         assert abs(shift) < 0.1, (p.t0_s, p.t_f_s, shift)
+    # ... and starts where the plan it replaced was then (one asked while a plan waited for its
+    # start began on the plan before that: the reference jumped 4 cm at its hand-over)
+    assert len(r["start_jump_m"]) == len(r["took_over"])
+    assert max(r["start_jump_m"]) < 0.002, r["start_jump_m"]
+
+
+def _controller_log(run_dir):
+    """/setpoint publish times (ns) and /controller's [(t ns, |model error| m, |position error| m)]."""
+    import json
+    from mcap.reader import make_reader
+    sp, rows = [], []
+    with open(run_dir / "run.mcap", "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages(topics=["/setpoint", "/controller"]):
+            if ch.topic == "/setpoint":
+                sp.append(m.publish_time)
+                continue
+            d = json.loads(m.data)
+            e = d.get("model_error_m")
+            if e is not None and all(x is not None and math.isfinite(x) for x in e):   # NaN is logged as null
+                rows.append((m.publish_time, math.sqrt(sum(x * x for x in e)),
+                             math.sqrt(sum(x * x for x in d["position_error_m"]))))
+    return sp, rows
+
+
+def test_a_stall_of_the_flight_loop_in_the_landing_reads_as_no_model_error(tmp_path):
+    """The flight's loop held up 80 ms once, 0.8 s into lab-deck's landing (a tick held up reading
+    mocap, as in a GIL or host stall): the controller is told the time since its last step, its MRAC
+    reference model flies through the stall as the vehicle did, and its model-following error
+    after the stall stays as small as before it. Stepped one period per tick whatever the time,
+    the model fell 70 ms behind the vehicle there (centimetres at the landing's speed) and the
+    gains adapted on that, which took the vehicle off the plan (controller/test_tracking.py)."""
+    import time
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+
+    def attempt(i):
+        box = {}
+
+        def on_flight(flight):
+            snapshot = flight.mocap.snapshot
+
+            def stalling_snapshot():
+                if "t_ns" not in box and flight.phase == "execute" and time.monotonic_ns() - flight.phase_t_ns > 8e8:
+                    box["t_ns"] = time.monotonic_ns()
+                    time.sleep(0.08)
+                return snapshot()
+            flight.mocap.snapshot = stalling_snapshot
+
+        report, truth = dry_run(sc, log_dir=tmp_path / f"logs{i}", settings=FlightSettings(max_flight_s=60.0),
+                                workdir=tmp_path / f"world{i}", on_flight=on_flight)
+        return report, truth, box
+
+    def check(out):
+        report, _, box = out
+        assert "t_ns" in box, f"the stall was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
+
+    report, truth, box = fly_unless_host_stalled(attempt, None, check=check)
+    assert report.outcome == "landed", report.outcome
+    sp, rows = _controller_log(report.run_dir)
+    t0 = box["t_ns"]
+    after = [t for t in sp if t > t0]
+    gap_s = (after[0] - max(t for t in sp if t <= t0)) * 1e-9
+    assert 0.08 <= gap_s < 0.12, gap_s                       # the loop did stall, once
+    before = [e for t, e, _ in rows if t0 - 6e8 <= t <= t0]
+    since = [e for t, e, _ in rows if after[0] <= t <= after[0] + 5e8]
+    assert len(before) > 40 and len(since) > 40, (len(before), len(since))
+    # (7-11 mm after, 5.5 mm before in two runs on the dev machine; 17 mm at most elsewhere in the
+    # landing, the inner loop's lag. Stepped one period per tick: 140 mm right after the stall.)
+    assert max(since) < 0.03, (max(before), max(since))
+    # the held-up tick itself tracked the plan at the time it computed (its reference taken for
+    # the tick's start, it was 51 mm off the measurement read 80 ms later)
+    track = [p for t, _, p in rows if t0 - 1e8 <= t <= after[0] + 5e8]
+    assert max(track) < 0.03, max(track)
