@@ -499,8 +499,8 @@ class CiA402Emulator:
     def inject_emcy(self, code: int = EMCY_OVERCURRENT) -> None:
         """A drive fault with its EMCY frame (default 0x2310, over-current)."""
         with self.lock:
-            self.model.advance_to(self.clock())
-            emcy = self.model.inject_fault(code)
+            emcy = self.model.advance_to(self.clock())
+            emcy += self.model.inject_fault(code)
             self._send_emcy(emcy)
 
     def stop_heartbeat(self) -> None:
@@ -545,8 +545,10 @@ class CiA402Emulator:
             self._set_consumer(int(value))
             return
         with self.lock:
-            self.model.advance_to(self.clock())
-            emcy = self.model.write(index, subindex, value)
+            # a fault that the catch-up finds (a following error) sends its EMCY here, before any
+            # TPDO shows the new state (it was dropped, and the rig saw only the state change)
+            emcy = self.model.advance_to(self.clock())
+            emcy += self.model.write(index, subindex, value)
             self._send_emcy(emcy)
 
     def _set_consumer(self, value: int) -> None:

@@ -65,6 +65,7 @@ BODIES = (("vehicle", 1), ("deck", 2))
 VEHICLE_TRUTH_HZ = 250.0
 DECK_TRUTH_HZ = 250.0
 MOCAP_STALE_S = 0.5          # truth older than this: the body is sent untracked
+LOOP_STALL_S = 0.05          # the vehicle's loop not run this long is reported (``loop_stalls``)
 DECK_EXTRAPOLATE_S = 0.1     # the vehicle extrapolates the deck this far past its newest sample, then holds it
 PROFILE_CHECK_S = 60.0       # how much of a scenario's motion the rig must play (s)
 _ROOT = Path(__file__).resolve().parent.parent
@@ -308,6 +309,10 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
         t0_ns = time.monotonic_ns()
         history: list[dict] = []
         contacts: list[dict] = []
+        # [monotonic s, gap s] where this loop did not run for LOOP_STALL_S or more: the software
+        # vehicle, and its truth to mocap, stood still (a real vehicle does not), so a flight's
+        # mocap-stale there tells of this machine, not of the ground station (tests/host_stall.py)
+        loop_stalls: list[list[float]] = []
 
         def report(why: str) -> None:
             s = ep.state
@@ -316,6 +321,7 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
                 "t0_monotonic_ns": t0_ns, "armed": ep.armed, "mode": ep.mode_name(), "history": history,
                 "contacts": contacts, "failsafe_count": ep.failsafe_count, "setpoints_received": ep.setpoints_received,
                 "deck_truth_received": rx.received, "statustexts": ep.statustexts[-50:],
+                "loop_stalls": loop_stalls[-50:],
                 "state": {"t_s": s.t_s, "p_world_m": [float(x) for x in s.p_world_m],
                           "v_world_mps": [float(x) for x in s.v_world_mps],
                           "q_world_body": [float(x) for x in s.q_world_body],
@@ -341,9 +347,13 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
         truth_period_ns = int(1e9 / VEHICLE_TRUTH_HZ)
         next_truth_ns = 0
         next_t = clock()
+        prev = None
         while not should_stop():
             rx.poll()
             now = clock()
+            if prev is not None and now - prev >= LOOP_STALL_S:
+                loop_stalls.append([prev, now - prev])
+            prev = now
             ep.poll(now)
             s = ep.state
             t_state_ns = int((ep.t0_s + (s.t_s - ep.sim_t0)) * 1e9)

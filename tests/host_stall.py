@@ -2,7 +2,8 @@
 
 The flight takes the failsafe it must when the whole host stalls (sim.host_stall), and a test
 expecting a landing then fails on the host, not on the code. :func:`fly_unless_host_stalled` flies
-again, once, only when the witness saw the host stall during a flight that ended on a stall-type failsafe other
+again, once, only when the witness saw the host stall (or the software vehicle's own loop stood
+still, ``loop_stalls`` in its report) during a flight that ended on a stall-type failsafe other
 than the one the test provokes, or whose reaction time the test's ``check`` refused; every such
 retry is reported as a warning. A second failure stands.
 """
@@ -16,6 +17,15 @@ from sim.host_stall import HostStallWitness
 STALL_CAUSES = ("mocap_stale", "heartbeat_lost", "rig_fault", "tracking_error")
 
 
+def world_stalls(out, min_gap_s: float) -> list[tuple[float, float]]:
+    """The software vehicle's own loop stalls (monotonic s, gap s) >= ``min_gap_s`` from the truth
+    report in ``out[1]`` (sim.world's ``loop_stalls``), if there is one: a world that stood still
+    is this machine's stall as much as one the witness sees (the witness, a process asleep most of
+    the time, is scheduled when a busy one is not)."""
+    truth = out[1] if len(out) > 1 and isinstance(out[1], dict) else {}
+    return [(float(t), float(g)) for t, g in truth.get("loop_stalls", ()) if g >= min_gap_s]
+
+
 def fly_unless_host_stalled(fly, expect: str | None = None, tries: int = 2, check=None, min_gap_s: float = 0.06):
     """``fly(attempt) -> (report, ...)``, flown again (up to ``tries`` in all) only while the host
     stalled (>= ``min_gap_s``) during a flight that either ended on a failsafe in STALL_CAUSES
@@ -24,6 +34,7 @@ def fly_unless_host_stalled(fly, expect: str | None = None, tries: int = 2, chec
     for attempt in range(tries):
         with HostStallWitness(min_gap_s) as w:
             out = fly(attempt)
+        stalls = list(w.stalls) + world_stalls(out, min_gap_s)
         last = attempt == tries - 1
         fs = out[0].failsafe
         why = None
@@ -33,12 +44,12 @@ def fly_unless_host_stalled(fly, expect: str | None = None, tries: int = 2, chec
             try:
                 check(out)
             except AssertionError as exc:
-                if last or not w.stalls:
+                if last or not stalls:
                     raise
                 why = f"failed {str(exc).splitlines()[0] if str(exc) else 'a check'}"
-        if why is None or not w.stalls or last:
+        if why is None or not stalls or last:
             return out
-        worst = max(g for _, g in w.stalls)
+        worst = max(g for _, g in stalls)
         warnings.warn(f"dry run {why} while the host stalled {worst * 1e3:.0f} ms "
-                      f"({len(w.stalls)} stall(s) >= {w.min_gap_s * 1e3:.0f} ms): flown again")
+                      f"({len(stalls)} stall(s) >= {min_gap_s * 1e3:.0f} ms): flown again")
     return out

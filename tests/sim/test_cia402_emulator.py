@@ -190,3 +190,38 @@ def test_emulator_over_the_bus_sdo_heartbeat_pdo_mapping():
         emu.close()
         master.disconnect()
         emu_net.disconnect()
+
+
+def test_a_following_error_found_while_a_write_is_served_sends_its_emcy():
+    """The drive notices its following error while serving a write (the catch-up of its model to
+    now): the EMCY goes out then, before any TPDO could show the fault state. It was dropped, and
+    the rig saw only "drive entered FAULT REACTION ACTIVE" (once in a clean-clone suite)."""
+    ch = f"test-emu-{uuid.uuid4().hex}"
+    emu_net = canopen.Network(can.Bus(interface="virtual", channel=ch, receive_own_messages=False))
+    emu_net.connect()
+    master = canopen.Network()
+    master.connect(interface="virtual", channel=ch, receive_own_messages=False)
+    now = [100.0]
+    emu = CiA402Emulator(emu_net, 5, name="axis", clock=lambda: now[0], model=_model())
+    try:
+        node = master.add_node(5, str(default_eds_path()))
+        got = []
+        node.emcy.add_callback(got.append)
+        emu.boot()
+        with emu.lock:
+            emu.model.params.update(_model().params)   # the pure tests' tuning (following-error window 500)
+            _enable(emu.model, 1)
+            emu.model.stalled = True
+            emu.model.write(0x607A, 0, 5000)
+            emu.model.controlword(0x1F)        # a move the jammed axis cannot follow
+        now[0] += 2.0                          # the drive's own thread has not advanced it since
+        node.sdo[0x6081].raw = 1000            # any write: the model catches up to now first
+        deadline = time.monotonic() + 2.0
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [e.code for e in got] == [EMCY_FOLLOWING_ERROR]
+        assert emu.model.state in ("FAULT REACTION ACTIVE", "FAULT")
+    finally:
+        emu.close()
+        master.disconnect()
+        emu_net.disconnect()

@@ -102,3 +102,23 @@ def test_a_refused_reaction_time_stands_without_a_stall(monkeypatch):
     with pytest.raises(AssertionError, match="too slow"):
         fly_unless_host_stalled(lambda i: (SimpleNamespace(failsafe=("heartbeat_lost", "")),), "heartbeat_lost",
                                 check=check)
+
+
+def test_a_stall_of_the_software_vehicle_counts_as_the_hosts(monkeypatch):
+    """The witness saw nothing, but the software vehicle's report lists its own loop standing
+    still: flown again; a shorter stand-still than the threshold does not count."""
+    monkeypatch.setattr(host_stall, "HostStallWitness", _witness_seeing([]))
+    calls = []
+
+    def fly(stall_s):
+        def f(i):
+            calls.append(i)
+            report = SimpleNamespace(failsafe=("mocap_stale", "why") if i == 0 else None)
+            return report, {"loop_stalls": [[123.0, stall_s]]}
+        return f
+    with pytest.warns(UserWarning, match="host stalled 250 ms"):
+        out = fly_unless_host_stalled(fly(0.25))
+    assert out[0].failsafe is None and calls == [0, 1]
+    calls.clear()
+    out = fly_unless_host_stalled(fly(0.03))
+    assert out[0].failsafe[0] == "mocap_stale" and calls == [0]

@@ -368,3 +368,23 @@ def test_a_process_that_cannot_start_is_one_line(lab_deck, tmp_path):
     assert w.alive() == {"mocap": False, "vehicle": False, "rig": False}
     with pytest.raises(WorldError, match="flavour"):
         DryRunWorld(lab_deck, workdir=tmp_path, flavour="inav")
+
+
+def test_the_vehicle_reports_its_own_loop_standing_still(lab_deck, tmp_path):
+    """SIGSTOP (what a starved or stalled host does to one process) for 0.3 s: the software
+    vehicle's report lists one stand-still of about that long (shorter ones would be this shared
+    machine's own)."""
+    w = DryRunWorld(lab_deck, workdir=tmp_path)
+    ep = w.start()
+    try:
+        time.sleep(0.5)
+        pid = ep.pids["vehicle"]
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(pid, signal.SIGCONT)
+        time.sleep(0.3)
+    finally:
+        w.stop()
+    stalls = w.read_vehicle_report()["loop_stalls"]
+    long = [g for _, g in stalls if g >= 0.2]
+    assert len(long) == 1 and 0.28 <= long[0] <= 0.6, stalls
