@@ -67,7 +67,7 @@ def _assert_replans_in_flight_are_time_consistent(run_dir):
     # ... and starts where the plan it replaced was then (one asked while a plan waited for its
     # start began on the plan before that: the reference jumped 4 cm at its hand-over)
     assert len(r["start_jump_m"]) == len(r["took_over"])
-    assert max(r["start_jump_m"]) < 0.002, r["start_jump_m"]
+    assert all(j < 0.002 for j in r["start_jump_m"]), r["start_jump_m"]
 
 
 def _controller_log(run_dir):
