@@ -3,7 +3,8 @@
     .venv/bin/python -m bench.bench_loop_gap [--scenario lab-deck paper-fig6] [--gaps 0.05 0.08]
 
 The flight's flyable plan (N = 100) flown as the flight flies it (sim.vehicle_closed_loop: rate
-mode, 30 ms of mocap latency predicted, rates led 50 ms, 1 cm press) by the dry run's software
+mode, 30 ms of mocap latency predicted, rates led 50 ms, 1 cm press, not gated on the attitude
+as the flight's is since: bench_touchdown) by the dry run's software
 vehicle and autopilot, with one stall of ``gap`` s at each of 24 instants from 0.5 to 2.8 s
 before t_f: the controller does not run, the autopilot keeps the last setpoint. ``now``: the
 controller is told the time since its last step (what the flight does). ``fixed step``: it is

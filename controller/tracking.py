@@ -279,17 +279,30 @@ def model_error_m(state: ControllerState) -> list[float]:
 
 
 def press_into_deck(ref: Reference, deck_normal_world, t_to_go_s: float, depth_m: float = 0.03,
-                    window_s: float = 0.4, speed_mps: float = 0.05) -> Reference:
+                    window_s: float = 0.4, speed_mps: float = 0.05,
+                    align_rad: tuple[float, float] | None = None) -> Reference:
     """The reference moved into the deck over the last ``window_s`` before touchdown.
 
     The plan ends on the deck with zero relative velocity, a grazing contact that a lagging vehicle
     reaches late, while the deck keeps moving. Aiming ``depth_m`` below the deck surface (along
     its normal), with ``speed_mps`` of relative approach speed blended in, makes contact happen near
     t_f at a small, chosen approach speed. ``t_to_go_s`` <= 0 gives the full offset.
+
+    ``align_rad`` = (full, none): the offset only as the plan's attitude meets the deck's, in full
+    while its thrust axis is within ``full`` of the deck normal, none beyond ``none``, linear in
+    between (needs ``ref.euler_rad``). A plan still swinging into the deck's attitude is a few
+    millimetres above the deck in its last 0.2 s; pressed then, the vehicle touched early and
+    tilted against the deck (lab-deck, 8 deck phases in simulation: 2.6 / 4.7 deg median / max,
+    0.06 s early; gated at 2 / 10 deg: 1.8 / 2.4 deg, bench/RESULTS.md).
     """
     n = np.asarray(deck_normal_world, float)
     s = 1.0 if t_to_go_s <= 0.0 else max(0.0, 1.0 - t_to_go_s / window_s)
     s = s * s * (3.0 - 2.0 * s)   # smoothstep: no jump in the reference
+    if align_rad is not None and ref.euler_rad is not None and s > 0.0:
+        full, none = align_rad
+        b3 = euler_to_matrix(ref.euler_rad)[:, 2]
+        off = math.acos(min(1.0, max(-1.0, float(b3 @ n))))
+        s *= min(1.0, max(0.0, (none - off) / (none - full)))
     return replace(ref, position_m=np.asarray(ref.position_m) - depth_m * s * n,
                    velocity_mps=np.asarray(ref.velocity_mps) - speed_mps * s * n)
 

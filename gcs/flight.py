@@ -105,7 +105,8 @@ class FlightSettings:
     # descent_reference); a plan ends a few millimetres above the deck, ~0.05-0.2 s from contact
     follow_match_s: float = 0.3
     descent_below_m: float = 0.05       # the descent aims down to this far below the deck surface
-    press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s
+    press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s ...
+    press_align_deg: tuple[float, float] | None = (2.0, 10.0)   # ... as the plan's attitude meets the deck's (None: always)
     climb_away_m: float = 0.5
     climb_away_s: float = 2.0
     max_flight_s: float = 120.0         # from arming; beyond it: climb away and land
@@ -457,7 +458,9 @@ class Flight:
             if t_plan <= plan.traj.t_f_s:
                 ref = plan.sampler.reference(t_plan, rate_lead_s=s.rate_lead_s)
                 if s.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
-                    ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.press_depth_m)
+                    ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.press_depth_m,
+                                          align_rad=None if s.press_align_deg is None
+                                          else tuple(math.radians(a) for a in s.press_align_deg))
                 self._plan_state = (now, plan)
                 return ref
             if self.phase == "execute":

@@ -121,7 +121,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    lookahead_s: float = 0.0, press_depth_m: float = 0.03, measurement_delay_ticks: int = 0,
                    position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
                    setpoint_mode: str = "attitude+rates", predict_s: float = 0.0,
-                   rate_lead_s: float = 0.0, loop_gaps_s: tuple[tuple[float, float], ...] = ()) -> FlightResult:
+                   rate_lead_s: float = 0.0, loop_gaps_s: tuple[tuple[float, float], ...] = (),
+                   press_align_deg: tuple[float, float] | None = None) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
@@ -130,7 +131,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     ``ground_z_m`` is given (the paper's decks heave through z = 0). RMS and maximum position
     errors are over the plan's span [0, t_f]. Over the plan's last 0.4 s the reference is aimed
     ``press_depth_m`` into the deck at 0.05 m/s (controller.tracking.press_into_deck) so that contact comes
-    near t_f instead of grazing late.
+    near t_f instead of grazing late; with ``press_align_deg`` = (full, none) only as the plan's
+    attitude meets the deck's (the flight's default is (2, 10); None here: regardless).
 
     ``lookahead_s`` and ``rate_lead_s``: the plan's feed-forward and its body rates taken that much
     later (TrajectorySampler.reference).
@@ -184,7 +186,9 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         elif t <= traj.t_f_s:
             ref = sampler.reference(t, lookahead_s, rate_lead_s)
             if press_depth_m > 0.0:
-                ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m)
+                ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m,
+                                      align_rad=None if press_align_deg is None
+                                      else tuple(math.radians(a) for a in press_align_deg))
         else:
             ref = _deck_reference(scenario, t)
         history.append(s)

@@ -382,9 +382,12 @@ def test_loop_gaps_near_the_deck_do_not_cost_the_touchdown():
     truth = vehicle_params_from_scenario(sc0.vehicle)
     for before_s in (None, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0):
         gaps = () if before_s is None else ((traj.t_f_s - before_s, 0.08),)
+        # the press as it was when this was measured (always, not gated on the attitude: the
+        # flight's default since, test_a_press_gated_on_the_attitude_brings_contact_to_t_f). Gated,
+        # the stall 0.8 s before t_f touches at 3.3 deg (2.7 here), the other six within the aims too.
         res = fly_trajectory(traj, sc, truth, make_controller(sc0.vehicle), t_hover_s=2.0, setpoint_mode="rates",
                              measurement_delay_ticks=3, predict_s=0.03, press_depth_m=0.01, rate_lead_s=0.05,
-                             loop_gaps_s=gaps)
+                             loop_gaps_s=gaps, press_align_deg=None)
         c = res.contact
         assert res.landed_on_deck, (before_s, c)
         if gaps:   # the stall held the last setpoint: no new thrust in it
@@ -393,3 +396,50 @@ def test_loop_gaps_near_the_deck_do_not_cost_the_touchdown():
         dt_s, att_deg = c.t_s - traj.t_f_s, math.degrees(c.attitude_error_rad)
         assert abs(dt_s) < 0.1 and c.position_error_plane_m < 0.03 and att_deg < 3.0, (before_s, dt_s, c)
         assert -0.15 <= c.relative_normal_speed_mps < 0.0, (before_s, c)
+
+
+def test_the_press_waits_for_the_plans_attitude_to_meet_the_decks():
+    from controller.tracking import press_into_deck
+    n = np.array([0.0, 0.0, 1.0])
+
+    def ref(tilt_deg):
+        return Reference(np.zeros(3), np.zeros(3), np.zeros(3), euler_rad=np.array([math.radians(tilt_deg), 0.0, 0.0]))
+    gate = (math.radians(2.0), math.radians(10.0))
+    full = press_into_deck(ref(0.0), n, 0.0, depth_m=0.01, speed_mps=0.05)
+    assert full.position_m[2] == pytest.approx(-0.01) and full.velocity_mps[2] == pytest.approx(-0.05)
+    for tilt, share in ((1.0, 1.0), (6.0, 0.5), (10.0, 0.0), (20.0, 0.0)):
+        r = press_into_deck(ref(tilt), n, 0.0, depth_m=0.01, speed_mps=0.05, align_rad=gate)
+        assert r.position_m[2] == pytest.approx(-0.01 * share, abs=1e-12), tilt
+        assert r.velocity_mps[2] == pytest.approx(-0.05 * share, abs=1e-12), tilt
+    # without the plan's attitude there is nothing to wait for
+    plain = Reference(np.zeros(3), np.zeros(3), np.zeros(3))
+    assert press_into_deck(plain, n, 0.0, depth_m=0.01, align_rad=gate).position_m[2] == pytest.approx(-0.01)
+
+
+def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
+    """lab-deck's flyable plan at four deck phases, flown as the flight flies it: pressed into the
+    deck only as the plan's attitude meets the deck's, the vehicle touches within 0.06 s of t_f and
+    within the aims (+0.01..+0.03 s and -0.04 s, 1.6-2.0 deg on the dev machine). Pressed from
+    0.4 s before t_f whatever the attitude, it touched 0.06-0.11 s early, while the plan was still
+    swinging into the deck's attitude a few millimetres above it, at up to 4.7 deg."""
+    from planner.api import plan
+    from planner.flyable import flyable
+    from sim.vehicle import vehicle_params_from_scenario
+    from sim.vehicle_closed_loop import fly_trajectory
+    sc0 = load_scenario(scenarios_dir() / "lab-deck.toml")
+    truth = vehicle_params_from_scenario(sc0.vehicle)
+    att = []
+    for shift_s in (0.5, 1.0, 2.0, 2.5):
+        s = replace(flyable(sc0), platform=flyable(sc0).platform.shifted(shift_s))
+        r = plan(s, 100)
+        assert r.solved
+        res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle), t_hover_s=2.0,
+                             setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
+                             press_depth_m=0.01, press_align_deg=(2.0, 10.0))
+        c = res.contact
+        assert res.landed_on_deck, (shift_s, c)
+        dt_s, deg = c.t_s - r.trajectory.t_f_s, math.degrees(c.attitude_error_rad)
+        assert abs(dt_s) < 0.06 and c.position_error_plane_m < 0.03 and deg < 3.0, (shift_s, dt_s, c)
+        assert -0.15 <= c.relative_normal_speed_mps < 0.0, (shift_s, c)
+        att.append(deg)
+    assert np.median(att) < 2.5, att

@@ -15,11 +15,11 @@ from tests.host_stall import fly_unless_host_stalled
 
 
 @pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
-    reason="known defect (issue 7 note): paper-fig6 met every aim in 9 of 12 dry-run landings since the rig catches up "
-           "after a stall. In one a rig stall 15 s before the landing left a 19 cm catch-up transient in "
-           "the estimator's 20 s window (now left out), the estimate was 6 cm off at t_f, and the deck met the "
-           "vehicle 0.48 s early at -0.19 m/s and 20.8 deg. In the other two, a gap of 82 or 50 ms in the flight's "
-           "loop 2.2-2.5 s before t_f left it tracking 3-10 cm off: contact 0.5-0.67 s early, 21.5 and 31.8 deg",
+    reason="known defect (issue 7 note): since the flight's loop stalls and the replans' start jumps were fixed "
+           "(2026-12-18), paper-fig6 met every aim in 9 of 14 dry-run landings. Its misses touched early at 6-21 deg: "
+           "the plan is a few millimetres above the deck while still swinging 20-30 deg into its attitude, and the "
+           "vehicle's extent meets the tilted deck before t_f (in simulation 5 of 8 deck phases touch 0.17-1.5 s early, "
+           "4 of them outside the aims, whatever the press: bench/bench_touchdown.py). The planner's approach does not yet keep the vehicle's extent clear of the deck",
     strict=False))])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
@@ -41,11 +41,11 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
     _assert_replans_in_flight_are_time_consistent(report.run_dir)
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
-    # attitude. Since the rig catches up after a stall (2026-12-14, issue 7 note): paper-fig6 met
-    # them in 9 of 12 dry-run landings (0.02-0.25 cm, 0.2-2.7 deg; 3 of 9 before), lab-deck in 13 of 16
-    # (0.05-0.87 cm, 0.6-1.6 deg). lab-deck's three misses (3.2, 5.7, 5.9 deg) came 0.03-0.07 s early,
-    # while the plan's last swing into the deck's attitude was still under way. A miss is reported
-    # as an expected failure with its numbers, not hidden and not a red suite (issue 7 note).
+    # attitude. Since the loop stalls and the replans' start jumps were fixed (2026-12-18, issue 7
+    # note), lab-deck met them in 11 of 14 dry-run landings with the press as it was; its misses
+    # touched at 6.2-8.3 deg (the one looked at 0.08 s early, pressed into the deck while the plan
+    # still swung into its attitude). With the press gated on the attitude (the default since), 3 of 3 (1.2-2.2 deg).
+    # A miss is reported as an expected failure with its numbers, not hidden and not a red suite.
     att_deg = math.degrees(c["attitude_error_rad"])
     if c["position_error_plane_m"] >= 0.03 or att_deg >= 3.0:
         pytest.xfail(f"{name} touched {100 * c['position_error_plane_m']:.1f} cm and {att_deg:.1f} deg off "
