@@ -106,7 +106,8 @@ class FlightSettings:
     follow_match_s: float = 0.3
     descent_below_m: float = 0.05       # the descent aims down to this far below the deck surface
     press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s ...
-    press_align_deg: tuple[float, float] | None = (2.0, 10.0)   # ... as the plan's attitude meets the deck's (None: always)
+    # ... as the plan's attitude meets the deck's: full within 2 deg, none beyond 10 (None: always)
+    press_align_deg: tuple[float, float] | None = (2.0, 10.0)
     climb_away_m: float = 0.5
     climb_away_s: float = 2.0
     max_flight_s: float = 120.0         # from arming; beyond it: climb away and land

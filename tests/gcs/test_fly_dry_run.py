@@ -16,9 +16,9 @@ from tests.host_stall import fly_unless_host_stalled
 
 @pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
     reason="known defect (issue 7 note): since the flight's loop stalls and the replans' start jumps were "
-           "fixed (2026-12-18), paper-fig6 met every aim in 9 of 13 dry-run landings (misses 6.1, 7.6, 20.5 deg, "
-           "-0.167 m/s). The one looked at touched 0.11 s early: the plan is a few millimetres above the deck while "
-           "still swinging 20-30 deg into its attitude, and the vehicle's extent meets the tilted deck before t_f "
+           "fixed (2026-12-18), paper-fig6 met every aim in 10 of 15 dry-run landings (misses 6.1, 7.6, 9.3, "
+           "20.5 deg, -0.167 m/s). The one looked at touched 0.11 s early: the plan is a few millimetres above "
+           "the deck while still swinging 20-30 deg into its attitude, and the vehicle's extent meets the tilted deck before t_f "
            "(in simulation 5 of 8 deck phases touch 0.17-1.5 s early, 4 of them outside the aims, whatever the "
            "press: bench/bench_touchdown.py). The planner's approach does not yet keep the vehicle's extent clear "
            "of the deck",
@@ -44,9 +44,10 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     _assert_replans_in_flight_are_time_consistent(report.run_dir)
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
     # attitude. Since the loop stalls and the replans' start jumps were fixed (2026-12-18, issue 7
-    # note), lab-deck met them in 11 of 14 dry-run landings with the press as it was; its misses
+    # note), lab-deck met them in 12 of 15 dry-run landings with the press as it was; its misses
     # touched at 6.2-8.3 deg (the one looked at 0.08 s early, pressed into the deck while the plan
-    # still swung into its attitude). With the press gated on the attitude (the default since), 3 of 3 (1.2-2.2 deg).
+    # still swung into its attitude). With the press gated on the attitude (the default since),
+    # 4 of 4 (0.5-2.2 deg).
     # A miss is reported as an expected failure with its numbers, not hidden and not a red suite.
     att_deg = math.degrees(c["attitude_error_rad"])
     if c["position_error_plane_m"] >= 0.03 or att_deg >= 3.0:
