@@ -30,8 +30,9 @@ def phase_plans(scenario: str, phases: int):
     from planner.scenario import load_scenario
     sc0 = load_scenario(SCENARIOS / f"{scenario}.toml")
     out = []
+    base = flyable(sc0)
     for k in range(phases):
-        s = replace(flyable(sc0), platform=flyable(sc0).platform.shifted(0.5 * k))
+        s = replace(base, platform=base.platform.shifted(0.5 * k))
         r = plan(s, 100)
         out.append((s, r.trajectory if r.solved else None))
     return sc0, out
@@ -71,8 +72,8 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|")
     for name in a.scenario:
         sc0, plans = phase_plans(name, a.phases)
-        for variant in VARIANTS:
-            rows = fly(sc0, plans, variant)
+        per = [fly(sc0, plans, v) for v in VARIANTS]
+        for variant, rows in zip(VARIANTS, per):
             L = [x for x in rows if isinstance(x, tuple)]
             ok = [x for x in L if x[1] < 3.0 and x[2] < 3.0 and -0.15 <= x[3] < 0.0]
             if not L:
@@ -82,7 +83,6 @@ def main(argv=None):
             print(f"| {name} | {variant} | {len(ok)}/{len(rows)} | {np.median(dt):+.3f} [{min(dt):+.2f}, {max(dt):+.2f}] "
                   f"| {max(x[1] for x in L):.2f} | {np.median([x[2] for x in L]):.1f} / {max(x[2] for x in L):.1f} "
                   f"| {min(x[3] for x in L):+.3f}..{max(x[3] for x in L):+.3f} |", flush=True)
-        per = [fly(sc0, plans, v) for v in VARIANTS]
         for k in range(len(plans)):
             cells = ["unsolved" if isinstance(r[k], str) else "no deck contact" if r[k] is None else
                      f"{r[k][0]:+.2f} s {r[k][1]:.2f} cm {r[k][2]:.1f} deg {r[k][3]:+.3f}" for r in per]

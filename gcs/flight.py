@@ -185,6 +185,8 @@ class Flight:
         self.clock_ns = clock_ns
         self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
         self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
+        self._press_align_rad = None if settings.press_align_deg is None \
+            else tuple(math.radians(a) for a in settings.press_align_deg)
         self.phase = "arming"
         self.phase_t_ns = clock_ns()
         self.t_start_ns = clock_ns()
@@ -460,8 +462,7 @@ class Flight:
                 ref = plan.sampler.reference(t_plan, rate_lead_s=s.rate_lead_s)
                 if s.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
                     ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.press_depth_m,
-                                          align_rad=None if s.press_align_deg is None
-                                          else tuple(math.radians(a) for a in s.press_align_deg))
+                                          align_rad=self._press_align_rad)
                 self._plan_state = (now, plan)
                 return ref
             if self.phase == "execute":

@@ -179,6 +179,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     last_c = G
     t_last_step = None
     cmd = None
+    align_rad = None if press_align_deg is None else tuple(math.radians(a) for a in press_align_deg)
     while k * dt_c < t_end - 1e-9 and contact is None:
         t = k * dt_c     # plan clock; the vehicle's clock is the same (it starts at -t_hover_s)
         if t < 0.0:
@@ -186,9 +187,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         elif t <= traj.t_f_s:
             ref = sampler.reference(t, lookahead_s, rate_lead_s)
             if press_depth_m > 0.0:
-                ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m,
-                                      align_rad=None if press_align_deg is None
-                                      else tuple(math.radians(a) for a in press_align_deg))
+                ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m, align_rad=align_rad)
         else:
             ref = _deck_reference(scenario, t)
         history.append(s)
