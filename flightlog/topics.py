@@ -38,7 +38,10 @@ Topics and their keys (a producer may add keys; these keep their meaning):
 
 ``/controller`` -- ``landing.Controller``, per loop step: ``position_error_m`` [3],
     ``velocity_error_mps`` [3] (reference minus measured, world), optional ``euler_error_rad`` [3],
-    ``adaptive_gains`` (list of numbers, the MRAC parameter estimates), ``thrust_ff_n``.
+    ``adaptive_gains`` (list of numbers, the MRAC parameter estimates), ``thrust_ff_n``. The flight
+    also writes ``adaptive_accel_mps2`` [3] (the MRAC's share of the command), ``model_error_m`` [3]
+    (the MRAC reference model's position less the vehicle's, what the gains adapt on; null while
+    the model is not running) and ``phase``.
 
 ``/mocap/quality`` -- ``landing.MocapQuality``, per mocap frame and body: ``body`` ("vehicle" or
     "deck"), ``tracking_valid`` (bool), ``mean_error_m`` (marker residual), ``frame_number`` (int),
