@@ -39,6 +39,11 @@ class PlanResult:
     solution: NlpSolution | None = None
 
     @property
+    def deck_clearance(self) -> bool:
+        """Whether the plan keeps the approach's deck clearance (Approach.clearance_radius_m)."""
+        return self.solution is not None and self.solution.clearance
+
+    @property
     def solved(self) -> bool:
         return self.status == "solved"
 
@@ -56,7 +61,7 @@ class PlanResult:
             "open_loop_position_drift_m": c.open_loop_position_drift_m,
             "open_loop_attitude_drift_rad": c.open_loop_attitude_drift_rad,
             "violations": c.violations, "starts": self.starts, "starts_converged": self.starts_converged,
-            "ipopt_status": self.ipopt_status,
+            "ipopt_status": self.ipopt_status, "deck_clearance": self.deck_clearance,
         }
 
 
@@ -84,6 +89,34 @@ def solution_trajectory(nlp: LandingNlp, sol: NlpSolution) -> Trajectory:
 
 def _w0(nlp: LandingNlp, g: Guess) -> np.ndarray:
     return nlp.pack_w(g.t_f_s, g.position_m, g.velocity_mps, g.acceleration_mps2, g.yaw_rad)
+
+
+def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_from: int | None = None,
+               stage_until: float = float("inf")) -> NlpSolution:
+    """A cold solve from w0: without the approach's deck clearance, then with it warm from that
+    answer when the first came before ``stage_until`` (time.perf_counter); the first answer is
+    kept when the second does not solve (``NlpSolution.clearance`` says which it is).
+
+    Why two: straight from the guesses, whose attitude follows their acceleration and not the
+    deck's, 3 of 8 lab-deck deck phases did not solve within 60 s. Warm from the plan without it,
+    every paper-fig6 phase and 5 of 8 lab-deck phases solved in 0.7-2.4 s; at the other three, a
+    deck rolling and pitching 10 deg at touchdown, IPOPT found the clearance locally infeasible
+    within the sink-rate bound and the cone in 1.6-2.3 s (bench/RESULTS.md)."""
+    first = nlp.solve(params, w0, approach_from=approach_from, clearance=False)
+    if not nlp.has_clearance or not first.success or time.perf_counter() > stage_until:
+        return first
+    second = nlp.solve(params, first.w, first.lam_x, first.lam_g, approach_from=approach_from, clearance=True)
+    kept = second if second.success else first
+    return replace(kept, iterations=first.iterations + second.iterations,
+                   solve_time_s=first.solve_time_s + second.solve_time_s)
+
+
+def _checked_scenario(scenario: Scenario, sol: NlpSolution) -> Scenario:
+    """The scenario as the plan kept it: without the deck clearance when the plan is without it."""
+    ap = scenario.planner.approach
+    if ap is None or ap.clearance_radius_m is None or sol.clearance:
+        return scenario
+    return replace(scenario, planner=replace(scenario.planner, approach=replace(ap, clearance_radius_m=None)))
 
 
 def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = None, starts: int = 1,
@@ -117,7 +150,8 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     for g in guesses:
         tried += 1
         say(f"solving from guess {tried}" + ("" if until_solved else f"/{len(guesses)}") + f" (t_f guess {g.t_f_s:.3f} s)")
-        sol = nlp.solve(params, _w0(nlp, g))
+        # the clearance stage only while no more than one solve's wall-time bound has gone
+        sol = solve_cold(nlp, params, _w0(nlp, g), stage_until=t_start + options.max_wall_time_s)
         if sol.success:
             converged += 1
         if best is None or (sol.success and (not best.success or sol.t_f_s < best.t_f_s)):
@@ -127,7 +161,7 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     solve_s = time.perf_counter() - t_start
     say("checking the plan")
     traj = solution_trajectory(nlp, best)
-    chk = check_plan(traj, scenario, t0_s, start)
+    chk = check_plan(traj, _checked_scenario(scenario, best), t0_s, start)
     status = "solved" if best.success else f"not solved: IPOPT {best.status}"
     return PlanResult(status, best.t_f_s, solve_s, build_s, best.iterations, n, traj, chk, best.status,
                       tried, converged, best)
@@ -171,15 +205,23 @@ class Replanner:
             # one solve only: a replan that does not converge from the rest of the plan is not worth
             # waiting for (the flight keeps flying that plan); with the cold and default fallbacks
             # an in-flight replan took 10-13 s in a dry run
+            # with the deck clearance as the plan flown kept it: the rest of a plan without it is
+            # no start for a problem with it
             lam = (self.last.lam_x, self.last.lam_g) if self.last is not None and allow_warm else (None, None)
-            sol = self.nlp.solve(params, _w0(self.nlp, guess), *lam, approach_from=k0)
+            clear = self.last.clearance if self.last is not None else True
+            if lam[0] is None and clear:
+                sol = solve_cold(self.nlp, params, _w0(self.nlp, guess), approach_from=k0)
+            else:
+                sol = self.nlp.solve(params, _w0(self.nlp, guess), *lam, approach_from=k0, clearance=clear)
             warm = sol.success and lam[0] is not None
         elif self.last is not None and allow_warm:
-            sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g, approach_from=k0)
+            sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g, approach_from=k0,
+                                 clearance=self.last.clearance)
             warm = sol.success
         if guess is None and (sol is None or not sol.success):
             for g in default_guesses(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, approach):
-                sol = self.nlp.solve(params, _w0(self.nlp, g), approach_from=k0)
+                sol = solve_cold(self.nlp, params, _w0(self.nlp, g), approach_from=k0,
+                                 stage_until=t + self.nlp.options.max_wall_time_s)
                 if sol.success:
                     break
         elapsed = time.perf_counter() - t

@@ -7,6 +7,7 @@ the paper's dynamics (eq. 1) with RK4 under the feedforward u* of eq. (19).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,6 +148,19 @@ def check_plan(traj: Trajectory, scenario: Scenario, t0_s: float = 0.0, start=No
     e_w = float(np.linalg.norm(traj.body_rate_radps[-1] - ds.body_rate_radps))
     viol.update({"terminal_position_m": e_p, "terminal_velocity_mps": e_v,
                  "terminal_attitude_rad": e_R, "terminal_body_rate_radps": e_w})
+
+    if ap is not None and ap.clearance_radius_m is not None:
+        # the vehicle's extent over the deck (planner.scenario.Approach): h >= r sin(tilt), with the
+        # NLP's rounding of the zero over 0.01 (under r x 0.01 m)
+        from planner.nlp import approach_first_sample
+        margin = []
+        for k in range(approach_first_sample(traj.n, ap), traj.n - 1):
+            st = platform_state(scenario.platform, t0_s + traj.t_s[k])
+            nrm = euler_to_matrix(st.euler_rad)[:, 2]
+            h_m = float(nrm @ (p[k] - st.position_m))
+            s_tilt = float(np.linalg.norm(np.cross(Rs[k][:, 2], nrm)))
+            margin.append(h_m - ap.clearance_radius_m * (math.hypot(s_tilt, 0.01) - 0.01))
+        worst("deck_clearance_m", -np.asarray(margin))
 
     clearance = None
     if scenario.obstacles:

@@ -6,7 +6,8 @@ makes thrust and torques with the same four rotors, its rotors lag, and its rate
 such a plan asks negative or over-limit rotor thrust on nearly every sample (bench/RESULTS.md).
 :func:`flyable` adds what the vehicle needs, each as data with units in :class:`FlightEnvelope`:
 per-rotor thrust bounds (quad-X geometry), body-rate, jerk and angular-acceleration limits where
-the scenario sets none or looser ones, and a touchdown approach (planner.scenario.Approach). Pure: scenario in, scenario out.
+the scenario sets none or looser ones, and a touchdown approach (planner.scenario.Approach) that
+keeps the rotors clear of the deck. Pure: scenario in, scenario out.
 """
 
 from __future__ import annotations
@@ -41,6 +42,12 @@ class FlightEnvelope:
     # at -0.16 m/s and 3 deg (bench/RESULTS.md).
     hover_fraction_min: float = 0.85
     max_fraction: float = 0.8
+    # Keep the rotors clear of the deck (Approach.clearance_radius_m = the arm length): paper-fig6's
+    # plans swung 20-30 deg into the deck's attitude a few millimetres above it, and 5 of 8 deck
+    # phases touched 0.1-1.5 s early, 4 of them at 3.5-56 deg; with the clearance, 8 of 8 within
+    # the aims (bench/bench_touchdown.py). Where it does not solve, the plan is made without it
+    # (planner.api.solve_cold).
+    deck_clearance: bool = True
 
 
 def _tighter(a, b):
@@ -60,5 +67,8 @@ def flyable(scenario: Scenario, envelope: FlightEnvelope = FlightEnvelope()) -> 
                       jerk_limit_mps3=_tighter(v.jerk_limit_mps3, envelope.jerk_limit_mps3),
                       torque_max_nm=_tighter(v.torque_max_nm, tuple(i * a for i, a in zip(
                           v.inertia_kgm2, envelope.angular_accel_limit_radps2))))
-    planner = replace(scenario.planner, approach=scenario.planner.approach or envelope.approach)
+    approach = scenario.planner.approach or envelope.approach
+    if envelope.deck_clearance and approach.clearance_radius_m is None:
+        approach = replace(approach, clearance_radius_m=vehicle.arm_length_m)
+    planner = replace(scenario.planner, approach=approach)
     return replace(scenario, vehicle=vehicle, planner=planner)

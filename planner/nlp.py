@@ -90,6 +90,7 @@ class NlpSolution:
     status: str
     iterations: int
     solve_time_s: float
+    clearance: bool = False     # the approach's deck clearance held (LandingNlp.solve)
 
 
 def pack_motion(motion: PlatformMotion) -> list[float]:
@@ -182,7 +183,8 @@ class LandingNlp:
         self._outputs = ca.Function("outputs", [w, P], [A / T2, W / T, tau / T2])
 
         g, lbg, ubg = [], [], []
-        self._approach_rows: tuple[int, int] | None = None
+        self._approach_rows: tuple[int, int, int] | None = None
+        self.has_clearance = False   # the approach's deck clearance rows (Approach.clearance_radius_m)
 
         def add(expr, lo, hi):
             expr = ca.vec(expr)
@@ -281,7 +283,9 @@ class LandingNlp:
             # Rows for every sample after the start; which ones hold is a bound chosen per solve
             # (:meth:`approach_bounds`): a replan from inside the approach keeps the landing's
             # approach, not the last ``share`` of its own samples (that replan skimmed the deck).
-            hs, sinks = [], []
+            r_c = key.approach.clearance_radius_m
+            self.has_clearance = r_c is not None
+            hs, sinks, clear = [], [], []
             for k in range(1, n - 1):
                 dp_k, dv_k, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
                 xk, yk = _euler_axes(de_k)
@@ -292,9 +296,15 @@ class LandingNlp:
                 hs.append(h - slope * (ca.sqrt(ca.dot(lat, lat) + eps * eps) - eps))
                 # n . (V - T v_deck) is T times the normal speed; >= -T (v_td + h / tau_c)
                 sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
-            self._approach_rows = (sum(x.shape[0] for x in g), n - 2)   # first row, rows per kind
+                if r_c is not None:   # h >= r sin(tilt); |zb x n|^2 (not 1 - (zb.n)^2: >= 0 off |q| = 1), its zero rounded over eps
+                    zn = ca.cross(zb[:, k], nk)
+                    s2 = ca.dot(zn, zn)
+                    clear.append((h - r_c * (ca.sqrt(s2 + eps * eps) - eps)) / r_c)
+            self._approach_rows = (sum(x.shape[0] for x in g), n - 2, 2 + (r_c is not None))   # first row, rows per kind, kinds
             add(ca.vertcat(*hs), 0.0, np.inf)
             add(ca.vertcat(*sinks), 0.0, np.inf)
+            if clear:
+                add(ca.vertcat(*clear), 0.0, np.inf)
             if key.approach.final_tilt_rad is not None:
                 k0 = int(math.floor((n - 1) * (1.0 - key.approach.final_share)))
                 tilts = []
@@ -398,26 +408,33 @@ class LandingNlp:
 
     # ------------------------------------------------------------------ solving
 
-    def approach_bounds(self, first_sample: int | None = None) -> np.ndarray:
+    def approach_bounds(self, first_sample: int | None = None, clearance: bool = True) -> np.ndarray:
         """Lower constraint bounds with the approach holding from ``first_sample`` on (None: the
-        plan's last ``approach.share``, :func:`approach_first_sample`); no approach: ``lbg``."""
+        plan's last ``approach.share``, :func:`approach_first_sample`), its deck clearance only with
+        ``clearance``; no approach: ``lbg``."""
         if self._approach_rows is None:
             return self.lbg
         k0 = approach_first_sample(self.n, self.key.approach) if first_sample is None else int(first_sample)
         off = max(0, min(k0, self.n - 1) - 1)     # rows start at sample 1
-        row0, per = self._approach_rows
+        row0, per, kinds = self._approach_rows
         lbg = self.lbg.copy()
-        for r in (row0, row0 + per):
+        for r in range(row0, row0 + kinds * per, per):
             lbg[r:r + off] = -np.inf
+        if kinds == 3 and not clearance:
+            lbg[row0 + 2 * per:row0 + 3 * per] = -np.inf
         return lbg
 
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None, approach_from: int | None = None) -> NlpSolution:
+              lam_g0: np.ndarray | None = None, approach_from: int | None = None,
+              clearance: bool = True) -> NlpSolution:
         """Solve from the primal guess w0; with multipliers given, as a warm start.
-        ``approach_from``: the first sample the approach holds at (None: the plan's last share)."""
+        ``approach_from``: the first sample the approach holds at (None: the plan's last share).
+        ``clearance``: whether the approach's deck clearance holds (if compiled; see
+        planner.api.solve_cold for why a cold solve leaves it out first)."""
         warm = lam_x0 is not None and lam_g0 is not None
         solver = self._warm if warm else self._cold
-        lbg = self.approach_bounds(approach_from)
+        clearance = clearance and self.has_clearance
+        lbg = self.approach_bounds(approach_from, clearance)
         args = {"x0": w0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": lbg, "ubg": self.ubg}
         if warm:
             args["lam_x0"] = lam_x0
@@ -429,12 +446,13 @@ class LandingNlp:
         success = status == "Solve_Succeeded"
         if status == "Solved_To_Acceptable_Level":
             # IPOPT's "acceptable" admits constraint violations up to 1e-2: a plan only if it is feasible
-            success = self.constraint_violation(w, params, approach_from) <= ACCEPTABLE_VIOLATION
+            success = self.constraint_violation(w, params, approach_from, clearance) <= ACCEPTABLE_VIOLATION
         return NlpSolution(w, np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel(), params,
                            float(w[0]), success, status, int(st.get("iter_count", -1)),
-                           float(st.get("t_wall_total", float("nan"))))
+                           float(st.get("t_wall_total", float("nan"))), clearance)
 
-    def constraint_violation(self, w: np.ndarray, params: np.ndarray, approach_from: int | None = None) -> float:
+    def constraint_violation(self, w: np.ndarray, params: np.ndarray, approach_from: int | None = None,
+                             clearance: bool = True) -> float:
         gval = np.asarray(self._g_fun(w, params)).ravel()
-        lbg = self.approach_bounds(approach_from)
+        lbg = self.approach_bounds(approach_from, clearance)
         return float(max(np.max(lbg - gval, initial=0.0), np.max(gval - self.ubg, initial=0.0)))

@@ -118,6 +118,10 @@ class Approach:
     # deck normal (None: only at t_f), so that a vehicle touching a little early has the deck's attitude.
     final_tilt_rad: float | None = None
     final_share: float = 0.1
+    # The vehicle's extent (m) over the deck: at every approach sample its height along the deck
+    # normal is at least clearance_radius_m * sin(angle between body z and the deck normal), so the
+    # rim of a disc of that radius about the centre stays above the deck plane (None: the centre only).
+    clearance_radius_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -297,7 +301,7 @@ def _parse_obstacles(c: _Ctx, data: dict) -> tuple[Obstacle, ...]:
 def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
     t = c.table(data, "planner", required=False)
     c.check_keys(t, "planner.", ("segments", "approach_speed_mps", "approach_time_constant_s",
-                                 "approach_terminal_height_m"))
+                                 "approach_terminal_height_m", "approach_clearance_radius_m"))
     n = t.get("segments", PlannerSettings.segments)
     if isinstance(n, bool) or not isinstance(n, int) or n < 5 or n > 2000:
         c.fail("planner.segments", n, "a whole number from 5 to 2000")
@@ -307,9 +311,11 @@ def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
     if (speed is None) != (tau is None):
         missing = "approach_time_constant_s" if tau is None else "approach_speed_mps"
         c.fail("planner." + missing, "<missing>", "both approach_speed_mps and approach_time_constant_s, or neither")
-    if speed is None and "approach_terminal_height_m" in t:
-        c.fail("planner.approach_speed_mps", "<missing>", "approach_speed_mps and approach_time_constant_s with approach_terminal_height_m")
-    return PlannerSettings(n, None if speed is None else Approach(speed, tau, terminal_height_m=h))
+    r = c.number(t, "approach_clearance_radius_m", "planner.", required=False, lo=0.0, lo_open=True, hi=1.0)
+    for key in ("approach_terminal_height_m", "approach_clearance_radius_m"):
+        if speed is None and key in t:
+            c.fail("planner.approach_speed_mps", "<missing>", f"approach_speed_mps and approach_time_constant_s with {key}")
+    return PlannerSettings(n, None if speed is None else Approach(speed, tau, terminal_height_m=h, clearance_radius_m=r))
 
 
 def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:

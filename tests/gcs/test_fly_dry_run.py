@@ -14,15 +14,10 @@ from planner.scenario import load_scenario, scenarios_dir
 from tests.host_stall import fly_unless_host_stalled
 
 
-@pytest.mark.parametrize("name", ["lab-deck", pytest.param("paper-fig6", marks=pytest.mark.xfail(
-    reason="known defect (issue 7 note): since the flight's loop stalls and the replans' start jumps were "
-           "fixed (2026-12-18), paper-fig6 met every aim in 10 of 15 dry-run landings (misses 6.1, 7.6, 9.3, "
-           "20.5 deg, -0.167 m/s). The one looked at touched 0.11 s early: the plan is a few millimetres above "
-           "the deck while still swinging 20-30 deg into its attitude, and the vehicle's extent meets the tilted deck before t_f "
-           "(in simulation 5 of 8 deck phases touch 0.17-1.5 s early, 4 of them outside the aims, whatever the "
-           "press: bench/bench_touchdown.py). The planner's approach does not yet keep the vehicle's extent clear "
-           "of the deck",
-    strict=False))])
+# paper-fig6 was an expected failure until the planner kept the rotors clear of the deck
+# (2026-12-18, issue 7 note): 10 of 15 dry-run landings within the aims before, its plans swinging
+# 20-30 deg into the deck's attitude a few millimetres above it.
+@pytest.mark.parametrize("name", ["lab-deck", "paper-fig6"])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
     report, truth = fly_unless_host_stalled(lambda i: dry_run(

@@ -1,5 +1,7 @@
 """planner.flyable and the touchdown approach (planner.scenario.Approach) of the NLP."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -43,7 +45,9 @@ def test_flyable_tightens_and_keeps_the_scenario(lab):
     assert v.thrust_max_n == pytest.approx(env.max_fraction * lab.vehicle.thrust_max_n)
     assert v.thrust_min_n == pytest.approx(env.hover_fraction_min * lab.vehicle.mass_kg * 9.81, rel=1e-3)
     assert v.body_rate_limit_radps == env.body_rate_limit_radps and v.jerk_limit_mps3 == env.jerk_limit_mps3
-    assert v.arm_length_m == env.arm_length_m and f.planner.approach == env.approach
+    assert v.arm_length_m == env.arm_length_m
+    assert f.planner.approach == replace(env.approach, clearance_radius_m=env.arm_length_m)
+    assert flyable(lab, FlightEnvelope(deck_clearance=False)).planner.approach == env.approach
     assert f.platform == lab.platform and f.start == lab.start and v.mass_kg == lab.vehicle.mass_kg
     # a scenario's own tighter limit wins
     exp = load_scenario(scenarios_dir() / "paper-experiment.toml")
@@ -111,12 +115,76 @@ def test_approach_keys_in_the_scenario_file(tmp_path, lab):
     p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3"))
     sc = load_scenario(p)
     assert sc.planner.approach == Approach(0.2, 0.3)
+    p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3"
+                              "\napproach_clearance_radius_m = 0.2"))
+    assert load_scenario(p).planner.approach == Approach(0.2, 0.3, clearance_radius_m=0.2)
+    for bad, what in (("approach_clearance_radius_m = 0", "approach_clearance_radius_m"),
+                      ("approach_clearance_radius_m = 2.5", "approach_clearance_radius_m"),
+                      ("approach_clearance_radius_m = 0.2\napproach_speed_mps_x = 1", "approach_speed_mps_x")):
+        p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3\n" + bad))
+        with pytest.raises(ScenarioError, match=what):
+            load_scenario(p)
+    p.write_text(text.replace("segments = 185", "segments = 185\napproach_clearance_radius_m = 0.2"))
+    with pytest.raises(ScenarioError, match="approach_speed_mps"):
+        load_scenario(p)
     p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2"))
     with pytest.raises(ScenarioError, match="approach_time_constant_s"):
         load_scenario(p)
     p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = -1\napproach_time_constant_s = 0.3"))
     with pytest.raises(ScenarioError, match="approach_speed_mps"):
         load_scenario(p)
+
+
+def _clearance_margins_m(traj, motion, radius_m: float, ap: Approach):
+    """Per approach sample: height along the deck normal minus radius x sin(tilt from the deck
+    normal), exact (no rounding): the lowest point of a disc of that radius about the centre."""
+    from planner.nlp import approach_first_sample
+    out = []
+    for k in range(approach_first_sample(len(traj.t_s), ap), len(traj.t_s) - 1):
+        st = platform_state(motion, traj.t_s[k])
+        n = euler_to_matrix(st.euler_rad)[:, 2]
+        zb = euler_to_matrix(traj.euler_rad[k])[:, 2]
+        out.append(float(n @ (traj.position_m[k] - st.position_m)) - radius_m * np.linalg.norm(np.cross(zb, n)))
+    return np.array(out)
+
+
+def test_the_approach_keeps_the_rotors_clear_of_the_deck():
+    """paper-fig6 with the deck 3 s on: without the clearance the plan swings into the deck's
+    attitude so close to it that a rotor (0.17 m out) would be 7 cm inside the deck, and below 1 cm
+    it is up to 15 deg off the deck's attitude; with it, every rotor stays above the deck (within
+    the NLP's rounding of the zero, 0.17 m x 0.01) for ~0.2 s more."""
+    from planner.check import check_plan
+    fig6 = load_scenario(scenarios_dir() / "paper-fig6.toml")
+    f = flyable(fig6)
+    f = replace(f, platform=f.platform.shifted(3.0))
+    plain = replace(f, planner=replace(f.planner, approach=replace(f.planner.approach, clearance_radius_m=None)))
+    r, r0 = plan(f, 100), plan(plain, 100)
+    assert r.solved and r0.solved and r.deck_clearance and not r0.deck_clearance
+    ap = f.planner.approach
+    assert ap.clearance_radius_m == 0.17
+    m, m0 = _clearance_margins_m(r.trajectory, f.platform, 0.17, ap), _clearance_margins_m(r0.trajectory, f.platform, 0.17, ap)
+    assert m.min() >= -0.17 * 0.01 - 1e-5, m.min()
+    assert m0.min() < -0.05, m0.min()
+    cone, sink = _approach_margins(r.trajectory, f.platform, ap)
+    assert cone.min() >= -1e-4 and sink.min() >= -1e-4
+    assert 0.0 < r.t_f_s - r0.t_f_s < 0.5, (r.t_f_s, r0.t_f_s)
+    # the independent check sees both: clean for the plan, 5+ cm for the plan without
+    assert r.check.violations["deck_clearance_m"] < 1e-4 and r.summary()["deck_clearance"] is True
+    assert check_plan(r0.trajectory, f).violations["deck_clearance_m"] > 0.05
+    assert "deck_clearance_m" not in r0.check.violations
+
+
+def test_where_the_clearance_does_not_solve_the_plan_is_made_without_it(lab):
+    """A clearance radius of 1 m over a deck rolling and pitching 10 deg leaves no plan (the
+    vehicle would have to be level with the deck 1 m x sin(tilt) above it all the way down): the
+    plan is the one without it, said so, and checked as such."""
+    f = flyable(lab, FlightEnvelope(approach=Approach(0.05, 0.5, clearance_radius_m=1.0)))
+    r = plan(f, 100)
+    r0 = plan(flyable(lab, FlightEnvelope(deck_clearance=False)), 100)
+    assert r.solved and not r.deck_clearance and not r.solution.clearance
+    assert r.t_f_s == pytest.approx(r0.t_f_s, abs=1e-6)
+    assert "deck_clearance_m" not in r.check.violations and r.check.max_violation < 1e-4
+    assert r.summary()["deck_clearance"] is False
 
 
 def test_terminal_height_ends_above_the_deck(lab):

@@ -12,7 +12,7 @@ import pytest
 from controller.tracking import TrajectorySampler
 from gcs.flight_logic import replan_approach_share, start_on_plan
 from planner.api import Replanner
-from planner.flyable import flyable
+from planner.flyable import FlightEnvelope, flyable
 from planner.guess import tail_guess
 from planner.nlp import SolverOptions, approach_first_sample
 from planner.scenario import load_scenario, scenarios_dir
@@ -23,14 +23,24 @@ T0_DECK_S = 3.5     # a deck phase at which warm-starting from the last solution
 HANDOVER_S = 1.0
 
 
-@pytest.fixture(scope="module")
-def landing():
-    sc = flyable(load_scenario(scenarios_dir() / "lab-deck.toml"))
+def _landing(envelope: FlightEnvelope = FlightEnvelope()):
+    sc = flyable(load_scenario(scenarios_dir() / "lab-deck.toml"), envelope)
     rp = Replanner(sc.vehicle, N, sc.platform, 0, SolverOptions(max_iter=1000, max_wall_time_s=20.0),
                    approach=sc.planner.approach)
     sol, traj, _, _ = rp.replan(sc.start, sc.platform, T0_DECK_S, allow_warm=False)
     assert sol.success, sol.status
     return sc, rp, sol, traj
+
+
+@pytest.fixture(scope="module")
+def landing():
+    return _landing()
+
+
+@pytest.fixture(scope="module")
+def landing_without_clearance():
+    """The problem before the approach kept the rotors clear of the deck (planner.flyable)."""
+    return _landing(FlightEnvelope(deck_clearance=False))
 
 
 def test_tail_guess_is_the_rest_of_the_plan():
@@ -69,12 +79,12 @@ def test_approach_bounds_select_the_samples(landing):
     sc, rp, _, _ = landing
     nlp = rp.nlp
     k0 = approach_first_sample(N, sc.planner.approach)
-    row0, per = nlp._approach_rows
+    row0, per, kinds = nlp._approach_rows
     default, everywhere = nlp.approach_bounds(None), nlp.approach_bounds(1)
     for lbg in (default, everywhere):
-        assert np.array_equal(np.delete(lbg, np.r_[row0:row0 + 2 * per]), np.delete(nlp.lbg, np.r_[row0:row0 + 2 * per]))
+        assert np.array_equal(np.delete(lbg, np.r_[row0:row0 + kinds * per]), np.delete(nlp.lbg, np.r_[row0:row0 + kinds * per]))
     # rows are samples 1..N-2: the default frees those before k0, approach_from=1 frees none
-    for r in (row0, row0 + per):
+    for r in range(row0, row0 + kinds * per, per):
         assert np.all(np.isinf(default[r:r + k0 - 1])) and np.all(default[r + k0 - 1:r + per] == 0.0)
         assert np.all(everywhere[r:r + per] == 0.0)
 
@@ -101,10 +111,12 @@ def test_replan_from_inside_the_landing_lands_when_the_plan_does(landing):
     assert len(cone) > N * (1 - ap.share) and cone.min() >= -1e-4 and sink.min() >= -1e-4
 
 
-def test_without_the_tail_guess_that_replan_lands_far_later(landing):
+def test_without_the_tail_guess_that_replan_lands_far_later(landing_without_clearance):
     """The defect the tail guess removes: warm from the last solution, whose samples start at the
-    landing's start, the same replan converges to a much longer plan."""
-    sc, rp, sol, traj = landing
+    landing's start, the same replan converges to a much longer plan. Shown on the problem it was
+    found on: with the rotor clearance, this deck phase converges to the rest of the plan either
+    way (1.0 x the time left)."""
+    sc, rp, sol, traj = landing_without_clearance
     ap = sc.planner.approach
     left = traj.t_f_s - HANDOVER_S
     k0 = approach_first_sample(N, ap)
