@@ -1,6 +1,6 @@
 """Touchdowns at 8 deck phases in pure simulation, with the press into the deck gated or not.
 
-    .venv/bin/python -m bench.bench_touchdown [--scenario lab-deck paper-fig6] [--phases 8]
+    .venv/bin/python -m bench.bench_touchdown [--scenario lab-deck paper-fig6] [--phases 8] [--no-clearance]
 
 The flight's flyable plan (N = 100) for the deck's motion shifted by 0, 0.5, ... s, flown as the
 flight flies it (sim.vehicle_closed_loop: rate mode, 30 ms of latency predicted, rates led 50 ms)
@@ -9,6 +9,8 @@ over the plan's last 0.4 s (controller.tracking.press_into_deck) ``gated`` as th
 meets the deck's (full within 2 deg, none beyond 10 deg: the flight's default), ``always``, or
 ``none``. The figures are the vehicle's truth at first contact: how many touched within the
 controller issue's aims (3 cm, 3 deg, -0.15..0 m/s), contact time against t_f, and the spread.
+``--no-clearance``: plans without the approach's rotor clearance over the deck (before 2026-12-18's
+third session; planner.flyable.FlightEnvelope.deck_clearance). Per phase, whether the plan kept it.
 """
 
 from __future__ import annotations
@@ -24,17 +26,18 @@ SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 VARIANTS = {"gated": (0.01, (2.0, 10.0)), "always": (0.01, None), "none": (0.0, None)}
 
 
-def phase_plans(scenario: str, phases: int):
+def phase_plans(scenario: str, phases: int, clearance: bool = True):
+    """(scenario, [(shifted flyable scenario, trajectory or None, plan kept the clearance)])."""
     from planner.api import plan
-    from planner.flyable import flyable
+    from planner.flyable import FlightEnvelope, flyable
     from planner.scenario import load_scenario
     sc0 = load_scenario(SCENARIOS / f"{scenario}.toml")
     out = []
-    base = flyable(sc0)
+    base = flyable(sc0, FlightEnvelope(deck_clearance=clearance))
     for k in range(phases):
         s = replace(base, platform=base.platform.shifted(0.5 * k))
         r = plan(s, 100)
-        out.append((s, r.trajectory if r.solved else None))
+        out.append((s, r.trajectory if r.solved else None, r.deck_clearance))
     return sc0, out
 
 
@@ -48,7 +51,7 @@ def fly(sc0, plans, variant: str) -> list:
                                                                             sc0.vehicle.euler_limit_rad[0])))
     depth, align = VARIANTS[variant]
     rows = []
-    for s, traj in plans:
+    for s, traj, _ in plans:
         if traj is None:
             rows.append("unsolved")
             continue
@@ -66,12 +69,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", nargs="+", default=["lab-deck", "paper-fig6"])
     ap.add_argument("--phases", type=int, default=8)
+    ap.add_argument("--no-clearance", action="store_true", help="plans without the rotor clearance over the deck")
     a = ap.parse_args(argv)
     print("| scenario | press | within aims | contact - t_f (s) median [min, max] | position max (cm) "
           "| attitude median / max (deg) | normal speed (m/s) |")
     print("|---|---|---|---|---|---|---|")
     for name in a.scenario:
-        sc0, plans = phase_plans(name, a.phases)
+        sc0, plans = phase_plans(name, a.phases, clearance=not a.no_clearance)
         per = [fly(sc0, plans, v) for v in VARIANTS]
         for variant, rows in zip(VARIANTS, per):
             L = [x for x in rows if isinstance(x, tuple)]
@@ -86,7 +90,8 @@ def main(argv=None):
         for k in range(len(plans)):
             cells = ["unsolved" if isinstance(r[k], str) else "no deck contact" if r[k] is None else
                      f"{r[k][0]:+.2f} s {r[k][1]:.2f} cm {r[k][2]:.1f} deg {r[k][3]:+.3f}" for r in per]
-            print(f"<!-- {name} phase +{0.5 * k:.1f} s: " + " | ".join(f"{v}: {c}" for v, c in zip(VARIANTS, cells)) + " -->")
+            kept = "plan with the clearance" if plans[k][2] else "plan without the clearance"
+            print(f"<!-- {name} phase +{0.5 * k:.1f} s ({kept}): " + " | ".join(f"{v}: {c}" for v, c in zip(VARIANTS, cells)) + " -->")
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
                                  step as controller_step)
 from flightlog.topics import plan_record
 from gcs import frames
-from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
+from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, climb_away_target, deck_contact,
                               failsafe_cause, min_jerk_reference, replan_approach_share, resting_touchdown,
                               outside_rig_disturbances, start_on_plan, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
@@ -110,6 +110,9 @@ class FlightSettings:
     press_align_deg: tuple[float, float] | None = (2.0, 10.0)
     climb_away_m: float = 0.5
     climb_away_s: float = 2.0
+    # ... and out beyond the deck plate's corners by this much horizontally (its half diagonal
+    # deck_half_size_m x sqrt 2 + this), so that the autopilot's LAND comes down beside the deck
+    climb_away_deck_clear_m: float = 0.3
     max_flight_s: float = 120.0         # from arming; beyond it: climb away and land
     vehicle_body: str = "vehicle"
     deck_body: str = "deck"
@@ -210,6 +213,7 @@ class Flight:
         self._last_sp_ns = None
         self._ground_p = None
         self._climb_from = None
+        self._climb_to = None
         self._hold_ref: Reference | None = None
         self._req_id = 0
         self.plans_accepted = 0
@@ -522,6 +526,12 @@ class Flight:
         p = np.asarray(snap.last_tracked.p_world_m, float) if snap is not None and snap.last_tracked else None
         if action == "climb_away" and p is not None and self.link.telemetry.armed:
             self._climb_from = p
+            deck = self.mocap.snapshot().body(self.s.deck_body)
+            deck_p = None if deck is None or deck.last_tracked is None else deck.last_tracked.p_world_m
+            # right above the deck centre: back towards the start
+            self._climb_to = climb_away_target(
+                p, self.s.climb_away_m, deck_p, self.s.deck_half_size_m * math.sqrt(2.0) + self.s.climb_away_deck_clear_m,
+                away_dir=np.asarray(self.sc.start.position_m, float) - p)
             self._hold_ref = None
             self._enter("climb_away", now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
         elif action in ("land", "climb_away"):
@@ -543,11 +553,10 @@ class Flight:
             if meas is None or v_age > self.s.limits.mocap_stale_s:
                 self._request_land(now)
                 return None
-            top = self._climb_from + np.array([0.0, 0.0, self.s.climb_away_m])
             if t_phase >= self.s.climb_away_s + 0.5:
                 self._request_land(now)
                 return None
-            return min_jerk_reference(t_phase, self._climb_from, top, self.s.climb_away_s, self._yaw)
+            return min_jerk_reference(t_phase, self._climb_from, self._climb_to, self.s.climb_away_s, self._yaw)
         if self.phase == "land_mode":
             tel = self.link.telemetry
             if self.link.in_mode("land") or t_phase > 5.0 or not tel.armed:

@@ -17,7 +17,7 @@ from planner.scenario import Approach, StartState
 
 # What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
 # streaming (nothing fresh can be sent); "climb_away": abort the landing, fly to climb_away_m above
-# where the vehicle is and hold there, then LAND; "stop": stop streaming and leave the vehicle to its
+# where the vehicle is, and clear of the deck (climb_away_target), hold there, then LAND; "stop": stop streaming and leave the vehicle to its
 # own offboard-loss failsafe (the link itself is gone).
 ACTIONS = {
     "mocap_stale": "land",
@@ -88,6 +88,28 @@ def min_jerk_reference(t_s: float, p0_m, p1_m, duration_s: float, yaw_rad: float
     acc = (60 * s - 180 * s ** 2 + 120 * s ** 3) / duration_s ** 2
     d = p1 - p0
     return Reference(p0 + pos * d, vel * d, acc * d, yaw_rad, np.zeros(3))
+
+
+def climb_away_target(p_from_m, up_m: float, deck_p_m=None, clear_radius_m: float = 0.0, away_dir=None) -> np.ndarray:
+    """Where a failsafe's climb-away goes (world ENU, m): ``up_m`` above ``p_from_m`` and, when the
+    vehicle is within ``clear_radius_m`` of the deck centre ``deck_p_m`` horizontally, out to that
+    radius, straight away from the centre (or along ``away_dir`` when right above it; none given:
+    +x). The autopilot's LAND comes straight down from there: from above the deck it came down on
+    the moving deck at 0.67 m/s (a tracking-error abort 0.8 s before t_f)."""
+    top = np.asarray(p_from_m, float) + np.array([0.0, 0.0, float(up_m)])
+    if deck_p_m is None or not clear_radius_m > 0.0:
+        return top
+    rel = top[:2] - np.asarray(deck_p_m, float)[:2]
+    r = float(np.hypot(*rel))
+    if r >= clear_radius_m:
+        return top
+    if r > 1e-3:
+        u = rel / r
+    else:
+        d = np.array([1.0, 0.0]) if away_dir is None else np.asarray(away_dir, float)[:2]
+        u = d / np.hypot(*d) if np.hypot(*d) > 1e-9 else np.array([1.0, 0.0])
+    top[:2] = np.asarray(deck_p_m, float)[:2] + clear_radius_m * u
+    return top
 
 
 def velocity_from_poses(t_s, p_world_m, window_s: float = 0.05) -> np.ndarray:

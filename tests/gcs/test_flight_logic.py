@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, deck_contact,
+from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, climb_away_target, deck_contact,
                               DeckContact, failsafe_cause, height_rate_mps, min_jerk_reference, resting_touchdown,
                               outside_rig_disturbances, velocity_from_poses)
 from gcs.frames import euler_to_quat
@@ -138,6 +138,23 @@ def test_min_jerk_reference_ends_and_midpoint():
     assert np.allclose(rm.position_m, [0.5, 1, 1.5])
     assert np.allclose(rm.velocity_mps, np.array([1, 2, 3]) * 1.875 / 4.0)   # peak of 30 s^2 (1-s)^2 / T
     assert np.allclose(min_jerk_reference(9.0, [0, 0, 0], [1, 2, 3], 4.0).position_m, [1, 2, 3])
+
+
+def test_climb_away_goes_up_and_clear_of_the_deck():
+    deck = np.array([1.0, 2.0, 0.3])
+    # far from the deck: straight up
+    np.testing.assert_allclose(climb_away_target([3.0, 2.0, 1.0], 0.5, deck, 0.87), [3.0, 2.0, 1.5])
+    # over the deck, 0.3 m east of its centre: out to 0.87 m, due east, 0.5 m up
+    np.testing.assert_allclose(climb_away_target([1.3, 2.0, 0.6], 0.5, deck, 0.87), [1.87, 2.0, 1.1])
+    # north-west of the centre: along that bearing
+    top = climb_away_target([0.9, 2.1, 0.6], 0.5, deck, 0.87)
+    np.testing.assert_allclose(top[:2] - deck[:2], 0.87 * np.array([-1.0, 1.0]) / math.sqrt(2.0), atol=1e-12)
+    # right above the centre: along the direction given (back to the start), else +x
+    np.testing.assert_allclose(climb_away_target([1.0, 2.0, 0.5], 0.5, deck, 0.87, away_dir=[0.0, -2.0, 1.0]),
+                               [1.0, 2.0 - 0.87, 1.0])
+    np.testing.assert_allclose(climb_away_target([1.0, 2.0, 0.5], 0.5, deck, 0.87), [1.87, 2.0, 1.0])
+    # no deck pose: straight up
+    np.testing.assert_allclose(climb_away_target([1.0, 2.0, 0.5], 0.5, None, 0.87), [1.0, 2.0, 1.0])
 
 
 def test_velocity_and_rates_from_poses():

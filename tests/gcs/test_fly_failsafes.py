@@ -85,6 +85,18 @@ def _modes(truth):
     return [h["mode"] for h in truth["history"]]
 
 
+def _off_deck_m(run_dir, phase: str) -> float:
+    """Horizontal distance (m) of the vehicle from the deck centre, from the logged mocap poses,
+    when the flight entered ``phase``."""
+    import numpy as np
+    from flightlog.reader import read_run
+    from flightlog.series import extract
+    d = extract(read_run(run_dir).mcap.messages)
+    t = next(e.t_s for e in d.events if e.kind == "phase" and e.fields.get("phase") == phase)
+    i, j = (int(np.searchsorted(x.t_s, t)) - 1 for x in (d.vehicle, d.deck))
+    return float(np.hypot(*(d.vehicle.p_m[i, :2] - d.deck.p_m[j, :2])))
+
+
 def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_path):
     def inject(flight, world):
         if flight.phase == "hover":
@@ -223,3 +235,6 @@ def test_tracking_error_aborts_the_landing(lab, tmp_path):
     phases = _phases(ev)
     assert "climb_away" in phases and "AUTO.LAND" in _modes(truth)
     assert not [c for c in truth["contacts"] if c["surface"] == "deck"]
+    # LAND was asked clear of the deck: beyond the plate's corners (0.4 m x sqrt 2 + 0.3 m; once,
+    # straight up 0.8 s before t_f, LAND came down on the moving deck at 0.67 m/s)
+    assert _off_deck_m(report.run_dir, "land_mode") >= max(0.87, _off_deck_m(report.run_dir, "climb_away")) - 0.05
