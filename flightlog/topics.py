@@ -59,7 +59,8 @@ Topics and their keys (a producer may add keys; these keep their meaning):
       ``relative_velocity_mps``, ``attitude_error_deg`` (computed by the detector; otherwise
       review computes them from ``/vehicle/pose`` and ``/deck/pose`` at the event's time).
     * ``failsafe``  -- a failsafe action was taken (text: what and why; optional ``action``, ``cause``).
-    * ``replan``    -- a replan was requested or finished (optional ``solve_time_s``, ``status``).
+    * ``replan``    -- a replan was requested or finished (optional ``solve_time_s``, ``status``,
+      ``deck_clearance``: the plan keeps the approach's rotor clearance).
     * ``start``     -- the flight (or rig move) started executing; anything else is informational.
 """
 

@@ -572,9 +572,12 @@ class Flight:
         kind, share = self._req_meta.pop(ans.id, ("replan", None))
         if ans.solved:
             self._solve_times[kind].append(ans.solve_time_s)
+        without = ans.solved and not ans.deck_clearance and self._approach is not None \
+            and self._approach.clearance_radius_m is not None
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
-                       + (" (warm)" if ans.warm else ""), t_mono_ns=now, solve_time_s=ans.solve_time_s,
-                       status=ans.status, plan=ans.id)
+                       + (" (warm)" if ans.warm else "") + (" without the rotor clearance" if without else ""),
+                       t_mono_ns=now, solve_time_s=ans.solve_time_s, status=ans.status, plan=ans.id,
+                       deck_clearance=ans.deck_clearance)
         if not ans.solved:
             self.replans_failed += 1
             return

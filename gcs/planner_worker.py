@@ -39,6 +39,7 @@ class PlanAnswer:
     solve_time_s: float
     warm: bool
     trajectory: Trajectory | None
+    deck_clearance: bool = False   # the plan keeps the approach's rotor clearance (planner.api.solve_cold)
 
 
 def _background() -> None:
@@ -76,7 +77,7 @@ def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMot
             sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm,
                                               approach_share=req.approach_share, guess=req.guess)
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, sol.success, "solved" if sol.success else sol.status,
-                                   secs, warm, traj if sol.success else None))
+                                   secs, warm, traj if sol.success else None, sol.success and sol.clearance))
         except Exception as exc:
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, False, f"{type(exc).__name__}: {exc}", 0.0, False, None))
 

@@ -37,6 +37,11 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     assert report.touchdown["relative_velocity_mps"] < 0.0
     assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
     _assert_replans_in_flight_are_time_consistent(report.run_dir)
+    # the log says which plans keep the rotors clear of the deck: paper-fig6's at every deck phase
+    solved = _solved_replans(report.run_dir)
+    assert solved and all(isinstance(e["deck_clearance"], bool) for e in solved)
+    if name == "paper-fig6":
+        assert all(e["deck_clearance"] for e in solved), solved
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
     # attitude. Since the loop stalls and the replans' start jumps were fixed (2026-12-18, issue 7
     # note), lab-deck met them in 12 of 15 dry-run landings with the press as it was; its misses
@@ -49,6 +54,13 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
         pytest.xfail(f"{name} touched {100 * c['position_error_plane_m']:.1f} cm and {att_deg:.1f} deg off "
                      "(aims 3 cm, 3 deg): known defect (issue 7 note), a contact before the plan's last swing "
                      "into the deck's attitude was done, or a deck-motion estimate off at t_f")
+
+
+def _solved_replans(run_dir) -> list[dict]:
+    from flightlog.reader import read_run
+    from flightlog.series import extract
+    return [e.fields for e in extract(read_run(run_dir).mcap.messages).events
+            if e.kind == "replan" and e.fields.get("status") == "solved"]
 
 
 def _assert_replans_in_flight_are_time_consistent(run_dir):
