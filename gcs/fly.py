@@ -321,6 +321,8 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
                          name=f"fly-dry-run-{scenario.name}")
             time.sleep(settle_s)
             truth = world.read_vehicle_report()
+            # the emulated rig's own stand-stills, next to the vehicle's (tests/host_stall)
+            truth["rig_sync_stalls"] = world.read_rig_report().get("sync_stalls", [])
         return report, truth
     except WorldError as exc:
         raise FlyError(f"dry run: {exc}") from None

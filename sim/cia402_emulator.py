@@ -41,6 +41,7 @@ EMCY_OVERCURRENT = 0x2310
 EMCY_HEARTBEAT = 0x8130           # life guard / heartbeat consumer error (CiA 301)
 _ER_GENERIC, _ER_CURRENT, _ER_COMMUNICATION = 0x01, 0x02, 0x10
 
+SYNC_LATE_S = 0.05          # a SYNC handled this long after it was sent is recorded (sync_stalls)
 _SUBSTEP_S = 0.0005       # motion model integration step (s)
 _CSP_GAIN_PER_S = 200.0   # position loop of the emulated drive in CSP (1/s)
 
@@ -428,6 +429,9 @@ class CiA402Emulator:
         self.model = model or DriveModel()
         self.lock = threading.RLock()
         self.silent = False          # injected: no TPDOs any more (with stop_heartbeat: a dead drive)
+        # [monotonic s, s] SYNCs handled SYNC_LATE_S or more after they were sent (the sender's
+        # timestamp): this emulator's CAN handling stood still, not the drive (one per episode)
+        self.sync_stalls: list[list[float]] = []
         self.frames_rpdo = 0
         self._sync_count = 0
         self._rpdo_hooked: set[int] = set()
@@ -491,6 +495,19 @@ class CiA402Emulator:
             self._producer_seen = None   # one event per loss
             return self.model.inject_fault(EMCY_HEARTBEAT, _ER_GENERIC | _ER_COMMUNICATION)
         return []
+
+    def _note_late_sync(self, sent_s: float) -> None:
+        if not sent_s > 1e9:     # no sender's wall-clock stamp (canopen leaves 0)
+            return
+        late_s, now = time.time() - sent_s, self.clock()
+        if late_s < SYNC_LATE_S:
+            return
+        last = self.sync_stalls[-1] if self.sync_stalls else None
+        if last is not None and now - last[0] <= last[1] + SYNC_LATE_S:
+            last[1] = max(last[1], late_s)    # the same stand-still: its queued SYNCs
+        else:
+            self.sync_stalls.append([now - late_s, late_s])
+            del self.sync_stalls[:-50]
 
     def _on_producer_heartbeat(self, can_id, data, timestamp):
         self._producer_seen = self.clock()
@@ -584,6 +601,7 @@ class CiA402Emulator:
             self.node.set_data(var.index, var.subindex, bytes(var.get_data()))
 
     def _on_sync(self, can_id, data, timestamp):
+        self._note_late_sync(timestamp)
         if self.node.nmt.state != "OPERATIONAL":
             return
         self._sync_count += 1

@@ -440,8 +440,11 @@ def deck_truth(sr, guess=None, h_s: float = 1e-3):
     return pose, p, qwd, np.array([0.0, 0.0, rate[0]]), omega_world
 
 
-def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: False) -> None:
-    """The rig role until ``should_stop()``."""
+def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: False,
+            report_path: Path | None = None) -> None:
+    """The rig role until ``should_stop()``. ``report_path``: a JSON report, rewritten when it
+    changes: ``sync_stalls``, [monotonic s, s] where the emulated drives handled SYNCs that late
+    (CiA402Emulator.sync_stalls, all drives; the rig's status watchdog sees them as a dead drive)."""
     from rig.kinematics import UnreachableError
     from rig.udp_can import UdpCanBus
     from sim.rig_emulator import SoftwareRig
@@ -458,7 +461,20 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
         period = 1.0 / DECK_TRUTH_HZ
         guess = None
         next_t = time.monotonic()
+        reported = None
+
+        def report() -> None:
+            nonlocal reported
+            stalls = sorted(tuple(x) for d in sr.drives.values() for x in list(d.sync_stalls))
+            if report_path is not None and stalls != reported:
+                reported = stalls
+                _write_json(report_path, {"sync_stalls": [list(x) for x in stalls]})
+        report()
+        k = 0
         while not should_stop():
+            k += 1
+            if k % 25 == 0:
+                report()
             try:
                 pose, p, q, v, w = deck_truth(sr, guess)
                 guess = (pose.roll_rad, pose.pitch_rad)
@@ -472,6 +488,7 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
             else:
                 next_t = time.monotonic()
     finally:
+        report()
         tx.close()
         sr.close()
 
@@ -545,6 +562,10 @@ class DryRunWorld:
     def vehicle_report_path(self) -> Path:
         return self.workdir / "vehicle-report.json"
 
+    @property
+    def rig_report_path(self) -> Path:
+        return self.workdir / "rig-report.json"
+
     def log_path(self, role: str) -> Path:
         return self.workdir / f"{role}.log"
 
@@ -583,6 +604,7 @@ class DryRunWorld:
         sc_path.write_bytes(pickle.dumps(self.scenario))
         rig_path.write_bytes(pickle.dumps(self.rig_config))
         self.vehicle_report_path.unlink(missing_ok=True)
+        self.rig_report_path.unlink(missing_ok=True)
         atexit.register(self.stop)
         try:
             m = self._spawn("mocap", ["--config", _config_json(self.mocap_config)], deadline)
@@ -593,7 +615,8 @@ class DryRunWorld:
                                         "--mass-scale", repr(self.mass_scale),
                                         "--wind", ",".join(repr(x) for x in self.wind_mps), *hover], deadline)
             r = self._spawn("rig", ["--rig", str(rig_path), "--truth-to", f"127.0.0.1:{m['truth_port']}",
-                                    "--truth-to", f"127.0.0.1:{v['truth_port']}"], deadline)
+                                    "--truth-to", f"127.0.0.1:{v['truth_port']}",
+                                    "--report", str(self.rig_report_path)], deadline)
         except BaseException:
             self.stop()
             raise
@@ -637,6 +660,13 @@ class DryRunWorld:
         for log in self._logs.values():
             log.close()
         self._logs.clear()
+
+    def read_rig_report(self) -> dict:
+        """The rig's last JSON report (see :func:`run_rig`); {} if it wrote none (killed before)."""
+        try:
+            return json.loads(self.rig_report_path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return {}
 
     def read_vehicle_report(self) -> dict:
         """The vehicle's last JSON report (see :func:`run_vehicle`)."""
@@ -690,7 +720,7 @@ def main(argv=None) -> int:
         run_vehicle(_load(a.scenario, "scenario"), _load(a.rig, "rig"), truth_to=a.truth_to[0], report_path=a.report, flavour=a.flavour,
                     mass_scale=a.mass_scale, wind_mps=a.wind, hover_at_m=a.hover_at, on_ready=ready, should_stop=stop)
     else:
-        run_rig(_load(a.rig, "rig"), truth_to=a.truth_to, on_ready=ready, should_stop=stop)
+        run_rig(_load(a.rig, "rig"), truth_to=a.truth_to, on_ready=ready, should_stop=stop, report_path=a.report)
     return 0
 
 

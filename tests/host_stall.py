@@ -3,7 +3,7 @@
 The flight takes the failsafe it must when the whole host stalls (sim.host_stall), and a test
 expecting a landing then fails on the host, not on the code. :func:`fly_unless_host_stalled` flies
 again, once, only when the witness saw the host stall (or the software vehicle's own loop stood
-still, ``loop_stalls`` in its report) during a flight that ended on a stall-type failsafe other
+still, ``loop_stalls`` in its report, or the emulated rig handled its SYNCs late) during a flight that ended on a stall-type failsafe other
 than the one the test provokes, or whose reaction time the test's ``check`` refused; every such
 retry is reported as a warning. A second failure stands.
 """
@@ -18,12 +18,15 @@ STALL_CAUSES = ("mocap_stale", "heartbeat_lost", "rig_fault", "tracking_error")
 
 
 def world_stalls(out, min_gap_s: float) -> list[tuple[float, float]]:
-    """The software vehicle's own loop stalls (monotonic s, gap s) >= ``min_gap_s`` from the truth
-    report in ``out[1]`` (sim.world's ``loop_stalls``), if there is one: a world that stood still
-    is this machine's stall as much as one the witness sees (the witness, a process asleep most of
-    the time, is scheduled when a busy one is not)."""
+    """The software vehicle's own loop stalls and the emulated rig's late SYNCs (monotonic s,
+    gap s) >= ``min_gap_s`` from the truth report in ``out[1]`` (sim.world's ``loop_stalls``,
+    gcs.fly's ``rig_sync_stalls``), if there is one: a world that stood still is this machine's
+    stall as much as one the witness sees (the witness, a process asleep most of the time, is
+    scheduled when a busy one is not). Once the rig emulator handled its SYNCs 0.42 s late while
+    its heartbeat threads beat on, and the rig's status watchdog (0.25 s) ended the flight."""
     truth = out[1] if len(out) > 1 and isinstance(out[1], dict) else {}
-    return [(float(t), float(g)) for t, g in truth.get("loop_stalls", ()) if g >= min_gap_s]
+    stalls = list(truth.get("loop_stalls", ())) + list(truth.get("rig_sync_stalls", ()))
+    return [(float(t), float(g)) for t, g in stalls if g >= min_gap_s]
 
 
 def fly_unless_host_stalled(fly, expect: str | None = None, tries: int = 2, check=None, min_gap_s: float = 0.06):

@@ -225,3 +225,41 @@ def test_a_following_error_found_while_a_write_is_served_sends_its_emcy():
         emu.close()
         master.disconnect()
         emu_net.disconnect()
+
+
+def test_syncs_handled_late_are_recorded_as_a_stand_still():
+    """SYNCs the emulator handles late (here: its drive lock held 0.2 s, as a starved process holds
+    them) are one stand-still of about that length in ``sync_stalls``; SYNCs on time are none."""
+    ch = f"test-emu-{uuid.uuid4().hex}"
+    emu_net = canopen.Network(can.Bus(interface="virtual", channel=ch, receive_own_messages=False))
+    emu_net.connect()
+    master = canopen.Network()
+    master.connect(interface="virtual", channel=ch, receive_own_messages=False)
+    emu = CiA402Emulator(emu_net, 5, name="axis")
+    try:
+        node = master.add_node(5, str(default_eds_path()))
+        emu.boot()
+        node.nmt.state = "OPERATIONAL"
+        deadline = time.monotonic() + 2.0
+        while emu.node.nmt.state != "OPERATIONAL" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert emu.node.nmt.state == "OPERATIONAL"
+        for _ in range(10):
+            master.sync.transmit()
+            time.sleep(0.01)
+        time.sleep(0.05)
+        assert emu.sync_stalls == []
+        with emu.lock:
+            for _ in range(10):
+                master.sync.transmit()
+                time.sleep(0.02)
+        deadline = time.monotonic() + 2.0
+        while not emu.sync_stalls and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.05)
+        assert len(emu.sync_stalls) == 1, emu.sync_stalls
+        assert 0.12 <= emu.sync_stalls[0][1] <= 0.6, emu.sync_stalls
+    finally:
+        emu.close()
+        master.disconnect()
+        emu_net.disconnect()

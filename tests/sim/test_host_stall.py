@@ -122,3 +122,23 @@ def test_a_stall_of_the_software_vehicle_counts_as_the_hosts(monkeypatch):
     calls.clear()
     out = fly_unless_host_stalled(fly(0.03))
     assert out[0].failsafe[0] == "mocap_stale" and calls == [0]
+
+
+def test_late_syncs_of_the_emulated_rig_count_as_the_hosts(monkeypatch):
+    """The rig emulator handled its SYNCs 0.42 s late (its heartbeat threads beating on) and the
+    rig's status watchdog ended the flight: flown again; SYNCs late by less than the threshold do not count."""
+    monkeypatch.setattr(host_stall, "HostStallWitness", _witness_seeing([]))
+    calls = []
+
+    def fly(late_s):
+        def f(i):
+            calls.append(i)
+            report = SimpleNamespace(failsafe=("rig_fault", "no position report") if i == 0 else None)
+            return report, {"loop_stalls": [], "rig_sync_stalls": [[321.0, late_s]]}
+        return f
+    with pytest.warns(UserWarning, match="host stalled 420 ms"):
+        out = fly_unless_host_stalled(fly(0.42))
+    assert out[0].failsafe is None and calls == [0, 1]
+    calls.clear()
+    out = fly_unless_host_stalled(fly(0.03))
+    assert out[0].failsafe[0] == "rig_fault" and calls == [0]
