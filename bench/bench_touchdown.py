@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.bench_touchdown [--scenario lab-deck paper-fig6] [--phases 8] [--no-clearance]
 
-The flight's flyable plan (N = 100) for the deck's motion shifted by 0, 0.5, ... s, flown as the
+The flight's flyable plan (N = 100, the flight's solver bounds) for the deck's motion shifted by 0, 0.5, ... s, flown as the
 flight flies it (sim.vehicle_closed_loop: rate mode, 30 ms of latency predicted, rates led 50 ms)
 by the dry run's software vehicle and autopilot. ``press``: the reference aimed 1 cm into the deck
 over the plan's last 0.4 s (controller.tracking.press_into_deck) ``gated`` as the plan's attitude
@@ -28,6 +28,7 @@ VARIANTS = {"gated": (0.01, (2.0, 10.0)), "always": (0.01, None), "none": (0.0, 
 
 def phase_plans(scenario: str, phases: int, clearance: bool = True):
     """(scenario, [(shifted flyable scenario, trajectory or None, plan kept the clearance)])."""
+    from gcs.planner_worker import flight_solver_options
     from planner.api import plan
     from planner.flyable import FlightEnvelope, flyable
     from planner.scenario import load_scenario
@@ -36,7 +37,7 @@ def phase_plans(scenario: str, phases: int, clearance: bool = True):
     base = flyable(sc0, FlightEnvelope(deck_clearance=clearance))
     for k in range(phases):
         s = replace(base, platform=base.platform.shifted(0.5 * k))
-        r = plan(s, 100)
+        r = plan(s, 100, options=flight_solver_options())
         out.append((s, r.trajectory if r.solved else None, r.deck_clearance))
     return sc0, out
 

@@ -53,18 +53,22 @@ def _background() -> None:
         pass
 
 
+def flight_solver_options():
+    """The IPOPT bounds of the flight's planner: 1000 iterations, 6 s of wall time per solve.
+
+    Flyable problems from a cold guess took up to 380 IPOPT iterations (8 deck phases of lab-deck,
+    N=100): 400 was too close. A plan that comes after seconds is no use in flight: the default
+    60 s once held the hover for a minute on a degenerate warm start."""
+    from planner.nlp import SolverOptions
+    return SolverOptions(max_iter=1000, max_wall_time_s=6.0)
+
+
 def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int,
            approach: Approach | None) -> None:
     _background()
     try:
         from planner.api import Replanner
-        from planner.nlp import SolverOptions
-        # flyable problems from a cold guess took up to 380 IPOPT iterations (8 deck phases of
-        # lab-deck, N=100): 400 was too close; the wall-time bound (60 s) still caps a solve
-        # and a plan that comes after seconds is no use in flight: each solve is bounded to 6 s of wall
-        # time (the default 60 s once held the hover for a minute on a degenerate warm start)
-        rp = Replanner(vehicle, n, motion_like, n_obstacles, SolverOptions(max_iter=1000, max_wall_time_s=6.0),
-                       approach=approach)
+        rp = Replanner(vehicle, n, motion_like, n_obstacles, flight_solver_options(), approach=approach)
         answers.put(("ready", rp.build_time_s))
     except Exception as exc:   # a solver that cannot be built: tell the flight, which fails safe
         answers.put(("error", f"{type(exc).__name__}: {exc}"))

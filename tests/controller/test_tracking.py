@@ -280,6 +280,7 @@ def test_rate_lead_brings_the_touchdown_attitude_to_the_deck():
     the vehicle lags the plan's last swing into the deck's attitude by the rate loop's and rotors'
     response unless the rates are fed forward that much early (8.1 -> 3.3 deg median over 8 phases
     on the dev machine, bench/RESULTS.md)."""
+    from gcs.planner_worker import flight_solver_options
     from planner.api import plan
     from planner.flyable import flyable
     from sim.vehicle import vehicle_params_from_scenario
@@ -289,7 +290,7 @@ def test_rate_lead_brings_the_touchdown_attitude_to_the_deck():
     att = {0.0: [], 0.05: []}
     for t0 in (0.0, 1.0, 2.0, 3.0):
         s = replace(sc, platform=sc.platform.shifted(t0))
-        r = plan(s, 100)
+        r = plan(s, 100, options=flight_solver_options())   # as the flight plans
         assert r.solved
         for lead in att:
             res = fly_trajectory(r.trajectory, s, truth, make_controller(s.vehicle), t_hover_s=2.0,
@@ -425,6 +426,7 @@ def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
     On the plans it was measured on, before the approach kept the rotors clear of the deck: with
     the clearance the plans meet the deck's attitude higher up, the press comes in earlier, and at
     the +0.5 s phase (a plan of 6.7 s, not 3.1 s) contact came 0.08 s early, within the aims (2.2 deg)."""
+    from gcs.planner_worker import flight_solver_options
     from planner.api import plan
     from planner.flyable import FlightEnvelope, flyable
     from sim.vehicle import vehicle_params_from_scenario
@@ -435,7 +437,7 @@ def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
     for shift_s in (0.5, 1.0, 2.0, 2.5):
         f = flyable(sc0, FlightEnvelope(deck_clearance=False))
         s = replace(f, platform=f.platform.shifted(shift_s))
-        r = plan(s, 100)
+        r = plan(s, 100, options=flight_solver_options())   # as the flight plans
         assert r.solved
         res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle), t_hover_s=2.0,
                              setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
