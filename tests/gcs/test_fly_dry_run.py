@@ -43,17 +43,13 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     if name == "paper-fig6":
         assert all(e["deck_clearance"] for e in solved), solved
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
-    # attitude. Since the loop stalls and the replans' start jumps were fixed (2026-12-18, issue 7
-    # note), lab-deck met them in 12 of 15 dry-run landings with the press as it was; its misses
-    # touched at 6.2-8.3 deg (the one looked at 0.08 s early, pressed into the deck while the plan
-    # still swung into its attitude). With the press gated on the attitude (the default since),
-    # 4 of 4 (0.5-2.2 deg).
-    # A miss is reported as an expected failure with its numbers, not hidden and not a red suite.
+    # attitude. Asserted since the press waits for the plan's attitude and the plans keep the
+    # rotors clear of the deck (2026-12-18, issue 7 note): lab-deck 14 of 14 dry-run landings
+    # within them, paper-fig6 7 of 7 (the 12 read by hand since the clearance: 0.04-0.55 cm,
+    # 0.2-1.1 deg). Before, misses of 6-20 deg were reported here as expected failures.
     att_deg = math.degrees(c["attitude_error_rad"])
-    if c["position_error_plane_m"] >= 0.03 or att_deg >= 3.0:
-        pytest.xfail(f"{name} touched {100 * c['position_error_plane_m']:.1f} cm and {att_deg:.1f} deg off "
-                     "(aims 3 cm, 3 deg): known defect (issue 7 note), a contact before the plan's last swing "
-                     "into the deck's attitude was done, or a deck-motion estimate off at t_f")
+    assert c["position_error_plane_m"] < 0.03 and att_deg < 3.0, \
+        f"{name} touched {100 * c['position_error_plane_m']:.2f} cm and {att_deg:.2f} deg off (aims 3 cm, 3 deg)"
 
 
 def _solved_replans(run_dir) -> list[dict]:
