@@ -522,12 +522,13 @@ class Flight:
         self.failsafe, self.failsafe_t_ns = (cause, reason), now
         self.rec.event("failsafe", f"{cause}: {reason} -> {action}", t_mono_ns=now, cause=cause, action=action)
         self.outcome = f"aborted: {cause} ({reason})"
-        snap = self.mocap.snapshot().body(self.s.vehicle_body)
+        frame = self.mocap.snapshot()
+        snap = frame.body(self.s.vehicle_body)
         p = np.asarray(snap.last_tracked.p_world_m, float) if snap is not None and snap.last_tracked else None
         if action == "climb_away" and p is not None and self.link.telemetry.armed:
             self._climb_from = p
-            deck = self.mocap.snapshot().body(self.s.deck_body)
-            deck_p = None if deck is None or deck.last_tracked is None else deck.last_tracked.p_world_m
+            deck, _ = self._deck(frame, now)
+            deck_p = None if deck is None else deck.p_world_m
             # right above the deck centre: back towards the start
             self._climb_to = climb_away_target(
                 p, self.s.climb_away_m, deck_p, self.s.deck_half_size_m * math.sqrt(2.0) + self.s.climb_away_deck_clear_m,

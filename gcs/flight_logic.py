@@ -103,11 +103,11 @@ def climb_away_target(p_from_m, up_m: float, deck_p_m=None, clear_radius_m: floa
     r = float(np.hypot(*rel))
     if r >= clear_radius_m:
         return top
-    if r > 1e-3:
-        u = rel / r
-    else:
-        d = np.array([1.0, 0.0]) if away_dir is None else np.asarray(away_dir, float)[:2]
-        u = d / np.hypot(*d) if np.hypot(*d) > 1e-9 else np.array([1.0, 0.0])
+    if r <= 1e-3:   # right above the centre: the direction given, else +x
+        rel = np.array([1.0, 0.0]) if away_dir is None else np.asarray(away_dir, float)[:2]
+        r = float(np.hypot(*rel))
+        rel, r = (rel, r) if r > 1e-9 else (np.array([1.0, 0.0]), 1.0)
+    u = rel / r
     top[:2] = np.asarray(deck_p_m, float)[:2] + clear_radius_m * u
     return top
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.frames import euler_to_matrix, rotation_angle_between
+from planner.nlp import APPROACH_ROUNDING_M, approach_first_sample
 from planner.platform import platform_state
 from planner.scenario import G_MPS2, Scenario
 from planner.trajectory import Trajectory
@@ -151,15 +152,14 @@ def check_plan(traj: Trajectory, scenario: Scenario, t0_s: float = 0.0, start=No
 
     if ap is not None and ap.clearance_radius_m is not None:
         # the vehicle's extent over the deck (planner.scenario.Approach): h >= r sin(tilt), with the
-        # NLP's rounding of the zero over 0.01 (under r x 0.01 m)
-        from planner.nlp import approach_first_sample
+        # NLP's rounding of the zero (under r x APPROACH_ROUNDING_M)
         margin = []
         for k in range(approach_first_sample(traj.n, ap), traj.n - 1):
             st = platform_state(scenario.platform, t0_s + traj.t_s[k])
             nrm = euler_to_matrix(st.euler_rad)[:, 2]
             h_m = float(nrm @ (p[k] - st.position_m))
             s_tilt = float(np.linalg.norm(np.cross(Rs[k][:, 2], nrm)))
-            margin.append(h_m - ap.clearance_radius_m * (math.hypot(s_tilt, 0.01) - 0.01))
+            margin.append(h_m - ap.clearance_radius_m * (math.hypot(s_tilt, APPROACH_ROUNDING_M) - APPROACH_ROUNDING_M))
         worst("deck_clearance_m", -np.asarray(margin))
 
     clearance = None

@@ -46,6 +46,7 @@ C_SCALE = 10.0          # C is stored as C / C_SCALE
 T_BOUNDS_S = (0.05, 30.0)
 ACCEPTABLE_VIOLATION = 1e-4   # an "acceptable" IPOPT point is solved only this feasible (IPOPT's own constr_viol_tol)
 OBSTACLE_MARGIN_M = 1e-3    # covers the path's deviation between the constrained samples/midpoints
+APPROACH_ROUNDING_M = 0.01  # the approach's cone tip and clearance zero are rounded over this (m)
 HALF_PI = 0.5 * math.pi - 1e-4  # limits this close to pi/2 mean "upright" (files write 1.5707963)
 _IP, _IV, _IQ, _IC, _IW = slice(0, 3), slice(3, 6), slice(6, 10), 10, slice(11, 14)
 
@@ -279,7 +280,7 @@ class LandingNlp:
         # sink rate towards it at most v_td + h / tau_c, with the deck's pose at each sample's own time.
         if key.approach is not None:
             v_td, tau_c = key.approach.speed_mps, key.approach.time_constant_s
-            slope, eps = key.approach.cone_slope, 0.01   # eps (m) smooths the cone's tip
+            slope, eps = key.approach.cone_slope, APPROACH_ROUNDING_M
             # Rows for every sample after the start; which ones hold is a bound chosen per solve
             # (:meth:`approach_bounds`): a replan from inside the approach keeps the landing's
             # approach, not the last ``share`` of its own samples (that replan skimmed the deck).

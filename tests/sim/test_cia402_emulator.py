@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 import uuid
@@ -13,6 +14,23 @@ import pytest
 from sim.cia402_emulator import CiA402Emulator, DriveModel, EMCY_FOLLOWING_ERROR, default_eds_path
 
 STATE_MASK = 0x6F
+
+
+@contextlib.contextmanager
+def _on_a_virtual_bus(**emulator_kw):
+    """(emulator of node 5, master network) on a fresh python-can virtual bus, closed after."""
+    ch = f"test-emu-{uuid.uuid4().hex}"
+    emu_net = canopen.Network(can.Bus(interface="virtual", channel=ch, receive_own_messages=False))
+    emu_net.connect()
+    master = canopen.Network()
+    master.connect(interface="virtual", channel=ch, receive_own_messages=False)
+    emu = CiA402Emulator(emu_net, 5, name="axis", **emulator_kw)
+    try:
+        yield emu, master
+    finally:
+        emu.close()
+        master.disconnect()
+        emu_net.disconnect()
 
 
 def _model(params=None):
@@ -149,13 +167,7 @@ def test_a_stalled_axis_raises_a_following_error_fault():
 
 
 def test_emulator_over_the_bus_sdo_heartbeat_pdo_mapping():
-    ch = f"test-emu-{uuid.uuid4().hex}"
-    emu_net = canopen.Network(can.Bus(interface="virtual", channel=ch, receive_own_messages=False))
-    emu_net.connect()
-    master = canopen.Network()
-    master.connect(interface="virtual", channel=ch, receive_own_messages=False)
-    emu = CiA402Emulator(emu_net, 5, name="axis")
-    try:
+    with _on_a_virtual_bus() as (emu, master):
         node = master.add_node(5, str(default_eds_path()))
         beats = []
         node.nmt.add_heartbeat_callback(beats.append)
@@ -186,24 +198,14 @@ def test_emulator_over_the_bus_sdo_heartbeat_pdo_mapping():
                 if got[0] & 0x6F == 0x21:
                     break
         assert got is not None and got[0] & 0x6F == 0x21 and got[1] == emu.model.position_actual
-    finally:
-        emu.close()
-        master.disconnect()
-        emu_net.disconnect()
 
 
 def test_a_following_error_found_while_a_write_is_served_sends_its_emcy():
     """The drive notices its following error while serving a write (the catch-up of its model to
     now): the EMCY goes out then, before any TPDO could show the fault state. It was dropped, and
     the rig saw only "drive entered FAULT REACTION ACTIVE" (once in a clean-clone suite)."""
-    ch = f"test-emu-{uuid.uuid4().hex}"
-    emu_net = canopen.Network(can.Bus(interface="virtual", channel=ch, receive_own_messages=False))
-    emu_net.connect()
-    master = canopen.Network()
-    master.connect(interface="virtual", channel=ch, receive_own_messages=False)
     now = [100.0]
-    emu = CiA402Emulator(emu_net, 5, name="axis", clock=lambda: now[0], model=_model())
-    try:
+    with _on_a_virtual_bus(clock=lambda: now[0], model=_model()) as (emu, master):
         node = master.add_node(5, str(default_eds_path()))
         got = []
         node.emcy.add_callback(got.append)
@@ -221,22 +223,12 @@ def test_a_following_error_found_while_a_write_is_served_sends_its_emcy():
             time.sleep(0.01)
         assert [e.code for e in got] == [EMCY_FOLLOWING_ERROR]
         assert emu.model.state in ("FAULT REACTION ACTIVE", "FAULT")
-    finally:
-        emu.close()
-        master.disconnect()
-        emu_net.disconnect()
 
 
 def test_syncs_handled_late_are_recorded_as_a_stand_still():
     """SYNCs the emulator handles late (here: its drive lock held 0.2 s, as a starved process holds
     them) are one stand-still of about that length in ``sync_stalls``; SYNCs on time are none."""
-    ch = f"test-emu-{uuid.uuid4().hex}"
-    emu_net = canopen.Network(can.Bus(interface="virtual", channel=ch, receive_own_messages=False))
-    emu_net.connect()
-    master = canopen.Network()
-    master.connect(interface="virtual", channel=ch, receive_own_messages=False)
-    emu = CiA402Emulator(emu_net, 5, name="axis")
-    try:
+    with _on_a_virtual_bus() as (emu, master):
         node = master.add_node(5, str(default_eds_path()))
         emu.boot()
         node.nmt.state = "OPERATIONAL"
@@ -259,7 +251,3 @@ def test_syncs_handled_late_are_recorded_as_a_stand_still():
         time.sleep(0.05)
         assert len(emu.sync_stalls) == 1, emu.sync_stalls
         assert 0.12 <= emu.sync_stalls[0][1] <= 0.6, emu.sync_stalls
-    finally:
-        emu.close()
-        master.disconnect()
-        emu_net.disconnect()

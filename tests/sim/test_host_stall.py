@@ -104,41 +104,27 @@ def test_a_refused_reaction_time_stands_without_a_stall(monkeypatch):
                                 check=check)
 
 
-def test_a_stall_of_the_software_vehicle_counts_as_the_hosts(monkeypatch):
-    """The witness saw nothing, but the software vehicle's report lists its own loop standing
-    still: flown again; a shorter stand-still than the threshold does not count."""
+@pytest.mark.parametrize("key, failsafe, stall_s", [
+    # the witness saw nothing, but the software vehicle's report lists its own loop standing still
+    ("loop_stalls", "mocap_stale", 0.25),
+    # the rig emulator handled its SYNCs 0.42 s late (its heartbeat threads beating on) and the
+    # rig's status watchdog ended the flight
+    ("rig_sync_stalls", "rig_fault", 0.42),
+])
+def test_a_stand_still_of_the_emulated_world_counts_as_the_hosts(monkeypatch, key, failsafe, stall_s):
+    """Flown again; a shorter stand-still than the threshold does not count."""
     monkeypatch.setattr(host_stall, "HostStallWitness", _witness_seeing([]))
     calls = []
 
-    def fly(stall_s):
+    def fly(gap_s):
         def f(i):
             calls.append(i)
-            report = SimpleNamespace(failsafe=("mocap_stale", "why") if i == 0 else None)
-            return report, {"loop_stalls": [[123.0, stall_s]]}
+            report = SimpleNamespace(failsafe=(failsafe, "why") if i == 0 else None)
+            return report, {"loop_stalls": [], "rig_sync_stalls": [], key: [[123.0, gap_s]]}
         return f
-    with pytest.warns(UserWarning, match="host stalled 250 ms"):
-        out = fly_unless_host_stalled(fly(0.25))
+    with pytest.warns(UserWarning, match=f"host stalled {stall_s * 1e3:.0f} ms"):
+        out = fly_unless_host_stalled(fly(stall_s))
     assert out[0].failsafe is None and calls == [0, 1]
     calls.clear()
     out = fly_unless_host_stalled(fly(0.03))
-    assert out[0].failsafe[0] == "mocap_stale" and calls == [0]
-
-
-def test_late_syncs_of_the_emulated_rig_count_as_the_hosts(monkeypatch):
-    """The rig emulator handled its SYNCs 0.42 s late (its heartbeat threads beating on) and the
-    rig's status watchdog ended the flight: flown again; SYNCs late by less than the threshold do not count."""
-    monkeypatch.setattr(host_stall, "HostStallWitness", _witness_seeing([]))
-    calls = []
-
-    def fly(late_s):
-        def f(i):
-            calls.append(i)
-            report = SimpleNamespace(failsafe=("rig_fault", "no position report") if i == 0 else None)
-            return report, {"loop_stalls": [], "rig_sync_stalls": [[321.0, late_s]]}
-        return f
-    with pytest.warns(UserWarning, match="host stalled 420 ms"):
-        out = fly_unless_host_stalled(fly(0.42))
-    assert out[0].failsafe is None and calls == [0, 1]
-    calls.clear()
-    out = fly_unless_host_stalled(fly(0.03))
-    assert out[0].failsafe[0] == "rig_fault" and calls == [0]
+    assert out[0].failsafe[0] == failsafe and calls == [0]
