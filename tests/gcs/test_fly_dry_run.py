@@ -45,8 +45,9 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
     # attitude. Asserted since the press waits for the plan's attitude and the plans keep the
     # rotors clear of the deck (2026-12-18, issue 7 note): lab-deck 14 of 14 dry-run landings
-    # within them, paper-fig6 7 of 7 (the 12 read by hand since the clearance: 0.04-0.55 cm,
-    # 0.2-1.1 deg). Before, misses of 6-20 deg were reported here as expected failures.
+    # within them, paper-fig6 8 of 9 (the 12 read by hand since the clearance: 0.04-0.55 cm,
+    # 0.2-1.1 deg; the miss touched within these two but at +0.023 m/s, outside the speed aim above).
+    # Before, misses of 6-20 deg were reported here as expected failures.
     att_deg = math.degrees(c["attitude_error_rad"])
     assert c["position_error_plane_m"] < 0.03 and att_deg < 3.0, \
         f"{name} touched {100 * c['position_error_plane_m']:.2f} cm and {att_deg:.2f} deg off (aims 3 cm, 3 deg)"
