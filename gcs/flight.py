@@ -30,8 +30,8 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
                                  step as controller_step)
 from flightlog.topics import plan_record
 from gcs import frames
-from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, climb_away_target, deck_contact,
-                              failsafe_cause, min_jerk_reference, replan_approach_share, resting_touchdown,
+from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, climb_away_target,
+                              deck_carried, failsafe_cause, frame_contact, min_jerk_reference, replan_approach_share, resting_touchdown,
                               outside_rig_disturbances, start_on_plan, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
@@ -237,6 +237,8 @@ class Flight:
         self._req_meta: dict[int, tuple[str, float | None]] = {}
         self._approach = prob.planner.approach
         self._contacts: collections.deque = collections.deque(maxlen=60)   # (t_s, DeckContact)
+        # the vehicle's last mocap pose, and how far its measurement is carried ahead of it (s)
+        self._vpose, self._meas_ahead_s = None, 0.0
 
     # ------------------------------------------------------------ helpers
     def _t(self, t_ns: int) -> float:
@@ -268,6 +270,7 @@ class Flight:
         # the pose is as old as the frame's transit and the server's own latency, and the setpoint
         # acts a little later still: carry the state forward to then (controller.tracking.predict_measurement)
         age_s = max(0.0, (now_ns - pose.rx_monotonic_ns) * 1e-9 + (pose.server_latency_s or 0.0))
+        self._vpose, self._meas_ahead_s = pose, min(age_s + self.s.actuation_delay_s, 0.1)
         m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
         m = predict_measurement(m, self._thrust_accel_mps2, min(age_s + self.s.actuation_delay_s, 0.1))
@@ -292,6 +295,11 @@ class Flight:
 
     def _deck_velocity(self, deck):
         return self._velocity(self._dring, deck)
+
+    def _frame_contact(self, meas, deck) -> DeckContact:
+        v = self._vpose
+        return frame_contact(v.p_world_m, v.q_world_body, v.server_time_s, meas.velocity_mps, deck.p_world_m,
+                             deck.q_world_body, deck.server_time_s, self._deck_velocity(deck))
 
     # ------------------------------------------------------------ the 100 Hz tick
     def tick(self, k: int, t_deadline_ns: int, t_start_ns: int) -> bool:
@@ -441,8 +449,7 @@ class Flight:
             return ref
         if self.phase in ("execute", "follow"):
             if deck is not None:
-                c = deck_contact(meas.position_m, meas.velocity_mps, meas.q_world_body, deck.p_world_m,
-                                 self._deck_velocity(deck), deck.q_world_body)
+                c = self._frame_contact(meas, deck)
                 self._contacts.append((now * 1e-9, c))
                 td = resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
                                        gear_height_m=self._h_td, band_m=s.touchdown_band_m,
@@ -471,7 +478,7 @@ class Flight:
                 return ref
             if self.phase == "execute":
                 # descend from where the vehicle is (not where the plan ended): no catch-up dive
-                h0 = self._h_td if deck is None else _height_above(meas, deck)
+                h0 = self._h_td if deck is None else self._contacts[-1][1].height_m
                 self._follow_h0 = min(max(h0, 0.0), self._h_td + 0.05)
                 self._enter("follow", now, f"plan ended {self._follow_h0 * 100:.1f} cm above the deck: "
                             f"descending at {s.descent_mps:g} m/s")
@@ -509,7 +516,10 @@ class Flight:
         st = platform_state(est.motion, now * 1e-9 - est.t0_s)
         p, R = st.position_m, frames.euler_to_matrix(st.euler_rad)
         if deck is not None:
-            p, R = np.asarray(deck.p_world_m, float), frames.quat_to_matrix(deck.q_world_body)
+            # the deck of the vehicle's frame, carried to the instant its measurement is carried to
+            p, q = deck_carried(deck.p_world_m, deck.q_world_body, self._deck_velocity(deck), st.body_rate_radps,
+                                self._vpose.server_time_s - deck.server_time_s + self._meas_ahead_s)
+            R = frames.quat_to_matrix(q)
         return descent_reference(p, st.velocity_mps, st.acceleration_mps2, R, st.body_rate_radps, self._yaw,
                                  height_m, self.s.descent_mps, match_attitude=match_attitude)
 
@@ -739,7 +749,7 @@ class Flight:
 
     # ------------------------------------------------------------ status
     def _publish(self, now, tel, meas, deck, err, sp, v_age, d_age):
-        h = _height_above(meas, deck) if meas is not None and deck is not None else math.nan
+        h = self._frame_contact(meas, deck).height_m if meas is not None and deck is not None else math.nan
         nxt = {"arming": "OFFBOARD and arm", "takeoff": "hover at the start", "hover": "first plan",
                "execute": "touchdown", "follow": "touchdown", "touchdown": "disarm",
                "climb_away": "LAND mode", "land_mode": "autopilot lands"}.get(self.phase, "")
@@ -800,11 +810,6 @@ class Flight:
     def interrupt(self):
         """Ctrl-C: the next tick takes the interrupt failsafe (LAND); the loop then ends."""
         self.interrupted = True
-
-
-def _height_above(meas: VehicleMeasurement, deck) -> float:
-    """The vehicle's origin above the deck plane along the deck normal (m), from mocap poses."""
-    return float(frames.quat_to_matrix(deck.q_world_body)[:, 2] @ (meas.position_m - np.asarray(deck.p_world_m)))
 
 
 def _motion_dict(m: PlatformMotion) -> dict:

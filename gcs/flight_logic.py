@@ -163,6 +163,31 @@ def deck_contact(p_vehicle_m, v_vehicle_mps, q_vehicle, p_deck_m, v_deck_mps, q_
     return DeckContact(h, lat, vn, ang)
 
 
+def deck_carried(p_deck_m, q_deck, v_deck_mps, omega_body_radps, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The deck's mocap pose carried ``dt_s`` (s) on (world ENU): position by its velocity, attitude
+    by its body rates (deck axes). Pure. A deck compared with, or tracked by, a vehicle whose
+    measurement is carried to when its setpoint acts must be carried to the same instant: 5-13 ms
+    apart at paper-fig6's 1 m/s of heave read as 0.5-1.3 cm of height, and a vehicle resting on
+    the deck did not stay within the 5 mm touchdown band."""
+    p = np.asarray(p_deck_m, float) + np.asarray(v_deck_mps, float) * dt_s
+    q = np.asarray(q_deck, float)
+    w = np.asarray(omega_body_radps, float)
+    ang = float(np.linalg.norm(w)) * dt_s
+    if abs(ang) > 1e-12:
+        axis = w / np.linalg.norm(w)
+        q = quat_multiply(q, np.r_[math.cos(0.5 * ang), math.sin(0.5 * ang) * axis])
+    return p, q / np.linalg.norm(q)
+
+
+def frame_contact(p_vehicle_m, q_vehicle, t_vehicle_s: float, v_vehicle_mps, p_deck_m, q_deck, t_deck_s: float,
+                  v_deck_mps) -> DeckContact:
+    """The vehicle against the deck at the instant of the vehicle's mocap frame (``t_*_s``: the
+    frames' times, server clock): the deck carried there when its pose is of another frame. The
+    vehicle's pose is the frame's, not its measurement carried ahead to when the setpoint acts."""
+    p_d, q_d = deck_carried(p_deck_m, q_deck, v_deck_mps, np.zeros(3), t_vehicle_s - t_deck_s)
+    return deck_contact(p_vehicle_m, v_vehicle_mps, q_vehicle, p_d, v_deck_mps, q_d)
+
+
 def height_rate_mps(t_s, height_m) -> float:
     """Least-squares slope (m/s) of height over time: a relative normal speed from positions,
     less noisy than differencing two poses."""

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, climb_away_target, deck_contact,
-                              DeckContact, failsafe_cause, height_rate_mps, min_jerk_reference, resting_touchdown,
-                              outside_rig_disturbances, velocity_from_poses)
-from gcs.frames import euler_to_quat
+from controller.tracking import VehicleMeasurement, predict_measurement
+from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, climb_away_target, deck_carried,
+                              deck_contact, DeckContact, failsafe_cause, frame_contact, height_rate_mps,
+                              min_jerk_reference, resting_touchdown, outside_rig_disturbances, velocity_from_poses)
+from gcs.frames import euler_to_quat, quat_to_matrix, rotation_angle_between
 
 LIM = FailsafeLimits()
 
@@ -60,6 +61,61 @@ def test_deck_contact_against_closed_form():
     c2 = deck_contact(0.01 * n + np.array([0.5, 0, 0]), np.zeros(3), qd, np.zeros(3), np.zeros(3), qd)
     assert c2.height_m == pytest.approx(0.01) and c2.lateral_m == pytest.approx(0.5)
     assert c2.attitude_error_rad == pytest.approx(0.0, abs=1e-7)
+
+
+def test_deck_carried_is_the_deck_that_much_later():
+    # a deck moving at constant velocity and turning at a constant body rate: closed form
+    q0 = euler_to_quat((0.3, -0.2, 0.1))
+    v, w, dt = np.array([0.2, -0.1, 1.0]), np.array([0.6, -0.6, 0.1]), 0.013
+    p, q = deck_carried([1.0, 1.0, 0.5], q0, v, w, dt)
+    assert np.allclose(p, [1.0 + 0.2 * dt, 1.0 - 0.1 * dt, 0.5 + dt], atol=1e-12)
+    ang = np.linalg.norm(w) * dt
+    axis = w / np.linalg.norm(w)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R_expected = quat_to_matrix(q0) @ (np.eye(3) + math.sin(ang) * K + (1 - math.cos(ang)) * K @ K)
+    assert rotation_angle_between(quat_to_matrix(q), R_expected) < 1e-9
+    # and back again
+    p_back, q_back = deck_carried(p, q, v, w, -dt)
+    assert np.allclose(p_back, [1.0, 1.0, 0.5], atol=1e-12)
+    assert rotation_angle_between(quat_to_matrix(q_back), quat_to_matrix(q0)) < 1e-9
+
+
+def _resting_on_a_heaving_deck(n_ticks=40, speed_mps=1.0, frame_hz=120.0, transit_s=0.001, ahead_s=0.005):
+    """A vehicle resting on a deck rising at ``speed_mps`` (paper-fig6's heave at its middle), seen
+    by mocap at ``frame_hz`` and by a 100 Hz loop that takes the newest frame ``transit_s`` after
+    it and carries the vehicle's measurement to when its setpoint acts (age + ``ahead_s``), as
+    gcs.flight does. Per tick: (t_s, frame time, vehicle frame pose, deck frame pose, measurement)."""
+    out = []
+    for k in range(n_ticks):
+        t = 5.0 + 0.01 * k
+        tf = math.floor((t - transit_s) * frame_hz) / frame_hz          # the newest frame's time
+        p_frame = np.array([1.0, 1.0, speed_mps * tf])                   # deck centre = vehicle origin
+        v = np.array([0.0, 0.0, speed_mps])
+        meas = predict_measurement(VehicleMeasurement(p_frame, v, np.array([1.0, 0, 0, 0]), np.zeros(3)),
+                                   9.81, (t - tf) + ahead_s)
+        out.append((t, tf, p_frame, p_frame.copy(), v, meas))
+    return out
+
+
+def test_a_vehicle_resting_on_a_heaving_deck_is_at_its_height_in_the_vehicles_frame():
+    ticks = _resting_on_a_heaving_deck()
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    at_frame = [frame_contact(pv, q, tf, v, pd, q, tf, v) for _, tf, pv, pd, v, _ in ticks]
+    assert max(abs(c.height_m) for c in at_frame) < 1e-12
+    t_s = [x[0] for x in ticks]
+    t_conf, td = _first_confirmed(t_s, at_frame)
+    assert td is not None and t_conf == pytest.approx(t_s[0] + TD["rest_s"], abs=0.011)
+    # the deck of an older frame (one frame of 120 Hz behind the vehicle's) is carried to the vehicle's
+    _, tf, pv, pd, v, _ = ticks[5]
+    older = frame_contact(pv, q, tf, v, pd - v / 120.0, q, tf - 1.0 / 120.0, v)
+    assert abs(older.height_m) < 1e-12
+    # the measurement carried ahead against the deck of its frame reads 6-14 ms of the deck's
+    # motion as height, above the 5 mm band at 1 m/s: the detector never confirms (the flight's
+    # failure: "no touchdown 1.6 s after the plan's end" with the vehicle on the deck)
+    ahead = [deck_contact(m.position_m, v, q, pd, v, q) for _, _, _, pd, v, m in ticks]
+    hs = np.array([c.height_m for c in ahead])
+    assert 0.005 < hs.min() and hs.max() < 0.015
+    assert _first_confirmed(t_s, ahead)[1] is None
 
 
 TD = dict(gear_height_m=0.0, band_m=0.005, still_mps=0.04, rest_s=0.08, approach_s=0.1, deck_half_size_m=0.4)
