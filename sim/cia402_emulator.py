@@ -310,6 +310,11 @@ class DriveModel:
         return [(code, register)]
 
     # ------------------------------------------------------------ motion
+    @property
+    def time_s(self) -> float:
+        """The time the model has been advanced to (its clock, s)."""
+        return self._now
+
     def advance_to(self, now_s: float) -> list[tuple[int, int]]:
         dt = now_s - self._now
         self._now = now_s

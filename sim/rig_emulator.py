@@ -79,18 +79,31 @@ class SoftwareRig:
     # ------------------------------------------------------------ what the deck does
     def true_joints(self) -> tuple[float, float, float]:
         """Physical joint positions (heave m, roll servo rad, pitch servo rad)."""
-        out = []
+        return self.true_state()[0]
+
+    def true_state(self) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+        """(joint positions, joint rates, t_s): the physical joints as one state of the drives'
+        clock (``clock``, s). Each drive is read with the time its model was advanced to and carried
+        by its rate to the latest of those: read at the time of reading, the deck's positions were
+        0-2.6 ms old (the drives' thread advances them every ``tick_s``), ~1 mm of jitter at 1 m/s."""
+        raw = []
         for ax in self.cfg.axes:
             d = self.drives[ax.name]
             with d.lock:
-                x = d.model.x
+                raw.append((d.model.x, 0.0 if d.model.stalled else d.model.v, d.model.time_s))
+        t_s = max(r[2] for r in raw)
+        joints, rates = [], []
+        for ax, (x, v, t) in zip(self.cfg.axes, raw):
+            x = x + v * (t_s - t)
+            d = self.drives[ax.name]
             if ax.homing_method == 17:
-                out.append(ax.home_position + x / ax.counts_per_unit)
+                joints.append(ax.home_position + x / ax.counts_per_unit)
             elif ax.homing_method == 18:
-                out.append(ax.home_position + (x - d.model.positive_switch) / ax.counts_per_unit)
+                joints.append(ax.home_position + (x - d.model.positive_switch) / ax.counts_per_unit)
             else:
-                out.append(x / ax.counts_per_unit)
-        return tuple(out)
+                joints.append(x / ax.counts_per_unit)
+            rates.append(v / ax.counts_per_unit)
+        return tuple(joints), tuple(rates), t_s
 
     def deck_pose(self) -> DeckPose:
         return forward_kinematics(self.cfg, self.true_joints())
@@ -101,10 +114,4 @@ class SoftwareRig:
 
     def true_joint_rates(self) -> tuple[float, float, float]:
         """Physical joint velocities (heave m/s, roll servo rad/s, pitch servo rad/s); 0 for a jammed axis."""
-        out = []
-        for ax in self.cfg.axes:
-            d = self.drives[ax.name]
-            with d.lock:
-                v = 0.0 if d.model.stalled else d.model.v
-            out.append(v / ax.counts_per_unit)
-        return tuple(out)
+        return self.true_state()[1]

@@ -34,6 +34,15 @@ from gcs.frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, matrix_
 
 G_MPS2 = 9.81
 E3 = np.array([0.0, 0.0, 1.0])
+# A vehicle resting on the deck lifts off when its thrust accelerates it away faster than the deck
+# does, the deck's acceleration taken over this window (s): the landing gear's compliance filters
+# vibration above ~50 Hz. Per 2 ms step, the emulated drives' velocity dither (+-18 m/s^2 at the
+# SYNC rate, a fraction of a millimetre) threw an unpowered vehicle off a heaving deck 80 times in 2 s.
+LIFT_OFF_ACCEL_WINDOW_S = 0.02
+# The plate is touched from above: feet at most this far below its plane (m; a step moves them a
+# few millimetres). Deeper is under the plate: a vehicle climbing from the floor 2.2 m below a
+# tilted deck, its projection on the plate within the plate, was put onto the deck.
+DECK_CONTACT_DEPTH_M = 0.05
 
 
 # ---------------------------------------------------------------- parameters
@@ -416,7 +425,7 @@ def _touchdown(s: VehicleState, params: VehicleParams, surfaces: Surfaces) -> Co
     on_deck_footprint = pose is not None and _inside(pose, s.p_world_m, surfaces.deck_half_size_m)
     if on_deck_footprint:
         n = pose.R_world_deck[:, 2]
-        if (feet - pose.p_world_m) @ n <= 0.0:
+        if -DECK_CONTACT_DEPTH_M <= (feet - pose.p_world_m) @ n <= 0.0:
             return _event(s.t_s, "deck", pose, s.p_world_m, s.v_world_mps, R)
         return None
     if surfaces.ground_z_m is not None and feet[2] <= surfaces.ground_z_m:
@@ -455,9 +464,10 @@ def _step_landed(state, f_cmd, params, mdl, dt_s, wind_mps, surfaces) -> StepRes
     u = mdl.M @ f
     acc = (R @ (np.array([0.0, 0.0, u[0]]) - mdl.D * (R.T @ (held.v_world_mps - wind_mps)))) / mdl.m
     acc[2] -= mdl.g
-    pose0 = _surface_pose(surfaces, state.contact.surface, state.t_s)
-    v0 = pose0.v_world_mps + np.cross(pose0.omega_world_radps, state.p_world_m - pose0.p_world_m)
-    a_surface = (held.v_world_mps - v0) / dt_s
+    # ... averaged over LIFT_OFF_ACCEL_WINDOW_S: the gear's compliance filters the deck's vibration
+    w_s = max(dt_s, LIFT_OFF_ACCEL_WINDOW_S)
+    earlier = _held(t1 - w_s, f, state.contact, _surface_pose(surfaces, state.contact.surface, t1 - w_s))
+    a_surface = (held.v_world_mps - earlier.v_world_mps) / w_s
     n = pose.R_world_deck[:, 2]
     if (acc - a_surface) @ n > 0.0:
         return StepResult(replace(held, contact=None), lifted_off=True)

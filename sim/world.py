@@ -421,14 +421,15 @@ def run_mocap(config: EmulatorConfig, *, bodies=BODIES, on_ready=None, should_st
 # ---------------------------------------------------------------- rig process
 
 def deck_truth(sr, guess=None, h_s: float = 1e-3):
-    """(pose, p_world_m, q_world_deck, v_world_mps, omega_world_radps) of a SoftwareRig's deck now.
+    """(pose, p_world_m, q_world_deck, v_world_mps, omega_world_radps, t_s) of a SoftwareRig's deck:
+    its latest state, of the drives' time t_s (monotonic s, SoftwareRig.true_state).
 
     Rates by central differences of the forward kinematics along the drives' joint velocities.
     """
     from rig.kinematics import deck_world_pose, forward_kinematics
     cfg = sr.cfg
-    q = np.array(sr.true_joints())
-    qd = np.array(sr.true_joint_rates())
+    joints, joint_rates, t_s = sr.true_state()
+    q, qd = np.array(joints), np.array(joint_rates)
     pose = forward_kinematics(cfg, q, guess=guess)
     g = (pose.roll_rad, pose.pitch_rad)
     a = forward_kinematics(cfg, q + qd * h_s, guess=g).as_array()
@@ -437,7 +438,7 @@ def deck_truth(sr, guess=None, h_s: float = 1e-3):
     p, qwd = deck_world_pose(cfg, pose)
     euler = (pose.roll_rad, pose.pitch_rad, 0.0)
     omega_world = euler_to_matrix(euler) @ euler_rates_to_body_rates(euler, (rate[1], rate[2], 0.0))
-    return pose, p, qwd, np.array([0.0, 0.0, rate[0]]), omega_world
+    return pose, p, qwd, np.array([0.0, 0.0, rate[0]]), omega_world, t_s
 
 
 def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: False,
@@ -476,9 +477,10 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
             if k % 25 == 0:
                 report()
             try:
-                pose, p, q, v, w = deck_truth(sr, guess)
+                pose, p, q, v, w, t_s = deck_truth(sr, guess)
                 guess = (pose.roll_rad, pose.pitch_rad)
-                tx.send("deck", time.monotonic_ns(), p, q, v, w)
+                # stamped with the instant the state is of, not when it is sent (module doc of deck_truth)
+                tx.send("deck", int(t_s * 1e9), p, q, v, w)
             except UnreachableError:
                 guess = None
             next_t += period

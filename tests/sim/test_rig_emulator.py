@@ -44,3 +44,27 @@ def test_un_homed_drives_report_offset_positions(sr):
     assert len(set(positions)) == 3 and all(p != 0 for p in positions)
     assert sr.true_joints()[0] == pytest.approx(0.02)     # the stepper starts 20 mm above its switch
     assert [d.node.id for d in sr.drives.values()] == [1, 2, 3]
+
+
+def test_true_state_is_one_instant_of_the_drives():
+    """Drives advanced to different times read as one state: each carried by its rate to the
+    latest (the deck's truth is stamped with that time, sim.world.deck_truth)."""
+    cfg = load_rig(default_rig_path())
+    s = SoftwareRig(cfg, f"test-sr-{uuid.uuid4().hex}")    # not started: no thread advances the drives
+    try:
+        heave = cfg.axes[0]
+        assert heave.homing_method == 17 and all(ax.homing_method == 37 for ax in cfg.axes[1:])
+        times = (10.000, 10.002, 10.0025)
+        for ax, t in zip(cfg.axes, times):
+            m = s.drives[ax.name].model
+            m.x, m.v, m._now = 1000.0, 0.5 * ax.counts_per_unit, t     # 0.5 units/s on every axis
+        joints, rates, t_s = s.true_state()
+        assert t_s == 10.0025
+        base = np.array([heave.home_position + 1000.0 / heave.counts_per_unit]
+                        + [1000.0 / ax.counts_per_unit for ax in cfg.axes[1:]])
+        expected = base + 0.5 * (10.0025 - np.array(times))
+        np.testing.assert_allclose(joints, expected, atol=1e-12)
+        np.testing.assert_allclose(rates, [0.5, 0.5, 0.5], atol=1e-12)
+        assert s.true_joints() == joints and s.true_joint_rates() == rates
+    finally:
+        s.close()

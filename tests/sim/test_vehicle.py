@@ -176,3 +176,56 @@ def test_on_ground_until_thrust_exceeds_weight_then_lifts_off():
         s = r.state
         lifted |= r.lifted_off
     assert lifted and not s.landed and s.p_world_m[2] > 0.05
+
+
+def test_far_below_a_tilted_deck_is_not_on_it():
+    # a vehicle on the floor 2.2 m below a deck rolled 0.4 rad, whose projection along the deck
+    # normal falls on the plate: under the plate, not touching it (it was put onto the deck)
+    P = params()
+    R = euler_to_matrix((0.4, 0.0, 0.0))
+    deck = PlatformMotion(position_m=(1.0, 1.0, 0.0), euler_rad=(0.4, 0.0, 0.0))
+    p = np.array([1.0, 1.0, 0.0]) - 2.2 * R[:, 2] + 0.1 * R[:, 0]
+    surf = Surfaces(ground_z_m=float(p[2]) - 1.0, deck_motion=deck)
+    r = step(free(p, v=(0.0, 0.0, 0.5)), np.zeros(4), P, 0.002, surfaces=surf)
+    assert r.event is None and not r.state.landed
+    # just below the plate's plane (within one step's travel) it is touching
+    p_near = np.array([1.0, 1.0, 0.0]) - 0.003 * R[:, 2] + 0.1 * R[:, 0]
+    r = step(free(p_near, v=(0.0, 0.0, -0.5)), np.zeros(4), P, 0.002, surfaces=surf)
+    assert r.event is not None and r.event.surface == "deck"
+
+
+class _VibratingDeck:
+    """A deck provider: heave sin(t) (1 m/s at t = 0) plus a 100 Hz velocity dither of
+    +-0.03 m/s (+-19 m/s^2, 0.05 mm), as the emulated drives' CSP loop gives the dry-run deck."""
+
+    def __call__(self, t_s):
+        from sim.vehicle import DeckPose
+        w = 2 * math.pi * 100.0
+        z = math.sin(t_s) + 0.03 / w * math.sin(w * t_s)
+        vz = math.cos(t_s) + 0.03 * math.cos(w * t_s)
+        return DeckPose(np.array([0.0, 0.0, z]), np.array([0.0, 0.0, vz]), np.eye(3), np.zeros(3))
+
+
+def test_an_unpowered_vehicle_rests_on_a_vibrating_heaving_deck():
+    # the deck decelerates at under 1 m/s^2 (heave) while its dither reaches +-19 m/s^2: a vehicle
+    # without thrust stays on it (the lift-off test takes the deck's acceleration over 20 ms)
+    P = params()
+    deck = _VibratingDeck()
+    surf = Surfaces(ground_z_m=None, deck_provider=deck, deck_top_m=2.0)
+    s = free((0.0, 0.0, 0.001), v=(0.0, 0.0, 0.9))
+    lifts = touches = 0
+    for _ in range(1000):       # 2 s, from mid-heave over the top
+        r = step(s, np.zeros(4), P, 0.002, surfaces=surf)
+        lifts += r.lifted_off
+        touches += r.event is not None
+        s = r.state
+    assert touches == 1 and lifts == 0 and s.landed
+    assert s.p_world_m[2] == pytest.approx(deck(s.t_s).p_world_m[2], abs=1e-12)
+    # and thrust above its weight still lifts it off
+    above = throttle_for(P, 1.2 * P.mass_kg * G / 4)
+    lifted = False
+    for _ in range(200):
+        r = step(s, np.full(4, above), P, 0.002, surfaces=surf)
+        lifted |= r.lifted_off
+        s = r.state
+    assert lifted and not s.landed
