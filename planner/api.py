@@ -218,6 +218,14 @@ class Replanner:
             sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g, approach_from=k0,
                                  clearance=self.last.clearance)
             warm = sol.success
+            if sol.success and not sol.clearance and self.nlp.has_clearance \
+                    and time.perf_counter() < t + self.nlp.options.max_wall_time_s:
+                # a plan without the clearance (its cold solve had no time left for it: solve_cold)
+                # tries it again from each refresh, as solve_cold's second stage: on a loaded host
+                # paper-fig6's first plan took 10 s and every plan of its landing was without it
+                up = self.nlp.solve(params, sol.w, sol.lam_x, sol.lam_g, approach_from=k0, clearance=True)
+                if up.success:
+                    sol = up
         if guess is None and (sol is None or not sol.success):
             for g in default_guesses(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, approach):
                 sol = solve_cold(self.nlp, params, _w0(self.nlp, g), approach_from=k0,
