@@ -182,6 +182,8 @@ class Replanner:
         self.vehicle = vehicle
         self.approach = approach
         self.last: NlpSolution | None = None
+        # the last cold solve had no time left for the clearance stage (replan): a refresh owes it
+        self.clearance_owed = False
 
     def replan(self, start: StartState, motion: PlatformMotion, t0_s: float,
                obstacles: tuple[Obstacle, ...] = (), allow_warm: bool = True,
@@ -218,11 +220,14 @@ class Replanner:
             sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g, approach_from=k0,
                                  clearance=self.last.clearance)
             warm = sol.success
-            if sol.success and not sol.clearance and self.nlp.has_clearance \
+            if sol.success and not sol.clearance and self.clearance_owed \
                     and time.perf_counter() < t + self.nlp.options.max_wall_time_s:
-                # a plan without the clearance (its cold solve had no time left for it: solve_cold)
-                # tries it again from each refresh, as solve_cold's second stage: on a loaded host
-                # paper-fig6's first plan took 10 s and every plan of its landing was without it
+                # the cold solve had no time left for the clearance (solve_cold): the next refresh
+                # tries it, warm from its own answer, once (where it is locally infeasible, as at
+                # three lab-deck phases, every refresh would spend 1.6-2.3 s finding that again).
+                # On a loaded host paper-fig6's first plan took 10 s and every plan of its landing
+                # was without the clearance.
+                self.clearance_owed = False
                 up = self.nlp.solve(params, sol.w, sol.lam_x, sol.lam_g, approach_from=k0, clearance=True)
                 if up.success:
                     sol = up
@@ -231,6 +236,8 @@ class Replanner:
                 sol = solve_cold(self.nlp, params, _w0(self.nlp, g), approach_from=k0,
                                  stage_until=t + self.nlp.options.max_wall_time_s)
                 if sol.success:
+                    self.clearance_owed = self.nlp.has_clearance and not sol.clearance \
+                        and time.perf_counter() > t + self.nlp.options.max_wall_time_s
                     break
         elapsed = time.perf_counter() - t
         if sol.success:

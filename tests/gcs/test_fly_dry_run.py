@@ -20,8 +20,31 @@ from tests.host_stall import fly_unless_host_stalled
 @pytest.mark.parametrize("name", ["lab-deck", "paper-fig6"])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
+    # a landing that misses while the host stalls is flown again, once (tests/host_stall.py): on a
+    # loaded host paper-fig6's first plan took 10 s and had no time for the rotor clearance
     report, truth = fly_unless_host_stalled(lambda i: dry_run(
-        sc, log_dir=tmp_path / f"logs{i}", settings=FlightSettings(max_flight_s=60.0), workdir=tmp_path / f"world{i}"))
+        sc, log_dir=tmp_path / f"logs{i}", settings=FlightSettings(max_flight_s=60.0), workdir=tmp_path / f"world{i}"),
+        check=lambda out: _assert_landed_within_the_aims(name, *out))
+    c = _assert_landed_within_the_aims(name, report, truth)
+    assert truth["armed"] is False
+    # the ground station's own touchdown detection agrees with the truth
+    assert report.touchdown is not None
+    assert abs(report.touchdown["position_error_m"] - c["position_error_plane_m"]) < 0.03
+    assert report.touchdown["relative_velocity_mps"] < 0.0
+    assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
+    _assert_replans_in_flight_are_time_consistent(report.run_dir)
+    # the log says which plans keep the rotors clear of the deck: every plan paper-fig6's landing
+    # flew (a first plan without it, its cold solve out of time, is given it by a refresh in hover)
+    solved, flown = _solved_and_flown_plans(report.run_dir)
+    assert solved and all(isinstance(e["deck_clearance"], bool) for e in solved.values())
+    assert flown and set(flown) <= set(solved), (flown, sorted(solved))
+    if name == "paper-fig6":
+        assert all(solved[p]["deck_clearance"] for p in flown), [solved[p] for p in flown]
+
+
+def _assert_landed_within_the_aims(name, report, truth) -> dict:
+    """Landed and disarmed, the first contact with the deck (truth) within the controller issue's
+    aims; returns that contact."""
     assert report.outcome == "landed", report.outcome
     assert report.failsafe is None and report.plans >= 1
     deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
@@ -30,18 +53,6 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     # on the deck plate (0.4 m half size), coming down within the controller issue's speed aim
     assert c["position_error_plane_m"] < 0.4, c
     assert -0.15 <= c["relative_normal_speed_mps"] < 0.0, c
-    assert truth["armed"] is False
-    # the ground station's own touchdown detection agrees with the truth
-    assert report.touchdown is not None
-    assert abs(report.touchdown["position_error_m"] - c["position_error_plane_m"]) < 0.03
-    assert report.touchdown["relative_velocity_mps"] < 0.0
-    assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
-    _assert_replans_in_flight_are_time_consistent(report.run_dir)
-    # the log says which plans keep the rotors clear of the deck: paper-fig6's at every deck phase
-    solved = _solved_replans(report.run_dir)
-    assert solved and all(isinstance(e["deck_clearance"], bool) for e in solved)
-    if name == "paper-fig6":
-        assert all(e["deck_clearance"] for e in solved), solved
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
     # attitude. Asserted since the press waits for the plan's attitude and the plans keep the
     # rotors clear of the deck (2026-12-18, issue 7 note): lab-deck 14 of 14 dry-run landings
@@ -51,13 +62,19 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     att_deg = math.degrees(c["attitude_error_rad"])
     assert c["position_error_plane_m"] < 0.03 and att_deg < 3.0, \
         f"{name} touched {100 * c['position_error_plane_m']:.2f} cm and {att_deg:.2f} deg off (aims 3 cm, 3 deg)"
+    return c
 
 
-def _solved_replans(run_dir) -> list[dict]:
+def _solved_and_flown_plans(run_dir) -> tuple[dict[int, dict], list[int]]:
+    """The solved replan events' fields by plan id, and the ids of the plans the landing flew
+    (handed over from its start on)."""
     from flightlog.reader import read_run
     from flightlog.series import extract
-    return [e.fields for e in extract(read_run(run_dir).mcap.messages).events
-            if e.kind == "replan" and e.fields.get("status") == "solved"]
+    events = extract(read_run(run_dir).mcap.messages).events
+    solved = {e.fields["plan"]: e.fields for e in events if e.kind == "replan" and e.fields.get("status") == "solved"}
+    t_start = next(e.t_s for e in events if e.kind == "start")
+    flown = [e.fields["plan"] for e in events if e.kind == "handover" and e.t_s >= t_start]
+    return solved, flown
 
 
 def _assert_replans_in_flight_are_time_consistent(run_dir):

@@ -128,19 +128,25 @@ def test_without_the_tail_guess_that_replan_lands_far_later(landing_without_clea
     assert new_traj.t_f_s > 1.3 * left
 
 
-def test_a_refresh_of_a_plan_without_the_clearance_makes_one_with_it():
-    """A first plan without the rotor clearance (its cold solve had no time left for the second
-    stage, planner.api.solve_cold) is given it by the next refresh (warm, same start): on a loaded
-    host paper-fig6's first plan took 10 s and every plan of that landing was without it."""
+def test_a_refresh_owed_the_clearance_makes_the_plan_with_it():
+    """A first plan without the rotor clearance because its cold solve had no time left for the
+    second stage (planner.api.solve_cold) is given it by the next refresh (warm, same start), once:
+    on a loaded host paper-fig6's first plan took 10 s and every plan of that landing was without
+    it. A plan without it for another reason (the stage found it infeasible) is not tried again."""
     from gcs.planner_worker import flight_solver_options
     f = flyable(load_scenario(scenarios_dir() / "paper-fig6.toml"))
     rp = Replanner(f.vehicle, N, f.platform, 0, flight_solver_options(), approach=f.planner.approach)
     cleared, cleared_traj, _, _ = rp.replan(f.start, f.platform, 3.0, allow_warm=False)
-    assert cleared.success and cleared.clearance
+    assert cleared.success and cleared.clearance and not rp.clearance_owed
     params = rp.nlp.pack_params(f.start, f.platform, 3.0, ())
     plain = rp.nlp.solve(params, cleared.w, clearance=False)
     assert plain.success and not plain.clearance
+    # not owed: the refresh keeps the plan as it is
     rp.last = plain
+    kept, _, _, warm = rp.replan(f.start, f.platform, 3.0)
+    assert kept.success and warm and not kept.clearance
+    # owed (as the cold solve leaves it when it ran out of time for the stage)
+    rp.last, rp.clearance_owed = plain, True
     new, new_traj, _, warm = rp.replan(f.start, f.platform, 3.0)
-    assert new.success and warm and new.clearance
+    assert new.success and warm and new.clearance and not rp.clearance_owed
     assert new_traj.t_f_s == pytest.approx(cleared_traj.t_f_s, abs=0.01)
