@@ -31,7 +31,7 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
 from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, climb_away_target,
-                              deck_carried, failsafe_cause, frame_contact, min_jerk_reference, replan_approach_share, resting_touchdown,
+                              deck_carried, failsafe_cause, frame_contact, settle_thrust_scale, min_jerk_reference, replan_approach_share, resting_touchdown,
                               outside_rig_disturbances, start_on_plan, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
@@ -87,6 +87,13 @@ class FlightSettings:
     touchdown_still_mps: float = 0.04   # ... and sinking no faster than this relative to the deck ...
     touchdown_rest_s: float = 0.08      # ... for this long; then the thrust is cut
     touchdown_approach_s: float = 0.1   # the approach speed reported: over this long before contact
+    # on the deck and no longer sinking into it (within the band, for settle_detect_s): the thrust
+    # ramps to zero over settle_s, so the vehicle stays down until its rest is confirmed. At hover
+    # thrust it hopped on paper-fig6's deck, which decelerates and tilts under it, 106 times in 3 s
+    # and was never at rest. Undone when it is seen settle_lost_m above the band or off the plate.
+    settle_detect_s: float = 0.03
+    settle_s: float = 0.2
+    settle_lost_m: float = 0.02
     deck_half_size_m: float = 0.4
     cut_thrust_s: float = 0.3           # zero thrust on the deck, then disarm
     autopilot_velocity_max_age_s: float = 0.05   # LOCAL_POSITION_NED velocity used when this fresh
@@ -239,6 +246,7 @@ class Flight:
         self._contacts: collections.deque = collections.deque(maxlen=60)   # (t_s, DeckContact)
         # the vehicle's last mocap pose, and how far its measurement is carried ahead of it (s)
         self._vpose, self._meas_ahead_s = None, 0.0
+        self._settle_ns: int | None = None   # when the thrust's ramp to zero on the deck began (settle_*)
 
     # ------------------------------------------------------------ helpers
     def _t(self, t_ns: int) -> float:
@@ -362,8 +370,11 @@ class Flight:
             dt_s = 1.0 / s.rate_hz if self._last_step_ns is None else (now - self._last_step_ns) * 1e-9
             self._last_step_ns = now
             self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
-                                            adapt=self.phase in ("hover", "execute", "follow") and tel.armed)
+                                            adapt=self.phase in ("hover", "execute", "follow") and tel.armed
+                                            and self._settle_ns is None)   # held down: not the model's error
             thrust = sp.thrust_normalized
+            if self._settle_ns is not None and self.phase in ("execute", "follow"):
+                thrust *= settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
             if self.phase == "touchdown" or (self.phase == "arming" and not self._offboard_ok(tel)) \
                     or (self.phase in ("arming", "takeoff") and not tel.armed):
                 thrust = 0.0 if self.phase == "touchdown" else min(thrust, 0.0)
@@ -380,7 +391,9 @@ class Flight:
             else:
                 self._last_sp_ns = now
                 flying = self.phase in ("takeoff", "hover", "execute", "follow", "climb_away") and thrust > 0.0
-                self._thrust_accel_mps2 = sp.thrust_n / self.ctrl.config.mass_kg if flying else G_MPS2
+                # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
+                sent_n = sp.thrust_n * (thrust / sp.thrust_normalized if sp.thrust_normalized > 0 else 0.0)
+                self._thrust_accel_mps2 = sent_n / self.ctrl.config.mass_kg if flying else G_MPS2
                 self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),
                                            "body_rate_radps": list(map(float, sp.body_rate_cmd_radps if s.rate_mode
                                                                        else sp.body_rate_radps)),
@@ -455,6 +468,7 @@ class Flight:
                                        gear_height_m=self._h_td, band_m=s.touchdown_band_m,
                                        still_mps=s.touchdown_still_mps, rest_s=s.touchdown_rest_s,
                                        approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m)
+                self._settle_check(now, c)
                 if td is not None:
                     c, vn = td.contact, td.approach_speed_mps
                     self.touchdown = {"t_s": self._t(int(td.t_contact_s * 1e9)), "position_error_m": c.lateral_m,
@@ -487,7 +501,8 @@ class Flight:
                 self._failsafe(("planner_failed", f"no touchdown {t_after:.1f} s after the plan's end"), now)
                 return None
             return self._deck_follow(now, max(-s.descent_below_m, self._follow_h0 - s.descent_mps * t_after),
-                                     match_attitude=t_after <= s.follow_match_s, deck=deck)
+                                     match_attitude=t_after <= s.follow_match_s or self._settle_ns is not None,
+                                     deck=deck)
         if self.phase == "touchdown":
             if t_phase >= s.cut_thrust_s:
                 if tel.armed and int(t_phase * 10) % 5 == 0:
@@ -507,6 +522,25 @@ class Flight:
             return np.array([0.0, 0.0, 1.0])
         st = platform_state(est.motion, t_ns * 1e-9 - est.t0_s)
         return frames.euler_to_matrix(st.euler_rad)[:, 2]
+
+    def _settle_check(self, now: int, c: DeckContact) -> None:
+        """Start the thrust's ramp to zero once the vehicle is on the deck (settle_*), undo it when
+        the vehicle is seen off it again."""
+        s = self.s
+        if self._settle_ns is None:
+            on = resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
+                                   gear_height_m=self._h_td, band_m=s.touchdown_band_m,
+                                   still_mps=s.touchdown_still_mps, rest_s=s.settle_detect_s,
+                                   approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m)
+            if on is not None:
+                self._settle_ns = now
+                self.rec.event("settle", f"on the deck ({(c.height_m - self._h_td) * 1000:.1f} mm, "
+                               f"{c.lateral_m * 100:.1f} cm from the centre): thrust to zero over {s.settle_s:g} s",
+                               t_mono_ns=now)
+        elif c.height_m - self._h_td > s.touchdown_band_m + s.settle_lost_m or c.lateral_m > s.deck_half_size_m:
+            self._settle_ns = None
+            self.rec.event("settle", f"off the deck again ({(c.height_m - self._h_td) * 100:.1f} cm above, "
+                           f"{c.lateral_m * 100:.1f} cm from the centre): thrust back", t_mono_ns=now)
 
     def _deck_follow(self, now, height_m: float, match_attitude: bool = False, deck=None) -> Reference:
         """The descent onto the deck: its pose from mocap when given (the height the descent

@@ -188,6 +188,14 @@ def frame_contact(p_vehicle_m, q_vehicle, t_vehicle_s: float, v_vehicle_mps, p_d
     return deck_contact(p_vehicle_m, v_vehicle_mps, q_vehicle, p_d, v_deck_mps, q_d)
 
 
+def settle_thrust_scale(t_s: float, ramp_s: float) -> float:
+    """The share of the controller's thrust sent ``t_s`` (s) after the vehicle settled on the deck:
+    a linear ramp from 1 to 0 over ``ramp_s``. Pure."""
+    if ramp_s <= 0.0:
+        return 0.0
+    return min(1.0, max(0.0, 1.0 - t_s / ramp_s))
+
+
 def height_rate_mps(t_s, height_m) -> float:
     """Least-squares slope (m/s) of height over time: a relative normal speed from positions,
     less noisy than differencing two poses."""

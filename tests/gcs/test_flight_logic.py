@@ -8,7 +8,8 @@ import pytest
 from controller.tracking import VehicleMeasurement, predict_measurement
 from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, climb_away_target, deck_carried,
                               deck_contact, DeckContact, failsafe_cause, frame_contact, height_rate_mps,
-                              min_jerk_reference, resting_touchdown, outside_rig_disturbances, velocity_from_poses)
+                              min_jerk_reference, resting_touchdown, outside_rig_disturbances, settle_thrust_scale,
+                              velocity_from_poses)
 from gcs.frames import euler_to_quat, quat_to_matrix, rotation_angle_between
 
 LIM = FailsafeLimits()
@@ -245,3 +246,23 @@ def test_the_rig_process_tells_the_flight_its_latest_stall():
     assert rr.disturbed_ns == (123_000_000_000, None)          # still catching up
     publish_disturbed(rr._disturbed, 123_000_000_000, 124_500_000_000)
     assert rr.disturbed_ns == (123_000_000_000, 124_500_000_000)
+
+
+def test_settle_ramps_the_thrust_to_zero():
+    assert [settle_thrust_scale(t, 0.2) for t in (0.0, 0.05, 0.1, 0.2, 0.5)] == pytest.approx([1.0, 0.75, 0.5, 0.0, 0.0])
+    assert settle_thrust_scale(0.0, 0.0) == 0.0
+
+
+def test_settle_starts_once_the_vehicle_stopped_on_the_deck_not_while_it_comes_down():
+    # the flight's settle test (FlightSettings.settle_detect_s) is the rest test over 30 ms:
+    # descending at 0.1 m/s through the 5 mm band it does not hold; stopped on the deck it does
+    from gcs.flight import FlightSettings
+    s = FlightSettings()
+    kw = {**TD, "rest_s": s.settle_detect_s}
+    t = 0.01 * np.arange(30)
+    h = np.maximum(0.02 - 0.1 * t, 0.0)           # contact at t = 0.2 s
+    contacts = _descent(h)[1]
+    t_on, on = _first_confirmed(t, contacts, **kw)
+    assert on is not None and 0.2 <= t_on <= 0.2 + s.settle_detect_s + 0.011
+    # and while it comes down within the band (5 mm to contact at 0.1 m/s) it is not on the deck
+    assert all(resting_touchdown(t[:k], contacts[:k], **kw) is None for k in range(1, 20))
