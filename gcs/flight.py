@@ -31,8 +31,9 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
 from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, climb_away_target,
-                              deck_carried, failsafe_cause, frame_contact, settle_thrust_scale, min_jerk_reference, replan_approach_share, resting_touchdown,
-                              outside_rig_disturbances, start_on_plan, velocity_from_poses)
+                              deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
+                              replan_approach_share, resting_touchdown, settle_thrust_scale, start_on_plan,
+                              velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from planner.flyable import FlightEnvelope, flyable
@@ -281,7 +282,7 @@ class Flight:
         self._vpose, self._meas_ahead_s = pose, min(age_s + self.s.actuation_delay_s, 0.1)
         m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
-        m = predict_measurement(m, self._thrust_accel_mps2, min(age_s + self.s.actuation_delay_s, 0.1))
+        m = predict_measurement(m, self._thrust_accel_mps2, self._meas_ahead_s)
         return m, st.age_s(now_ns)
 
     def _deck(self, snap, now_ns):
