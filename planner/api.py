@@ -177,10 +177,14 @@ class Replanner:
     """
 
     def __init__(self, vehicle: Vehicle, n: int, motion_structure_like: PlatformMotion, n_obstacles: int,
-                 options: SolverOptions = SolverOptions(), approach: Approach | None = None):
+                 options: SolverOptions = SolverOptions(), approach: Approach | None = None,
+                 clearance_stage_s: float | None = None):
+        """``clearance_stage_s``: a cold solve's clearance stage (solve_cold) only while no more
+        than this has gone since the replan began (s; None: one solve's wall-time bound)."""
         self.nlp, self.build_time_s = compiled_nlp(vehicle, n, motion_structure_like, n_obstacles, options, approach)
         self.vehicle = vehicle
         self.approach = approach
+        self.clearance_stage_s = options.max_wall_time_s if clearance_stage_s is None else float(clearance_stage_s)
         self.last: NlpSolution | None = None
         # the last cold solve had no time left for the clearance stage (replan): a refresh owes it
         self.clearance_owed = False
@@ -234,10 +238,10 @@ class Replanner:
         if guess is None and (sol is None or not sol.success):
             for g in default_guesses(self.vehicle, start, motion, t0_s, obstacles, self.nlp.n, approach):
                 sol = solve_cold(self.nlp, params, _w0(self.nlp, g), approach_from=k0,
-                                 stage_until=t + self.nlp.options.max_wall_time_s)
+                                 stage_until=t + self.clearance_stage_s)
                 if sol.success:
                     self.clearance_owed = self.nlp.has_clearance and not sol.clearance \
-                        and time.perf_counter() > t + self.nlp.options.max_wall_time_s
+                        and time.perf_counter() > t + self.clearance_stage_s
                     break
         elapsed = time.perf_counter() - t
         if sol.success:

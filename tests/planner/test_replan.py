@@ -130,23 +130,25 @@ def test_without_the_tail_guess_that_replan_lands_far_later(landing_without_clea
 
 def test_a_refresh_owed_the_clearance_makes_the_plan_with_it():
     """A first plan without the rotor clearance because its cold solve had no time left for the
-    second stage (planner.api.solve_cold) is given it by the next refresh (warm, same start), once:
-    on a loaded host paper-fig6's first plan took 10 s and every plan of that landing was without
-    it. A plan without it for another reason (the stage found it infeasible) is not tried again."""
+    second stage (planner.api.solve_cold; here no time at all: ``clearance_stage_s=0``) is given
+    it by the next refresh (warm, same start), once: on a loaded host paper-fig6's first plan took
+    10 s and every plan of that landing was without it. A plan without it for another reason (the
+    stage found it infeasible) is not tried again."""
     from gcs.planner_worker import flight_solver_options
     f = flyable(load_scenario(scenarios_dir() / "paper-fig6.toml"))
-    rp = Replanner(f.vehicle, N, f.platform, 0, flight_solver_options(), approach=f.planner.approach)
-    cleared, cleared_traj, _, _ = rp.replan(f.start, f.platform, 3.0, allow_warm=False)
-    assert cleared.success and cleared.clearance and not rp.clearance_owed
-    params = rp.nlp.pack_params(f.start, f.platform, 3.0, ())
-    plain = rp.nlp.solve(params, cleared.w, clearance=False)
-    assert plain.success and not plain.clearance
-    # not owed: the refresh keeps the plan as it is
-    rp.last = plain
-    kept, _, _, warm = rp.replan(f.start, f.platform, 3.0)
-    assert kept.success and warm and not kept.clearance
-    # owed (as the cold solve leaves it when it ran out of time for the stage)
-    rp.last, rp.clearance_owed = plain, True
+    rp = Replanner(f.vehicle, N, f.platform, 0, flight_solver_options(), approach=f.planner.approach,
+                   clearance_stage_s=0.0)
+    first, _, _, _ = rp.replan(f.start, f.platform, 3.0, allow_warm=False)
+    assert first.success and not first.clearance and rp.clearance_owed
     new, new_traj, _, warm = rp.replan(f.start, f.platform, 3.0)
     assert new.success and warm and new.clearance and not rp.clearance_owed
+    # the same plan as a cold solve with time for the stage
+    rp.clearance_stage_s = flight_solver_options().max_wall_time_s
+    cleared, cleared_traj, _, _ = rp.replan(f.start, f.platform, 3.0, allow_warm=False)
+    assert cleared.success and cleared.clearance and not rp.clearance_owed
     assert new_traj.t_f_s == pytest.approx(cleared_traj.t_f_s, abs=0.01)
+    # not owed: a refresh keeps a plan without the clearance as it is
+    rp.last = rp.nlp.solve(rp.nlp.pack_params(f.start, f.platform, 3.0, ()), cleared.w, clearance=False)
+    assert rp.last.success and not rp.last.clearance
+    kept, _, _, warm = rp.replan(f.start, f.platform, 3.0)
+    assert kept.success and warm and not kept.clearance
