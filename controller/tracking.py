@@ -20,7 +20,7 @@ import numpy as np
 from controller.lqr import LqrWeights, TranslationalLqr, design_translational_lqr
 from controller.model import G_MPS2, ThrustModel
 from controller.mrac import MracDesign, MracParams, MracState, design_mrac, mrac_output, mrac_update, regressor
-from gcs.frames import euler_to_matrix, matrix_to_quat, quat_multiply, quat_to_matrix
+from gcs.frames import euler_to_matrix, matrix_to_quat, quat_multiply, quat_to_matrix, rotvec_to_quat
 
 
 @dataclass(frozen=True)
@@ -105,12 +105,8 @@ def predict_measurement(meas: VehicleMeasurement, thrust_accel_mps2: float, dt_s
     of 3-8 cm (sim/vehicle_closed_loop)."""
     if dt_s <= 0.0:
         return meas
-    w = np.asarray(meas.body_rate_radps, float)
-    ang = float(np.linalg.norm(w)) * dt_s
-    q = np.asarray(meas.q_world_body, float)
-    if ang > 1e-12:
-        axis = w / np.linalg.norm(w)
-        q = quat_multiply(q, np.r_[math.cos(0.5 * ang), math.sin(0.5 * ang) * axis])
+    q = quat_multiply(np.asarray(meas.q_world_body, float),
+                      rotvec_to_quat(np.asarray(meas.body_rate_radps, float) * dt_s))
     # the thrust axis over the interval: the mean of the two ends
     z0 = quat_to_matrix(meas.q_world_body)[:, 2]
     z1 = quat_to_matrix(q)[:, 2]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.tracking import Reference, TrajectorySampler
-from gcs.frames import quat_multiply, quat_to_matrix
+from gcs.frames import quat_multiply, quat_to_matrix, rotvec_to_quat
 from planner.scenario import Approach, StartState
 
 # What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
@@ -170,12 +170,7 @@ def deck_carried(p_deck_m, q_deck, v_deck_mps, omega_body_radps, dt_s: float) ->
     apart at paper-fig6's 1 m/s of heave read as 0.5-1.3 cm of height, and a vehicle resting on
     the deck did not stay within the 5 mm touchdown band."""
     p = np.asarray(p_deck_m, float) + np.asarray(v_deck_mps, float) * dt_s
-    q = np.asarray(q_deck, float)
-    w = np.asarray(omega_body_radps, float)
-    ang = float(np.linalg.norm(w)) * dt_s
-    if abs(ang) > 1e-12:
-        axis = w / np.linalg.norm(w)
-        q = quat_multiply(q, np.r_[math.cos(0.5 * ang), math.sin(0.5 * ang) * axis])
+    q = quat_multiply(np.asarray(q_deck, float), rotvec_to_quat(np.asarray(omega_body_radps, float) * dt_s))
     return p, q / np.linalg.norm(q)
 
 

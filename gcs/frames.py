@@ -18,6 +18,7 @@ Pure numpy, no I/O: every package may import this module.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,6 +116,16 @@ def quat_multiply(a, b) -> np.ndarray:
         aw * by - ax * bz + ay * bw + az * bx,
         aw * bz + ax * by - ay * bx + az * bw,
     ])
+
+
+def rotvec_to_quat(r) -> np.ndarray:
+    """Quaternion (w first) of the rotation vector r (rad): the turn of a body rate over a time step
+    (right-multiplied for body axes, left for world axes)."""
+    a = float(np.linalg.norm(r))
+    if a < 1e-12:
+        return np.array([1.0, 0.5 * r[0], 0.5 * r[1], 0.5 * r[2]]) / math.sqrt(1.0 + 0.25 * a * a)
+    s = math.sin(0.5 * a) / a
+    return np.array([math.cos(0.5 * a), s * r[0], s * r[1], s * r[2]])
 
 
 def rotation_angle_between(R_a, R_b) -> float:

@@ -22,14 +22,13 @@ short history per body, so :meth:`TruthReceiver.at` can give the state at any re
 from __future__ import annotations
 
 import collections
-import math
 import socket
 import struct
 from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.frames import quat_multiply
+from gcs.frames import quat_multiply, rotvec_to_quat
 
 MAGIC = b"TRU1"
 _HEAD = struct.Struct("<4sB")
@@ -98,15 +97,6 @@ class TruthSender:
         self._sock.close()
 
 
-def _rotvec_quat(r) -> np.ndarray:
-    """Quaternion (w first) of the rotation vector r (rad)."""
-    a = float(np.linalg.norm(r))
-    if a < 1e-12:
-        return np.array([1.0, 0.5 * r[0], 0.5 * r[1], 0.5 * r[2]]) / math.sqrt(1.0 + 0.25 * a * a)
-    s = math.sin(0.5 * a) / a
-    return np.array([math.cos(0.5 * a), s * r[0], s * r[1], s * r[2]])
-
-
 def state_at(history, t_ns: int, extrapolate_s: float) -> TruthSample | None:
     """The state at ``t_ns`` from samples oldest first: linear between the two around it (q by
     normalised lerp), from the newest with its velocities up to ``extrapolate_s`` past it, and
@@ -118,7 +108,7 @@ def state_at(history, t_ns: int, extrapolate_s: float) -> TruthSample | None:
         dt = (t_ns - last.t_ns) * 1e-9
         held = dt > extrapolate_s
         dt = min(dt, extrapolate_s)
-        q = quat_multiply(_rotvec_quat(last.omega_world_radps * dt), last.q_world_body)  # world-frame rate: left
+        q = quat_multiply(rotvec_to_quat(last.omega_world_radps * dt), last.q_world_body)  # world-frame rate: left
         z = np.zeros(3)
         return TruthSample(last.name, t_ns, last.p_world_m + last.v_world_mps * dt, q / np.linalg.norm(q),
                            z if held else last.v_world_mps, z if held else last.omega_world_radps)
