@@ -327,6 +327,7 @@ class Flight:
         now = max(now, self.clock_ns())
         meas, v_age = self._measure(snap, now)
         deck, d_age = self._deck(snap, now)
+        contact = self._frame_contact(meas, deck) if meas is not None and deck is not None else None
         while self._incoming:
             # accept before removing: the supervisor sees an answer as outstanding until it is handled
             self._accept(*self._incoming[0], now)
@@ -337,7 +338,7 @@ class Flight:
                            plan=self._active.answer.id)
         ref, err = None, None
         if self.failsafe is None:
-            ref = self._reference(now, meas, deck, tel)
+            ref = self._reference(now, meas, deck, tel, contact)
             if self._active is not None and self.phase == "execute" and meas is not None and ref is not None:
                 err = float(np.linalg.norm(ref.position_m - meas.position_m))
             waiting = None    # only until the first plan is in hand (replans in hover keep it fresh)
@@ -362,7 +363,7 @@ class Flight:
         else:
             ref = self._failsafe_reference(now, meas, v_age)
         if self.phase == "done":
-            self._publish(now, tel, meas, deck, err, None, v_age, d_age)
+            self._publish(now, tel, meas, contact, err, None, v_age, d_age)
             return False
         sp = None
         if ref is not None and meas is not None:
@@ -373,9 +374,10 @@ class Flight:
             self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
                                             adapt=self.phase in ("hover", "execute", "follow") and tel.armed
                                             and self._settle_ns is None)   # held down: not the model's error
-            thrust = sp.thrust_normalized
+            scale = 1.0
             if self._settle_ns is not None and self.phase in ("execute", "follow"):
-                thrust *= settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
+                scale = settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
+            thrust = sp.thrust_normalized * scale
             if self.phase == "touchdown" or (self.phase == "arming" and not self._offboard_ok(tel)) \
                     or (self.phase in ("arming", "takeoff") and not tel.armed):
                 thrust = 0.0 if self.phase == "touchdown" else min(thrust, 0.0)
@@ -393,8 +395,7 @@ class Flight:
                 self._last_sp_ns = now
                 flying = self.phase in ("takeoff", "hover", "execute", "follow", "climb_away") and thrust > 0.0
                 # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
-                sent_n = sp.thrust_n * (thrust / sp.thrust_normalized if sp.thrust_normalized > 0 else 0.0)
-                self._thrust_accel_mps2 = sent_n / self.ctrl.config.mass_kg if flying else G_MPS2
+                self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
                 self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),
                                            "body_rate_radps": list(map(float, sp.body_rate_cmd_radps if s.rate_mode
                                                                        else sp.body_rate_radps)),
@@ -417,14 +418,15 @@ class Flight:
             self.rec.log_pose("/vehicle/pose", meas.position_m, meas.q_world_body, t_mono_ns=now)
         if deck is not None and d_age < s.limits.mocap_stale_s:
             self.rec.log_pose("/deck/pose", deck.p_world_m, deck.q_world_body, t_mono_ns=now)
-        self._publish(now, tel, meas, deck, err, sp, v_age, d_age)
+        self._publish(now, tel, meas, contact, err, sp, v_age, d_age)
         return not self.stop_event.is_set()
 
     def _offboard_ok(self, tel) -> bool:
         return self.link.in_mode("offboard")
 
-    def _reference(self, now, meas, deck, tel) -> Reference | None:
-        """The phase machine: what to track this tick (None: send nothing)."""
+    def _reference(self, now, meas, deck, tel, contact: DeckContact | None) -> Reference | None:
+        """The phase machine: what to track this tick (None: send nothing). ``contact``: the
+        vehicle against the deck this tick (frame_contact), None without both poses."""
         s = self.s
         t_phase = (now - self.phase_t_ns) * 1e-9
         start_p = np.asarray(self.sc.start.position_m, float)
@@ -463,12 +465,9 @@ class Flight:
             return ref
         if self.phase in ("execute", "follow"):
             if deck is not None:
-                c = self._frame_contact(meas, deck)
+                c = contact
                 self._contacts.append((now * 1e-9, c))
-                td = resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
-                                       gear_height_m=self._h_td, band_m=s.touchdown_band_m,
-                                       still_mps=s.touchdown_still_mps, rest_s=s.touchdown_rest_s,
-                                       approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m)
+                td = self._resting(s.touchdown_rest_s)
                 self._settle_check(now, c)
                 if td is not None:
                     c, vn = td.contact, td.approach_speed_mps
@@ -524,16 +523,19 @@ class Flight:
         st = platform_state(est.motion, t_ns * 1e-9 - est.t0_s)
         return frames.euler_to_matrix(st.euler_rad)[:, 2]
 
+    def _resting(self, rest_s: float):
+        """resting_touchdown over the recent contacts, at rest for ``rest_s``."""
+        s = self.s
+        return resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
+                                 gear_height_m=self._h_td, band_m=s.touchdown_band_m, still_mps=s.touchdown_still_mps,
+                                 rest_s=rest_s, approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m)
+
     def _settle_check(self, now: int, c: DeckContact) -> None:
         """Start the thrust's ramp to zero once the vehicle is on the deck (settle_*), undo it when
         the vehicle is seen off it again."""
         s = self.s
         if self._settle_ns is None:
-            on = resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
-                                   gear_height_m=self._h_td, band_m=s.touchdown_band_m,
-                                   still_mps=s.touchdown_still_mps, rest_s=s.settle_detect_s,
-                                   approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m)
-            if on is not None:
+            if self._resting(s.settle_detect_s) is not None:
                 self._settle_ns = now
                 self.rec.event("settle", f"on the deck ({(c.height_m - self._h_td) * 1000:.1f} mm, "
                                f"{c.lateral_m * 100:.1f} cm from the centre): thrust to zero over {s.settle_s:g} s",
@@ -783,8 +785,8 @@ class Flight:
         self.planner.submit(req)
 
     # ------------------------------------------------------------ status
-    def _publish(self, now, tel, meas, deck, err, sp, v_age, d_age):
-        h = self._frame_contact(meas, deck).height_m if meas is not None and deck is not None else math.nan
+    def _publish(self, now, tel, meas, contact, err, sp, v_age, d_age):
+        h = contact.height_m if contact is not None else math.nan
         nxt = {"arming": "OFFBOARD and arm", "takeoff": "hover at the start", "hover": "first plan",
                "execute": "touchdown", "follow": "touchdown", "touchdown": "disarm",
                "climb_away": "LAND mode", "land_mode": "autopilot lands"}.get(self.phase, "")
