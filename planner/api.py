@@ -95,7 +95,8 @@ def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_fro
                stage_until: float = float("inf")) -> NlpSolution:
     """A cold solve from w0: without the approach's deck clearance, then with it warm from that
     answer when the first came before ``stage_until`` (time.perf_counter); the first answer is
-    kept when the second does not solve (``NlpSolution.clearance`` says which it is).
+    kept when the second does not solve (``NlpSolution.clearance`` says which it is, and
+    ``clearance_skipped`` that the second was not tried for want of time).
 
     Why two: straight from the guesses, whose attitude follows their acceleration and not the
     deck's, 3 of 8 lab-deck deck phases did not solve within 60 s. Warm from the plan without it,
@@ -103,8 +104,10 @@ def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_fro
     deck rolling and pitching 10 deg at touchdown, IPOPT found the clearance locally infeasible
     within the sink-rate bound and the cone in 1.6-2.3 s (bench/RESULTS.md)."""
     first = nlp.solve(params, w0, approach_from=approach_from, clearance=False)
-    if not nlp.has_clearance or not first.success or time.perf_counter() > stage_until:
+    if not nlp.has_clearance or not first.success:
         return first
+    if time.perf_counter() > stage_until:
+        return replace(first, clearance_skipped=True)
     second = nlp.solve(params, first.w, first.lam_x, first.lam_g, approach_from=approach_from, clearance=True)
     kept = second if second.success else first
     return replace(kept, iterations=first.iterations + second.iterations,
@@ -240,8 +243,7 @@ class Replanner:
                 sol = solve_cold(self.nlp, params, _w0(self.nlp, g), approach_from=k0,
                                  stage_until=t + self.clearance_stage_s)
                 if sol.success:
-                    self.clearance_owed = self.nlp.has_clearance and not sol.clearance \
-                        and time.perf_counter() > t + self.clearance_stage_s
+                    self.clearance_owed = sol.clearance_skipped
                     break
         elapsed = time.perf_counter() - t
         if sol.success:

@@ -92,6 +92,7 @@ class NlpSolution:
     iterations: int
     solve_time_s: float
     clearance: bool = False     # the approach's deck clearance held (LandingNlp.solve)
+    clearance_skipped: bool = False   # solved without it: planner.api.solve_cold had no time left for its stage
 
 
 def pack_motion(motion: PlatformMotion) -> list[float]:
