@@ -55,7 +55,8 @@ from typing import Mapping
 
 import numpy as np
 
-from gcs.frames import MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
+from gcs.frames import (MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_multiply, quat_to_matrix,
+                        rotvec_to_quat)
 from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
 from sim.natnet_server import EmulatedBody, EmulatorConfig
 from sim.truth_feed import TruthReceiver, TruthSender
@@ -239,8 +240,13 @@ class LiveDeck:
     Vehicle time maps to the monotonic clock through the endpoint (``t0_s``, ``sim_t0``). The
     deck is looked up ``lag_s`` in the past, between received samples, so its velocity is
     interpolated and changes smoothly (the landed vehicle's lift-off test differentiates it);
-    the ~8 ms lag is two samples of the rig's feed. Before the first sample there is no deck;
-    once seen, it never vanishes (a stopped rig leaves the deck where it stopped).
+    the ~8 ms lag is two samples of the rig's feed. The pose is then carried over the lag on
+    that velocity and rate, to the instant asked: mocap reports the deck at its instant, and a
+    vehicle sitting on the deck as it was 8 ms before met a deck sinking at 0.3 m/s 2.4 mm
+    early (lab-deck's dry runs touched 0.07-0.09 s before t_f, where the plan still swung
+    2 deg into the deck's attitude). Its velocity and rate stay the interpolated, 8 ms old ones
+    (at 1 m/s^2, 8 mm/s). Before the first sample there is no deck; once seen, it never
+    vanishes (a stopped rig leaves the deck where it stopped).
     """
 
     def __init__(self, receiver: TruthReceiver, name: str = "deck", lag_s: float = 2.0 / DECK_TRUTH_HZ):
@@ -258,7 +264,10 @@ class LiveDeck:
         s = self.rx.at(self.name, t_ns, DECK_EXTRAPOLATE_S)
         if s is None:
             return None
-        return DeckPose(s.p_world_m, s.v_world_mps, quat_to_matrix(s.q_world_body), s.omega_world_radps)
+        lag_s = self.lag_ns * 1e-9
+        q = quat_multiply(rotvec_to_quat(s.omega_world_radps * lag_s), s.q_world_body)   # world-frame rate: left
+        return DeckPose(s.p_world_m + s.v_world_mps * lag_s, s.v_world_mps, quat_to_matrix(q / np.linalg.norm(q)),
+                        s.omega_world_radps)
 
 
 def _contact_json(ev, t_mono_ns: int) -> dict:

@@ -151,6 +151,38 @@ def test_the_vehicle_touches_down_on_the_deck_the_feed_reports_and_rides_it(lab_
         tx.close()
 
 
+
+def test_the_deck_the_vehicle_sits_on_is_the_deck_at_that_instant():
+    """A deck sinking at 0.3 m/s and rolling at 0.5 rad/s, fed at the rig's 250 Hz: LiveDeck gives
+    its pose at the instant asked (as mocap reports it), not the pose 8 ms earlier that it
+    interpolates between samples (2.4 mm higher: the vehicle touched that much early)."""
+    rx = TruthReceiver()
+    tx = TruthSender([rx.address])
+    try:
+        t0_s = time.monotonic()
+        vz, wx = -0.3, 0.5
+
+        def pose(t_s):
+            return np.array([0.0, 0.0, 0.4 + vz * t_s]), frames.euler_to_quat((wx * t_s, 0.0, 0.0))
+
+        n = 26
+        for k in range(n):                          # 0 .. 0.1 s
+            p, q = pose(k * 0.004)
+            tx.send("deck", int((t0_s + k * 0.004) * 1e9), p, q, (0.0, 0.0, vz), (wx, 0.0, 0.0))
+        _wait(lambda: rx.poll() or rx.latest("deck") is not None
+              and rx.latest("deck").t_ns >= int((t0_s + (n - 1) * 0.004) * 1e9), 1.0)
+        deck = LiveDeck(rx)
+        deck.endpoint = _Clock(t0_s)
+        for t_s in (0.05, 0.0571, 0.09):
+            got = deck(t_s)
+            p, q = pose(t_s)
+            assert np.linalg.norm(got.p_world_m - p) < 1e-6, (t_s, got.p_world_m - p)
+            assert frames.rotation_angle_between(got.R_world_deck, frames.quat_to_matrix(q)) < 1e-6
+            np.testing.assert_allclose(got.v_world_mps, [0.0, 0.0, vz], atol=1e-12)
+    finally:
+        rx.close()
+        tx.close()
+
 # ---------------------------------------------------------------- the rig of a dry run (no processes)
 
 def test_dry_run_rig_plays_lab_deck_and_paper_fig6(lab_deck):
