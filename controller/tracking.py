@@ -206,7 +206,7 @@ def _limit_tilt(F: np.ndarray, tilt_max_rad: float) -> np.ndarray:
 
 
 def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: VehicleMeasurement, e: np.ndarray,
-           a_ref: np.ndarray, eta: np.ndarray, dt_s: float) -> MracState:
+           a_ref: np.ndarray, eta: np.ndarray, dt_s: float, tilt_feedback: float = 1.0) -> MracState:
     """Eq. (23) on the model-following error, then one step of the reference model.
 
     Each step carries the model one ``model_step_s`` ahead, as the vehicle flies the command of
@@ -215,7 +215,9 @@ def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: Vehicle
     acceleration, as the vehicle held its last setpoint, so that both are compared at the same
     instant. Left one period behind per stall, the model's lag read as a model error and the
     gains pushed the vehicle off the plan (80 ms stalls on lab-deck: contact 0.2-0.5 s early at
-    5-13 deg, bench/RESULTS.md). Beyond ``model_restart_s`` it restarts at the measured state."""
+    5-13 deg, bench/RESULTS.md). Beyond ``model_restart_s`` it restarts at the measured state.
+    The model's feedback is cut across the thrust axis as the vehicle's is (``tilt_feedback``):
+    otherwise the cut would read as a model error."""
     h = cfg.model_step_s
     if not cfg.mrac.params.reference_model:
         return mrac_update(cfg.mrac, mrac, e, eta, min(dt_s, h))
@@ -228,30 +230,66 @@ def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: Vehicle
         x_m = np.concatenate([x_m[:3] + x_m[3:] * rest + 0.5 * mrac.a_m * rest * rest, x_m[3:] + mrac.a_m * rest])
     mrac = mrac_update(cfg.mrac, replace(mrac, x_m=x_m, error=x_m - x), x_m - x, eta, min(dt_s, h))
     x_star = np.concatenate([ref.position_m, ref.velocity_mps])
-    a_m = a_ref + cfg.lqr.K_acc @ (x_star - x_m)
+    u_ref = a_ref + np.array([0.0, 0.0, cfg.g_mps2])
+    a_m = a_ref + feedback_across_thrust(cfg.lqr.K_acc @ (x_star - x_m), u_ref, tilt_feedback)
     v_m = x_m[3:] + a_m * h                    # semi-implicit Euler: stable at 100 Hz for these gains
     return replace(mrac, x_m=np.concatenate([x_m[:3] + v_m * h, v_m]), a_m=a_m, ahead_s=h)
 
 
+def feedback_across_thrust(a_fb_mps2: np.ndarray, u_ref_mps2: np.ndarray, scale: float) -> np.ndarray:
+    """A feedback acceleration (world, m/s^2) with its part across the reference thrust axis
+    ``u_ref_mps2`` (the plan's acceleration plus gravity) scaled by ``scale``: that part is what
+    tilts the thrust off the plan's attitude; the part along the axis is thrust alone."""
+    if scale == 1.0:
+        return a_fb_mps2
+    u = np.asarray(u_ref_mps2, float)
+    nu = float(np.linalg.norm(u))
+    if nu < 1e-6:
+        return a_fb_mps2
+    u = u / nu
+    along = float(a_fb_mps2 @ u) * u
+    return along + scale * (a_fb_mps2 - along)
+
+
+def touchdown_tilt_feedback(t_to_go_s: float, window_s: float) -> float:
+    """The share of the feedback across the thrust axis (``step``'s ``tilt_feedback``) around the
+    plan's t_f: 1 beyond ``window_s`` either side, none at t_f, a smoothstep between (s).
+
+    At t_f the plan's attitude is the deck's. Near t_f the feedback corrects millimetres and
+    centimetres per second, which it cannot undo in the time left (0.35 m/s^2 over 0.1 s is
+    under 2 mm), but every m/s^2 of it across the thrust axis tilts the vehicle 5.8 deg off the
+    plan's attitude: a lab-deck dry run touched 2.1 deg off the deck with the plan 0.07 deg off
+    it and the setpoint 2.3 deg off the plan (4 cm/s of velocity error at 6 1/s). In
+    simulation, at 8 deck phases, lab-deck's median went from 1.5 to 1.05 deg with 0.2 s, at
+    0.04 cm of position (bench/RESULTS.md). After t_f the feedback comes back, as the descent
+    that follows has to hold the deck's centre. ``window_s`` <= 0: always 1."""
+    if window_s <= 0.0:
+        return 1.0
+    x = min(1.0, abs(float(t_to_go_s)) / window_s)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s: float,
-         adapt: bool = True) -> tuple[ControllerState, AttitudeSetpoint]:
+         adapt: bool = True, tilt_feedback: float = 1.0) -> tuple[ControllerState, AttitudeSetpoint]:
     """One tick of the tracking controller; ``dt_s`` (s) is the time since the previous tick (the
-    loop's period, longer after a stall). ``adapt=False`` freezes the MRAC gains (on the ground)."""
+    loop's period, longer after a stall). ``adapt=False`` freezes the MRAC gains (on the ground).
+    ``tilt_feedback`` (0..1): the share of the feedback (LQR and MRAC) across the reference's
+    thrust axis (feedback_across_thrust; touchdown_tilt_feedback at touchdown)."""
     cfg = state.config
     e = np.concatenate([np.asarray(ref.position_m) - meas.position_m, np.asarray(ref.velocity_mps) - meas.velocity_mps])
     a_ref = np.asarray(ref.acceleration_mps2, float)
     u_ref = a_ref + np.array([0.0, 0.0, cfg.g_mps2])
-    a_cmd = a_ref + cfg.lqr.K_acc @ e
+    a_fb = cfg.lqr.K_acc @ e
     mrac = state.mrac
     a_ad = np.zeros(3)
     if cfg.mrac is not None:
         eta = regressor(u_ref, np.asarray(meas.velocity_mps, float))
         a_ad = mrac_output(cfg.mrac, mrac, eta)
         if adapt:
-            mrac = _adapt(cfg, mrac, ref, meas, e, a_ref, eta, dt_s)
+            mrac = _adapt(cfg, mrac, ref, meas, e, a_ref, eta, dt_s, tilt_feedback)
         elif mrac.x_m is not None:
             mrac = replace(mrac, x_m=None, a_m=None, error=None)   # restart the reference model where the vehicle is
-    a_cmd = a_cmd + a_ad
+    a_cmd = a_ref + feedback_across_thrust(a_fb + a_ad, u_ref, tilt_feedback)
     F = _limit_tilt(cfg.mass_kg * (a_cmd + np.array([0.0, 0.0, cfg.g_mps2])), cfg.tilt_max_rad)
     thrust = float(np.clip(np.linalg.norm(F), cfg.thrust_min_n, cfg.thrust_max_n))
     R = attitude_from_thrust_direction(F / np.linalg.norm(F), ref.yaw_rad)

@@ -27,7 +27,7 @@ import numpy as np
 from controller.model import G_MPS2
 from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, descent_reference,
                                  make_controller, model_error_m, predict_measurement, press_into_deck,
-                                 step as controller_step)
+                                 step as controller_step, touchdown_tilt_feedback)
 from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, climb_away_target,
@@ -116,6 +116,10 @@ class FlightSettings:
     press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s ...
     # ... as the plan's attitude meets the deck's: full within 2 deg, none beyond 10 (None: always)
     press_align_deg: tuple[float, float] | None = (2.0, 10.0)
+    # the feedback across the thrust axis faded out towards the plan's t_f and back in after it over
+    # this long (s; 0: never): at t_f the plan's attitude is the deck's, and the feedback's last
+    # corrections of a few mm tilted the vehicle 2-3 deg off it (controller.tracking.touchdown_tilt_feedback)
+    tilt_align_s: float = 0.2
     climb_away_m: float = 0.5
     climb_away_s: float = 2.0
     # ... and out beyond the deck plate's corners by this much horizontally (its half diagonal
@@ -373,7 +377,8 @@ class Flight:
             self._last_step_ns = now
             self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
                                             adapt=self.phase in ("hover", "execute", "follow") and tel.armed
-                                            and self._settle_ns is None)   # held down: not the model's error
+                                            and self._settle_ns is None,   # held down: not the model's error
+                                            tilt_feedback=self._tilt_feedback(now))
             scale = 1.0
             if self._settle_ns is not None and self.phase in ("execute", "follow"):
                 scale = settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
@@ -515,6 +520,14 @@ class Flight:
                     self.link.request_disarm(force=True)
             return Reference.hold(meas.position_m, self._yaw)
         return None
+
+    def _tilt_feedback(self, now: int) -> float:
+        """The share of the feedback that may tilt the thrust off the plan's attitude: none at the
+        plan's t_f, where that attitude is the deck's (controller.tracking.touchdown_tilt_feedback)."""
+        plan = self._active
+        if self.phase not in ("execute", "follow") or plan is None:
+            return 1.0
+        return touchdown_tilt_feedback(plan.traj.t_f_s - (now - plan.t0_ns) * 1e-9, self.s.tilt_align_s)
 
     def _predicted_deck_normal(self, t_ns: int) -> np.ndarray:
         est = self._estimate

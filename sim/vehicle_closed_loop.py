@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference, predict_measurement,
-                                 TrajectorySampler, press_into_deck, step as controller_step)
+                                 TrajectorySampler, press_into_deck, step as controller_step,
+                                 touchdown_tilt_feedback)
 from gcs.frames import matrix_to_euler
 from planner.platform import platform_state
 from planner.trajectory import Trajectory
@@ -122,7 +123,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
                    setpoint_mode: str = "attitude+rates", predict_s: float = 0.0,
                    rate_lead_s: float = 0.0, loop_gaps_s: tuple[tuple[float, float], ...] = (),
-                   press_align_deg: tuple[float, float] | None = None) -> FlightResult:
+                   press_align_deg: tuple[float, float] | None = None, tilt_align_s: float = 0.0) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
@@ -143,6 +144,10 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     ``loop_gaps_s``: (start, duration) pairs (s, plan clock) in which the controller does not run
     and the autopilot keeps the last setpoint (a stall of the ground station's loop); the next
     step is told the time since the previous one, as the flight does.
+
+    ``tilt_align_s``: the feedback across the thrust axis faded out towards t_f and back in after
+    it over this long (controller.tracking.touchdown_tilt_feedback; 0: never; the flight's
+    FlightSettings.tilt_align_s).
 
     ``setpoint_mode`` is what the autopilot does with SET_ATTITUDE_TARGET: "attitude+rates" (the
     issue's model: attitude with body-rate feed-forward), "attitude" (what PX4 really does when an
@@ -201,7 +206,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
             meas = predict_measurement(meas, last_c, predict_s)
         stalled = cmd is not None and any(g0 - 1e-9 <= t < g0 + gd - 1e-9 for g0, gd in loop_gaps_s)
         if not stalled:
-            ctrl, sp = controller_step(ctrl, ref, meas, dt_c if t_last_step is None else t - t_last_step)
+            ctrl, sp = controller_step(ctrl, ref, meas, dt_c if t_last_step is None else t - t_last_step,
+                                       tilt_feedback=1.0 if t < 0.0 else touchdown_tilt_feedback(traj.t_f_s - t, tilt_align_s))
             t_last_step = t
             last_c = sp.thrust_n / ctrl.config.mass_kg
             if setpoint_mode == "rates":

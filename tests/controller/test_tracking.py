@@ -102,6 +102,70 @@ def test_a_reference_step_is_no_model_error(vehicle, reference_model):
         assert drift > 1e-2
 
 
+
+def test_feedback_across_thrust_scales_only_the_part_that_tilts():
+    from controller.tracking import feedback_across_thrust
+    a = np.array([0.3, -0.2, 0.5])
+    np.testing.assert_array_equal(feedback_across_thrust(a, np.array([0.0, 0.0, G]), 1.0), a)
+    np.testing.assert_allclose(feedback_across_thrust(a, np.array([0.0, 0.0, G]), 0.25), [0.075, -0.05, 0.5], atol=1e-15)
+    u = np.array([2.0, -1.0, G])                 # a tilted thrust axis
+    n = u / np.linalg.norm(u)
+    for k in (0.0, 0.4):
+        b = feedback_across_thrust(a, u, k)
+        assert b @ n == pytest.approx(a @ n, abs=1e-15)                       # thrust unchanged
+        np.testing.assert_allclose(np.cross(n, b), k * np.cross(n, a), atol=1e-15)   # tilt scaled
+
+
+def test_touchdown_tilt_feedback_is_none_at_t_f_and_full_a_window_away():
+    from controller.tracking import touchdown_tilt_feedback
+    w = 0.2
+    assert touchdown_tilt_feedback(0.0, w) == 0.0
+    for t in (0.2, 0.5, -0.2, -3.0):
+        assert touchdown_tilt_feedback(t, w) == 1.0
+    assert touchdown_tilt_feedback(0.1, w) == pytest.approx(0.5)
+    assert touchdown_tilt_feedback(0.05, w) == pytest.approx(touchdown_tilt_feedback(-0.05, w)) == pytest.approx(0.15625)
+    assert touchdown_tilt_feedback(0.0, 0.0) == 1.0
+
+
+def test_without_tilt_feedback_the_setpoint_keeps_the_references_attitude(vehicle):
+    """Position and velocity errors, the reference's thrust axis tilted (its acceleration): with
+    none of the feedback across the axis the attitude is the reference's, and the thrust still
+    takes the part along it; with all of it the thrust tilts by the closed form."""
+    c = make_controller(vehicle, use_mrac=False)
+    a_ref = np.array([1.5, -0.5, 0.3])
+    ref = Reference(np.array([0.0, 0.0, 1.0]), np.zeros(3), a_ref, 0.2)
+    meas = VehicleMeasurement(np.array([-0.02, 0.03, 0.99]), np.array([0.04, -0.03, 0.01]))
+    u = a_ref + [0.0, 0.0, G]
+    R_ref = attitude_from_thrust_direction(u / np.linalg.norm(u), 0.2)
+    e = np.concatenate([ref.position_m - meas.position_m, ref.velocity_mps - meas.velocity_mps])
+    a_fb = c.config.lqr.K_acc @ e
+    _, held = step(c, ref, meas, 0.01, tilt_feedback=0.0)
+    assert rotation_angle_between(quat_to_matrix(held.q_world_body), R_ref) < 1e-9
+    n = u / np.linalg.norm(u)
+    assert held.thrust_n == pytest.approx(vehicle.mass_kg * np.linalg.norm(u + (a_fb @ n) * n), rel=1e-12)
+    _, full = step(c, ref, meas, 0.01)
+    F = u + a_fb
+    tilt = math.acos(F @ n / np.linalg.norm(F))
+    assert tilt > math.radians(0.5)              # what the errors ask: most of a degree
+    assert rotation_angle_between(quat_to_matrix(full.q_world_body), R_ref) == pytest.approx(tilt, abs=1e-3)
+
+
+def test_the_reference_model_is_cut_as_the_vehicle_is(vehicle):
+    """A nominal vehicle (ideal inner loop) held 5 cm off sideways with the tilting feedback cut
+    (tilt_feedback = 0): it stays there, and so does the MRAC's reference model, so nothing is
+    adapted. A model with the whole feedback flew to the reference without the vehicle, and the
+    gains moved on that difference."""
+    c = make_controller(vehicle)
+    p, v = np.array([0.05, 0.0, 0.3]), np.zeros(3)
+    for _ in range(50):
+        c, sp = step(c, Reference.hold((0.0, 0.0, 0.35)), VehicleMeasurement(p.copy(), v.copy()), 0.01,
+                     tilt_feedback=0.0)
+        v = v + sp.accel_cmd_mps2 * 0.01
+        p = p + v * 0.01
+    assert np.abs(c.mrac.theta).max() < 1e-9
+    assert p[0] == pytest.approx(0.05, abs=1e-12)    # not pulled sideways ...
+    assert p[2] > 0.33                               # ... while the thrust still climbs
+
 def test_press_into_deck_ramps_smoothly_to_the_offset():
     from controller.tracking import press_into_deck
     n = euler_to_matrix((0.2, 0.0, 0.0))[:, 2]
@@ -449,3 +513,36 @@ def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
         assert -0.15 <= c.relative_normal_speed_mps < 0.0, (shift_s, c)
         att.append(deg)
     assert np.median(att) < 2.5, att
+
+
+def test_fading_the_tilting_feedback_out_at_t_f_brings_the_touchdown_attitude_to_the_plans():
+    """lab-deck's flyable plan (with the rotor clearance, as the flight plans) at three deck phases,
+    flown as the flight flies it. The plan's attitude at t_f is the deck's; with the feedback
+    across the thrust axis faded out over the last 0.2 s (FlightSettings.tilt_align_s) the vehicle
+    touches within 1.5 deg of the deck, each phase at least half a degree nearer than with the
+    whole feedback (0.3 / 1.0 / 1.1 against 1.3 / 2.0 / 2.4 deg on the dev machine), and the
+    position it gives up stays under a centimetre."""
+    from gcs.planner_worker import flight_solver_options
+    from planner.api import plan
+    from planner.flyable import FlightEnvelope, flyable
+    from sim.vehicle import vehicle_params_from_scenario
+    from sim.vehicle_closed_loop import fly_trajectory
+    sc0 = load_scenario(scenarios_dir() / "lab-deck.toml")
+    truth = vehicle_params_from_scenario(sc0.vehicle)
+    f = flyable(sc0, FlightEnvelope())
+    for shift_s in (0.0, 1.0, 2.0):
+        s = replace(f, platform=f.platform.shifted(shift_s))
+        r = plan(s, 100, options=flight_solver_options())
+        assert r.solved
+        deg = {}
+        for align_s in (0.0, 0.2):
+            res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle), t_hover_s=2.0,
+                                 setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
+                                 press_depth_m=0.01, press_align_deg=(2.0, 10.0), tilt_align_s=align_s)
+            c = res.contact
+            assert res.landed_on_deck, (shift_s, align_s, c)
+            assert abs(c.t_s - r.trajectory.t_f_s) < 0.06 and c.position_error_plane_m < 0.01, (shift_s, align_s, c)
+            assert -0.15 <= c.relative_normal_speed_mps < 0.0, (shift_s, align_s, c)
+            deg[align_s] = math.degrees(c.attitude_error_rad)
+        assert deg[0.2] < 1.5 and deg[0.2] < deg[0.0] - 0.5, (shift_s, deg)
+
