@@ -7,7 +7,9 @@ flight flies it (sim.vehicle_closed_loop: rate mode, 30 ms of latency predicted,
 by the dry run's software vehicle and autopilot. ``press``: the reference aimed 1 cm into the deck
 over the plan's last 0.4 s (controller.tracking.press_into_deck) ``gated`` as the plan's attitude
 meets the deck's (full within 2 deg, none beyond 10 deg: the flight's default), ``always``, or
-``none``. The figures are the vehicle's truth at first contact: how many touched within the
+``none``; each with the feedback across the thrust axis faded out over the plan's last 0.2 s
+(controller.tracking.touchdown_tilt_feedback, the flight's FlightSettings.tilt_align_s), and
+``gated, whole feedback`` without that fade. The figures are the vehicle's truth at first contact: how many touched within the
 controller issue's aims (3 cm, 3 deg, -0.15..0 m/s), contact time against t_f, and the spread.
 ``--no-clearance``: plans without the approach's rotor clearance over the deck (before 2026-12-18's
 third session; planner.flyable.FlightEnvelope.deck_clearance). Per phase, whether the plan kept it.
@@ -23,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
-VARIANTS = {"gated": (0.01, (2.0, 10.0)), "always": (0.01, None), "none": (0.0, None)}
+# press depth (m), press gate (deg), tilt-feedback fade (s)
+VARIANTS = {"gated": (0.01, (2.0, 10.0), 0.2), "gated, whole feedback": (0.01, (2.0, 10.0), 0.0),
+            "always": (0.01, None, 0.2), "none": (0.0, None, 0.2)}
 
 
 def phase_plans(scenario: str, phases: int, clearance: bool = True):
@@ -50,7 +54,7 @@ def fly(sc0, plans, variant: str) -> list:
     truth = vehicle_params_from_scenario(sc0.vehicle)
     ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
                                                                             sc0.vehicle.euler_limit_rad[0])))
-    depth, align = VARIANTS[variant]
+    depth, align, tilt_align_s = VARIANTS[variant]
     rows = []
     for s, traj, _ in plans:
         if traj is None:
@@ -58,7 +62,7 @@ def fly(sc0, plans, variant: str) -> list:
             continue
         res = fly_trajectory(traj, s, truth, make_controller(sc0.vehicle), autopilot=ap, t_hover_s=2.0,
                              setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
-                             press_depth_m=depth, press_align_deg=align)
+                             press_depth_m=depth, press_align_deg=align, tilt_align_s=tilt_align_s)
         c = res.contact
         rows.append(None if c is None or c.surface != "deck" else
                     (c.t_s - traj.t_f_s, 100 * c.position_error_plane_m, math.degrees(c.attitude_error_rad),
