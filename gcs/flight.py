@@ -251,6 +251,7 @@ class Flight:
         self._contacts: collections.deque = collections.deque(maxlen=60)   # (t_s, DeckContact)
         # the vehicle's last mocap pose, and how far its measurement is carried ahead of it (s)
         self._vpose, self._meas_ahead_s = None, 0.0
+        self._logged_frame_s: dict[str, float] = {}   # topic -> server time of the last frame logged
         self._settle_ns: int | None = None   # when the thrust's ramp to zero on the deck began (settle_*)
 
     # ------------------------------------------------------------ helpers
@@ -419,12 +420,26 @@ class Flight:
                                    frames.q_enu_flu_to_q_ned_frd(meas.q_world_body), frames.enu_to_ned(meas.velocity_mps))
             except ValueError:
                 pass
+        # each body's mocap pose as its frame gave it, stamped when it was exposed, once per frame:
+        # stamped with the tick, a 120 Hz frame read by a 100 Hz tick was up to 8 ms off its
+        # instant (8 mm on a deck heaving at 1 m/s), and the vehicle's was the measurement carried
+        # ahead to when its setpoint acts
         if meas is not None and v_age < s.limits.mocap_stale_s:
-            self.rec.log_pose("/vehicle/pose", meas.position_m, meas.q_world_body, t_mono_ns=now)
+            self._log_frame_pose("/vehicle/pose", snap, self._vpose)
         if deck is not None and d_age < s.limits.mocap_stale_s:
-            self.rec.log_pose("/deck/pose", deck.p_world_m, deck.q_world_body, t_mono_ns=now)
+            self._log_frame_pose("/deck/pose", snap, deck)
         self._publish(now, tel, meas, contact, err, sp, v_age, d_age)
         return not self.stop_event.is_set()
+
+    def _log_frame_pose(self, topic: str, snap, pose) -> None:
+        """``pose`` on ``topic`` at its exposure instant, unless its frame is logged already."""
+        if pose is None or pose.server_time_s <= self._logged_frame_s.get(topic, -math.inf):
+            return
+        t_ns = snap.exposure_ns(pose)
+        if t_ns is None:
+            return
+        self._logged_frame_s[topic] = pose.server_time_s
+        self.rec.log_pose(topic, pose.p_world_m, pose.q_world_body, t_mono_ns=t_ns)
 
     def _offboard_ok(self, tel) -> bool:
         return self.link.in_mode("offboard")

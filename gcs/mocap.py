@@ -141,6 +141,14 @@ class MocapSnapshot:
     last_frame_number: int | None = None
     last_rx_ns: int | None = None
     stale_after_s: float = 0.1
+    clock_offset_s: float | None = None   # host exposure time - server time, running minimum (MocapClient.history)
+
+    def exposure_ns(self, pose: BodyPose) -> int | None:
+        """When ``pose`` was exposed, host monotonic ns: its server timestamp on the host clock
+        by the same mapping as :meth:`MocapClient.history` (None before the first frame)."""
+        if self.clock_offset_s is None:
+            return None
+        return int(round((pose.server_time_s + self.clock_offset_s) * 1e9))
 
     def body(self, key: int | str) -> BodyState | None:
         """A rigid body by streaming id or by name (names come from the model definitions)."""
@@ -474,7 +482,7 @@ class MocapClient:
         ids = {name: i for i, name in self._names_by_id.items()}
         self._snapshot = MocapSnapshot(MappingProxyType(dict(self._bodies)), MappingProxyType(ids),
                                        MocapCounters(**self._c), self._server_info, self._last_frame, rx_ns,
-                                       self.config.stale_after_s)
+                                       self.config.stale_after_s, self._clock_offset_s)
 
 
 # ---------------------------------------------------------------- configuration ([mocap] table)

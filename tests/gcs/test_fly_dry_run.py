@@ -6,6 +6,7 @@ FlightSettings.max_flight_s and the world's processes are stopped on exit.
 
 import math
 
+import numpy as np
 import pytest
 
 from gcs.flight import FlightSettings
@@ -33,6 +34,7 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     assert report.touchdown["relative_velocity_mps"] < 0.0
     assert (report.run_dir / "run.mcap").exists() and (report.run_dir / "mavlink.tlog").stat().st_size > 10_000
     _assert_replans_in_flight_are_time_consistent(report.run_dir)
+    _assert_poses_are_logged_at_their_frames(report.run_dir)
     # the log says which plans keep the rotors clear of the deck: every plan paper-fig6's landing
     # flew (a first plan without it, its cold solve out of time, is given it by a refresh in hover)
     solved, flown = _solved_and_flown_plans(report.run_dir)
@@ -63,6 +65,19 @@ def _assert_landed_within_the_aims(name, report, truth) -> dict:
     assert c["position_error_plane_m"] < 0.03 and att_deg < 3.0, \
         f"{name} touched {100 * c['position_error_plane_m']:.2f} cm and {att_deg:.2f} deg off (aims 3 cm, 3 deg)"
     return c
+
+
+def _assert_poses_are_logged_at_their_frames(run_dir):
+    """/vehicle/pose and /deck/pose are stamped with their frames' exposure (the emulator's 120 Hz),
+    once per frame: the 100 Hz loop reads the newest frame, so 8.3 ms apart, sometimes 16.7 ms. Stamped
+    with the tick they were 10 ms apart, up to 8 ms off their instants."""
+    from mcap.reader import make_reader
+    for topic in ("/vehicle/pose", "/deck/pose"):
+        with open(run_dir / "run.mcap", "rb") as f:
+            t = np.array([m.publish_time for _, _, m in make_reader(f).iter_messages(topics=[topic])], float)
+        dt_ms = np.diff(t) * 1e-6
+        assert len(dt_ms) > 500 and np.all(dt_ms > 0.0), topic          # one message per frame
+        assert abs(np.median(dt_ms) - 1000.0 / 120.0) < 1.0, (topic, np.median(dt_ms))
 
 
 def _solved_and_flown_plans(run_dir) -> tuple[dict[int, dict], list[int]]:

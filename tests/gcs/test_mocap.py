@@ -10,7 +10,8 @@ import pytest
 
 from gcs import natnet as nn
 from gcs.frames import MotiveAxes, euler_to_quat, motive_to_world, motive_to_world_fast, quat_to_matrix, rotation_angle_between
-from gcs.mocap import MocapClient, MocapConfig, MocapConfigError, MocapError, load_mocap_config, mocap_config_from_dict
+from gcs.mocap import (MocapClient, MocapConfig, MocapConfigError, MocapError, MocapSnapshot, load_mocap_config,
+                      mocap_config_from_dict)
 from planner.platform import platform_pose_series
 from planner.scenario import load_scenario, scenarios_dir
 from sim.natnet_server import EmulatedBody, EmulatorConfig, NatNetEmulator, merge_sources, motion_source
@@ -286,6 +287,10 @@ def test_history_maps_server_time_to_the_host_clock():
                                int(rx_s * 1e9))
     h = client.history("deck")
     assert np.allclose(h.t_s, [100.002, 100.012, 100.022], atol=1e-9)
+    # a snapshot's pose is exposed at the same instant the history gives it (what the flight logs)
+    snap = client.snapshot()
+    assert snap.exposure_ns(snap.body("deck").last_tracked) == pytest.approx(100.022e9, abs=1)
+    assert MocapSnapshot().exposure_ns(snap.body("deck").last_tracked) is None   # no frame yet: no mapping
 
 
 # ---------------------------------------------------------------- configuration
