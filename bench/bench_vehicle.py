@@ -63,19 +63,23 @@ def bench_rates(runs=5):
         r = fly_trajectory(traj, sc, P, ctrl, t_hover_s=1.0, t_extra_s=0.5)
         return (r.final_state.t_s + 1.0) / (time.perf_counter() - t0)
 
-    def controller_us():
+    def controller_us(tilt_feedback=1.0):
         c = make_controller(sc.vehicle)
         ref = Reference(np.array([0.1, 0.0, 1.0]), np.zeros(3), np.zeros(3))
         meas = VehicleMeasurement(np.zeros(3) + [0, 0, 1.0], np.array([0.1, 0.0, 0.0]))
         t0 = time.perf_counter()
         for _ in range(1000):
-            c, _ = controller_step(c, ref, meas, 0.01)
+            c, _ = controller_step(c, ref, meas, 0.01, tilt_feedback=tilt_feedback)
         return (time.perf_counter() - t0) / 1000 * 1e6
 
+    # the fade of the tilting feedback (the landing's last 0.4 s) against the whole feedback, in one run
+    pairs = [(controller_us(1.0), controller_us(0.5)) for _ in range(runs)]
     return {"physics 500 Hz (sim s / wall s)": _median(physics, runs),
             "physics + autopilot 500 Hz (sim s / wall s)": _median(physics_autopilot, runs),
             "closed loop: controller 100 Hz + autopilot + physics 500 Hz (sim s / wall s)": _median(closed_loop, runs),
-            "controller.tracking.step (us per tick)": _median(controller_us, runs)}
+            "controller.tracking.step (us per tick)": float(np.median([a for a, _ in pairs])),
+            "controller.tracking.step, tilt feedback faded (us per tick)": float(np.median([b for _, b in pairs])),
+            "faded / whole (ratio, same run)": float(np.median([b / a for a, b in pairs]))}
 
 
 def plan_for(sc, csv_dir=None, standin=False):
