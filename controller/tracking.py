@@ -206,7 +206,7 @@ def _limit_tilt(F: np.ndarray, tilt_max_rad: float) -> np.ndarray:
 
 
 def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: VehicleMeasurement, e: np.ndarray,
-           a_ref: np.ndarray, eta: np.ndarray, dt_s: float, tilt_feedback: float = 1.0) -> MracState:
+           a_ref: np.ndarray, u_ref: np.ndarray, eta: np.ndarray, dt_s: float, tilt_feedback: float = 1.0) -> MracState:
     """Eq. (23) on the model-following error, then one step of the reference model.
 
     Each step carries the model one ``model_step_s`` ahead, as the vehicle flies the command of
@@ -230,7 +230,6 @@ def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: Vehicle
         x_m = np.concatenate([x_m[:3] + x_m[3:] * rest + 0.5 * mrac.a_m * rest * rest, x_m[3:] + mrac.a_m * rest])
     mrac = mrac_update(cfg.mrac, replace(mrac, x_m=x_m, error=x_m - x), x_m - x, eta, min(dt_s, h))
     x_star = np.concatenate([ref.position_m, ref.velocity_mps])
-    u_ref = a_ref + np.array([0.0, 0.0, cfg.g_mps2])
     a_m = a_ref + feedback_across_thrust(cfg.lqr.K_acc @ (x_star - x_m), u_ref, tilt_feedback)
     v_m = x_m[3:] + a_m * h                    # semi-implicit Euler: stable at 100 Hz for these gains
     return replace(mrac, x_m=np.concatenate([x_m[:3] + v_m * h, v_m]), a_m=a_m, ahead_s=h)
@@ -286,7 +285,7 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
         eta = regressor(u_ref, np.asarray(meas.velocity_mps, float))
         a_ad = mrac_output(cfg.mrac, mrac, eta)
         if adapt:
-            mrac = _adapt(cfg, mrac, ref, meas, e, a_ref, eta, dt_s, tilt_feedback)
+            mrac = _adapt(cfg, mrac, ref, meas, e, a_ref, u_ref, eta, dt_s, tilt_feedback)
         elif mrac.x_m is not None:
             mrac = replace(mrac, x_m=None, a_m=None, error=None)   # restart the reference model where the vehicle is
     a_cmd = a_ref + feedback_across_thrust(a_fb + a_ad, u_ref, tilt_feedback)

@@ -97,6 +97,12 @@ class TruthSender:
         self._sock.close()
 
 
+def carried(s: TruthSample, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position and attitude of ``s`` carried ``dt_s`` (s) on its velocity and world-frame rate."""
+    q = quat_multiply(rotvec_to_quat(s.omega_world_radps * dt_s), s.q_world_body)   # world-frame rate: left
+    return s.p_world_m + s.v_world_mps * dt_s, q / np.linalg.norm(q)
+
+
 def state_at(history, t_ns: int, extrapolate_s: float) -> TruthSample | None:
     """The state at ``t_ns`` from samples oldest first: linear between the two around it (q by
     normalised lerp), from the newest with its velocities up to ``extrapolate_s`` past it, and
@@ -108,10 +114,9 @@ def state_at(history, t_ns: int, extrapolate_s: float) -> TruthSample | None:
         dt = (t_ns - last.t_ns) * 1e-9
         held = dt > extrapolate_s
         dt = min(dt, extrapolate_s)
-        q = quat_multiply(rotvec_to_quat(last.omega_world_radps * dt), last.q_world_body)  # world-frame rate: left
+        p, q = carried(last, dt)
         z = np.zeros(3)
-        return TruthSample(last.name, t_ns, last.p_world_m + last.v_world_mps * dt, q / np.linalg.norm(q),
-                           z if held else last.v_world_mps, z if held else last.omega_world_radps)
+        return TruthSample(last.name, t_ns, p, q, z if held else last.v_world_mps, z if held else last.omega_world_radps)
     first = history[0]
     if t_ns <= first.t_ns:
         return first

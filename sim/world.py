@@ -55,11 +55,10 @@ from typing import Mapping
 
 import numpy as np
 
-from gcs.frames import (MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_multiply, quat_to_matrix,
-                        rotvec_to_quat)
+from gcs.frames import MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
 from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
 from sim.natnet_server import EmulatedBody, EmulatorConfig
-from sim.truth_feed import TruthReceiver, TruthSender
+from sim.truth_feed import TruthReceiver, TruthSender, carried
 
 ROLES = ("mocap", "vehicle", "rig")
 BODIES = (("vehicle", 1), ("deck", 2))
@@ -264,10 +263,8 @@ class LiveDeck:
         s = self.rx.at(self.name, t_ns, DECK_EXTRAPOLATE_S)
         if s is None:
             return None
-        lag_s = self.lag_ns * 1e-9
-        q = quat_multiply(rotvec_to_quat(s.omega_world_radps * lag_s), s.q_world_body)   # world-frame rate: left
-        return DeckPose(s.p_world_m + s.v_world_mps * lag_s, s.v_world_mps, quat_to_matrix(q / np.linalg.norm(q)),
-                        s.omega_world_radps)
+        p, q = carried(s, self.lag_ns * 1e-9)
+        return DeckPose(p, s.v_world_mps, quat_to_matrix(q), s.omega_world_radps)
 
 
 def _contact_json(ev, t_mono_ns: int) -> dict:
