@@ -34,7 +34,13 @@ class FlightEnvelope:
     # the thrust axis within 3 deg of a rolling deck's normal over the last 10 % left IPOPT stalled
     # or infeasible for 3 of 8 lab-deck deck phases and made the plan swing its attitude before it;
     # the terminal constraint matches the deck's attitude at t_f.
-    approach: Approach = Approach(0.05, 0.5)
+    # ... but a cost on the tilt from the deck normal over the plan's last 0.4 s
+    # (Approach.final_align_cost_s): a vehicle a few millimetres below its plan touches 0.1-0.17 s
+    # before t_f, where paper-fig6's plans were still 2-3 deg off the deck's attitude and touched at
+    # 2.8-3.8 deg (7 dry runs). With 30 s per unit of sin^2: the plan 0.4 / 0.7 deg off at 0.1 / 0.15 s
+    # (medians, 8 deck phases; 1.9 / 3.1 without), 0.5-1.3 deg at contact in 9 dry runs, t_f
+    # 0.01-0.04 s longer, every phase still solved (bench/RESULTS.md).
+    approach: Approach = Approach(0.05, 0.5, final_align_cost_s=30.0, final_align_window_s=0.4)
     # What a plan may use of the thrust: at least hover_fraction_min of the hover thrust m g, at most
     # max_fraction of T_max (per rotor with the geometry); the rest is the feedback's (wind, model
     # error). At the rotor limits the mixer saturates and attitude control is lost: lab-deck with

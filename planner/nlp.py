@@ -185,6 +185,7 @@ class LandingNlp:
         self._outputs = ca.Function("outputs", [w, P], [A / T2, W / T, tau / T2])
 
         g, lbg, ubg = [], [], []
+        align_cost = 0.0
         self._approach_rows: tuple[int, int, int] | None = None
         self.has_clearance = False   # the approach's deck clearance rows (Approach.clearance_radius_m)
 
@@ -287,7 +288,8 @@ class LandingNlp:
             # approach, not the last ``share`` of its own samples (that replan skimmed the deck).
             r_c = key.approach.clearance_radius_m
             self.has_clearance = r_c is not None
-            hs, sinks, clear = [], [], []
+            hs, sinks, clear, align = [], [], [], []
+            tau_w = key.approach.final_align_window_s
             for k in range(1, n - 1):
                 dp_k, dv_k, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
                 xk, yk = _euler_axes(de_k)
@@ -298,6 +300,9 @@ class LandingNlp:
                 hs.append(h - slope * (ca.sqrt(ca.dot(lat, lat) + eps * eps) - eps))
                 # n . (V - T v_deck) is T times the normal speed; >= -T (v_td + h / tau_c)
                 sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
+                if key.approach.final_align_cost_s > 0.0:   # sin^2 of the tilt from the deck normal, weighted
+                    zn = ca.cross(zb[:, k], nk)
+                    align.append(ca.fmax(0.0, 1.0 - T * (1.0 - k * d) / tau_w) * ca.dot(zn, zn))
                 if r_c is not None:   # h >= r sin(tilt); |zb x n|^2 (not 1 - (zb.n)^2: >= 0 off |q| = 1), its zero rounded over eps
                     zn = ca.cross(zb[:, k], nk)
                     s2 = ca.dot(zn, zn)
@@ -307,6 +312,11 @@ class LandingNlp:
             add(ca.vertcat(*sinks), 0.0, np.inf)
             if clear:
                 add(ca.vertcat(*clear), 0.0, np.inf)
+            if align:
+                # a cost, not a bound: bounds on the tilt near t_f left 2-6 of 8 deck phases unsolved
+                # (bench/RESULTS.md). The weight falls linearly from 1 at t_f to 0 a window before it,
+                # in time (a replan late in the landing spans ~1 s); the sum is that weighted mean.
+                align_cost = key.approach.final_align_cost_s * ca.sum1(ca.vertcat(*align)) * (T * d) / (0.5 * tau_w)
             if key.approach.final_tilt_rad is not None:
                 k0 = int(math.floor((n - 1) * (1.0 - key.approach.final_share)))
                 tilts = []
@@ -334,7 +344,8 @@ class LandingNlp:
         reg = reg + options.thrust_regularisation * ca.sumsqr((C[:, 1:] - C[:, :-1]) / fmax)
         reg = reg + options.effort_regularisation * ca.sumsqr(C / (fmax * T2)) / n
         reg = reg + w_spin * ca.sumsqr(W / T) / n
-        self._f = T + reg
+        self._f = T + reg + align_cost
+        self._f_fun = ca.Function("f", [w, P], [self._f])
         nlp = {"x": w, "p": P, "f": self._f, "g": self._g}
         self._nlp_dict = nlp
         base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -452,6 +463,10 @@ class LandingNlp:
         return NlpSolution(w, np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel(), params,
                            float(w[0]), success, status, int(st.get("iter_count", -1)),
                            float(st.get("t_wall_total", float("nan"))), clearance)
+
+    def objective(self, w: np.ndarray, params: np.ndarray) -> float:
+        """The NLP's objective at w: t_f (s) plus its regularisers and the approach's align cost."""
+        return float(self._f_fun(w, params))
 
     def constraint_violation(self, w: np.ndarray, params: np.ndarray, approach_from: int | None = None,
                              clearance: bool = True) -> float:

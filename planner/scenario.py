@@ -118,6 +118,11 @@ class Approach:
     # deck normal (None: only at t_f), so that a vehicle touching a little early has the deck's attitude.
     final_tilt_rad: float | None = None
     final_share: float = 0.1
+    # ... or, softer, a cost: this many seconds of t_f per unit of sin^2 of the thrust axis's tilt
+    # from the deck normal, its mean over the last final_align_window_s before t_f weighted from 1 at
+    # t_f down to 0 (0: none). A vehicle touching a little early then meets the deck nearer its attitude.
+    final_align_cost_s: float = 0.0
+    final_align_window_s: float = 0.25
     # The vehicle's extent (m) over the deck: at every approach sample its height along the deck
     # normal is at least clearance_radius_m * sin(angle between body z and the deck normal), so the
     # rim of a disc of that radius about the centre stays above the deck plane (None: the centre only).
@@ -301,7 +306,8 @@ def _parse_obstacles(c: _Ctx, data: dict) -> tuple[Obstacle, ...]:
 def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
     t = c.table(data, "planner", required=False)
     c.check_keys(t, "planner.", ("segments", "approach_speed_mps", "approach_time_constant_s",
-                                 "approach_terminal_height_m", "approach_clearance_radius_m"))
+                                 "approach_terminal_height_m", "approach_clearance_radius_m",
+                                 "approach_align_cost_s", "approach_align_window_s"))
     n = t.get("segments", PlannerSettings.segments)
     if isinstance(n, bool) or not isinstance(n, int) or n < 5 or n > 2000:
         c.fail("planner.segments", n, "a whole number from 5 to 2000")
@@ -312,10 +318,14 @@ def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
         missing = "approach_time_constant_s" if tau is None else "approach_speed_mps"
         c.fail("planner." + missing, "<missing>", "both approach_speed_mps and approach_time_constant_s, or neither")
     r = c.number(t, "approach_clearance_radius_m", "planner.", required=False, lo=0.0, lo_open=True, hi=1.0)
-    for key in ("approach_terminal_height_m", "approach_clearance_radius_m"):
+    cost = c.number(t, "approach_align_cost_s", "planner.", required=False, default=0.0, lo=0.0, hi=1000.0)
+    window = c.number(t, "approach_align_window_s", "planner.", required=False, default=Approach.final_align_window_s,
+                      lo=0.0, lo_open=True, hi=5.0)
+    for key in ("approach_terminal_height_m", "approach_clearance_radius_m", "approach_align_cost_s", "approach_align_window_s"):
         if speed is None and key in t:
             c.fail("planner.approach_speed_mps", "<missing>", f"approach_speed_mps and approach_time_constant_s with {key}")
-    return PlannerSettings(n, None if speed is None else Approach(speed, tau, terminal_height_m=h, clearance_radius_m=r))
+    return PlannerSettings(n, None if speed is None else Approach(speed, tau, terminal_height_m=h, clearance_radius_m=r,
+                                                                  final_align_cost_s=cost, final_align_window_s=window))
 
 
 def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:

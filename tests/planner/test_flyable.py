@@ -96,6 +96,66 @@ def test_final_tilt_window_when_asked(lab, lab_plans):
     assert _final_tilt_deg(lab_plans[0].trajectory, lab.platform).max() > 10.0   # the paper's plan
 
 
+def _tilt_before_t_f_deg(traj, motion, tau_s: float) -> float:
+    """Angle (deg) between the plan's thrust axis and the deck normal tau_s before t_f."""
+    t = traj.t_f_s - tau_s
+    zb = euler_to_matrix(traj.sample(t)["euler_rad"])[:, 2]
+    n = euler_to_matrix(platform_state(motion, t).euler_rad)[:, 2]
+    return float(np.degrees(np.arccos(np.clip(zb @ n, -1.0, 1.0))))
+
+
+@pytest.fixture(scope="module")
+def fig6_aligned():
+    """paper-fig6's flyable plan 1.5 s into the deck's motion, with the default align cost and without it."""
+    fig6 = load_scenario(scenarios_dir() / "paper-fig6.toml")
+    f = flyable(fig6)
+    f = replace(f, platform=f.platform.shifted(1.5))
+    f0 = replace(f, planner=replace(f.planner, approach=replace(f.planner.approach, final_align_cost_s=0.0)))
+    return f, plan(f, 100), f0, plan(f0, 100)
+
+
+def test_the_align_cost_is_its_closed_form(fig6_aligned):
+    """The objective with the cost minus the objective without it, at one plan, is the cost written
+    out here: c * sum_k max(0, 1 - tau_k / tau_w) |z_b,k x n_k|^2 * (t_f / (N - 1)) / (tau_w / 2)."""
+    from planner.api import compiled_nlp
+    from planner.flyable import FlightEnvelope
+    f, r, f0, _ = fig6_aligned
+    ap = f.planner.approach
+    assert ap.final_align_cost_s == FlightEnvelope().approach.final_align_cost_s > 0.0
+    nlp, _ = compiled_nlp(f.vehicle, 100, f.platform, 0, approach=ap)
+    nlp0, _ = compiled_nlp(f.vehicle, 100, f.platform, 0, approach=f0.planner.approach)
+    w, p = r.solution.w, r.solution.params
+    tr = r.trajectory
+    total = 0.0
+    for k in range(1, 99):
+        tau = tr.t_f_s - tr.t_s[k]
+        zb = euler_to_matrix(tr.euler_rad[k])[:, 2]
+        n = euler_to_matrix(platform_state(f.platform, tr.t_s[k]).euler_rad)[:, 2]
+        total += max(0.0, 1.0 - tau / ap.final_align_window_s) * float(np.sum(np.cross(zb, n) ** 2))
+    expected = ap.final_align_cost_s * total * (tr.t_f_s / 99) / (0.5 * ap.final_align_window_s)
+    assert expected > 1e-4
+    assert nlp.objective(w, p) - nlp0.objective(w, p) == pytest.approx(expected, rel=1e-6)
+
+
+def test_the_align_cost_brings_the_plan_to_the_decks_attitude_before_t_f(fig6_aligned):
+    """A vehicle lagging its plan by a few millimetres along the deck normal touches 0.1-0.17 s
+    before t_f (dry runs). Without the cost the plan there is still swinging into the deck's
+    attitude; with it, it is nearer the deck's attitude, for a t_f a few hundredths longer, and
+    it keeps the approach's cone, sink rate and rotor clearance."""
+    f, r, f0, r0 = fig6_aligned
+    assert r.solved and r0.solved and r.deck_clearance and r0.deck_clearance
+    ap = f.planner.approach
+    for tau in (0.1, 0.15, 0.2):
+        a, a0 = _tilt_before_t_f_deg(r.trajectory, f.platform, tau), _tilt_before_t_f_deg(r0.trajectory, f.platform, tau)
+        assert a < 0.5 * a0, (tau, a, a0)
+    assert _tilt_before_t_f_deg(r.trajectory, f.platform, 0.15) < 1.5
+    assert _tilt_before_t_f_deg(r0.trajectory, f.platform, 0.15) > 2.0
+    assert 0.0 < r.t_f_s - r0.t_f_s < 0.1, (r.t_f_s, r0.t_f_s)
+    cone, sink = _approach_margins(r.trajectory, f.platform, ap)
+    assert cone.min() >= -1e-4 and sink.min() >= -1e-4
+    assert _clearance_margins_m(r.trajectory, f.platform, ap.clearance_radius_m, ap).min() >= -ap.clearance_radius_m * 0.01 - 1e-5
+
+
 def test_flyable_plan_solves_at_every_deck_phase(lab):
     # the polynomial guess alone left IPOPT stalled (wall time) or "infeasible" at some phases;
     # the deck-riding guess takes over then (planner.guess.default_guesses)
@@ -118,6 +178,16 @@ def test_approach_keys_in_the_scenario_file(tmp_path, lab):
     p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3"
                               "\napproach_clearance_radius_m = 0.2"))
     assert load_scenario(p).planner.approach == Approach(0.2, 0.3, clearance_radius_m=0.2)
+    p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3"
+                              "\napproach_align_cost_s = 30\napproach_align_window_s = 0.4"))
+    assert load_scenario(p).planner.approach == Approach(0.2, 0.3, final_align_cost_s=30.0, final_align_window_s=0.4)
+    for bad in ("approach_align_cost_s = -1", "approach_align_window_s = 0", "approach_align_cost_s = \"a\""):
+        p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3\n" + bad))
+        with pytest.raises(ScenarioError, match=bad.split(" ")[0]):
+            load_scenario(p)
+    p.write_text(text.replace("segments = 185", "segments = 185\napproach_align_cost_s = 30"))
+    with pytest.raises(ScenarioError, match="approach_speed_mps"):
+        load_scenario(p)
     for bad, what in (("approach_clearance_radius_m = 0", "approach_clearance_radius_m"),
                       ("approach_clearance_radius_m = 2.5", "approach_clearance_radius_m"),
                       ("approach_clearance_radius_m = 0.2\napproach_speed_mps_x = 1", "approach_speed_mps_x")):
@@ -150,9 +220,10 @@ def _clearance_margins_m(traj, motion, radius_m: float, ap: Approach):
 
 def test_the_approach_keeps_the_rotors_clear_of_the_deck():
     """paper-fig6 with the deck 3 s on: without the clearance the plan swings into the deck's
-    attitude so close to it that a rotor (0.17 m out) would be 7 cm inside the deck, and below 1 cm
-    it is up to 15 deg off the deck's attitude; with it, every rotor stays above the deck (within
-    the NLP's rounding of the zero, 0.17 m x 0.01) for ~0.2 s more."""
+    attitude so close to it that a rotor (0.17 m out) would be 4.7 cm inside the deck (7 cm
+    without the envelope's align cost, which brings that swing earlier), and below 1 cm it is up
+    to 15 deg off the deck's attitude; with it, every rotor stays above the deck (within the NLP's
+    rounding of the zero, 0.17 m x 0.01) for ~0.2 s more."""
     from planner.check import check_plan
     fig6 = load_scenario(scenarios_dir() / "paper-fig6.toml")
     f = flyable(fig6)
@@ -164,13 +235,13 @@ def test_the_approach_keeps_the_rotors_clear_of_the_deck():
     assert ap.clearance_radius_m == 0.17
     m, m0 = _clearance_margins_m(r.trajectory, f.platform, 0.17, ap), _clearance_margins_m(r0.trajectory, f.platform, 0.17, ap)
     assert m.min() >= -0.17 * 0.01 - 1e-5, m.min()
-    assert m0.min() < -0.05, m0.min()
+    assert m0.min() < -0.04, m0.min()
     cone, sink = _approach_margins(r.trajectory, f.platform, ap)
     assert cone.min() >= -1e-4 and sink.min() >= -1e-4
     assert 0.0 < r.t_f_s - r0.t_f_s < 0.5, (r.t_f_s, r0.t_f_s)
-    # the independent check sees both: clean for the plan, 5+ cm for the plan without
+    # the independent check sees both: clean for the plan, 4+ cm for the plan without
     assert r.check.violations["deck_clearance_m"] < 1e-4 and r.summary()["deck_clearance"] is True
-    assert check_plan(r0.trajectory, f).violations["deck_clearance_m"] > 0.05
+    assert check_plan(r0.trajectory, f).violations["deck_clearance_m"] > 0.04
     assert "deck_clearance_m" not in r0.check.violations
 
 
@@ -178,7 +249,7 @@ def test_where_the_clearance_does_not_solve_the_plan_is_made_without_it(lab):
     """A clearance radius of 1 m over a deck rolling and pitching 10 deg leaves no plan (the
     vehicle would have to be level with the deck 1 m x sin(tilt) above it all the way down): the
     plan is the one without it, said so, and checked as such."""
-    f = flyable(lab, FlightEnvelope(approach=Approach(0.05, 0.5, clearance_radius_m=1.0)))
+    f = flyable(lab, FlightEnvelope(approach=replace(FlightEnvelope().approach, clearance_radius_m=1.0)))
     r = plan(f, 100)
     r0 = plan(flyable(lab, FlightEnvelope(deck_clearance=False)), 100)
     assert r.solved and not r.deck_clearance and not r.solution.clearance
