@@ -12,7 +12,8 @@ seconds and 1000 iterations, as the flight's planner process bounds them. Varian
 * ``no tilt window, 1 guess``: today's envelope, the polynomial guess alone;
 * ``today``: today's envelope, the polynomial guess and then the deck-riding guess;
 * ``today + final tilt 3 / 6 deg``: the same with a final tilt window put back;
-* ``today without the align cost``: today's envelope without Approach.final_align_cost_s.
+* ``today without the align cost``: today's envelope without its align cost (FlightEnvelope.align_cost_s,
+  on for decks heaving at 0.5 m/s or more: paper-fig6, not lab-deck).
 
 ``--only K`` runs the K-th variant alone (0-based).
 """
@@ -44,7 +45,7 @@ def _variants(envelope: FlightEnvelope):
     return [("final tilt, 1 guess", old, False), ("no tilt window, 1 guess", envelope, False),
             ("today", envelope, True), ("today + final tilt 3 deg", tilt3, True),
             ("today + final tilt 6 deg", tilt6, True),
-            ("today without the align cost", replace(envelope, approach=replace(envelope.approach, final_align_cost_s=0.0)), True)]
+            ("today without the align cost", replace(envelope, align_cost_s=0.0), True)]
 
 
 def run(name: str, n: int, phases: int, wall_s: float, only: int | None = None) -> list[dict]:

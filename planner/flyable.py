@@ -34,13 +34,20 @@ class FlightEnvelope:
     # the thrust axis within 3 deg of a rolling deck's normal over the last 10 % left IPOPT stalled
     # or infeasible for 3 of 8 lab-deck deck phases and made the plan swing its attitude before it;
     # the terminal constraint matches the deck's attitude at t_f.
-    # ... but a cost on the tilt from the deck normal over the plan's last 0.4 s
-    # (Approach.final_align_cost_s): a vehicle a few millimetres below its plan touches 0.1-0.17 s
-    # before t_f, where paper-fig6's plans were still 2-3 deg off the deck's attitude and touched at
-    # 2.8-3.8 deg (7 dry runs). With 30 s per unit of sin^2: the plan 0.4 / 0.7 deg off at 0.1 / 0.15 s
-    # (medians, 8 deck phases; 1.9 / 3.1 without), 0.5-1.3 deg at contact in 9 dry runs, t_f
-    # 0.01-0.04 s longer, every phase still solved (bench/RESULTS.md).
-    approach: Approach = Approach(0.05, 0.5, final_align_cost_s=30.0, final_align_window_s=0.4)
+    approach: Approach = Approach(0.05, 0.5)
+    # A cost on the thrust axis's tilt from the deck normal over the plan's last align_window_s
+    # (Approach.final_align_cost_s), for decks heaving at least align_from_heave_mps (peak, the sum
+    # of the heave terms' A omega). On such a deck a few millimetres of tracking error along the
+    # normal are a tenth of a second: paper-fig6's vehicles (1 m/s) touched 0.1-0.17 s before t_f,
+    # where its plans were still 2-3 deg off the deck's attitude, at 2.8-3.8 deg (7 dry runs); with
+    # the cost the plan is 0.4 / 0.7 deg off at 0.1 / 0.15 s (medians, 8 deck phases; 1.9 / 3.1
+    # without), 0.5-1.4 deg at contact in 13 dry runs, for 0.01-0.04 s of t_f, every phase solved.
+    # lab-deck (0.31 m/s) touches within 0.03 s of t_f, where the cost gains nothing: its plans
+    # there are held by the cone and the rotor clearance, and in simulation its touchdowns through
+    # loop stalls came out worse (up to 3.1 deg against 2.4; bench/RESULTS.md).
+    align_cost_s: float = 30.0
+    align_window_s: float = 0.4
+    align_from_heave_mps: float = 0.5
     # What a plan may use of the thrust: at least hover_fraction_min of the hover thrust m g, at most
     # max_fraction of T_max (per rotor with the geometry); the rest is the feedback's (wind, model
     # error). At the rotor limits the mixer saturates and attitude control is lost: lab-deck with
@@ -73,7 +80,13 @@ def flyable(scenario: Scenario, envelope: FlightEnvelope = FlightEnvelope()) -> 
                       jerk_limit_mps3=_tighter(v.jerk_limit_mps3, envelope.jerk_limit_mps3),
                       torque_max_nm=_tighter(v.torque_max_nm, tuple(i * a for i, a in zip(
                           v.inertia_kgm2, envelope.angular_accel_limit_radps2))))
-    approach = scenario.planner.approach or envelope.approach
+    approach = scenario.planner.approach
+    if approach is None:
+        approach = envelope.approach
+        heave_mps = sum(abs(t.amplitude * t.omega_radps) for t in scenario.platform.heave)
+        if heave_mps >= envelope.align_from_heave_mps and approach.final_align_cost_s == 0.0:
+            approach = replace(approach, final_align_cost_s=envelope.align_cost_s,
+                               final_align_window_s=envelope.align_window_s)
     if envelope.deck_clearance and approach.clearance_radius_m is None:
         approach = replace(approach, clearance_radius_m=vehicle.arm_length_m)
     planner = replace(scenario.planner, approach=approach)

@@ -121,7 +121,8 @@ def test_the_align_cost_is_its_closed_form(fig6_aligned):
     from planner.flyable import FlightEnvelope
     f, r, f0, _ = fig6_aligned
     ap = f.planner.approach
-    assert ap.final_align_cost_s == FlightEnvelope().approach.final_align_cost_s > 0.0
+    assert ap.final_align_cost_s == FlightEnvelope().align_cost_s > 0.0
+    assert ap.final_align_window_s == FlightEnvelope().align_window_s
     nlp, _ = compiled_nlp(f.vehicle, 100, f.platform, 0, approach=ap)
     nlp0, _ = compiled_nlp(f.vehicle, 100, f.platform, 0, approach=f0.planner.approach)
     w, p = r.solution.w, r.solution.params
@@ -135,6 +136,19 @@ def test_the_align_cost_is_its_closed_form(fig6_aligned):
     expected = ap.final_align_cost_s * total * (tr.t_f_s / 99) / (0.5 * ap.final_align_window_s)
     assert expected > 1e-4
     assert nlp.objective(w, p) - nlp0.objective(w, p) == pytest.approx(expected, rel=1e-6)
+
+
+def test_the_align_cost_is_for_decks_heaving_fast(lab):
+    """paper-fig6's deck heaves at 1 m/s (peak), lab-deck's at 0.31: the flyable problem adds the
+    cost to the first only; the threshold is the envelope's; a scenario's own approach is its own."""
+    fig6 = load_scenario(scenarios_dir() / "paper-fig6.toml")
+    env = FlightEnvelope()
+    assert flyable(fig6).planner.approach.final_align_cost_s == env.align_cost_s
+    assert flyable(lab).planner.approach.final_align_cost_s == 0.0
+    assert flyable(lab, replace(env, align_from_heave_mps=0.3)).planner.approach.final_align_cost_s == env.align_cost_s
+    assert flyable(fig6, replace(env, align_from_heave_mps=1.1)).planner.approach.final_align_cost_s == 0.0
+    own = replace(fig6, planner=replace(fig6.planner, approach=Approach(0.05, 0.5)))
+    assert flyable(own).planner.approach.final_align_cost_s == 0.0
 
 
 def test_the_align_cost_brings_the_plan_to_the_decks_attitude_before_t_f(fig6_aligned):
