@@ -13,6 +13,8 @@ meets the deck's (full within 2 deg, none beyond 10 deg: the flight's default), 
 controller issue's aims (3 cm, 3 deg, -0.15..0 m/s), contact time against t_f, and the spread.
 ``--no-clearance``: plans without the approach's rotor clearance over the deck (before 2026-12-18's
 third session; planner.flyable.FlightEnvelope.deck_clearance). Per phase, whether the plan kept it.
+``--align COST WINDOW``: the approach's align cost (planner.scenario.Approach.final_align_cost_s)
+for every scenario, whatever its heave (default: the envelope's, on for paper-fig6 only).
 """
 
 from __future__ import annotations
@@ -30,15 +32,19 @@ VARIANTS = {"gated": (0.01, (2.0, 10.0), 0.2), "gated, whole feedback": (0.01, (
             "always": (0.01, None, 0.2), "none": (0.0, None, 0.2)}
 
 
-def phase_plans(scenario: str, phases: int, clearance: bool = True):
-    """(scenario, [(shifted flyable scenario, trajectory or None, plan kept the clearance)])."""
+def phase_plans(scenario: str, phases: int, clearance: bool = True, align: tuple[float, float] | None = None):
+    """(scenario, [(shifted flyable scenario, trajectory or None, plan kept the clearance)]).
+    ``align``: (cost s, window s) of the approach's align cost for every scenario (None: the envelope's)."""
     from gcs.planner_worker import flight_solver_options
     from planner.api import plan
     from planner.flyable import FlightEnvelope, flyable
     from planner.scenario import load_scenario
     sc0 = load_scenario(SCENARIOS / f"{scenario}.toml")
     out = []
-    base = flyable(sc0, FlightEnvelope(deck_clearance=clearance))
+    env = FlightEnvelope(deck_clearance=clearance)
+    if align is not None:
+        env = replace(env, align_cost_s=align[0], align_window_s=align[1], align_from_heave_mps=0.0)
+    base = flyable(sc0, env)
     for k in range(phases):
         s = replace(base, platform=base.platform.shifted(0.5 * k))
         r = plan(s, 100, options=flight_solver_options())
@@ -75,12 +81,14 @@ def main(argv=None):
     ap.add_argument("--scenario", nargs="+", default=["lab-deck", "paper-fig6"])
     ap.add_argument("--phases", type=int, default=8)
     ap.add_argument("--no-clearance", action="store_true", help="plans without the rotor clearance over the deck")
+    ap.add_argument("--align", type=float, nargs=2, metavar=("COST_S", "WINDOW_S"), default=None,
+                    help="the approach's align cost and window for every scenario (0 0: none; default: the envelope's)")
     a = ap.parse_args(argv)
     print("| scenario | press | within aims | contact - t_f (s) median [min, max] | position max (cm) "
           "| attitude median / max (deg) | normal speed (m/s) |")
     print("|---|---|---|---|---|---|---|")
     for name in a.scenario:
-        sc0, plans = phase_plans(name, a.phases, clearance=not a.no_clearance)
+        sc0, plans = phase_plans(name, a.phases, clearance=not a.no_clearance, align=None if a.align is None else tuple(a.align))
         per = [fly(sc0, plans, v) for v in VARIANTS]
         for variant, rows in zip(VARIANTS, per):
             L = [x for x in rows if isinstance(x, tuple)]

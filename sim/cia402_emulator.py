@@ -44,6 +44,11 @@ _ER_GENERIC, _ER_CURRENT, _ER_COMMUNICATION = 0x01, 0x02, 0x10
 SYNC_LATE_S = 0.05          # a SYNC handled this long after it was sent is recorded (sync_stalls)
 _SUBSTEP_S = 0.0005       # motion model integration step (s)
 _CSP_GAIN_PER_S = 200.0   # position loop of the emulated drive in CSP (1/s)
+# A drive latches SYNC as the frame is on the bus; this emulator handles it when its thread gets
+# to it, on this 2-core host 0-5 ms later. Latched at the handling, paper-fig6's heave (1 m/s)
+# jittered by 0.017 m/s rms (0.11 max); latched at the sender's stamp, 0.011 (0.05)
+# (bench/bench_deck_jitter.py). Further back than this, a stand-still of the emulator, it latches at handling.
+SYNC_BACKDATE_MAX_S = 0.02
 
 
 def default_eds_path() -> Path:
@@ -310,6 +315,11 @@ class DriveModel:
         return [(code, register)]
 
     # ------------------------------------------------------------ motion
+    @property
+    def sync_time_s(self) -> float | None:
+        """When the last SYNC latched (the model's clock, s; None before any)."""
+        return self._last_sync
+
     @property
     def time_s(self) -> float:
         """The time the model has been advanced to (its clock, s)."""
@@ -612,8 +622,9 @@ class CiA402Emulator:
         self._sync_count += 1
         with self.lock:
             now = self.clock()
+            late = time.time() - timestamp if timestamp > 1e9 else 0.0   # canopen leaves 0 unstamped
             emcy = self.model.advance_to(now)
-            self.model.sync(now)
+            self.model.sync(now - late if 0.0 < late <= SYNC_BACKDATE_MAX_S else now)
             self._send_emcy(emcy)
         if self.silent:
             return

@@ -251,3 +251,23 @@ def test_syncs_handled_late_are_recorded_as_a_stand_still():
         time.sleep(0.05)
         assert len(emu.sync_stalls) == 1, emu.sync_stalls
         assert 0.12 <= emu.sync_stalls[0][1] <= 0.6, emu.sync_stalls
+
+
+def test_a_sync_latches_when_it_was_sent_not_when_the_emulator_got_to_it():
+    """A drive latches SYNC off the wire; this emulator's thread handles it some milliseconds
+    later. Handled 4 ms after the sender stamped it, the CSP cycle starts at the stamp; a frame
+    without a sender's stamp (0), or one from a stand-still longer than SYNC_BACKDATE_MAX_S,
+    latches when handled."""
+    from sim.cia402_emulator import SYNC_BACKDATE_MAX_S
+    with _on_a_virtual_bus() as (emu, master):
+        emu.node.nmt.state = "OPERATIONAL"
+        _enable(emu.model, 8)
+        for sent_ago_s, expect_ago_s in ((0.004, 0.004), (0.0, 0.0), (None, 0.0),
+                                         (SYNC_BACKDATE_MAX_S + 0.03, 0.0)):
+            stamp = 0.0 if sent_ago_s is None else time.time() - sent_ago_s
+            before = emu.clock()
+            emu._on_sync(0x80, b"", stamp)
+            after = emu.clock()
+            t = emu.model.sync_time_s
+            assert before - expect_ago_s - 1e-3 <= t <= after - expect_ago_s + 1e-3, (sent_ago_s, before, t, after)
+            assert before <= emu.model.time_s <= after   # the model itself is advanced to the handling
