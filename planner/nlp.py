@@ -300,12 +300,12 @@ class LandingNlp:
                 hs.append(h - slope * (ca.sqrt(ca.dot(lat, lat) + eps * eps) - eps))
                 # n . (V - T v_deck) is T times the normal speed; >= -T (v_td + h / tau_c)
                 sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
-                if key.approach.final_align_cost_s > 0.0:   # sin^2 of the tilt from the deck normal, weighted
-                    zn = ca.cross(zb[:, k], nk)
-                    align.append(ca.fmax(0.0, 1.0 - T * (1.0 - k * d) / tau_w) * ca.dot(zn, zn))
-                if r_c is not None:   # h >= r sin(tilt); |zb x n|^2 (not 1 - (zb.n)^2: >= 0 off |q| = 1), its zero rounded over eps
-                    zn = ca.cross(zb[:, k], nk)
-                    s2 = ca.dot(zn, zn)
+                # sin^2 of the tilt from the deck normal: |zb x n|^2 (not 1 - (zb.n)^2: >= 0 off |q| = 1)
+                zn = ca.cross(zb[:, k], nk)
+                s2 = ca.dot(zn, zn)
+                if key.approach.final_align_cost_s > 0.0:   # weighted up to t_f
+                    align.append(ca.fmax(0.0, 1.0 - T * (1.0 - k * d) / tau_w) * s2)
+                if r_c is not None:   # h >= r sin(tilt), its zero rounded over eps
                     clear.append((h - r_c * (ca.sqrt(s2 + eps * eps) - eps)) / r_c)
             self._approach_rows = (sum(x.shape[0] for x in g), n - 2, 2 + (r_c is not None))   # first row, rows per kind, kinds
             add(ca.vertcat(*hs), 0.0, np.inf)
