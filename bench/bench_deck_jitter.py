@@ -79,7 +79,7 @@ def main() -> None:
                 rows[label].append(one_run(a.duration))
     finally:
         emu.SYNC_BACKDATE_MAX_S = today
-    print(f"| SYNC latched | runs | heave rate jitter rms / p99 / max (m/s), medians |")
+    print("| SYNC latched | runs | heave rate jitter rms / p99 / max (m/s), medians |")
     print("|---|---|---|")
     for label, rs in rows.items():
         med = {k: statistics.median(r[k] for r in rs) for k in ("rms_mps", "p99_mps", "max_mps")}

@@ -51,6 +51,11 @@ _CSP_GAIN_PER_S = 200.0   # position loop of the emulated drive in CSP (1/s)
 SYNC_BACKDATE_MAX_S = 0.02
 
 
+def _sent_ago_s(stamp_s: float) -> float:
+    """Seconds since the sender stamped a frame (its wall clock), 0 unstamped (canopen leaves 0)."""
+    return time.time() - stamp_s if stamp_s > 1e9 else 0.0
+
+
 def default_eds_path() -> Path:
     return Path(__file__).resolve().parent.parent / "rig" / "cia402_drive.eds"
 
@@ -514,7 +519,7 @@ class CiA402Emulator:
     def _note_late_sync(self, sent_s: float) -> None:
         if not sent_s > 1e9:     # no sender's wall-clock stamp (canopen leaves 0)
             return
-        late_s, now = time.time() - sent_s, self.clock()
+        late_s, now = _sent_ago_s(sent_s), self.clock()
         if late_s < SYNC_LATE_S:
             return
         last = self.sync_stalls[-1] if self.sync_stalls else None
@@ -622,7 +627,7 @@ class CiA402Emulator:
         self._sync_count += 1
         with self.lock:
             now = self.clock()
-            late = time.time() - timestamp if timestamp > 1e9 else 0.0   # canopen leaves 0 unstamped
+            late = _sent_ago_s(timestamp)   # measured here, after the lock: the handling's own instant
             emcy = self.model.advance_to(now)
             self.model.sync(now - late if 0.0 < late <= SYNC_BACKDATE_MAX_S else now)
             self._send_emcy(emcy)
