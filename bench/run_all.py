@@ -15,8 +15,8 @@ import sys
 import time
 
 BENCHES = ("bench_planner", "bench_phases", "bench_replan", "bench_vehicle", "bench_latency", "bench_loop_gap",
-           "bench_touchdown", "bench_catch_up", "bench_link", "bench_mocap", "bench_rig", "bench_flightlog",
-           "bench_fly")
+           "bench_touchdown", "bench_catch_up", "bench_link", "bench_mocap", "bench_rig", "bench_deck_jitter",
+           "bench_flightlog", "bench_fly")
 
 
 def main(argv=None) -> int:
