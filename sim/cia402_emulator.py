@@ -4,9 +4,10 @@
 the 402 state machine (controlword -> statusword, fault reaction, fault reset), homing (methods
 17/18: limit switch, 35/37: current position), profile position (a trapezoid with the drive's
 profile velocity, acceleration and deceleration), cyclic synchronous position (targets latched
-on SYNC, interpolated over the cycle, followed with velocity feed-forward within the drive's
-velocity and acceleration limits), software position limits, a following-error monitor and
-injectable faults (an EMCY fault, a drive that stops following).
+on SYNC, interpolated over the drive's own cycle, phase-locked to the SYNCs, and followed with
+velocity feed-forward within the drive's velocity and acceleration limits), software position
+limits, a following-error monitor and injectable faults (an EMCY fault, a drive that stops
+following).
 
 :class:`CiA402Emulator` puts one model behind a LocalNode with the project's EDS
 (rig/cia402_drive.eds): SDO reads/writes map onto the model, RPDOs are taken as writes, TPDOs
@@ -49,6 +50,20 @@ _CSP_GAIN_PER_S = 200.0   # position loop of the emulated drive in CSP (1/s)
 # jittered by 0.017 m/s rms (0.11 max); latched at the sender's stamp, 0.011 (0.05)
 # (bench/bench_deck_jitter.py). Further back than this, a stand-still of the emulator, it latches at handling.
 SYNC_BACKDATE_MAX_S = 0.02
+# A CSP drive runs its interpolation on its own cycle, phase-locked to the SYNCs (a PLL), not
+# restarted by each one: a master on a general-purpose OS sends its SYNCs 1-2 ms early or late
+# (paper-fig6's dry runs: 10 ms +- 1.3 ms rms). Restarted by each SYNC, a cycle 2 ms short or long
+# moved the deck at 0.8 or 1.2 times its speed for that period; the software vehicle touched down
+# against that deck velocity, and 1 m/s of heave jittering by +-0.07 m/s from one period to the next
+# put paper-fig6's contact speeds out of their aim while its approach was steady. Each SYNC moves the
+# cycle by SYNC_PLL_GAIN of its offset from where the cycle expected it (1: each SYNC restarts it,
+# as before); one further than SYNC_PLL_RELOCK periods (a stalled master) re-locks the cycle on it.
+SYNC_PLL_GAIN = 0.1
+SYNC_PLL_RELOCK = 0.5
+# A SYNC later than the cycle expected finds the interpolation at its target: the drive goes on
+# at the period's velocity for up to this many periods (then holds) instead of standing still
+# until it arrives and jumping to where the next period starts (0: holds at the target, as before).
+CSP_EXTRAPOLATE_PERIODS = 0.5
 
 
 def _sent_ago_s(stamp_s: float) -> float:
@@ -128,11 +143,13 @@ class DriveModel:
     _setpoint_ack: bool = False
     _homing: bool = False
     _homing_done: bool = False
-    _csp_prev: float | None = None
-    _csp_cur: float | None = None
-    _csp_t0: float = 0.0
+    # CSP interpolation segments (from, to, start s): the current one, and one whose cycle starts
+    # after the SYNC that brought it (a SYNC earlier than the drive's cycle)
+    _csp_seg: tuple[float, float, float] | None = None
+    _csp_next: tuple[float, float, float] | None = None
     _csp_period: float = 0.01
     _last_sync: float | None = None
+    _cycle_t: float | None = None          # the drive's cycle instant of the last SYNC (its PLL)
     _now: float = 0.0
 
     def __post_init__(self):
@@ -257,7 +274,7 @@ class DriveModel:
         self.demand = self.x
         self._pp_target = None
         self._trap = None
-        self._csp_prev = self._csp_cur = None
+        self._csp_seg = self._csp_next = None
         self._homing = False
 
     def _halt_motion(self):
@@ -295,18 +312,41 @@ class DriveModel:
         self._homing, self._homing_done, self.homed = False, True, True
 
     def sync(self, now_s: float) -> None:
-        """A SYNC arrived: CSP latches the target and starts interpolating towards it."""
+        """A SYNC arrived at ``now_s``: CSP latches the target, and interpolates towards it over the
+        drive's next cycle, which starts at the PLL's instant for this SYNC (SYNC_PLL_GAIN)."""
+        T_prev = self._csp_period
         if self._last_sync is not None:
             measured = now_s - self._last_sync
             configured = self.p(0x1006, 0, 0) * 1e-6
             self._csp_period = configured if configured > 0 else max(measured, 1e-3)
         self._last_sync = now_s
+        T = self._csp_period
+        expected = None if self._cycle_t is None else self._cycle_t + T_prev
+        if expected is None or abs(now_s - expected) > SYNC_PLL_RELOCK * T:
+            self._cycle_t = now_s
+        else:
+            self._cycle_t = expected + SYNC_PLL_GAIN * (now_s - expected)
         if self.state == "OPERATION ENABLED" and self.mode == MODE_CSP:
             lo, hi = self._limits()
             tgt = min(max(float(self._target) - self.encoder_offset, lo), hi)
-            self._csp_prev = self._csp_cur if self._csp_cur is not None else self.demand
-            self._csp_cur = tgt
-            self._csp_t0 = now_s
+            t0 = self._cycle_t
+            if self._csp_next is not None:      # a SYNC before the last one's cycle began
+                self._csp_seg, self._csp_next = self._csp_next, None
+            start = self._csp_at(self._csp_seg, t0)[0] if self._csp_seg is not None else self.demand
+            seg = (start, tgt, t0)
+            if t0 > self._now and self._csp_seg is not None:
+                self._csp_next = seg
+            else:
+                self._csp_seg = seg
+
+    def _csp_at(self, seg: tuple[float, float, float], t: float) -> tuple[float, float]:
+        """Set-point and feed-forward velocity of an interpolation segment at ``t`` (counts, counts/s)."""
+        a, b, t0 = seg
+        T = self._csp_period
+        frac = max(0.0, (t - t0) / T)
+        if frac < 1.0 + CSP_EXTRAPOLATE_PERIODS:      # past 1: extrapolated, its SYNC is late
+            return a + (b - a) * frac, (b - a) / T
+        return a + (b - a) * (1.0 + CSP_EXTRAPOLATE_PERIODS), 0.0
 
     def inject_fault(self, code: int = EMCY_OVERCURRENT, register: int = _ER_GENERIC | _ER_CURRENT) -> list[tuple[int, int]]:
         """A drive fault: fault reaction (quick-stop ramp), then FAULT; returns the EMCY to send."""
@@ -324,6 +364,11 @@ class DriveModel:
     def sync_time_s(self) -> float | None:
         """When the last SYNC latched (the model's clock, s; None before any)."""
         return self._last_sync
+
+    @property
+    def cycle_time_s(self) -> float | None:
+        """Where the drive's interpolation cycle for the last SYNC began (its PLL; None before any)."""
+        return self._cycle_t
 
     @property
     def time_s(self) -> float:
@@ -371,7 +416,7 @@ class DriveModel:
             self._profile_step(h, self._pp_target, min(float(self.p(0x6081, 0, 1e4)), vmax))
         elif self.mode == MODE_HOMING and self._homing:
             self._homing_step(h)
-        elif self.mode == MODE_CSP and self._csp_cur is not None:
+        elif self.mode == MODE_CSP and self._csp_seg is not None:
             self._csp_step(h, t, vmax)
         else:
             self._ramp_to_zero(h, float(self.p(0x6084, 0, 1e5)))
@@ -415,10 +460,9 @@ class DriveModel:
             self._finish_homing()
 
     def _csp_step(self, h: float, t: float, vmax: float):
-        T = self._csp_period
-        frac = min(1.0, max(0.0, (t - self._csp_t0) / T))
-        sp = self._csp_prev + (self._csp_cur - self._csp_prev) * frac
-        v_ff = (self._csp_cur - self._csp_prev) / T if frac < 1.0 else 0.0
+        if self._csp_next is not None and t >= self._csp_next[2]:
+            self._csp_seg, self._csp_next = self._csp_next, None
+        sp, v_ff = self._csp_at(self._csp_seg, t)
         a = float(self.p(0x6083, 0, 1e5))
         e = sp - self.demand
         # position loop: proportional near the set-point, never faster than it can brake (sqrt(2 a e)),

@@ -127,6 +127,80 @@ def test_csp_reports_last_periods_target_on_sync():
     assert max(abs(e) for e in errors) <= 1
 
 
+def _ramp_with_jittered_syncs(m, *, speed=600.0, jitter_s=0.002, periods=100, settle=50):
+    """A CSP ramp (``speed`` counts/s, 100 Hz targets on their schedule) whose SYNCs go out
+    alternately ``jitter_s`` early and late, as from a master on a loaded host. Returns the drive's
+    velocity every 0.5 ms after ``settle`` periods (counts/s) and its cycle's offset from each
+    SYNC's schedule (s)."""
+    T, t = 0.01, 0.0
+    v, cycle_offset_s = [], []
+    for k in range(periods):
+        t_sync = k * T + (jitter_s if k % 2 else -jitter_s)
+        while t + 0.0005 < t_sync:
+            t += 0.0005
+            m.advance_to(t)
+            if k > settle:
+                v.append(m.v)
+        m.write(0x607A, 0, int(round(speed * k * T)))
+        m.advance_to(t_sync)
+        t = t_sync
+        m.sync(t_sync)
+        cycle_offset_s.append(m.cycle_time_s - k * T)
+    return v, cycle_offset_s
+
+
+def test_the_csp_cycle_is_phase_locked_to_the_syncs_not_restarted_by_each(monkeypatch):
+    """SYNCs alternately 2 ms early and late move the drive's cycle by SYNC_PLL_GAIN of their
+    offset: it settles to K d / (2 - K) either side of the schedule (the PLL's closed form), and the
+    axis keeps the ramp's speed within 7 %. Restarted by each SYNC (gain 1, no extrapolation: the
+    emulated drives before), the cycle sat on each SYNC, 2 ms off, and the speed swung by over 12 %
+    (a ramp's 20 % from one period of 8 ms or 12 ms to the next, through the drive's acceleration
+    limit): the deck the dry run's vehicle touched down on jittered so (bench/bench_deck_jitter.py)."""
+    import sim.cia402_emulator as emu
+    K, d = emu.SYNC_PLL_GAIN, 0.002
+    assert 0.0 < K < 1.0
+    m = _model()
+    _enable(m, 8)
+    v, off = _ramp_with_jittered_syncs(m, jitter_s=d)
+    for o in off[80:]:
+        assert abs(o) == pytest.approx(K * d / (2.0 - K), abs=1e-6)
+    assert max(abs(x - 600.0) for x in v) < 0.07 * 600.0
+
+    monkeypatch.setattr(emu, "SYNC_PLL_GAIN", 1.0)
+    monkeypatch.setattr(emu, "CSP_EXTRAPOLATE_PERIODS", 0.0)
+    m = _model()
+    _enable(m, 8)
+    v, off = _ramp_with_jittered_syncs(m, jitter_s=d)
+    assert all(abs(o) == pytest.approx(d, abs=1e-9) for o in off[80:])
+    assert max(abs(x - 600.0) for x in v) > 0.12 * 600.0
+
+
+def test_a_sync_far_off_the_cycle_relocks_it_and_a_missing_one_is_bridged_for_half_a_period():
+    """A master that stood still sends its next SYNC 50 ms late: the cycle re-locks on it (it is
+    further than SYNC_PLL_RELOCK periods from where the cycle expected it). A SYNC that does not
+    come: the axis goes on at the last period's speed for CSP_EXTRAPOLATE_PERIODS, then holds
+    (an acceleration limit high enough that the axis stops where its set-point does)."""
+    import sim.cia402_emulator as emu
+    m = _model({(0x6083, 0): 10 ** 6})
+    _enable(m, 8)
+    T = 0.01
+    for k in range(30):
+        m.write(0x607A, 0, 3 * k)
+        m.advance_to(k * T)
+        m.sync(k * T)
+    assert m.cycle_time_s == pytest.approx(29 * T, abs=1e-9)
+    m.advance_to(29 * T + 0.05)
+    m.sync(29 * T + 0.05)
+    assert m.cycle_time_s == pytest.approx(29 * T + 0.05, abs=1e-12)
+    # the ramp's last target, 3 * 29, is where the set-point held in the gap; now a missing SYNC
+    m.write(0x607A, 0, 3 * 30)
+    m.advance_to(29 * T + 0.06)
+    m.sync(29 * T + 0.06)
+    m.advance_to(29 * T + 0.06 + 5 * T)
+    assert m.demand == pytest.approx(3 * 30 + 3 * emu.CSP_EXTRAPOLATE_PERIODS, abs=0.05)
+    assert abs(m.v) < 0.01                      # counts/s: stopped
+
+
 def test_quick_stop_distance_is_v_squared_over_two_a():
     m = _model({(0x6081, 0): 1000, (0x6085, 0): 8000})
     _enable(m, 1)
