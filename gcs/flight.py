@@ -88,6 +88,10 @@ class FlightSettings:
     touchdown_still_mps: float = 0.04   # ... and sinking no faster than this relative to the deck ...
     touchdown_rest_s: float = 0.08      # ... for this long; then the thrust is cut
     touchdown_approach_s: float = 0.1   # the approach speed reported: over this long before contact
+    # the contact reported (its attitude, place and time) is the first tick this close to the resting
+    # height: the band's edge came 40-60 ms before the contact, where paper-fig6's vehicles were still
+    # 0.4-0.6 deg further from the deck's attitude (dry runs: 1.1-1.3 deg reported, 0.5-0.8 deg true)
+    touchdown_contact_m: float = 0.0015
     # on the deck and no longer sinking into it (within the band, for settle_detect_s): the thrust
     # ramps to zero over settle_s, so the vehicle stays down until its rest is confirmed. At hover
     # thrust it hopped on paper-fig6's deck, which decelerates and tilts under it, 106 times in 3 s
@@ -556,7 +560,8 @@ class Flight:
         s = self.s
         return resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
                                  gear_height_m=self._h_td, band_m=s.touchdown_band_m, still_mps=s.touchdown_still_mps,
-                                 rest_s=rest_s, approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m)
+                                 rest_s=rest_s, approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m,
+                                 contact_m=s.touchdown_contact_m)
 
     def _settle_check(self, now: int, c: DeckContact) -> None:
         """Start the thrust's ramp to zero once the vehicle is on the deck (settle_*), undo it when

@@ -211,7 +211,8 @@ class Touchdown:
 
 
 def resting_touchdown(t_s, contacts, *, gear_height_m: float, band_m: float, still_mps: float,
-                      rest_s: float, approach_s: float, deck_half_size_m: float) -> Touchdown | None:
+                      rest_s: float, approach_s: float, deck_half_size_m: float,
+                      contact_m: float | None = None) -> Touchdown | None:
     """The touchdown, once the vehicle rests on the deck; None while it is still flying.
 
     ``t_s``/``contacts``: the recent ticks, oldest first. Resting means: every tick of the last
@@ -219,7 +220,9 @@ def resting_touchdown(t_s, contacts, *, gear_height_m: float, band_m: float, sti
     the plane), over the deck, and the height's slope over that stretch is no faster than
     ``still_mps`` downwards. Proximity alone is not contact: cutting the thrust 2 cm above a deck
     drops the vehicle onto it at ~0.5 m/s. The contact reported is the first tick within the band
-    (over the deck) among those given (the flight gives the last 0.6 s), bounces included.
+    (over the deck) among those given (the flight gives the last 0.6 s), bounces included; with
+    ``contact_m``, the first such tick within ``contact_m`` of the resting height (the median over
+    the last ``rest_s``), which is the contact itself and not the band's edge up to 60 ms before it.
     """
     t = np.asarray(t_s, float)
     if len(t) < 2 or t[-1] - t[0] < rest_s:
@@ -231,6 +234,8 @@ def resting_touchdown(t_s, contacts, *, gear_height_m: float, band_m: float, sti
         return None
     # contact: the first tick within the band over the ticks given, not the start of this resting
     # stretch: after a bounce that start is the settling (+0.02 m/s once, for a -0.17 m/s impact)
+    if contact_m is not None:
+        ok &= h <= float(np.median(h[rest])) + contact_m
     i = int(np.argmax(ok))
     before = (t >= t[i] - approach_s) & (t <= t[i])
     return Touchdown(float(t[i]), contacts[i], height_rate_mps(t[before], h[before]) if before.sum() >= 2 else 0.0)

@@ -168,6 +168,30 @@ def test_touchdown_after_a_bounce_reports_the_first_impact():
     assert td.approach_speed_mps == pytest.approx(-0.17, abs=0.02)
 
 
+def test_the_contact_reported_is_where_the_vehicle_met_the_deck_not_the_bands_edge():
+    """Down at 0.08 m/s to contact at t = 0.2 s (paper-fig6's approach), the attitude error closing
+    by 10 deg/s (1.3 deg at the band's edge, 0.7 deg at contact), a hop out of the band, then resting. The
+    band's edge is 62 ms before the contact; the flight's contact_m (FlightSettings) reports the
+    tick at the contact, with its attitude, and the impact, not the settling after the hop."""
+    from gcs.flight import FlightSettings
+    contact_m = FlightSettings().touchdown_contact_m
+    t = 0.01 * np.arange(80)
+    h = np.maximum(0.016 - 0.08 * t, 0.0)
+    hop = (t > 0.205) & (t < 0.285)
+    h[hop] = 0.008 * np.sin(np.pi * (t[hop] - 0.205) / 0.08) + 0.006
+    att_rad = np.radians(np.maximum(0.7 + 10.0 * (0.2 - t), 0.7))
+    contacts = [DeckContact(float(x), 0.01, 0.0, float(a)) for x, a in zip(h, att_rad)]
+    _, edge = _first_confirmed(t, contacts)
+    t_conf, td = _first_confirmed(t, contacts, contact_m=contact_m)
+    assert edge.t_contact_s == pytest.approx(0.2 - 0.005 / 0.08, abs=0.011)
+    assert math.degrees(edge.contact.attitude_error_rad) == pytest.approx(1.3, abs=0.11)
+    assert t_conf >= 0.285 + TD["rest_s"]
+    # the first tick within 1.5 mm of resting: 0.2 - 0.0015 / 0.08 = 0.181 s, the tick at 0.19 s
+    assert td.t_contact_s == pytest.approx(0.19, abs=1e-9)
+    assert math.degrees(td.contact.attitude_error_rad) == pytest.approx(0.8, abs=1e-6)
+    assert td.approach_speed_mps == pytest.approx(-0.08, abs=0.005)
+
+
 @pytest.mark.parametrize("heights, why", [
     (np.full(40, 0.012), "hovering 12 mm above the deck is not resting on it"),
     (np.maximum(0.004 - 0.06 * 0.01 * np.arange(40), -0.02), "still sinking at 0.06 m/s within the band"),
