@@ -22,7 +22,7 @@ from controller.tracking import make_controller
 from planner.api import plan
 from planner.flyable import flyable
 from planner.scenario import load_scenario
-from sim.autopilot import autopilot_params_for
+from sim.autopilot import scenario_autopilot_params
 from sim.vehicle import vehicle_params_from_scenario
 from sim.vehicle_closed_loop import fly_trajectory
 
@@ -39,7 +39,7 @@ def _shifted(scenario, t0_s: float):
 def run(name: str, phases: int, n: int) -> list[dict]:
     sc = flyable(load_scenario(SCENARIOS / f"{name}.toml"))
     truth = vehicle_params_from_scenario(sc.vehicle)
-    ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0), sc.vehicle.euler_limit_rad[0])))
+    ap = scenario_autopilot_params(truth, sc.vehicle.euler_limit_rad)
     cases = []
     for t0 in np.linspace(0.0, 4.0, phases, endpoint=False):
         s = _shifted(sc, float(t0))

@@ -31,7 +31,7 @@ def sweep(scenario: str, gap_s: float, fixed_step: bool) -> dict:
     from planner.api import plan
     from planner.flyable import flyable
     from planner.scenario import load_scenario
-    from sim.autopilot import autopilot_params_for
+    from sim.autopilot import scenario_autopilot_params
     from sim.vehicle import vehicle_params_from_scenario
     sc0 = load_scenario(SCENARIOS / f"{scenario}.toml")
     sc = flyable(sc0)
@@ -41,8 +41,7 @@ def sweep(scenario: str, gap_s: float, fixed_step: bool) -> dict:
     traj = r.trajectory
     truth = vehicle_params_from_scenario(sc0.vehicle)
     # the dry run's autopilot (sim/world.py)
-    ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
-                                                                            sc0.vehicle.euler_limit_rad[0])))
+    ap = scenario_autopilot_params(truth, sc0.vehicle.euler_limit_rad)
     saved = V.controller_step
     if fixed_step:
         V.controller_step = lambda c, ref, meas, dt_s, **kw: step(c, ref, meas, 0.01, **kw)

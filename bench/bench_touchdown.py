@@ -54,12 +54,11 @@ def phase_plans(scenario: str, phases: int, clearance: bool = True, align: tuple
 
 def fly(sc0, plans, variant: str) -> list:
     from controller.tracking import make_controller
-    from sim.autopilot import autopilot_params_for
+    from sim.autopilot import scenario_autopilot_params
     from sim.vehicle import vehicle_params_from_scenario
     from sim.vehicle_closed_loop import fly_trajectory
     truth = vehicle_params_from_scenario(sc0.vehicle)
-    ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
-                                                                            sc0.vehicle.euler_limit_rad[0])))
+    ap = scenario_autopilot_params(truth, sc0.vehicle.euler_limit_rad)
     depth, align, tilt_align_s = VARIANTS[variant]
     rows = []
     for s, traj, _ in plans:

@@ -66,6 +66,20 @@ def autopilot_params_for(vehicle: VehicleParams, **kw) -> AutopilotParams:
     return AutopilotParams(**base)
 
 
+# the software vehicle's inner-loop tilt limit (MPC_TILTMAX_AIR): the scenario's roll limit, within these
+TILT_MAX_FLOOR_RAD = math.radians(45.0)
+TILT_MAX_CEILING_RAD = math.radians(70.0)
+
+
+def scenario_autopilot_params(vehicle: VehicleParams, euler_limit_rad) -> AutopilotParams:
+    """The software vehicle's autopilot for a scenario's vehicle (``euler_limit_rad``: its
+    [vehicle] roll, pitch, yaw limits, rad): tuned for ``vehicle``, its tilt limit the roll
+    limit held within 45-70 deg. One rule for the dry run's vehicle, the MAVLink endpoint and
+    the simulation benches."""
+    tilt = min(TILT_MAX_CEILING_RAD, max(TILT_MAX_FLOOR_RAD, float(euler_limit_rad[0])))
+    return autopilot_params_for(vehicle, tilt_max_rad=tilt)
+
+
 @dataclass(frozen=True)
 class AttitudeCommand:
     """The content of SET_ATTITUDE_TARGET, in world ENU / body FLU."""

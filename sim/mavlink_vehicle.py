@@ -44,7 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs import frames
-from sim.autopilot import AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step
+from sim.autopilot import (AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step,
+                           scenario_autopilot_params)
 from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, landed_state,
                          step as vehicle_step)
 
@@ -633,8 +634,7 @@ def make_endpoint(conn, scenario=None, *, t0_s: float, config: EndpointConfig = 
     truth = vehicle_params_from_scenario(scenario.vehicle, mass_scale=mass_scale)
     start = landed_state(truth, scenario.start.position_m, 0.0, float(scenario.start.euler_rad[2]))
     surfaces = Surfaces(ground_z_m=0.0, deck_motion=scenario.platform)
-    ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
-                                                                            scenario.vehicle.euler_limit_rad[0])))
+    ap = scenario_autopilot_params(truth, scenario.vehicle.euler_limit_rad)
     return SimVehicleEndpoint(conn, truth, start, t0_s=t0_s, config=config, autopilot=ap, wind=wind, surfaces=surfaces)
 
 

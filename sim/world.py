@@ -284,7 +284,7 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
     ``hover_at_m`` (tests only): start there in the air, armed and holding position (PX4
     AUTO.LOITER), instead of disarmed on the ground.
     """
-    from sim.autopilot import autopilot_params_for
+    from sim.autopilot import scenario_autopilot_params
     from sim.mavlink_vehicle import EndpointConfig, SimVehicleEndpoint, open_connection, px4_custom_mode, PX4_AUTO_SUB, PX4_MAIN
     from sim.vehicle import Surfaces, Wind, hover_state, landed_state, vehicle_params_from_scenario
 
@@ -302,9 +302,7 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
             start = hover_state(truth, hover_at_m, (0.0, 0.0, yaw))
         half = Surfaces().deck_half_size_m
         surfaces = Surfaces(ground_z_m=floor, deck_provider=deck, deck_top_m=_deck_top_m(rig_cfg, half))
-        # the same inner-loop tilt limit as make_endpoint (sim/mavlink_vehicle.py)
-        ap = autopilot_params_for(truth, tilt_max_rad=min(math.radians(70.0), max(math.radians(45.0),
-                                                                                scenario.vehicle.euler_limit_rad[0])))
+        ap = scenario_autopilot_params(truth, scenario.vehicle.euler_limit_rad)
         ep = SimVehicleEndpoint(conn, truth, start, t0_s=clock(), config=EndpointConfig(flavour=flavour), autopilot=ap,
                                 wind=Wind(tuple(float(x) for x in wind_mps)), surfaces=surfaces)
         deck.endpoint = ep

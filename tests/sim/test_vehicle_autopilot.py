@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from gcs.frames import euler_to_matrix, euler_to_quat, quat_to_matrix, rotation_angle_between
-from sim.autopilot import (AttitudeCommand, AutopilotState, autopilot_params_for, autopilot_step, mix)
+from sim.autopilot import (AttitudeCommand, AutopilotState, autopilot_params_for, autopilot_step, mix,
+                           scenario_autopilot_params)
 from sim.vehicle import RotorParams, VehicleParams, hover_state, step
 
 G = 9.81
@@ -84,3 +85,17 @@ def test_rate_mode_follows_the_commanded_rates():
     s = fly(AttitudeCommand(None, np.array([0.0, 0.0, 1.5]), hover_norm()), 2.5)
     assert s.omega_body_radps[2] == pytest.approx(1.5, abs=0.03)
     assert abs(s.omega_body_radps[0]) < 0.01 and abs(s.omega_body_radps[1]) < 0.01
+
+
+@pytest.mark.parametrize("name, tilt_deg", [("lab-deck", 45.0), ("paper-fig6", 70.0)])
+def test_a_scenarios_autopilot_takes_its_roll_limit_within_45_to_70_deg(name, tilt_deg):
+    """lab-deck's 0.6 rad (34 deg) roll limit is raised to 45 deg, the paper's 90 deg held at 70;
+    tuned for the vehicle as autopilot_params_for is. A limit between the two is taken as it is."""
+    from planner.scenario import load_scenario, scenarios_dir
+    from sim.vehicle import vehicle_params_from_scenario
+    sc = load_scenario(scenarios_dir() / f"{name}.toml")
+    truth = vehicle_params_from_scenario(sc.vehicle)
+    ap = scenario_autopilot_params(truth, sc.vehicle.euler_limit_rad)
+    assert math.degrees(ap.tilt_max_rad) == pytest.approx(tilt_deg)
+    assert ap.nominal_inertia_kgm2 == autopilot_params_for(truth).nominal_inertia_kgm2
+    assert scenario_autopilot_params(truth, (math.radians(60.0), 0.0, 0.0)).tilt_max_rad == pytest.approx(math.radians(60.0))
