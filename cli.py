@@ -644,6 +644,14 @@ def review_cmd(
 
 # ==== fly (issue 7) ===========================================================================
 
+def _truth_contact_line(c: dict) -> str:
+    """The software vehicle's first contact (sim.world's report) in the words of the mocap line."""
+    import math
+    return (f"on the {c['surface']}, {c['position_error_plane_m'] * 100:.1f} cm from its centre, "
+            f"{c['relative_normal_speed_mps']:+.3f} m/s along the normal, "
+            f"attitude {math.degrees(c['attitude_error_rad']):.1f} deg (tilt {math.degrees(c['tilt_error_rad']):.1f} deg)")
+
+
 def _dashboard(st):
     from rich.table import Table
     t = Table(title=f"land fly: {st.phase}", show_header=False, expand=False)
@@ -740,8 +748,8 @@ def fly_cmd(
                   f"{td['relative_velocity_mps']:+.3f} m/s along the normal, attitude {td['attitude_error_deg']:.1f} deg",
                   markup=False, highlight=False)
     if truth and truth.get("contacts"):
-        c = truth["contacts"][0]
-        out.print(f"touchdown (software vehicle, truth): {c}", markup=False, highlight=False)
+        out.print(f"touchdown (software vehicle, truth): {_truth_contact_line(truth['contacts'][0])}",
+                  markup=False, highlight=False)
     lp = report.loop
     if lp:
         out.print(f"setpoint loop: period p50 {lp.get('period_ms_p50', float('nan')):.2f} ms, p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "

@@ -122,6 +122,18 @@ def test_fly_bad_input_is_one_line(tmp_path):
     one_line_error(run("fly", "--dry-run", "--mavlink", "udpin:0.0.0.0:14550", "--no-dashboard"), "--dry-run")
 
 
+def test_fly_dry_run_prints_the_truths_contact_in_words():
+    """The dry run's closing lines give the software vehicle's first contact as the mocap line gives
+    the detector's (it printed the report's raw dict)."""
+    import math
+
+    from cli import _truth_contact_line
+    c = {"t_s": 31.6, "surface": "deck", "position_error_plane_m": 0.0011, "relative_normal_speed_mps": -0.0669,
+         "attitude_error_rad": math.radians(0.3), "tilt_error_rad": math.radians(0.28), "position_error_m": [0.0, 0.0, 0.0]}
+    assert _truth_contact_line(c) == ("on the deck, 0.1 cm from its centre, -0.067 m/s along the normal, "
+                                      "attitude 0.3 deg (tilt 0.3 deg)")
+
+
 def test_fly_dashboard_renders_a_status():
     from rich.console import Console
 
