@@ -561,10 +561,8 @@ class CiA402Emulator:
         return []
 
     def _note_late_sync(self, sent_s: float) -> None:
-        if not sent_s > 1e9:     # no sender's wall-clock stamp (canopen leaves 0)
-            return
         late_s, now = _sent_ago_s(sent_s), self.clock()
-        if late_s < SYNC_LATE_S:
+        if late_s < SYNC_LATE_S:     # also a frame without a sender's stamp (_sent_ago_s: 0)
             return
         last = self.sync_stalls[-1] if self.sync_stalls else None
         if last is not None and now - last[0] <= last[1] + SYNC_LATE_S:
