@@ -103,8 +103,12 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=8.0)
     ap.add_argument("--busy", type=float, default=0.0, help="fraction of every 5 ms a thread holds the interpreter")
     a = ap.parse_args()
+    if a.runs < 1:
+        ap.error(f"--runs {a.runs}: expected at least 1")
+    if a.duration < 4.0:   # 1 s fades in and out, and fits of +-0.1 s where the heave is fast
+        ap.error(f"--duration {a.duration}: expected at least 4 s")
     if not 0.0 <= a.busy < 1.0:
-        raise SystemExit(f"--busy {a.busy}: expected a fraction from 0 up to (not including) 1")
+        ap.error(f"--busy {a.busy}: expected a fraction from 0 up to (not including) 1")
     today = tuple(getattr(emu, k) for k in _KNOBS)
     rows = {label: [] for label in VARIANTS}
     try:
