@@ -5,6 +5,7 @@ Every user mistake ends in one line on stderr and exit code 2; a failed solve or
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Optional
 
@@ -596,7 +597,8 @@ _REVIEW_ROWS = (
     ("rig drive faults", "rig_drive_faults", ""),
     ("MAVLink packets (.tlog)", "mavlink_packets", ""), ("CAN frames", "can_frames", ""),
     ("recorder dropped", "recorder_dropped", ""), ("log truncated", "truncated", ""),
-    ("duration", "duration_s", "s"),
+    ("duration", "duration_s", "s"), ("clock (host or lockstep)", "clock", ""),
+    ("clock rate asked (x real time)", "clock_rate", ""), ("clock speed (simulated s per wall s)", "clock_speed", ""),
 )
 
 
@@ -687,8 +689,13 @@ def fly_cmd(
     no_rig: bool = typer.Option(False, "--no-rig", help="The deck does not move (no rig to drive)."),
     signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file (32 bytes or 64 hex)."),
     dashboard: bool = typer.Option(True, "--dashboard/--no-dashboard", help="Live dashboard while flying."),
+    rate: float = typer.Option(1.0, "--rate", help="--dry-run: the simulated clock runs at most this many times real time (0: as fast as the CPU allows)."),
+    free_running: bool = typer.Option(False, "--free-running", help="--dry-run: every process on the host's clock in real time (to measure the loop's own timing), instead of one lockstep clock."),
 ) -> None:
-    """Fly one landing: preflight, take-off, plan, execute with replans, touchdown, disarm; then review."""
+    """Fly one landing: preflight, take-off, plan, execute with replans, touchdown, disarm; then review.
+
+    A dry run runs every process on one simulated clock in lockstep (as PX4 SITL does): a slow or
+    stalled host changes the wall time it takes, never the flight."""
     from gcs.fly import FlyEndpoints, FlyError, dry_run as run_dry, fly
     from gcs.flight import FlightSettings
     from planner.scenario import scenarios_dir
@@ -696,6 +703,10 @@ def fly_cmd(
     sc = _load_scenario_or_fail(scenario)
     if log_dir.exists() and not log_dir.is_dir():
         fail(f"--log-dir {log_dir}: is a file, expected a folder")
+    if not (rate >= 0.0 and math.isfinite(rate)):
+        fail(f"--rate {rate:g}: expected a finite number >= 0 (1: real time, 0: as fast as possible)")
+    if not dry_run and (free_running or rate != 1.0):
+        fail("--rate and --free-running are for --dry-run: a real flight runs on the host's clock")
     settings = FlightSettings()
     files = {"scenario.toml": Path(scenario).read_text()}
     live = None
@@ -710,7 +721,8 @@ def fly_cmd(
         if dry_run:
             if mavlink or natnet or rig:
                 fail("--dry-run starts its own vehicle, mocap and rig: drop --mavlink, --natnet and --rig")
-            report, truth = run_dry(sc, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files)
+            report, truth = run_dry(sc, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
+                                    clock_rate=None if free_running else rate)
         else:
             if not mavlink or not natnet:
                 fail("a real flight needs --mavlink URL and --natnet HOST (or use --dry-run)")

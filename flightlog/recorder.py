@@ -32,6 +32,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from flightlog import topics as T
+import timebase
 
 RECORDER_VERSION = 1
 
@@ -133,7 +134,7 @@ class Recorder:
         self.settings = settings
         # One (monotonic, wall) pair per file: log_time = wall0 + (t_mono - mono0).
         self.mono0_ns = int(clock_ns())
-        self.wall0_ns = time.time_ns()
+        self.wall0_ns = timebase.time_ns()
         self._q: collections.deque = collections.deque()
         self._max = settings.max_queue
         self._drop_lock = threading.Lock()
@@ -171,7 +172,7 @@ class Recorder:
 
     @classmethod
     def create(cls, log_dir: Path | str, name: str, *, files: dict[str, str | bytes] | None = None,
-               clock_ns=time.monotonic_ns, settings: RecorderSettings | None = None) -> "Recorder":
+               clock_ns=timebase.monotonic_ns, settings: RecorderSettings | None = None) -> "Recorder":
         """Make ``log_dir/<YYYYmmdd>-<HHMMSS>-<name>/``, copy ``files`` (file name -> content) in and start.
 
         ``clock_ns`` is the monotonic clock (ns) the callers' timestamps come from; it stamps any
@@ -251,7 +252,7 @@ class Recorder:
         ``direction`` is 'in' (from the vehicle) or 'out' (to it); ``t_wall_s`` defaults to now."""
         if direction not in ("in", "out"):
             raise ValueError(f"direction: found {direction!r}, expected 'in' or 'out'")
-        t_us = time.time_ns() // 1000 if t_wall_s is None else int(round(t_wall_s * 1e6))
+        t_us = timebase.time_ns() // 1000 if t_wall_s is None else int(round(t_wall_s * 1e6))
         self._put(("mav", direction, bytes(raw), t_us))
 
     def can_listener(self) -> can.Listener:
@@ -338,12 +339,12 @@ class Recorder:
 
     def _run(self) -> None:
         s = self.settings
-        last_flush = time.monotonic()
+        last_flush = timebase.monotonic()
         dirty = False
         while not self._stop.is_set():
             if self._drain():
                 dirty = True
-            now = time.monotonic()
+            now = timebase.monotonic()
             if dirty and now - last_flush >= s.flush_interval_s:
                 self._safe_flush()
                 last_flush, dirty = now, False

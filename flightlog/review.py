@@ -110,6 +110,11 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
         "recorder_closed": bool(summ.get("closed", False)),
         "recorder_dropped": summ.get("dropped"),
     }
+    # which clock the run flew on: the host's, or a dry run's lockstep clock (its master's report)
+    clock = {**((summary_run or {}).get("clock") or {}), **(summ.get("clock") or {})}
+    metrics["clock"] = clock.get("kind")
+    metrics["clock_rate"] = clock.get("rate")
+    metrics["clock_speed"] = clock.get("speed")
     metrics.update(review_metrics(data, summary_run=summary_run, truncated=run.truncated, params=params))
     all_t = [m.t_mono_ns for msgs in run.mcap.messages.values() for m in (msgs[0], msgs[-1])]
     metrics["duration_s"] = (max(all_t) - min(all_t)) / 1e9 if all_t else None

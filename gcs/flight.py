@@ -19,7 +19,6 @@ from __future__ import annotations
 import collections
 import math
 import threading
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -41,6 +40,7 @@ from planner.guess import tail_guess
 from planner.nlp import approach_first_sample
 from planner.platform import platform_state
 from planner.scenario import PLATFORM_DOFS, PlatformMotion, Scenario, SineTerm, StartState
+import timebase
 
 # Deck-motion structure the planner is compiled for (terms per surge, sway, heave, roll, pitch, yaw):
 # an estimate with fewer terms is padded, one with more keeps its strongest terms.
@@ -193,7 +193,7 @@ class Flight:
     """
 
     def __init__(self, scenario: Scenario, settings: FlightSettings, link, mocap, planner: PlannerWorker, recorder,
-                 rig=None, clock_ns=time.monotonic_ns):
+                 rig=None, clock_ns=timebase.monotonic_ns):
         self.sc = scenario
         self.s = settings
         self.link = link
@@ -687,14 +687,15 @@ class Flight:
         estimator = EstimatorWorker(EstimatorConfig(negligible_position_m=s.negligible_deck_position_m,
                                                     negligible_angle_rad=s.negligible_deck_angle_rad)).start()
         try:
-            self._supervise(estimator)
+            with timebase.participant("flight-supervisor"):
+                self._supervise(estimator)
         finally:
             estimator.close()
 
     def _supervise(self, estimator):
         s = self.s
         last_est = last_req = -math.inf
-        while not self.stop_event.wait(0.05):
+        while not timebase.wait_event(self.stop_event, 0.05):
             now = self.clock_ns()
             ts = now * 1e-9
             for ans in self.planner.poll():
@@ -845,6 +846,7 @@ class Flight:
         self.rec.event("phase", "streaming setpoints; OFFBOARD, arming", phase="arming")
         sup = threading.Thread(target=self.supervise, name="flight-supervisor", daemon=True)
         sup.start()
+        lockstep = timebase.clock().lockstep and self.clock_ns is timebase.monotonic_ns
         # after the supervisor has started: a thread (and the estimator process it starts) made
         # from a SCHED_FIFO thread would inherit it, and an estimator fit at real-time priority
         # stopped every other process on its core for 0.2-0.27 s
@@ -866,12 +868,14 @@ class Flight:
                     return True
                 return False
         try:
-            self.loop_record = run_deadline_loop(tick, 1.0 / self.s.rate_hz, clock_ns=self.clock_ns,
-                                                 should_stop=self.stop_event.is_set,
-                                                 max_ticks=int((self.s.max_flight_s + 30.0) * self.s.rate_hz))
+            with timebase.participant("flight-loop"):
+                self.loop_record = run_deadline_loop(
+                    tick, 1.0 / self.s.rate_hz, clock_ns=self.clock_ns, should_stop=self.stop_event.is_set,
+                    max_ticks=int((self.s.max_flight_s + 30.0) * self.s.rate_hz),
+                    sleep_until_ns=timebase.sleep_until_ns if lockstep else None)
         finally:
             self.stop_event.set()
-            sup.join(2.0)
+            timebase.join(sup, 2.0)
         if self.outcome is None:
             self.outcome = "aborted: stopped"
         self.rec.event("outcome", self.outcome)

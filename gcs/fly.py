@@ -10,11 +10,11 @@ from __future__ import annotations
 import gc
 import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from gcs.flight import Flight, FlightSettings, start_planner
+import timebase
 
 
 class FlyError(RuntimeError):
@@ -73,11 +73,13 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
             rig.on_stop.append(lambda reason: None if stopping.is_set() else events.put(("fault", reason)))
             rig.home()
             rig.move_to(DeckPose.from_array(prof.poses[0]))
-            moving_since.value = time.monotonic_ns()
+            moving_since.value = timebase.monotonic_ns()
             moving.set()
             box = {}
-            th = threading.Thread(target=lambda: box.setdefault("r", stream_profile(
-                rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b))), daemon=True)
+            def stream():
+                with timebase.participant("rig-stream"):
+                    box["r"] = stream_profile(rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b))
+            th = threading.Thread(target=stream, name="rig-stream", daemon=True)
             th.start()
             while th.is_alive():
                 if stop.wait(0.05):
@@ -185,11 +187,11 @@ class RigRunner:
 
 
 def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
+    end = timebase.monotonic() + timeout_s
+    while timebase.monotonic() < end:
         if cond():
             return True
-        time.sleep(step_s)
+        timebase.sleep(step_s)
     return bool(cond())
 
 
@@ -240,7 +242,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             mocap.start()
         except (MocapError, OSError) as exc:
             raise FlyError(f"mocap: {exc}") from None
-        if not _wait(lambda: not mocap.snapshot().is_stale(settings.vehicle_body, time.monotonic_ns()), 5.0):
+        if not _wait(lambda: not mocap.snapshot().is_stale(settings.vehicle_body, timebase.monotonic_ns()), 5.0):
             raise FlyError(f"preflight refused: no fresh mocap pose of rigid body {settings.vehicle_body!r} "
                            f"(bodies seen: {sorted(mocap.snapshot().ids_by_name)})")
         if endpoints.rig_config is not None:
@@ -248,7 +250,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             if not _wait(lambda: rig.moving.is_set() or rig.fault is not None, 30.0) or not rig.moving.is_set():
                 raise FlyError(f"preflight refused: the rig did not home and start moving ({rig.error or 'timeout'})")
             rec.event("preflight", "rig homed and moving")
-        if not _wait(lambda: not mocap.snapshot().is_stale(settings.deck_body, time.monotonic_ns()), 5.0):
+        if not _wait(lambda: not mocap.snapshot().is_stale(settings.deck_body, timebase.monotonic_ns()), 5.0):
             raise FlyError(f"preflight refused: no fresh mocap pose of rigid body {settings.deck_body!r}")
         if not planner.wait_ready(120.0):
             raise FlyError(f"preflight refused: the planner did not start ({planner.error or 'timeout'})")
@@ -265,7 +267,8 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         th.start()
         while th.is_alive():
             try:
-                th.join(0.25)
+                # a quarter of a second of the flight's clock (a dry run's may run faster or slower)
+                timebase.wait_until(lambda: not th.is_alive(), 0.25, step_s=0.005)
                 if on_wait is not None:
                     on_wait(flight)
             except KeyboardInterrupt:
@@ -279,7 +282,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             mocap.close()
         if link is not None:
             link.close()
-        summary = {"command": "land fly", "scenario": scenario.name}
+        summary = {"command": "land fly", "scenario": scenario.name, "clock": timebase.describe()}
         if flight is not None:
             from gcs.loop import period_stats
             loop = period_stats(flight.loop_record) if flight.loop_record is not None and flight.loop_record.ticks > 1 else {}
@@ -297,12 +300,30 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                      flight.plans_accepted, flight.replans_late, flight.replans_failed, pre)
 
 
+def _add_to_summary(run_dir: Path, key: str, value) -> None:
+    """Put ``value`` under ``key`` of a closed run's summary.json (what is known only after it closed)."""
+    import json
+    import os
+    path = Path(run_dir) / "summary.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    data[key] = {**data.get(key, {}), **value} if isinstance(data.get(key), dict) else value
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
 def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettings(), workdir=None,
             on_flight=None, on_wait=None, on_world=None, files: dict | None = None, mass_scale: float = 1.0,
-            wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3) -> tuple[FlyReport, dict | None]:
+            wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3, clock_rate: float | None = 1.0
+            ) -> tuple[FlyReport, dict | None]:
     """`land fly --dry-run`: the world as separate processes, then :func:`fly` against it.
     Returns the flight's report and the software vehicle's own (true) report, read ``settle_s``
-    after the flight (longer to see what the autopilot does on its own after a failsafe)."""
+    after the flight (longer to see what the autopilot does on its own after a failsafe).
+    ``clock_rate``: every process on one lockstep clock at most this many times real time (0: as
+    fast as possible); None: free-running on the host's clock (sim.world.DryRunWorld)."""
     import tempfile
     from sim.world import DryRunWorld, WorldError
     tmp = None
@@ -310,8 +331,9 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
         tmp = tempfile.TemporaryDirectory(prefix="land-dry-run-")
         workdir = tmp.name
     try:
-        world = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps)
-        with world:   # starts the three processes; stops them on the way out, Ctrl-C included
+        world = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps,
+                            clock_rate=clock_rate)
+        with world:   # starts the clock and the three processes; stops them on the way out, Ctrl-C included
             if on_world is not None:
                 on_world(world)
             ep = world.endpoints
@@ -319,10 +341,13 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
                                                 rig_bus=ep.rig_bus),
                          log_dir=log_dir, settings=settings, on_flight=on_flight, on_wait=on_wait, files=files,
                          name=f"fly-dry-run-{scenario.name}")
-            time.sleep(settle_s)
+            timebase.sleep(settle_s)
             truth = world.read_vehicle_report()
-            # the emulated rig's own stand-stills, next to the vehicle's (tests/host_stall)
+            # the emulated rig's own stand-stills, next to the vehicle's (the free-running world only: a lockstep one has no stalls)
             truth["rig_sync_stalls"] = world.read_rig_report().get("sync_stalls", [])
+        if world.clock_report:
+            truth["clock"] = world.clock_report
+            _add_to_summary(report.run_dir, "clock", world.clock_report)
         return report, truth
     except WorldError as exc:
         raise FlyError(f"dry run: {exc}") from None

@@ -11,10 +11,11 @@ Clock and sleep are injectable, so tests run it on a fake clock, deterministical
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
+
+import timebase
 
 
 @dataclass(frozen=True)
@@ -39,14 +40,17 @@ class LoopRecord:
         return int(self.missed.sum())
 
 
-def run_deadline_loop(tick, period_s: float, *, clock_ns=time.monotonic_ns, sleep=time.sleep,
+def run_deadline_loop(tick, period_s: float, *, clock_ns=timebase.monotonic_ns, sleep=timebase.sleep,
                       should_stop=lambda: False, spin_s: float = 0.001, max_ticks: int | None = None,
-                      max_spin: int = 50_000_000) -> LoopRecord:
+                      max_spin: int = 50_000_000, sleep_until_ns=None) -> LoopRecord:
     """Call ``tick(k, t_deadline_ns, t_start_ns) -> bool`` on the deadlines ``t0 + slot * period_s``
     until it returns False, ``should_stop()`` is true or ``max_ticks`` ticks ran.
 
     ``clock_ns`` is a monotonic clock (ns) and ``sleep(seconds)`` its sleep. ``max_spin`` bounds
     the spin on the clock (a clock that stands still would otherwise hang the loop).
+    ``sleep_until_ns(t)``, if given, replaces sleep and spin: a simulated (lockstep) clock wakes
+    its participants exactly at the instant asked, and stands still while one spins. The schedule
+    then starts on a multiple of the period, so that other loops' instants coincide with it.
     """
     if not period_s > 0.0:
         raise ValueError(f"period_s: expected > 0, found {period_s!r}")
@@ -55,6 +59,8 @@ def run_deadline_loop(tick, period_s: float, *, clock_ns=time.monotonic_ns, slee
     half = P // 2
     slots, deadlines, starts, durations, missed = [], [], [], [], []
     t0 = clock_ns()
+    if sleep_until_ns is not None:
+        t0 = (t0 // P + 1) * P
     slot, k, skipped = 0, 0, 0
     stopped_by = "max_ticks"
     while max_ticks is None or k < max_ticks:
@@ -62,12 +68,15 @@ def run_deadline_loop(tick, period_s: float, *, clock_ns=time.monotonic_ns, slee
             stopped_by = "should_stop"
             break
         deadline = t0 + slot * P
-        remaining = deadline - clock_ns()
-        if remaining > spin_ns:
-            sleep((remaining - spin_ns) * 1e-9)
-        for _ in range(max_spin):
-            if clock_ns() >= deadline:
-                break
+        if sleep_until_ns is not None:
+            sleep_until_ns(deadline)
+        else:
+            remaining = deadline - clock_ns()
+            if remaining > spin_ns:
+                sleep((remaining - spin_ns) * 1e-9)
+            for _ in range(max_spin):
+                if clock_ns() >= deadline:
+                    break
         start = clock_ns()
         cont = tick(k, deadline, start)
         end = clock_ns()

@@ -21,10 +21,8 @@ from __future__ import annotations
 
 import collections
 import math
-import select
 import socket
 import threading
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -34,6 +32,7 @@ import numpy as np
 
 from gcs import natnet as nn
 from gcs.frames import MotiveAxes, motive_to_world_fast
+import timebase
 
 
 RESYNC_FRAMES = 1000  # a frame-number jump larger than this restarts the numbering (Motive restart, take loop)
@@ -77,7 +76,7 @@ class BodyPose:
     """One rigid body in one frame, in the world frame (ENU, quaternion w, x, y, z world <- body).
 
     server_time_s: the frame's timestamp on the server's clock. rx_monotonic_ns: host
-    ``time.monotonic_ns()`` when the datagram was received. server_latency_s: the server's own
+    ``timebase.monotonic_ns()`` when the datagram was received. server_latency_s: the server's own
     exposure-to-transmit latency from the frame's high-res stamps (None if unknown).
     """
 
@@ -179,7 +178,7 @@ class MocapClient:
     decoded frame (e.g. to log it); it must be quick, and whatever it raises is counted, not propagated.
     """
 
-    def __init__(self, config: MocapConfig = MocapConfig(), clock_ns: Callable[[], int] = time.monotonic_ns,
+    def __init__(self, config: MocapConfig = MocapConfig(), clock_ns: Callable[[], int] = timebase.monotonic_ns,
                  on_frame: Callable[[nn.FrameOfData, "MocapSnapshot"], None] | None = None):
         self.config = config
         self.clock_ns = clock_ns
@@ -305,7 +304,7 @@ class MocapClient:
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            timebase.join(self._thread, 2.0)
             self._thread = None
         if self._cmd is not None:
             if not self.config.multicast and self._server_info is not None:
@@ -324,10 +323,7 @@ class MocapClient:
     def poll(self, timeout_s: float = 0.0, max_datagrams: int = 256) -> int:
         """Receive and handle what has arrived (waiting up to timeout_s); returns datagrams handled."""
         socks = [s for s in (self._cmd, self._data) if s is not None]
-        try:
-            ready, _, _ = select.select(socks, [], [], max(timeout_s, 0.0))
-        except (OSError, ValueError):
-            return 0
+        ready = timebase.wait_readable(socks, max(timeout_s, 0.0))
         n = 0
         for s in ready:
             while n < max_datagrams:
@@ -342,6 +338,7 @@ class MocapClient:
         return n
 
     def _run(self) -> None:
+        timebase.enroll("mocap-rx")
         while not self._stop.is_set():
             self.poll(0.05)
             now = self.clock_ns()
@@ -554,16 +551,16 @@ def load_mocap_config(path: str | Path) -> MocapConfig:
 # ---------------------------------------------------------------- streaming helpers (the CLI's mocap commands)
 
 def echo(config: MocapConfig, duration_s: float | None, every_s: float,
-         on_snapshot: Callable[[MocapSnapshot, int], None], sleep: Callable[[float], None] = time.sleep) -> MocapSnapshot:
+         on_snapshot: Callable[[MocapSnapshot, int], None], sleep: Callable[[float], None] = timebase.sleep) -> MocapSnapshot:
     """Connect, then hand a snapshot (and the host time, ns) to on_snapshot every every_s for
     duration_s (None: until KeyboardInterrupt). Raises MocapError if no server answers."""
     client = MocapClient(config)
     try:
         client.start()
-        t_end = None if duration_s is None else time.monotonic() + duration_s
-        while t_end is None or time.monotonic() < t_end:
-            sleep(every_s if t_end is None else max(min(every_s, t_end - time.monotonic()), 0.0))
-            on_snapshot(client.snapshot(), time.monotonic_ns())
+        t_end = None if duration_s is None else timebase.monotonic() + duration_s
+        while t_end is None or timebase.monotonic() < t_end:
+            sleep(every_s if t_end is None else max(min(every_s, t_end - timebase.monotonic()), 0.0))
+            on_snapshot(client.snapshot(), timebase.monotonic_ns())
         return client.snapshot()
     finally:
         client.close()
@@ -583,12 +580,12 @@ def collect_and_estimate(config: MocapConfig, body: str, window_s: float, timeou
     client = MocapClient(replace(config, history_s=max(config.history_s, window_s + 1.0)))
     try:
         client.start()
-        t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
+        t_end = timebase.monotonic() + timeout_s
+        while timebase.monotonic() < t_end:
             h = client.history(body)
             if len(h.t_s) > 1 and h.t_s[-1] - h.t_s[0] >= window_s:
                 break
-            time.sleep(0.05)
+            timebase.sleep(0.05)
         snap = client.snapshot()
     finally:
         client.close()

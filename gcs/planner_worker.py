@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue
-import time
 from dataclasses import dataclass
 
 from planner.guess import Guess
 from planner.scenario import Approach, Obstacle, PlatformMotion, StartState, Vehicle
 from planner.trajectory import Trajectory
+import timebase
 
 
 @dataclass(frozen=True)
@@ -60,26 +60,33 @@ def flight_solver_options():
     N=100): 400 was too close. A plan that comes after seconds is no use in flight: the default
     60 s once held the hover for a minute on a degenerate warm start."""
     from planner.nlp import SolverOptions
-    return SolverOptions(max_iter=1000, max_wall_time_s=6.0)
+    # on a lockstep clock the 6 s bound CPU time, what a solve's latency is there (timebase.computing)
+    return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=timebase.clock().lockstep)
 
 
 def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int,
            approach: Approach | None) -> None:
     _background()
+    # on a lockstep clock a solve takes the simulated time of its CPU time (timebase.computing):
+    # a replan is as late in a dry run as it would be on a core of its own in flight
+    timebase.enroll("planner")
     try:
         from planner.api import Replanner
-        rp = Replanner(vehicle, n, motion_like, n_obstacles, flight_solver_options(), approach=approach)
+        with timebase.computing("build"):
+            rp = Replanner(vehicle, n, motion_like, n_obstacles, flight_solver_options(), approach=approach)
         answers.put(("ready", rp.build_time_s))
     except Exception as exc:   # a solver that cannot be built: tell the flight, which fails safe
         answers.put(("error", f"{type(exc).__name__}: {exc}"))
         return
     while True:
-        req = requests.get()
+        with timebase.released():
+            req = requests.get()
         if req is None:
             return
         try:
-            sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm,
-                                              approach_share=req.approach_share, guess=req.guess)
+            with timebase.computing("solve"):
+                sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm,
+                                                  approach_share=req.approach_share, guess=req.guess)
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, sol.success, "solved" if sol.success else sol.status,
                                    secs, warm, traj if sol.success else None, sol.success and sol.clearance))
         except Exception as exc:
@@ -143,7 +150,7 @@ class PlannerWorker(_Worker):
         since the solver was ready, whichever is later; 0 when none or while the solver is built."""
         if not self._submitted or self._ready_at is None:
             return 0.0
-        return (time.monotonic() if now_s is None else now_s) - max(min(self._submitted.values()), self._ready_at)
+        return (timebase.monotonic() if now_s is None else now_s) - max(min(self._submitted.values()), self._ready_at)
 
     def restart(self) -> None:
         """Kill the process and start a fresh one (the unanswered requests are lost). For a solve
@@ -166,15 +173,15 @@ class PlannerWorker(_Worker):
 
     def wait_ready(self, timeout_s: float) -> bool:
         """Block (before the flight loop starts) until the solver is compiled, bounded by timeout_s."""
-        t_end = time.monotonic() + timeout_s
-        while not self.ready and self.error is None and time.monotonic() < t_end and self.alive:
+        t_end = timebase.monotonic() + timeout_s
+        while not self.ready and self.error is None and timebase.monotonic() < t_end and self.alive:
             self.poll()
-            time.sleep(0.02)
+            timebase.sleep(0.02)
         return self.ready
 
     def submit(self, req: PlanRequest) -> None:
         self.in_flight += 1
-        self._submitted[req.id] = time.monotonic()
+        self._submitted[req.id] = timebase.monotonic()
         self._requests.put(req)
 
     def poll(self) -> list[PlanAnswer]:
@@ -189,7 +196,7 @@ class PlannerWorker(_Worker):
                 kind, val = item
                 if kind == "ready":
                     self.ready, self.build_time_s = True, float(val)
-                    self._ready_at = time.monotonic()
+                    self._ready_at = timebase.monotonic()
                 else:
                     self.error = str(val)
                 continue
@@ -206,14 +213,18 @@ def _estimate_serve(requests, answers, config) -> None:
     from gcs.frames import quat_to_euler
     from gcs.motion_estimator import estimate_motion
     answers.put(("ready", 0.0))
+    timebase.enroll("estimator")
     while True:
-        req = requests.get()
+        with timebase.released():
+            req = requests.get()
         if req is None:
             return
         rid, t_s, p, q = req
         try:
-            eul = np.array([quat_to_euler(x) for x in q])
-            answers.put((rid, estimate_motion(t_s, p, eul, config)))
+            with timebase.computing("fit"):
+                eul = np.array([quat_to_euler(x) for x in q])
+                est = estimate_motion(t_s, p, eul, config)
+            answers.put((rid, est))
         except Exception as exc:   # noqa: BLE001 - reported, the flight keeps its last estimate
             answers.put((rid, f"{type(exc).__name__}: {exc}"))
 

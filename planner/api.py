@@ -69,7 +69,8 @@ def compiled_nlp(vehicle: Vehicle, n: int, motion: PlatformMotion, n_obstacles: 
                  options: SolverOptions = SolverOptions(), approach: Approach | None = None) -> tuple[LandingNlp, float]:
     """The compiled NLP for this structure (built once per process) and the seconds building took."""
     key = NlpKey(vehicle, n, motion.structure(), n_obstacles, approach)
-    cache_key = (key, options.tol, options.max_iter, options.max_wall_time_s, options.spin_regularisation, options.mu_strategy,
+    cache_key = (key, options.tol, options.max_iter, options.max_wall_time_s, options.cpu_time_limit,
+                 options.spin_regularisation, options.mu_strategy,
                  tuple(sorted(options.ipopt.items())))
     if cache_key in _CACHE:
         return _CACHE[cache_key], 0.0
@@ -91,10 +92,16 @@ def _w0(nlp: LandingNlp, g: Guess) -> np.ndarray:
     return nlp.pack_w(g.t_f_s, g.position_m, g.velocity_mps, g.acceleration_mps2, g.yaw_rad)
 
 
+def solve_clock(options: SolverOptions):
+    """The clock a solve's time bounds are read on: its thread's CPU time where the options bound
+    CPU time (a dry run's lockstep clock), else the wall clock."""
+    return time.thread_time if options.cpu_time_limit else time.perf_counter
+
+
 def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_from: int | None = None,
                stage_until: float = float("inf")) -> NlpSolution:
     """A cold solve from w0: without the approach's deck clearance, then with it warm from that
-    answer when the first came before ``stage_until`` (time.perf_counter); the first answer is
+    answer when the first came before ``stage_until`` (on :func:`solve_clock`); the first answer is
     kept when the second does not solve (``NlpSolution.clearance`` says which it is, and
     ``clearance_skipped`` that the second was not tried for want of time).
 
@@ -106,7 +113,7 @@ def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_fro
     first = nlp.solve(params, w0, approach_from=approach_from, clearance=False)
     if not nlp.has_clearance or not first.success:
         return first
-    if time.perf_counter() > stage_until:
+    if solve_clock(nlp.options)() > stage_until:
         return replace(first, clearance_skipped=True)
     second = nlp.solve(params, first.w, first.lam_x, first.lam_g, approach_from=approach_from, clearance=True)
     kept = second if second.success else first
@@ -208,7 +215,8 @@ class Replanner:
         if approach is not None and approach_share is not None:
             approach = replace(approach, share=min(1.0, max(0.0, float(approach_share))))
             k0 = approach_first_sample(self.nlp.n, approach)
-        t = time.perf_counter()
+        clock = solve_clock(self.nlp.options)
+        t = clock()
         sol, warm = None, False
         if guess is not None:
             # one solve only: a replan that does not converge from the rest of the plan is not worth
@@ -228,7 +236,7 @@ class Replanner:
                                  clearance=self.last.clearance)
             warm = sol.success
             if sol.success and not sol.clearance and self.clearance_owed \
-                    and time.perf_counter() < t + self.nlp.options.max_wall_time_s:
+                    and clock() < t + self.nlp.options.max_wall_time_s:
                 # the cold solve had no time left for the clearance (solve_cold): the next refresh
                 # tries it, warm from its own answer, once (where it is locally infeasible, as at
                 # three lab-deck phases, every refresh would spend 1.6-2.3 s finding that again).
@@ -245,7 +253,7 @@ class Replanner:
                 if sol.success:
                     self.clearance_owed = sol.clearance_skipped
                     break
-        elapsed = time.perf_counter() - t
+        elapsed = clock() - t
         if sol.success:
             self.last = sol
         return sol, solution_trajectory(self.nlp, sol), elapsed, warm

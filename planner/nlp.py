@@ -67,6 +67,9 @@ class SolverOptions:
     tol: float = 1e-7
     max_iter: int = 400
     max_wall_time_s: float = 60.0   # a degenerate start can make each iteration slow: bound the solve
+    # the bound is on the solve's CPU time instead of its wall time: on a dry run's lockstep clock a
+    # solve takes the simulated time of its CPU time, and a loaded host must not cut it short
+    cpu_time_limit: bool = False
     rate_regularisation: float = 1e-6   # weight of sum |dOmega|^2: removes singular arcs and free spin
     thrust_regularisation: float = 1e-6  # weight of sum |dC|^2
     effort_regularisation: float = 1e-4  # weight of mean (c/c_max)^2: picks one path where only T matters
@@ -350,7 +353,9 @@ class LandingNlp:
         self._nlp_dict = nlp
         base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
-                "ipopt.max_iter": options.max_iter, "ipopt.max_wall_time": options.max_wall_time_s,
+                "ipopt.max_iter": options.max_iter,
+                **({"ipopt.max_cpu_time": options.max_wall_time_s} if options.cpu_time_limit
+                   else {"ipopt.max_wall_time": options.max_wall_time_s}),
                 "ipopt.linear_solver": "mumps",
                 "ipopt.mu_strategy": options.mu_strategy}
         base.update(options.ipopt)

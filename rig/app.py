@@ -13,9 +13,7 @@ and ``summary.json``. Measured poses are logged with the time their SYNC was sen
 
 from __future__ import annotations
 
-import time
-import uuid
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -33,6 +31,7 @@ from rig.limits import check_pose, check_profile
 from rig.profile import Profile, scenario_profile
 from rig.rig import Rig, RigSnapshot, RigStopped
 from rig.stream import lateness_stats, loop_stats, stream_profile, tracking_errors
+import timebase
 
 RIG_TOPICS = ("/rig/commanded", "/rig/measured", "/rig/drive")
 
@@ -53,16 +52,14 @@ class MoveReport:
 
 
 @contextmanager
-def open_rig(cfg: RigConfig, bus: BusSettings, dry_run: bool, *, clock_ns=time.monotonic_ns,
+def open_rig(cfg: RigConfig, bus: BusSettings, dry_run: bool, *, clock_ns=timebase.monotonic_ns,
              taps: tuple = ()) -> Iterator[Rig]:
     """A connected :class:`Rig` (configured drives, SYNC, watchdog); with dry_run, on the
     software rig. Any exception inside quick-stops the rig (Rig.__exit__)."""
-    sw = None
-    if dry_run:
-        from sim.rig_emulator import SoftwareRig
-        bus = BusSettings("virtual", f"rig-dry-run-{uuid.uuid4().hex}", bus.bitrate)
-        sw = SoftwareRig(cfg, bus.channel).start()
-    try:
+    with ExitStack() as stack:
+        sw = None
+        if dry_run:
+            sw, bus = stack.enter_context(_software_rig(cfg, bus))
         cb = CanBus(bus)
         for t in taps:
             cb.add_tap(t)
@@ -70,26 +67,43 @@ def open_rig(cfg: RigConfig, bus: BusSettings, dry_run: bool, *, clock_ns=time.m
         with Rig(cfg, cb, clock_ns=clock_ns) as rig:
             rig.software_rig = sw
             yield rig
-    finally:
-        if sw is not None:
-            sw.close()
+
+
+@contextmanager
+def dry_run_clock(dry_run: bool):
+    """A dry run's rig command on a lockstep clock (timebase.lockstep.session, real-time pace)
+    unless one is installed already; nothing for hardware."""
+    if not dry_run or timebase.clock().lockstep:
+        yield
+        return
+    from timebase.lockstep import session
+    with session(rate=1.0):
+        yield
+
+
+@contextmanager
+def _software_rig(cfg: RigConfig, bus: BusSettings):
+    """The emulated rig in this process, on CAN over UDP on 127.0.0.1 (a socket the lockstep clock
+    can watch, where python-can's virtual bus is a queue): yields (SoftwareRig, client settings)."""
+    from rig.udp_can import UdpCanBus
+    from sim.rig_emulator import SoftwareRig
+    with ExitStack() as stack:
+        stack.enter_context(dry_run_clock(True))
+        server = UdpCanBus("listen:127.0.0.1:0")
+        sw = SoftwareRig(cfg, bus=server).start()
+        stack.callback(sw.close)
+        yield sw, BusSettings("udp", f"127.0.0.1:{server.local_address[1]}", bus.bitrate)
 
 
 @contextmanager
 def _open_plain_bus(cfg: RigConfig, bus: BusSettings, dry_run: bool):
-    sw = None
-    if dry_run:
-        from sim.rig_emulator import SoftwareRig
-        bus = BusSettings("virtual", f"rig-dry-run-{uuid.uuid4().hex}", bus.bitrate)
-        sw = SoftwareRig(cfg, bus.channel).start()
-    cb = CanBus(bus)
-    try:
+    with ExitStack() as stack:
+        if dry_run:
+            _, bus = stack.enter_context(_software_rig(cfg, bus))
+        cb = CanBus(bus)
+        stack.callback(cb.close)
         cb.open()
         yield cb
-    finally:
-        cb.close()
-        if sw is not None:
-            sw.close()
 
 
 def _probe(cfg: RigConfig, cb: CanBus, *, quick_stop: bool = False) -> list[DriveStatus]:
@@ -100,7 +114,7 @@ def _probe(cfg: RigConfig, cb: CanBus, *, quick_stop: bool = False) -> list[Driv
         node = canopen.RemoteNode(ax.node_id, ax.eds or str(default_eds_path()))
         cb.network.add_node(node)
         nodes.append(node)
-    t_start = time.monotonic_ns()
+    t_start = timebase.monotonic_ns()
     out = []
     for ax, node in zip(cfg.axes, nodes):
         try:
@@ -116,11 +130,11 @@ def _probe(cfg: RigConfig, cb: CanBus, *, quick_stop: bool = False) -> list[Driv
             out.append([ax.name, ax.node_id, decode_state(sw), pos, homed, f"error code 0x{err:04X}" if err else ""])
         except (SdoCommunicationError, SdoAbortedError) as exc:
             out.append([ax.name, ax.node_id, "NO ANSWER", None, False, f"SDO: {exc}"])
-    time.sleep(max(0.0, cfg.timing.heartbeat_period_s * 1.2 - (time.monotonic_ns() - t_start) * 1e-9))
-    now = time.monotonic_ns()
+    timebase.sleep(max(0.0, cfg.timing.heartbeat_period_s * 1.2 - (timebase.monotonic_ns() - t_start) * 1e-9))
+    now = timebase.monotonic_ns()
     res = []
     for row, node in zip(out, nodes):
-        age = None if node.nmt.timestamp is None else max(0.0, time.time() - node.nmt.timestamp)
+        age = None if node.nmt.timestamp is None else max(0.0, timebase.time() - node.nmt.timestamp)
         nmt = node.nmt.state if node.nmt.timestamp is not None else "-"
         name, nid, state, pos, homed, fault = row
         res.append(DriveStatus(name, nid, state, nmt, pos, homed, fault, age, now))
@@ -169,7 +183,7 @@ def move_pose(cfg: RigConfig, bus: BusSettings, pose: DeckPose, *, dry_run: bool
     """Home (optionally) and move to one pose with each drive's profile-position mode; logged."""
     check_pose(cfg, pose)                       # refuse before a bus is even opened
     from flightlog.recorder import Recorder
-    with Recorder.create(log_dir, f"rig-{cfg.name}-move", files=_rig_files(cfg)) as rec:
+    with dry_run_clock(dry_run), Recorder.create(log_dir, f"rig-{cfg.name}-move", files=_rig_files(cfg)) as rec:
         tap = rec.can_listener()
         with open_rig(cfg, bus, dry_run, taps=(tap.on_message_received,)) as rig:
             rig.on_stop.append(lambda reason: rec.event("failsafe", f"rig quick stop: {reason}", action="quick_stop"))
@@ -214,11 +228,11 @@ def plan_scenario(cfg: RigConfig, scenario, duration_s: float, fade_s: float = 1
 
 def play_scenario(cfg: RigConfig, bus: BusSettings, scenario, duration_s: float, *, fade_s: float = 1.0,
                   dry_run: bool = False, home: bool = False, log_dir: Path | str = "logs",
-                  on_rig: Callable[[Rig], None] | None = None, clock_ns=time.monotonic_ns) -> MoveReport:
+                  on_rig: Callable[[Rig], None] | None = None, clock_ns=timebase.monotonic_ns) -> MoveReport:
     """Play a scenario's platform motion as a streamed profile (CSP, SYNC at the control period)."""
     prof = plan_scenario(cfg, scenario, duration_s, fade_s)
     from flightlog.recorder import Recorder
-    with Recorder.create(log_dir, f"rig-{cfg.name}-{scenario.name}", files=_rig_files(cfg, scenario),
+    with dry_run_clock(dry_run), Recorder.create(log_dir, f"rig-{cfg.name}-{scenario.name}", files=_rig_files(cfg, scenario),
                          clock_ns=clock_ns) as rec:
         tap = rec.can_listener()
         with open_rig(cfg, bus, dry_run, clock_ns=clock_ns, taps=(tap.on_message_received,)) as rig:
@@ -231,7 +245,8 @@ def play_scenario(cfg: RigConfig, bus: BusSettings, scenario, duration_s: float,
             rig.move_to(DeckPose.from_array(prof.poses[0]))
             rec.event("start", f"rig plays {scenario.name} for {duration_s:g} s (fade {fade_s:g} s)")
             try:
-                result = stream_profile(rig, prof, clock_ns=clock_ns)
+                with timebase.participant("rig-stream"):
+                    result = stream_profile(rig, prof, clock_ns=clock_ns)
             except BaseException as exc:   # Ctrl-C included: the rig is stopped; log what was played
                 partial = getattr(exc, "stream_result", None)
                 if partial is not None:

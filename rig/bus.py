@@ -10,13 +10,13 @@ that is not there is a :class:`RigBusError` with a one-line message, never a tra
 from __future__ import annotations
 
 import threading
-import time
 from typing import Callable
 
 import can
 import canopen
 
 from rig.config import BusSettings
+import timebase
 
 FrameTap = Callable[[can.Message], None]
 
@@ -39,7 +39,7 @@ class _TappedNetwork(canopen.Network):
     def send_message(self, can_id: int, data, remote: bool = False) -> None:
         super().send_message(can_id, data, remote)
         if self.tx_taps:
-            msg = can.Message(timestamp=time.time(), arbitration_id=can_id, data=bytes(data),
+            msg = can.Message(timestamp=timebase.time(), arbitration_id=can_id, data=bytes(data),
                               is_extended_id=can_id > 0x7FF, is_remote_frame=remote, is_rx=False,
                               channel=self.channel)
             for tap in self.tx_taps:
@@ -112,14 +112,14 @@ class CanBus:
         self._sync_stop.clear()
 
         def run():
-            t_next = time.monotonic()
-            while not self._sync_stop.is_set():
-                try:
-                    self.sync()
-                except Exception:  # bus gone: the watchdog reports the consequences
-                    return
-                t_next += period_s
-                self._sync_stop.wait(max(0.0, t_next - time.monotonic()))
+            ticker = timebase.Ticker(period_s)
+            with timebase.participant("rig-sync"):
+                while not self._sync_stop.is_set():
+                    try:
+                        self.sync()
+                    except Exception:  # bus gone: the watchdog reports the consequences
+                        return
+                    ticker.wait()
 
         self._sync_thread = threading.Thread(target=run, name="rig-sync", daemon=True)
         self._sync_thread.start()
@@ -131,14 +131,14 @@ class CanBus:
         self._hb_stop.clear()
 
         def run():
-            t_next = time.monotonic()
-            while not self._hb_stop.is_set():
-                try:
-                    self.network.send_message(0x700 + GCS_NODE_ID, bytes([0x05]))
-                except Exception:  # bus gone
-                    return
-                t_next += period_s
-                self._hb_stop.wait(max(0.0, t_next - time.monotonic()))
+            ticker = timebase.Ticker(period_s)
+            with timebase.participant("rig-gcs-heartbeat"):
+                while not self._hb_stop.is_set():
+                    try:
+                        self.network.send_message(0x700 + GCS_NODE_ID, bytes([0x05]))
+                    except Exception:  # bus gone
+                        return
+                    ticker.wait()
 
         self._hb_thread = threading.Thread(target=run, name="rig-gcs-heartbeat", daemon=True)
         self._hb_thread.start()
@@ -146,13 +146,13 @@ class CanBus:
     def stop_gcs_heartbeat(self) -> None:
         if self._hb_thread is not None:
             self._hb_stop.set()
-            self._hb_thread.join(1.0)
+            timebase.join(self._hb_thread, 1.0)
             self._hb_thread = None
 
     def stop_background_sync(self) -> None:
         if self._sync_thread is not None:
             self._sync_stop.set()
-            self._sync_thread.join(1.0)
+            timebase.join(self._sync_thread, 1.0)
             self._sync_thread = None
 
     def close(self) -> None:

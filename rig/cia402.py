@@ -17,7 +17,6 @@ the rig's watchdog, fed by :meth:`CiA402Drive.heartbeat_age_s`.
 from __future__ import annotations
 
 import threading
-import time
 
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
@@ -25,6 +24,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from rig.bus import GCS_NODE_ID
 from rig.config import AxisDrive, RigTiming, default_eds_path
 from rig.drive import Drive, DriveError, DriveStatus, FaultCallback
+import timebase
 
 MODE_PROFILE_POSITION, MODE_HOMING, MODE_CSP = 1, 6, 8
 
@@ -70,7 +70,7 @@ class CiA402Drive(Drive):
     """One CiA 402 drive on a canopen Network."""
 
     def __init__(self, network: canopen.Network, axis: AxisDrive, timing: RigTiming, *,
-                 clock_ns=time.monotonic_ns):
+                 clock_ns=timebase.monotonic_ns):
         self.axis = axis
         self.name = axis.name
         self.node_id = axis.node_id
@@ -146,7 +146,7 @@ class CiA402Drive(Drive):
         sdo = self.node.sdo
         try:
             self.node.nmt.state = "PRE-OPERATIONAL"
-            time.sleep(0.01)
+            timebase.sleep(0.01)
             sdo[0x1017].raw = int(round(self.timing.heartbeat_period_s * 1000))
             try:   # consume our heartbeat: the drive stops by itself if the ground station dies
                 sdo[0x1016][1].raw = (GCS_NODE_ID << 16) | int(round(self.timing.gcs_heartbeat_timeout_s * 1000))
@@ -217,15 +217,9 @@ class CiA402Drive(Drive):
 
     def _wait_updates(self, n: int, timeout_s: float) -> bool:
         """Wait until n more status PDOs arrived (so they reflect what was just sent)."""
-        deadline = time.monotonic() + timeout_s
         with self._cond:
             goal = self._updates + n
-            while self._updates < goal:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
-        return True
+        return timebase.wait_until(lambda: self._updates >= goal, timeout_s, condition=self._cond)
 
     def _state(self) -> str:
         return decode_state(self._statusword) if self._statusword is not None else "NO STATUS"
@@ -236,7 +230,7 @@ class CiA402Drive(Drive):
 
     def enable(self, timeout_s: float, mode: int | None = None) -> None:
         self._require_configured()
-        deadline = time.monotonic() + timeout_s
+        deadline = timebase.monotonic() + timeout_s
         if mode is not None:
             self._mode = mode
         while True:
@@ -244,7 +238,7 @@ class CiA402Drive(Drive):
             if state == "OPERATION ENABLED" and (self._mode_display == self._mode):
                 self._stopped = False
                 return
-            if time.monotonic() > deadline:
+            if timebase.monotonic() > deadline:
                 raise DriveError(f"{self.name} (node {self.node_id}): not enabled within {timeout_s:g} s "
                                  f"(state {state}{', ' + self._fault if self._fault else ''})")
             hold = self._position if self._position is not None else self._target
@@ -263,7 +257,7 @@ class CiA402Drive(Drive):
             self._wait_updates(2, 0.5)
 
     def home(self, timeout_s: float) -> None:
-        t0 = time.monotonic()
+        t0 = timebase.monotonic()
         self.enable(min(timeout_s, 3.0), mode=MODE_HOMING)
         hold = self._position
         self._send(CW_ENABLE_OPERATION, hold, MODE_HOMING)
@@ -281,7 +275,7 @@ class CiA402Drive(Drive):
                     raise DriveError(f"{self.name} (node {self.node_id}): the drive reports a homing error")
                 if sw & SW_BIT12 and sw & SW_TARGET_REACHED:
                     break
-                if time.monotonic() - t0 > timeout_s:
+                if timebase.monotonic() - t0 > timeout_s:
                     self.quick_stop()
                     raise DriveError(f"{self.name} (node {self.node_id}): homing not done within {timeout_s:g} s")
                 self._wait_updates(1, 0.5)
@@ -304,9 +298,9 @@ class CiA402Drive(Drive):
         base = CW_ENABLE_OPERATION | CW_CHANGE_IMMEDIATELY
         self._send(base, target_counts, MODE_PROFILE_POSITION)
         self._send(base | CW_NEW_SETPOINT, target_counts, MODE_PROFILE_POSITION)
-        deadline = time.monotonic() + 0.5
+        deadline = timebase.monotonic() + 0.5
         while not ((self._statusword or 0) & SW_BIT12):
-            if time.monotonic() > deadline or self._stopped:
+            if timebase.monotonic() > deadline or self._stopped:
                 raise DriveError(f"{self.name} (node {self.node_id}): the drive did not acknowledge the target")
             self._wait_updates(1, 0.1)
         self._send(base, target_counts, MODE_PROFILE_POSITION)

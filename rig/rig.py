@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -23,6 +22,7 @@ from rig.config import RigConfig
 from rig.drive import Drive, DriveError, DriveStatus
 from rig.kinematics import DeckPose, UnreachableError, counts_to_joints, forward_kinematics
 from rig.limits import check_pose
+import timebase
 
 
 def _age_s(t_ns: int | None, now_ns: int) -> float | None:
@@ -62,7 +62,7 @@ class RigSnapshot:
 class Rig:
     """Use as ``with Rig(cfg, bus) as rig:`` (connects; any exception quick-stops the rig)."""
 
-    def __init__(self, cfg: RigConfig, bus: CanBus, *, clock_ns=time.monotonic_ns,
+    def __init__(self, cfg: RigConfig, bus: CanBus, *, clock_ns=timebase.monotonic_ns,
                  drive_factory: Callable[..., Drive] = CiA402Drive):
         self.cfg = cfg
         self.bus = bus
@@ -101,18 +101,18 @@ class Rig:
                 raise RigError(str(exc)) from None
         self.bus.start_background_sync(self.cfg.timing.control_period_s)
         wait_s = 2.0 * self.cfg.timing.heartbeat_period_s + 0.2
-        deadline = time.monotonic() + wait_s
+        deadline = timebase.monotonic() + wait_s
         while True:
             now = self.clock_ns()
             silent = [d for d in self.drives if d.heartbeat_age_s(now) is None or d.nmt_state() != 5
                       or d.latest_position()[1] is None]
             if not silent:
                 break
-            if time.monotonic() > deadline:
+            if timebase.monotonic() > deadline:
                 d = silent[0]
                 raise RigError(f"{d.name} (node {d.node_id}): no operational heartbeat and status within {wait_s:.2f} s "
                                f"(NMT state {d.nmt_state()})")
-            time.sleep(0.01)
+            timebase.sleep(0.01)
         self._connected = True
         self._wd_stop.clear()
         self._wd_thread = threading.Thread(target=self._watchdog, name="rig-watchdog", daemon=True)
@@ -123,7 +123,7 @@ class Rig:
         """Stop the watchdog and SYNC and release the bus (drives hold what they do)."""
         self._wd_stop.set()
         if self._wd_thread is not None:
-            self._wd_thread.join(1.0)
+            timebase.join(self._wd_thread, 1.0)
         self.bus.stop_background_sync()
         for d in self.drives:
             d.close()
@@ -202,9 +202,12 @@ class Rig:
     def _watchdog(self) -> None:
         period = min(0.01, self.cfg.timing.heartbeat_period_s / 10.0)
         self._last_check_ns = None
-        while not self._wd_stop.wait(period):
-            if self.fault is None:
-                self.check_watchdog()
+        ticker = timebase.Ticker(period)
+        with timebase.participant("rig-watchdog"):
+            while not self._wd_stop.is_set():
+                ticker.wait()
+                if self.fault is None and not self._wd_stop.is_set():
+                    self.check_watchdog()
 
     def require_running(self) -> None:
         if self.fault is not None:
@@ -261,19 +264,19 @@ class Rig:
         self.require_homed()
         targets = [int(ax.to_counts(q[i])) for i, ax in enumerate(self.cfg.axes)]
         timeout = self.cfg.timing.move_timeout_s if timeout_s is None else timeout_s
-        t0 = time.monotonic()
+        t0 = timebase.monotonic()
         try:
             for d, c in zip(self.drives, targets):
                 d.start_move(c)
             while not all(d.move_done(c) for d, c in zip(self.drives, targets)):
                 self.require_running()
-                if time.monotonic() - t0 > timeout:
+                if timebase.monotonic() - t0 > timeout:
                     self.stop(f"move not finished within {timeout:g} s")
                     self.require_running()
                 self._snap(commanded=(pose.heave_m, pose.roll_rad, pose.pitch_rad))
                 if on_progress is not None:
                     on_progress()
-                time.sleep(self.cfg.timing.control_period_s)
+                timebase.sleep(self.cfg.timing.control_period_s)
         except DriveError as exc:
             self.stop(str(exc))
             raise RigStopped(f"rig stopped: {self.fault}") from None
@@ -282,4 +285,4 @@ class Rig:
         joints = counts_to_joints(self.cfg, counts)
         measured = forward_kinematics(self.cfg, joints)
         self._snap(commanded=(pose.heave_m, pose.roll_rad, pose.pitch_rad))
-        return MoveResult(pose, measured, tuple(float(x) for x in joints - q), time.monotonic() - t0)
+        return MoveResult(pose, measured, tuple(float(x) for x in joints - q), timebase.monotonic() - t0)

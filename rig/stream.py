@@ -23,7 +23,6 @@ with that one-period delay.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +32,7 @@ from rig.kinematics import UnreachableError, counts_to_joints, forward_kinematic
 from rig.limits import RigLimitError, check_profile
 from rig.profile import Profile
 from rig.rig import Rig, RigError, RigSnapshot
+import timebase
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,9 @@ def lateness_stats(t_sched_ns: np.ndarray, t_sent_ns: np.ndarray) -> dict:
 
 
 def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
+    if sleep is timebase.sleep and timebase.clock().lockstep:
+        timebase.sleep_until_ns(deadline_ns)   # a simulated clock wakes us on the instant, and stands still while we spin
+        return clock_ns()
     now = clock_ns()
     if deadline_ns - now > spin_ns:
         sleep((deadline_ns - now - spin_ns) * 1e-9)
@@ -107,7 +110,7 @@ def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
     return now
 
 
-def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.sleep, spin_s: float = 0.001,
+def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.sleep, spin_s: float = 0.001,
                    status_timeout_s: float | None = None, catch_up: float = 0.20,
                    on_disturbed=None) -> StreamResult:
     """Play a profile from where the rig stands (its first pose must be the rig's current pose).
@@ -171,7 +174,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         for d in drives:
             d.begin_stream()
         rig.bus.stop_background_sync()
-        time.sleep(2.0 * profile.period_s)   # let the last background-SYNC replies arrive
+        timebase.sleep(2.0 * profile.period_s)   # let the last background-SYNC replies arrive
         base = [d.latest_position()[2] for d in drives]
 
         def sink_for(i):
@@ -183,6 +186,8 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
         for i, d in enumerate(drives):
             d.set_position_sink(sink_for(i))
         t0 = clock_ns() + T_ns
+        if sleep is timebase.sleep and timebase.clock().lockstep:
+            t0 = (t0 // T_ns + 1) * T_ns    # on the instants the other loops of a lockstep clock share
         tau, recovering = 0.0, 0
         while j < n:
             deadline = t0 + j * T_ns
@@ -235,7 +240,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=time.slee
             tau = min(tau + 1.0 + rate, float(n - 1))
         if tau >= n - 1 and rig.fault is None and reason is None:
             completed = True
-            time.sleep(2.0 * profile.period_s)   # the last SYNC's reports
+            timebase.sleep(2.0 * profile.period_s)   # the last SYNC's reports
     except DriveError as exc:
         rig.stop(str(exc))
         reason = rig.fault

@@ -23,7 +23,7 @@ Channels:
 Wire format, one datagram per message, little-endian::
 
     header  "<2sBB"   magic b"CU", version 1, kind (0 frame, 1 hello, 2 goodbye)
-    frame   "<IBBd"   arbitration id, flags, dlc, timestamp (s, the sender's time.time() at send)
+    frame   "<IBBd"   arbitration id, flags, dlc, timestamp (s, the sender's timebase.time() at send)
             data      the remaining bytes (0-8, CAN FD 0-64)
 
 flags: bit 0 extended id, 1 remote (RTR), 2 error frame, 3 FD, 4 bit-rate switch, 5 error state
@@ -34,13 +34,14 @@ indicator. The received message keeps the sender's timestamp, as python-can's vi
 from __future__ import annotations
 
 import ipaddress
-import select
 import socket
 import struct
 import threading
-import time
 
 import can
+from can.broadcastmanager import (LimitedDurationCyclicSendTaskABC, ModifiableCyclicTaskABC,
+                                  RestartableCyclicTaskABC)
+import timebase
 
 MAGIC = b"CU"
 VERSION = 1
@@ -166,7 +167,7 @@ class UdpCanBus(can.BusABC):
         """The addresses frames go to now (a client: its server; a server: peers heard lately)."""
         if not self.listening:
             return (self.peer,)
-        now = time.monotonic()
+        now = timebase.monotonic()
         with self._lock:
             for a in [a for a, t in self._peers.items() if now - t > self.peer_timeout_s]:
                 del self._peers[a]
@@ -178,7 +179,7 @@ class UdpCanBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         # stamped when sent, as python-can's virtual bus does (canopen leaves timestamps at 0)
-        self._sendto(encode_message(msg, time.time()), self.peers(), count=True)
+        self._sendto(encode_message(msg, timebase.time()), self.peers(), count=True)
 
     def _sendto(self, data: bytes, addresses, *, count: bool = False) -> None:
         if count and not addresses:
@@ -194,21 +195,24 @@ class UdpCanBus(can.BusABC):
 
     def _hello(self) -> None:
         self._sendto(_HEADER.pack(MAGIC, VERSION, KIND_HELLO), (self.peer,))
-        self._next_hello = time.monotonic() + self.keepalive_s
+        self._next_hello = timebase.monotonic() + self.keepalive_s
 
     def _recv_internal(self, timeout: float | None):
-        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        # the receiving thread (canopen's notifier) holds a lockstep clock while it handles a frame
+        timebase.enroll(f"can-rx {self.channel}")
+        deadline = None if timeout is None else timebase.monotonic() + max(timeout, 0.0)
         while True:
-            now = time.monotonic()
+            now = timebase.monotonic()
             if not self.listening and now >= self._next_hello:
                 self._hello()
             wait = None if self.listening else max(0.0, self._next_hello - now)
             if deadline is not None:
                 left = max(0.0, deadline - now)
                 wait = left if wait is None else min(wait, left)
-            try:
-                ready, _, _ = select.select([self._sock], [], [], wait)
-            except (OSError, ValueError):   # closed under us by shutdown()
+            if self._sock.fileno() < 0:     # closed under us by shutdown()
+                return None, False
+            ready = timebase.wait_readable([self._sock], wait)
+            if self._sock.fileno() < 0:
                 return None, False
             if ready:
                 try:
@@ -220,7 +224,7 @@ class UdpCanBus(can.BusABC):
                 msg = self._accept(data, addr)
                 if msg is not None:
                     return msg, False
-            elif deadline is not None and time.monotonic() >= deadline:
+            elif deadline is not None and timebase.monotonic() >= deadline:
                 return None, False
 
     def _accept(self, data: bytes, addr) -> can.Message | None:
@@ -238,7 +242,7 @@ class UdpCanBus(can.BusABC):
                 if kind == KIND_BYE:
                     self._peers.pop(addr, None)
                 else:
-                    self._peers[addr] = time.monotonic()
+                    self._peers[addr] = timebase.monotonic()
             if msg is not None:
                 others = tuple(a for a in self.peers() if a != addr)
                 if others:
@@ -258,4 +262,55 @@ class UdpCanBus(can.BusABC):
     @staticmethod
     def _detect_available_configs():
         return []
+
+    def _send_periodic_internal(self, msgs, period: float, duration: float | None = None, autostart: bool = True,
+                                modifier_callback=None):
+        # on a lockstep clock the heartbeats and event-timer PDOs keep the simulated time, not the host's
+        if not timebase.clock().lockstep:
+            return super()._send_periodic_internal(msgs, period, duration, autostart, modifier_callback)
+        return ClockCyclicSendTask(self, msgs, period, duration, autostart, modifier_callback)
+
+
+class ClockCyclicSendTask(LimitedDurationCyclicSendTaskABC, ModifiableCyclicTaskABC, RestartableCyclicTaskABC):
+    """python-can's cyclic send task on :mod:`timebase`'s clock: each message is sent on the
+    instants ``k * period`` of the clock by a participant thread."""
+
+    def __init__(self, bus, messages, period: float, duration: float | None = None, autostart: bool = True,
+                 modifier_callback=None):
+        super().__init__(messages, period, duration)
+        self.bus = bus
+        self.modifier_callback = modifier_callback
+        self.stopped = True
+        self.thread: threading.Thread | None = None
+        if autostart:
+            self.start()
+
+    def stop(self) -> None:
+        self.stopped = True
+
+    def start(self) -> None:
+        self.stopped = False
+        if self.thread is None or not self.thread.is_alive():
+            self.thread = threading.Thread(target=self._run, daemon=True,
+                                           name=f"cyclic 0x{self.messages[0].arbitration_id:X}")
+            self.thread.start()
+
+    def _run(self) -> None:
+        end_ns = None if not self.duration else timebase.monotonic_ns() + int(self.duration * 1e9)
+        ticker = timebase.Ticker(self.period)
+        index = 0
+        with timebase.participant(f"cyclic 0x{self.messages[0].arbitration_id:X}"):
+            while not self.stopped:
+                t = ticker.wait()
+                if self.stopped or (end_ns is not None and t >= end_ns):
+                    break
+                msg = self.messages[index]
+                if self.modifier_callback is not None:
+                    self.modifier_callback(msg)
+                try:
+                    self.bus.send(msg)
+                except Exception:   # noqa: BLE001 - a bus shut down under the task ends it
+                    break
+                index = (index + 1) % len(self.messages)
+        self.stopped = True
 

@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import canopen
+import timebase
 
 # statusword patterns of the 402 states (bits 0-3, 5, 6) and the other bits
 _SW_STATE = {"NOT READY TO SWITCH ON": 0x0000, "SWITCH ON DISABLED": 0x0040, "READY TO SWITCH ON": 0x0021,
@@ -68,7 +68,7 @@ CSP_EXTRAPOLATE_PERIODS = 0.5
 
 def _sent_ago_s(stamp_s: float) -> float:
     """Seconds since the sender stamped a frame (its wall clock), 0 unstamped (canopen leaves 0)."""
-    return time.time() - stamp_s if stamp_s > 1e9 else 0.0
+    return timebase.time() - stamp_s if stamp_s > 1e9 else 0.0
 
 
 def default_eds_path() -> Path:
@@ -485,7 +485,7 @@ class CiA402Emulator:
     """
 
     def __init__(self, network: canopen.Network, node_id: int, *, eds: str | Path | None = None,
-                 name: str = "", clock=time.monotonic, model: DriveModel | None = None):
+                 name: str = "", clock=timebase.monotonic, model: DriveModel | None = None):
         self.name = name or f"node{node_id}"
         self.network = network
         self.clock = clock
@@ -526,8 +526,11 @@ class CiA402Emulator:
 
     def start_thread(self, tick_s: float = 0.002) -> None:
         def run():
-            while not self._stop.wait(tick_s):
-                self.advance()
+            ticker = timebase.Ticker(tick_s)
+            with timebase.participant(f"emu-{self.name}"):
+                while not self._stop.is_set():
+                    ticker.wait()
+                    self.advance()
         self._thread = threading.Thread(target=run, name=f"emu-{self.name}", daemon=True)
         self._thread.start()
 

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +47,7 @@ from sim.autopilot import (AttitudeCommand, AutopilotParams, AutopilotState, aut
                            scenario_autopilot_params)
 from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, landed_state,
                          step as vehicle_step)
+import timebase
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
 
@@ -639,7 +639,7 @@ def make_endpoint(conn, scenario=None, *, t0_s: float, config: EndpointConfig = 
 
 
 def run_sim_vehicle(url: str = DEFAULT_URL, scenario=None, *, should_stop=lambda: False,
-                    clock=time.monotonic, sleep=time.sleep, period_s: float = 0.002,
+                    clock=timebase.monotonic, sleep=timebase.sleep, period_s: float = 0.002,
                     config: EndpointConfig = EndpointConfig(), on_ready=None, mass_scale: float = 1.0,
                     wind: Wind = Wind()) -> SimVehicleEndpoint:
     """Run the software vehicle on ``url`` until ``should_stop()`` is true; returns the endpoint.

@@ -21,10 +21,8 @@ from __future__ import annotations
 
 import collections
 import math
-import select
 import socket
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -32,6 +30,7 @@ import numpy as np
 
 from gcs import natnet as nn
 from gcs.frames import MotiveAxes, euler_to_matrix, euler_to_quat, matrix_to_quat, quat_to_matrix, world_to_motive
+import timebase
 
 PoseSource = Callable[[float], Mapping[str, tuple]]
 
@@ -116,13 +115,13 @@ class NatNetEmulator:
     """Streams NatNet frames of ``bodies`` from ``source`` to clients that connected.
 
     ``clock`` (s, monotonic) paces the frames and gives the pose time; the high-res stamps of
-    every frame are ``time.monotonic_ns()`` (1 GHz ticks), so a client on this host can measure
+    every frame are ``timebase.monotonic_ns()`` (1 GHz ticks), so a client on this host can measure
     its latency. Use as a context manager or call :meth:`start` and :meth:`close`.
     """
 
     def __init__(self, source: PoseSource, bodies: tuple[EmulatedBody, ...], config: EmulatorConfig = EmulatorConfig(),
                  host: str = "127.0.0.1", command_port: int = 0, multicast_group: str | None = None,
-                 multicast_data_port: int = 1511, clock: Callable[[], float] = time.monotonic):
+                 multicast_data_port: int = 1511, clock: Callable[[], float] = timebase.monotonic):
         names = [b.name for b in bodies]
         if len(set(names)) != len(names) or len({b.id for b in bodies}) != len(bodies):
             raise ValueError(f"bodies {names}: expected unique names and ids")
@@ -245,7 +244,7 @@ class NatNetEmulator:
         sets.append(nn.MarkerSetData("all", tuple(m for s in sets for m in s.positions_m)))
         self._frame_number += 1
         self.frames_built += 1
-        now_ns = time.monotonic_ns()
+        now_ns = timebase.monotonic_ns()
         exposure_ns = now_ns - int(cfg.latency_s * 1e9)
         secs, frac = divmod(max(t_pose, 0.0), 1.0)
         return nn.FrameOfData(self._frame_number, tuple(rbs), tuple(sets), timestamp_s=t_pose,
@@ -312,31 +311,30 @@ class NatNetEmulator:
         return -1
 
     def _run(self) -> None:
-        period = 1.0 / self.config.rate_hz
-        next_t = self.clock()
-        while not self._stop.is_set():
-            wait = min(max(next_t - self.clock(), 0.0), 0.05)
-            try:
-                ready, _, _ = select.select([self._cmd], [], [], wait)
-            except (OSError, ValueError):
-                return
-            now = self.clock()
-            if ready:
-                for _ in range(64):  # bounded drain, frames must keep going out
-                    try:
-                        data, addr = self._cmd.recvfrom(65536)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:
-                        break
-                    self._handle(data, addr, now)
-            if now < next_t:
-                continue
-            next_t += period
-            if now - next_t > period:  # fell behind (a busy machine): skip, do not burst
-                self.late_ticks += 1
-                next_t = now + period
-            self._tick(now)
+        period_ns = int(round(1e9 / self.config.rate_hz))
+        with timebase.participant("natnet-emulator"):
+            next_ns = (timebase.monotonic_ns() // period_ns + 1) * period_ns
+            while not self._stop.is_set():
+                wait = min(max(next_ns - timebase.monotonic_ns(), 0) * 1e-9, 0.05)
+                ready = timebase.wait_readable([self._cmd], wait)
+                now = self.clock()
+                if ready:
+                    for _ in range(64):  # bounded drain, frames must keep going out
+                        try:
+                            data, addr = self._cmd.recvfrom(65536)
+                        except (BlockingIOError, InterruptedError):
+                            break
+                        except OSError:
+                            break
+                        self._handle(data, addr, now)
+                now_ns = timebase.monotonic_ns()
+                if now_ns < next_ns:
+                    continue
+                next_ns += period_ns
+                if now_ns - next_ns > period_ns:  # fell behind (a busy machine): skip, do not burst
+                    self.late_ticks += 1
+                    next_ns = (now_ns // period_ns + 1) * period_ns
+                self._tick(now)
 
     def _tick(self, now: float) -> None:
         cfg = self.config
@@ -371,7 +369,7 @@ def scenario_emulator(scenario, config: EmulatorConfig = EmulatorConfig(), host:
 
 def serve(emulator: NatNetEmulator, duration_s: float | None, status_every_s: float = 1.0,
           on_status: Callable[[NatNetEmulator], None] | None = None,
-          clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+          clock: Callable[[], float] = timebase.monotonic, sleep: Callable[[float], None] = timebase.sleep) -> None:
     """Run a started emulator for duration_s (None: until KeyboardInterrupt), reporting every status_every_s."""
     t_end = None if duration_s is None else clock() + duration_s
     while t_end is None or clock() < t_end:

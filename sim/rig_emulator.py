@@ -11,7 +11,6 @@ Un-homed drives report arbitrary positions (an encoder offset), as real incremen
 from __future__ import annotations
 
 import threading
-import time
 
 import can
 import canopen
@@ -19,6 +18,7 @@ import canopen
 from rig.config import RigConfig
 from rig.kinematics import DeckPose, deck_world_pose, forward_kinematics
 from sim.cia402_emulator import CiA402Emulator, DriveModel
+import timebase
 
 
 class SoftwareRig:
@@ -27,7 +27,7 @@ class SoftwareRig:
     the dry-run world); the rig shuts it down on :meth:`close`."""
 
     def __init__(self, cfg: RigConfig, channel: str | None = None, *, interface: str = "virtual",
-                 clock=time.monotonic, tick_s: float = 0.002, start_heave_above_switch_m: float = 0.02,
+                 clock=timebase.monotonic, tick_s: float = 0.002, start_heave_above_switch_m: float = 0.02,
                  bus: can.BusABC | None = None):
         self.cfg = cfg
         self.clock = clock
@@ -58,9 +58,13 @@ class SoftwareRig:
         return self
 
     def _run(self):
-        while not self._stop.wait(self.tick_s):
-            for d in self.drives.values():
-                d.advance()
+        # off the SYNCs' and the deck truth's instants (multiples of 2 ms), so each reads a settled drive
+        ticker = timebase.Ticker(self.tick_s, phase_s=0.001)
+        with timebase.participant("software-rig"):
+            while not self._stop.is_set():
+                ticker.wait()
+                for d in self.drives.values():
+                    d.advance()
 
     def close(self) -> None:
         self._stop.set()

@@ -59,6 +59,7 @@ from gcs.frames import MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, q
 from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
 from sim.natnet_server import EmulatedBody, EmulatorConfig
 from sim.truth_feed import TruthReceiver, TruthSender, carried
+import timebase
 
 ROLES = ("mocap", "vehicle", "rig")
 BODIES = (("vehicle", 1), ("deck", 2))
@@ -278,7 +279,7 @@ def _contact_json(ev, t_mono_ns: int) -> dict:
 
 def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], report_path: Path, flavour: str = "px4",
                 mass_scale: float = 1.0, wind_mps=(0.0, 0.0, 0.0), hover_at_m=None, on_ready=None,
-                should_stop=lambda: False, clock=time.monotonic, period_s: float = 0.002) -> None:
+                should_stop=lambda: False, clock=timebase.monotonic, period_s: float = 0.002) -> None:
     """The vehicle role (see the module doc) until ``should_stop()``.
 
     ``hover_at_m`` (tests only): start there in the air, armed and holding position (PX4
@@ -310,12 +311,12 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
             ep.armed, ep.armed_at_s, ep.flown_since_arming, ep.landed_since_s = True, clock(), True, None
             if ep.px4:
                 ep.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])
-        t0_ns = time.monotonic_ns()
+        t0_ns = timebase.monotonic_ns()
         history: list[dict] = []
         contacts: list[dict] = []
         # [monotonic s, gap s] where this loop did not run for LOOP_STALL_S or more: the software
         # vehicle, and its truth to mocap, stood still (a real vehicle does not), so a flight's
-        # mocap-stale there tells of this machine, not of the ground station (tests/host_stall.py)
+        # mocap-stale there tells of this machine, not of the ground station (a free-running world; in lockstep there are none)
         loop_stalls: list[list[float]] = []
 
         def report(why: str) -> None:
@@ -350,30 +351,28 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
             on_ready({"mavlink_port": conn.port.getsockname()[1], "truth_port": rx.port})
         truth_period_ns = int(1e9 / VEHICLE_TRUTH_HZ)
         next_truth_ns = 0
-        next_t = clock()
         prev = None
-        while not should_stop():
-            rx.poll()
-            now = clock()
-            if prev is not None and now - prev >= LOOP_STALL_S:
-                loop_stalls.append([prev, now - prev])
-            prev = now
-            ep.poll(now)
-            s = ep.state
-            t_state_ns = int((ep.t0_s + (s.t_s - ep.sim_t0)) * 1e9)
-            if t_state_ns >= next_truth_ns:
-                next_truth_ns = max(next_truth_ns + truth_period_ns, t_state_ns)
-                tx.send("vehicle", t_state_ns, s.p_world_m, s.q_world_body, s.v_world_mps,
-                        s.R_world_body @ s.omega_body_radps)
-            n_contacts = len(contacts)
-            if note(now):
-                report("touchdown" if len(contacts) > n_contacts else "change")
-            next_t += period_s
-            delay = next_t - clock()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_t = clock()
+        # 1 ms off the 10 ms grid of the ground station's setpoints and the rig's deck truth: the
+        # physics reads what they sent at their instant, never racing them within one
+        ticker = timebase.Ticker(period_s, phase_s=0.001)
+        with timebase.participant("vehicle"):
+            while not should_stop():
+                rx.poll()
+                now = clock()
+                if prev is not None and now - prev >= LOOP_STALL_S:
+                    loop_stalls.append([prev, now - prev])
+                prev = now
+                ep.poll(now)
+                s = ep.state
+                t_state_ns = int((ep.t0_s + (s.t_s - ep.sim_t0)) * 1e9)
+                if t_state_ns >= next_truth_ns:
+                    next_truth_ns = max(next_truth_ns + truth_period_ns, t_state_ns)
+                    tx.send("vehicle", t_state_ns, s.p_world_m, s.q_world_body, s.v_world_mps,
+                            s.R_world_body @ s.omega_body_radps)
+                n_contacts = len(contacts)
+                if note(now):
+                    report("touchdown" if len(contacts) > n_contacts else "change")
+                ticker.wait()
         note(clock())
         report("exit")
     finally:
@@ -416,7 +415,7 @@ def run_mocap(config: EmulatorConfig, *, bodies=BODIES, on_ready=None, should_st
         if on_ready is not None:
             on_ready({"truth_port": rx.port, "command_port": emu.command_port, "data_port": emu.data_port})
         while not should_stop():
-            time.sleep(0.05)
+            timebase.sleep(0.05)
     finally:
         emu.close()
         rx.close()
@@ -463,9 +462,8 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
     try:
         if on_ready is not None:
             on_ready({"can_port": port})
-        period = 1.0 / DECK_TRUTH_HZ
+        ticker = timebase.Ticker(1.0 / DECK_TRUTH_HZ)
         guess = None
-        next_t = time.monotonic()
         reported = None
 
         def report() -> None:
@@ -476,6 +474,7 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
                 _write_json(report_path, {"sync_stalls": [list(x) for x in stalls]})
         report()
         k = 0
+        timebase.enroll("rig-truth")
         while not should_stop():
             k += 1
             if k % 25 == 0:
@@ -487,13 +486,9 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
                 tx.send("deck", int(t_s * 1e9), p, q, v, w)
             except UnreachableError:
                 guess = None
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_t = time.monotonic()
+            ticker.wait()
     finally:
+        timebase.clock().leave()
         report()
         tx.close()
         sr.close()
@@ -534,11 +529,24 @@ class DryRunWorld:
     ``scenario``: a planner.scenario.Scenario or a path to its TOML file. ``workdir``: where the
     logs, ready files and the vehicle report go. ``rig_config``: None for
     :func:`dry_run_rig_config`. ``vehicle_hover_at_m``: tests only (see :func:`run_vehicle`).
+
+    ``clock_rate``: the world runs on one lockstep clock (:mod:`timebase`) paced at this many times
+    real time at most (1: real time, 0: as fast as the CPU allows); its master starts first, every
+    process of the world joins it, and so does this process (installed from :meth:`start` to
+    :meth:`stop`, and inherited by the processes it spawns meanwhile). None: free-running, every
+    process on the host's clock in real time.
     """
 
     def __init__(self, scenario, *, workdir: Path, flavour: str = "px4", mass_scale: float = 1.0,
                  wind_mps=(0.0, 0.0, 0.0), mocap: EmulatorConfig = EmulatorConfig(),
-                 rig_config: RigConfig | None = None, vehicle_hover_at_m=None, python: str = sys.executable):
+                 rig_config: RigConfig | None = None, vehicle_hover_at_m=None, python: str = sys.executable,
+                 clock_rate: float | None = 1.0):
+        if clock_rate is not None and not clock_rate >= 0.0:
+            raise WorldError(f"clock rate {clock_rate!r}: expected >= 0 (0: as fast as possible) or None (free-running)")
+        self.clock_rate = None if clock_rate is None else float(clock_rate)
+        self.master = None           # timebase.lockstep.MasterProcess while started (lockstep)
+        self.clock_report: dict = {}
+        self._session = None
         if isinstance(scenario, (str, Path)):
             from planner.scenario import load_scenario
             scenario = load_scenario(scenario)
@@ -581,8 +589,11 @@ class DryRunWorld:
         log = open(self.log_path(role), "w")
         self._logs[role] = log
         cmd = [self.python, "-m", "sim.world", role, "--ready-file", str(ready), "--parent-pid", str(os.getpid()), *args]
+        env = {k: v for k, v in os.environ.items() if k != timebase.ENV}
+        if self.master is not None:
+            env.update(self.master.env())
         self.procs[role] = p = subprocess.Popen(cmd, cwd=_ROOT, stdin=subprocess.DEVNULL, stdout=log,
-                                                stderr=subprocess.STDOUT, start_new_session=True)
+                                                stderr=subprocess.STDOUT, start_new_session=True, env=env)
         while True:
             if ready.exists():
                 return json.loads(ready.read_text())
@@ -613,6 +624,14 @@ class DryRunWorld:
         self.rig_report_path.unlink(missing_ok=True)
         atexit.register(self.stop)
         try:
+            if self.clock_rate is not None:
+                from timebase.lockstep import LockstepError, session
+                session_cm = session(self.workdir / "clock", self.clock_rate)
+                try:
+                    self.master = session_cm.__enter__()
+                except LockstepError as exc:
+                    raise WorldError(f"the dry run's clock did not start: {exc}") from None
+                self._session = session_cm
             m = self._spawn("mocap", ["--config", _config_json(self.mocap_config)], deadline)
             hover = [] if self.hover_at_m is None else ["--hover-at", ",".join(repr(x) for x in self.hover_at_m)]
             v = self._spawn("vehicle", ["--scenario", str(sc_path), "--rig", str(rig_path),
@@ -633,6 +652,11 @@ class DryRunWorld:
             vehicle_report_path=self.vehicle_report_path,
             pids=MappingProxyType({k: p.pid for k, p in self.procs.items()}))
         return self._endpoints
+
+    @property
+    def clock(self):
+        """The world's lockstep clock (timebase.lockstep.LockstepClock), or None when free-running."""
+        return None if self.master is None else self.master.clock
 
     def alive(self) -> dict[str, bool]:
         return {role: role in self.procs and self.procs[role].poll() is None for role in ROLES}
@@ -666,6 +690,10 @@ class DryRunWorld:
         for log in self._logs.values():
             log.close()
         self._logs.clear()
+        if self._session is not None:
+            self._session.__exit__(None, None, None)
+            self.clock_report = self.master.report()
+        self._session = self.master = None
 
     def read_rig_report(self) -> dict:
         """The rig's last JSON report (see :func:`run_rig`); {} if it wrote none (killed before)."""

@@ -23,7 +23,7 @@ from pathlib import Path
 from timebase.protocol import GO, HELLO, MSG, NEVER, RELEASE, SLEEP, SHM, open_shm, read_info, read_now_ns
 
 BYSTANDER_POLL_S = 0.0005   # how often a bystander looks at the clock while it waits (wall)
-EVENT_STEP_S = 0.01         # a participant waiting on a threading.Event looks at it this often (simulated)
+EVENT_STEP_S = 0.05         # a participant waiting on a threading.Event looks at it this often (simulated)
 
 
 class LockstepError(RuntimeError):
@@ -194,11 +194,8 @@ class LockstepClock:
             if end is not None and now >= end:
                 return False
             if c is not None and self._lost_at is None:
-                # half a step off the step's grid: another loop of this process on the 10 ms grid
-                # (the setpoint loop) and this waiter never run at one instant in either order
                 step = int(EVENT_STEP_S * 1e9)
-                nxt = ((now - step // 2) // step + 1) * step + step // 2
-                self._sleep_until(c, nxt if end is None else min(end, nxt))
+                self._sleep_until(c, now + step if end is None else min(end, now + step))
             else:
                 event.wait(BYSTANDER_POLL_S)
         return True

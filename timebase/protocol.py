@@ -8,6 +8,7 @@ import json
 import mmap
 import os
 import struct
+import time
 from pathlib import Path
 
 INFO_FILE = "clock.json"        # written by the master when it is ready: {"socket", "shm", "rate", "pid"}
@@ -38,15 +39,17 @@ def write_shm(mm: mmap.mmap, seq: int, now_ns: int, sim0_ns: int, wall0_ns: int,
 
 
 def read_now_ns(mm: mmap.mmap) -> int:
-    """The clock's instant, consistent under the seqlock."""
+    """The clock's instant, consistent under the seqlock. A writer preempted inside its few
+    instructions (a loaded host) is waited for, yielding the CPU to it: never given up on."""
     unpack = SHM.unpack_from
-    for _ in range(1_000_000):
+    k = 0
+    while True:
         s1, now, _, _, _ = unpack(mm, 0)
-        if s1 & 1:
-            continue
-        if struct.unpack_from("<q", mm, 0)[0] == s1:
+        if not s1 & 1 and struct.unpack_from("<q", mm, 0)[0] == s1:
             return now
-    raise RuntimeError("the lockstep clock's shared memory never settled")
+        k += 1
+        if k > 100:
+            time.sleep(0.0001 if k > 1000 else 0)
 
 
 def open_shm(path: str | Path, create: bool = False) -> mmap.mmap:

@@ -20,16 +20,12 @@ RIG = Path(sys.executable).with_name("rig")
 
 
 def test_review_of_a_rig_move_dry_run_agrees_with_the_rigs_own_tracking(tmp_path):
-    # On a loaded machine the emulated drives' heartbeats can come late and the rig stops itself
-    # (exit 1, "heartbeat lost"): that is the rig's watchdog working, not this test's subject, so
-    # such a run is retried (at most 3 attempts, each in its own folder).
-    for attempt in range(3):
-        out = tmp_path / f"attempt{attempt}"
-        r = subprocess.run([str(RIG), "move", "--dry-run", "--home", "--scenario", str(ROOT / "scenarios/lab-deck.toml"),
-                            "--duration", "2", "--fade", "0.6", "--log-dir", str(out)],
-                           capture_output=True, text=True, timeout=120, cwd=ROOT)
-        if not (r.returncode == 1 and "heartbeat lost" in r.stderr):
-            break
+    # the dry run's rig and emulated drives share one lockstep clock: a loaded machine cannot make
+    # the drives' heartbeats late, so the rig's watchdog has no cause to stop it
+    out = tmp_path / "logs"
+    r = subprocess.run([str(RIG), "move", "--dry-run", "--home", "--scenario", str(ROOT / "scenarios/lab-deck.toml"),
+                        "--duration", "2", "--fade", "0.6", "--log-dir", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     (run_dir,) = [p for p in out.iterdir() if p.is_dir()]
     rv = review_run(run_dir)

@@ -12,7 +12,7 @@ import pytest
 from gcs.flight import FlightSettings
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
-from tests.host_stall import fly_unless_host_stalled
+import timebase
 
 
 # paper-fig6 was an expected failure until the planner kept the rotors clear of the deck
@@ -21,12 +21,12 @@ from tests.host_stall import fly_unless_host_stalled
 @pytest.mark.parametrize("name", ["lab-deck", "paper-fig6"])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
-    # a landing that misses while the host stalls is flown again, once (tests/host_stall.py): on a
-    # loaded host paper-fig6's first plan took 10 s and had no time for the rotor clearance
-    report, truth = fly_unless_host_stalled(lambda i: dry_run(
-        sc, log_dir=tmp_path / f"logs{i}", settings=FlightSettings(max_flight_s=60.0), workdir=tmp_path / f"world{i}"),
-        check=lambda out: _assert_landed_within_the_aims(name, *out))
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
+                            workdir=tmp_path / "world", clock_rate=0.0)
     c = _assert_landed_within_the_aims(name, report, truth)
+    # one simulated clock in lockstep: every period of the setpoint loop is exactly one step
+    assert report.loop["period_ms_max"] == report.loop["period_ms_p50"] == 10.0, report.loop
+    assert report.loop["misses"] == 0 and report.loop["skipped_slots"] == 0, report.loop
     assert truth["armed"] is False
     # the ground station's own touchdown detection agrees with the truth
     assert report.touchdown is not None
@@ -134,31 +134,23 @@ def test_a_stall_of_the_flight_loop_in_the_landing_reads_as_no_model_error(tmp_p
     after the stall stays as small as before it. Stepped one period per tick whatever the time,
     the model fell 70 ms behind the vehicle there (centimetres at the landing's speed) and the
     gains adapted on that, which took the vehicle off the plan (controller/test_tracking.py)."""
-    import time
     sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    box = {}
 
-    def attempt(i):
-        box = {}
+    def on_flight(flight):
+        snapshot = flight.mocap.snapshot
 
-        def on_flight(flight):
-            snapshot = flight.mocap.snapshot
+        def stalling_snapshot():
+            if "t_ns" not in box and flight.phase == "execute" and timebase.monotonic_ns() - flight.phase_t_ns > 8e8:
+                box["t_ns"] = timebase.monotonic_ns()
+                timebase.sleep(0.08)        # 80 ms of the dry run's clock: the world goes on meanwhile
+            return snapshot()
+        flight.mocap.snapshot = stalling_snapshot
 
-            def stalling_snapshot():
-                if "t_ns" not in box and flight.phase == "execute" and time.monotonic_ns() - flight.phase_t_ns > 8e8:
-                    box["t_ns"] = time.monotonic_ns()
-                    time.sleep(0.08)
-                return snapshot()
-            flight.mocap.snapshot = stalling_snapshot
-
-        report, truth = dry_run(sc, log_dir=tmp_path / f"logs{i}", settings=FlightSettings(max_flight_s=60.0),
-                                workdir=tmp_path / f"world{i}", on_flight=on_flight)
-        return report, truth, box
-
-    def check(out):
-        report, _, box = out
-        assert "t_ns" in box, f"the stall was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
-
-    report, truth, box = fly_unless_host_stalled(attempt, None, check=check)
+    # the first plan asked 7 s ahead (13 s by default): a shorter run, the same landing
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0, first_plan_lead_s=7.0),
+                            workdir=tmp_path / "world", on_flight=on_flight, clock_rate=0.0)
+    assert "t_ns" in box, f"the stall was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
     assert report.outcome == "landed", report.outcome
     sp, rows = _controller_log(report.run_dir)
     t0 = box["t_ns"]

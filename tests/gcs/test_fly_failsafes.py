@@ -6,7 +6,6 @@ monotonic stamps and the log's /events.
 """
 
 import json
-import time
 
 import pytest
 from mcap.reader import make_reader
@@ -15,7 +14,12 @@ from gcs.flight import FlightSettings
 from gcs.flight_logic import FailsafeLimits
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
-from tests.host_stall import fly_unless_host_stalled
+import timebase
+
+
+# the first plan of the flights that land asked 7 s ahead (13 s by default, room for two 6 s
+# solves; lab-deck's cold solve takes 2-3 s of CPU, its latency on the lockstep clock): shorter runs
+LEAD_S = 7.0
 
 
 @pytest.fixture(scope="module")
@@ -32,35 +36,31 @@ def _events(run_dir):
     return out
 
 
-def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3, expect=None, took=None):
-    """One dry run with ``inject`` called from the flight's main thread; flown again once only if
-    the host stalled during it and it ended on another stall-type failsafe than ``expect``, or its
-    reaction time from the injection was outside ``took`` = (lo, hi) s (tests/host_stall)."""
-    def attempt(i):
-        box = {}
+def _fly(lab, tmp_path, settings, inject=None, settle_s=0.3, expect=None, took=None, on_flight=None):
+    """One dry run (lockstep, as fast as the CPU allows) with ``inject`` called from the flight's
+    main thread (4 times a second of the run's clock); checks that the fault was injected and that
+    the failsafe ``expect`` took ``took`` = (lo, hi) s of the run's clock after it."""
+    box = {}
 
-        def on_world(world):
-            box["world"] = world
+    def on_world(world):
+        box["world"] = world
 
-        def on_wait(flight):
-            box["flight"] = flight
-            if inject is not None and "t_ns" not in box:
-                if inject(flight, box["world"]):
-                    box["t_ns"] = time.monotonic_ns()
+    def on_wait(flight):
+        box["flight"] = flight
+        if inject is not None and "t_ns" not in box:
+            t_ns = timebase.monotonic_ns()     # before: the world goes on while a kill is reaped
+            if inject(flight, box["world"]):
+                box["t_ns"] = t_ns
 
-        report, truth = dry_run(lab, log_dir=tmp_path / f"logs{i}", settings=settings, workdir=tmp_path / f"world{i}",
-                                on_world=on_world, on_wait=on_wait, settle_s=settle_s)
-        return report, truth, box
-
-    def check(out):
-        report, _, box = out
-        # a flight that ended before the fault could be injected (once in CI: the hover was never
-        # seen) tested nothing; across a host stall it is flown again, otherwise it fails here
-        assert inject is None or "t_ns" in box, \
-            f"the fault was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
-        if took is not None and report.failsafe is not None and report.failsafe[0] == expect and "t_ns" in box:
-            assert took[0] <= _after(box) <= took[1], f"reaction {_after(box):.3f} s outside {took}"
-    return fly_unless_host_stalled(attempt, expect, check=check)
+    report, truth = dry_run(lab, log_dir=tmp_path / "logs", settings=settings, workdir=tmp_path / "world",
+                            on_world=on_world, on_wait=on_wait, settle_s=settle_s, clock_rate=0.0,
+                            on_flight=on_flight)
+    # a flight that ended before the fault could be injected tested nothing
+    assert inject is None or "t_ns" in box, \
+        f"the fault was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
+    if took is not None and report.failsafe is not None and report.failsafe[0] == expect:
+        assert took[0] <= _after(box) <= took[1], f"reaction {_after(box):.3f} s outside {took}"
+    return report, truth, box
 
 
 def _first(ev, kind):
@@ -180,36 +180,53 @@ def test_planner_process_dies(lab, tmp_path):
     assert "AUTO.LAND" in _modes(truth)
 
 
-def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path):
-    # the planner process frozen mid-request (SIGSTOP: a solve stuck inside one IPOPT iteration,
-    # where its wall-time bound is not looked at); the flight restarts it and lands
-    import os
-    import signal
+class StuckGuess:
+    """A plan guess any of whose fields takes for ever to read: the solve given it computes and
+    never answers, as one stuck inside an IPOPT iteration, where its wall-time bound is not looked
+    at (a pathological factorisation once took 206 s for 35 iterations). Bounded: 120 s of wall time."""
 
-    def inject(flight, world):
-        if flight.phase == "hover" and flight.planner.in_flight > 0:
-            os.kill(flight.planner._proc.pid, signal.SIGSTOP)
-            return True
-    # The stuck limit must be above what a restarted planner needs: its NLP rebuilt (1.6 s) and a
-    # slow cold solve (2 guesses x 6 s); answers came 2.7-10.2 s after a restart, and at 13 s one
-    # clean-clone run restarted it a second time. The first-plan limit leaves the restarted planner
-    # that long after the restart (it runs from the first request).
-    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=15.0,
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        import time
+        end = time.monotonic() + 120.0
+        while time.monotonic() < end:
+            pass
+        raise RuntimeError("StuckGuess: 120 s")
+
+
+def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path):
+    # The first request in the hover gets a guess that never finishes reading: the solve keeps a core
+    # busy and does not answer. On the lockstep clock it takes the simulated time of the CPU time it
+    # burns (a stopped process would stop the clock instead, and nothing could time out). The flight
+    # restarts the planner after planner_stuck_s and lands. The limit must be above what a restarted
+    # planner needs: its NLP rebuilt (1.6 s) and a slow cold solve (2 guesses x 6 s).
+    from dataclasses import replace
+    box = {}
+
+    def on_flight(flight):
+        submit = flight.planner.submit
+
+        def stuck_once(req):
+            if "t_ns" not in box and flight.phase == "hover":
+                box["t_ns"] = timebase.monotonic_ns()
+                req = replace(req, guess=StuckGuess())
+            submit(req)
+        flight.planner.submit = stuck_once
+
+    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=15.0, first_plan_lead_s=LEAD_S,
                        limits=FailsafeLimits(first_plan_timeout_s=45.0))
-    report, truth, box = _fly(lab, tmp_path, s, inject)
-    assert "t_ns" in box
+    report, truth, _ = _fly(lab, tmp_path, s, on_flight=on_flight)
+    assert "t_ns" in box, f"no request was made stuck: the flight ended {report.outcome!r}"
     ev = _events(report.run_dir)
     t_restart = _first(ev, "planner_restart")
-    # the request was at most 0.25 s old when frozen (on_wait runs at 4 Hz); the supervisor looks every 50 ms
-    assert s.planner_stuck_s - 0.25 <= (t_restart - box["t_ns"]) * 1e-9 <= s.planner_stuck_s + 0.15
-    assert box["flight"].planner.restarts == 1
-    # the restarted planner answers: a solved plan after the restart, and no planner failsafe. (The
-    # landing itself is the dry-run test's; once, in a clean-clone run, a 0.22 s stall of the whole
-    # machine ended this 60 s flight on mocap-stale after the restarted planner had been asked.)
+    # busy from the request on; the supervisor looks every 50 ms of the run's clock
+    assert s.planner_stuck_s <= (t_restart - box["t_ns"]) * 1e-9 <= s.planner_stuck_s + 0.06
+    assert report.failsafe is None, report.failsafe
+    assert report.outcome == "landed", report.outcome
     solved_after = [d for topic, t, d in ev if topic == "/events" and d["kind"] == "replan"
                     and t > t_restart and d.get("status") == "solved"]
     assert solved_after, "no plan solved after the restart"
-    assert report.failsafe is None or report.failsafe[0] not in ("planner_failed", "planner_late"), report.failsafe
 
 
 def test_planner_late(lab, tmp_path):
@@ -225,7 +242,7 @@ def test_planner_late(lab, tmp_path):
 
 
 def test_tracking_error_aborts_the_landing(lab, tmp_path):
-    s = FlightSettings(max_flight_s=60.0, limits=FailsafeLimits(tracking_error_max_m=0.004))
+    s = FlightSettings(max_flight_s=60.0, first_plan_lead_s=LEAD_S, limits=FailsafeLimits(tracking_error_max_m=0.004))
     report, truth, box = _fly(lab, tmp_path, s, expect="tracking_error")
     assert report.failsafe[0] == "tracking_error", report.failsafe
     ev = _events(report.run_dir)

@@ -9,8 +9,6 @@ from __future__ import annotations
 import struct
 import threading
 import time
-import uuid
-import warnings
 
 import can
 import numpy as np
@@ -25,8 +23,8 @@ from rig.limits import RigLimitError
 from rig.profile import scenario_profile
 from rig.rig import Rig, RigError
 from rig.stream import loop_stats, stream_profile, tracking_errors
-from sim.host_stall import HostStallWitness
-from sim.rig_emulator import SoftwareRig
+import timebase
+from rig.app import open_rig
 
 RPDO_CW_QUICK_STOP = 0x0002
 
@@ -367,26 +365,11 @@ def test_lab_deck_motion_is_tracked_within_the_stated_error(cfg, lab_profile):
     """Stated error: measured on SYNC k against the command of period k-1 (the CSP pipeline),
     at most the deck's motion in one control period at its peak speed, RMS a quarter of it.
 
-    The statement is for a loop that keeps its period. When the host stalls, the loop slips (it
-    holds the target), the drives brake to it and must accelerate again: 2-6 x the bound for a few
-    periods after a 35-90 ms stall, in 5 of 32 runs on this VM, and once a drive heartbeat 0.157 s old
-    stopped the stream (limit 0.15 s). Such a run is streamed again, once, with a warning."""
+    The statement is for a loop that keeps its period: the rig and the emulated drives run on one
+    lockstep clock (the dry run's, rig.app.open_rig), so the host's stalls cannot make it slip."""
     prof = lab_profile(6.0)
     T = cfg.timing.control_period_s
     bound = np.max(np.abs(np.diff(prof.poses, axis=0)), axis=0)    # peak speed x one period (m, rad)
-
-    def attempt():
-        # a rig of its own each time: a stopped rig stays latched (its watchdog is the point)
-        ch = f"test-rig-{uuid.uuid4().hex}"
-        sr = SoftwareRig(cfg, ch).start()
-        try:
-            with Rig(cfg, CanBus(BusSettings("virtual", ch)).open()) as r:
-                _prepare(r, prof)
-                res = stream_profile(r, prof)
-                time.sleep(0.1)
-                return res, sr.deck_pose()
-        finally:
-            sr.close()
 
     def check(res, end):
         assert res.completed and res.stop_reason is None, res.stop_reason
@@ -400,17 +383,14 @@ def test_lab_deck_motion_is_tracked_within_the_stated_error(cfg, lab_profile):
         assert abs(end.heave_m - cfg.neutral_heave_m) <= cfg.heave.position_tolerance
         assert rotation_angle_between(deck_rotation(end.roll_rad, end.pitch_rad), np.eye(3)) <= cfg.roll.position_tolerance
 
-    with HostStallWitness(0.06) as w:
-        res, end = attempt()
-    try:
-        check(res, end)
-    except AssertionError as exc:
-        if not (res.slipped_periods or w.stalls):
-            raise
-        worst = max((g for _, g in w.stalls), default=0.0)
-        warnings.warn(f"rig stream failed {str(exc).splitlines()[0]!r} after {res.slipped_periods} slipped "
-                      f"period(s), host stall {worst * 1e3:.0f} ms: streamed again")
-        check(*attempt())
+    with open_rig(cfg, cfg.bus, True) as r:
+        _prepare(r, prof)
+        with timebase.participant("test-stream"):
+            res = stream_profile(r, prof)
+            timebase.sleep(0.1)
+        end = r.software_rig.deck_pose()
+    assert res.slipped_periods == 0
+    check(res, end)
 
 
 def test_a_profile_not_starting_at_the_rig_pose_is_refused(rig, lab_profile, monitor):

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import timebase
+
 from gcs import frames
 from gcs.mocap import MocapClient, MocapConfig
 from planner.scenario import load_scenario, scenarios_dir
@@ -347,7 +349,7 @@ def test_landing_on_the_rigs_deck_is_reported_and_the_vehicle_rides_it_then_kill
                 assert len(w.read_vehicle_report()["contacts"]) == 1   # it rode the deck, no bounce
             w.kill("mocap")
             assert w.alive() == {"mocap": False, "vehicle": True, "rig": True}
-            assert _wait(lambda: mc.snapshot().is_stale("vehicle", time.monotonic_ns()), 2.0)
+            assert _wait(lambda: mc.snapshot().is_stale("vehicle", timebase.monotonic_ns()), 2.0)
             w.kill("vehicle")
             assert not w.alive()["vehicle"]
             assert w.read_vehicle_report()["contacts"][0]["surface"] == "deck"   # the touchdown report stays
@@ -402,11 +404,13 @@ def test_a_process_that_cannot_start_is_one_line(lab_deck, tmp_path):
         DryRunWorld(lab_deck, workdir=tmp_path, flavour="inav")
 
 
+@pytest.mark.exclusive       # free-running: another test's load beside it is a stall it would report
 def test_the_vehicle_reports_its_own_loop_standing_still(lab_deck, tmp_path):
-    """SIGSTOP (what a starved or stalled host does to one process) for 0.3 s: the software
-    vehicle's report lists one stand-still of about that long (shorter ones would be this shared
-    machine's own)."""
-    w = DryRunWorld(lab_deck, workdir=tmp_path)
+    """SIGSTOP (what a starved or stalled host does to one process) for 0.3 s of a free-running
+    world (on the lockstep clock a stopped process stops the clock, and there is no stand-still to
+    see): the software vehicle's report lists one stand-still of about that long (shorter ones
+    would be this shared machine's own)."""
+    w = DryRunWorld(lab_deck, workdir=tmp_path, clock_rate=None)
     ep = w.start()
     try:
         time.sleep(0.5)
