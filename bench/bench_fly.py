@@ -55,7 +55,8 @@ def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = N
     with tempfile.TemporaryDirectory() as tmp, HostStallWitness() as witness:
         rep, truth = dry_run(sc, log_dir=Path(keep_dir or tmp) / "logs", workdir=Path(tmp) / "world",
                              settings=FlightSettings(hover_min_s=hover_s, max_flight_s=hover_s + 60.0,
-                                                     loop_rt_priority=rt_priority))
+                                                     loop_rt_priority=rt_priority),
+                             clock_rate=None)   # free-running: this bench measures the loop's wall-clock timing
         ev, flight_replans = _run_figures(rep.run_dir)
         loop = dict(rep.loop)
     solves = [e["solve_time_s"] for e in ev if e.get("status") == "solved" and e.get("solve_time_s")]

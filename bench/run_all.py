@@ -16,7 +16,7 @@ import time
 
 BENCHES = ("bench_planner", "bench_phases", "bench_replan", "bench_vehicle", "bench_latency", "bench_loop_gap",
            "bench_touchdown", "bench_catch_up", "bench_link", "bench_mocap", "bench_rig", "bench_deck_jitter",
-           "bench_flightlog", "bench_fly")
+           "bench_flightlog", "bench_fly", "bench_lockstep")
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,158 @@
+"""The lockstep clock: what a round costs, and dry runs on it against free-running ones.
+
+    .venv/bin/python -m bench.bench_lockstep [--runs 2] [--scenarios lab-deck paper-fig6] [--busy 0|2]
+                                             [--rounds 20000] [--no-write]
+
+1. **Rounds**: k participant threads of one process (1, 4, 8), each waking every 1 ms of the clock
+   at rate 0 (as fast as possible): wall microseconds per round and per participant wake-up.
+2. **Dry runs**: ``land fly --dry-run`` of each scenario on the lockstep clock at rate 0 and
+   free-running (the host's clock, real time), the variants alternating run by run. Per run: the
+   outcome, any failsafe, the first deck contact (truth: cm from the centre, m/s along the normal,
+   deg), the setpoint loop's periods on the flight's clock (p50 / max, misses over 15 ms), the wall
+   time of the whole dry run and the clock's speed (simulated s per wall s, its master's report).
+   ``--busy 2`` runs two CPU burners beside each dry run (nice -10, 0.3 s on, 0.2 s off, as the
+   tests do). Medians over ``--runs``.
+
+The tables replace the "Lockstep clock" section of bench/RESULTS.md (``--no-write``: print only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+BEGIN, END = "<!-- ==== lockstep (bench_lockstep) ==== -->", "<!-- ==== end lockstep ==== -->"
+
+
+def rounds(k: int, n: int) -> dict:
+    from timebase.lockstep import MasterProcess
+    with tempfile.TemporaryDirectory() as d, MasterProcess(Path(d) / "clock", rate=0.0) as m:
+        clock = m.clock
+
+        def loop():
+            with clock.participant("p"):
+                t = (clock.monotonic_ns() // 1_000_000 + 1) * 1_000_000
+                for _ in range(n):
+                    clock.sleep_until_ns(t)
+                    t += 1_000_000
+        th = [threading.Thread(target=loop) for _ in range(k)]
+        w0 = time.perf_counter()
+        for t in th:
+            t.start()
+        for t in th:
+            t.join()
+        wall = time.perf_counter() - w0
+    return {"participants": k, "rounds": n, "us_per_round": 1e6 * wall / n, "us_per_wake": 1e6 * wall / (n * k)}
+
+
+_BURNER = """
+import os, sys, time
+try:
+    os.nice(-10)
+except OSError:
+    pass
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    t = time.monotonic() + 0.3
+    while time.monotonic() < t:
+        pass
+    time.sleep(0.2)
+"""
+
+
+def dry(scenario: str, clock_rate, busy: int) -> dict:
+    import json
+    from gcs.flight import FlightSettings
+    from gcs.fly import dry_run
+    from planner.scenario import load_scenario, scenarios_dir
+    sc = load_scenario(scenarios_dir() / f"{scenario}.toml")
+    burners = [subprocess.Popen([sys.executable, "-c", _BURNER, "600"]) for _ in range(busy)]
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            w0 = time.perf_counter()
+            rep, truth = dry_run(sc, log_dir=Path(tmp) / "logs", workdir=Path(tmp) / "world",
+                                 settings=FlightSettings(max_flight_s=60.0), clock_rate=clock_rate)
+            wall = time.perf_counter() - w0
+            summary = json.loads((rep.run_dir / "summary.json").read_text())
+    finally:
+        for p in burners:
+            p.kill()
+            p.wait()
+    deck = [c for c in truth.get("contacts", []) if c["surface"] == "deck"]
+    c = deck[0] if deck else None
+    clock = summary.get("clock", {})
+    return {"scenario": scenario, "clock": "free-running" if clock_rate is None else f"lockstep x{clock_rate:g}",
+            "outcome": rep.outcome, "failsafe": rep.failsafe[0] if rep.failsafe else None,
+            "cm": None if c is None else 100 * c["position_error_plane_m"],
+            "mps": None if c is None else c["relative_normal_speed_mps"],
+            "deg": None if c is None else math.degrees(c["attitude_error_rad"]),
+            "p50_ms": rep.loop.get("period_ms_p50"), "max_ms": rep.loop.get("period_ms_max"),
+            "misses": rep.loop.get("misses"), "wall_s": wall, "speed": clock.get("speed")}
+
+
+def _med(rows, key):
+    v = [r[key] for r in rows if r[key] is not None]
+    return statistics.median(v) if v else None
+
+
+def _f(x, fmt):
+    return "-" if x is None else format(x, fmt)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--scenarios", nargs="+", default=["lab-deck", "paper-fig6"])
+    ap.add_argument("--busy", type=int, default=0, choices=(0, 1, 2, 3, 4))
+    ap.add_argument("--rounds", type=int, default=20000)
+    ap.add_argument("--no-write", action="store_true")
+    a = ap.parse_args(argv)
+    if a.runs < 1 or a.rounds < 100:
+        ap.error("--runs must be >= 1 and --rounds >= 100")
+    out = [BEGIN, "## Lockstep clock (bench_lockstep)", "",
+           f"`python -m bench.bench_lockstep --runs {a.runs} --busy {a.busy}` on the 2-core machine "
+           f"(timebase.lockstep; the dry run's processes all on one simulated clock).", "",
+           "| participants | µs per round | µs per wake-up |", "|---|---|---|"]
+    for k in (1, 4, 8):
+        r = rounds(k, a.rounds // k)
+        print(r, flush=True)
+        out.append(f"| {k} | {r['us_per_round']:.1f} | {r['us_per_wake']:.1f} |")
+    out += ["", "| scenario | clock | landed | failsafes | contact cm | m/s | deg | loop p50 / max ms | misses "
+            "| wall s | clock speed |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for sc in a.scenarios:
+        rows = {0.0: [], None: []}
+        for _ in range(a.runs):
+            for rate in (0.0, None):
+                r = dry(sc, rate, a.busy)
+                print(r, flush=True)
+                rows[rate].append(r)
+        for rate, rs in rows.items():
+            fs = sorted({r["failsafe"] for r in rs if r["failsafe"]})
+            out.append(f"| {sc} | {rs[0]['clock']} | {sum(r['outcome'] == 'landed' for r in rs)}/{len(rs)} | "
+                       f"{', '.join(fs) or '-'} | {_f(_med(rs, 'cm'), '.2f')} | {_f(_med(rs, 'mps'), '+.3f')} | "
+                       f"{_f(_med(rs, 'deg'), '.2f')} | {_f(_med(rs, 'p50_ms'), '.2f')} / {_f(_med(rs, 'max_ms'), '.2f')} | "
+                       f"{_f(_med(rs, 'misses'), '.0f')} | {_f(_med(rs, 'wall_s'), '.0f')} | {_f(_med(rs, 'speed'), '.2f')} |")
+    out += ["", f"Medians over {a.runs} run(s) per row; the rows of one scenario alternated run by run. The clock's "
+            "speed counts the whole run, its teardown included.", END]
+    text = "\n".join(out)
+    print(text)
+    if not a.no_write:
+        old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
+        if BEGIN in old and END in old:
+            new = old[:old.index(BEGIN)] + text + old[old.index(END) + len(END):]
+        else:
+            new = old.rstrip() + "\n\n" + text + "\n"
+        RESULTS.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
