@@ -17,11 +17,6 @@ from planner.scenario import load_scenario, scenarios_dir
 import timebase
 
 
-# the first plan of the flights that land asked 7 s ahead (13 s by default, room for two 6 s
-# solves; lab-deck's cold solve takes 2-3 s of CPU, its latency on the lockstep clock): shorter runs
-LEAD_S = 7.0
-
-
 @pytest.fixture(scope="module")
 def lab():
     return load_scenario(scenarios_dir() / "lab-deck.toml")
@@ -214,7 +209,7 @@ def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path
             submit(req)
         flight.planner.submit = stuck_once
 
-    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=15.0, first_plan_lead_s=LEAD_S,
+    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=15.0,
                        limits=FailsafeLimits(first_plan_timeout_s=45.0))
     report, truth, _ = _fly(lab, tmp_path, s, on_flight=on_flight)
     assert "t_ns" in box, f"no request was made stuck: the flight ended {report.outcome!r}"
@@ -242,7 +237,7 @@ def test_planner_late(lab, tmp_path):
 
 
 def test_tracking_error_aborts_the_landing(lab, tmp_path):
-    s = FlightSettings(max_flight_s=60.0, first_plan_lead_s=LEAD_S, limits=FailsafeLimits(tracking_error_max_m=0.004))
+    s = FlightSettings(max_flight_s=60.0, limits=FailsafeLimits(tracking_error_max_m=0.004))
     report, truth, box = _fly(lab, tmp_path, s, expect="tracking_error")
     assert report.failsafe[0] == "tracking_error", report.failsafe
     ev = _events(report.run_dir)

@@ -23,9 +23,7 @@ from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
 
 STOP_S = 0.5
-# the first plan asked 7 s ahead (13 s by default, room for two 6 s solves; lab-deck's cold solve
-# takes 2-3 s of CPU, which is its latency on the lockstep clock): shorter flights
-SETTINGS = FlightSettings(max_flight_s=60.0, first_plan_lead_s=7.0)
+SETTINGS = FlightSettings(max_flight_s=60.0)
 
 
 @pytest.fixture(scope="module")

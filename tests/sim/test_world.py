@@ -42,12 +42,14 @@ def lab_deck():
 
 
 def _wait(pred, timeout_s: float, every_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    """Poll ``pred`` for ``timeout_s`` of the world's clock (a lockstep world's while one runs: a
+    loaded host slows it, and the wait with it)."""
+    deadline = timebase.monotonic() + timeout_s
+    while timebase.monotonic() < deadline:
         v = pred()
         if v:
             return v
-        time.sleep(every_s)
+        timebase.sleep(every_s)
     return pred()
 
 
