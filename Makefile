@@ -16,12 +16,10 @@ demo: $(STAMP)
 	$(VENV)/bin/land plan --scenario scenarios/paper-fig6.toml --out out/paper-fig6.csv --plot out/
 	$(VENV)/bin/land fly --dry-run --no-dashboard
 
-# Two workers (one a core): the dry runs keep one lockstep clock each, so a loaded host changes
-# their wall time and never their outcome; a test module stays on one worker (its fixtures).
-# Then, alone, the tests that load the host on purpose or measure its stalls.
+# One process: the dry runs keep a lockstep clock each and do not mind a loaded host, but the
+# tests marked exclusive (real time, or loading the host on purpose) still do
 test: $(STAMP)
-	$(PY) -m pytest -n 2 --dist loadfile -m "not exclusive"
-	$(PY) -m pytest -m exclusive
+	$(PY) -m pytest
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all

@@ -23,7 +23,7 @@ import numpy as np
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from rig.bus import CanBus
-from rig.cia402 import decode_state
+from rig.cia402 import decode_state, timebase_sdo_timeout
 from rig.config import BusSettings, RigConfig, default_eds_path
 from rig.drive import DriveStatus
 from rig.kinematics import DeckPose
@@ -112,6 +112,7 @@ def _probe(cfg: RigConfig, cb: CanBus, *, quick_stop: bool = False) -> list[Driv
     nodes = []
     for ax in cfg.axes:
         node = canopen.RemoteNode(ax.node_id, ax.eds or str(default_eds_path()))
+        timebase_sdo_timeout(node)
         cb.network.add_node(node)
         nodes.append(node)
     t_start = timebase.monotonic_ns()

@@ -66,6 +66,14 @@ def decode_state(statusword: int) -> str:
     return f"UNKNOWN 0x{sw:04X}"
 
 
+def timebase_sdo_timeout(node) -> None:
+    """On a lockstep clock an SDO answer comes at the instant of its request, however long that
+    takes the host: canopen's 0.3 s of wall time for it (SdoClient.RESPONSE_TIMEOUT) is then the
+    host's speed, not the drive's, and is raised to 10 s. On hardware it stays canopen's."""
+    if timebase.clock().lockstep:
+        node.sdo.RESPONSE_TIMEOUT = 10.0
+
+
 class CiA402Drive(Drive):
     """One CiA 402 drive on a canopen Network."""
 
@@ -78,6 +86,7 @@ class CiA402Drive(Drive):
         self.clock_ns = clock_ns
         self.network = network
         self.node = canopen.RemoteNode(axis.node_id, axis.eds or str(default_eds_path()))
+        timebase_sdo_timeout(self.node)
         network.add_node(self.node)
         self._lock = threading.Lock()          # RPDO content and sending
         self._cond = threading.Condition()     # TPDO arrivals

@@ -86,6 +86,7 @@ def test_a_world_process_stopped_in_the_landing_changes_nothing_in_lockstep(lab,
     _assert_the_flight_did_not_see_it(report, truth)
 
 
+@pytest.mark.exclusive       # free-running: another test's load beside it could end it before the stop
 def test_the_same_stop_free_running_trips_a_watchdog(lab, tmp_path):
     report, truth, box = _fly(lab, tmp_path, _stop_mocap_in_the_landing, clock_rate=None)
     # stopped in the landing, mocap goes stale after 0.2 s; on a loaded host a free-running flight

@@ -16,6 +16,7 @@ from sim.mavlink_vehicle import EndpointConfig, PX4_MAIN, run_sim_vehicle
 from tests.sim.test_mavlink_vehicle import Client, M
 
 
+@pytest.mark.exclusive       # real time: another test's load beside it is in its tracking error
 @pytest.mark.parametrize("mode", ["attitude", "rates"])
 def test_controller_takes_off_and_holds_over_mavlink(mode):
     sc = load_scenario(scenarios_dir() / "lab-deck.toml")
