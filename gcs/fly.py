@@ -268,7 +268,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         while th.is_alive():
             try:
                 # a quarter of a second of the flight's clock (a dry run's may run faster or slower)
-                timebase.wait_until(lambda: not th.is_alive(), 0.25, step_s=0.005)
+                timebase.join_for(th, 0.25)
                 if on_wait is not None:
                     on_wait(flight)
             except KeyboardInterrupt:

@@ -55,6 +55,10 @@ class HostClock:
         except (OSError, ValueError):
             return []
 
+    @staticmethod
+    def join_for(thread: threading.Thread, timeout_s: float) -> None:
+        thread.join(timeout_s)
+
     def enroll(self, name: str) -> bool:
         return False
 
@@ -162,6 +166,11 @@ def join(thread: threading.Thread, timeout_s: float | None = None) -> None:
     thread being joined can reach the instant it stops at."""
     with _clock.released():
         thread.join(timeout_s)
+
+
+def join_for(thread: threading.Thread, timeout_s: float) -> None:
+    """Wait until ``thread`` ends or ``timeout_s`` of this clock passed (a dashboard's cadence)."""
+    _clock.join_for(thread, timeout_s)
 
 
 def enroll(name: str) -> bool:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from timebase.protocol import GO, HELLO, MSG, NEVER, RELEASE, SLEEP, SHM, open_shm, read_info, read_now_ns
 
-BYSTANDER_POLL_S = 0.0005   # how often a bystander looks at the clock while it waits (wall)
+BYSTANDER_POLL_S = 0.002    # how often, at most, a bystander looks at the clock while it waits (wall)
 EVENT_STEP_S = 0.05         # a participant waiting on a threading.Event looks at it this often (simulated)
 
 
@@ -180,8 +180,11 @@ class LockstepClock:
         if c is not None:
             self._sleep_until(c, t_ns)
             return
-        while self.monotonic_ns() < t_ns:
-            _time.sleep(BYSTANDER_POLL_S if self._lost_at is None else max(0.0, (t_ns - self.monotonic_ns()) * 1e-9))
+        while True:
+            left_s = (t_ns - self.monotonic_ns()) * 1e-9
+            if left_s <= 0:
+                return
+            _time.sleep(min(BYSTANDER_POLL_S, left_s) if self._lost_at is None else left_s)
 
     def sleep(self, seconds: float) -> None:
         self.sleep_until_ns(self.monotonic_ns() + _ns(seconds))
@@ -199,6 +202,16 @@ class LockstepClock:
             else:
                 event.wait(BYSTANDER_POLL_S)
         return True
+
+    def join_for(self, thread: threading.Thread, timeout_s: float) -> None:
+        """Wait until ``thread`` ends or ``timeout_s`` of this clock passed."""
+        end = self.monotonic_ns() + _ns(timeout_s)
+        while thread.is_alive() and self.monotonic_ns() < end:
+            if self._conn() is not None:
+                with self.released():
+                    thread.join(BYSTANDER_POLL_S)
+            else:
+                thread.join(BYSTANDER_POLL_S)
 
     def wait_readable(self, socks, timeout_s: float | None) -> list:
         socks = list(socks)
