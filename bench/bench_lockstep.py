@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -53,28 +52,14 @@ def rounds(k: int, n: int) -> dict:
     return {"participants": k, "rounds": n, "us_per_round": 1e6 * wall / n, "us_per_wake": 1e6 * wall / (n * k)}
 
 
-_BURNER = """
-import os, sys, time
-try:
-    os.nice(-10)
-except OSError:
-    pass
-end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
-    t = time.monotonic() + 0.3
-    while time.monotonic() < t:
-        pass
-    time.sleep(0.2)
-"""
-
-
 def dry(scenario: str, clock_rate, busy: int) -> dict:
     import json
     from gcs.flight import FlightSettings
     from gcs.fly import dry_run
     from planner.scenario import load_scenario, scenarios_dir
     sc = load_scenario(scenarios_dir() / f"{scenario}.toml")
-    burners = [subprocess.Popen([sys.executable, "-c", _BURNER, "600"]) for _ in range(busy)]
+    from sim.host_load import start_burners, stop_burners
+    burners = start_burners(busy, seconds=600.0, on_s=0.3, off_s=0.2)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             w0 = time.perf_counter()
@@ -83,9 +68,7 @@ def dry(scenario: str, clock_rate, busy: int) -> dict:
             wall = time.perf_counter() - w0
             summary = json.loads((rep.run_dir / "summary.json").read_text())
     finally:
-        for p in burners:
-            p.kill()
-            p.wait()
+        stop_burners(burners)
     deck = [c for c in truth.get("contacts", []) if c["surface"] == "deck"]
     c = deck[0] if deck else None
     clock = summary.get("clock", {})

@@ -10,8 +10,6 @@ shows that the disturbance bites and that these tests can fail.
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -21,6 +19,7 @@ import timebase
 from gcs.flight import FlightSettings
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
+from sim.host_load import start_burners, stop_burners
 
 STOP_S = 0.5
 SETTINGS = FlightSettings(max_flight_s=60.0)
@@ -96,49 +95,24 @@ def test_the_same_stop_free_running_trips_a_watchdog(lab, tmp_path):
         assert report.failsafe[0] == "mocap_stale", report.failsafe
 
 
-_BURNER = """
-import os, sys, time
-try:
-    os.nice(-10)           # above the dry run's processes: the CPU is taken from them in bursts
-except OSError:
-    pass
-end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
-    t = time.monotonic() + 0.3
-    while time.monotonic() < t:
-        pass
-    time.sleep(0.5)
-"""
-
-
-def _burners(n=2, seconds=300.0):
-    return [subprocess.Popen([sys.executable, "-c", _BURNER, repr(seconds)]) for _ in range(n)]
-
-
-def _stop(procs):
-    for p in procs:
-        p.kill()
-        p.wait(10)
-
-
 @pytest.mark.exclusive
 @pytest.mark.skipif(os.geteuid() != 0, reason="the burners need a negative nice value (root) to take the CPU")
 def test_two_cpu_burners_beside_the_dry_run_change_nothing_in_lockstep(lab, tmp_path):
-    procs = _burners()
+    procs = start_burners()
     try:
         report, truth, _ = _fly(lab, tmp_path)
     finally:
-        _stop(procs)
+        stop_burners(procs)
     _assert_the_flight_did_not_see_it(report, truth)
 
 
 @pytest.mark.exclusive
 @pytest.mark.skipif(os.geteuid() != 0, reason="the burners need a negative nice value (root) to take the CPU")
 def test_the_same_burners_free_running_trip_a_watchdog(lab, tmp_path):
-    procs = _burners()
+    procs = start_burners()
     try:
         report, truth, _ = _fly(lab, tmp_path, clock_rate=None)
     finally:
-        _stop(procs)
+        stop_burners(procs)
     # starved for 0.3 s at a time: mocap goes stale, the rig's watchdog fires, or the planner is late
     assert report.failsafe is not None, (report.outcome, truth.get("contacts"))
