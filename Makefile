@@ -19,7 +19,7 @@ demo: $(STAMP)
 # One process: the dry runs keep a lockstep clock each and do not mind a loaded host, but the
 # tests marked exclusive (real time, or loading the host on purpose) still do
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all
