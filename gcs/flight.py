@@ -45,6 +45,7 @@ import timebase
 # Deck-motion structure the planner is compiled for (terms per surge, sway, heave, roll, pitch, yaw):
 # an estimate with fewer terms is padded, one with more keeps its strongest terms.
 MOTION_STRUCTURE = (1, 1, 2, 2, 2, 1)
+SUPERVISOR_PERIOD_S, SUPERVISOR_PHASE_S = 0.05, 0.0025
 
 
 @dataclass(frozen=True)
@@ -658,7 +659,7 @@ class Flight:
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
                        + (" (warm)" if ans.warm else "") + (" without the rotor clearance" if without else ""),
                        t_mono_ns=now, solve_time_s=ans.solve_time_s, status=ans.status, plan=ans.id,
-                       deck_clearance=ans.deck_clearance)
+                       deck_clearance=ans.deck_clearance, iterations=ans.iterations, measured_s=ans.measured_s)
         if not ans.solved:
             self.replans_failed += 1
             return
@@ -684,18 +685,24 @@ class Flight:
     def supervise(self):
         """Supervisor thread: deck estimate and plan requests, until the flight stops."""
         s = self.s
-        estimator = EstimatorWorker(EstimatorConfig(negligible_position_m=s.negligible_deck_position_m,
-                                                    negligible_angle_rad=s.negligible_deck_angle_rad)).start()
-        try:
-            with timebase.participant("flight-supervisor"):
+        with timebase.participant("flight-supervisor"):   # first: the estimator process starts at this instant
+            estimator = EstimatorWorker(EstimatorConfig(negligible_position_m=s.negligible_deck_position_m,
+                                                        negligible_angle_rad=s.negligible_deck_angle_rad)).start()
+            try:
                 self._supervise(estimator)
-        finally:
-            estimator.close()
+            finally:
+                estimator.close()
 
     def _supervise(self, estimator):
         s = self.s
         last_est = last_req = -math.inf
-        while not timebase.wait_event(self.stop_event, 0.05):
+        # every 50 ms, 2.5 ms off the loop's 10 ms grid: what it hands the loop (plans) is there at
+        # the loop's next tick, never raced within one instant (timebase.Ticker)
+        ticker = timebase.Ticker(SUPERVISOR_PERIOD_S, phase_s=SUPERVISOR_PHASE_S)
+        while not self.stop_event.is_set():
+            ticker.wait()
+            if self.stop_event.is_set():
+                break
             now = self.clock_ns()
             ts = now * 1e-9
             for ans in self.planner.poll():
@@ -841,11 +848,13 @@ class Flight:
     def run(self) -> "Flight":
         """Run the loop and the supervisor until done (blocks). Ctrl-C: :meth:`interrupt` from the caller."""
         from gcs.loop import realtime_priority, run_deadline_loop
+        # in lockstep: on the clock before the supervisor starts, so that it starts at this instant
+        timebase.enroll("flight-loop")
         self.t_start_ns = self.clock_ns()
         self.phase_t_ns = self.t_start_ns
         self.rec.event("phase", "streaming setpoints; OFFBOARD, arming", phase="arming")
         sup = threading.Thread(target=self.supervise, name="flight-supervisor", daemon=True)
-        sup.start()
+        timebase.start(sup)
         lockstep = timebase.clock().lockstep and self.clock_ns is timebase.monotonic_ns
         # after the supervisor has started: a thread (and the estimator process it starts) made
         # from a SCHED_FIFO thread would inherit it, and an estimator fit at real-time priority

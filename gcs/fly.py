@@ -15,6 +15,7 @@ from pathlib import Path
 
 from gcs.flight import Flight, FlightSettings, start_planner
 import timebase
+from timebase.channel import Channel
 
 
 class FlyError(RuntimeError):
@@ -49,12 +50,17 @@ class FlyReport:
 
 
 def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events, stop, moving, moving_since,
-              disturbed) -> None:
+              disturbed, joined) -> None:
     """The rig process: home, go to the profile's start, stream the scenario's motion until the
     profile ends or ``stop`` is set; stop reasons and errors go to ``events`` as (kind, text).
     ``disturbed`` (two shared int64, monotonic ns): the latest interval the deck was off its
-    schedule (a stall and its catch-up), until = 0 while it lasts."""
+    schedule (a stall and its catch-up), until = 0 while it lasts. ``joined`` is set once this
+    process's main thread is on the clock (timebase.enroll; in lockstep the homing then starts at
+    the instant the flight asked for it)."""
     import can
+
+    timebase.enroll("rig-main")
+    joined.set()
 
     from rig.app import open_rig, plan_scenario
     from rig.kinematics import DeckPose
@@ -80,13 +86,13 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
                 with timebase.participant("rig-stream"):
                     box["r"] = stream_profile(rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b))
             th = threading.Thread(target=stream, name="rig-stream", daemon=True)
-            th.start()
+            timebase.start(th)
             while th.is_alive():
-                if stop.wait(0.05):
+                if timebase.wait_event(stop, 0.05):
                     stopping.set()
                     rig.stop("flight finished")
                     break
-            th.join(3.0)
+            timebase.join(th, 3.0)
             r = box.get("r")
             if r is not None and not r.completed and not stopping.is_set():
                 events.put(("fault", r.stop_reason or "stream ended"))
@@ -122,19 +128,21 @@ class RigRunner:
         self.rec = recorder
         self._fault: str | None = None
         self.error: str | None = None
-        self._events = ctx.Queue()
+        self._events = Channel(ctx)
         self._stop = ctx.Event()
         self.moving = ctx.Event()
+        self._joined = ctx.Event()
         self._moving_since = ctx.Value("q", 0)
         self._disturbed = ctx.Array("q", 2)     # (since, until) ns of the latest off-schedule interval
         self.done = threading.Event()
         can_log = str(recorder.run_dir / "can.log") if recorder is not None else None
         self._proc = ctx.Process(target=_rig_main, name="rig", daemon=True,
                                  args=(cfg, bus, scenario, duration_s, can_log, self._events, self._stop,
-                                       self.moving, self._moving_since, self._disturbed))
+                                       self.moving, self._moving_since, self._disturbed, self._joined))
 
     def start(self) -> "RigRunner":
         self._proc.start()
+        timebase.hold_until(lambda: self._joined.is_set() or not self._proc.is_alive(), 60.0)
         return self
 
     @property
@@ -177,22 +185,16 @@ class RigRunner:
 
     def stop(self, timeout_s: float = 5.0):
         self._stop.set()
-        self._proc.join(timeout_s)
+        timebase.join(self._proc, timeout_s)
         if self._proc.is_alive():
             self._proc.terminate()
-            self._proc.join(timeout_s)
+            timebase.join(self._proc, timeout_s)
         self._drain()
-        self._events.cancel_join_thread()
         self._events.close()
 
 
 def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
-    end = timebase.monotonic() + timeout_s
-    while timebase.monotonic() < end:
-        if cond():
-            return True
-        timebase.sleep(step_s)
-    return bool(cond())
+    return timebase.wait_until(cond, timeout_s, step_s=step_s)
 
 
 def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),
@@ -264,7 +266,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         gc.freeze()
         # the loop runs in its own thread; this (main) thread takes Ctrl-C and draws the dashboard
         th = threading.Thread(target=flight.run, name="flight-loop", daemon=True)
-        th.start()
+        timebase.start(th)
         while th.is_alive():
             try:
                 # a quarter of a second of the flight's clock (a dry run's may run faster or slower)
@@ -332,7 +334,7 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
         workdir = tmp.name
     try:
         world = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps,
-                            clock_rate=clock_rate)
+                            clock_rate=clock_rate, join_clock=True)
         with world:   # starts the clock and the three processes; stops them on the way out, Ctrl-C included
             if on_world is not None:
                 on_world(world)

@@ -202,7 +202,7 @@ class VehicleLink:
 
     def __init__(self, url: str, *, baud: int = 57600, signing_key: bytes | None = None,
                  source_system: int = 255, source_component: int = 190, clock_ns=timebase.monotonic_ns,
-                 on_message=None, sleep=timebase.sleep, heartbeat_period_s: float = 1.0, keep_statustexts: int = 20):
+                 on_message=None, sleep=timebase.sleep_poll, heartbeat_period_s: float = 1.0, keep_statustexts: int = 20):
         kind, url = parse_link_url(url)
         if signing_key is not None and (not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32):
             found = f"{len(signing_key)} bytes" if isinstance(signing_key, (bytes, bytearray)) else type(signing_key).__name__

@@ -298,7 +298,7 @@ class MocapClient:
             self.connect()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="mocap-rx", daemon=True)
-        self._thread.start()
+        timebase.start(self._thread)
         return self
 
     def close(self) -> None:
@@ -585,7 +585,7 @@ def collect_and_estimate(config: MocapConfig, body: str, window_s: float, timeou
             h = client.history(body)
             if len(h.t_s) > 1 and h.t_s[-1] - h.t_s[0] >= window_s:
                 break
-            timebase.sleep(0.05)
+            timebase.sleep_poll(0.05)
         snap = client.snapshot()
     finally:
         client.close()

@@ -2,13 +2,15 @@
 
 :class:`PlannerWorker` starts a 'spawn' process (a fresh interpreter: no fork of the threads and
 sockets of the ground station) that compiles one NLP and answers :class:`PlanRequest` s with
-:class:`PlanAnswer` s through two queues, warm-starting each solve from the previous one
+:class:`PlanAnswer` s through two channels (timebase.channel), warm-starting each solve from the previous one
 (planner.api.Replanner). Requests are answered in order; :meth:`PlannerWorker.poll` never blocks.
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
+import os
 import queue
 from dataclasses import dataclass
 
@@ -16,6 +18,36 @@ from planner.guess import Guess
 from planner.scenario import Approach, Obstacle, PlatformMotion, StartState, Vehicle
 from planner.trajectory import Trajectory
 import timebase
+from timebase.channel import Channel
+
+# The dry run's stated model of the planner's latency (timebase.computing's charge, in lockstep):
+# what the work costs on a core of its own of a quiet 2-core host, so that a replan is as late in
+# every dry run as in a flight and the run does not depend on how busy the host was. Per solve,
+# SOLVE_OVERHEAD_S + iterations x variables x SOLVE_S_PER_ITERATION_VARIABLE; bench_lockstep
+# measures the CPU time against it.
+SOLVE_S_PER_ITERATION_VARIABLE = 5.0e-6
+SOLVE_OVERHEAD_S = 0.02
+BUILD_S = 1.5                    # compiling one NLP (casadi + IPOPT set-up)
+FIT_S_PER_SAMPLE = 1.0e-4        # the deck-motion fit, per pose of its window
+FIT_OVERHEAD_S = 0.01
+SOLVE_HOLD_S = 13.0              # CPU seconds of one request (2 guesses x 6 s + 1) before a stuck solve lets the clock move
+
+
+def _off_grid(seconds: float) -> float:
+    """Up to the next whole ms, plus 0.5 ms: an answer never lands on an instant of the loops that
+    read it (10 ms and 50 ms grids from the request's instant), where it would race them."""
+    return math.ceil(seconds * 1e3) * 1e-3 + 0.0005
+
+
+def solve_charge_s(iterations: int, variables: int) -> float:
+    """The model's latency of a request that took ``iterations`` IPOPT iterations over an NLP of
+    ``variables`` decision variables (s)."""
+    return _off_grid(SOLVE_OVERHEAD_S + max(0, iterations) * variables * SOLVE_S_PER_ITERATION_VARIABLE)
+
+
+def fit_charge_s(samples: int) -> float:
+    """The model's latency of a deck-motion fit over ``samples`` poses (s)."""
+    return _off_grid(FIT_OVERHEAD_S + samples * FIT_S_PER_SAMPLE)
 
 
 @dataclass(frozen=True)
@@ -40,6 +72,8 @@ class PlanAnswer:
     warm: bool
     trajectory: Trajectory | None
     deck_clearance: bool = False   # the plan keeps the approach's rotor clearance (planner.api.solve_cold)
+    iterations: int = 0            # IPOPT iterations of every solve of the request
+    measured_s: float = float("nan")   # the solve's own time (CPU in lockstep), beside solve_time_s (the model's there)
 
 
 def _background() -> None:
@@ -64,41 +98,70 @@ def flight_solver_options():
     return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=timebase.clock().lockstep)
 
 
-def _serve(requests, answers, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int,
+def _serve(requests, answers, joined, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int,
            approach: Approach | None) -> None:
     _background()
-    # on a lockstep clock a solve takes the simulated time of its CPU time (timebase.computing):
-    # a replan is as late in a dry run as it would be on a core of its own in flight
+    # on a lockstep clock a solve takes the model's simulated time (timebase.computing's charge)
     timebase.enroll("planner")
+    joined.set()
+    lockstep = timebase.clock().lockstep
     try:
         from planner.api import Replanner
-        with timebase.computing("build"):
+        with timebase.computing("build", hold_s=SOLVE_HOLD_S) as work:
             rp = Replanner(vehicle, n, motion_like, n_obstacles, flight_solver_options(), approach=approach)
-        answers.put(("ready", rp.build_time_s))
+            work.charge_s = _off_grid(BUILD_S)
+        answers.put(("ready", work.charge_s if lockstep else rp.build_time_s))
     except Exception as exc:   # a solver that cannot be built: tell the flight, which fails safe
         answers.put(("error", f"{type(exc).__name__}: {exc}"))
         return
+    variables = len(rp.nlp.lbx)
     while True:
-        with timebase.released():
-            req = requests.get()
+        req = requests.get()
         if req is None:
             return
         try:
-            with timebase.computing("solve"):
+            with timebase.computing("solve", hold_s=SOLVE_HOLD_S) as work:
+                it0 = rp.nlp.iterations_total
                 sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm,
                                                   approach_share=req.approach_share, guess=req.guess)
+                work.charge_s = solve_charge_s(rp.nlp.iterations_total - it0, variables)
+            iterations, measured = rp.nlp.iterations_total - it0, secs
+            if lockstep:
+                secs = work.charge_s
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, sol.success, "solved" if sol.success else sol.status,
-                                   secs, warm, traj if sol.success else None, sol.success and sol.clearance))
+                                   secs, warm, traj if sol.success else None, sol.success and sol.clearance,
+                                   iterations, measured))
         except Exception as exc:
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, False, f"{type(exc).__name__}: {exc}", 0.0, False, None))
 
 
+_ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 class _Worker:
-    """A 'spawn' process serving requests from a queue (None ends it) through two queues."""
+    """A 'spawn' process serving requests from a channel (None ends it), answering through another.
+    In lockstep, starting it keeps the clock still until the process has joined it."""
 
     _proc: mp.Process
-    _requests: mp.Queue
-    _answers: mp.Queue
+    _requests: Channel
+    _answers: Channel
+    _joined: object     # a multiprocessing Event: the process has joined the clock
+
+    def _start_process(self) -> None:
+        # one thread of BLAS/OpenMP in the worker: threaded reductions sum in another order each run
+        # (a dry run's solves then differ in their last bits and their iterations), and on two cores
+        # a solve's threads would take the loop's core
+        saved = {k: os.environ.get(k) for k in _ONE_THREAD}
+        os.environ.update(_ONE_THREAD)
+        try:
+            self._proc.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        timebase.hold_until(lambda: self._joined.is_set() or not self._proc.is_alive(), 60.0)
 
     @property
     def alive(self) -> bool:
@@ -109,12 +172,11 @@ class _Worker:
             self._requests.put(None)
         except (OSError, ValueError):
             pass
-        self._proc.join(timeout_s)
+        timebase.join(self._proc, timeout_s)
         if self._proc.is_alive():
             self._proc.terminate()
-            self._proc.join(timeout_s)
+            timebase.join(self._proc, timeout_s)
         for q in (self._requests, self._answers):
-            q.cancel_join_thread()
             q.close()
 
 
@@ -132,17 +194,18 @@ class PlannerWorker(_Worker):
 
     def _make(self) -> None:
         ctx = mp.get_context("spawn")
-        self._requests = ctx.Queue()
-        self._answers = ctx.Queue()
+        self._requests = Channel(ctx)
+        self._answers = Channel(ctx)
+        self._joined = ctx.Event()
         self._proc = ctx.Process(target=_serve, name="planner", daemon=True,
-                                 args=(self._requests, self._answers) + self._args)
+                                 args=(self._requests, self._answers, self._joined) + self._args)
         self.ready = False
         self.in_flight = 0
         self._submitted: dict[int, float] = {}    # request id -> monotonic s when submitted
         self._ready_at: float | None = None        # monotonic s when the solver was built
 
     def start(self) -> "PlannerWorker":
-        self._proc.start()
+        self._start_process()
         return self
 
     def busy_s(self, now_s: float | None = None) -> float:
@@ -158,13 +221,12 @@ class PlannerWorker(_Worker):
         pathological factorisation once took 206 s for 35 iterations under a 15 s bound."""
         self._restarting = True     # `alive` stays true: this is not the planner dying
         self._proc.kill()
-        self._proc.join(2.0)
+        timebase.join(self._proc, 2.0)
         for q in (self._requests, self._answers):
-            q.cancel_join_thread()
             q.close()
         self._make()
         self.restarts += 1
-        self._proc.start()
+        self._start_process()
         self._restarting = False
 
     @property
@@ -176,7 +238,7 @@ class PlannerWorker(_Worker):
         t_end = timebase.monotonic() + timeout_s
         while not self.ready and self.error is None and timebase.monotonic() < t_end and self.alive:
             self.poll()
-            timebase.sleep(0.02)
+            timebase.sleep_poll(0.02)
         return self.ready
 
     def submit(self, req: PlanRequest) -> None:
@@ -207,23 +269,24 @@ class PlannerWorker(_Worker):
 
 
 
-def _estimate_serve(requests, answers, config) -> None:
+def _estimate_serve(requests, answers, joined, config) -> None:
     _background()
     import numpy as np
     from gcs.frames import quat_to_euler
     from gcs.motion_estimator import estimate_motion
-    answers.put(("ready", 0.0))
     timebase.enroll("estimator")
+    joined.set()
+    answers.put(("ready", 0.0))
     while True:
-        with timebase.released():
-            req = requests.get()
+        req = requests.get()
         if req is None:
             return
         rid, t_s, p, q = req
         try:
-            with timebase.computing("fit"):
+            with timebase.computing("fit", hold_s=SOLVE_HOLD_S) as work:
                 eul = np.array([quat_to_euler(x) for x in q])
                 est = estimate_motion(t_s, p, eul, config)
+                work.charge_s = fit_charge_s(len(t_s))
             answers.put((rid, est))
         except Exception as exc:   # noqa: BLE001 - reported, the flight keeps its last estimate
             answers.put((rid, f"{type(exc).__name__}: {exc}"))
@@ -235,15 +298,16 @@ class EstimatorWorker(_Worker):
 
     def __init__(self, config):
         ctx = mp.get_context("spawn")
-        self._requests = ctx.Queue()
-        self._answers = ctx.Queue()
+        self._requests = Channel(ctx)
+        self._answers = Channel(ctx)
+        self._joined = ctx.Event()
         self._proc = ctx.Process(target=_estimate_serve, name="estimator", daemon=True,
-                                 args=(self._requests, self._answers, config))
+                                 args=(self._requests, self._answers, self._joined, config))
         self.busy = False
         self._id = 0
 
     def start(self) -> "EstimatorWorker":
-        self._proc.start()
+        self._start_process()
         return self
 
     def submit(self, t_s, p_world_m, q_world_body) -> None:

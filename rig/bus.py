@@ -122,7 +122,7 @@ class CanBus:
                     ticker.wait()
 
         self._sync_thread = threading.Thread(target=run, name="rig-sync", daemon=True)
-        self._sync_thread.start()
+        timebase.start(self._sync_thread)
 
     def start_gcs_heartbeat(self, period_s: float) -> None:
         """Produce our own heartbeat (node GCS_NODE_ID, state operational) every period_s, for the
@@ -141,7 +141,7 @@ class CanBus:
                     ticker.wait()
 
         self._hb_thread = threading.Thread(target=run, name="rig-gcs-heartbeat", daemon=True)
-        self._hb_thread.start()
+        timebase.start(self._hb_thread)
 
     def stop_gcs_heartbeat(self) -> None:
         if self._hb_thread is not None:

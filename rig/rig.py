@@ -112,11 +112,11 @@ class Rig:
                 d = silent[0]
                 raise RigError(f"{d.name} (node {d.node_id}): no operational heartbeat and status within {wait_s:.2f} s "
                                f"(NMT state {d.nmt_state()})")
-            timebase.sleep(0.01)
+            timebase.sleep_poll(0.01)
         self._connected = True
         self._wd_stop.clear()
         self._wd_thread = threading.Thread(target=self._watchdog, name="rig-watchdog", daemon=True)
-        self._wd_thread.start()
+        timebase.start(self._wd_thread)
         return self
 
     def close(self) -> None:
@@ -276,7 +276,7 @@ class Rig:
                 self._snap(commanded=(pose.heave_m, pose.roll_rad, pose.pitch_rad))
                 if on_progress is not None:
                     on_progress()
-                timebase.sleep(self.cfg.timing.control_period_s)
+                timebase.sleep_poll(self.cfg.timing.control_period_s)
         except DriveError as exc:
             self.stop(str(exc))
             raise RigStopped(f"rig stopped: {self.fault}") from None

@@ -293,7 +293,7 @@ class ClockCyclicSendTask(LimitedDurationCyclicSendTaskABC, ModifiableCyclicTask
         if self.thread is None or not self.thread.is_alive():
             self.thread = threading.Thread(target=self._run, daemon=True,
                                            name=f"cyclic 0x{self.messages[0].arbitration_id:X}")
-            self.thread.start()
+            timebase.start(self.thread)
 
     def _run(self) -> None:
         end_ns = None if not self.duration else timebase.monotonic_ns() + int(self.duration * 1e9)

@@ -532,7 +532,7 @@ class CiA402Emulator:
                     ticker.wait()
                     self.advance()
         self._thread = threading.Thread(target=run, name=f"emu-{self.name}", daemon=True)
-        self._thread.start()
+        timebase.start(self._thread)
 
     def close(self) -> None:
         self._stop.set()

@@ -175,7 +175,7 @@ class NatNetEmulator:
         self.time_origin_s = self.clock()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="natnet-emulator", daemon=True)
-        self._thread.start()
+        timebase.start(self._thread)
         return self
 
     def close(self) -> None:

@@ -54,7 +54,7 @@ class SoftwareRig:
         for d in self.drives.values():
             d.boot()
         self._thread = threading.Thread(target=self._run, name="software-rig", daemon=True)
-        self._thread.start()
+        timebase.start(self._thread)
         return self
 
     def _run(self):

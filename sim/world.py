@@ -540,10 +540,15 @@ class DryRunWorld:
     def __init__(self, scenario, *, workdir: Path, flavour: str = "px4", mass_scale: float = 1.0,
                  wind_mps=(0.0, 0.0, 0.0), mocap: EmulatorConfig = EmulatorConfig(),
                  rig_config: RigConfig | None = None, vehicle_hover_at_m=None, python: str = sys.executable,
-                 clock_rate: float | None = 1.0):
+                 clock_rate: float | None = 1.0, join_clock: bool = False):
         if clock_rate is not None and not clock_rate >= 0.0:
             raise WorldError(f"clock rate {clock_rate!r}: expected >= 0 (0: as fast as possible) or None (free-running)")
         self.clock_rate = None if clock_rate is None else float(clock_rate)
+        # lockstep: the thread that starts the world joins the clock first and holds it until it
+        # waits on it (the ground station's preflight), so the run starts at one instant however
+        # long the host took to start the processes; it leaves in stop()
+        self.join_clock = bool(join_clock)
+        self._joined = False
         self.master = None           # timebase.lockstep.MasterProcess while started (lockstep)
         self.clock_report: dict = {}
         self._session = None
@@ -632,6 +637,8 @@ class DryRunWorld:
                 except LockstepError as exc:
                     raise WorldError(f"the dry run's clock did not start: {exc}") from None
                 self._session = session_cm
+                if self.join_clock:
+                    self._joined = timebase.enroll("dry-run")
             m = self._spawn("mocap", ["--config", _config_json(self.mocap_config)], deadline)
             hover = [] if self.hover_at_m is None else ["--hover-at", ",".join(repr(x) for x in self.hover_at_m)]
             v = self._spawn("vehicle", ["--scenario", str(sc_path), "--rig", str(rig_path),
@@ -673,6 +680,9 @@ class DryRunWorld:
     def stop(self, timeout_s: float = 5.0) -> None:
         """SIGTERM every process (rig, vehicle, mocap), SIGKILL what is left after ``timeout_s``; reaps all."""
         atexit.unregister(self.stop)
+        if self._joined:     # first: the processes see their stop only while the clock moves
+            timebase.leave()
+            self._joined = False
         procs = [self.procs[r] for r in reversed(ROLES) if r in self.procs]
         for p in procs:
             if p.poll() is None:
@@ -743,6 +753,9 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=None, help="EmulatorConfig as JSON (mocap)")
     a = ap.parse_args(argv)
     stop = _Stopper(a.parent_pid)
+    # in lockstep the role's main thread holds the clock while it starts its threads and sockets
+    # (each joins before the clock moves) and is a participant from then on
+    timebase.enroll(a.role)
 
     def ready(info: dict) -> None:
         _write_json(a.ready_file, {"role": a.role, "pid": os.getpid(), **info})

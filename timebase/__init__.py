@@ -24,6 +24,8 @@ import select
 import threading
 import time as _time
 
+from timebase.protocol import Work
+
 ENV = "LAND_CLOCK"
 
 
@@ -62,6 +64,14 @@ class HostClock:
     def enroll(self, name: str) -> bool:
         return False
 
+    @staticmethod
+    def start_thread(thread: threading.Thread, timeout_s: float) -> None:
+        thread.start()
+
+    @staticmethod
+    def hold_until(predicate, timeout_s: float) -> bool:
+        return True
+
     def leave(self) -> None:
         pass
 
@@ -71,8 +81,8 @@ class HostClock:
     def released(self):
         return contextlib.nullcontext()
 
-    def computing(self, name: str = "compute"):
-        return contextlib.nullcontext()
+    def computing(self, name: str = "compute", hold_s: float | None = None):
+        return contextlib.nullcontext(Work())
 
     def describe(self) -> dict:
         return {"kind": "host"}
@@ -152,13 +162,32 @@ def wait_until(predicate, timeout_s: float, *, condition: threading.Condition | 
         with condition:
             return bool(condition.wait_for(predicate, timeout_s))
     end = _clock.monotonic_ns() + int(max(timeout_s, 0.0) * 1e9)
+    step = max(1, int(step_s * 1e9))
     while True:
         if predicate():
             return True
         now = _clock.monotonic_ns()
         if now >= end:
             return bool(predicate())
-        _clock.sleep_until_ns(min(end, now + int(step_s * 1e9)))
+        _clock.sleep_until_ns(min(end, poll_instant(now, step)))
+
+
+POLL_PHASE_NS = 300_000
+
+
+def poll_instant(now_ns: int, step_ns: int) -> int:
+    """The next instant after ``now_ns`` on a ``step_ns`` grid 0.3 ms off the whole milliseconds.
+    In lockstep, input arrives at the instants of the loops that send it (whole ms: SYNCs, setpoints,
+    the vehicle's steps), where a look at state that input changes would race its handling; a poll
+    in between sees it, every run, at the same look."""
+    return ((now_ns - POLL_PHASE_NS) // step_ns + 1) * step_ns + POLL_PHASE_NS
+
+
+def sleep_poll(seconds: float) -> None:
+    """Sleep to the next instant of a ``seconds`` grid 0.3 ms off the whole milliseconds
+    (:func:`poll_instant`): for a loop that looks at state its inputs change (a wait for a drive's
+    status, a heartbeat), which then never races their handling within one lockstep instant."""
+    _clock.sleep_until_ns(poll_instant(_clock.monotonic_ns(), max(1, int(seconds * 1e9))))
 
 
 def join(thread: threading.Thread, timeout_s: float | None = None) -> None:
@@ -171,6 +200,21 @@ def join(thread: threading.Thread, timeout_s: float | None = None) -> None:
 def join_for(thread: threading.Thread, timeout_s: float) -> None:
     """Wait until ``thread`` ends or ``timeout_s`` of this clock passed (a dashboard's cadence)."""
     _clock.join_for(thread, timeout_s)
+
+
+def start(thread: threading.Thread, timeout_s: float = 10.0) -> threading.Thread:
+    """``thread.start()``; in lockstep, when the caller holds the clock, it keeps holding it until the
+    new thread has joined (or ended, or ``timeout_s`` of wall time passed): the instant the thread's
+    loop starts at is then the caller's, not how long the host took to start a thread."""
+    _clock.start_thread(thread, timeout_s)
+    return thread
+
+
+def hold_until(predicate, timeout_s: float = 60.0) -> bool:
+    """In lockstep, wait until ``predicate()`` (a spawned process has joined the clock) without letting
+    the clock move if this thread holds it, bounded by ``timeout_s`` of wall time; the predicate must
+    come true without simulated time passing. On the host clock: True at once (nothing to keep still)."""
+    return _clock.hold_until(predicate, timeout_s)
 
 
 def enroll(name: str) -> bool:
@@ -194,10 +238,12 @@ def released():
     return _clock.released()
 
 
-def computing(name: str = "compute"):
-    """``with computing():`` the work inside takes the simulated time of its thread's CPU time
-    (a solve is as late in a dry run as it would be in flight); nothing on the host clock."""
-    return _clock.computing(name)
+def computing(name: str = "compute", hold_s: float | None = None):
+    """``with computing() as work:`` the work inside takes the simulated time of its thread's CPU
+    time (a solve is as late in a dry run as it would be in flight); nothing on the host clock.
+    With ``hold_s``, the body's ``work.charge_s`` (a stated model of the work's latency) is the
+    simulated time it takes instead, the clock held meanwhile (see LockstepClock.computing)."""
+    return _clock.computing(name, hold_s)
 
 
 def describe() -> dict:

@@ -20,9 +20,11 @@ import threading
 import time as _time
 from pathlib import Path
 
-from timebase.protocol import GO, HELLO, MSG, NEVER, RELEASE, SLEEP, SHM, open_shm, read_info, read_now_ns
+import timebase
+from timebase.protocol import GO, HELLO, MSG, NEVER, RELEASE, SLEEP, SHM, Work, open_shm, read_info, read_now_ns
 
 BYSTANDER_POLL_S = 0.002    # how often, at most, a bystander looks at the clock while it waits (wall)
+JOIN_STEP_NS, JOIN_PHASE_NS = 10_000_000, 5_000_000   # join_for's look at the thread, in a participant
 EVENT_STEP_S = 0.05         # a participant waiting on a threading.Event looks at it this often (simulated)
 
 
@@ -78,6 +80,8 @@ class LockstepClock:
         self._mm = open_shm(info["shm"])
         _, _, self.sim0_ns, self.wall0_ns, _ = SHM.unpack_from(self._mm, 0)
         self._local = threading.local()
+        self._joined = threading.Condition()
+        self._joined_idents: set[int] = set()    # threads of this process that ever joined
         self._lost_at: tuple[int, int] | None = None     # (sim ns, host ns) when the master was lost
 
     # ------------------------------------------------------------ reading
@@ -114,6 +118,9 @@ class LockstepClock:
         self._local.conn = c
         c.sock.send(MSG.pack(HELLO, 0, name.encode()[:48]))
         self._await_go(c)
+        with self._joined:
+            self._joined_idents.add(threading.get_ident())
+            self._joined.notify_all()
         return True
 
     def leave(self) -> None:
@@ -130,6 +137,23 @@ class LockstepClock:
         finally:
             if joined:
                 self.leave()
+
+    def start_thread(self, thread: threading.Thread, timeout_s: float) -> None:
+        """Start ``thread``; a participant caller keeps the clock until it has joined (or ended)."""
+        thread.start()
+        if self._conn() is None:
+            return
+        with self._joined:
+            self._joined.wait_for(lambda: thread.ident in self._joined_idents or not thread.is_alive(), timeout_s)
+
+    def hold_until(self, predicate, timeout_s: float) -> bool:
+        """Wait (wall time, the clock kept still when this thread holds it) until ``predicate()``."""
+        end = _time.monotonic() + timeout_s
+        while not predicate():
+            if _time.monotonic() >= end:
+                return bool(predicate())
+            _time.sleep(0.001)
+        return True
 
     def _lose(self, why: str) -> None:
         if self._lost_at is None:
@@ -197,8 +221,8 @@ class LockstepClock:
             if end is not None and now >= end:
                 return False
             if c is not None and self._lost_at is None:
-                step = int(EVENT_STEP_S * 1e9)
-                self._sleep_until(c, now + step if end is None else min(end, now + step))
+                nxt = timebase.poll_instant(now, int(EVENT_STEP_S * 1e9))
+                self._sleep_until(c, nxt if end is None else min(end, nxt))
             else:
                 event.wait(BYSTANDER_POLL_S)
         return True
@@ -207,9 +231,13 @@ class LockstepClock:
         """Wait until ``thread`` ends or ``timeout_s`` of this clock passed."""
         end = self.monotonic_ns() + _ns(timeout_s)
         while thread.is_alive() and self.monotonic_ns() < end:
-            if self._conn() is not None:
-                with self.released():
-                    thread.join(BYSTANDER_POLL_S)
+            c = self._conn()
+            if c is not None:
+                # a participant looks every 10 ms of the clock, 5 ms off the loops' 10 ms grid, so
+                # what it does when it wakes (a dashboard, a test's fault) never races a loop's tick
+                now = self.monotonic_ns()
+                self._sleep_until(c, min(end, (now - JOIN_PHASE_NS) // JOIN_STEP_NS * JOIN_STEP_NS
+                                         + JOIN_STEP_NS + JOIN_PHASE_NS))
             else:
                 thread.join(BYSTANDER_POLL_S)
 
@@ -262,27 +290,38 @@ class LockstepClock:
                 self._sleep_until(c, 0)     # 0 is always due: the master answers at once, holding again
 
     @contextlib.contextmanager
-    def computing(self, name: str = "compute"):
+    def computing(self, name: str = "compute", hold_s: float | None = None):
         """The body runs released; a helper participant holds the clock at the instant the body
         started plus the CPU time its thread has used so far, so the clock never runs ahead of the
         work. At the end this thread sleeps until start + CPU time: the result is as late as the
-        work took on a core of its own."""
+        work took on a core of its own.
+
+        With ``hold_s`` the clock stays at the start until the work has used ``hold_s`` of CPU
+        (then it follows the CPU time, so a stuck computation still lets time pass), and a
+        ``work.charge_s`` set by the body is the simulated time the work takes: a stated model of
+        its latency, the same in every run however busy the host."""
+        work = Work()
         c = self._conn()
         if c is None:
-            yield
+            yield work
             return
         t0 = self.monotonic_ns()
         cpu_clock = _time.pthread_getcpuclockid(threading.get_ident())
         c0 = _time.clock_gettime_ns(cpu_clock)
+        hold_ns = None if hold_s is None else int(hold_s * 1e9)
         done, joined = threading.Event(), threading.Event()
 
         def hold():
             with self.participant(f"{c.name}:{name}"):
                 joined.set()
                 while not done.is_set():
+                    used = _time.clock_gettime_ns(cpu_clock) - c0
+                    if hold_ns is not None and used < hold_ns:
+                        done.wait(0.005)          # the clock stays at the start meanwhile
+                        continue
                     # never waking later than the work's end: its CPU time only grows, and the
                     # worker sleeps until start + all of it
-                    target = t0 + (_time.clock_gettime_ns(cpu_clock) - c0)
+                    target = t0 + used
                     if target > self.monotonic_ns():
                         self.sleep_until_ns(target)
                     else:
@@ -297,12 +336,16 @@ class LockstepClock:
         joined.wait(5.0)
         self._release(c)
         try:
-            yield
+            yield work
         finally:
-            used = _time.clock_gettime_ns(cpu_clock) - c0
-            # asleep until start + CPU time before the holder lets go (its leaving and this request
+            wake = t0 + (_time.clock_gettime_ns(cpu_clock) - c0)
+            if work.charge_s is not None and hold_ns is not None:
+                charged = t0 + _ns(work.charge_s)
+                if charged >= self.monotonic_ns():     # not when a stuck computation let the clock pass it
+                    wake = charged
+            # asleep until the wake instant before the holder lets go (its leaving and this request
             # reach the master in one batch), so the clock cannot pass that instant meanwhile
-            self._sleep_until(c, t0 + used, then=done.set)
+            self._sleep_until(c, wake, then=done.set)
             holder.join(1.0)
 
     def __repr__(self) -> str:

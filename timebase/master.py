@@ -7,6 +7,7 @@ none of the watched sockets holds input, then wakes the participants due (GO). W
 is stopped (SIGSTOP, a host stall), the clock stands still for all: what a slow host changes is the
 wall time of the run, never its events. ``--rate R`` paces the clock at R times real time at most
 (1: real time; 0: as fast as the CPU allows); with nothing due it follows real time at that pace.
+The clock starts at a whole second and stands there until the first participant joins.
 
 It writes ``DIR/clock.json`` when ready and ``DIR/clock-report.json`` when it ends (SIGTERM, or its
 parent process gone).
@@ -61,7 +62,9 @@ class Master:
         self.ep = select.epoll()
         self.ep.register(self.lsock.fileno(), select.EPOLLIN)
         self.mm = open_shm(self.dir / SHM_FILE, create=True)
-        self.sim0 = self.now = time.monotonic_ns()
+        # a whole second: the grids of every loop (Ticker) fall the same way relative to the start in
+        # every run
+        self.sim0 = self.now = -(-time.monotonic_ns() // 1_000_000_000) * 1_000_000_000
         self.wall0 = time.time_ns()
         self.seq = write_shm(self.mm, 0, self.now, self.sim0, self.wall0, self.rate)
         self.parts: dict[int, _Participant] = {}     # connection fd -> participant
@@ -75,6 +78,9 @@ class Master:
         self._hold_names = ""
         self.longest_hold = (0.0, "")
         self.warned = False
+        # the clock stands at sim0 until the first participant joins: the run's start is an instant,
+        # not the wall time its processes took to come up
+        self.started = False
 
     # ------------------------------------------------------------ participants
     def _unwatch(self, p: _Participant) -> None:
@@ -145,6 +151,7 @@ class Master:
             if op == HELLO:
                 p.name = name.rstrip(b"\0").decode(errors="replace") or "?"
                 self.names_seen.add(p.name)
+                self.started = True
                 self._go(p)
             elif op == SLEEP:
                 if value <= self.now:
@@ -210,7 +217,9 @@ class Master:
         """One turn: wait for messages (or the pace), then move the clock if nobody holds it."""
         self._note_hold()
         timeout = max_wait_s
-        if self.awake == 0:
+        if not self.started:
+            self.wall_a = time.monotonic_ns()
+        elif self.awake == 0:
             target = min((p.wake for p in self.parts.values() if p.wake is not None and p.wake < NEVER),
                          default=None)
             if target is not None:

@@ -61,3 +61,12 @@ def open_shm(path: str | Path, create: bool = False) -> mmap.mmap:
         return mmap.mmap(fd, SHM_SIZE, mmap.MAP_SHARED, mmap.PROT_READ | mmap.PROT_WRITE)
     finally:
         os.close(fd)
+
+
+class Work:
+    """What ``computing`` yields: the body may set ``charge_s``, the simulated time the work takes."""
+
+    __slots__ = ("charge_s",)
+
+    def __init__(self):
+        self.charge_s: float | None = None

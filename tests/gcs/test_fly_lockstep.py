@@ -1,7 +1,8 @@
 """The dry run on one lockstep clock: a stalled or loaded host changes its wall time, never the flight.
 
 Each disturbance is flown twice. On the lockstep clock the flight does not see it: it lands within
-the aims with no failsafe, every setpoint period is exactly 10 ms of its clock, no mocap frame is
+the aims with no failsafe, with the touchdown figures of an undisturbed run to a tenth of the aims
+(the run is the same run), every setpoint period is exactly 10 ms of its clock, no mocap frame is
 missing from its log, and the emulated drives handled every SYNC on time. Free-running (every
 process on the host's clock), the same disturbance ends the flight on a failsafe, which is what
 shows that the disturbance bites and that these tests can fail.
@@ -23,6 +24,8 @@ from sim.host_load import start_burners, stop_burners
 
 STOP_S = 0.5
 SETTINGS = FlightSettings(max_flight_s=60.0)
+# a tenth of the aims (1 cm, 0.12 m/s, 2 deg): what two lockstep runs of one flight may differ by
+TENTH = {"position_error_plane_m": 0.001, "relative_normal_speed_mps": 0.012, "attitude_error_deg": 0.2}
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +43,29 @@ def _fly(lab, path, on_wait=None, clock_rate=0.0):
                             on_world=on_world, on_wait=None if on_wait is None else (lambda fl: on_wait(fl, box)),
                             clock_rate=clock_rate)
     return report, truth, box
+
+
+@pytest.fixture(scope="module")
+def undisturbed(lab, tmp_path_factory):
+    """The deck contact of the same flight with nothing done to it."""
+    report, truth, _ = _fly(lab, tmp_path_factory.mktemp("undisturbed"))
+    assert report.outcome == "landed", (report.outcome, report.failsafe)
+    return _deck_contact(truth)
+
+
+def _deck_contact(truth) -> dict:
+    deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
+    assert deck, truth["contacts"]
+    c = deck[0]
+    return {"position_error_plane_m": c["position_error_plane_m"],
+            "relative_normal_speed_mps": c["relative_normal_speed_mps"],
+            "attitude_error_deg": math.degrees(c["attitude_error_rad"])}
+
+
+def _assert_the_same_touchdown(truth, undisturbed):
+    got = _deck_contact(truth)
+    far = {k: (got[k], undisturbed[k]) for k in TENTH if not abs(got[k] - undisturbed[k]) <= TENTH[k]}
+    assert not far, f"touchdown (this run, undisturbed) more than a tenth of the aims apart: {far}"
 
 
 def _frame_gaps_ms(run_dir) -> float:
@@ -74,15 +100,17 @@ def _stop_mocap_in_the_landing(flight, box):
     pid = box["world"].procs["mocap"].pid
     os.kill(pid, signal.SIGSTOP)
     try:
-        time.sleep(STOP_S)
+        with timebase.released():    # this thread lets the clock go: the stopped process is what holds it
+            time.sleep(STOP_S)
     finally:
         os.kill(pid, signal.SIGCONT)
 
 
-def test_a_world_process_stopped_in_the_landing_changes_nothing_in_lockstep(lab, tmp_path):
+def test_a_world_process_stopped_in_the_landing_changes_nothing_in_lockstep(lab, tmp_path, undisturbed):
     report, truth, box = _fly(lab, tmp_path, _stop_mocap_in_the_landing)
     assert box.get("stopped") == "execute", "the mocap process was never stopped in the landing"
     _assert_the_flight_did_not_see_it(report, truth)
+    _assert_the_same_touchdown(truth, undisturbed)
 
 
 @pytest.mark.exclusive       # free-running: another test's load beside it could end it before the stop
@@ -97,13 +125,14 @@ def test_the_same_stop_free_running_trips_a_watchdog(lab, tmp_path):
 
 @pytest.mark.exclusive
 @pytest.mark.skipif(os.geteuid() != 0, reason="the burners need a negative nice value (root) to take the CPU")
-def test_two_cpu_burners_beside_the_dry_run_change_nothing_in_lockstep(lab, tmp_path):
+def test_two_cpu_burners_beside_the_dry_run_change_nothing_in_lockstep(lab, tmp_path, undisturbed):
     procs = start_burners()
     try:
         report, truth, _ = _fly(lab, tmp_path)
     finally:
         stop_burners(procs)
     _assert_the_flight_did_not_see_it(report, truth)
+    _assert_the_same_touchdown(truth, undisturbed)
 
 
 @pytest.mark.exclusive
