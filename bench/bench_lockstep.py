@@ -9,7 +9,8 @@
    free-running (the host's clock, real time), the variants alternating run by run. Per run: the
    outcome, any failsafe, the first deck contact (truth: cm from the centre, m/s along the normal,
    deg), the setpoint loop's periods on the flight's clock (p50 / max, misses over 15 ms), the wall
-   time of the whole dry run and the clock's speed (simulated s per wall s, its master's report).
+   time of the whole dry run, the clock's speed (simulated s per wall s, its master's report) and, in
+   lockstep, the median CPU time of a solve over the simulated time the latency model charged.
    ``--busy 2`` runs two CPU burners beside each dry run (nice -10, 0.3 s on, 0.2 s off, as the
    tests do). Medians over ``--runs``.
 
@@ -67,6 +68,7 @@ def dry(scenario: str, clock_rate, busy: int) -> dict:
                                  settings=FlightSettings(max_flight_s=60.0), clock_rate=clock_rate)
             wall = time.perf_counter() - w0
             summary = json.loads((rep.run_dir / "summary.json").read_text())
+            solves = _solves(rep.run_dir / "run.mcap")
     finally:
         stop_burners(burners)
     deck = [c for c in truth.get("contacts", []) if c["surface"] == "deck"]
@@ -78,7 +80,21 @@ def dry(scenario: str, clock_rate, busy: int) -> dict:
             "mps": None if c is None else c["relative_normal_speed_mps"],
             "deg": None if c is None else math.degrees(c["attitude_error_rad"]),
             "p50_ms": rep.loop.get("period_ms_p50"), "max_ms": rep.loop.get("period_ms_max"),
-            "misses": rep.loop.get("misses"), "wall_s": wall, "speed": clock.get("speed")}
+            "misses": rep.loop.get("misses"), "wall_s": wall, "speed": clock.get("speed"),
+            "cpu_per_charge": (statistics.median(m / c for m, c in solves) if solves and clock_rate is not None else None)}
+
+
+def _solves(mcap_path) -> list[tuple[float, float]]:
+    """(CPU s measured, simulated s charged) of each solved plan of a run, from its /events."""
+    import json
+    from mcap.reader import make_reader
+    out = []
+    with open(mcap_path, "rb") as f:
+        for _, _, m in make_reader(f).iter_messages(topics=["/events"]):
+            e = json.loads(m.data)
+            if e.get("kind") == "replan" and e.get("status") == "solved" and e.get("measured_s") and e.get("solve_time_s"):
+                out.append((float(e["measured_s"]), float(e["solve_time_s"])))
+    return out
 
 
 def _med(rows, key):
@@ -109,7 +125,7 @@ def main(argv=None) -> int:
         print(r, flush=True)
         out.append(f"| {k} | {r['us_per_round']:.1f} | {r['us_per_wake']:.1f} |")
     out += ["", "| scenario | clock | landed | failsafes | contact cm | m/s | deg | loop p50 / max ms | misses "
-            "| wall s | clock speed |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| wall s | clock speed | solve CPU / charge |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for sc in a.scenarios:
         rows = {0.0: [], None: []}
         for _ in range(a.runs):
@@ -122,9 +138,11 @@ def main(argv=None) -> int:
             out.append(f"| {sc} | {rs[0]['clock']} | {sum(r['outcome'] == 'landed' for r in rs)}/{len(rs)} | "
                        f"{', '.join(fs) or '-'} | {_f(_med(rs, 'cm'), '.2f')} | {_f(_med(rs, 'mps'), '+.3f')} | "
                        f"{_f(_med(rs, 'deg'), '.2f')} | {_f(_med(rs, 'p50_ms'), '.2f')} / {_f(_med(rs, 'max_ms'), '.2f')} | "
-                       f"{_f(_med(rs, 'misses'), '.0f')} | {_f(_med(rs, 'wall_s'), '.0f')} | {_f(_med(rs, 'speed'), '.2f')} |")
+                       f"{_f(_med(rs, 'misses'), '.0f')} | {_f(_med(rs, 'wall_s'), '.0f')} | {_f(_med(rs, 'speed'), '.2f')} | {_f(_med(rs, 'cpu_per_charge'), '.2f')} |")
     out += ["", f"Medians over {a.runs} run(s) per row; the rows of one scenario alternated run by run. The clock's "
-            "speed counts the whole run, its teardown included.", END]
+            "speed counts the whole run, its teardown included. Solve CPU / charge: the median over a run's "
+            "solved plans of the CPU time a solve took here over the simulated time the planner worker's "
+            "latency model charged for it (gcs/planner_worker.py).", END]
     text = "\n".join(out)
     print(text)
     if not a.no_write:

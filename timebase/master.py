@@ -45,6 +45,9 @@ class _Participant:
         self.wakes = 0
 
 
+SIM0_NS = 1_000_000_000_000     # the simulated clock's start: 1000 s
+
+
 class Master:
     """The clock and its participants; :meth:`step` is one turn of its loop (epoll, incremental
     state: a turn costs what its messages cost, not the number of participants)."""
@@ -62,9 +65,9 @@ class Master:
         self.ep = select.epoll()
         self.ep.register(self.lsock.fileno(), select.EPOLLIN)
         self.mm = open_shm(self.dir / SHM_FILE, create=True)
-        # a whole second: the grids of every loop (Ticker) fall the same way relative to the start in
-        # every run
-        self.sim0 = self.now = -(-time.monotonic_ns() // 1_000_000_000) * 1_000_000_000
+        # one fixed instant: every loop's grid (Ticker) and every floating-point sum of time fall the
+        # same way in every run, so the same inputs give the same record
+        self.sim0 = self.now = SIM0_NS
         self.wall0 = time.time_ns()
         self.seq = write_shm(self.mm, 0, self.now, self.sim0, self.wall0, self.rate)
         self.parts: dict[int, _Participant] = {}     # connection fd -> participant
@@ -72,6 +75,7 @@ class Master:
         self.awake = 0                                # participants holding the clock
         self.wall_a, self.sim_a = time.monotonic_ns(), self.now
         self.t_start_wall = time.monotonic_ns()
+        self.t_last_advance_wall, self.sim_last_advance = self.t_start_wall, self.now
         self.advances = 0
         self.names_seen: set[str] = set()
         self.hold_since: int | None = None
@@ -151,7 +155,9 @@ class Master:
             if op == HELLO:
                 p.name = name.rstrip(b"\0").decode(errors="replace") or "?"
                 self.names_seen.add(p.name)
-                self.started = True
+                if not self.started:
+                    self.started = True
+                    self.t_start_wall = self.t_last_advance_wall = time.monotonic_ns()
                 self._go(p)
             elif op == SLEEP:
                 if value <= self.now:
@@ -234,6 +240,7 @@ class Master:
                         self.wall_a, self.sim_a = wall, target
                     self.now = target
                     self.advances += 1
+                    self.t_last_advance_wall, self.sim_last_advance = wall, target
                     self._publish()
                     for p in list(self.parts.values()):
                         if p.wake is not None and p.wake <= target:
@@ -256,8 +263,10 @@ class Master:
         self._handle(events)
 
     def report(self) -> dict:
-        wall_s = (time.monotonic_ns() - self.t_start_wall) * 1e-9
-        sim_s = (self.now - self.sim0) * 1e-9
+        # from the first participant's join to the last instant a participant asked for: neither the
+        # processes' start-up nor the clock idling at the pace after the last one left
+        wall_s = (self.t_last_advance_wall - self.t_start_wall) * 1e-9
+        sim_s = (self.sim_last_advance - self.sim0) * 1e-9
         return {"kind": "lockstep", "rate": self.rate, "sim_s": sim_s, "wall_s": wall_s,
                 "speed": sim_s / wall_s if wall_s > 0 else None, "advances": self.advances,
                 "participants": sorted(self.names_seen),

@@ -253,3 +253,30 @@ def test_host_clock_is_what_a_real_flight_runs_on():
     assert timebase.wait_until(lambda: timebase.monotonic_ns() - t0 > 5 * MS, 1.0)
     with timebase.participant("nothing"), timebase.released(), timebase.computing():
         pass
+
+
+def test_the_report_counts_the_run_from_the_first_join_to_the_last_instant_asked(tmp_path):
+    """The clock starts at the same instant in every run, stands there until the first participant
+    joins, and its report's sim_s is the last instant a participant asked for: the wall time before
+    the first join and after the last leave (the clock idling at its pace) count in neither figure."""
+    from timebase.master import SIM0_NS
+    w0 = time.monotonic()
+    m = MasterProcess(tmp_path / "clock", rate=0.0)
+    try:
+        clock = m.clock
+        time.sleep(0.3)                            # nobody joined yet: the clock stands at its start
+        assert clock.monotonic_ns() == SIM0_NS
+
+        def loop():
+            with clock.participant("p"):
+                for k in range(1, 101):
+                    clock.sleep_until_ns(SIM0_NS + k * MS)
+        _run([threading.Thread(target=loop)])
+        time.sleep(0.3)                            # nobody left: the clock idles at real time
+        rep = m.stop()
+        span_s = time.monotonic() - w0
+    finally:
+        m.stop()
+    assert rep["sim_s"] == pytest.approx(0.1, abs=1e-12)
+    assert rep["wall_s"] <= span_s - 0.6, (rep, span_s)     # neither the 0.3 s before nor the 0.3 s after
+    assert rep["advances"] == 100
