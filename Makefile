@@ -16,10 +16,12 @@ demo: $(STAMP)
 	$(VENV)/bin/land plan --scenario scenarios/paper-fig6.toml --out out/paper-fig6.csv --plot out/
 	$(VENV)/bin/land fly --dry-run --no-dashboard
 
-# One process: the dry runs keep a lockstep clock each and do not mind a loaded host, but the
-# tests marked exclusive (real time, or loading the host on purpose) still do
+# Two workers for the tests not marked exclusive (lockstep dry runs, and real-time tests whose bounds
+# hold on a loaded host), then the tests marked exclusive (free-running, or loading the host on purpose)
+# alone. Exit code 5 is pytest's "nothing selected" (PYTEST_ARGS picked none of that kind).
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n 2 -m "not exclusive" $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	$(PY) -m pytest -m exclusive $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all

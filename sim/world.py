@@ -144,7 +144,8 @@ def sized_rig_config(scenario, base: RigConfig | None = None) -> RigConfig:
 
 
 def dry_run_timing(cfg: RigConfig) -> RigConfig:
-    """``cfg`` with watchdog margins for emulated drives (named ``<name>-dry-run``).
+    """``cfg`` with watchdog margins for emulated drives (named ``<name>-dry-run``), for a
+    free-running dry run only: in lockstep the rig file's own timing holds.
 
     The emulated drives are Python threads on the same, possibly loaded, machine as the ground
     station, not hardware: one drive's heartbeat left up to 100 ms late while the others' were on
@@ -162,14 +163,17 @@ def dry_run_timing(cfg: RigConfig) -> RigConfig:
     return replace(cfg, name=f"{cfg.name}-dry-run", timing=timing)
 
 
-def dry_run_rig_config(scenario) -> RigConfig:
+def dry_run_rig_config(scenario, *, lockstep: bool = True) -> RigConfig:
     """The rig of a dry run: rigs/lab-rig.toml if it plays the scenario's motion (rig.app's
     checks, 60 s, default fade) with its deck where the scenario has it, else
-    :func:`sized_rig_config`; either with :func:`dry_run_timing`."""
+    :func:`sized_rig_config`. In lockstep with the rig file's own timing and watchdogs (a slow host
+    only slows the clock); free-running with :func:`dry_run_timing`'s margins for a loaded host."""
     lab = load_rig(default_rig_path())
     if np.allclose(lab.world_position_m, scenario.platform.position_m, atol=1e-6) and _plays(lab, scenario):
-        return dry_run_timing(lab)
-    return dry_run_timing(sized_rig_config(scenario, lab))
+        cfg = lab
+    else:
+        cfg = sized_rig_config(scenario, lab)
+    return replace(cfg, name=f"{cfg.name}-dry-run") if lockstep else dry_run_timing(cfg)
 
 
 def floor_z_m(scenario, half_size_m: float = 0.4, margin_m: float = 0.3) -> float:
@@ -204,7 +208,9 @@ def _load(path: str, kind: str):
             return pickle.load(f)   # our own file, written by the parent a moment ago
     if p.suffix == ".toml":
         from planner.scenario import load_scenario
-        return load_scenario(p) if kind == "scenario" else dry_run_timing(load_rig(p))
+        if kind == "scenario":
+            return load_scenario(p)
+        return load_rig(p) if timebase.clock().lockstep else dry_run_timing(load_rig(p))
     raise WorldError(f"--{kind} {path}: expected a .toml file or a .pickle written by DryRunWorld")
 
 
@@ -563,7 +569,7 @@ class DryRunWorld:
         self.mass_scale = float(mass_scale)
         self.wind_mps = tuple(float(x) for x in wind_mps)
         self.mocap_config = mocap
-        self.rig_config = rig_config or dry_run_rig_config(scenario)
+        self.rig_config = rig_config or dry_run_rig_config(scenario, lockstep=self.clock_rate is not None)
         self.hover_at_m = None if vehicle_hover_at_m is None else tuple(float(x) for x in vehicle_hover_at_m)
         self.python = python
         self.procs: dict[str, subprocess.Popen] = {}

@@ -147,7 +147,8 @@ def test_a_stall_of_the_flight_loop_in_the_landing_reads_as_no_model_error(tmp_p
             return snapshot()
         flight.mocap.snapshot = stalling_snapshot
 
-    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
+    # the first plan 3 s ahead (the latency model solves it in 1.1 s): the test is about the landing
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0, first_plan_lead_s=3.0),
                             workdir=tmp_path / "world", on_flight=on_flight, clock_rate=0.0)
     assert "t_ns" in box, f"the stall was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
     assert report.outcome == "landed", report.outcome

@@ -237,7 +237,8 @@ def test_planner_late(lab, tmp_path):
 
 
 def test_tracking_error_aborts_the_landing(lab, tmp_path):
-    s = FlightSettings(max_flight_s=60.0, limits=FailsafeLimits(tracking_error_max_m=0.004))
+    # the first plan 3 s ahead (the latency model solves it in 1.1 s): the fault is in the landing
+    s = FlightSettings(max_flight_s=60.0, first_plan_lead_s=3.0, limits=FailsafeLimits(tracking_error_max_m=0.004))
     report, truth, box = _fly(lab, tmp_path, s, expect="tracking_error")
     assert report.failsafe[0] == "tracking_error", report.failsafe
     ev = _events(report.run_dir)

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -191,9 +192,13 @@ def test_the_deck_the_vehicle_sits_on_is_the_deck_at_that_instant():
 
 def test_dry_run_rig_plays_lab_deck_and_paper_fig6(lab_deck):
     lab = load_rig(default_rig_path())
-    cfg = dry_run_rig_config(lab_deck)
+    # lockstep (the default): the rig file's own watchdogs, as on the real rig
+    assert dry_run_rig_config(lab_deck) == replace(lab, name="lab-rig-dry-run")
+    assert DryRunWorld(lab_deck, workdir=Path("unused"), clock_rate=0.0).rig_config.timing == lab.timing
+    cfg = dry_run_rig_config(lab_deck, lockstep=False)
+    assert DryRunWorld(lab_deck, workdir=Path("unused"), clock_rate=None).rig_config == cfg
     assert cfg.name == "lab-rig-dry-run" and cfg.limits == lab.limits and cfg.heave == lab.heave
-    # a lost emulated heartbeat is noticed as soon as the lab rig's own rule has it (< 2 of its
+    # free-running: a lost emulated heartbeat is noticed as soon as the lab rig's own rule has it (< 2 of its
     # periods), while the emulated drives beat twice as often: one beat late by a whole lab period
     # (measured under load) is not a loss
     assert cfg.timing.heartbeat_timeout_s < 2 * lab.timing.heartbeat_period_s
@@ -202,7 +207,8 @@ def test_dry_run_rig_plays_lab_deck_and_paper_fig6(lab_deck):
     fig6 = load_scenario(scenarios_dir() / "paper-fig6.toml")
     with pytest.raises(RigLimitError):
         plan_scenario(lab, fig6, 60.0)                           # +-1 m heave, +-0.6 rad: not the lab's rig
-    big = dry_run_rig_config(fig6)
+    assert dry_run_rig_config(fig6).timing == lab.timing       # a sized rig keeps the lab's watchdogs too
+    big = dry_run_rig_config(fig6, lockstep=False)
     assert big.name == "sized-paper-fig6-dry-run" and big.world_position_m == (1.0, 1.0, 0.0)
     prof = plan_scenario(big, fig6, 60.0)                        # passes every limit
     p, _ = deck_world_pose(big, DeckPose.from_array(prof.poses[int(np.pi / 2 / prof.period_s)]))
