@@ -152,10 +152,13 @@ def test_rig_fault_climbs_away_then_lands(lab, tmp_path):
             world.kill("rig")
             return True
     report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="rig_fault",
-                              took=(0.0, 0.19 + 0.1))
+                              took=(0.0, 0.15 + 0.1))
     assert report.failsafe[0] == "rig_fault", report.failsafe
-    # the rig's watchdog: drive heartbeats older than its limit (dry run: 0.19 s), then one tick
-    assert _after(box) <= 0.19 + 0.1
+    # the rig's watchdog: drive heartbeats older than the rig file's own limit (0.15 s: lockstep
+    # keeps it), then one tick
+    limit_s = box["world"].rig_config.timing.heartbeat_timeout_s
+    assert limit_s == 0.15
+    assert _after(box) <= limit_s + 0.1
     ev = _events(report.run_dir)
     phases = _phases(ev)
     assert phases.index("climb_away") < phases.index("land_mode")
@@ -192,8 +195,9 @@ class StuckGuess:
 
 def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path):
     # The first request in the hover gets a guess that never finishes reading: the solve keeps a core
-    # busy and does not answer. On the lockstep clock it takes the simulated time of the CPU time it
-    # burns (a stopped process would stop the clock instead, and nothing could time out). The flight
+    # busy and does not answer. On the lockstep clock it holds the clock for its first 13 CPU seconds
+    # (what a real request's 2 guesses x 6 s may take), then lets it move with the CPU time it burns
+    # (a stopped process would stop the clock instead, and nothing could time out). The flight
     # restarts the planner after planner_stuck_s and lands. The limit must be above what a restarted
     # planner needs: its NLP rebuilt (1.6 s) and a slow cold solve (2 guesses x 6 s).
     from dataclasses import replace
