@@ -35,6 +35,7 @@ from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body
                               velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
+from gcs.preflight import PreflightExpect
 from planner.flyable import FlightEnvelope, flyable
 from planner.guess import tail_guess
 from planner.nlp import approach_first_sample
@@ -85,6 +86,7 @@ class FlightSettings:
     no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
     offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
     limits: FailsafeLimits = FailsafeLimits()
+    preflight: PreflightExpect = PreflightExpect()   # what the vehicle's set-up must match
     touchdown_band_m: float = 0.005     # resting: the origin this close to its height on the deck (gear height) ...
     touchdown_still_mps: float = 0.04   # ... and sinking no faster than this relative to the deck ...
     touchdown_rest_s: float = 0.08      # ... for this long; then the thrust is cut
@@ -229,6 +231,7 @@ class Flight:
         self._rig_disturbed: dict[float, float | None] = {}   # since -> until (monotonic s) of the rig's stalls
         self._last_sp_ns = None
         self._ground_p = None
+        self._offboard_seen = False      # OFFBOARD entered once: from then on, leaving it unasked is the pilot
         self._climb_from = None
         self._climb_to = None
         self._hold_ref: Reference | None = None
@@ -363,7 +366,7 @@ class Flight:
                                        tel.heartbeat_age_s, err, waiting,
                                        self.planner.error is not None or not self.planner.alive,
                                        getattr(self.rig, "fault", None) if self.phase in ("takeoff", "hover", "execute", "follow") else None,
-                                       self.interrupted, waiting_est), s.limits)
+                                       self.interrupted, waiting_est, self._pilot_mode(tel)), s.limits)
             if fs is not None:
                 self._failsafe(fs, now)
                 ref = None
@@ -371,7 +374,14 @@ class Flight:
                 self._failsafe(("mocap_stale", "vehicle never seen by mocap"), now)
                 ref = None
         else:
-            ref = self._failsafe_reference(now, meas, v_age)
+            pilot = self._pilot_mode(tel)
+            if pilot is not None and self.phase in ("climb_away", "land_mode"):
+                self.rec.event("failsafe", f"pilot_takeover: the vehicle left for {pilot} in {self.phase}: the pilot "
+                                           "has it", t_mono_ns=now, cause="pilot_takeover", action="release")
+                self._enter("done", now, f"the pilot has the vehicle ({pilot}): streaming stopped, no mode asked")
+                ref = None
+            else:
+                ref = self._failsafe_reference(now, meas, v_age)
         if self.phase == "done":
             self._publish(now, tel, meas, contact, err, None, v_age, d_age)
             return False
@@ -447,7 +457,21 @@ class Flight:
         self.rec.log_pose(topic, pose.p_world_m, pose.q_world_body, t_mono_ns=t_ns)
 
     def _offboard_ok(self, tel) -> bool:
-        return self.link.in_mode("offboard")
+        ok = self.link.in_mode("offboard")
+        if ok:
+            self._offboard_seen = True
+        return ok
+
+    def _pilot_mode(self, tel) -> str | None:
+        """The vehicle's mode if it left OFFBOARD without the ground station asking (the safety
+        pilot's switch, RC override, the autopilot's own failsafe): None while it is ours."""
+        if not self._offboard_seen or self.phase in ("touchdown", "disarming", "done"):
+            return None
+        if self.link.in_mode("offboard"):
+            return None
+        if self.phase == "land_mode" and self.link.in_mode("land"):
+            return None
+        return tel.mode or "an unknown mode"
 
     def _reference(self, now, meas, deck, tel, contact: DeckContact | None) -> Reference | None:
         """The phase machine: what to track this tick (None: send nothing). ``contact``: the
@@ -618,6 +642,9 @@ class Flight:
             self._enter("climb_away", now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
         elif action in ("land", "climb_away"):
             self._request_land(now)
+        elif action == "release":
+            self._enter("done", now, f"the pilot has the vehicle ({self.link.telemetry.mode}): streaming stopped, "
+                                     "no mode asked")
         else:
             self._enter("done", now, "failsafe: streaming stopped, the autopilot's own failsafe takes over")
 

@@ -18,8 +18,10 @@ from planner.scenario import Approach, StartState
 # What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
 # streaming (nothing fresh can be sent); "climb_away": abort the landing, fly to climb_away_m above
 # where the vehicle is, and clear of the deck (climb_away_target), hold there, then LAND; "stop": stop streaming and leave the vehicle to its
-# own offboard-loss failsafe (the link itself is gone).
+# own offboard-loss failsafe (the link itself is gone); "release": the safety pilot took the vehicle
+# (a mode the ground station did not ask for): stop streaming and ask for nothing, at once.
 ACTIONS = {
+    "pilot_takeover": "release",
     "mocap_stale": "land",
     "heartbeat_lost": "stop",
     "planner_failed": "climb_away",
@@ -53,10 +55,14 @@ class Health:
     rig_fault: str | None = None
     interrupted: bool = False
     waiting_for_estimate_s: float | None = None   # None unless hovering without a deck estimate
+    pilot_mode: str | None = None      # the mode the vehicle is in when someone else left OFFBOARD
 
 
 def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
-    """(cause, one-line reason) of the first failsafe that applies, in order of severity."""
+    """(cause, one-line reason) of the first failsafe that applies, in order of severity. The
+    pilot comes first: whatever else is wrong, the ground station must not fight them."""
+    if h.pilot_mode is not None:
+        return "pilot_takeover", f"the vehicle left OFFBOARD for {h.pilot_mode} without being asked: the pilot has it"
     if h.interrupted:
         return "interrupted", "operator interrupt (Ctrl-C)"
     if h.heartbeat_age_s > lim.heartbeat_timeout_s:

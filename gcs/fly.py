@@ -206,7 +206,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
     from flightlog.recorder import Recorder
     from gcs.link import LinkError, VehicleLink
     from gcs.mocap import MocapClient, MocapConfig, MocapError
-    from gcs.preflight import run_preflight
+    from gcs.preflight import check_estimator, run_preflight
     # The loop thread shares the GIL with the mocap, rig and recorder threads: with Python's default
     # 5 ms switch interval a tick can wait 5 ms for it (measured: tick p99 5.4 ms, lateness p99 4 ms).
     switch = sys.getswitchinterval()
@@ -222,7 +222,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             link = VehicleLink(endpoints.mavlink_url, signing_key=endpoints.signing_key, baud=endpoints.baud,
                                on_message=lambda d, m, t: rec.mavlink("in" if d == "rx" else "out", m.get_msgbuf()))
             link.wait_heartbeat(10.0)
-            report = run_preflight(link, timeout_s=10.0)
+            report = run_preflight(link, timeout_s=10.0, expect=settings.preflight)
         except LinkError as exc:
             raise FlyError(str(exc)) from None
         pre = {"autopilot": report.autopilot, "mode": report.mode, "params": dict(report.params),
@@ -233,8 +233,9 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         if report.armed:
             raise FlyError("preflight refused: the vehicle is already armed (expected disarmed on the ground)")
         try:
+            # HEARTBEAT at 5 Hz: the mode (the pilot's takeover) and the link's loss are seen within 0.2 s
             link.request_message_intervals({"ATTITUDE_QUATERNION": 100, "LOCAL_POSITION_NED": 50,
-                                            "EXTENDED_SYS_STATE": 5, "SYS_STATUS": 2})
+                                            "EXTENDED_SYS_STATE": 5, "SYS_STATUS": 2, "HEARTBEAT": 5})
         except LinkError as exc:
             rec.event("preflight", f"message intervals not set: {exc}")
         host, port = endpoints.natnet_server
@@ -247,6 +248,13 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         if not _wait(lambda: not mocap.snapshot().is_stale(settings.vehicle_body, timebase.monotonic_ns()), 5.0):
             raise FlyError(f"preflight refused: no fresh mocap pose of rigid body {settings.vehicle_body!r} "
                            f"(bodies seen: {sorted(mocap.snapshot().ids_by_name)})")
+        # the autopilot's estimate against mocap, on the ground: a frame or axis mismatch shows here
+        tel = link.wait_telemetry(lambda t: t.p_ned_m is not None and t.q_ned_frd is not None, 2.0)
+        pose = mocap.snapshot().body(settings.vehicle_body).last_tracked
+        est = check_estimator(tel.p_ned_m, tel.q_ned_frd, pose.p_world_m, pose.q_world_body, settings.preflight)
+        if est:
+            raise FlyError("preflight refused: " + "; ".join(est))
+        rec.event("preflight", "the autopilot's estimate agrees with mocap")
         if endpoints.rig_config is not None:
             rig = RigRunner(endpoints.rig_config, endpoints.rig_bus, scenario, settings.max_flight_s + 30.0, rec).start()
             if not _wait(lambda: rig.moving.is_set() or rig.fault is not None, 30.0) or not rig.moving.is_set():

@@ -179,6 +179,7 @@ class Telemetry:
     attitude_t_ns: int | None = None
     attitude_time_boot_ms: int | None = None
     battery_voltage_v: float | None = None
+    battery_remaining_pct: float | None = None   # SYS_STATUS battery_remaining; None: not reported (-1)
     statustexts: tuple = ()               # the last StatusText entries, oldest first
     acks: dict = field(default_factory=dict)   # command -> (result, t_ns) of its last COMMAND_ACK
     rx_counts: dict = field(default_factory=dict)
@@ -363,6 +364,8 @@ class VehicleLink:
         elif kind == "SYS_STATUS":
             mv = int(msg.voltage_battery)
             t["battery_voltage_v"] = None if mv == 0xFFFF else mv / 1000.0
+            r = int(msg.battery_remaining)
+            t["battery_remaining_pct"] = None if r < 0 else float(r)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
             self._statustexts.append(StatusText(t_ns, int(msg.severity), text.rstrip("\x00")))
@@ -497,6 +500,11 @@ class VehicleLink:
         if not seen:
             raise LinkError(f"{what}: COMMAND_ACK ACCEPTED but the HEARTBEAT still shows {shows(self._tel)} "
                             f"after {timeout_s:g} s")
+        return self.telemetry
+
+    def wait_telemetry(self, predicate, timeout_s: float) -> Telemetry:
+        """Poll until ``predicate(telemetry)`` holds or ``timeout_s`` passes; the last snapshot."""
+        self._wait(lambda: predicate(self.telemetry), timeout_s)
         return self.telemetry
 
     def wait_heartbeat(self, timeout_s: float = 5.0) -> Telemetry:

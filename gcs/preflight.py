@@ -9,8 +9,20 @@ What is checked, per autopilot:
   once the stream stops); the offboard-loss action lands or holds: ``COM_OBL_RC_ACT`` 4 (Land mode)
   or 5 (Hold mode), as PX4 v1.14+ numbers it; on older firmware that still has ``COM_OBL_ACT``
   (the action without RC: -1 Disabled, 0 Land, 1 Hold, 2 Return, ...), it must be 0 or 1 too.
+* PX4's estimator on mocap: ``EKF2_EV_CTRL`` fuses external-vision horizontal and vertical position
+  and yaw (bits 0, 1, 3), ``EKF2_HGT_REF`` 3 (Vision: the height from mocap, not the baro),
+  ``EKF2_EV_DELAY`` within ``PreflightExpect.ev_delay_ms`` (the mocap-to-estimator latency the lab
+  measured; 0, PX4's default, fuses every pose as if it were fresh).
+* PX4's geofence: ``GF_ACTION`` 2 (Hold mode) or 5 (Land mode), ``GF_MAX_HOR_DIST`` and
+  ``GF_MAX_VER_DIST`` set (> 0: 0 is no fence) and no larger than ``PreflightExpect``'s.
 * ArduPilot: ``GUID_OPTIONS`` bit 3 set, so SET_ATTITUDE_TARGET's thrust is read as thrust and not
-  as a climb rate (the controller sends thrust).
+  as a climb rate (the controller sends thrust); EKF3's position and yaw from external navigation
+  (``EK3_SRC1_POSXY``, ``EK3_SRC1_POSZ``, ``EK3_SRC1_YAW`` 6), ``VISO_TYPE`` 1 (MAVLink),
+  ``VISO_DELAY_MS`` within the expected delay, ``FENCE_ENABLE`` 1.
+* Both: the battery (SYS_STATUS battery_remaining) at or above ``PreflightExpect.battery_floor_pct``;
+  once mocap streams, the autopilot's own estimate (LOCAL_POSITION_NED, ATTITUDE_QUATERNION) against
+  the vehicle's mocap pose, position and yaw within ``PreflightExpect`` (:func:`check_estimator`):
+  a frame or axis mismatch between mocap and the estimator shows here, on the ground.
 """
 
 from __future__ import annotations
@@ -18,6 +30,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from gcs import frames
 from gcs.link import LinkError
 
 PX4_OF_LOSS_T_MAX_S = 1.0
@@ -28,7 +43,42 @@ PX4_OBL_ACT_OK = {0: "Land mode", 1: "Hold mode"}
 PX4_OBL_ACT_NAMES = {-1: "Disabled", 0: "Land mode", 1: "Hold mode", 2: "Return mode", 3: "Terminate", 4: "Lockdown"}
 APM_GUID_OPTIONS_THRUST_BIT = 3
 
-REQUIRED = {"px4": ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"), "ardupilot": ("GUID_OPTIONS",)}
+PX4_EV_CTRL_BITS = {0: "horizontal position", 1: "vertical position", 3: "yaw"}
+PX4_HGT_REF_NAMES = {0: "Barometric pressure", 1: "GPS", 2: "Range sensor", 3: "Vision"}
+PX4_GF_ACTION_OK = {2: "Hold mode", 5: "Land mode"}
+PX4_GF_ACTION_NAMES = {0: "None", 1: "Warning", 2: "Hold mode", 3: "Return mode", 4: "Terminate", 5: "Land mode"}
+APM_SOURCE_EXTNAV = 6
+APM_SOURCE_NAMES = {0: "None", 1: "Baro", 2: "RangeFinder", 3: "GPS", 4: "Beacon", 5: "OpticalFlow", 6: "ExternalNAV",
+                    8: "GSF", 9: "Compass"}
+APM_VISO_TYPE_NAMES = {0: "None", 1: "MAVLink", 2: "IntelT265", 3: "VOXL"}
+
+
+@dataclass(frozen=True)
+class PreflightExpect:
+    """What the lab's set-up must match (the lab file's ``[preflight]``)."""
+
+    ev_delay_ms: tuple[float, float] = (5.0, 50.0)   # mocap to estimator: NatNet latency + the link's
+    fence_horizontal_max_m: float = 10.0              # the geofence no wider than the lab
+    fence_vertical_max_m: float = 5.0
+    battery_floor_pct: float = 60.0                   # a landing campaign starts on a charged battery
+    estimator_position_m: float = 0.05                # the autopilot's position against mocap's
+    estimator_yaw_deg: float = 5.0                    # ... and its heading
+
+    def __post_init__(self):
+        lo, hi = self.ev_delay_ms
+        if not (0.0 <= lo <= hi):
+            raise ValueError(f"ev_delay_ms: found {self.ev_delay_ms}, expected 0 <= low <= high (ms)")
+        for name in ("fence_horizontal_max_m", "fence_vertical_max_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name}: found {getattr(self, name)}, expected > 0 m")
+        if not 0.0 <= self.battery_floor_pct <= 100.0:
+            raise ValueError(f"battery_floor_pct: found {self.battery_floor_pct}, expected 0 to 100 %")
+
+
+REQUIRED = {"px4": ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "EKF2_EV_CTRL", "EKF2_HGT_REF", "EKF2_EV_DELAY",
+                    "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"),
+            "ardupilot": ("GUID_OPTIONS", "EK3_SRC1_POSXY", "EK3_SRC1_POSZ", "EK3_SRC1_YAW", "VISO_TYPE",
+                          "VISO_DELAY_MS", "FENCE_ENABLE")}
 OPTIONAL = {"px4": ("COM_OBL_ACT",), "ardupilot": ()}
 
 
@@ -45,7 +95,123 @@ def _named(value, names) -> str:
     return f"{value:g} ({names[v]})" if v in names else f"{value!r}"
 
 
-def check_vehicle_params(autopilot: str, params: dict) -> list[str]:
+def _number(x) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _check_delay(name: str, value, expect: PreflightExpect) -> str | None:
+    lo, hi = expect.ev_delay_ms
+    v = _number(value)
+    if value is None:
+        return f"{name}: not read from the vehicle; expected {lo:g} to {hi:g} ms"
+    if v is None or not lo <= v <= hi:
+        return (f"{name}: found {value!r} ms, expected {lo:g} to {hi:g} ms (the mocap-to-estimator latency: "
+                "the estimator fuses each pose this late)")
+    return None
+
+
+def _check_px4_estimator_and_fence(params: dict, expect: PreflightExpect) -> list[str]:
+    problems = []
+    c = params.get("EKF2_EV_CTRL")
+    need = sum(1 << b for b in PX4_EV_CTRL_BITS)
+    if c is None:
+        problems.append(f"EKF2_EV_CTRL: not read from the vehicle; expected bits 0, 1 and 3 set ({need}: "
+                        "external-vision horizontal and vertical position and yaw)")
+    elif _as_int(c) is None or _as_int(c) & need != need:
+        missing = [w for b, w in PX4_EV_CTRL_BITS.items() if _as_int(c) is None or not _as_int(c) >> b & 1]
+        problems.append(f"EKF2_EV_CTRL: found {c:g}, expected bits 0, 1 and 3 set ({need}, or {need | 4} with "
+                        f"velocity): mocap's {', '.join(missing)} not fused")
+    h = params.get("EKF2_HGT_REF")
+    if h is None:
+        problems.append("EKF2_HGT_REF: not read from the vehicle; expected 3 (Vision)")
+    elif _as_int(h) != 3:
+        problems.append(f"EKF2_HGT_REF: found {_named(h, PX4_HGT_REF_NAMES)}, expected 3 (Vision): the height "
+                        "from mocap, not from the baro")
+    d = _check_delay("EKF2_EV_DELAY", params.get("EKF2_EV_DELAY"), expect)
+    if d:
+        problems.append(d)
+    a = params.get("GF_ACTION")
+    if a is None:
+        problems.append("GF_ACTION: not read from the vehicle; expected 2 (Hold mode) or 5 (Land mode)")
+    elif _as_int(a) not in PX4_GF_ACTION_OK:
+        problems.append(f"GF_ACTION: found {_named(a, PX4_GF_ACTION_NAMES)}, expected 2 (Hold mode) or 5 (Land mode) "
+                        "on a geofence breach")
+    for name, top in (("GF_MAX_HOR_DIST", expect.fence_horizontal_max_m), ("GF_MAX_VER_DIST", expect.fence_vertical_max_m)):
+        v = params.get(name)
+        if v is None:
+            problems.append(f"{name}: not read from the vehicle; expected more than 0 and at most {top:g} m")
+        elif _number(v) is None or not 0.0 < _number(v) <= top:
+            problems.append(f"{name}: found {v!r} m, expected more than 0 (0: no fence) and at most {top:g} m "
+                            "(the lab's size)")
+    return problems
+
+
+def _check_apm_estimator_and_fence(params: dict, expect: PreflightExpect) -> list[str]:
+    problems = []
+    for name in ("EK3_SRC1_POSXY", "EK3_SRC1_POSZ", "EK3_SRC1_YAW"):
+        v = params.get(name)
+        if v is None:
+            problems.append(f"{name}: not read from the vehicle; expected 6 (ExternalNAV)")
+        elif _as_int(v) != APM_SOURCE_EXTNAV:
+            problems.append(f"{name}: found {_named(v, APM_SOURCE_NAMES)}, expected 6 (ExternalNAV): from mocap")
+    v = params.get("VISO_TYPE")
+    if v is None:
+        problems.append("VISO_TYPE: not read from the vehicle; expected 1 (MAVLink)")
+    elif _as_int(v) != 1:
+        problems.append(f"VISO_TYPE: found {_named(v, APM_VISO_TYPE_NAMES)}, expected 1 (MAVLink)")
+    d = _check_delay("VISO_DELAY_MS", params.get("VISO_DELAY_MS"), expect)
+    if d:
+        problems.append(d)
+    v = params.get("FENCE_ENABLE")
+    if v is None:
+        problems.append("FENCE_ENABLE: not read from the vehicle; expected 1 (the fence on)")
+    elif _as_int(v) != 1:
+        problems.append(f"FENCE_ENABLE: found {v!r}, expected 1 (the fence on)")
+    return problems
+
+
+def check_battery(remaining_pct, expect: PreflightExpect = PreflightExpect()) -> list[str]:
+    """The battery floor: SYS_STATUS battery_remaining (%; None or -1 when the vehicle does not say)."""
+    if remaining_pct is None or remaining_pct < 0:
+        return [f"battery: remaining charge not reported (SYS_STATUS battery_remaining); expected at least "
+                f"{expect.battery_floor_pct:g} %"]
+    if remaining_pct < expect.battery_floor_pct:
+        return [f"battery: found {remaining_pct:g} %, expected at least {expect.battery_floor_pct:g} %"]
+    return []
+
+
+def _heading_rad(R) -> float:
+    """Heading of a body's forward axis (FLU x) in the ENU world, from its rotation matrix."""
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+def check_estimator(p_ned_m, q_ned_frd, p_world_m, q_world_body, expect: PreflightExpect = PreflightExpect()) -> list[str]:
+    """The autopilot's estimate (world NED, q_ned_frd) against the vehicle's mocap pose (world ENU,
+    body FLU): position and heading within ``expect``'s bounds, compared in the ENU world."""
+    if p_ned_m is None or q_ned_frd is None:
+        return ["estimator: no LOCAL_POSITION_NED and ATTITUDE_QUATERNION from the vehicle; expected its "
+                "estimate on mocap"]
+    p_est = frames.ned_to_enu(np.asarray(p_ned_m, float))
+    R_est = frames.quat_to_matrix(frames.q_ned_frd_to_q_enu_flu(np.asarray(q_ned_frd, float)))
+    R_moc = frames.quat_to_matrix(np.asarray(q_world_body, float))
+    problems = []
+    d = float(np.linalg.norm(p_est - np.asarray(p_world_m, float)))
+    if not d <= expect.estimator_position_m:
+        problems.append(f"estimator: position {d:.3f} m from mocap's (autopilot {np.round(p_est, 3).tolist()} m, "
+                        f"mocap {np.round(np.asarray(p_world_m, float), 3).tolist()} m, world ENU), expected within "
+                        f"{expect.estimator_position_m:g} m: EKF2/EK3 not on mocap, or the frames disagree")
+    dy = math.degrees(abs(math.remainder(_heading_rad(R_est) - _heading_rad(R_moc), 2 * math.pi)))
+    if not dy <= expect.estimator_yaw_deg:
+        problems.append(f"estimator: heading {dy:.1f} deg from mocap's, expected within {expect.estimator_yaw_deg:g} deg: "
+                        "the yaw not fused from mocap, or the rigid body's axes not the vehicle's")
+    return problems
+
+
+def check_vehicle_params(autopilot: str, params: dict, expect: PreflightExpect = PreflightExpect()) -> list[str]:
     """Problems with the vehicle's parameters, each a one-line sentence naming the parameter,
     what was found and what is expected; empty when all is well."""
     problems = []
@@ -66,6 +232,7 @@ def check_vehicle_params(autopilot: str, params: dict) -> list[str]:
         if b is not None and _as_int(b) not in PX4_OBL_ACT_OK:
             problems.append(f"COM_OBL_ACT: found {_named(b, PX4_OBL_ACT_NAMES)}, expected 0 (Land mode) or 1 "
                             "(Hold mode) on offboard loss")
+        problems += _check_px4_estimator_and_fence(params, expect)
     elif autopilot == "ardupilot":
         g = params.get("GUID_OPTIONS")
         bit = 1 << APM_GUID_OPTIONS_THRUST_BIT
@@ -74,6 +241,7 @@ def check_vehicle_params(autopilot: str, params: dict) -> list[str]:
         elif _as_int(g) is None or not _as_int(g) & bit:
             problems.append(f"GUID_OPTIONS: found {g:g}, expected bit 3 (8) set so SET_ATTITUDE_TARGET "
                             "thrust is read as thrust, not as a climb rate")
+        problems += _check_apm_estimator_and_fence(params, expect)
     else:
         problems.append(f"autopilot: found {autopilot!r}, expected px4 or ardupilot")
     return problems
@@ -98,9 +266,9 @@ class PreflightReport:
         return f"preflight refused: {head}: " + "; ".join(self.problems)
 
 
-def run_preflight(link, timeout_s: float = 10.0) -> PreflightReport:
-    """Heartbeat, autopilot, the parameters :func:`check_vehicle_params` needs; never raises for
-    a vehicle that is wrong or silent: its problems are in the report."""
+def run_preflight(link, timeout_s: float = 10.0, expect: PreflightExpect = PreflightExpect()) -> PreflightReport:
+    """Heartbeat, autopilot, the parameters :func:`check_vehicle_params` needs, the battery; never
+    raises for a vehicle that is wrong or silent: its problems are in the report."""
     try:
         tel = link.wait_heartbeat(timeout_s=min(timeout_s, 5.0))
     except LinkError as exc:
@@ -113,6 +281,7 @@ def run_preflight(link, timeout_s: float = 10.0) -> PreflightReport:
     if OPTIONAL[ap]:
         # absent on current firmware: a short wait, no retry storm
         params.update(link.read_params(OPTIONAL[ap], timeout_s=min(1.0, timeout_s / 4)))
-    problems = tuple(check_vehicle_params(ap, params))
-    tel = link.telemetry
+    # SYS_STATUS comes at 1 Hz: wait up to one period and a half for it
+    tel = link.wait_telemetry(lambda t: t.battery_remaining_pct is not None, timeout_s=min(1.5, timeout_s / 4))
+    problems = tuple(check_vehicle_params(ap, params, expect) + check_battery(tel.battery_remaining_pct, expect))
     return PreflightReport(not problems, ap, tel.system_id, tel.mode, tel.armed, params, problems)

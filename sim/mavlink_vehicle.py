@@ -123,6 +123,8 @@ class EndpointConfig:
     apm_climb_down_mps: float = 1.5           # PILOT_SPEED_DN
     apm_attitude_timeout_s: float = 1.0
     signing_key: bytes | None = None          # 32 bytes: sign what it sends, refuse unsigned messages
+    battery_remaining_pct: int = 80           # SYS_STATUS battery_remaining (-1: not reported)
+    ev_delay_ms: float = 10.0                 # EKF2_EV_DELAY / VISO_DELAY_MS as the lab set it
 
 
 @dataclass
@@ -176,6 +178,9 @@ class SimVehicleEndpoint:
         self.external_vision = ExternalVision()
         self.statustexts: list[str] = []
         self.failsafe_count = 0
+        # the safety pilot: when they took over (now_s), and every mode the ground station asked for after
+        self.pilot_took_over_s: float | None = None
+        self.modes_asked_after_pilot: list[str] = []
         self.param_table = self._default_params()
         rates = {"HEARTBEAT": config.heartbeat_hz, "SYS_STATUS": config.sys_status_hz,
                  "ATTITUDE_QUATERNION": config.attitude_quaternion_hz, "ATTITUDE": config.attitude_hz,
@@ -209,11 +214,17 @@ class SimVehicleEndpoint:
                     "COM_OBL_RC_ACT": 4.0 if self.cfg.offboard_failsafe == "land" else 5.0,
                     "MPC_TILTMAX_AIR": math.degrees(self.ap.tilt_max_rad), "MPC_LAND_SPEED": self.cfg.land_speed_mps,
                     "COM_DISARM_LAND": self.cfg.disarm_after_land_s, "COM_DISARM_PRFLT": self.cfg.disarm_preflight_s,
-                    "MAV_SYS_ID": float(self.cfg.system_id)}
+                    "MAV_SYS_ID": float(self.cfg.system_id),
+                    # the estimator on mocap as a lab sets it up: EV position and yaw (11), height from
+                    # vision (3), the mocap-to-estimator delay; a fence of the lab's size that holds
+                    "EKF2_EV_CTRL": 11.0, "EKF2_HGT_REF": 3.0, "EKF2_EV_DELAY": float(self.cfg.ev_delay_ms),
+                    "GF_ACTION": 2.0, "GF_MAX_HOR_DIST": 8.0, "GF_MAX_VER_DIST": 4.0}
         # GUID_OPTIONS bit 3 (8): SET_ATTITUDE_TARGET thrust read as thrust, as the lab's vehicle is set up
         return {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": 3.0, "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
                 "PILOT_SPEED_UP": self.cfg.apm_climb_up_mps * 100.0, "PILOT_SPEED_DN": self.cfg.apm_climb_down_mps * 100.0,
-                "SYSID_THISMAV": float(self.cfg.system_id)}
+                "SYSID_THISMAV": float(self.cfg.system_id),
+                "EK3_SRC1_POSXY": 6.0, "EK3_SRC1_POSZ": 6.0, "EK3_SRC1_YAW": 6.0, "VISO_TYPE": 1.0,
+                "VISO_DELAY_MS": float(self.cfg.ev_delay_ms), "FENCE_ENABLE": 1.0}
 
     def statustext(self, text: str, severity: int | None = None):
         sev = self.mav.MAV_SEVERITY_INFO if severity is None else severity
@@ -370,9 +381,21 @@ class SimVehicleEndpoint:
         self.streams[name] = _Stream(period, now_s if math.isfinite(period) else math.inf)
         self._ack(cmd, self.mav.MAV_RESULT_ACCEPTED)
 
+    def pilot_takeover(self, now_s: float) -> None:
+        """The safety pilot flips the offboard switch (PX4: Position mode, sticks centred; ArduPilot:
+        LOITER): the vehicle holds where it is and its setpoints from the link no longer act. A mode
+        the link asks for later is still obeyed, as the autopilot would, and counted: a ground station
+        that asks is fighting the pilot."""
+        self.custom_mode = px4_custom_mode(PX4_MAIN["POSCTL"], 0) if self.px4 else APM_MODES["LOITER"]
+        self.hold_target = None
+        self.pilot_took_over_s = now_s
+        self.statustext(f"Pilot took over: {self.mode_name()}", self.mav.MAV_SEVERITY_WARNING)
+
     def _set_mode(self, custom: int, now_s: float, command: int | None):
         R = self.mav
         ok = True
+        if self.pilot_took_over_s is not None:
+            self.modes_asked_after_pilot.append(px4_mode_name(custom) if self.px4 else str(custom))
         if self.px4:
             main = (custom >> 16) & 0xFF
             if main == PX4_MAIN["OFFBOARD"] and not self.stream_ok(now_s):
@@ -384,7 +407,7 @@ class SimVehicleEndpoint:
             elif main == PX4_MAIN["AUTO"] and ((custom >> 24) & 0xFF) not in (PX4_AUTO_SUB["LOITER"], PX4_AUTO_SUB["LAND"]):
                 ok = False
                 self.statustext(f"Mode {px4_mode_name(custom)} not available", R.MAV_SEVERITY_WARNING)
-            if main == PX4_MAIN["POSCTL"]:
+            if main == PX4_MAIN["POSCTL"] and self.pilot_took_over_s is None:
                 custom = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])  # no sticks: position hold
         else:
             if custom not in APM_MODES.values():
@@ -547,7 +570,8 @@ class SimVehicleEndpoint:
                        R.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | R.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION |
                        R.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | R.MAV_SYS_STATUS_SENSOR_VISION_POSITION)
             load = 250
-            m.sys_status_send(sensors, sensors, sensors, load, 16000, 1500, 80, 0, 0, 0, 0, 0, 0)
+            m.sys_status_send(sensors, sensors, sensors, load, 16000, 1500, int(self.cfg.battery_remaining_pct),
+                              0, 0, 0, 0, 0, 0)
         elif name == "ATTITUDE_QUATERNION":
             q = frames.q_enu_flu_to_q_ned_frd(s.q_world_body)
             w = frames.flu_to_frd(s.omega_body_radps)

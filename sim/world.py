@@ -285,8 +285,10 @@ def _contact_json(ev, t_mono_ns: int) -> dict:
 
 def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], report_path: Path, flavour: str = "px4",
                 mass_scale: float = 1.0, wind_mps=(0.0, 0.0, 0.0), hover_at_m=None, on_ready=None,
-                should_stop=lambda: False, clock=timebase.monotonic, period_s: float = 0.002) -> None:
-    """The vehicle role (see the module doc) until ``should_stop()``.
+                should_stop=lambda: False, clock=timebase.monotonic, period_s: float = 0.002,
+                pilot=lambda: False) -> None:
+    """The vehicle role (see the module doc) until ``should_stop()``; once ``pilot()`` is true the
+    safety pilot takes over (SimVehicleEndpoint.pilot_takeover; SIGUSR1 to the vehicle process).
 
     ``hover_at_m`` (tests only): start there in the air, armed and holding position (PX4
     AUTO.LOITER), instead of disarmed on the ground.
@@ -333,6 +335,8 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
                 "contacts": contacts, "failsafe_count": ep.failsafe_count, "setpoints_received": ep.setpoints_received,
                 "deck_truth_received": rx.received, "statustexts": ep.statustexts[-50:],
                 "loop_stalls": loop_stalls[-50:],
+                "pilot": None if ep.pilot_took_over_s is None else {
+                    "t_monotonic_ns": int(ep.pilot_took_over_s * 1e9), "modes_asked_after": ep.modes_asked_after_pilot},
                 "state": {"t_s": s.t_s, "p_world_m": [float(x) for x in s.p_world_m],
                           "v_world_mps": [float(x) for x in s.v_world_mps],
                           "q_world_body": [float(x) for x in s.q_world_body],
@@ -369,6 +373,8 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
                     loop_stalls.append([prev, now - prev])
                 prev = now
                 ep.poll(now)
+                if ep.pilot_took_over_s is None and pilot():
+                    ep.pilot_takeover(now)
                 s = ep.state
                 t_state_ns = int((ep.t0_s + (s.t_s - ep.sim_t0)) * 1e9)
                 if t_state_ns >= next_truth_ns:
@@ -674,6 +680,10 @@ class DryRunWorld:
     def alive(self) -> dict[str, bool]:
         return {role: role in self.procs and self.procs[role].poll() is None for role in ROLES}
 
+    def pilot_takeover(self) -> None:
+        """The safety pilot takes the vehicle over (the offboard switch: Position mode / LOITER)."""
+        self.procs["vehicle"].send_signal(signal.SIGUSR1)
+
     def kill(self, role: str) -> None:
         """Kill one process at once (SIGKILL: a crash, no exit report), for failsafe tests."""
         if role not in ROLES:
@@ -770,8 +780,11 @@ def main(argv=None) -> int:
         cfg = _config_from_json(a.config) if a.config else EmulatorConfig()
         run_mocap(cfg, on_ready=ready, should_stop=stop)
     elif a.role == "vehicle":
+        pilot = threading.Event()
+        signal.signal(signal.SIGUSR1, lambda *_: pilot.set())    # DryRunWorld.pilot_takeover
         run_vehicle(_load(a.scenario, "scenario"), _load(a.rig, "rig"), truth_to=a.truth_to[0], report_path=a.report, flavour=a.flavour,
-                    mass_scale=a.mass_scale, wind_mps=a.wind, hover_at_m=a.hover_at, on_ready=ready, should_stop=stop)
+                    mass_scale=a.mass_scale, wind_mps=a.wind, hover_at_m=a.hover_at, on_ready=ready, should_stop=stop,
+                    pilot=pilot.is_set)
     else:
         run_rig(_load(a.rig, "rig"), truth_to=a.truth_to, on_ready=ready, should_stop=stop, report_path=a.report)
     return 0

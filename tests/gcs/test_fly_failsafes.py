@@ -255,3 +255,31 @@ def test_tracking_error_aborts_the_landing(lab, tmp_path):
     # LAND was asked clear of the deck: beyond the plate's corners (0.4 m x sqrt 2 + 0.3 m; once,
     # straight up 0.8 s before t_f, LAND came down on the moving deck at 0.67 m/s)
     assert _off_deck_m(report.run_dir, "land_mode") >= max(0.87, _off_deck_m(report.run_dir, "climb_away")) - 0.05
+
+
+@pytest.mark.parametrize("phase", ["hover", "execute"])
+def test_the_pilot_takes_over_and_the_ground_station_lets_go(lab, tmp_path, phase):
+    """The safety pilot flips the offboard switch (the software vehicle goes to Position mode and
+    holds): the ground station stops streaming within one HEARTBEAT period (5 Hz) and a tick of
+    seeing it, asks for no mode after (not OFFBOARD, not LAND), and the vehicle is still flying,
+    in the pilot's mode, where the pilot took it."""
+    def inject(flight, world):
+        if flight.phase == phase and timebase.monotonic_ns() - flight.phase_t_ns > 3e8:
+            world.pilot_takeover()
+            return True
+    s = FlightSettings(max_flight_s=40.0, first_plan_lead_s=3.0)
+    report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0)
+    assert report.failsafe is not None and report.failsafe[0] == "pilot_takeover", (report.outcome, report.failsafe)
+    assert "POSCTL" in report.failsafe[1]
+    pilot = truth["pilot"]
+    assert pilot is not None and pilot["modes_asked_after"] == [], pilot
+    t_pilot = pilot["t_monotonic_ns"]
+    seen_s = (box["flight"].failsafe_t_ns - t_pilot) * 1e-9
+    assert 0.0 <= seen_s <= 0.2 + 0.01 + 0.002, seen_s            # a 5 Hz HEARTBEAT, a 10 ms tick
+    ev = _events(report.run_dir)
+    assert _no_setpoint_after(ev, box["flight"].failsafe_t_ns)
+    assert _phases(ev)[-1] == "done"
+    # the vehicle: still armed and in the air, in Position mode, 2 s later
+    assert truth["armed"] and truth["mode"] == "POSCTL", (truth["armed"], truth["mode"])
+    assert truth["state"]["landed_on"] is None
+    assert not [c for c in truth["contacts"] if c["surface"] == "deck"]
