@@ -232,6 +232,7 @@ class Flight:
         self._last_sp_ns = None
         self._ground_p = None
         self._offboard_seen = False      # OFFBOARD entered once: from then on, leaving it unasked is the pilot
+        self._on_autopilot_fix = False   # a climb-away flown on the autopilot's estimate (mocap stale)
         self._climb_from = None
         self._climb_to = None
         self._hold_ref: Reference | None = None
@@ -297,6 +298,18 @@ class Flight:
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
         m = predict_measurement(m, self._thrust_accel_mps2, self._meas_ahead_s)
         return m, st.age_s(now_ns)
+
+    def _autopilot_measurement(self, tel, now_ns) -> VehicleMeasurement | None:
+        """The autopilot's own estimate (LOCAL_POSITION_NED, ATTITUDE_QUATERNION) as a measurement,
+        if both are fresher than the mocap stale limit: the fix a failsafe flies on once mocap is
+        stale (the estimator dead-reckons on its IMU for a while); None without one."""
+        lim_ns = self.s.limits.mocap_stale_s * 1e9
+        if tel.p_ned_m is None or tel.v_ned_mps is None or tel.q_ned_frd is None or tel.local_position_t_ns is None \
+                or tel.attitude_t_ns is None or now_ns - tel.local_position_t_ns > lim_ns or now_ns - tel.attitude_t_ns > lim_ns:
+            return None
+        om = np.zeros(3) if tel.body_rate_frd_radps is None else frames.frd_to_flu(tel.body_rate_frd_radps)
+        return VehicleMeasurement(frames.ned_to_enu(tel.p_ned_m), frames.ned_to_enu(tel.v_ned_mps),
+                                  frames.q_ned_frd_to_q_enu_flu(tel.q_ned_frd), np.asarray(om, float))
 
     def _deck(self, snap, now_ns):
         st = snap.body(self.s.deck_body)
@@ -366,7 +379,8 @@ class Flight:
                                        tel.heartbeat_age_s, err, waiting,
                                        self.planner.error is not None or not self.planner.alive,
                                        getattr(self.rig, "fault", None) if self.phase in ("takeoff", "hover", "execute", "follow") else None,
-                                       self.interrupted, waiting_est, self._pilot_mode(tel)), s.limits)
+                                       self.interrupted, waiting_est, self._pilot_mode(tel),
+                                       link_age_s=tel.link_age_s), s.limits)
             if fs is not None:
                 self._failsafe(fs, now)
                 ref = None
@@ -375,12 +389,19 @@ class Flight:
                 ref = None
         else:
             pilot = self._pilot_mode(tel)
-            if pilot is not None and self.phase in ("climb_away", "land_mode"):
+            if pilot is not None and self.phase in ("climb_away", "land_mode", "hold_mode"):
                 self.rec.event("failsafe", f"pilot_takeover: the vehicle left for {pilot} in {self.phase}: the pilot "
                                            "has it", t_mono_ns=now, cause="pilot_takeover", action="release")
                 self._enter("done", now, f"the pilot has the vehicle ({pilot}): streaming stopped, no mode asked")
                 ref = None
             else:
+                if self.phase == "climb_away" and (meas is None or v_age > s.limits.mocap_stale_s):
+                    meas = self._autopilot_measurement(tel, now)
+                    if meas is not None and not self._on_autopilot_fix:
+                        self._on_autopilot_fix = True
+                        self.rec.event("failsafe", "mocap stale: climbing away on the autopilot's estimate",
+                                       t_mono_ns=now)
+                    v_age = 0.0 if meas is not None else math.inf
                 ref = self._failsafe_reference(now, meas, v_age)
         if self.phase == "done":
             self._publish(now, tel, meas, contact, err, None, v_age, d_age)
@@ -431,7 +452,7 @@ class Flight:
                                              "phase": self.phase}, t_mono_ns=now)
         if meas is not None and k % s.odometry_every == 0 and v_age < s.limits.mocap_stale_s:
             try:
-                link.send_odometry(int((now - self.t_start_ns) // 1000), frames.enu_to_ned(meas.position_m),
+                link.send_odometry(int(now // 1000), frames.enu_to_ned(meas.position_m),   # us of the monotonic clock, as the preflight's
                                    frames.q_enu_flu_to_q_ned_frd(meas.q_world_body), frames.enu_to_ned(meas.velocity_mps))
             except ValueError:
                 pass
@@ -462,6 +483,10 @@ class Flight:
             self._offboard_seen = True
         return ok
 
+    def _mocap_fresh(self, now_ns) -> bool:
+        st = self.mocap.snapshot().body(self.s.vehicle_body)
+        return st is not None and st.age_s(now_ns) <= self.s.limits.mocap_stale_s
+
     def _pilot_mode(self, tel) -> str | None:
         """The vehicle's mode if it left OFFBOARD without the ground station asking (the safety
         pilot's switch, RC override, the autopilot's own failsafe): None while it is ours."""
@@ -469,7 +494,8 @@ class Flight:
             return None
         if self.link.in_mode("offboard"):
             return None
-        if self.phase == "land_mode" and self.link.in_mode("land"):
+        if (self.phase == "land_mode" and self.link.in_mode("land")) or \
+                (self.phase == "hold_mode" and self.link.in_mode("hold")):
             return None
         return tel.mode or "an unknown mode"
 
@@ -630,6 +656,9 @@ class Flight:
         frame = self.mocap.snapshot()
         snap = frame.body(self.s.vehicle_body)
         p = np.asarray(snap.last_tracked.p_world_m, float) if snap is not None and snap.last_tracked else None
+        if cause == "mocap_stale":      # mocap's last pose is stale: start from the autopilot's estimate
+            est = self._autopilot_measurement(self.link.telemetry, now)
+            p = None if est is None else est.position_m
         if action == "climb_away" and p is not None and self.link.telemetry.armed:
             self._climb_from = p
             deck, _ = self._deck(frame, now)
@@ -640,6 +669,8 @@ class Flight:
                 away_dir=np.asarray(self.sc.start.position_m, float) - p)
             self._hold_ref = None
             self._enter("climb_away", now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
+        elif action == "climb_away" and cause == "mocap_stale":
+            self._request_hold(now, "mocap stale and no fresh estimate from the autopilot")
         elif action in ("land", "climb_away"):
             self._request_land(now)
         elif action == "release":
@@ -647,6 +678,15 @@ class Flight:
                                      "no mode asked")
         else:
             self._enter("done", now, "failsafe: streaming stopped, the autopilot's own failsafe takes over")
+
+    def _request_hold(self, now, why: str):
+        """Without a mocap fix the ground station never asks for LAND: the autopilot holds on its own
+        estimate while it has one (then its own failsafe), and the pilot or the operator lands it."""
+        try:
+            self.link.request_mode("hold")
+        except Exception:  # noqa: BLE001 - the link may be the thing that failed
+            pass
+        self._enter("hold_mode", now, f"failsafe: Hold requested ({why}), streaming stopped: land it by hand")
 
     def _request_land(self, now):
         try:
@@ -659,13 +699,28 @@ class Flight:
         """Climb away on fresh mocap only (never a stale setpoint); LAND mode when done or stale."""
         t_phase = (now - self.phase_t_ns) * 1e-9
         if self.phase == "climb_away":
+            mocap_fix = self._mocap_fresh(now)
             if meas is None or v_age > self.s.limits.mocap_stale_s:
-                self._request_land(now)
+                # no fix at all any more: mocap stale and the autopilot's estimate too
+                if mocap_fix:
+                    self._request_land(now)
+                else:
+                    self._request_hold(now, "no fresh position fix")
                 return None
             if t_phase >= self.s.climb_away_s + 0.5:
-                self._request_land(now)
+                if mocap_fix:
+                    self._request_land(now)
+                else:
+                    self._request_hold(now, "mocap still stale after the climb")
                 return None
             return min_jerk_reference(t_phase, self._climb_from, self._climb_to, self.s.climb_away_s, self._yaw)
+        if self.phase == "hold_mode":
+            tel = self.link.telemetry
+            if self.link.in_mode("hold") or t_phase > 5.0 or not tel.armed:
+                self._enter("done", now, "failsafe handed to the autopilot's Hold" if tel.armed else "disarmed")
+            elif int(t_phase * 10) % 10 == 0:
+                self.link.request_mode("hold")
+            return None
         if self.phase == "land_mode":
             tel = self.link.telemetry
             if self.link.in_mode("land") or t_phase > 5.0 or not tel.armed:
@@ -857,7 +912,7 @@ class Flight:
         h = contact.height_m if contact is not None else math.nan
         nxt = {"arming": "OFFBOARD and arm", "takeoff": "hover at the start", "hover": "first plan",
                "execute": "touchdown", "follow": "touchdown", "touchdown": "disarm",
-               "climb_away": "LAND mode", "land_mode": "autopilot lands"}.get(self.phase, "")
+               "climb_away": "LAND mode", "land_mode": "autopilot lands", "hold_mode": "autopilot holds: land by hand"}.get(self.phase, "")
         if self.phase == "execute" and self._active is not None:
             left = self._active.traj.t_f_s - (now - self._active.t0_ns) * 1e-9
             nxt = f"touchdown in {max(left, 0.0):.2f} s"

@@ -16,13 +16,14 @@ from gcs.frames import quat_multiply, quat_to_matrix, rotvec_to_quat
 from planner.scenario import Approach, StartState
 
 # What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
-# streaming (nothing fresh can be sent); "climb_away": abort the landing, fly to climb_away_m above
-# where the vehicle is, and clear of the deck (climb_away_target), hold there, then LAND; "stop": stop streaming and leave the vehicle to its
+# streaming; "climb_away": abort the landing, fly to climb_away_m above where the vehicle is, and
+# clear of the deck (climb_away_target), on mocap or, mocap stale, on the autopilot's own estimate,
+# then LAND with a mocap fix or Hold without one (never LAND blind); "stop": stop streaming and leave the vehicle to its
 # own offboard-loss failsafe (the link itself is gone); "release": the safety pilot took the vehicle
 # (a mode the ground station did not ask for): stop streaming and ask for nothing, at once.
 ACTIONS = {
     "pilot_takeover": "release",
-    "mocap_stale": "land",
+    "mocap_stale": "climb_away",
     "heartbeat_lost": "stop",
     "planner_failed": "climb_away",
     "planner_late": "climb_away",
@@ -37,6 +38,9 @@ ACTIONS = {
 class FailsafeLimits:
     mocap_stale_s: float = 0.2          # vehicle or deck pose older than this (DESIGN: PX4 wants 30-50 Hz)
     heartbeat_timeout_s: float = 1.5    # 1 Hz heartbeats: one lost is normal, 1.5 s is not
+    # nothing at all from the vehicle (attitude at 100 Hz, HEARTBEAT at 5 Hz): the link is gone, seen
+    # inside PX4's own COM_OF_LOSS_T (the preflight wants 0.6-1 s) so the deck is stopped first
+    link_timeout_s: float = 0.5
     tracking_error_max_m: float = 0.35  # |p* - p| while executing a plan
     first_plan_timeout_s: float = 30.0  # from asking for the first plan to having one in hand
     estimate_timeout_s: float = 60.0    # hovering without a deck-motion estimate (the deck still, or too slow)
@@ -56,6 +60,7 @@ class Health:
     interrupted: bool = False
     waiting_for_estimate_s: float | None = None   # None unless hovering without a deck estimate
     pilot_mode: str | None = None      # the mode the vehicle is in when someone else left OFFBOARD
+    link_age_s: float = 0.0            # since the newest message of any kind from the vehicle
 
 
 def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
@@ -65,6 +70,8 @@ def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
         return "pilot_takeover", f"the vehicle left OFFBOARD for {h.pilot_mode} without being asked: the pilot has it"
     if h.interrupted:
         return "interrupted", "operator interrupt (Ctrl-C)"
+    if h.link_age_s > lim.link_timeout_s:
+        return "heartbeat_lost", f"nothing from the vehicle for {h.link_age_s:.2f} s (limit {lim.link_timeout_s:g} s)"
     if h.heartbeat_age_s > lim.heartbeat_timeout_s:
         return "heartbeat_lost", f"no HEARTBEAT for {h.heartbeat_age_s:.2f} s (limit {lim.heartbeat_timeout_s:g} s)"
     worst = max(h.vehicle_pose_age_s, h.deck_pose_age_s)

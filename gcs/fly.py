@@ -193,6 +193,21 @@ class RigRunner:
         self._events.close()
 
 
+def _forward_mocap(link, mocap, body: str, seconds: float, rate_hz: float = 50.0) -> None:
+    """ODOMETRY of ``body``'s mocap pose to the autopilot at ``rate_hz`` for ``seconds`` (what the
+    flight loop forwards once it runs); the velocity zero: the vehicle stands on the ground."""
+    import numpy as np
+    from gcs import frames
+    for _ in range(int(seconds * rate_hz) + 1):
+        st = mocap.snapshot().body(body)
+        if st is not None and st.last_tracked is not None:
+            pose = st.last_tracked
+            link.send_odometry(timebase.monotonic_ns() // 1000, frames.enu_to_ned(pose.p_world_m),
+                               frames.q_enu_flu_to_q_ned_frd(pose.q_world_body), np.zeros(3))
+        link.poll()
+        timebase.sleep(1.0 / rate_hz)
+
+
 def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
     return timebase.wait_until(cond, timeout_s, step_s=step_s)
 
@@ -248,7 +263,9 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         if not _wait(lambda: not mocap.snapshot().is_stale(settings.vehicle_body, timebase.monotonic_ns()), 5.0):
             raise FlyError(f"preflight refused: no fresh mocap pose of rigid body {settings.vehicle_body!r} "
                            f"(bodies seen: {sorted(mocap.snapshot().ids_by_name)})")
-        # the autopilot's estimate against mocap, on the ground: a frame or axis mismatch shows here
+        # the autopilot's estimate against mocap, on the ground, after 1 s of mocap forwarded to it
+        # (its estimator has no position before): a frame or axis mismatch shows here
+        _forward_mocap(link, mocap, settings.vehicle_body, 1.0)
         tel = link.wait_telemetry(lambda t: t.p_ned_m is not None and t.q_ned_frd is not None, 2.0)
         pose = mocap.snapshot().body(settings.vehicle_body).last_tracked
         est = check_estimator(tel.p_ned_m, tel.q_ned_frd, pose.p_world_m, pose.q_world_body, settings.preflight)

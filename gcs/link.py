@@ -160,6 +160,8 @@ class Telemetry:
     t_ns: int = 0
     heartbeat_t_ns: int | None = None
     heartbeat_age_s: float = math.inf
+    rx_last_t_ns: int | None = None       # the newest message of any kind from the vehicle
+    link_age_s: float = math.inf          # ... and its age
     heartbeats: int = 0
     system_id: int | None = None
     component_id: int | None = None
@@ -324,6 +326,8 @@ class VehicleLink:
         if self.on_message is not None:
             self.on_message("rx", msg, t_ns)
         src = msg.get_srcSystem()
+        if src == t["system_id"]:
+            t["rx_last_t_ns"] = t_ns
         if kind == "HEARTBEAT":
             if msg.type == M.MAV_TYPE_GCS or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
                 if t["system_id"] is None or src != t["system_id"]:
@@ -386,6 +390,8 @@ class VehicleLink:
             hb = d["heartbeat_t_ns"]
             d["t_ns"] = self._now_ns
             d["heartbeat_age_s"] = math.inf if hb is None else max(0.0, (self._now_ns - hb) * 1e-9)
+            rx = d["rx_last_t_ns"]
+            d["link_age_s"] = math.inf if rx is None else max(0.0, (self._now_ns - rx) * 1e-9)
             d["statustexts"] = tuple(self._statustexts)
             d["acks"] = dict(d["acks"])
             d["rx_counts"] = dict(d["rx_counts"])

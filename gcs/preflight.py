@@ -5,8 +5,8 @@ what it needs over a :class:`gcs.link.VehicleLink`.
 
 What is checked, per autopilot:
 
-* PX4: ``COM_OF_LOSS_T`` read and 0 <= t <= 1.0 s (how long the vehicle flies on the last setpoint
-  once the stream stops); the offboard-loss action lands or holds: ``COM_OBL_RC_ACT`` 4 (Land mode)
+* PX4: ``COM_OF_LOSS_T`` read and 0.6 <= t <= 1.0 s (how long the vehicle flies on the last setpoint
+  once the stream stops; longer than the ground station's 0.5 s to see a silent link); the offboard-loss action lands or holds: ``COM_OBL_RC_ACT`` 4 (Land mode)
   or 5 (Hold mode), as PX4 v1.14+ numbers it; on older firmware that still has ``COM_OBL_ACT``
   (the action without RC: -1 Disabled, 0 Land, 1 Hold, 2 Return, ...), it must be 0 or 1 too.
 * PX4's estimator on mocap: ``EKF2_EV_CTRL`` fuses external-vision horizontal and vertical position
@@ -36,6 +36,9 @@ from gcs import frames
 from gcs.link import LinkError
 
 PX4_OF_LOSS_T_MAX_S = 1.0
+# the flight sees a silent link after FailsafeLimits.link_timeout_s (0.5 s) and a tick: PX4's own
+# offboard-loss action must come later, so that the deck is stopped and the loss logged first
+PX4_OF_LOSS_T_MIN_S = 0.6
 PX4_OBL_RC_ACT_OK = {4: "Land mode", 5: "Hold mode"}
 PX4_OBL_RC_ACT_NAMES = {-1: "Disabled", 0: "Position mode", 1: "Altitude mode", 2: "Stabilized", 3: "Return mode",
                         4: "Land mode", 5: "Hold mode", 6: "Terminate", 7: "Disarm"}
@@ -218,10 +221,12 @@ def check_vehicle_params(autopilot: str, params: dict, expect: PreflightExpect =
     if autopilot == "px4":
         t = params.get("COM_OF_LOSS_T")
         if t is None:
-            problems.append(f"COM_OF_LOSS_T: not read from the vehicle; expected 0 to {PX4_OF_LOSS_T_MAX_S:g} s")
-        elif not (isinstance(t, (int, float)) and math.isfinite(t) and 0.0 <= t <= PX4_OF_LOSS_T_MAX_S):
-            problems.append(f"COM_OF_LOSS_T: found {t:g} s, expected 0 to {PX4_OF_LOSS_T_MAX_S:g} s "
-                            "(the time the vehicle flies on a stale setpoint)")
+            problems.append(f"COM_OF_LOSS_T: not read from the vehicle; expected {PX4_OF_LOSS_T_MIN_S:g} to "
+                            f"{PX4_OF_LOSS_T_MAX_S:g} s")
+        elif not (isinstance(t, (int, float)) and math.isfinite(t) and PX4_OF_LOSS_T_MIN_S <= t <= PX4_OF_LOSS_T_MAX_S):
+            problems.append(f"COM_OF_LOSS_T: found {t:g} s, expected {PX4_OF_LOSS_T_MIN_S:g} to {PX4_OF_LOSS_T_MAX_S:g} s "
+                            "(the time the vehicle flies on a stale setpoint; longer than the ground station's "
+                            "0.5 s to see the link gone)")
         a = params.get("COM_OBL_RC_ACT")
         if a is None:
             problems.append("COM_OBL_RC_ACT: not read from the vehicle; expected 4 (Land mode) or 5 (Hold mode)")

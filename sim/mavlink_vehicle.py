@@ -125,6 +125,7 @@ class EndpointConfig:
     signing_key: bytes | None = None          # 32 bytes: sign what it sends, refuse unsigned messages
     battery_remaining_pct: int = 80           # SYS_STATUS battery_remaining (-1: not reported)
     ev_delay_ms: float = 10.0                 # EKF2_EV_DELAY / VISO_DELAY_MS as the lab set it
+    ev_noaid_timeout_s: float = 5.0           # EKF2_NOAID_TOUT: external vision lost this long, no position
 
 
 @dataclass
@@ -381,6 +382,13 @@ class SimVehicleEndpoint:
         self.streams[name] = _Stream(period, now_s if math.isfinite(period) else math.inf)
         self._ack(cmd, self.mav.MAV_RESULT_ACCEPTED)
 
+    def position_valid(self, now_s: float) -> bool:
+        """The estimator's position: valid until external vision, once it came, has been silent for
+        EKF2_NOAID_TOUT (it dead-reckons on the IMU meanwhile; here: the true state). Without a
+        position the autopilot sends no LOCAL_POSITION_NED."""
+        ev = self.external_vision
+        return ev.last_t_s is None or now_s - ev.last_t_s <= self.cfg.ev_noaid_timeout_s
+
     def pilot_takeover(self, now_s: float) -> None:
         """The safety pilot flips the offboard switch (PX4: Position mode, sticks centred; ArduPilot:
         LOITER): the vehicle holds where it is and its setpoints from the link no longer act. A mode
@@ -607,6 +615,9 @@ class SimVehicleEndpoint:
         self._advance(now_s)
         for name, st in self.streams.items():
             if now_s >= st.next_s:
+                if name == "LOCAL_POSITION_NED" and not self.position_valid(now_s):
+                    st.next_s = now_s + st.period_s
+                    continue
                 self._send(name)
                 # stay on the grid, but never burst to catch up
                 st.next_s = max(st.next_s + st.period_s, now_s + 0.5 * st.period_s) if math.isfinite(st.period_s) else math.inf

@@ -27,15 +27,17 @@ def test_healthy_is_no_failsafe():
 
 
 @pytest.mark.parametrize("kw, cause, action", [
-    (dict(vehicle_pose_age_s=0.25), "mocap_stale", "land"),
-    (dict(deck_pose_age_s=0.21), "mocap_stale", "land"),
+    (dict(vehicle_pose_age_s=0.25), "mocap_stale", "climb_away"),
+    (dict(deck_pose_age_s=0.21), "mocap_stale", "climb_away"),
     (dict(heartbeat_age_s=1.6), "heartbeat_lost", "stop"),
+    (dict(link_age_s=0.51), "heartbeat_lost", "stop"),
     (dict(planner_failed=True), "planner_failed", "climb_away"),
     (dict(waiting_for_plan_s=30.5), "planner_late", "climb_away"),
     (dict(waiting_for_estimate_s=60.5), "planner_late", "climb_away"),
     (dict(tracking_error_m=0.36), "tracking_error", "climb_away"),
     (dict(rig_fault="EMCY 0x8611 on heave"), "rig_fault", "climb_away"),
     (dict(interrupted=True), "interrupted", "land"),
+    (dict(pilot_mode="POSCTL"), "pilot_takeover", "release"),
 ])
 def test_each_cause_and_its_action(kw, cause, action):
     c = failsafe_cause(_h(**kw), LIM)
@@ -47,6 +49,10 @@ def test_limits_are_strict_and_order_is_by_severity():
     # Ctrl-C first, then the link, then mocap (without which nothing fresh can be sent)
     assert failsafe_cause(_h(interrupted=True, heartbeat_age_s=9), LIM)[0] == "interrupted"
     assert failsafe_cause(_h(heartbeat_age_s=9, vehicle_pose_age_s=9), LIM)[0] == "heartbeat_lost"
+    assert failsafe_cause(_h(link_age_s=0.5, heartbeat_age_s=0.5), LIM) is None
+    # the pilot before everything: whatever else is wrong, the ground station must not fight them
+    assert failsafe_cause(_h(pilot_mode="POSCTL", interrupted=True, link_age_s=9, vehicle_pose_age_s=9), LIM)[0] \
+        == "pilot_takeover"
     assert failsafe_cause(_h(vehicle_pose_age_s=9, tracking_error_m=9), LIM)[0] == "mocap_stale"
     assert "0.250 s old" in failsafe_cause(_h(vehicle_pose_age_s=0.25), LIM)[1]
 

@@ -6,6 +6,7 @@ monotonic stamps and the log's /events.
 """
 
 import json
+import math
 
 import pytest
 from mcap.reader import make_reader
@@ -92,7 +93,7 @@ def _off_deck_m(run_dir, phase: str) -> float:
     return float(np.hypot(*(d.vehicle.p_m[i, :2] - d.deck.p_m[j, :2])))
 
 
-def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_path):
+def test_mocap_lost_in_hover_climbs_away_on_the_autopilots_estimate_and_never_lands_blind(lab, tmp_path):
     def inject(flight, world):
         if flight.phase == "hover":
             world.kill("mocap")
@@ -100,14 +101,26 @@ def test_mocap_lost_in_hover_hands_over_to_land_within_the_stale_limit(lab, tmp_
     s = FlightSettings(max_flight_s=40.0)
     # the last frame before the kill is at most 1/120 s old; the stale limit is 0.2 s; one tick more
     lo, hi = s.limits.mocap_stale_s - 1 / 120 - 0.01, s.limits.mocap_stale_s + 0.05
-    report, truth, box = _fly(lab, tmp_path, s, inject, expect="mocap_stale", took=(lo, hi))
+    report, truth, box = _fly(lab, tmp_path, s, inject, expect="mocap_stale", took=(lo, hi), settle_s=1.0)
     assert report.failsafe is not None and report.failsafe[0] == "mocap_stale", report.failsafe
     assert report.outcome.startswith("aborted: mocap_stale")
     assert lo <= _after(box) <= hi
-    # the autopilot was asked for LAND and went there (the software vehicle's own record)
+    ev = _events(report.run_dir)
+    texts = [d["text"] for topic, _, d in ev if topic == "/events"]
+    assert "mocap stale: climbing away on the autopilot's estimate" in texts
+    phases = _phases(ev)
+    assert phases.index("climb_away") < phases.index("hold_mode"), phases
+    # the climb, then Hold within the climb's time and a tick: never LAND without a fix
+    t_hold = next(t for topic, t, d in ev if topic == "/events" and d.get("phase") == "hold_mode")
+    assert 0.0 < (t_hold - box["flight"].failsafe_t_ns) * 1e-9 <= s.climb_away_s + 0.5 + 0.02
     modes = _modes(truth)
-    assert "AUTO.LAND" in modes, modes
-    assert modes.index("AUTO.LAND") > modes.index("OFFBOARD")
+    assert "AUTO.LAND" not in modes, modes
+    assert modes[-1] == "AUTO.LOITER" and truth["armed"], (modes, truth["armed"])
+    # where the vehicle holds (its own truth): climbed away from the hover, clear of the deck
+    p = truth["state"]["p_world_m"]
+    assert p[2] >= lab.start.position_m[2] + s.climb_away_m - 0.1, p
+    deck_xy = lab.platform.position_m[:2]
+    assert math.hypot(p[0] - deck_xy[0], p[1] - deck_xy[1]) >= s.deck_half_size_m * math.sqrt(2.0), p
 
 
 def test_ctrl_c_lands_at_once(lab, tmp_path):
@@ -132,13 +145,15 @@ def test_heartbeat_lost_stops_streaming(lab, tmp_path):
             flight.link.conn.recv_match = lambda *a, **k: None
             return True
     s = FlightSettings(max_flight_s=40.0)
-    hb = s.limits.heartbeat_timeout_s
+    lim = s.limits.link_timeout_s
+    # attitude comes at 100 Hz: the last message was 0..10 ms before the fade; then one 10 ms tick
     report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0, expect="heartbeat_lost",
-                              took=(hb - 1.05, hb + 0.05))
+                              took=(lim - 0.011, lim + 0.011))
     assert report.failsafe[0] == "heartbeat_lost", report.failsafe
     took = _after(box)
-    # heartbeats come at 1 Hz: the last one was 0..1 s before the kill
-    assert s.limits.heartbeat_timeout_s - 1.05 <= took <= s.limits.heartbeat_timeout_s + 0.05
+    assert lim - 0.011 <= took <= lim + 0.011, took
+    # inside the vehicle's own COM_OF_LOSS_T (1 s here): the ground station knew first
+    assert took < 1.0
     ev = _events(report.run_dir)
     assert _no_setpoint_after(ev, box["flight"].failsafe_t_ns)
     assert report.outcome.startswith("aborted: heartbeat_lost")

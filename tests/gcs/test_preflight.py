@@ -31,13 +31,14 @@ def _with(base, **changes):
 
 def test_px4_good_params_pass():
     assert check_vehicle_params("px4", GOOD_PX4) == []
-    assert check_vehicle_params("px4", _with(GOOD_PX4, COM_OF_LOSS_T=0.5, COM_OBL_RC_ACT=5.0, COM_OBL_ACT=1,
+    assert check_vehicle_params("px4", _with(GOOD_PX4, COM_OF_LOSS_T=0.6, COM_OBL_RC_ACT=5.0, COM_OBL_ACT=1,
                                              EKF2_EV_CTRL=15, GF_ACTION=5, EKF2_EV_DELAY=50.0)) == []
 
 
 @pytest.mark.parametrize("changes, name, found", [
     ({"COM_OF_LOSS_T": 5.0}, "COM_OF_LOSS_T", "found 5 s"),
     ({"COM_OF_LOSS_T": float("nan")}, "COM_OF_LOSS_T", "found nan"),
+    ({"COM_OF_LOSS_T": 0.3}, "COM_OF_LOSS_T", "found 0.3 s"),    # before the ground station sees the link gone
     ({"COM_OF_LOSS_T": DROP}, "COM_OF_LOSS_T", "not read"),
     ({"COM_OBL_RC_ACT": 0}, "COM_OBL_RC_ACT", "found 0 (Position mode)"),
     ({"COM_OBL_RC_ACT": -1}, "COM_OBL_RC_ACT", "found -1 (Disabled)"),
