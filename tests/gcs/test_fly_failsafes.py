@@ -181,16 +181,18 @@ def test_planner_process_dies(lab, tmp_path):
 class StuckGuess:
     """A plan guess any of whose fields takes for ever to read: the solve given it computes and
     never answers, as one stuck inside an IPOPT iteration, where its wall-time bound is not looked
-    at (a pathological factorisation once took 206 s for 35 iterations). Bounded: 120 s of wall time."""
+    at (a pathological factorisation once took 206 s for 35 iterations). Bounded in the CPU time it
+    burns (60 s, four times what the flight needs to see it stuck: on the lockstep clock its CPU
+    time is what moves the clock), and by 900 s of wall time on a host that gives it no CPU."""
 
     def __getattr__(self, name):
         if name.startswith("__"):
             raise AttributeError(name)
         import time
-        end = time.monotonic() + 120.0
-        while time.monotonic() < end:
+        cpu_end, wall_end = time.thread_time() + 60.0, time.monotonic() + 900.0
+        while time.thread_time() < cpu_end and time.monotonic() < wall_end:
             pass
-        raise RuntimeError("StuckGuess: 120 s")
+        raise RuntimeError("StuckGuess: 60 s of CPU")
 
 
 def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path):
