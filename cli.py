@@ -63,6 +63,8 @@ def _plan_table(scenario, r) -> "Table":
     rows = [
         ("status", r.status), ("t_f", f"{r.t_f_s:.4f} s"), ("solve time", f"{r.solve_time_s:.3f} s"),
         ("solver build (once per structure)", f"{r.build_time_s:.3f} s"), ("IPOPT iterations", str(r.iterations)),
+        ("polish (regularisers down) moved t_f by", f"{-r.polish_delta_t_f_s * 1e3:+.2f} ms" if r.polished else "not kept"),
+        ("stages", "; ".join(r.stages) or "-"),
         ("initial guesses converged", f"{r.starts_converged}/{r.starts}"),
         ("terminal position error", f"{c.terminal_position_error_m:.2e} m"),
         ("terminal velocity error", f"{c.terminal_velocity_error_mps:.2e} m/s"),
@@ -111,6 +113,10 @@ def plan_cmd(
     else:
         with err.status("planning...") as st:
             result = plan(sc, segments, seed=seed, starts=starts, on_progress=lambda s: st.update(s))
+    if result.trajectory is None:   # refused before a solve (planner.staged.infeasibility_reason)
+        if json_out:
+            print(json.dumps({**result.summary(), "scenario": sc.name}, indent=2))
+        fail(f"{sc.source}: {result.status}", 1)
     if out_csv is not None:
         write_csv(result.trajectory, out_csv)
     plots = []

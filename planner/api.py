@@ -15,8 +15,9 @@ import numpy as np
 
 from gcs.frames import quat_to_euler
 from planner.check import PlanCheck, check_plan
-from planner.guess import Guess, default_guesses, random_guess
+from planner.guess import Guess, default_guesses, polynomial_guess, random_guess
 from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions, approach_first_sample
+from planner.staged import COARSE_N, COARSE_TOL, infeasibility_reason, staged_solve
 from planner.scenario import Approach, Obstacle, PlatformMotion, Scenario, StartState, Vehicle
 from planner.trajectory import Trajectory
 
@@ -31,12 +32,17 @@ class PlanResult:
     build_time_s: float         # 0 when the compiled solver was reused
     iterations: int             # IPOPT iterations of the kept solve
     segments: int
-    trajectory: Trajectory
-    check: PlanCheck
+    trajectory: Trajectory | None     # None: refused before a solve (status says why)
+    check: PlanCheck | None
     ipopt_status: str
     starts: int = 1             # initial guesses tried
     starts_converged: int = 1   # of which IPOPT converged
     solution: NlpSolution | None = None
+    # the polish stage (regularisers off, warm from the regularised answer): how much it took off t_f
+    # (s; 0 when it did not run or was not kept), and whether it was kept
+    polish_delta_t_f_s: float = 0.0
+    polished: bool = False
+    stages: tuple[str, ...] = ()   # what the solve went through, e.g. ("coarse N=25 28 it", "N=80 14 it", "polish 6 it")
 
     @property
     def deck_clearance(self) -> bool:
@@ -50,6 +56,11 @@ class PlanResult:
     def summary(self) -> dict:
         """The JSON contract of `land plan --json` (see README)."""
         c = self.check
+        if c is None:   # refused before a solve: no plan to report on
+            return {"status": self.status, "t_f_s": None, "solve_time_s": self.solve_time_s,
+                    "build_time_s": self.build_time_s, "iterations": 0, "segments": self.segments,
+                    "starts": self.starts, "starts_converged": 0, "ipopt_status": self.ipopt_status,
+                    "polished": False, "polish_delta_t_f_s": 0.0, "stages": []}
         return {
             "status": self.status, "t_f_s": self.t_f_s, "solve_time_s": self.solve_time_s,
             "build_time_s": self.build_time_s, "iterations": self.iterations, "segments": self.segments,
@@ -62,6 +73,8 @@ class PlanResult:
             "open_loop_attitude_drift_rad": c.open_loop_attitude_drift_rad,
             "violations": c.violations, "starts": self.starts, "starts_converged": self.starts_converged,
             "ipopt_status": self.ipopt_status, "deck_clearance": self.deck_clearance,
+            "polished": self.polished, "polish_delta_t_f_s": self.polish_delta_t_f_s,
+            "stages": list(self.stages),
         }
 
 
@@ -129,43 +142,89 @@ def _checked_scenario(scenario: Scenario, sol: NlpSolution) -> Scenario:
     return replace(scenario, planner=replace(scenario.planner, approach=replace(ap, clearance_radius_m=None)))
 
 
+# A plan is "solved" only if the independent check (planner.check) finds every bound, the start and
+# the touchdown state within this (in each constraint's own unit: N, N m, rad, m, m/s): IPOPT's
+# own tolerance is on the scaled rows, and the check is what a user reads.
+CHECK_TOLERANCE = 1e-4
+
+
+def _unsolved(scenario: Scenario, n: int, reason: str, solve_s: float, build_s: float) -> PlanResult:
+    """A result with no trajectory: the problem was refused before a solve (``reason``)."""
+    return PlanResult(reason, float("nan"), solve_s, build_s, 0, n, None, None, "not run", 0, 0, None)
+
+
 def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = None, starts: int = 1,
          t0_s: float = 0.0, start: StartState | None = None, options: SolverOptions = SolverOptions(),
-         on_progress=None) -> PlanResult:
+         on_progress=None, method: str = "auto", polish: bool = True, polish_scale: float | None = None) -> PlanResult:
     """Time-optimal landing for a scenario.
 
     ``seed`` None: the default initial guess (the shortest feasible quintic, :mod:`planner.guess`);
     with a seed, the paper's randomised guesses, ``starts`` of them, the best converged one kept.
     ``on_progress(text)`` is told what is happening (for a progress display).
+    ``method``: "staged" (coarse N=25, then N, then polish: :mod:`planner.staged`), "single" (one
+    solve at N from the guess, t_f in T_BOUNDS_S: the solve before issue 15), "auto" (staged
+    without a touchdown approach; single with one, the path ``land fly``'s plans were tuned on).
+    ``polish``: the staged solve's last stage (regularisers off).
     """
+    if method not in ("auto", "staged", "single"):
+        raise ValueError(f"plan: method {method!r}, expected 'auto', 'staged' or 'single'")
     n = segments or scenario.planner.segments
     start = scenario.start if start is None else start
     say = on_progress or (lambda text: None)
+    approach = scenario.planner.approach
+    staged = method == "staged" or (method == "auto" and approach is None)
+    t_start = time.perf_counter()
+    reason = infeasibility_reason(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles)
+    if reason is not None:
+        return _unsolved(scenario, n, reason, time.perf_counter() - t_start, 0.0)
     say(f"building the NLP (N={n})")
-    nlp, build_s = compiled_nlp(scenario.vehicle, n, scenario.platform, len(scenario.obstacles), options,
-                                  scenario.planner.approach)
+    nlp, build_s = compiled_nlp(scenario.vehicle, n, scenario.platform, len(scenario.obstacles), options, approach)
+    coarse = None
+    if staged and n > COARSE_N:
+        coarse, b = compiled_nlp(scenario.vehicle, COARSE_N, scenario.platform, len(scenario.obstacles),
+                                 replace(options, tol=max(options.tol, COARSE_TOL)), approach)
+        build_s += b
     params = nlp.pack_params(start, scenario.platform, t0_s, scenario.obstacles)
     t_start = time.perf_counter()
-    if seed is None:
-        # in turn, each only if the one before did not converge (planner.guess.default_guesses)
-        guesses, until_solved = default_guesses(scenario.vehicle, start, scenario.platform, t0_s,
-                                                scenario.obstacles, n, scenario.planner.approach), True
+    rng = None if seed is None else np.random.default_rng(seed)
+    if rng is None:
+        count, until_solved = (1 if staged else None), True
     else:
-        rng = np.random.default_rng(seed)
-        guesses = [random_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, n, rng,
-                                scenario.planner.approach)
-                   for _ in range(max(1, starts))]
-        until_solved = False
-    best, converged, tried = None, 0, 0
-    for g in guesses:
+        count, until_solved = max(1, starts), False
+
+    def guesses():
+        if rng is None and not staged:
+            # in turn, each only if the one before did not converge (planner.guess.default_guesses)
+            yield from ((lambda m, g=g: g) for g in default_guesses(scenario.vehicle, start, scenario.platform, t0_s,
+                                                                   scenario.obstacles, n, approach))
+            return
+        for _ in range(count):
+            if rng is None:
+                yield lambda m: polynomial_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles,
+                                                 m, approach=approach)
+            else:
+                # a seed per start from the plan's seed: the same random path at every N of the staged solve
+                sub = int(rng.integers(2 ** 62))
+                yield lambda m, sub=sub: random_guess(scenario.vehicle, start, scenario.platform, t0_s,
+                                                      scenario.obstacles, m, np.random.default_rng(sub), approach)
+
+    best, best_staged, converged, tried = None, None, 0, 0
+    for guess_at in guesses():
         tried += 1
-        say(f"solving from guess {tried}" + ("" if until_solved else f"/{len(guesses)}") + f" (t_f guess {g.t_f_s:.3f} s)")
-        # the clearance stage only while no more than one solve's wall-time bound has gone
-        sol = solve_cold(nlp, params, _w0(nlp, g), stage_until=t_start + options.max_wall_time_s)
+        say(f"solving from guess {tried}" + ("" if until_solved else f"/{count}"))
+        if staged:
+            st = staged_solve(nlp, coarse, start, scenario.platform, t0_s, scenario.obstacles, guess_at, polish,
+                              **({} if polish_scale is None else {"polish_scale": polish_scale}))
+            sol = replace(st.sol, iterations=st.iterations)
+        else:
+            g = guess_at(n)
+            st = None
+            # the clearance stage only while no more than one solve's wall-time bound has gone
+            sol = solve_cold(nlp, params, _w0(nlp, g), stage_until=t_start + options.max_wall_time_s)
         if sol.success:
             converged += 1
         if best is None or (sol.success and (not best.success or sol.t_f_s < best.t_f_s)):
-            best = sol
+            best, best_staged = sol, st
         if until_solved and sol.success:
             break
     solve_s = time.perf_counter() - t_start
@@ -173,8 +232,13 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     traj = solution_trajectory(nlp, best)
     chk = check_plan(traj, _checked_scenario(scenario, best), t0_s, start)
     status = "solved" if best.success else f"not solved: IPOPT {best.status}"
+    if best.success and chk.max_violation > CHECK_TOLERANCE:
+        name = max(chk.violations, key=chk.violations.get)
+        status = f"not solved: the check found {name} off by {chk.violations[name]:.2e} (tolerance {CHECK_TOLERANCE:g})"
+    extra = {} if best_staged is None else {"polish_delta_t_f_s": best_staged.polish_delta_t_f_s,
+                                            "polished": best_staged.polished, "stages": best_staged.stages}
     return PlanResult(status, best.t_f_s, solve_s, build_s, best.iterations, n, traj, chk, best.status,
-                      tried, converged, best)
+                      tried, converged, best, **extra)
 
 
 class Replanner:

@@ -74,6 +74,7 @@ class SolverOptions:
     thrust_regularisation: float = 1e-6  # weight of sum |dC|^2
     effort_regularisation: float = 1e-4  # weight of mean (c/c_max)^2: picks one path where only T matters
     spin_regularisation: float = 1e-4    # weight of mean |Omega|^2 (rad/s)^2: without it the attitude wanders where T does not care
+    yaw_spin_regularisation: float = 0.0  # weight of mean Omega_z^2 (body yaw rate; planner.staged sets it)
     mu_strategy: str = "adaptive"
     # MUMPS on this small banded KKT: its scaling and permutation cost more than they bring, AMD
     # ordering beats the automatic choice, and the default 1000 % workspace is reallocated each time.
@@ -159,7 +160,10 @@ class LandingNlp:
         veh, n = key.vehicle, key.n
         self.n = n
         self.n_motion = 6 + 3 * sum(key.motion_structure)
-        self.n_params = 13 + 1 + self.n_motion + 4 * key.n_obstacles + 1   # p0 v0 q0 om0 | t0 | motion | obstacles | w_spin
+        # p0 v0 q0 om0 | t0 | motion | obstacles | w_yaw_spin w_spin w_rate w_thrust w_effort (the
+        # regularisers' weights are parameters so that the polish stage turns them off without a
+        # second solver)
+        self.n_params = 13 + 1 + self.n_motion + 4 * key.n_obstacles + 5
 
         T = ca.SX.sym("T")
         X = ca.SX.sym("X", NX, n)
@@ -172,8 +176,8 @@ class LandingNlp:
         p0, v0, q0, om0 = P[0:3], P[3:6], P[6:10], P[10:13]
         t0 = P[13]
         Pm = P[14:14 + self.n_motion]
-        Pobs = P[14 + self.n_motion:-1]
-        w_spin = P[-1]
+        Pobs = P[14 + self.n_motion:-5]
+        w_yaw_spin, w_spin, w_rate, w_thrust, w_effort = P[-5], P[-4], P[-3], P[-2], P[-1]
         dpos, dvel, _, deul, _, dom = _sym_platform(Pm, key.motion_structure, t0 + T)
 
         Rs = [_quat_matrix(Q[:, k]) for k in range(n)]
@@ -192,7 +196,17 @@ class LandingNlp:
         self._approach_rows: tuple[int, int, int] | None = None
         self.has_clearance = False   # the approach's deck clearance rows (Approach.clearance_radius_m)
 
-        def add(expr, lo, hi):
+        # (rows per column, columns, per-sample) of each block of g, in order: how a solution's
+        # multipliers are carried onto another N (:meth:`transfer`)
+        self._layout: list[tuple[int, int, bool]] = []
+
+        def add(expr, lo, hi, per_sample: bool | None = None):
+            """Constraint rows: a matrix whose columns are samples (or intervals), or a column of
+            one row per sample with ``per_sample=True``."""
+            r, c = expr.shape
+            if per_sample:
+                r, c = 1, r
+            self._layout.append((r, c, c > 1 if per_sample is None else per_sample))
             expr = ca.vec(expr)
             g.append(expr)
             m = expr.shape[0]
@@ -204,10 +218,12 @@ class LandingNlp:
         add((V[:, 1:] - V[:, :-1]) / d - 0.5 * (A_k + A_k1), 0.0, 0.0)
         add((pos[:, 1:] - pos[:, :-1]) / d - V[:, :-1] - d * (2.0 * A_k + A_k1) / 6.0, 0.0, 0.0)
         # (12) rotation: implicit midpoint on dq/dtau = q (x) (0, W)/2.
+        q_def = []
         for k in range(n - 1):
             q_mid = 0.5 * (Q[:, k] + Q[:, k + 1])
             w_mid = 0.5 * (W[:, k] + W[:, k + 1])
-            add((Q[:, k + 1] - Q[:, k]) / d - 0.5 * _quat_times_vec(q_mid, w_mid), 0.0, 0.0)
+            q_def.append((Q[:, k + 1] - Q[:, k]) / d - 0.5 * _quat_times_vec(q_mid, w_mid))
+        add(ca.horzcat(*q_def), 0.0, 0.0)
 
         # (14) initial state.
         add(pos[:, 0] - p0, 0.0, 0.0)
@@ -244,8 +260,19 @@ class LandingNlp:
         if pitch_lim < HALF_PI:     # |asin(R20)| <= pitch_lim
             add(R20, -math.sin(pitch_lim), math.sin(pitch_lim))
         if yaw_lim < math.pi - 1e-6:
-            yaw = ca.horzcat(*[ca.atan2(R[1, 0], R[0, 0]) for R in Rs])
-            add(yaw, -yaw_lim, yaw_lim)
+            # |atan2(R10, R00)| <= yaw_lim as cones on R's entries, not atan2 itself: with the thrust
+            # horizontal (pitch pi/2, where paper-fig6's optimum flies) R00 = R10 = 0 and atan2's
+            # derivatives are unbounded; IPOPT then needed Hessian regularisation on most iterations
+            # and the polish stage did not converge in 400.
+            R00 = ca.horzcat(*[R[0, 0] for R in Rs])
+            R10 = ca.horzcat(*[R[1, 0] for R in Rs])
+            if yaw_lim < HALF_PI:
+                ty = math.tan(yaw_lim)
+                add(ca.vertcat(ty * R00 - R10, ty * R00 + R10), 0.0, np.inf)
+            elif yaw_lim <= 0.5 * math.pi + 1e-4:
+                add(R00, 0.0, np.inf)
+            else:   # a cone wider than a half plane: cos(angle from x) >= cos(yaw_lim), rounded at the axis
+                add(R00 - math.cos(yaw_lim) * ca.sqrt(R00 * R00 + R10 * R10 + 1e-6), 0.0, np.inf)
 
         # (13) torque bounds per axis.
         tmax = ca.DM(np.asarray(veh.torque_max_nm, float))
@@ -274,12 +301,12 @@ class LandingNlp:
         # (27) obstacle spheres at every sample and every interval midpoint (cubic Hermite midpoint).
         if key.n_obstacles:
             mid = 0.5 * (pos[:, :-1] + pos[:, 1:]) + d * (V[:, :-1] - V[:, 1:]) / 8.0
-            pts = ca.horzcat(pos, mid)
             for i in range(key.n_obstacles):
                 c = Pobs[4 * i:4 * i + 3]
                 r = Pobs[4 * i + 3] + OBSTACLE_MARGIN_M
-                dd = pts - ca.repmat(c, 1, pts.shape[1])
-                add((ca.sum1(dd * dd) - r * r) / (r * r), 0.0, np.inf)
+                for pts in (pos, mid):
+                    dd = pts - ca.repmat(c, 1, pts.shape[1])
+                    add((ca.sum1(dd * dd) - r * r) / (r * r), 0.0, np.inf)
 
         # Optional touchdown envelope (planner.scenario.Approach): inside a cone above the deck centre,
         # sink rate towards it at most v_td + h / tau_c, with the deck's pose at each sample's own time.
@@ -311,10 +338,10 @@ class LandingNlp:
                 if r_c is not None:   # h >= r sin(tilt), its zero rounded over eps
                     clear.append((h - r_c * (ca.sqrt(s2 + eps * eps) - eps)) / r_c)
             self._approach_rows = (sum(x.shape[0] for x in g), n - 2, 2 + (r_c is not None))   # first row, rows per kind, kinds
-            add(ca.vertcat(*hs), 0.0, np.inf)
-            add(ca.vertcat(*sinks), 0.0, np.inf)
+            add(ca.vertcat(*hs), 0.0, np.inf, per_sample=True)
+            add(ca.vertcat(*sinks), 0.0, np.inf, per_sample=True)
             if clear:
-                add(ca.vertcat(*clear), 0.0, np.inf)
+                add(ca.vertcat(*clear), 0.0, np.inf, per_sample=True)
             if align:
                 # a cost, not a bound: bounds on the tilt near t_f left 2-6 of 8 deck phases unsolved
                 # (bench/RESULTS.md). The weight falls linearly from 1 at t_f to 0 a window before it,
@@ -327,7 +354,7 @@ class LandingNlp:
                     _, _, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
                     xk, yk = _euler_axes(de_k)
                     tilts.append(ca.dot(zb[:, k], ca.cross(xk, yk)) - math.cos(key.approach.final_tilt_rad))
-                add(ca.vertcat(*tilts) * 100.0, 0.0, np.inf)
+                add(ca.vertcat(*tilts) * 100.0, 0.0, np.inf, per_sample=True)
 
         self._g = ca.vertcat(*g)
         self.lbg = np.concatenate(lbg)
@@ -343,10 +370,13 @@ class LandingNlp:
 
         # Objective: t_f plus tiny regularisers that make the solution unique where t_f does not care.
         tref = float(np.max(np.asarray(veh.torque_max_nm)) / max(veh.inertia_kgm2))
-        reg = options.rate_regularisation * ca.sumsqr(dW / tref) * d
-        reg = reg + options.thrust_regularisation * ca.sumsqr((C[:, 1:] - C[:, :-1]) / fmax)
-        reg = reg + options.effort_regularisation * ca.sumsqr(C / (fmax * T2)) / n
+        reg = w_rate * ca.sumsqr(dW / tref) * d
+        reg = reg + w_thrust * ca.sumsqr((C[:, 1:] - C[:, :-1]) / fmax)
+        reg = reg + w_effort * ca.sumsqr(C / (fmax * T2)) / n
         reg = reg + w_spin * ca.sumsqr(W / T) / n
+        # the body yaw rate alone: the one direction t_f does not care about at all (roll and pitch
+        # rates tilt the thrust, and a cost on them lengthens the plan: 0.75 % on paper-fig6)
+        reg = reg + w_yaw_spin * ca.sumsqr(W[2, :] / T) / n
         self._f = T + reg + align_cost
         self._f_fun = ca.Function("f", [w, P], [self._f])
         nlp = {"x": w, "p": P, "f": self._f, "g": self._g}
@@ -371,7 +401,10 @@ class LandingNlp:
     # ------------------------------------------------------------------ parameters and vectors
 
     def pack_params(self, start: StartState, motion: PlatformMotion, t0_s: float,
-                    obstacles: tuple[Obstacle, ...], spin_regularisation: float | None = None) -> np.ndarray:
+                    obstacles: tuple[Obstacle, ...], spin_regularisation: float | None = None,
+                    regularisation_scale: float = 1.0) -> np.ndarray:
+        """The parameter vector; ``regularisation_scale`` multiplies every regulariser's weight
+        (0: the plain time-optimal problem, what the polish stage solves)."""
         if motion.structure() != self.key.motion_structure:
             raise ValueError("deck motion structure differs from the compiled solver's")
         if len(obstacles) != self.key.n_obstacles:
@@ -380,11 +413,28 @@ class LandingNlp:
         vals += list(start.body_rate_radps) + [t0_s] + pack_motion(motion)
         for ob in obstacles:
             vals += list(ob.center_m) + [ob.clearance_m]
-        vals.append(self.options.spin_regularisation if spin_regularisation is None else spin_regularisation)
+        o = self.options
+        vals.append(o.yaw_spin_regularisation)
+        vals.append(o.spin_regularisation if spin_regularisation is None else spin_regularisation)
+        vals += [o.rate_regularisation, o.thrust_regularisation, o.effort_regularisation]
+        vals[-5:] = [regularisation_scale * x for x in vals[-5:]]
         return np.asarray(vals, float)
 
-    def pack_w(self, t_f_s: float, p, v, a, psi) -> np.ndarray:
-        """Decision vector from physical samples: p (m), v (m/s), a (m/s^2), heading psi (Z-Y-X yaw, rad)."""
+    def with_regularisation(self, params: np.ndarray, scale: float, yaw_spin: float | None = None) -> np.ndarray:
+        """``params`` with the regularisers' weights at ``scale`` times the options' (0: off), the
+        body-yaw-rate one at ``yaw_spin`` (None: scaled too)."""
+        o = self.options
+        out = np.asarray(params, float).copy()
+        out[-5:] = scale * np.array([o.yaw_spin_regularisation, o.spin_regularisation, o.rate_regularisation,
+                                     o.thrust_regularisation, o.effort_regularisation])
+        if yaw_spin is not None:
+            out[-5] = yaw_spin
+        return out
+
+    def pack_w(self, t_f_s: float, p, v, a, psi, end_rates_radps=None) -> np.ndarray:
+        """Decision vector from physical samples: p (m), v (m/s), a (m/s^2), heading psi (Z-Y-X yaw, rad).
+        ``end_rates_radps``: (first, last) body rates to put at the ends instead of the
+        differenced ones (the start's and the deck's, which the end constraints ask)."""
         T = float(t_f_s)
         p, v, a, psi = (np.asarray(x, float) for x in (p, v, a, psi))
         n = p.shape[0]
@@ -407,6 +457,8 @@ class LandingNlp:
             W[k] += dq[1:] * 2.0 / d
         W[1:-1] = 0.5 * (W[:-2] + W[1:-1])
         W[-1] = W[-2]
+        if end_rates_radps is not None:
+            W[0], W[-1] = T * np.asarray(end_rates_radps[0], float), T * np.asarray(end_rates_radps[1], float)
         X = np.zeros((NX, n))
         X[_IP] = p.T
         X[_IV] = T * v.T
@@ -442,18 +494,58 @@ class LandingNlp:
             lbg[row0 + 2 * per:row0 + 3 * per] = -np.inf
         return lbg
 
+    def transfer(self, coarse: "LandingNlp", sol: NlpSolution) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(w0, lam_x0, lam_g0) on this NLP's N from a solution of ``coarse`` (same structure,
+        another N): samples interpolated linearly in normalised time (quaternions renormalised),
+        and the multipliers of per-sample rows scaled by the ratio of the steps, as a
+        discretisation's multipliers are (they approximate costates times the step)."""
+        if len(coarse._layout) != len(self._layout):
+            raise ValueError("transfer: the two NLPs differ in structure")
+        nc, n = coarse.n, self.n
+        ratio = (nc - 1) / (n - 1)
+        tau_c, tau = np.linspace(0.0, 1.0, nc), np.linspace(0.0, 1.0, n)
+
+        def resample(M, scale):   # rows x nc -> rows x n
+            return np.vstack([np.interp(tau, tau_c, row) for row in M]) * scale
+
+        Xc = np.asarray(sol.w[1:]).reshape((NX, nc), order="F")
+        X = resample(Xc, 1.0)
+        X[_IQ] /= np.linalg.norm(X[_IQ], axis=0, keepdims=True)
+        w0 = np.r_[sol.w[0], X.ravel(order="F")]
+        Lc = np.asarray(sol.lam_x[1:]).reshape((NX, nc), order="F")
+        lam_x = np.r_[sol.lam_x[0], resample(Lc, ratio).ravel(order="F")]
+        out, i = [], 0
+        for (rc, cc, per_c), (r, c, per) in zip(coarse._layout, self._layout):
+            block = np.asarray(sol.lam_g[i:i + rc * cc])
+            i += rc * cc
+            if per and per_c and rc == r:
+                M = block.reshape((rc, cc), order="F")
+                src = np.linspace(0.0, 1.0, cc)
+                dst = np.linspace(0.0, 1.0, c)
+                out.append((np.vstack([np.interp(dst, src, row) for row in M]) * ((cc - 1) / max(c - 1, 1))).ravel(order="F"))
+            elif rc * cc == r * c:
+                out.append(block.copy())
+            else:
+                out.append(np.zeros(r * c))
+        return w0, lam_x, np.concatenate(out)
+
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray | None = None,
               lam_g0: np.ndarray | None = None, approach_from: int | None = None,
-              clearance: bool = True) -> NlpSolution:
+              clearance: bool = True, t_bounds_s: tuple[float, float] | None = None) -> NlpSolution:
         """Solve from the primal guess w0; with multipliers given, as a warm start.
         ``approach_from``: the first sample the approach holds at (None: the plan's last share).
         ``clearance``: whether the approach's deck clearance holds (if compiled; see
-        planner.api.solve_cold for why a cold solve leaves it out first)."""
+        planner.api.solve_cold for why a cold solve leaves it out first). ``t_bounds_s``: bounds
+        on t_f for this solve (None: T_BOUNDS_S)."""
         warm = lam_x0 is not None and lam_g0 is not None
         solver = self._warm if warm else self._cold
         clearance = clearance and self.has_clearance
         lbg = self.approach_bounds(approach_from, clearance)
-        args = {"x0": w0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": lbg, "ubg": self.ubg}
+        lbx, ubx = self.lbx, self.ubx
+        if t_bounds_s is not None:
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[0], ubx[0] = t_bounds_s
+        args = {"x0": w0, "p": params, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": self.ubg}
         if warm:
             args["lam_x0"] = lam_x0
             args["lam_g0"] = lam_g0

@@ -148,7 +148,11 @@ def test_an_acceptable_but_infeasible_point_is_not_a_plan(scenario):
     loose = {**SolverOptions().ipopt, "ipopt.acceptable_tol": 1e20, "ipopt.acceptable_iter": 1,
              "ipopt.acceptable_constr_viol_tol": 1e20, "ipopt.acceptable_dual_inf_tol": 1e20,
              "ipopt.acceptable_compl_inf_tol": 1e20}
-    r = plan(scenario("lab-deck"), 30, options=SolverOptions(ipopt=loose))
+    # one solve from the guess (method="single"): the point this test is about
+    r = plan(scenario("lab-deck"), 30, options=SolverOptions(ipopt=loose), method="single")
     assert r.ipopt_status == "Solved_To_Acceptable_Level"
     assert r.check.max_violation > 100 * ACCEPTABLE_VIOLATION
     assert not r.solved
+    # the staged solve (planner.staged) stops on such points at every stage and reports none as a plan
+    r = plan(scenario("lab-deck"), 30, options=SolverOptions(ipopt=loose))
+    assert r.ipopt_status == "Solved_To_Acceptable_Level" and not r.solved
