@@ -63,7 +63,9 @@ def _plan_table(scenario, r) -> "Table":
     rows = [
         ("status", r.status), ("t_f", f"{r.t_f_s:.4f} s"), ("solve time", f"{r.solve_time_s:.3f} s"),
         ("solver build (once per structure)", f"{r.build_time_s:.3f} s"), ("IPOPT iterations", str(r.iterations)),
-        ("polish (regularisers down) moved t_f by", f"{-r.polish_delta_t_f_s * 1e3:+.2f} ms" if r.polished else "not kept"),
+        ("polish (regularisers off) moved t_f", f"{r.t_f_s + r.polish_delta_t_f_s:.4f} s -> {r.t_f_s:.4f} s "
+         f"({-r.polish_delta_t_f_s * 1e3:+.2f} ms)" if r.polished
+         else "not kept" if any(x.startswith("polish") for x in r.stages) else "not run (--polish)"),
         ("stages", "; ".join(r.stages) or "-"),
         ("initial guesses converged", f"{r.starts_converged}/{r.starts}"),
         ("terminal position error", f"{c.terminal_position_error_m:.2e} m"),
@@ -89,6 +91,7 @@ def plan_cmd(
     seed: Optional[int] = typer.Option(None, "--seed", help="Use the paper's randomised initial guesses from this seed."),
     starts: int = typer.Option(1, "--starts", help="With --seed: how many random guesses to try (best kept)."),
     flyable: bool = typer.Option(False, "--flyable", help="Plan what `land fly` flies: the scenario plus rotor, rate, jerk and touchdown-approach limits (planner/flyable.py)."),
+    polish: bool = typer.Option(False, "--polish", help="End with a polish stage: the regularisers off, warm from the plan (docs/planner.md); the output says how far it moved t_f."),
 ):
     """The time-optimal landing plan (differential flatness, CasADi + IPOPT)."""
     import json
@@ -109,10 +112,10 @@ def plan_cmd(
     from planner.trajectory import write_csv
 
     if json_out:
-        result = plan(sc, segments, seed=seed, starts=starts)
+        result = plan(sc, segments, seed=seed, starts=starts, polish=polish)
     else:
         with err.status("planning...") as st:
-            result = plan(sc, segments, seed=seed, starts=starts, on_progress=lambda s: st.update(s))
+            result = plan(sc, segments, seed=seed, starts=starts, polish=polish, on_progress=lambda s: st.update(s))
     if result.trajectory is None:   # refused before a solve (planner.staged.infeasibility_reason)
         if json_out:
             print(json.dumps({**result.summary(), "scenario": sc.name}, indent=2))

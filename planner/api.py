@@ -60,7 +60,8 @@ class PlanResult:
             return {"status": self.status, "t_f_s": None, "solve_time_s": self.solve_time_s,
                     "build_time_s": self.build_time_s, "iterations": 0, "segments": self.segments,
                     "starts": self.starts, "starts_converged": 0, "ipopt_status": self.ipopt_status,
-                    "polished": False, "polish_delta_t_f_s": 0.0, "stages": []}
+                    "polished": False, "polish_delta_t_f_s": 0.0, "t_f_before_polish_s": None,
+                    "polish_ran": False, "stages": []}
         return {
             "status": self.status, "t_f_s": self.t_f_s, "solve_time_s": self.solve_time_s,
             "build_time_s": self.build_time_s, "iterations": self.iterations, "segments": self.segments,
@@ -74,22 +75,27 @@ class PlanResult:
             "violations": c.violations, "starts": self.starts, "starts_converged": self.starts_converged,
             "ipopt_status": self.ipopt_status, "deck_clearance": self.deck_clearance,
             "polished": self.polished, "polish_delta_t_f_s": self.polish_delta_t_f_s,
+            "t_f_before_polish_s": self.t_f_s + self.polish_delta_t_f_s,
+            "polish_ran": any(x.startswith("polish") for x in self.stages),
             "stages": list(self.stages),
         }
 
 
 def compiled_nlp(vehicle: Vehicle, n: int, motion: PlatformMotion, n_obstacles: int,
-                 options: SolverOptions = SolverOptions(), approach: Approach | None = None) -> tuple[LandingNlp, float]:
-    """The compiled NLP for this structure (built once per process) and the seconds building took."""
+                 options: SolverOptions = SolverOptions(), approach: Approach | None = None,
+                 solvers: tuple[str, ...] = ("cold", "warm")) -> tuple[LandingNlp, float]:
+    """The compiled NLP for this structure (built once per process) with the IPOPT instances
+    ``solvers`` ready (LandingNlp.solver), and the seconds building took now."""
     key = NlpKey(vehicle, n, motion.structure(), n_obstacles, approach)
     cache_key = (key, options.tol, options.max_iter, options.max_wall_time_s, options.cpu_time_limit,
                  options.spin_regularisation, options.mu_strategy,
                  tuple(sorted(options.ipopt.items())))
-    if cache_key in _CACHE:
-        return _CACHE[cache_key], 0.0
     t = time.perf_counter()
-    nlp = LandingNlp(key, options)
-    _CACHE[cache_key] = nlp
+    nlp = _CACHE.get(cache_key)
+    if nlp is None:
+        nlp = _CACHE[cache_key] = LandingNlp(key, options, solvers=())
+    for kind in solvers:
+        nlp.solver(kind)
     return nlp, time.perf_counter() - t
 
 
@@ -155,7 +161,7 @@ def _unsolved(scenario: Scenario, n: int, reason: str, solve_s: float, build_s: 
 
 def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = None, starts: int = 1,
          t0_s: float = 0.0, start: StartState | None = None, options: SolverOptions = SolverOptions(),
-         on_progress=None, method: str = "auto", polish: bool = True, polish_scale: float | None = None) -> PlanResult:
+         on_progress=None, method: str = "auto", polish: bool = False, polish_scale: float | None = None) -> PlanResult:
     """Time-optimal landing for a scenario.
 
     ``seed`` None: the default initial guess (the shortest feasible quintic, :mod:`planner.guess`);
@@ -164,7 +170,10 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     ``method``: "staged" (coarse N=25, then N, then polish: :mod:`planner.staged`), "single" (one
     solve at N from the guess, t_f in T_BOUNDS_S: the solve before issue 15), "auto" (staged
     without a touchdown approach; single with one, the path ``land fly``'s plans were tuned on).
-    ``polish``: the staged solve's last stage (regularisers off).
+    ``polish``: the staged solve's last stage (regularisers off, at most POLISH_MAX_ITER iterations,
+    kept only if it converged and ended no later). Off by default: with the main stages'
+    regularisers at a tenth it moved t_f by at most 0.4 ms (0.07 %) on 12 scenarios and
+    paper-fig6/7, for 20-210 iterations uncapped (docs/planner.md).
     """
     if method not in ("auto", "staged", "single"):
         raise ValueError(f"plan: method {method!r}, expected 'auto', 'staged' or 'single'")
@@ -178,11 +187,15 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     if reason is not None:
         return _unsolved(scenario, n, reason, time.perf_counter() - t_start, 0.0)
     say(f"building the NLP (N={n})")
-    nlp, build_s = compiled_nlp(scenario.vehicle, n, scenario.platform, len(scenario.obstacles), options, approach)
+    # the staged solve: N=25 cold, then N warm and the polish; the other instances (a fallback cold
+    # solve at N, a widened coarse one) are built if needed, inside the solve's time
+    use_coarse = staged and n > COARSE_N
+    kinds = ("cold", "warm") if not staged else ("warm",) + (("polish",) if polish else ()) + (() if use_coarse else ("cold",))
+    nlp, build_s = compiled_nlp(scenario.vehicle, n, scenario.platform, len(scenario.obstacles), options, approach, kinds)
     coarse = None
-    if staged and n > COARSE_N:
+    if use_coarse:
         coarse, b = compiled_nlp(scenario.vehicle, COARSE_N, scenario.platform, len(scenario.obstacles),
-                                 replace(options, tol=max(options.tol, COARSE_TOL)), approach)
+                                 replace(options, tol=max(options.tol, COARSE_TOL)), approach, ("cold",))
         build_s += b
     params = nlp.pack_params(start, scenario.platform, t0_s, scenario.obstacles)
     t_start = time.perf_counter()

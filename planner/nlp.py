@@ -30,6 +30,7 @@ motion, the deck clock's offset, obstacles), cold or warm-started with the previ
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -48,6 +49,7 @@ ACCEPTABLE_VIOLATION = 1e-4   # an "acceptable" IPOPT point is solved only this 
 OBSTACLE_MARGIN_M = 1e-3    # covers the path's deviation between the constrained samples/midpoints
 APPROACH_ROUNDING_M = 0.01  # the approach's cone tip and clearance zero are rounded over this (m)
 HALF_PI = 0.5 * math.pi - 1e-4  # limits this close to pi/2 mean "upright" (files write 1.5707963)
+POLISH_MAX_ITER = 30    # the polish solver's iteration cap (LandingNlp.solver("polish"))
 _IP, _IV, _IQ, _IC, _IW = slice(0, 3), slice(3, 6), slice(6, 10), 10, slice(11, 14)
 
 
@@ -154,7 +156,10 @@ def _quat_times_vec(q, v):
 class LandingNlp:
     """One compiled NLP; :meth:`solve` may be called many times with new parameters."""
 
-    def __init__(self, key: NlpKey, options: SolverOptions = SolverOptions()):
+    def __init__(self, key: NlpKey, options: SolverOptions = SolverOptions(),
+                 solvers: tuple[str, ...] = ("cold", "warm")):
+        """``solvers``: the IPOPT instances to build now (the others are built on first use, see
+        :meth:`solver`)."""
         self.key = key
         self.options = options
         veh, n = key.vehicle, key.n
@@ -389,14 +394,31 @@ class LandingNlp:
                 "ipopt.linear_solver": "mumps",
                 "ipopt.mu_strategy": options.mu_strategy}
         base.update(options.ipopt)
-        self._cold = ca.nlpsol("landing_cold", "ipopt", nlp, base)
         warm = dict(base)
         # mu_init 1e-4 with the adaptive rule took 12-31 iterations on a 5 cm / 50 ms replan where a
         # monotone 1e-5 took 34-70 and a cold start 50-140 (paper-fig6/7, lab-deck).
         warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
                      "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
                      "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "adaptive"})
-        self._warm = ca.nlpsol("landing_warm", "ipopt", nlp, warm)
+        # the polish (planner.staged): a warm solve with few iterations. With the regularisers off
+        # the problem is degenerate where t_f does not care (free spin, singular arcs) and IPOPT
+        # took 20-210 iterations (13 s on paper-fig6) to move t_f by at most 0.4 ms.
+        polish = {**warm, "ipopt.max_iter": min(options.max_iter, POLISH_MAX_ITER)}
+        self._solver_opts = {"cold": base, "warm": warm, "polish": polish}
+        self._solvers: dict[str, ca.Function] = {}
+        self.build_time_s = 0.0   # of the solvers (nlpsol) built so far; not the expressions
+        for kind in solvers:
+            self.solver(kind)
+
+    def solver(self, kind: str) -> ca.Function:
+        """The IPOPT instance for ``kind`` ("cold", "warm", "polish"), built on first use (each
+        costs 0.4 s at N=185: its derivatives are generated when it is built)."""
+        s = self._solvers.get(kind)
+        if s is None:
+            t = time.perf_counter()
+            s = self._solvers[kind] = ca.nlpsol(f"landing_{kind}", "ipopt", self._nlp_dict, self._solver_opts[kind])
+            self.build_time_s += time.perf_counter() - t
+        return s
 
     # ------------------------------------------------------------------ parameters and vectors
 
@@ -531,14 +553,18 @@ class LandingNlp:
 
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray | None = None,
               lam_g0: np.ndarray | None = None, approach_from: int | None = None,
-              clearance: bool = True, t_bounds_s: tuple[float, float] | None = None) -> NlpSolution:
-        """Solve from the primal guess w0; with multipliers given, as a warm start.
+              clearance: bool = True, t_bounds_s: tuple[float, float] | None = None,
+              polish: bool = False) -> NlpSolution:
+        """Solve from the primal guess w0; with multipliers given, as a warm start (``polish``: on
+        the polish instance, a warm start of at most POLISH_MAX_ITER iterations).
         ``approach_from``: the first sample the approach holds at (None: the plan's last share).
         ``clearance``: whether the approach's deck clearance holds (if compiled; see
         planner.api.solve_cold for why a cold solve leaves it out first). ``t_bounds_s``: bounds
         on t_f for this solve (None: T_BOUNDS_S)."""
         warm = lam_x0 is not None and lam_g0 is not None
-        solver = self._warm if warm else self._cold
+        if polish and not warm:
+            raise ValueError("solve: a polish starts from a solution's multipliers")
+        solver = self.solver("polish" if polish else "warm" if warm else "cold")
         clearance = clearance and self.has_clearance
         lbg = self.approach_bounds(approach_from, clearance)
         lbx, ubx = self.lbx, self.ubx

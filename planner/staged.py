@@ -14,8 +14,13 @@ bound), and IPOPT crawled back for hundreds of iterations. Two things remove it:
   guess's body rates are the start's and the deck's at the ends, which the end constraints ask
   (the differenced ones broke them by up to 8 rad/s).
 
-Then a polish stage solves the plain time-optimal problem (regularisers off) warm from the
-regularised answer: they cost up to 0.75 % of t_f.
+The main stages carry the regularisers at a tenth of SolverOptions' weights (REGULARISATION_SCALE):
+at full weight they cost up to 0.75 % of t_f (paper-fig6 0.6173 s against 0.6125 s), at a tenth
+0.04 % (0.6127 s), for 58 + 57 iterations against 30 + 32. An optional polish stage solves the
+plain time-optimal problem (regularisers off) warm from that answer, at most POLISH_MAX_ITER
+iterations; it moved t_f by at most 0.4 ms on paper-fig6/7, the hand case and 4 generated
+scenarios, and uncapped it took 8-210 iterations (13 s on paper-fig6: without the regularisers
+the problem is degenerate where t_f does not care, free spin and singular arcs).
 
 A problem that cannot be solved is told apart before any solve where it can be
 (:func:`infeasibility_reason`): a deck whose attitude is beyond the vehicle's Euler limits at
@@ -40,7 +45,11 @@ T_BRACKET_MIN_S = 1.0         # ... the upper one at least this (a fast guess is
 UPPER_ACTIVE = 0.995          # an answer above this share of its upper t_f bound is re-solved wider
 MAX_WIDENINGS = 3
 COARSE_TOL = 1e-3             # the coarse answer is a start, not a plan: IPOPT's tol there (52 against 201 iterations on paper-fig6)
-POLISH_SCALE = 0.1            # the regularisers' weights in the polish stage, times the options' (see staged_solve)
+# The regularisers' weights, times SolverOptions' (the weights land fly's flyable plans were tuned
+# with): a tenth in the main stages, none in the polish (see the module's docstring).
+REGULARISATION_SCALE = 0.1
+POLISH_SCALE = 0.0
+POLISH_SLACK_S = 1e-6          # a polish is kept if it ends no later than this (IPOPT converges to tol 1e-7, not to 0)
 
 
 @dataclass(frozen=True)
@@ -110,17 +119,17 @@ def _bounded_solve(nlp: LandingNlp, params, w0, lam_x, lam_g, bounds, label, sta
 
 def staged_solve(nlp: LandingNlp, coarse: LandingNlp | None, start: StartState, motion: PlatformMotion, t0_s: float,
                  obstacles: tuple[Obstacle, ...], guess_at, polish: bool = True,
-                 polish_scale: float = POLISH_SCALE) -> StagedSolution:
+                 polish_scale: float | None = None) -> StagedSolution:
     """Coarse (``coarse``, None: skipped) then fine then polish. ``guess_at(n)`` is the initial
     guess sampled at n points (the same path for both N)."""
     stages: list[str] = []
     its = 0
-    params = nlp.pack_params(start, motion, t0_s, obstacles)
+    params = nlp.pack_params(start, motion, t0_s, obstacles, regularisation_scale=REGULARISATION_SCALE)
     sol = None
     if coarse is not None:
         g = guess_at(coarse.n)
         bounds = t_bracket(g.t_f_s)
-        pc = coarse.pack_params(start, motion, t0_s, obstacles)
+        pc = coarse.pack_params(start, motion, t0_s, obstacles, regularisation_scale=REGULARISATION_SCALE)
         csol, bounds = _bounded_solve(coarse, pc, pack_guess(coarse, g, start, motion, t0_s), None, None, bounds,
                                       f"N={coarse.n}", stages)
         its += csol.iterations
@@ -141,12 +150,13 @@ def staged_solve(nlp: LandingNlp, coarse: LandingNlp | None, start: StartState, 
         sol = fsol if sol is None or fsol.success or not sol.success else sol
     delta, polished = 0.0, False
     if polish and sol.success:
-        p0 = nlp.with_regularisation(params, polish_scale)
-        psol = nlp.solve(p0, sol.w, sol.lam_x, sol.lam_g, t_bounds_s=(T_BOUNDS_S[0], max(1.5 * sol.t_f_s, 1.0)))
+        p0 = nlp.with_regularisation(params, POLISH_SCALE if polish_scale is None else polish_scale)
+        psol = nlp.solve(p0, sol.w, sol.lam_x, sol.lam_g, t_bounds_s=(T_BOUNDS_S[0], max(1.5 * sol.t_f_s, 1.0)),
+                         polish=True)
         its += psol.iterations
         stages.append(f"polish: {psol.iterations} it{'' if psol.success else ' ' + psol.status}")
         # kept only when it solved and did not end later (a polish that wanders is no polish)
-        if psol.success and psol.t_f_s <= sol.t_f_s + 1e-9:
+        if psol.success and psol.t_f_s <= sol.t_f_s + POLISH_SLACK_S:
             delta, polished = sol.t_f_s - psol.t_f_s, True
             sol = psol
     return StagedSolution(sol, its, tuple(stages), delta, polished)

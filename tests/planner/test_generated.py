@@ -77,7 +77,7 @@ def test_the_issue_hand_case_solves(hand):
     # the paper's forward-Euler transcription from a coarse start found 0.711 s (issue 15); this
     # transcription integrates the piecewise-linear acceleration exactly
     assert 0.70 < hand.t_f_s < 0.74
-    assert hand.polished and 0.0 <= hand.polish_delta_t_f_s < 0.01 * hand.t_f_s
+    assert not hand.polished and hand.polish_delta_t_f_s == 0.0     # the polish is asked for (plan(polish=True))
     assert hand.iterations < 300
 
 
@@ -89,11 +89,14 @@ def test_the_hand_case_is_at_the_best_of_random_starts(hand):
 
 def test_polish_turns_the_regularisers_down_and_never_ends_later():
     s = TWELVE[0]
-    a, b = plan(s, polish=False), plan(s)
+    a, b = plan(s), plan(s, polish=True)
     assert a.solved and b.solved and b.polished and not a.polished
     assert b.t_f_s == pytest.approx(a.t_f_s - b.polish_delta_t_f_s, abs=1e-12)
-    assert 0.0 <= b.polish_delta_t_f_s < 0.01 * a.t_f_s
-    assert b.stages[-1].startswith("polish")
+    assert -1e-6 <= b.polish_delta_t_f_s < 0.01 * a.t_f_s
+    assert b.stages[-1].startswith("polish") and not any(x.startswith("polish") for x in a.stages)
+    # capped: a polish that wanders is stopped, and its answer is not kept
+    from planner.nlp import POLISH_MAX_ITER
+    assert b.iterations - a.iterations <= POLISH_MAX_ITER
 
 
 def test_an_always_tilted_deck_is_refused_before_any_solve():
@@ -123,16 +126,25 @@ def test_land_plan_exits_1_with_one_line_on_an_infeasible_deck(tmp_path):
 def test_land_plan_json_says_how_far_polish_moved_t_f(tmp_path):
     path = tmp_path / "hand.toml"
     path.write_text(scenario_to_toml(hand_case()))
+    res = CliRunner().invoke(land_app, ["plan", "--scenario", str(path), "--json", "--polish"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    # here the polish converges (8 iterations) 9 us later than the plan: it ran and was not kept
+    assert out["status"] == "solved" and out["polish_ran"] is True and out["polished"] is False
+    assert out["stages"][0].startswith("N=25") and out["stages"][-1].startswith("polish")
+    assert out["polish_delta_t_f_s"] == 0.0
+    assert out["t_f_before_polish_s"] == pytest.approx(out["t_f_s"] + out["polish_delta_t_f_s"], abs=1e-12)
+    # without --polish: none ran, and the JSON says so
     res = CliRunner().invoke(land_app, ["plan", "--scenario", str(path), "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)
-    assert out["status"] == "solved" and out["polished"] is True
-    assert 0.0 <= out["polish_delta_t_f_s"] < 0.01 and out["stages"][0].startswith("N=25")
+    assert out["polish_ran"] is False and out["polished"] is False and out["t_f_before_polish_s"] == out["t_f_s"]
+    assert not any(x.startswith("polish") for x in out["stages"])
 
 
 def test_transfer_onto_the_same_n_is_the_identity():
     s = TWELVE[1]
-    r = plan(s, 40, polish=False)
+    r = plan(s, 40)
     nlp, _ = compiled_nlp(s.vehicle, 40, s.platform, len(s.obstacles))
     w, lx, lg = nlp.transfer(nlp, r.solution)
     # equal but for the quaternions renormalised (IPOPT keeps |q| = 1 to its tolerance)
