@@ -288,6 +288,11 @@ class Replanner:
         tried: warm-started from the last solution instead, 9 of 24 lab-deck replans from inside a
         landing converged to plans up to 3.9 x longer than what was left (bench/bench_replan.py)."""
         params = self.nlp.pack_params(start, motion, t0_s, obstacles)
+        if self.last is not None:
+            # the regularisers' weights of the plan warm-started from (a staged plan's are a tenth of
+            # the options'): the same problem, or its multipliers are a start for another one
+            # (paper-fig6: 41 iterations against 14-21)
+            params[-5:] = self.last.params[-5:]
         approach, k0 = self.approach, None
         if approach is not None and approach_share is not None:
             approach = replace(approach, share=min(1.0, max(0.0, float(approach_share))))
