@@ -3,7 +3,8 @@
     .venv/bin/python -m bench.bench_planner_generated [--count 50] [--seed 2026] [--starts 8]
         [--old-wall-s 20] [--runs 5] [--no-write]
 
-Per scenario (planner.generate, seed --seed): the default plan (planner.api.plan: staged, polished),
+Per scenario (planner.generate, seed --seed): the default plan (planner.api.plan: staged, no polish),
+the same plan with the polish stage (``plan(polish=True)``: how far it moves t_f, at what cost),
 the best of --starts random starts (``plan(seed=k)``, the paper's randomised guesses through the
 same staged solve) as the reference t_f, and the old planner (git commit 7c72ec3, exported into a
 temporary folder and run in a worker process of its own, fed the scenario as a TOML file) on the
@@ -103,6 +104,7 @@ def generated(old: OldPlanner, tmp: Path, seed: int, count: int, starts: int, ol
         path = tmp / f"{s.name}.toml"
         path.write_text(scenario_to_toml(s))
         r = plan(s)
+        rp = plan(s, polish=True)
         refs = [plan(s, seed=k) for k in range(starts)]
         ok_refs = [x.t_f_s for x in refs if x.solved]
         best = min(ok_refs) if ok_refs else float("nan")
@@ -110,7 +112,9 @@ def generated(old: OldPlanner, tmp: Path, seed: int, count: int, starts: int, ol
         row = {"name": s.name, "n": s.planner.segments, "obstacle": bool(s.obstacles),
                "solved": r.solved and r.check.max_violation <= CHECK_TOLERANCE, "status": r.status,
                "t_f_s": r.t_f_s, "solve_s": r.solve_time_s, "build_s": r.build_time_s, "iterations": r.iterations,
-               "polish_ms": 1e3 * r.polish_delta_t_f_s, "best_s": best, "refs_converged": len(ok_refs),
+               "polish_ms": 1e3 * rp.polish_delta_t_f_s, "polish_kept": rp.polished,
+               "polish_extra_s": rp.solve_time_s - r.solve_time_s, "polish_it": rp.iterations - r.iterations,
+               "best_s": best, "refs_converged": len(ok_refs),
                "gap_pct": _pct(r.t_f_s, best) if r.solved and ok_refs else float("nan"),
                "old_solved": o["status"] == "solved" and o["max_violation"] <= CHECK_TOLERANCE,
                "old_status": o["status"], "old_t_f_s": o["t_f_s"], "old_solve_s": o["solve_s"],
@@ -171,7 +175,7 @@ def report(rows, paper_rows, a) -> str:
     lines = [BEGIN, "## Planner on generated scenarios (bench_planner_generated)", "",
              f"`python -m bench.bench_planner_generated --count {a.count} --seed {a.seed} --starts {a.starts} "
              f"--old-wall-s {a.old_wall_s:g} --runs {a.runs}` on the shared 2-core machine. New: planner.api.plan "
-             f"(staged: N=25, then N warm with the multipliers, then polish). Old: commit {OLD_COMMIT}, in its own "
+             f"(staged: N=25, then N warm with the multipliers; no polish). Old: commit {OLD_COMMIT}, in its own "
              f"process, each scenario right after the new one; its solves bounded by {a.old_wall_s:g} s of wall time. "
              f"Reference: the best of {a.starts} random starts (the paper's randomised guesses, new solve). "
              f"Solved = IPOPT converged and planner.check within {CHECK_TOLERANCE:g}.", "",
@@ -187,8 +191,10 @@ def report(rows, paper_rows, a) -> str:
              f"| per-scenario time ratio old/new: median (min-max) | | | {_q(ratio, 50):.2f} ({min(ratio):.2f}-{max(ratio):.2f}) |",
              f"| iterations p50 / max | {_q([r['iterations'] for r in rows], 50):.0f} / {max(r['iterations'] for r in rows)} "
              f"| {_q([r['old_iterations'] for r in rows], 50):.0f} / {max(r['old_iterations'] for r in rows)} | |",
-             f"| polish took off t_f: median / max ms | {_q([r['polish_ms'] for r in rows], 50):.2f} / "
-             f"{max(r['polish_ms'] for r in rows):.2f} | | |",
+             f"| with --polish: kept / took off t_f median, max ms / extra s median, max | "
+             f"{sum(r['polish_kept'] for r in rows)}/{n} / {_q([r['polish_ms'] for r in rows], 50):.3f}, "
+             f"{max(r['polish_ms'] for r in rows):.3f} / {_q([r['polish_extra_s'] for r in rows], 50):.3f}, "
+             f"{max(r['polish_extra_s'] for r in rows):.3f} | | |",
              f"| solver build s (once per structure; N and N=25): median | {_q([r['build_s'] for r in rows], 50):.2f} | | |",
              "", "Not solved, or more than 1 % above the best:", ""]
     bad = [r for r in rows if not r["solved"] or not np.isfinite(r["gap_pct"]) or r["gap_pct"] > 1.0]
