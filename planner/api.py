@@ -15,7 +15,7 @@ import numpy as np
 
 from gcs.frames import quat_to_euler
 from planner.check import PlanCheck, check_plan
-from planner.guess import Guess, default_guesses, polynomial_guess, random_guess
+from planner.guess import Guess, bends_round_obstacles, default_guesses, polynomial_guess, random_guess
 from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions, approach_first_sample
 from planner.staged import COARSE_N, COARSE_TOL, infeasibility_reason, staged_solve
 from planner.scenario import Approach, Obstacle, PlatformMotion, Scenario, StartState, Vehicle
@@ -221,13 +221,25 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
                 yield lambda m, sub=sub: random_guess(scenario.vehicle, start, scenario.platform, t0_s,
                                                       scenario.obstacles, m, np.random.default_rng(sub), approach)
 
+    def far_side_guesses():
+        """The default guess round the other side of the spheres it meets, where it meets one: on
+        generated-2026-35 (bench seed) the near side ended 1.8 % above the far side's 0.8891 s."""
+        if not scenario.obstacles:
+            return ()
+
+        def far(m):   # None: it meets none (then it is the default guess)
+            g = polynomial_guess(scenario.vehicle, start, scenario.platform, t0_s, scenario.obstacles, m,
+                                 approach=approach, far_side=True)
+            return g if bends_round_obstacles(start, scenario.platform, t0_s, scenario.obstacles, g.t_f_s) else None
+        return (far,)
+
     best, best_staged, converged, tried = None, None, 0, 0
     for guess_at in guesses():
         tried += 1
         say(f"solving from guess {tried}" + ("" if until_solved else f"/{count}"))
         if staged:
             st = staged_solve(nlp, coarse, start, scenario.platform, t0_s, scenario.obstacles, guess_at, polish,
-                              **({} if polish_scale is None else {"polish_scale": polish_scale}))
+                              polish_scale, alternatives=far_side_guesses() if rng is None else ())
             sol = replace(st.sol, iterations=st.iterations)
         else:
             g = guess_at(n)

@@ -57,7 +57,7 @@ def _bump(s_star: float) -> Polynomial:
 
 
 def _path(start: StartState, motion: PlatformMotion, t0_s: float, T: float, obstacles, bumps=None,
-          terminal_height_m: float = 0.0):
+          terminal_height_m: float = 0.0, far_side: bool = False):
     ds = platform_state(motion, t0_s + T)
     if terminal_height_m:
         ds = replace(ds, position_m=ds.position_m + terminal_height_m * euler_to_matrix(ds.euler_rad)[:, 2])
@@ -66,12 +66,13 @@ def _path(start: StartState, motion: PlatformMotion, t0_s: float, T: float, obst
     polys = [_quintic(start.position_m[i], start.velocity_mps[i], a0[i],
                       ds.position_m[i], ds.velocity_mps[i], a1[i], T) for i in range(3)]
     if bumps is None:
-        bumps = _obstacle_bumps(polys, obstacles)
+        bumps = _obstacle_bumps(polys, obstacles, far_side)
     return polys, bumps, ds
 
 
-def _obstacle_bumps(polys, obstacles: tuple[Obstacle, ...]):
-    """Displacements (vector, bump polynomial) that take the quintic outside each sphere."""
+def _obstacle_bumps(polys, obstacles: tuple[Obstacle, ...], far_side: bool = False):
+    """Displacements (vector, bump polynomial) that take the quintic outside each sphere: round
+    the side the quintic passes nearer the surface, or with ``far_side`` round the other one."""
     s = np.linspace(0, 1, 201)
     P = np.stack([p(s) for p in polys], axis=1)
     bumps = []
@@ -91,6 +92,8 @@ def _obstacle_bumps(polys, obstacles: tuple[Obstacle, ...]):
             if np.linalg.norm(away) < 1e-6:
                 away = np.array([1.0, 0.0, 0.0])
         away /= np.linalg.norm(away)
+        if far_side:   # from c + d u to c - margin u
+            need, away = ob.clearance_m * 1.15 + 0.05 + d[i], -away
         bumps.append((away * need, _bump(s[i])))
     return bumps
 
@@ -191,14 +194,15 @@ def _approach_path(start: StartState, motion: PlatformMotion, t0_s: float, T: fl
 
 def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float,
                      obstacles: tuple[Obstacle, ...], n: int, t_range_s=(0.1, 20.0),
-                     approach: Approach | None = None) -> Guess:
+                     approach: Approach | None = None, far_side: bool = False) -> Guess:
     """Shortest-T feasible quintic (see module doc), sampled at n points; with ``approach``, also
-    inside its cone and sink-rate bound."""
+    inside its cone and sink-rate bound; ``far_side``: bent round each sphere it meets on the
+    other side (:func:`_obstacle_bumps`)."""
     s_chk = np.linspace(0.0, 1.0, 60)
     h_td = 0.0 if approach is None else approach.terminal_height_m
     T_best, T_dyn = None, None
     for T in np.geomspace(t_range_s[0], t_range_s[1], 160):
-        polys, bumps, _ = _path(start, motion, t0_s, T, obstacles, terminal_height_m=h_td)
+        polys, bumps, _ = _path(start, motion, t0_s, T, obstacles, terminal_height_m=h_td, far_side=far_side)
         p, v, a = _sample(polys, bumps, T, s_chk)
         if not _feasible(vehicle, a, T):
             continue
@@ -213,7 +217,13 @@ def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion
         # the quickest dynamically feasible quintic, a little slower: a slow guess (e.g. 20 s) far
         # from the optimum made IPOPT run out of iterations (3 of 8 deck phases on lab-deck)
         T_best = 1.2 * T_dyn if T_dyn is not None else float(t_range_s[1])
-    return _guess_at(start, motion, t0_s, obstacles, T_best, n, terminal_height_m=h_td)
+    return _guess_at(start, motion, t0_s, obstacles, T_best, n, terminal_height_m=h_td, far_side=far_side)
+
+
+def bends_round_obstacles(start: StartState, motion: PlatformMotion, t0_s: float, obstacles: tuple[Obstacle, ...],
+                          t_f_s: float) -> bool:
+    """Whether the quintic of duration t_f_s meets a sphere (and is bent round it)."""
+    return bool(obstacles) and bool(_path(start, motion, t0_s, t_f_s, obstacles)[1])
 
 
 def approach_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion, t0_s: float, n: int,
@@ -266,8 +276,9 @@ def tail_guess(position_m, velocity_mps, acceleration_mps2, yaw_rad, t_s, t_from
     return Guess(T, col(position_m), col(velocity_mps), col(acceleration_mps2), yaw)
 
 
-def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None, terminal_height_m: float = 0.0) -> Guess:
-    polys, bumps, ds = _path(start, motion, t0_s, T, obstacles, bumps, terminal_height_m)
+def _guess_at(start, motion, t0_s, obstacles, T, n, bumps=None, terminal_height_m: float = 0.0,
+              far_side: bool = False) -> Guess:
+    polys, bumps, ds = _path(start, motion, t0_s, T, obstacles, bumps, terminal_height_m, far_side)
     s = np.linspace(0.0, 1.0, n)
     p, v, a = _sample(polys, bumps, T, s)
     yaw = start.euler_rad[2] + (ds.euler_rad[2] - start.euler_rad[2]) * s

@@ -119,9 +119,11 @@ def _bounded_solve(nlp: LandingNlp, params, w0, lam_x, lam_g, bounds, label, sta
 
 def staged_solve(nlp: LandingNlp, coarse: LandingNlp | None, start: StartState, motion: PlatformMotion, t0_s: float,
                  obstacles: tuple[Obstacle, ...], guess_at, polish: bool = True,
-                 polish_scale: float | None = None) -> StagedSolution:
+                 polish_scale: float | None = None, alternatives=()) -> StagedSolution:
     """Coarse (``coarse``, None: skipped) then fine then polish. ``guess_at(n)`` is the initial
-    guess sampled at n points (the same path for both N)."""
+    guess sampled at n points (the same path for both N). ``alternatives``: more such guesses
+    (returning None where there is no other), solved at the coarse N too; the one with the
+    shortest coarse t_f goes on to N."""
     stages: list[str] = []
     its = 0
     params = nlp.pack_params(start, motion, t0_s, obstacles, regularisation_scale=REGULARISATION_SCALE)
@@ -133,6 +135,15 @@ def staged_solve(nlp: LandingNlp, coarse: LandingNlp | None, start: StartState, 
         csol, bounds = _bounded_solve(coarse, pc, pack_guess(coarse, g, start, motion, t0_s), None, None, bounds,
                                       f"N={coarse.n}", stages)
         its += csol.iterations
+        for j, alt in enumerate(alternatives):
+            ga = alt(coarse.n)
+            if ga is None:
+                continue
+            asol, abounds = _bounded_solve(coarse, pc, pack_guess(coarse, ga, start, motion, t0_s), None, None,
+                                           t_bracket(ga.t_f_s), f"N={coarse.n} from alternative {j + 1}", stages)
+            its += asol.iterations
+            if asol.success and (not csol.success or asol.t_f_s < csol.t_f_s):
+                csol, bounds = asol, abounds
         if csol.success:
             w0, lx, lg = nlp.transfer(coarse, csol)
             # the fine problem is not the coarse one: let t_f move beyond the coarse bracket a little

@@ -149,3 +149,18 @@ def test_transfer_onto_the_same_n_is_the_identity():
     w, lx, lg = nlp.transfer(nlp, r.solution)
     # equal but for the quaternions renormalised (IPOPT keeps |q| = 1 to its tolerance)
     assert np.allclose(w, r.solution.w, rtol=0, atol=1e-6) and np.allclose(lx, r.solution.lam_x) and np.allclose(lg, r.solution.lam_g)
+
+
+def test_a_sphere_is_tried_on_both_sides():
+    """generated-2026-35 (the benchmark's seed): round the near side of its sphere the plan ended at
+    0.9054 s, 1.8 % above the best of 8 random starts (0.8891 s), which go round the other side."""
+    from planner.generate import BENCH_SEED
+    s = generate(BENCH_SEED, 36)[35]
+    assert s.obstacles
+    r = plan(s)
+    assert r.solved and r.check.max_violation <= CHECK_TOLERANCE
+    assert any("alternative" in x for x in r.stages), r.stages
+    assert r.t_f_s < 0.8891 * 1.003
+    # no sphere, no alternative
+    r0 = plan(TWELVE[0])
+    assert not TWELVE[0].obstacles and not any("alternative" in x for x in r0.stages)
