@@ -108,6 +108,10 @@ def plan_cmd(
     if flyable:
         from planner.flyable import flyable as make_flyable
         sc = make_flyable(sc)
+    if polish and sc.planner.approach is not None:
+        fail(f"--polish: {sc.source} has a touchdown approach{' (--flyable)' if flyable else ''}, planned in one solve "
+             "without the staged solve's polish (docs/planner.md); expected "
+             + ("--polish without --flyable" if flyable else "a scenario without [planner] approach_* keys"))
     from planner.api import plan
     from planner.trajectory import write_csv
 

@@ -17,7 +17,7 @@ from gcs.frames import quat_to_euler
 from planner.check import PlanCheck, check_plan
 from planner.guess import Guess, bends_round_obstacles, default_guesses, polynomial_guess, random_guess
 from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions, approach_first_sample
-from planner.staged import COARSE_N, COARSE_TOL, infeasibility_reason, staged_solve
+from planner.staged import COARSE_N, COARSE_TOL, REGULARISATION_SCALE, infeasibility_reason, staged_solve
 from planner.scenario import Approach, Obstacle, PlatformMotion, Scenario, StartState, Vehicle
 from planner.trajectory import Trajectory
 
@@ -303,8 +303,10 @@ class Replanner:
         if self.last is not None:
             # the regularisers' weights of the plan warm-started from (a staged plan's are a tenth of
             # the options'): the same problem, or its multipliers are a start for another one
-            # (paper-fig6: 41 iterations against 14-21)
-            params[-5:] = self.last.params[-5:]
+            # (paper-fig6: 41 iterations against 11-17); after a polished plan (none) the staged
+            # solve's (without them the problem is degenerate, planner.staged)
+            w = self.last.params[-5:]
+            params[-5:] = w if np.any(w) else self.nlp.with_regularisation(params, REGULARISATION_SCALE)[-5:]
         approach, k0 = self.approach, None
         if approach is not None and approach_share is not None:
             approach = replace(approach, share=min(1.0, max(0.0, float(approach_share))))

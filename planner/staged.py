@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.guess import Guess
-from planner.nlp import HALF_PI, T_BOUNDS_S, LandingNlp, NlpSolution
+from planner.nlp import HALF_PI, NX, T_BOUNDS_S, LandingNlp, NlpSolution
 from planner.platform import platform_pose_series, platform_state
 from planner.scenario import Obstacle, PlatformMotion, StartState, Vehicle
 
@@ -49,6 +49,7 @@ COARSE_TOL = 1e-3             # the coarse answer is a start, not a plan: IPOPT'
 # with): a tenth in the main stages, none in the polish (see the module's docstring).
 REGULARISATION_SCALE = 0.1
 POLISH_SCALE = 0.0
+OBSTACLE_ACTIVE_M = 0.02       # a coarse answer this close to a sphere's clearance is shaped by it (_touches_obstacle)
 POLISH_SLACK_S = 1e-6          # a polish is kept if it ends no later than this (IPOPT converges to tol 1e-7, not to 0)
 
 
@@ -104,6 +105,15 @@ def pack_guess(nlp: LandingNlp, g: Guess, start: StartState, motion: PlatformMot
                       end_rates_radps=_end_rates(start, motion, t0_s, g.t_f_s))
 
 
+def _touches_obstacle(nlp: LandingNlp, sol: NlpSolution, obstacles: tuple[Obstacle, ...]) -> bool:
+    """Whether a sample of the answer is within OBSTACLE_ACTIVE_M of a sphere's clearance: where
+    none is, the spheres do not shape the answer and a path round their other side is a detour
+    (10 of the bench's 15 scenarios with a sphere pass it by 9-55 cm)."""
+    p = np.asarray(sol.w[1:]).reshape((NX, nlp.n), order="F")[0:3].T
+    return any(np.min(np.linalg.norm(p - np.asarray(ob.center_m), axis=1)) - ob.clearance_m < OBSTACLE_ACTIVE_M
+               for ob in obstacles)
+
+
 def _bounded_solve(nlp: LandingNlp, params, w0, lam_x, lam_g, bounds, label, stages) -> tuple[NlpSolution, tuple]:
     """Solve; where the answer sits on the upper t_f bound, widen it and solve again warm."""
     sol = nlp.solve(params, w0, lam_x, lam_g, t_bounds_s=bounds)
@@ -122,8 +132,8 @@ def staged_solve(nlp: LandingNlp, coarse: LandingNlp | None, start: StartState, 
                  polish_scale: float | None = None, alternatives=()) -> StagedSolution:
     """Coarse (``coarse``, None: skipped) then fine then polish. ``guess_at(n)`` is the initial
     guess sampled at n points (the same path for both N). ``alternatives``: more such guesses
-    (returning None where there is no other), solved at the coarse N too; the one with the
-    shortest coarse t_f goes on to N."""
+    (returning None where there is no other), solved at the coarse N too where the first coarse
+    answer failed or touches a sphere; the one with the shortest coarse t_f goes on to N."""
     stages: list[str] = []
     its = 0
     params = nlp.pack_params(start, motion, t0_s, obstacles, regularisation_scale=REGULARISATION_SCALE)
@@ -135,7 +145,8 @@ def staged_solve(nlp: LandingNlp, coarse: LandingNlp | None, start: StartState, 
         csol, bounds = _bounded_solve(coarse, pc, pack_guess(coarse, g, start, motion, t0_s), None, None, bounds,
                                       f"N={coarse.n}", stages)
         its += csol.iterations
-        for j, alt in enumerate(alternatives):
+        shaped = not csol.success or _touches_obstacle(coarse, csol, obstacles)
+        for j, alt in enumerate(alternatives if shaped else ()):
             ga = alt(coarse.n)
             if ga is None:
                 continue

@@ -164,3 +164,32 @@ def test_a_sphere_is_tried_on_both_sides():
     # no sphere, no alternative
     r0 = plan(TWELVE[0])
     assert not TWELVE[0].obstacles and not any("alternative" in x for x in r0.stages)
+
+
+def test_polish_with_a_touchdown_approach_is_refused_in_one_line():
+    res = CliRunner().invoke(land_app, ["plan", "--flyable", "--polish"])
+    assert res.exit_code == 2, res.output
+    lines = [line for line in res.output.strip().splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: --polish:") and "approach" in lines[0], res.output
+    assert "Traceback" not in res.output
+
+
+def test_a_replan_solves_the_problem_of_the_plan_it_starts_from():
+    from planner.api import Replanner
+    from planner.staged import REGULARISATION_SCALE
+    s = TWELVE[0]
+    rp = Replanner(s.vehicle, s.planner.segments, s.platform, len(s.obstacles))
+    o = rp.nlp.options
+    tenth = REGULARISATION_SCALE * np.array([o.yaw_spin_regularisation, o.spin_regularisation, o.rate_regularisation,
+                                             o.thrust_regularisation, o.effort_regularisation])
+    a = plan(s)
+    assert np.allclose(a.solution.params[-5:], tenth)
+    rp.last = a.solution
+    sol, _, _, warm = rp.replan(s.start, s.platform, 0.02, s.obstacles)
+    assert warm and sol.success and np.array_equal(sol.params[-5:], a.solution.params[-5:])
+    # a polished plan has none: its replans take the staged solve's (without, the problem is degenerate)
+    b = plan(s, polish=True)
+    assert b.polished and not np.any(b.solution.params[-5:])
+    rp.last = b.solution
+    sol, _, _, warm = rp.replan(s.start, s.platform, 0.02, s.obstacles)
+    assert warm and sol.success and np.allclose(sol.params[-5:], tenth)
