@@ -211,6 +211,24 @@ def report(rows, paper_rows, a) -> str:
                      f"{p['old_cold_s']:.3f} ({p['old_cold_it']:.0f}) | {p['old_cold_s'] / p['cold_s']:.2f} | "
                      f"{p['warm_s']:.3f} ({p['warm_it']:.0f}, {p['warm_ok']}/{a.runs}) | {p['old_warm_s']:.3f} "
                      f"({p['old_warm_it']:.0f}) | {p['old_warm_s'] / p['warm_s']:.2f} | {p['build_s']:.2f} |")
+    p6 = next((p for p in paper_rows if p["name"] == "paper-fig6"), None)
+    p7 = next((p for p in paper_rows if p["name"] == "paper-fig7"), None)
+    yes = lambda ok: "met" if ok else "NOT met"  # noqa: E731
+    solved = sum(r["solved"] for r in rows)
+    within = sum(g <= 1.0 for g in gaps)
+    lines += ["", "Issue 15's targets, this run: "
+              f"at least 49/50 solved and checker-clean: {solved}/{n}, {yes(solved >= n - 1)}; "
+              f"each within 1 % of the best: {within}/{n}, {yes(within == n)}; "
+              f"p50 below 0.5 s: {_q(new_t, 50):.3f} s, {yes(_q(new_t, 50) < 0.5)}; "
+              f"p95 below 2 s: {_q(new_t, 95):.3f} s, {yes(_q(new_t, 95) < 2.0)}; "
+              f"none over 10 s: max {max(new_t):.3f} s, {yes(max(new_t) <= 10.0)}"
+              + ("" if p6 is None else
+                 f"; paper-fig6 cold below 0.3 s: {p6['cold_s']:.3f} s, {yes(p6['cold_s'] < 0.3)}; "
+                 f"warm below 30 ms: {1e3 * p6['warm_s']:.0f} ms, {yes(p6['warm_s'] < 0.03)}; "
+                 f"t_f within 0.3 % of 0.6125 s: {_pct(p6['t_f_s'], 0.6125):+.2f} %, "
+                 f"{yes(abs(_pct(p6['t_f_s'], 0.6125)) <= 0.3)}")
+              + ("" if p7 is None else f"; paper-fig7 cold below 0.6 s: {p7['cold_s']:.3f} s, {yes(p7['cold_s'] < 0.6)}")
+              + ". Why the paper-fig6/7 times are not met: docs/planner.md."]
     lines += ["", f"Medians over {a.runs} runs, new and old alternating. Times are wall seconds on a machine shared "
               "with another engineer's test runs: the ratios, measured side by side, are the figures to compare.", END]
     return "\n".join(lines)
