@@ -167,13 +167,13 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     ``seed`` None: the default initial guess (the shortest feasible quintic, :mod:`planner.guess`);
     with a seed, the paper's randomised guesses, ``starts`` of them, the best converged one kept.
     ``on_progress(text)`` is told what is happening (for a progress display).
-    ``method``: "staged" (coarse N=25, then N, then polish: :mod:`planner.staged`), "single" (one
+    ``method``: "staged" (coarse N=25, then N, optionally a polish: :mod:`planner.staged`), "single" (one
     solve at N from the guess, t_f in T_BOUNDS_S: the solve before issue 15), "auto" (staged
     without a touchdown approach; single with one, the path ``land fly``'s plans were tuned on).
     ``polish``: the staged solve's last stage (regularisers off, at most POLISH_MAX_ITER iterations,
     kept only if it converged and ended no later). Off by default: with the main stages'
     regularisers at a tenth it moved t_f by at most 0.4 ms (0.07 %) on 12 scenarios and
-    paper-fig6/7, for 20-210 iterations uncapped (docs/planner.md).
+    paper-fig6/7, for 8-210 iterations uncapped (docs/planner.md).
     """
     if method not in ("auto", "staged", "single"):
         raise ValueError(f"plan: method {method!r}, expected 'auto', 'staged' or 'single'")
