@@ -162,6 +162,7 @@ class LandingNlp:
         :meth:`solver`)."""
         self.key = key
         self.options = options
+        self.iterations_total = 0   # IPOPT iterations of every solve so far (a dry run's latency model)
         veh, n = key.vehicle, key.n
         self.n = n
         self.n_motion = 6 + 3 * sum(key.motion_structure)
@@ -577,6 +578,7 @@ class LandingNlp:
             args["lam_g0"] = lam_g0
         res = solver(**args)
         st = solver.stats()
+        self.iterations_total += max(0, int(st.get("iter_count", 0)))
         status = st.get("return_status", "unknown")
         w = np.asarray(res["x"]).ravel()
         success = status == "Solve_Succeeded"

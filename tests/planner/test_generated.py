@@ -193,3 +193,14 @@ def test_a_replan_solves_the_problem_of_the_plan_it_starts_from():
     rp.last = b.solution
     sol, _, _, warm = rp.replan(s.start, s.platform, 0.02, s.obstacles)
     assert warm and sol.success and np.allclose(sol.params[-5:], tenth)
+
+
+def test_the_nlp_counts_every_iteration_of_every_stage():
+    """LandingNlp.iterations_total: a dry run's latency model charges it (gcs/planner_worker.py)."""
+    s = TWELVE[2]
+    nlp, _ = compiled_nlp(s.vehicle, s.planner.segments, s.platform, len(s.obstacles), solvers=())
+    coarse, _ = compiled_nlp(s.vehicle, 25, s.platform, len(s.obstacles),
+                             replace(nlp.options, tol=1e-3), solvers=())
+    before = nlp.iterations_total + coarse.iterations_total
+    r = plan(s, polish=True)
+    assert r.solved and nlp.iterations_total + coarse.iterations_total - before == r.iterations
