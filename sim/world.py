@@ -144,7 +144,8 @@ def sized_rig_config(scenario, base: RigConfig | None = None) -> RigConfig:
 
 
 def dry_run_timing(cfg: RigConfig) -> RigConfig:
-    """``cfg`` with watchdog margins for emulated drives (named ``<name>-dry-run``).
+    """``cfg`` with watchdog margins for emulated drives (named ``<name>-dry-run``), for a
+    free-running dry run only: in lockstep the rig file's own timing holds.
 
     The emulated drives are Python threads on the same, possibly loaded, machine as the ground
     station, not hardware: one drive's heartbeat left up to 100 ms late while the others' were on
@@ -162,14 +163,17 @@ def dry_run_timing(cfg: RigConfig) -> RigConfig:
     return replace(cfg, name=f"{cfg.name}-dry-run", timing=timing)
 
 
-def dry_run_rig_config(scenario) -> RigConfig:
+def dry_run_rig_config(scenario, *, lockstep: bool = True) -> RigConfig:
     """The rig of a dry run: rigs/lab-rig.toml if it plays the scenario's motion (rig.app's
     checks, 60 s, default fade) with its deck where the scenario has it, else
-    :func:`sized_rig_config`; either with :func:`dry_run_timing`."""
+    :func:`sized_rig_config`. In lockstep with the rig file's own timing and watchdogs (a slow host
+    only slows the clock); free-running with :func:`dry_run_timing`'s margins for a loaded host."""
     lab = load_rig(default_rig_path())
     if np.allclose(lab.world_position_m, scenario.platform.position_m, atol=1e-6) and _plays(lab, scenario):
-        return dry_run_timing(lab)
-    return dry_run_timing(sized_rig_config(scenario, lab))
+        cfg = lab
+    else:
+        cfg = sized_rig_config(scenario, lab)
+    return replace(cfg, name=f"{cfg.name}-dry-run") if lockstep else dry_run_timing(cfg)
 
 
 def floor_z_m(scenario, half_size_m: float = 0.4, margin_m: float = 0.3) -> float:
@@ -204,7 +208,9 @@ def _load(path: str, kind: str):
             return pickle.load(f)   # our own file, written by the parent a moment ago
     if p.suffix == ".toml":
         from planner.scenario import load_scenario
-        return load_scenario(p) if kind == "scenario" else dry_run_timing(load_rig(p))
+        if kind == "scenario":
+            return load_scenario(p)
+        return load_rig(p) if timebase.clock().lockstep else dry_run_timing(load_rig(p))
     raise WorldError(f"--{kind} {path}: expected a .toml file or a .pickle written by DryRunWorld")
 
 
@@ -540,10 +546,15 @@ class DryRunWorld:
     def __init__(self, scenario, *, workdir: Path, flavour: str = "px4", mass_scale: float = 1.0,
                  wind_mps=(0.0, 0.0, 0.0), mocap: EmulatorConfig = EmulatorConfig(),
                  rig_config: RigConfig | None = None, vehicle_hover_at_m=None, python: str = sys.executable,
-                 clock_rate: float | None = 1.0):
+                 clock_rate: float | None = 1.0, join_clock: bool = False):
         if clock_rate is not None and not clock_rate >= 0.0:
             raise WorldError(f"clock rate {clock_rate!r}: expected >= 0 (0: as fast as possible) or None (free-running)")
         self.clock_rate = None if clock_rate is None else float(clock_rate)
+        # lockstep: the thread that starts the world joins the clock first and holds it until it
+        # waits on it (the ground station's preflight), so the run starts at one instant however
+        # long the host took to start the processes; it leaves in stop()
+        self.join_clock = bool(join_clock)
+        self._joined = False
         self.master = None           # timebase.lockstep.MasterProcess while started (lockstep)
         self.clock_report: dict = {}
         self._session = None
@@ -558,7 +569,7 @@ class DryRunWorld:
         self.mass_scale = float(mass_scale)
         self.wind_mps = tuple(float(x) for x in wind_mps)
         self.mocap_config = mocap
-        self.rig_config = rig_config or dry_run_rig_config(scenario)
+        self.rig_config = rig_config or dry_run_rig_config(scenario, lockstep=self.clock_rate is not None)
         self.hover_at_m = None if vehicle_hover_at_m is None else tuple(float(x) for x in vehicle_hover_at_m)
         self.python = python
         self.procs: dict[str, subprocess.Popen] = {}
@@ -632,6 +643,8 @@ class DryRunWorld:
                 except LockstepError as exc:
                     raise WorldError(f"the dry run's clock did not start: {exc}") from None
                 self._session = session_cm
+                if self.join_clock:
+                    self._joined = timebase.enroll("dry-run")
             m = self._spawn("mocap", ["--config", _config_json(self.mocap_config)], deadline)
             hover = [] if self.hover_at_m is None else ["--hover-at", ",".join(repr(x) for x in self.hover_at_m)]
             v = self._spawn("vehicle", ["--scenario", str(sc_path), "--rig", str(rig_path),
@@ -673,6 +686,9 @@ class DryRunWorld:
     def stop(self, timeout_s: float = 5.0) -> None:
         """SIGTERM every process (rig, vehicle, mocap), SIGKILL what is left after ``timeout_s``; reaps all."""
         atexit.unregister(self.stop)
+        if self._joined:     # first: the processes see their stop only while the clock moves
+            timebase.leave()
+            self._joined = False
         procs = [self.procs[r] for r in reversed(ROLES) if r in self.procs]
         for p in procs:
             if p.poll() is None:
@@ -743,6 +759,9 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=None, help="EmulatorConfig as JSON (mocap)")
     a = ap.parse_args(argv)
     stop = _Stopper(a.parent_pid)
+    # in lockstep the role's main thread holds the clock while it starts its threads and sockets
+    # (each joins before the clock moves) and is a participant from then on
+    timebase.enroll(a.role)
 
     def ready(info: dict) -> None:
         _write_json(a.ready_file, {"role": a.role, "pid": os.getpid(), **info})
