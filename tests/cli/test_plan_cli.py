@@ -91,7 +91,10 @@ def test_plan_infeasible_is_exit_1(tmp_path):
     p.write_text(text)
     res = run("plan", "--scenario", str(p), "--segments", "30")
     assert res.exit_code == 1, res.output
-    assert "the solve failed" in res.output
+    # refused before any solve, in one line naming what is wrong and by how much
+    assert len(res.output.strip().splitlines()) == 1, res.output
+    assert "infeasible: the deck's attitude is beyond the vehicle's Euler limits" in res.output
+    assert "roll 0.726 rad against a limit of 0.600" in res.output
 
 
 def test_sweep_writes_csv_and_table(tmp_path):
