@@ -63,6 +63,10 @@ def _plan_table(scenario, r) -> "Table":
     rows = [
         ("status", r.status), ("t_f", f"{r.t_f_s:.4f} s"), ("solve time", f"{r.solve_time_s:.3f} s"),
         ("solver build (once per structure)", f"{r.build_time_s:.3f} s"), ("IPOPT iterations", str(r.iterations)),
+        ("polish (regularisers off) moved t_f", f"{r.t_f_s + r.polish_delta_t_f_s:.4f} s -> {r.t_f_s:.4f} s "
+         f"({-r.polish_delta_t_f_s * 1e3:+.2f} ms)" if r.polished
+         else "not kept" if any(x.startswith("polish") for x in r.stages) else "not run (--polish)"),
+        ("stages", "; ".join(r.stages) or "-"),
         ("initial guesses converged", f"{r.starts_converged}/{r.starts}"),
         ("terminal position error", f"{c.terminal_position_error_m:.2e} m"),
         ("terminal velocity error", f"{c.terminal_velocity_error_mps:.2e} m/s"),
@@ -87,6 +91,7 @@ def plan_cmd(
     seed: Optional[int] = typer.Option(None, "--seed", help="Use the paper's randomised initial guesses from this seed."),
     starts: int = typer.Option(1, "--starts", help="With --seed: how many random guesses to try (best kept)."),
     flyable: bool = typer.Option(False, "--flyable", help="Plan what `land fly` flies: the scenario plus rotor, rate, jerk and touchdown-approach limits (planner/flyable.py)."),
+    polish: bool = typer.Option(False, "--polish", help="End with a polish stage: the regularisers off, warm from the plan (docs/planner.md); the output says how far it moved t_f."),
 ):
     """The time-optimal landing plan (differential flatness, CasADi + IPOPT)."""
     import json
@@ -103,14 +108,22 @@ def plan_cmd(
     if flyable:
         from planner.flyable import flyable as make_flyable
         sc = make_flyable(sc)
+    if polish and sc.planner.approach is not None:
+        fail(f"--polish: {sc.source} has a touchdown approach{' (--flyable)' if flyable else ''}, planned in one solve "
+             "without the staged solve's polish (docs/planner.md); expected "
+             + ("--polish without --flyable" if flyable else "a scenario without [planner] approach_* keys"))
     from planner.api import plan
     from planner.trajectory import write_csv
 
     if json_out:
-        result = plan(sc, segments, seed=seed, starts=starts)
+        result = plan(sc, segments, seed=seed, starts=starts, polish=polish)
     else:
         with err.status("planning...") as st:
-            result = plan(sc, segments, seed=seed, starts=starts, on_progress=lambda s: st.update(s))
+            result = plan(sc, segments, seed=seed, starts=starts, polish=polish, on_progress=lambda s: st.update(s))
+    if result.trajectory is None:   # refused before a solve (planner.staged.infeasibility_reason)
+        if json_out:
+            print(json.dumps({**result.summary(), "scenario": sc.name}, indent=2))
+        fail(f"{sc.source}: {result.status}", 1)
     if out_csv is not None:
         write_csv(result.trajectory, out_csv)
     plots = []
