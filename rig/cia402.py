@@ -26,6 +26,9 @@ from rig.config import AxisDrive, RigTiming, default_eds_path
 from rig.drive import Drive, DriveError, DriveStatus, FaultCallback
 import timebase
 
+ABORT_CONNECTION_FAULT = 1           # 0x6007: a lost heartbeat (0x1016) is a fault, with the fault reaction
+FAULT_REACTION_QUICK_STOP_RAMP = 2   # 0x605E: on a fault, decelerate on 0x6085, then FAULT (no free fall)
+
 MODE_PROFILE_POSITION, MODE_HOMING, MODE_CSP = 1, 6, 8
 
 CW_DISABLE_VOLTAGE = 0x0000
@@ -164,6 +167,11 @@ class CiA402Drive(Drive):
                 self.consumes_gcs_heartbeat = False
             sdo[0x1006].raw = int(round(self.timing.control_period_s * 1e6))
             sdo[0x605A].raw = 6        # quick stop: decelerate, then stay in QUICK STOP ACTIVE (holding)
+            # a fault (ours, or our heartbeat lost: 0x6007 1 = fault signal) ramps down on the quick-stop
+            # deceleration (0x605E 2) instead of the drive's default, which may be 0: power off at once,
+            # and an unbraked heave ball screw back-driven by the deck's weight
+            sdo[0x6007].raw = ABORT_CONNECTION_FAULT
+            sdo[0x605E].raw = FAULT_REACTION_QUICK_STOP_RAMP
             sdo[0x607D][1].raw = int(round(ax.travel[0] * cpu))
             sdo[0x607D][2].raw = int(round(ax.travel[1] * cpu))
             sdo[0x607F].raw = int(round(ax.velocity_max * cpu))

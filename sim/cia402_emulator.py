@@ -348,6 +348,20 @@ class DriveModel:
             return a + (b - a) * frac, (b - a) / T
         return a + (b - a) * (1.0 + CSP_EXTRAPOLATE_PERIODS), 0.0
 
+    def abort_connection(self, code: int, register: int) -> list[tuple[int, int]]:
+        """A lost connection (a consumed heartbeat), as 0x6007 says: 0 nothing, 1 a fault (the fault
+        reaction of 0x605E), 2 disable voltage, 3 quick stop (0x605A's ramp); the EMCY unless 0."""
+        option = self.p(0x6007, 0, 1)
+        if option == 1:
+            return self.inject_fault(code, register)
+        if option == 2 and self.state not in ("FAULT", "FAULT REACTION ACTIVE"):
+            self.state = "SWITCH ON DISABLED"
+        elif option == 3 and self.state == "OPERATION ENABLED":
+            self.state = "QUICK STOP ACTIVE"
+        if option:
+            self.error_code, self.error_register = code, register
+        return [(code, register)] if option else []
+
     def inject_fault(self, code: int = EMCY_OVERCURRENT, register: int = _ER_GENERIC | _ER_CURRENT) -> list[tuple[int, int]]:
         """A drive fault: fault reaction (quick-stop ramp), then FAULT; returns the EMCY to send."""
         if self.state in ("FAULT", "FAULT REACTION ACTIVE"):
@@ -398,8 +412,13 @@ class DriveModel:
     def _substep(self, h: float, t: float) -> list[tuple[int, int]]:
         s = self.state
         vmax = float(self.p(0x607F, 0, 1e5))
+        if s == "FAULT REACTION ACTIVE" and self.p(0x605E, 0, 2) == 0:
+            self.state = "FAULT"         # 0x605E 0: power off at once, no ramp (a real axis coasts, a heave screw may fall)
+            return []
         if s in ("QUICK STOP ACTIVE", "FAULT REACTION ACTIVE"):
-            self._ramp_to_zero(h, float(self.p(0x6085, 0, 1e5)))
+            # 0x605E 1: the profile deceleration (0x6084); otherwise the quick-stop one (0x6085)
+            slow = s == "FAULT REACTION ACTIVE" and self.p(0x605E, 0, 2) == 1
+            self._ramp_to_zero(h, float(self.p(0x6084 if slow else 0x6085, 0, 1e5)))
             self.demand += self.v * h
             if not self.stalled:
                 self.x = self.demand
@@ -500,7 +519,7 @@ class CiA402Emulator:
         self._sync_count = 0
         self._rpdo_hooked: set[int] = set()
         od = self.node.object_dictionary
-        for index in (0x1006, 0x605A, 0x6065, 0x6067, 0x607C, 0x607F, 0x6081, 0x6083, 0x6084, 0x6085,
+        for index in (0x1006, 0x6007, 0x605A, 0x605E, 0x6065, 0x6067, 0x607C, 0x607F, 0x6081, 0x6083, 0x6084, 0x6085,
                       0x6098, 0x609A):
             self.model.params[(index, 0)] = od[index].default
         for index, sub in ((0x607D, 1), (0x607D, 2), (0x6099, 1), (0x6099, 2)):
@@ -560,7 +579,7 @@ class CiA402Emulator:
             return []
         if self.node.nmt.state == "OPERATIONAL" and now - self._producer_seen > self._consumer[1]:
             self._producer_seen = None   # one event per loss
-            return self.model.inject_fault(EMCY_HEARTBEAT, _ER_GENERIC | _ER_COMMUNICATION)
+            return self.model.abort_connection(EMCY_HEARTBEAT, _ER_GENERIC | _ER_COMMUNICATION)
         return []
 
     def _note_late_sync(self, sent_s: float) -> None:

@@ -293,6 +293,10 @@ def test_drives_stop_by_themselves_when_the_ground_station_goes_silent(cfg, rig,
         assert len(emcy) == 1, nid
         assert cfg.timing.gcs_heartbeat_timeout_s <= emcy[0].timestamp - t_last <= cfg.timing.gcs_heartbeat_timeout_s + 0.05
         assert d.model.state == "FAULT"
+        # the rig set the reaction, not the drive's default (0x605E 0 in its EDS: power off at once):
+        # a lost heartbeat is a fault (0x6007 1), and a fault ramps down on the quick-stop deceleration
+        assert (d.model.p(0x6007), d.model.p(0x605E)) == (1, 2), nid
+        assert d.node.object_dictionary[0x605E].default == 0
 
 
 def test_a_normal_close_leaves_the_drives_holding(cfg, rig, software_rig):

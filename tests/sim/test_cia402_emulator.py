@@ -218,6 +218,42 @@ def test_quick_stop_distance_is_v_squared_over_two_a():
     assert m.x - x0 == pytest.approx(1000 ** 2 / (2 * 8000), abs=1.0)
 
 
+def _cruising(params):
+    m = _model({(0x6081, 0): 1000, (0x6084, 0): 4000, (0x6085, 0): 8000, **params})
+    _enable(m, 1)
+    m.write(0x607A, 0, 100000)
+    m.controlword(0x1F)
+    m.controlword(0x0F)
+    for _ in range(1000):
+        m.step(0.001)                           # cruising at 1000 counts/s by now
+    assert m.v == pytest.approx(1000)
+    return m
+
+
+@pytest.mark.parametrize("option, distance", [(2, 1000 ** 2 / (2 * 8000)), (1, 1000 ** 2 / (2 * 4000)), (0, 0.0)])
+def test_the_fault_reaction_follows_0x605E(option, distance):
+    """2: the quick-stop deceleration (0x6085), 1: the profile deceleration (0x6084), then FAULT;
+    0: FAULT at once, no controlled ramp."""
+    m = _cruising({(0x605E, 0): option})
+    x0 = m.x
+    m.inject_fault(0x2310)
+    for _ in range(500):
+        m.step(0.001)
+    assert m.state == "FAULT" and m.v == 0.0
+    assert m.x - x0 == pytest.approx(distance, abs=1.5)
+
+
+@pytest.mark.parametrize("option, state, emcy", [(0, "OPERATION ENABLED", []), (1, "FAULT", [(0x8130, 0x11)]),
+                                                 (2, "SWITCH ON DISABLED", [(0x8130, 0x11)]),
+                                                 (3, "QUICK STOP ACTIVE", [(0x8130, 0x11)])])
+def test_a_lost_connection_follows_0x6007(option, state, emcy):
+    m = _cruising({(0x6007, 0): option})
+    assert m.abort_connection(0x8130, 0x11) == emcy
+    for _ in range(500):
+        m.step(0.001)
+    assert m.state == state
+
+
 def test_software_limits_clamp_targets():
     m = _model({(0x607D, 1): -50, (0x607D, 2): 300})
     _enable(m, 1)
