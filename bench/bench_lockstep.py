@@ -11,8 +11,8 @@
    deg), the setpoint loop's periods on the flight's clock (p50 / max, misses over 15 ms), the wall
    time of the whole dry run, the clock's speed (simulated s per wall s, its master's report) and, in
    lockstep, the median CPU time of a solve over the simulated time the latency model charged.
-   ``--busy 2`` runs two CPU burners beside each dry run (nice -10, 0.3 s on, 0.2 s off, as the
-   tests do). Medians over ``--runs``.
+   ``--busy 2`` runs two CPU burners beside each dry run (nice -19, 0.3 s on, 0.2 s off; the
+   tests use 0.5 s on, 0.3 s off). Medians over ``--runs``.
 
 The tables replace the "Lockstep clock" section of bench/RESULTS.md (``--no-write``: print only).
 """

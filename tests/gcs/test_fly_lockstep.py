@@ -35,13 +35,13 @@ def lab():
     return load_scenario(scenarios_dir() / "lab-deck.toml")
 
 
-def _fly(lab, path, on_wait=None, clock_rate=0.0):
+def _fly(lab, path, on_wait=None, clock_rate=0.0, settings=SETTINGS):
     box = {}
 
     def on_world(world):
         box["world"] = world
 
-    report, truth = dry_run(lab, log_dir=path / "logs", workdir=path / "world", settings=SETTINGS,
+    report, truth = dry_run(lab, log_dir=path / "logs", workdir=path / "world", settings=settings,
                             on_world=on_world, on_wait=None if on_wait is None else (lambda fl: on_wait(fl, box)),
                             clock_rate=clock_rate)
     return report, truth, box
@@ -142,7 +142,10 @@ def test_two_cpu_burners_beside_the_dry_run_change_nothing_in_lockstep(lab, tmp_
 def test_the_same_burners_free_running_trip_a_watchdog(lab, tmp_path):
     procs = start_burners()
     try:
-        report, truth, _ = _fly(lab, tmp_path, clock_rate=None)
+        # the whole default hover (the first plan 13 s ahead): the burners slow the world's processes
+        # down rather than stop them all at once (a stop of the whole host the free-running flight
+        # forgives), and it takes a while of that before some input is late beyond its limit
+        report, truth, _ = _fly(lab, tmp_path, clock_rate=None, settings=FlightSettings(max_flight_s=60.0))
     finally:
         stop_burners(procs)
     # starved for 0.3 s at a time: mocap goes stale, the rig's watchdog fires, or the planner is late
