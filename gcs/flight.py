@@ -714,20 +714,14 @@ class Flight:
                     self._request_hold(now, "mocap still stale after the climb")
                 return None
             return min_jerk_reference(t_phase, self._climb_from, self._climb_to, self.s.climb_away_s, self._yaw)
-        if self.phase == "hold_mode":
+        handed = {"hold_mode": ("hold", "Hold"), "land_mode": ("land", "LAND")}.get(self.phase)
+        if handed is not None:      # asked once a second until the autopilot shows the mode, 5 s at most
+            mode, shown = handed
             tel = self.link.telemetry
-            if self.link.in_mode("hold") or t_phase > 5.0 or not tel.armed:
-                self._enter("done", now, "failsafe handed to the autopilot's Hold" if tel.armed else "disarmed")
+            if self.link.in_mode(mode) or t_phase > 5.0 or not tel.armed:
+                self._enter("done", now, f"failsafe handed to the autopilot's {shown}" if tel.armed else "disarmed")
             elif int(t_phase * 10) % 10 == 0:
-                self.link.request_mode("hold")
-            return None
-        if self.phase == "land_mode":
-            tel = self.link.telemetry
-            if self.link.in_mode("land") or t_phase > 5.0 or not tel.armed:
-                self._enter("done", now, "failsafe handed to the autopilot's LAND" if tel.armed else "disarmed")
-            elif int(t_phase * 10) % 10 == 0:
-                self.link.request_mode("land")
-            return None
+                self.link.request_mode(mode)
         return None
 
     # ------------------------------------------------------------ plans

@@ -201,23 +201,6 @@ def test_a_sync_far_off_the_cycle_relocks_it_and_a_missing_one_is_bridged_for_ha
     assert abs(m.v) < 0.01                      # counts/s: stopped
 
 
-def test_quick_stop_distance_is_v_squared_over_two_a():
-    m = _model({(0x6081, 0): 1000, (0x6085, 0): 8000})
-    _enable(m, 1)
-    m.write(0x607A, 0, 100000)
-    m.controlword(0x1F)
-    m.controlword(0x0F)
-    for _ in range(1000):
-        m.step(0.001)                           # cruising at 1000 counts/s by now
-    assert m.v == pytest.approx(1000)
-    x0 = m.x
-    m.controlword(0x02)
-    for _ in range(500):
-        m.step(0.001)
-    assert m.state == "QUICK STOP ACTIVE" and m.v == 0.0
-    assert m.x - x0 == pytest.approx(1000 ** 2 / (2 * 8000), abs=1.0)
-
-
 def _cruising(params):
     m = _model({(0x6081, 0): 1000, (0x6084, 0): 4000, (0x6085, 0): 8000, **params})
     _enable(m, 1)
@@ -228,6 +211,16 @@ def _cruising(params):
         m.step(0.001)                           # cruising at 1000 counts/s by now
     assert m.v == pytest.approx(1000)
     return m
+
+
+def test_quick_stop_distance_is_v_squared_over_two_a():
+    m = _cruising({})
+    x0 = m.x
+    m.controlword(0x02)
+    for _ in range(500):
+        m.step(0.001)
+    assert m.state == "QUICK STOP ACTIVE" and m.v == 0.0
+    assert m.x - x0 == pytest.approx(1000 ** 2 / (2 * 8000), abs=1.0)
 
 
 @pytest.mark.parametrize("option, distance", [(2, 1000 ** 2 / (2 * 8000)), (1, 1000 ** 2 / (2 * 4000)), (0, 0.0)])
