@@ -4,8 +4,10 @@ Each disturbance is flown twice. On the lockstep clock the flight does not see i
 the aims with no failsafe, with the touchdown figures of an undisturbed run to a tenth of the aims
 (the run is the same run), every setpoint period is exactly 10 ms of its clock, no mocap frame is
 missing from its log, and the emulated drives handled every SYNC on time. Free-running (every
-process on the host's clock), the same disturbance ends the flight on a failsafe, which is what
-shows that the disturbance bites and that these tests can fail.
+process on the host's clock), the same stop ends the flight on a failsafe, which is what shows that
+the disturbance bites and that these tests can fail. What the burners do to a free-running flight
+depends on how fast the host is, so it is a benchmark figure (`bench.bench_lockstep --busy 2`), not
+a test.
 """
 
 import math
@@ -135,18 +137,3 @@ def test_two_cpu_burners_beside_the_dry_run_change_nothing_in_lockstep(lab, tmp_
         stop_burners(procs)
     _assert_the_flight_did_not_see_it(report, truth)
     _assert_the_same_touchdown(truth, undisturbed)
-
-
-@pytest.mark.exclusive
-@pytest.mark.skipif(os.geteuid() != 0, reason="the burners need a negative nice value (root) to take the CPU")
-def test_the_same_burners_free_running_trip_a_watchdog(lab, tmp_path):
-    procs = start_burners()
-    try:
-        # the whole default hover (the first plan 13 s ahead): the burners slow the world's processes
-        # down rather than stop them all at once (a stop of the whole host the free-running flight
-        # forgives), and it takes a while of that before some input is late beyond its limit
-        report, truth, _ = _fly(lab, tmp_path, clock_rate=None, settings=FlightSettings(max_flight_s=60.0))
-    finally:
-        stop_burners(procs)
-    # starved for 0.3 s at a time: mocap goes stale, the rig's watchdog fires, or the planner is late
-    assert report.failsafe is not None, (report.outcome, truth.get("contacts"))
