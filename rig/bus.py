@@ -159,4 +159,7 @@ class CanBus:
         self.stop_background_sync()
         self.stop_gcs_heartbeat()
         if self.network.bus is not None:
-            self.network.disconnect()
+            # the notifier's receive thread waits on the clock: joining it while holding the clock
+            # would stand the lockstep clock still until python-can's join timed out (5 s of wall)
+            with timebase.released():
+                self.network.disconnect()

@@ -212,3 +212,36 @@ def test_received_frames_log_to_candump_and_read_back(tmp_path):
     finally:
         cli.shutdown()
         srv.shutdown()
+
+
+def test_a_participant_closing_the_bus_on_a_lockstep_clock_ends_its_receive_thread(tmp_path):
+    """python-can's notifier thread waits for frames on the clock; the bus's close joins it. Joined
+    while the closing thread held the clock, neither could move: the close hung until python-can's
+    5 s join timeout, the thread was left alive, and a dry run's rig process was terminated before
+    it had written its last CAN frames."""
+    import threading
+
+    import timebase
+    from rig.udp_can import UdpCanBus
+    from timebase.lockstep import MasterProcess
+    master = MasterProcess(tmp_path / "clock", rate=0.0)
+    old = timebase.install(master.clock)
+    server = UdpCanBus("listen:127.0.0.1:0")
+    out = {}
+    try:
+        def main():
+            with timebase.participant("rig-main"):
+                bus = CanBus(BusSettings("udp", f"127.0.0.1:{server.local_address[1]}", 500_000)).open()
+                timebase.sleep(0.05)
+                notifier = bus.network.notifier
+                bus.close()
+                out["rx_alive"] = [t.is_alive() for t in notifier._readers if isinstance(t, threading.Thread)]
+        th = threading.Thread(target=main, name="rig-main")
+        th.start()
+        th.join(30.0)
+        assert not th.is_alive(), "close never returned"
+        assert out["rx_alive"] == [False], out
+    finally:
+        timebase.install(old)
+        server.shutdown()
+        master.stop()
