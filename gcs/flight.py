@@ -653,6 +653,8 @@ class Flight:
         self.failsafe, self.failsafe_t_ns = (cause, reason), now
         self.rec.event("failsafe", f"{cause}: {reason} -> {action}", t_mono_ns=now, cause=cause, action=action)
         self.outcome = f"aborted: {cause} ({reason})"
+        if self.rig is not None and cause != "rig_fault":     # a faulted rig has quick-stopped already
+            self.rig.level(f"failsafe {cause}")
         frame = self.mocap.snapshot()
         snap = frame.body(self.s.vehicle_body)
         p = np.asarray(snap.last_tracked.p_world_m, float) if snap is not None and snap.last_tracked else None

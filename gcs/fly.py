@@ -8,6 +8,7 @@ vehicle, the NatNet emulator and the emulated rig as separate processes on 127.0
 from __future__ import annotations
 
 import gc
+import math
 import sys
 import threading
 from dataclasses import dataclass, field
@@ -50,14 +51,15 @@ class FlyReport:
 
 
 def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events, stop, moving, moving_since,
-              disturbed, joined) -> None:
+              disturbed, joined, level) -> None:
     """The rig process: home, go to the profile's start, stream the scenario's motion until the
     profile ends or ``stop`` is set; stop reasons and errors go to ``events`` as (kind, text).
     ``disturbed`` (two shared int64, monotonic ns): the latest interval the deck was off its
     schedule (a stall and its catch-up), until = 0 while it lasts. ``joined`` is set once this
     process's main thread is on the clock (timebase.enroll; in lockstep the homing then starts at
-    the instant the flight asked for it)."""
-    import can
+    the instant the flight asked for it). Once ``level`` is set the deck blends into its neutral,
+    level pose (rig.stream's level_when) and holds it, drives enabled, until ``stop``."""
+    from flightlog.canlog import CanLog
 
     timebase.enroll("rig-main")
     joined.set()
@@ -72,7 +74,7 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
     writer = None
     try:
         if can_log is not None:
-            writer = can.CanutilsLogWriter(open(can_log, "a"))
+            writer = CanLog(can_log)     # one writer thread: taps of several threads never tear a line
         prof = plan_scenario(cfg, scenario, duration_s, fade_s=1.0)
         taps = (writer.on_message_received,) if writer is not None else ()
         with open_rig(cfg, bus, False, taps=taps) as rig:
@@ -84,7 +86,8 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
             box = {}
             def stream():
                 with timebase.participant("rig-stream"):
-                    box["r"] = stream_profile(rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b))
+                    box["r"] = stream_profile(rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b),
+                                              level_when=level.is_set)
             th = threading.Thread(target=stream, name="rig-stream", daemon=True)
             timebase.start(th)
             while th.is_alive():
@@ -96,12 +99,24 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
             r = box.get("r")
             if r is not None and not r.completed and not stopping.is_set():
                 events.put(("fault", r.stop_reason or "stream ended"))
+            elif r is not None and level.is_set() and not stopping.is_set():
+                pose = rig.measured_pose()
+                shown = "" if pose is None else (f": heave {pose.heave_m:.3f} m, roll {math.degrees(pose.roll_rad):.2f} deg, "
+                                                 f"pitch {math.degrees(pose.pitch_rad):.2f} deg")
+                events.put(("leveled", f"deck level and holding{shown}"))
+                while not timebase.wait_event(stop, 0.05):   # hold the level pose, drives enabled
+                    if rig.fault is not None:
+                        events.put(("fault", rig.fault))
+                        break
+                stopping.set()
+                rig.stop("flight finished")
     except Exception as exc:   # noqa: BLE001 - any rig failure is a rig fault for the flight
         if not stopping.is_set():
             events.put(("error", str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
     finally:
         if writer is not None:
             writer.stop()
+            events.put(("can_log", f"{writer.frames} {writer.dropped}"))
         events.put(("done", ""))
 
 
@@ -132,13 +147,17 @@ class RigRunner:
         self._stop = ctx.Event()
         self.moving = ctx.Event()
         self._joined = ctx.Event()
+        self._level = ctx.Event()
+        self.leveled: str | None = None
+        self.can_frames: int | None = None     # frames the rig process wrote to can.log (known once it ended)
+        self.can_dropped = 0
         self._moving_since = ctx.Value("q", 0)
         self._disturbed = ctx.Array("q", 2)     # (since, until) ns of the latest off-schedule interval
         self.done = threading.Event()
         can_log = str(recorder.run_dir / "can.log") if recorder is not None else None
         self._proc = ctx.Process(target=_rig_main, name="rig", daemon=True,
                                  args=(cfg, bus, scenario, duration_s, can_log, self._events, self._stop,
-                                       self.moving, self._moving_since, self._disturbed, self._joined))
+                                       self.moving, self._moving_since, self._disturbed, self._joined, self._level))
 
     def start(self) -> "RigRunner":
         self._proc.start()
@@ -166,6 +185,12 @@ class RigRunner:
                 break
             if kind == "done":
                 self.done.set()
+            elif kind == "can_log":
+                self.can_frames, self.can_dropped = (int(x) for x in text.split())
+            elif kind == "leveled":
+                self.leveled = text
+                if self.rec is not None:
+                    self.rec.event("rig", text, kind_detail="leveled")
             elif kind == "error":
                 self.error = text
                 self._fault = self._fault or text
@@ -182,6 +207,14 @@ class RigRunner:
     def fault(self) -> str | None:
         self._drain()
         return self._fault
+
+    def level(self, why: str) -> None:
+        """Blend the deck into its neutral, level pose within about a second and hold it there
+        (a flight failsafe); refused by nothing, a no-op once the rig has stopped."""
+        if not self._level.is_set():
+            self._level.set()
+            if self.rec is not None:
+                self.rec.event("rig", f"leveling the deck ({why})", kind_detail="level")
 
     def stop(self, timeout_s: float = 5.0):
         self._stop.set()
@@ -302,6 +335,15 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                 flight.interrupt()
     finally:
         if rig is not None:
+            # the deck parks level before it stops, whatever ended the flight (a second Ctrl-C cuts
+            # the wait short): never quick-stopped at a tilt under a vehicle that lands or has landed
+            try:
+                if rig.moving.is_set() and rig.fault is None:
+                    rig.level("the flight ended" if flight is None or flight.failsafe is None else
+                              f"failsafe {flight.failsafe[0]}")
+                    _wait(lambda: rig.fault is not None or rig.leveled is not None or rig.done.is_set(), 5.0)
+            except KeyboardInterrupt:
+                pass
             rig.stop()
         if planner is not None:
             planner.close()
@@ -317,6 +359,8 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                             "failsafe": list(flight.failsafe) if flight.failsafe else None,
                             "loop": loop, "plans": flight.plans_accepted, "replans_late": flight.replans_late,
                             "replans_failed": flight.replans_failed, "preflight": pre})
+        if rig is not None and rig.can_frames is not None:
+            summary["rig_can_log"] = {"frames": rig.can_frames, "dropped": rig.can_dropped}
         run_dir = rec.close(summary)
         sys.setswitchinterval(switch)
         gc.unfreeze()
@@ -371,7 +415,9 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
             timebase.sleep(settle_s)
             truth = world.read_vehicle_report()
             # the emulated rig's own stand-stills, next to the vehicle's (the free-running world only: a lockstep one has no stalls)
-            truth["rig_sync_stalls"] = world.read_rig_report().get("sync_stalls", [])
+            rig_report = world.read_rig_report()
+            truth["rig_sync_stalls"] = rig_report.get("sync_stalls", [])
+            truth["deck"] = rig_report.get("deck", [])     # [s, heave m, roll rad, pitch rad], 10 Hz
         if world.clock_report:
             truth["clock"] = world.clock_report
             _add_to_summary(report.run_dir, "clock", world.clock_report)

@@ -11,6 +11,7 @@ the scenario's motion, with the scenario's t = 0 at the first sample.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,3 +56,14 @@ def scenario_profile(cfg: RigConfig, motion: PlatformMotion, duration_s: float, 
     w = fade_weights(t, t[-1], min(fade_s, 0.5 * t[-1]))[:, None]
     neutral = neutral_pose(cfg)[None, :]
     return Profile(t, neutral + w * (target - neutral), T, name)
+
+
+def level_tail(cfg: RigConfig, poses: np.ndarray, k: int, level_s: float, period_s: float) -> np.ndarray:
+    """Poses from sample ``k`` of ``poses`` to the neutral (level) pose over ``level_s``: the
+    profile blended into neutral by a raised cosine, so the deck leaves its motion without a jump
+    in pose or speed and ends at rest. Samples past the profile's end hold its last pose."""
+    m = max(2, int(math.ceil(level_s / period_s)))
+    idx = np.minimum(k + np.arange(m + 1), len(poses) - 1)
+    w = (0.5 + 0.5 * np.cos(np.pi * np.arange(m + 1) / m))[:, None]
+    neutral = neutral_pose(cfg)[None, :]
+    return neutral + w * (np.asarray(poses, float)[idx] - neutral)

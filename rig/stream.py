@@ -30,7 +30,7 @@ import numpy as np
 from rig.drive import DriveError
 from rig.kinematics import UnreachableError, counts_to_joints, forward_kinematics
 from rig.limits import RigLimitError, check_profile
-from rig.profile import Profile
+from rig.profile import Profile, level_tail
 from rig.rig import Rig, RigError, RigSnapshot
 import timebase
 
@@ -52,6 +52,7 @@ class StreamResult:
     slipped_periods: int = 0        # whole periods the profile was delayed by stalls of the loop
     lag_periods: float = 0.0        # how far behind its schedule it ended (0: caught up)
     catch_up: float = 0.0           # catching up it plays at most 1 + catch_up times as fast (0: only slips)
+    leveled_s: float | None = None  # asked to level: the blend into the neutral pose took this long (s)
 
 
 def catch_up_rate(cfg, profile: Profile, wanted: float) -> float:
@@ -112,7 +113,7 @@ def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
 
 def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.sleep, spin_s: float = 0.001,
                    status_timeout_s: float | None = None, catch_up: float = 0.20,
-                   on_disturbed=None) -> StreamResult:
+                   on_disturbed=None, level_when=None, level_s: float = 1.0) -> StreamResult:
     """Play a profile from where the rig stands (its first pose must be the rig's current pose).
 
     The whole profile is checked first (limits, speeds, accelerations: RigLimitError, nothing
@@ -124,7 +125,11 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.
     ``catch_up`` faster (as far as :func:`catch_up_rate` finds the limits allow; 0: never) until it
     is back on the schedule it started with. ``on_disturbed(since_ns, until_ns)`` (called from the
     loop, so it must be quick) hears when the deck left its schedule (the last SYNC on time before a
-    stall) with ``until_ns`` None, then again with the last SYNC sent behind it.
+    stall) with ``until_ns`` None, then again with the last SYNC sent behind it. Once
+    ``level_when()`` (polled every period) is true, the rest of the profile is replaced by a blend
+    into the neutral, level pose over ``level_s`` (2x, 4x if that exceeds a limit); the stream then
+    ends there, at rest, and the drives hold the pose (a flight's failsafe: a level deck under the
+    vehicle, never one quick-stopped at a tilt).
     """
     clock_ns = clock_ns or rig.clock_ns
     cfg = rig.cfg
@@ -132,6 +137,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.
     rig.require_running()
     rig.require_homed()
     counts = np.stack([ax.to_counts(q[:, i]) for i, ax in enumerate(cfg.axes)], axis=-1)
+    poses = np.array(profile.poses, dtype=float)
     start_err = np.abs(np.array(rig.measured_counts(), dtype=float) - counts[0])
     for i, ax in enumerate(cfg.axes):
         window = ax.position_tolerance * ax.counts_per_unit
@@ -155,21 +161,44 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.
     sent_poses = np.zeros((n, 3))
     meas = np.full((n, m), np.nan)
     meas_t = np.zeros((n, m), dtype=np.int64)
-    completed, reason, j, slipped = False, None, 0, 0
+    completed, reason, j, slipped, leveled_s, asked_level = False, None, 0, 0, None, False
     lag, rate = 0.0, 0.0
 
     def _result(done: bool, why: str | None) -> StreamResult:
         return StreamResult(t_sched[:j].copy(), t_sent[:j].copy(), k_of[:j].copy(), sent_poses[:j].copy(),
                             sent_counts[:j].copy(), meas[:j].copy(), meas_t[:j].copy(), profile.period_s, done, why,
-                            slipped, lag, rate_max)
+                            slipped, lag, rate_max, leveled_s)
+
+    def _level(tau: float) -> float | None:
+        """Replace the profile after ``tau`` by its blend into neutral; the blend's length, or None
+        where the profile ends sooner (its own fade levels the deck) or no blend fits the limits."""
+        nonlocal n, counts, poses
+        k = min(int(math.ceil(tau)), n - 1)
+        for s_ in (level_s, 2.0 * level_s, 4.0 * level_s):
+            tail = level_tail(cfg, poses, k, s_, profile.period_s)
+            if k + len(tail) >= n:
+                return None
+            lead = max(0, k - 2)
+            seg = np.concatenate([poses[lead:k], tail])
+            try:
+                qs = check_profile(cfg, np.arange(len(seg)) * profile.period_s, seg)
+            except RigLimitError:
+                continue
+            qt = qs[k - lead:]
+            counts = np.concatenate([counts[:k], np.stack([ax.to_counts(qt[:, i]) for i, ax in enumerate(cfg.axes)],
+                                                          axis=-1).astype(counts.dtype)])
+            poses = np.concatenate([poses[:k], tail])
+            n = len(poses)
+            return s_
+        return None
 
     def _at(tau: float):
         k0 = min(int(tau), n - 1)
         f = tau - k0
         if f <= 1e-12 or k0 == n - 1:
-            return counts[k0], profile.poses[k0]
+            return counts[k0], poses[k0]
         return (np.rint(counts[k0] + f * (counts[k0 + 1] - counts[k0])).astype(np.int64),
-                profile.poses[k0] + f * (profile.poses[k0 + 1] - profile.poses[k0]))
+                poses[k0] + f * (poses[k0 + 1] - poses[k0]))
     try:
         for d in drives:
             d.begin_stream()
@@ -220,6 +249,9 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.
             if rig.fault is not None:
                 reason = rig.fault
                 break
+            if level_when is not None and not asked_level and level_when():
+                asked_level = True
+                leveled_s = _level(tau)
             c, pose = _at(tau)
             for i, d in enumerate(drives):
                 d.stream_target(int(c[i]))

@@ -460,7 +460,9 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
             report_path: Path | None = None) -> None:
     """The rig role until ``should_stop()``. ``report_path``: a JSON report, rewritten when it
     changes: ``sync_stalls``, [monotonic s, s] where the emulated drives handled SYNCs that late
-    (CiA402Emulator.sync_stalls, all drives; the rig's status watchdog sees them as a dead drive)."""
+    (CiA402Emulator.sync_stalls, all drives; the rig's status watchdog sees them as a dead drive),
+    and ``deck``, the true deck pose [s, heave m, roll rad, pitch rad] at 10 Hz, rewritten every
+    second of the clock."""
     from rig.kinematics import UnreachableError
     from rig.udp_can import UdpCanBus
     from sim.rig_emulator import SoftwareRig
@@ -477,23 +479,26 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
         ticker = timebase.Ticker(1.0 / DECK_TRUTH_HZ)
         guess = None
         reported = None
+        deck: list[list[float]] = []
 
-        def report() -> None:
+        def report(force: bool = False) -> None:
             nonlocal reported
             stalls = sorted(tuple(x) for d in sr.drives.values() for x in list(d.sync_stalls))
-            if report_path is not None and stalls != reported:
+            if report_path is not None and (stalls != reported or force):
                 reported = stalls
-                _write_json(report_path, {"sync_stalls": [list(x) for x in stalls]})
+                _write_json(report_path, {"sync_stalls": [list(x) for x in stalls], "deck": deck})
         report()
         k = 0
         timebase.enroll("rig-truth")
         while not should_stop():
             k += 1
             if k % 25 == 0:
-                report()
+                report(force=k % int(DECK_TRUTH_HZ) == 0)
             try:
                 pose, p, q, v, w, t_s = deck_truth(sr, guess)
                 guess = (pose.roll_rad, pose.pitch_rad)
+                if k % 25 == 0:
+                    deck.append([t_s, pose.heave_m, pose.roll_rad, pose.pitch_rad])
                 # stamped with the instant the state is of, not when it is sent (module doc of deck_truth)
                 tx.send("deck", int(t_s * 1e9), p, q, v, w)
             except UnreachableError:
@@ -501,7 +506,7 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
             ticker.wait()
     finally:
         timebase.clock().leave()
-        report()
+        report(force=True)
         tx.close()
         sr.close()
 

@@ -42,6 +42,25 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     assert flown and set(flown) <= set(solved), (flown, sorted(solved))
     if name == "paper-fig6":
         assert all(solved[p]["deck_clearance"] for p in flown), [solved[p] for p in flown]
+    _assert_can_log_reads_back_whole(report.run_dir)
+    # the deck parked level before the rig stopped (the emulated deck's true pose, 10 Hz)
+    tilt_deg = np.degrees(np.hypot(*np.asarray(truth["deck"], float)[-3:, 2:4].T))
+    assert tilt_deg.max() < 0.1, tilt_deg
+
+
+def _assert_can_log_reads_back_whole(run_dir):
+    """Every CAN frame the flight's rig sent and received, as its writer counted them, reads back
+    with python-can's own reader: one record per line, none torn, none lost."""
+    import json
+    import can
+    counted = json.loads((run_dir / "summary.json").read_text())["run"]["rig_can_log"]
+    assert counted["dropped"] == 0 and counted["frames"] > 3000, counted
+    lines = (run_dir / "can.log").read_text().splitlines()
+    frames = list(can.LogReader(str(run_dir / "can.log")))
+    assert len(frames) == len(lines) == counted["frames"], (len(frames), len(lines), counted)
+    # SYNC (0x080) and each drive's TPDO1 (0x180 + node) are there: the stream and the replies
+    ids = {m.arbitration_id for m in frames}
+    assert {0x080, 0x181, 0x182, 0x183} <= ids, sorted(hex(i) for i in ids)[:20]
 
 
 def _assert_landed_within_the_aims(name, report, truth) -> dict:

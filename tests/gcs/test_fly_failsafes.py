@@ -93,6 +93,27 @@ def _off_deck_m(run_dir, phase: str) -> float:
     return float(np.hypot(*(d.vehicle.p_m[i, :2] - d.deck.p_m[j, :2])))
 
 
+def _assert_deck_leveled(truth, box, report, within_s=1.0 + 0.2):
+    """The deck's true pose (the emulated rig, 10 Hz) after the failsafe: level and at the rig's
+    neutral heave within ``within_s`` (the 1 s blend, a 10 Hz sample and the SYNC pipeline), and held
+    there to the end; it was moving before (a check that could not fail otherwise)."""
+    import numpy as np
+    neutral_m = box["world"].rig_config.neutral_heave_m
+    deck = np.asarray(truth["deck"], float)
+    assert len(deck), "no deck truth reported"
+    t_fs = box["flight"].failsafe_t_ns * 1e-9
+    before = deck[(deck[:, 0] > t_fs - 2.0) & (deck[:, 0] < t_fs)]
+    assert np.ptp(before[:, 2]) > np.radians(1.0) or np.ptp(before[:, 1]) > 0.01, "the deck did not move before"
+    after = deck[deck[:, 0] >= t_fs + within_s]
+    assert len(after) >= 5, f"only {len(after)} deck samples after {within_s} s"
+    tilt_deg = np.degrees(np.hypot(after[:, 2], after[:, 3]))
+    assert tilt_deg.max() < 0.1, f"deck tilted {tilt_deg.max():.3f} deg after the failsafe"
+    assert np.abs(after[:, 1] - neutral_m).max() < 1e-3, after[:, 1]
+    texts = [d["text"] for topic, _, d in _events(report.run_dir) if topic == "/events" and d["kind"] == "rig"]
+    assert any(t.startswith("leveling the deck (failsafe") for t in texts), texts
+    assert any(t.startswith("deck level and holding") for t in texts), texts
+
+
 def test_mocap_lost_in_hover_climbs_away_on_the_autopilots_estimate_and_never_lands_blind(lab, tmp_path):
     def inject(flight, world):
         if flight.phase == "hover":
@@ -121,6 +142,7 @@ def test_mocap_lost_in_hover_climbs_away_on_the_autopilots_estimate_and_never_la
     assert p[2] >= lab.start.position_m[2] + s.climb_away_m - 0.1, p
     deck_xy = lab.platform.position_m[:2]
     assert math.hypot(p[0] - deck_xy[0], p[1] - deck_xy[1]) >= s.deck_half_size_m * math.sqrt(2.0), p
+    _assert_deck_leveled(truth, box, report)
 
 
 def test_ctrl_c_lands_at_once(lab, tmp_path):
@@ -133,6 +155,7 @@ def test_ctrl_c_lands_at_once(lab, tmp_path):
     assert report.failsafe[0] == "interrupted"
     assert 0.0 <= _after(box) <= 0.05            # the next tick
     assert "AUTO.LAND" in _modes(truth)
+    _assert_deck_leveled(truth, box, report)
     assert _no_setpoint_after(_events(report.run_dir), box["flight"].failsafe_t_ns)
 
 
@@ -159,6 +182,7 @@ def test_heartbeat_lost_stops_streaming(lab, tmp_path):
     assert report.outcome.startswith("aborted: heartbeat_lost")
     # without our stream the vehicle's own offboard-loss failsafe (COM_OF_LOSS_T 1 s) landed it
     assert "AUTO.LAND" in _modes(truth)
+    _assert_deck_leveled(truth, box, report)
 
 
 def test_rig_fault_climbs_away_then_lands(lab, tmp_path):
@@ -179,6 +203,9 @@ def test_rig_fault_climbs_away_then_lands(lab, tmp_path):
     assert phases.index("climb_away") < phases.index("land_mode")
     # climbed: the setpoints after the failsafe aim 0.5 m above where it was
     assert "AUTO.LAND" in _modes(truth)
+    # a faulted rig quick-stopped where it was: it is not asked to move again
+    assert not [d for topic, _, d in ev if topic == "/events" and d["kind"] == "rig"
+                and d["text"].startswith("leveling the deck")]
 
 
 def test_planner_process_dies(lab, tmp_path):
@@ -272,6 +299,7 @@ def test_tracking_error_aborts_the_landing(lab, tmp_path):
     # LAND was asked clear of the deck: beyond the plate's corners (0.4 m x sqrt 2 + 0.3 m; once,
     # straight up 0.8 s before t_f, LAND came down on the moving deck at 0.67 m/s)
     assert _off_deck_m(report.run_dir, "land_mode") >= max(0.87, _off_deck_m(report.run_dir, "climb_away")) - 0.05
+    _assert_deck_leveled(truth, box, report)
 
 
 @pytest.mark.parametrize("phase", ["hover", "execute"])
@@ -298,5 +326,6 @@ def test_the_pilot_takes_over_and_the_ground_station_lets_go(lab, tmp_path, phas
     assert _phases(ev)[-1] == "done"
     # the vehicle: still armed and in the air, in Position mode, 2 s later
     assert truth["armed"] and truth["mode"] == "POSCTL", (truth["armed"], truth["mode"])
+    _assert_deck_leveled(truth, box, report)
     assert truth["state"]["landed_on"] is None
     assert not [c for c in truth["contacts"] if c["surface"] == "deck"]

@@ -11,7 +11,7 @@ from planner.platform import platform_pose_series
 from planner.scenario import load_scenario, scenarios_dir
 from rig.kinematics import DeckPose
 from rig.limits import RigLimitError, check_pose, check_profile
-from rig.profile import fade_weights, scenario_profile
+from rig.profile import fade_weights, level_tail, neutral_pose, scenario_profile
 
 
 def test_pose_refusal_names_limit_and_excess(cfg):
@@ -67,3 +67,28 @@ def test_profile_refusals_name_time_limit_and_excess(cfg):
 
 def _tp(p):
     return p.t_s, p.poses
+
+
+def test_the_level_tail_leaves_the_motion_without_a_jump_and_ends_level_at_rest(cfg):
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    prof = scenario_profile(cfg, sc.platform, 20.0)
+    T = prof.period_s
+    k = int(round(7.3 / T))                      # mid-motion, the deck tilted and moving
+    tail = level_tail(cfg, prof.poses, k, 1.0, T)
+    assert len(tail) == int(round(1.0 / T)) + 1
+    np.testing.assert_allclose(tail[0], prof.poses[k], atol=1e-12)          # no jump in pose
+    np.testing.assert_allclose(tail[-1], neutral_pose(cfg), atol=1e-12)     # level, neutral heave
+    # no jump in speed: the first step of the tail is the profile's own step (to the raised
+    # cosine's O(dt^2)), and it ends at rest
+    v_prof = (prof.poses[k + 1] - prof.poses[k]) / T
+    v_tail = (tail[1] - tail[0]) / T
+    np.testing.assert_allclose(v_tail, v_prof, atol=0.02 * np.abs(v_prof).max() + 1e-9)
+    # the last step is the last weight, 0.5 (1 - cos(pi / m)), of the distance to neutral
+    m = len(tail) - 1
+    last_w = 0.5 * (1.0 - math.cos(math.pi / m))
+    reach = np.abs(prof.poses[k:k + m + 1] - neutral_pose(cfg)).max(axis=0)
+    assert np.all(np.abs(tail[-1] - tail[-2]) <= last_w * reach + 1e-15)
+    # the whole blend, continued from the profile, is inside every limit of the rig
+    seg = np.concatenate([prof.poses[k - 2:k], tail])
+    check_profile(cfg, np.arange(len(seg)) * T, seg)
+    assert math.degrees(np.abs(prof.poses[k, 1:]).max()) > 1.0       # it was tilted: the test means something
