@@ -29,7 +29,7 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
                                  step as controller_step, touchdown_tilt_feedback)
 from flightlog.topics import plan_record
 from gcs import frames
-from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, climb_away_target,
+from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, clamp_reference, climb_away_target,
                               deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
                               replan_approach_share, resting_touchdown, settle_thrust_scale, start_on_plan,
                               velocity_from_poses)
@@ -204,6 +204,7 @@ class Flight:
         self.planner = planner
         self.rec = recorder
         self.rig = rig
+        self.box = scenario.flight_box     # planner.scenario.FlightBox or None
         self.clock_ns = clock_ns
         self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
         self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
@@ -380,7 +381,8 @@ class Flight:
                                        self.planner.error is not None or not self.planner.alive,
                                        getattr(self.rig, "fault", None) if self.phase in ("takeoff", "hover", "execute", "follow") else None,
                                        self.interrupted, waiting_est, self._pilot_mode(tel),
-                                       link_age_s=tel.link_age_s), s.limits)
+                                       link_age_s=tel.link_age_s,
+                                       outside_box_m=self._outside_box_m(meas)), s.limits)
             if fs is not None:
                 self._failsafe(fs, now)
                 ref = None
@@ -406,6 +408,8 @@ class Flight:
         if self.phase == "done":
             self._publish(now, tel, meas, contact, err, None, v_age, d_age)
             return False
+        if ref is not None and self.box is not None:
+            ref = clamp_reference(ref, self.box)     # whatever made it: plan, hover, climb-away
         sp = None
         if ref is not None and meas is not None:
             # the time since the last step, not the nominal period: after a stall of this loop the
@@ -482,6 +486,12 @@ class Flight:
         if ok:
             self._offboard_seen = True
         return ok
+
+    def _outside_box_m(self, meas) -> float:
+        """How far the vehicle is outside the flight box while it flies (0 on the ground, or no box)."""
+        if self.box is None or meas is None or self.phase not in ("takeoff", "hover", "execute", "follow"):
+            return 0.0
+        return self.box.outside_m(meas.position_m)
 
     def _mocap_fresh(self, now_ns) -> bool:
         st = self.mocap.snapshot().body(self.s.vehicle_body)
@@ -669,6 +679,8 @@ class Flight:
             self._climb_to = climb_away_target(
                 p, self.s.climb_away_m, deck_p, self.s.deck_half_size_m * math.sqrt(2.0) + self.s.climb_away_deck_clear_m,
                 away_dir=np.asarray(self.sc.start.position_m, float) - p)
+            if self.box is not None:     # up and away, but never out of the lab's volume
+                self._climb_to = np.asarray(self.box.clamp(self._climb_to), float)
             self._hold_ref = None
             self._enter("climb_away", now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
         elif action == "climb_away" and cause == "mocap_stale":

@@ -7,7 +7,7 @@ World frame ENU (z up), body FLU, quaternions w first.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,6 +29,7 @@ ACTIONS = {
     "planner_late": "climb_away",
     "tracking_error": "climb_away",
     "rig_fault": "climb_away",
+    "left_box": "climb_away",
     "interrupted": "land",
     "internal_error": "land",
 }
@@ -44,6 +45,9 @@ class FailsafeLimits:
     tracking_error_max_m: float = 0.35  # |p* - p| while executing a plan
     first_plan_timeout_s: float = 30.0  # from asking for the first plan to having one in hand
     estimate_timeout_s: float = 60.0    # hovering without a deck-motion estimate (the deck still, or too slow)
+    # the vehicle this far outside the scenario's [flight_box] (its references never are: they are
+    # clamped to it); a margin for the tracking error of a reference held at the box's face
+    box_margin_m: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,7 @@ class Health:
     waiting_for_estimate_s: float | None = None   # None unless hovering without a deck estimate
     pilot_mode: str | None = None      # the mode the vehicle is in when someone else left OFFBOARD
     link_age_s: float = 0.0            # since the newest message of any kind from the vehicle
+    outside_box_m: float = 0.0         # how far the vehicle is outside the flight box (0: inside, or no box)
 
 
 def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
@@ -78,6 +83,9 @@ def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
     if worst > lim.mocap_stale_s:
         which = "vehicle" if h.vehicle_pose_age_s >= h.deck_pose_age_s else "deck"
         return "mocap_stale", f"{which} pose {worst:.3f} s old (limit {lim.mocap_stale_s:g} s)"
+    if h.outside_box_m > lim.box_margin_m:
+        return "left_box", (f"the vehicle is {h.outside_box_m:.2f} m outside the flight box "
+                            f"(limit {lim.box_margin_m:g} m)")
     if h.rig_fault is not None:
         return "rig_fault", f"rig fault: {h.rig_fault}"
     if h.planner_failed:
@@ -90,6 +98,20 @@ def failsafe_cause(h: Health, lim: FailsafeLimits) -> tuple[str, str] | None:
     if h.tracking_error_m is not None and h.tracking_error_m > lim.tracking_error_max_m:
         return "tracking_error", f"tracking error {h.tracking_error_m:.3f} m (limit {lim.tracking_error_max_m:g} m)"
     return None
+
+
+def clamp_reference(ref: Reference, box) -> Reference:
+    """``ref`` with its position inside ``box`` (planner.scenario.FlightBox): on an axis where the
+    position was clamped, the reference's velocity and acceleration along it are zero, so the
+    controller brings the vehicle to rest at the box's face instead of pushing through it."""
+    p = np.asarray(ref.position_m, float)
+    q = np.asarray(box.clamp(p), float)
+    held = q != p
+    if not held.any():
+        return ref
+    v, a = np.array(ref.velocity_mps, float), np.array(ref.acceleration_mps2, float)
+    v[held], a[held] = 0.0, 0.0
+    return replace(ref, position_m=q, velocity_mps=v, acceleration_mps2=a)
 
 
 def min_jerk_reference(t_s: float, p0_m, p1_m, duration_s: float, yaw_rad: float = 0.0) -> Reference:

@@ -305,6 +305,10 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         if est:
             raise FlyError("preflight refused: " + "; ".join(est))
         rec.event("preflight", "the autopilot's estimate agrees with mocap")
+        box = scenario.flight_box
+        if box is not None and box.outside_m(pose.p_world_m) > 0.0:
+            raise FlyError(f"preflight refused: the vehicle stands at {[round(float(x), 3) for x in pose.p_world_m]} m, "
+                           f"outside [flight_box] {list(box.min_m)} .. {list(box.max_m)} (world ENU m)")
         if endpoints.rig_config is not None:
             rig = RigRunner(endpoints.rig_config, endpoints.rig_bus, scenario, settings.max_flight_s + 30.0, rec).start()
             if not _wait(lambda: rig.moving.is_set() or rig.fault is not None, 30.0) or not rig.moving.is_set():

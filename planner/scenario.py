@@ -136,6 +136,23 @@ class PlannerSettings:
 
 
 @dataclass(frozen=True)
+class FlightBox:
+    """The lab's flight volume (world ENU, m): every reference the ground station sends stays inside
+    it, and a vehicle found outside it is a failsafe (gcs.flight_logic). ``[flight_box]`` in a scenario."""
+
+    min_m: tuple[float, float, float]
+    max_m: tuple[float, float, float]
+
+    def outside_m(self, p_m) -> float:
+        """How far ``p_m`` is outside the box (0 inside)."""
+        return math.hypot(*(max(lo - float(x), float(x) - hi, 0.0) for x, lo, hi in zip(p_m, self.min_m, self.max_m)))
+
+    def clamp(self, p_m) -> tuple[float, float, float]:
+        """The point of the box nearest ``p_m``."""
+        return tuple(min(max(float(x), lo), hi) for x, lo, hi in zip(p_m, self.min_m, self.max_m))
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     vehicle: Vehicle
@@ -145,6 +162,7 @@ class Scenario:
     planner: PlannerSettings = field(default_factory=PlannerSettings)
     source: str = "<memory>"
     raw: dict = field(default_factory=dict, compare=False, repr=False)  # the whole TOML, for other tables
+    flight_box: FlightBox | None = None   # optional [flight_box]: where the vehicle may be, world ENU m
 
 
 # ---------------------------------------------------------------- parsing helpers
@@ -303,6 +321,22 @@ def _parse_obstacles(c: _Ctx, data: dict) -> tuple[Obstacle, ...]:
     return tuple(out)
 
 
+def _parse_flight_box(c: _Ctx, data: dict, start: StartState, platform: PlatformMotion) -> FlightBox | None:
+    if "flight_box" not in data:
+        return None
+    t = c.table(data, "flight_box")
+    c.check_keys(t, "flight_box.", ("min_m", "max_m"))
+    lo, hi = c.vector(t, "min_m", "flight_box.", 3), c.vector(t, "max_m", "flight_box.", 3)
+    for i, axis in enumerate("xyz"):
+        if not hi[i] > lo[i]:
+            c.fail(f"flight_box.max_m[{i}]", hi[i], f"a number > flight_box.min_m[{i}] {lo[i]:g} (the box's {axis} extent)")
+    box = FlightBox(lo, hi)
+    for what, p in (("start.position_m", start.position_m), ("platform.position_m", platform.position_m)):
+        if box.outside_m(p) > 0.0:
+            c.fail(what, list(p), f"a position inside [flight_box] {list(lo)} .. {list(hi)}")
+    return box
+
+
 def _parse_planner(c: _Ctx, data: dict) -> PlannerSettings:
     t = c.table(data, "planner", required=False)
     c.check_keys(t, "planner.", ("segments", "approach_speed_mps", "approach_time_constant_s",
@@ -338,7 +372,8 @@ def scenario_from_dict(data: dict, source: str = "<memory>") -> Scenario:
     platform = _parse_platform(c, data)
     obstacles = _parse_obstacles(c, data)
     planner = _parse_planner(c, data)
-    return Scenario(name, vehicle, start, platform, obstacles, planner, source, data)
+    box = _parse_flight_box(c, data, start, platform)
+    return Scenario(name, vehicle, start, platform, obstacles, planner, source, data, box)
 
 
 def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict:

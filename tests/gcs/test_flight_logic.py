@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller.tracking import VehicleMeasurement, predict_measurement
-from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, climb_away_target, deck_carried,
+from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_quats, clamp_reference, climb_away_target, deck_carried,
                               deck_contact, DeckContact, failsafe_cause, frame_contact, height_rate_mps,
                               min_jerk_reference, resting_touchdown, outside_rig_disturbances, settle_thrust_scale,
                               velocity_from_poses)
@@ -38,6 +38,7 @@ def test_healthy_is_no_failsafe():
     (dict(rig_fault="EMCY 0x8611 on heave"), "rig_fault", "climb_away"),
     (dict(interrupted=True), "interrupted", "land"),
     (dict(pilot_mode="POSCTL"), "pilot_takeover", "release"),
+    (dict(outside_box_m=0.11), "left_box", "climb_away"),
 ])
 def test_each_cause_and_its_action(kw, cause, action):
     c = failsafe_cause(_h(**kw), LIM)
@@ -55,6 +56,27 @@ def test_limits_are_strict_and_order_is_by_severity():
         == "pilot_takeover"
     assert failsafe_cause(_h(vehicle_pose_age_s=9, tracking_error_m=9), LIM)[0] == "mocap_stale"
     assert "0.250 s old" in failsafe_cause(_h(vehicle_pose_age_s=0.25), LIM)[1]
+
+
+def test_leaving_the_flight_box_is_after_mocap_and_before_the_rest():
+    assert failsafe_cause(_h(outside_box_m=0.1), LIM) is None            # the margin, strict
+    assert failsafe_cause(_h(outside_box_m=0.5, vehicle_pose_age_s=9), LIM)[0] == "mocap_stale"
+    assert failsafe_cause(_h(outside_box_m=0.5, rig_fault="x", tracking_error_m=9), LIM)[0] == "left_box"
+    assert "0.50 m outside the flight box" in failsafe_cause(_h(outside_box_m=0.5), LIM)[1]
+
+
+def test_a_reference_is_clamped_to_the_box_and_stops_at_its_face():
+    from controller.tracking import Reference
+    from planner.scenario import FlightBox
+    box = FlightBox((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0))
+    inside = Reference(np.array([0.5, 0.0, 1.0]), np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0, 6.0]), 0.3)
+    assert clamp_reference(inside, box) is inside
+    out = clamp_reference(Reference(np.array([1.5, -0.2, 2.5]), np.array([1.0, 2.0, 3.0]),
+                                    np.array([4.0, 5.0, 6.0]), 0.3), box)
+    np.testing.assert_array_equal(out.position_m, [1.0, -0.2, 2.0])
+    np.testing.assert_array_equal(out.velocity_mps, [0.0, 2.0, 0.0])      # held on x and z only
+    np.testing.assert_array_equal(out.acceleration_mps2, [0.0, 5.0, 0.0])
+    assert out.yaw_rad == 0.3
 
 
 def test_deck_contact_against_closed_form():

@@ -329,3 +329,45 @@ def test_the_pilot_takes_over_and_the_ground_station_lets_go(lab, tmp_path, phas
     _assert_deck_leveled(truth, box, report)
     assert truth["state"]["landed_on"] is None
     assert not [c for c in truth["contacts"] if c["surface"] == "deck"]
+
+
+def test_leaving_the_flight_box_climbs_back_into_it_then_lands(lab, tmp_path):
+    """In the hover the box is moved 0.3 m behind the vehicle (as if the vehicle had drifted out of
+    it): the next tick is the failsafe, the climb-away goes up but inside the box, and the
+    autopilot's LAND comes down there."""
+    from dataclasses import replace
+    from planner.scenario import FlightBox
+    sc = replace(lab, flight_box=FlightBox((-3.0, -3.0, -0.5), (3.0, 3.0, 3.0)))
+    x_max = lab.start.position_m[0] - 0.3
+
+    def inject(flight, world):
+        if flight.phase == "hover":
+            flight.box = FlightBox((-3.0, -3.0, -0.5), (x_max, 3.0, 3.0))
+            return True
+    s = FlightSettings(max_flight_s=40.0)
+    report, truth, box = _fly(sc, tmp_path, s, inject, settle_s=2.0, expect="left_box", took=(0.0, 0.02))
+    assert report.failsafe[0] == "left_box", report.failsafe
+    assert "0.30 m outside the flight box" in report.failsafe[1]
+    assert 0.0 <= _after(box) <= 0.02                       # the next 10 ms tick (or the one after)
+    flight = box["flight"]
+    assert flight._climb_to[0] <= x_max + 1e-9, flight._climb_to
+    assert flight._climb_to[2] == pytest.approx(lab.start.position_m[2] + s.climb_away_m, abs=0.05)
+    phases = _phases(_events(report.run_dir))
+    assert phases.index("climb_away") < phases.index("land_mode"), phases
+    assert "AUTO.LAND" in _modes(truth)
+    # where the autopilot's LAND brought it (its own truth): back inside the box, within a tracking error
+    p = truth["state"]["p_world_m"]
+    assert p[0] <= x_max + 0.05, p
+    _assert_deck_leveled(truth, box, report)
+
+
+def test_a_vehicle_standing_outside_the_flight_box_is_refused_before_arming(lab, tmp_path):
+    from dataclasses import replace
+    from gcs.fly import FlyError
+    from planner.scenario import FlightBox
+    # the start (1.5 m up) and the deck (0.3 m) inside, the floor the vehicle stands on not
+    sc = replace(lab, flight_box=FlightBox((-3.0, -3.0, 0.2), (3.0, 3.0, 3.0)))
+    with pytest.raises(FlyError, match=r"preflight refused: the vehicle stands at .* outside \[flight_box\]") as exc:
+        dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=10.0), workdir=tmp_path / "world",
+                clock_rate=0.0)
+    assert "\n" not in str(exc.value)

@@ -83,3 +83,31 @@ def test_defaults_for_optional_keys():
     s = scenario_from_dict(tomllib.loads(BASE), "x.toml")
     assert s.start.velocity_mps == (0.0, 0.0, 0.0) and s.vehicle.body_rate_limit_radps is None
     assert s.platform.structure() == (0, 0, 1, 0, 0, 0) and s.obstacles == ()
+
+
+BOX = "\n[flight_box]\nmin_m = [-3.0, -3.0, -0.5]\nmax_m = [3.0, 3.0, 3.0]\n"
+
+
+def test_a_flight_box_is_read_and_its_distance_and_clamp_are_the_closed_forms(tmp_path):
+    sc = load_scenario(write(tmp_path, BASE + BOX))
+    box = sc.flight_box
+    assert (box.min_m, box.max_m) == ((-3.0, -3.0, -0.5), (3.0, 3.0, 3.0))
+    assert box.outside_m((0.0, 0.0, 2.0)) == 0.0
+    assert box.outside_m((4.0, 0.0, 4.0)) == pytest.approx(math.sqrt(2.0))
+    assert box.clamp((4.0, -5.0, 1.0)) == (3.0, -3.0, 1.0)
+    assert load_scenario(write(tmp_path, BASE)).flight_box is None
+
+
+@pytest.mark.parametrize("box, key, expected", [
+    ("min_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 0.0, 3.0]", "flight_box.max_m[1]", "> flight_box.min_m[1]"),
+    ("min_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 1.5]", "start.position_m", "inside [flight_box]"),
+    ("min_m = [-1.0, -1.0, 0.5]\nmax_m = [3.0, 3.0, 3.0]", "platform.position_m", "inside [flight_box]"),
+    ("min_m = [0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]", "flight_box.min_m", "3 numbers"),
+    ("min = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]", "flight_box.min", "did you mean min_m"),
+])
+def test_a_bad_flight_box_is_one_line_naming_the_key(tmp_path, box, key, expected):
+    p = write(tmp_path, BASE + "\n[flight_box]\n" + box + "\n")
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(p)
+    msg = str(exc.value)
+    assert msg.startswith(str(p)) and key in msg and expected in msg and "\n" not in msg
