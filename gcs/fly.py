@@ -254,7 +254,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
     from flightlog.recorder import Recorder
     from gcs.link import LinkError, VehicleLink
     from gcs.mocap import MocapClient, MocapConfig, MocapError
-    from gcs.preflight import check_estimator, run_preflight
+    from gcs.preflight import check_estimator, check_link, run_preflight, stream_bytes_per_s
     # The loop thread shares the GIL with the mocap, rig and recorder threads: with Python's default
     # 5 ms switch interval a tick can wait 5 ms for it (measured: tick p99 5.4 ms, lateness p99 4 ms).
     switch = sys.getswitchinterval()
@@ -280,6 +280,17 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             raise FlyError("preflight refused: " + "; ".join(report.problems))
         if report.armed:
             raise FlyError("preflight refused: the vehicle is already armed (expected disarmed on the ground)")
+        # the link against the stream it must carry: a serial link's capacity, the latency, lost requests
+        rtt = link.measure_round_trip(samples=10, spacing_s=0.02)
+        odo_hz = settings.rate_hz / settings.odometry_every
+        link_problems = check_link(link.kind, endpoints.baud if link.kind == "serial" else None, rtt, settings.rate_hz,
+                                   odo_hz, link.signing, settings.preflight)
+        need = stream_bytes_per_s(settings.rate_hz, odo_hz, link.signing)
+        rec.event("preflight", f"link: {link.kind}, {len(rtt)} of 10 TIMESYNC answered, round trip median "
+                               f"{1e3 * sorted(rtt)[len(rtt) // 2]:.1f} ms; the stream needs {need:.0f} B/s"
+                  if rtt else f"link: {link.kind}, no TIMESYNC answered", rtt_s=rtt, stream_bytes_per_s=need)
+        if link_problems:
+            raise FlyError("preflight refused: " + "; ".join(link_problems))
         try:
             # HEARTBEAT at 5 Hz: the mode (the pilot's takeover) and the link's loss are seen within 0.2 s
             link.request_message_intervals({"ATTITUDE_QUATERNION": 100, "LOCAL_POSITION_NED": 50,

@@ -246,6 +246,8 @@ class VehicleLink:
         self._statustexts: list[StatusText] = []
         self._snapshot: Telemetry | None = None
         self.params: dict[str, tuple[float, int, int]] = {}   # name -> (value, param_type, t_ns)
+        self._timesync_out: dict[int, int] = {}   # ts1 sent -> when (ns)
+        self._timesync_rtt_s: list[float] = []
 
     # ------------------------------------------------------------ basics
     @property
@@ -328,6 +330,9 @@ class VehicleLink:
         src = msg.get_srcSystem()
         if src == t["system_id"]:
             t["rx_last_t_ns"] = t_ns
+        if kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 in self._timesync_out:
+            # an answer to ours (tc1: the vehicle's clock; ts1: ours, echoed): one round trip
+            self._timesync_rtt_s.append((t_ns - self._timesync_out.pop(msg.ts1)) * 1e-9)
         if kind == "HEARTBEAT":
             if msg.type == M.MAV_TYPE_GCS or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
                 if t["system_id"] is None or src != t["system_id"]:
@@ -554,6 +559,22 @@ class VehicleLink:
                          what=f"SET_MESSAGE_INTERVAL {name} {float(hz):g} Hz")
 
     # ------------------------------------------------------------ parameters
+    def measure_round_trip(self, samples: int = 10, spacing_s: float = 0.05, timeout_s: float = 1.0) -> list[float]:
+        """Round trips (s) of ``samples`` TIMESYNC requests ``spacing_s`` apart, as PX4 and ArduPilot
+        answer them (tc1 their clock, ts1 ours echoed); a request unanswered within ``timeout_s``
+        counts as lost (absent from the list)."""
+        self._timesync_rtt_s = []
+        self._timesync_out = {}
+        for i in range(samples):
+            ts1 = int(self.clock_ns()) + i      # distinct even on a clock that stood still
+            self._timesync_out[ts1] = self.clock_ns()
+            self.conn.mav.timesync_send(0, ts1)
+            self._wait(lambda: False, spacing_s)
+        self._wait(lambda: not self._timesync_out or all(self.clock_ns() - t > timeout_s * 1e9
+                                                         for t in self._timesync_out.values()), timeout_s)
+        self._timesync_out = {}
+        return list(self._timesync_rtt_s)
+
     def read_params(self, names, timeout_s: float = 3.0, *, retry_s: float = 0.5) -> dict:
         """``{name: value}`` of the parameters that answered PARAM_REQUEST_READ within ``timeout_s``
         (requests for the missing ones are resent every ``retry_s``); absent names did not answer."""

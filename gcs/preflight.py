@@ -66,6 +66,9 @@ class PreflightExpect:
     battery_floor_pct: float = 60.0                   # a landing campaign starts on a charged battery
     estimator_position_m: float = 0.05                # the autopilot's position against mocap's
     estimator_yaw_deg: float = 5.0                    # ... and its heading
+    link_share_max: float = 0.5                       # the setpoint stream may use this much of a serial link
+    link_latency_max_s: float = 0.025                 # one way (half the median TIMESYNC round trip)
+    link_lost_max: int = 2                            # of the TIMESYNC requests unanswered
 
     def __post_init__(self):
         lo, hi = self.ev_delay_ms
@@ -185,6 +188,47 @@ def check_battery(remaining_pct, expect: PreflightExpect = PreflightExpect()) ->
     if remaining_pct < expect.battery_floor_pct:
         return [f"battery: found {remaining_pct:g} %, expected at least {expect.battery_floor_pct:g} %"]
     return []
+
+
+MAVLINK2_FRAME_BYTES = 12        # header 10 + checksum 2 around the payload
+MAVLINK2_SIGNATURE_BYTES = 13
+
+
+def stream_bytes_per_s(setpoint_hz: float, odometry_hz: float, signed: bool) -> float:
+    """What the ground station sends every second in flight (bytes/s, frames at their full length):
+    SET_ATTITUDE_TARGET at ``setpoint_hz`` and ODOMETRY at ``odometry_hz``."""
+    from pymavlink.dialects.v20 import common as m
+    extra = MAVLINK2_FRAME_BYTES + (MAVLINK2_SIGNATURE_BYTES if signed else 0)
+    return (setpoint_hz * (m.MAVLink_set_attitude_target_message.unpacker.size + extra)
+            + odometry_hz * (m.MAVLink_odometry_message.unpacker.size + extra))
+
+
+def check_link(kind: str, baud: int | None, rtt_s, setpoint_hz: float, odometry_hz: float, signed: bool,
+               expect: PreflightExpect = PreflightExpect(), samples: int = 10) -> list[str]:
+    """The link against the stream: a serial link's capacity (baud / 10 bytes/s: 8N1) must carry the
+    stream within ``link_share_max`` of it (a 57600-baud radio carries a third of it); half the
+    median TIMESYNC round trip ``rtt_s`` (s) must be within ``link_latency_max_s``, and no more than
+    ``link_lost_max`` of ``samples`` requests may go unanswered. One line per problem."""
+    problems = []
+    need = stream_bytes_per_s(setpoint_hz, odometry_hz, signed)
+    if kind == "serial" and baud:
+        cap = baud / 10.0
+        if need > expect.link_share_max * cap:
+            problems.append(f"link: {baud} baud carries {cap:.0f} B/s; the setpoint stream needs {need:.0f} B/s "
+                            f"({setpoint_hz:g} Hz SET_ATTITUDE_TARGET, {odometry_hz:g} Hz ODOMETRY), expected at most "
+                            f"{100 * expect.link_share_max:.0f} % of the link: {int(need / expect.link_share_max * 10):d} baud "
+                            "or more (USB or a 921600-baud port), or UDP over Ethernet or Wi-Fi")
+    rtt = sorted(float(x) for x in rtt_s)
+    lost = samples - len(rtt)
+    if lost > expect.link_lost_max:
+        problems.append(f"link: {lost} of {samples} TIMESYNC requests unanswered, expected at most {expect.link_lost_max} "
+                        "(a lossy link, or an autopilot that does not answer TIMESYNC)")
+    if rtt:
+        one_way = 0.5 * rtt[len(rtt) // 2]
+        if one_way > expect.link_latency_max_s:
+            problems.append(f"link: latency {1e3 * one_way:.1f} ms (half the median TIMESYNC round trip), "
+                            f"expected at most {1e3 * expect.link_latency_max_s:.0f} ms")
+    return problems
 
 
 def _heading_rad(R) -> float:

@@ -259,6 +259,9 @@ class SimVehicleEndpoint:
             ev.last_msg = t
             ev.last_position_ned_m = (float(msg.x), float(msg.y), float(msg.z))
             ev.last_t_s = now_s
+        elif t == "TIMESYNC":
+            if msg.tc1 == 0:     # a request: answered at once with our clock, its stamp echoed (as PX4)
+                self.conn.mav.timesync_send(int(now_s * 1e9), msg.ts1)
         elif t == "PARAM_REQUEST_LIST":
             names = sorted(self.param_table)
             for i, n in enumerate(names):

@@ -155,6 +155,11 @@ def test_ctrl_c_lands_at_once(lab, tmp_path):
     assert report.failsafe[0] == "interrupted"
     assert 0.0 <= _after(box) <= 0.05            # the next tick
     assert "AUTO.LAND" in _modes(truth)
+    # the preflight measured the link: every TIMESYNC answered, the round trip the vehicle's 2 ms step
+    link = [d for topic, _, d in _events(report.run_dir) if topic == "/events" and d["kind"] == "preflight"
+            and d["text"].startswith("link:")]
+    assert len(link) == 1 and len(link[0]["rtt_s"]) == 10, link
+    assert all(0.0 < x <= 0.004 for x in link[0]["rtt_s"]), link[0]["rtt_s"]
     _assert_deck_leveled(truth, box, report)
     assert _no_setpoint_after(_events(report.run_dir), box["flight"].failsafe_t_ns)
 

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from gcs.preflight import PreflightExpect, check_battery, check_estimator, check_vehicle_params, run_preflight
+from gcs.preflight import (PreflightExpect, check_battery, check_estimator, check_link, check_vehicle_params, run_preflight,
+                           stream_bytes_per_s)
 from sim.mavlink_vehicle import EndpointConfig
 from tests.gcs.test_link import FAST, running_vehicle
 
@@ -199,3 +200,39 @@ def test_preflight_without_a_vehicle_reports_instead_of_raising():
     with VehicleLink("udpin:127.0.0.1:0") as link:
         r = run_preflight(link, timeout_s=0.5)
     assert not r.ok and r.autopilot is None and "no HEARTBEAT" in r.problems[0]
+
+
+def test_the_stream_budget_is_the_frames_it_sends():
+    # MAVLink 2 frames at full length: SET_ATTITUDE_TARGET 39 + 12 bytes, ODOMETRY 233 + 12 (+13 signed)
+    assert stream_bytes_per_s(100.0, 50.0, False) == pytest.approx(100 * 51 + 50 * 245)
+    assert stream_bytes_per_s(100.0, 50.0, True) == pytest.approx(100 * 64 + 50 * 258)
+
+
+@pytest.mark.parametrize("baud, refused", [(57600, True), (115200, True), (460800, False), (921600, False)])
+def test_a_serial_link_too_thin_for_the_stream_is_refused_naming_baud_and_need(baud, refused):
+    problems = check_link("serial", baud, [0.004] * 10, 100.0, 50.0, False)
+    assert bool(problems) == refused, problems
+    if refused:
+        (p,) = problems
+        assert p.startswith(f"link: {baud} baud carries {baud // 10} B/s; the setpoint stream needs 17350 B/s")
+        assert "347000 baud or more" in p and "\n" not in p
+
+
+def test_udp_has_no_budget_but_latency_and_losses_are_checked():
+    assert check_link("udp", None, [0.004] * 10, 100.0, 50.0, False) == []
+    # half the median round trip: 30 ms one way, the bound 25 ms
+    (p,) = check_link("udp", None, [0.06] * 6 + [0.001] * 4, 100.0, 50.0, False)
+    assert p == "link: latency 30.0 ms (half the median TIMESYNC round trip), expected at most 25 ms"
+    assert check_link("udp", None, [0.04] * 10, 100.0, 50.0, False) == []
+    (p,) = check_link("udp", None, [0.004] * 7, 100.0, 50.0, False)
+    assert p.startswith("link: 3 of 10 TIMESYNC requests unanswered, expected at most 2")
+    assert check_link("udp", None, [0.004] * 8, 100.0, 50.0, False) == []
+    assert len(check_link("udp", None, [], 100.0, 50.0, False)) == 1
+
+
+def test_the_software_vehicle_answers_timesync_as_px4_does():
+    with running_vehicle(EndpointConfig(**FAST)) as (link, ep):
+        link.wait_heartbeat(5.0)
+        rtt = link.measure_round_trip(samples=10, spacing_s=0.02, timeout_s=1.0)
+    # every request answered, each round trip a positive time (how long is the host's business)
+    assert len(rtt) == 10 and all(0.0 < x < 1.0 for x in rtt), rtt
