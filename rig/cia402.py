@@ -391,7 +391,11 @@ class CiA402Drive(Drive):
         of faulting when we go), forget callbacks."""
         self._fault_cbs.clear()
         self._sink = None
-        if self._configured and self.consumes_gcs_heartbeat:
+        # a drive no longer heard is not asked (the SDO would only wait out its timeout: on a lockstep
+        # clock 10 s of wall time per drive, the clock held); its consumer faults it, as it must
+        age = self.heartbeat_age_s(self.clock_ns())
+        heard = age is not None and age <= self.timing.heartbeat_timeout_s
+        if self._configured and self.consumes_gcs_heartbeat and heard:
             try:
                 self.node.sdo[0x1016][1].raw = 0
             except Exception:  # noqa: BLE001 - bus already gone: the drive's consumer will act
