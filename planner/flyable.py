@@ -87,6 +87,9 @@ def flyable(scenario: Scenario, envelope: FlightEnvelope = FlightEnvelope()) -> 
         if heave_mps >= envelope.align_from_heave_mps and approach.final_align_cost_s == 0.0:
             approach = replace(approach, final_align_cost_s=envelope.align_cost_s,
                                final_align_window_s=envelope.align_window_s)
+    if approach.terminal_height_m == 0.0 and v.gear_height_m > 0.0:
+        # the plan ends with the gear on the deck: the origin that high above it (the touchdown's band)
+        approach = replace(approach, terminal_height_m=v.gear_height_m)
     if envelope.deck_clearance and approach.clearance_radius_m is None:
         approach = replace(approach, clearance_radius_m=vehicle.arm_length_m)
     planner = replace(scenario.planner, approach=approach)

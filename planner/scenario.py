@@ -39,6 +39,9 @@ class Vehicle:
     # vehicle cannot do at once: at T_min or T_max there is no torque left.
     arm_length_m: float | None = None
     yaw_moment_per_thrust_m: float = 0.016
+    # The mocap origin's height above a flat surface the vehicle rests on (its landing gear): the
+    # flight's plan ends this far above the deck and its touchdown test looks for it there.
+    gear_height_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -235,7 +238,8 @@ class _Ctx:
 
 
 _VEHICLE_KEYS = ("mass_kg", "inertia_kgm2", "thrust_n", "torque_nm", "euler_limit_rad",
-                 "body_rate_limit_radps", "jerk_limit_mps3", "arm_length_m", "yaw_moment_per_thrust_m")
+                 "body_rate_limit_radps", "jerk_limit_mps3", "arm_length_m", "yaw_moment_per_thrust_m",
+                 "gear_height_m")
 _START_KEYS = ("position_m", "velocity_mps", "euler_rad", "body_rate_radps")
 _PLATFORM_KEYS = ("position_m", "euler_rad") + PLATFORM_DOFS
 
@@ -262,7 +266,8 @@ def _parse_vehicle(c: _Ctx, data: dict) -> Vehicle:
     jerk = c.vector(t, "jerk_limit_mps3", p, 3, required=False, lo=0.0, lo_open=True)
     arm = c.number(t, "arm_length_m", p, required=False, lo=0.0, lo_open=True)
     kappa = c.number(t, "yaw_moment_per_thrust_m", p, required=False, default=0.016, lo=0.0, lo_open=True)
-    return Vehicle(mass, inertia, thrust[0], thrust[1], torque, euler, rates, jerk, arm, kappa)
+    gear = c.number(t, "gear_height_m", p, required=False, default=0.0, lo=0.0, hi=0.5)
+    return Vehicle(mass, inertia, thrust[0], thrust[1], torque, euler, rates, jerk, arm, kappa, gear)
 
 
 def _parse_start(c: _Ctx, data: dict, vehicle: Vehicle) -> StartState:

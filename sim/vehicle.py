@@ -180,11 +180,12 @@ def hover_state(params: VehicleParams, p_world_m, euler_rad=(0.0, 0.0, 0.0), t_s
 
 
 def landed_state(params: VehicleParams, p_world_m, ground_z_m: float = 0.0, yaw_rad: float = 0.0,
-                 t_s: float = 0.0) -> VehicleState:
-    """At rest on the ground with the rotors stopped."""
-    p = np.array([p_world_m[0], p_world_m[1], ground_z_m], float)
+                 t_s: float = 0.0, gear_height_m: float = 0.0) -> VehicleState:
+    """At rest on the ground (on its gear, the origin ``gear_height_m`` above it), rotors stopped."""
+    p = np.array([p_world_m[0], p_world_m[1], ground_z_m + gear_height_m], float)
     return VehicleState(float(t_s), p, np.zeros(3), matrix_to_quat(euler_to_matrix((0.0, 0.0, yaw_rad))),
-                        np.zeros(3), np.zeros(4), Contact("ground", (float(p[0]), float(p[1]), 0.0), yaw_rad))
+                        np.zeros(3), np.zeros(4), Contact("ground", (float(p[0]), float(p[1]), float(gear_height_m)),
+                                                          yaw_rad))
 
 
 # ---------------------------------------------------------------- dynamics (eq. 1 plus rotors, drag)

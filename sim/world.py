@@ -306,11 +306,12 @@ def run_vehicle(scenario, rig_cfg: RigConfig, *, truth_to: tuple[str, int], repo
         yaw = float(scenario.start.euler_rad[2])
         floor = floor_z_m(scenario)
         if hover_at_m is None:
-            start = landed_state(truth, scenario.start.position_m, floor, yaw)
+            start = landed_state(truth, scenario.start.position_m, floor, yaw, gear_height_m=scenario.vehicle.gear_height_m)
         else:
             start = hover_state(truth, hover_at_m, (0.0, 0.0, yaw))
         half = Surfaces().deck_half_size_m
-        surfaces = Surfaces(ground_z_m=floor, deck_provider=deck, deck_top_m=_deck_top_m(rig_cfg, half))
+        surfaces = Surfaces(ground_z_m=floor, deck_provider=deck, deck_top_m=_deck_top_m(rig_cfg, half),
+                            gear_height_m=scenario.vehicle.gear_height_m)
         ap = scenario_autopilot_params(truth, scenario.vehicle.euler_limit_rad)
         ep = SimVehicleEndpoint(conn, truth, start, t0_s=clock(), config=EndpointConfig(flavour=flavour), autopilot=ap,
                                 wind=Wind(tuple(float(x) for x in wind_mps)), surfaces=surfaces)

@@ -111,3 +111,25 @@ def test_a_bad_flight_box_is_one_line_naming_the_key(tmp_path, box, key, expecte
         load_scenario(p)
     msg = str(exc.value)
     assert msg.startswith(str(p)) and key in msg and expected in msg and "\n" not in msg
+
+
+def test_the_gear_height_is_read_and_ends_the_flyable_plan_that_far_above_the_deck(tmp_path):
+    from planner.flyable import flyable
+    sc = load_scenario(write(tmp_path, BASE.replace("euler_limit_rad = [1.5, 1.5, 1.5]",
+                                                    "euler_limit_rad = [1.5, 1.5, 1.5]\ngear_height_m = 0.07")))
+    assert sc.vehicle.gear_height_m == 0.07
+    assert flyable(sc).planner.approach.terminal_height_m == 0.07
+    assert load_scenario(write(tmp_path, BASE)).vehicle.gear_height_m == 0.0
+    with pytest.raises(ScenarioError, match=r"vehicle\.gear_height_m: found -0\.1, expected a number >= 0"):
+        load_scenario(write(tmp_path, BASE.replace("euler_limit_rad = [1.5, 1.5, 1.5]",
+                                                   "euler_limit_rad = [1.5, 1.5, 1.5]\ngear_height_m = -0.1")))
+
+
+def test_the_software_vehicle_stands_on_its_gear():
+    from planner.scenario import scenarios_dir
+    from sim.vehicle import landed_state, vehicle_params_from_scenario
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    st = landed_state(vehicle_params_from_scenario(sc.vehicle), sc.start.position_m, 0.0, 0.0,
+                      gear_height_m=sc.vehicle.gear_height_m)
+    assert sc.vehicle.gear_height_m == 0.05 and st.p_world_m[2] == pytest.approx(0.05)
+    assert st.contact.p_surface_m[2] == pytest.approx(0.05)
