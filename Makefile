@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test install-test bench clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -22,6 +22,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -m "not exclusive" $(PYTEST_ARGS) || [ $$? -eq 5 ]
 	$(PY) -m pytest -m exclusive $(PYTEST_ARGS) || [ $$? -eq 5 ]
+
+# a wheel installed into a fresh venv outside the checkout, its commands run from there (.ci/install-test)
+install-test:
+	.ci/install-test
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all

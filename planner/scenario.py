@@ -7,6 +7,7 @@ World frame ENU, z up; SI units. Every problem with a file is reported as one
 from __future__ import annotations
 
 import difflib
+import importlib.resources
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -406,8 +407,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def scenarios_dir() -> Path:
-    """The scenarios shipped with the project."""
-    return Path(__file__).resolve().parent.parent / "scenarios"
+    """The scenarios shipped with the project: package data of ``planner`` (in a checkout, also
+    reached as ``scenarios/``), so an installed wheel has them too."""
+    return Path(str(importlib.resources.files("planner").joinpath("scenarios")))
 
 
 def default_scenario_path() -> Path:

@@ -17,6 +17,7 @@ and what was expected.
 from __future__ import annotations
 
 import difflib
+import importlib.resources
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -338,7 +339,8 @@ def bus_settings(interface, channel, bitrate, where: str = "--") -> BusSettings:
 
 
 def rigs_dir() -> Path:
-    return Path(__file__).resolve().parent.parent / "rigs"
+    """The rig files shipped with the project: package data of ``rig`` (in a checkout, also ``rigs/``)."""
+    return Path(str(importlib.resources.files("rig").joinpath("rigs")))
 
 
 def default_rig_path() -> Path:
@@ -346,4 +348,4 @@ def default_rig_path() -> Path:
 
 
 def default_eds_path() -> Path:
-    return Path(__file__).resolve().parent / "cia402_drive.eds"
+    return Path(str(importlib.resources.files("rig").joinpath("cia402_drive.eds")))

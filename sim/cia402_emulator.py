@@ -72,7 +72,8 @@ def _sent_ago_s(stamp_s: float) -> float:
 
 
 def default_eds_path() -> Path:
-    return Path(__file__).resolve().parent.parent / "rig" / "cia402_drive.eds"
+    from rig.config import default_eds_path
+    return default_eds_path()
 
 
 @dataclass(frozen=True)
