@@ -462,8 +462,8 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
     """The rig role until ``should_stop()``. ``report_path``: a JSON report, rewritten when it
     changes: ``sync_stalls``, [monotonic s, s] where the emulated drives handled SYNCs that late
     (CiA402Emulator.sync_stalls, all drives; the rig's status watchdog sees them as a dead drive),
-    and ``deck``, the true deck pose [s, heave m, roll rad, pitch rad] at 10 Hz, rewritten every
-    second of the clock."""
+    and ``deck``, the true deck pose [s, heave m, roll rad, pitch rad] at 10 Hz, rewritten with
+    each new sample."""
     from rig.kinematics import UnreachableError
     from rig.udp_can import UdpCanBus
     from sim.rig_emulator import SoftwareRig
@@ -494,7 +494,7 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
         while not should_stop():
             k += 1
             if k % 25 == 0:
-                report(force=k % int(DECK_TRUTH_HZ) == 0)
+                report(force=True)
             try:
                 pose, p, q, v, w, t_s = deck_truth(sr, guess)
                 guess = (pose.roll_rad, pose.pitch_rad)

@@ -63,6 +63,28 @@ def _assert_can_log_reads_back_whole(run_dir):
     assert {0x080, 0x181, 0x182, 0x183} <= ids, sorted(hex(i) for i in ids)[:20]
 
 
+def test_a_vehicle_on_a_landing_gear_lands_on_it(tmp_path):
+    """lab-deck's vehicle on 5 cm of gear: the plan ends 5 cm above the deck, the touchdown is seen
+    there, and the software vehicle (standing and landing on that gear) is on the deck within the
+    position and attitude aims. Not the speed aim: it touched at -0.145 and -0.154 m/s (2 runs; the
+    aim is -0.15), the last 5 cm flown by the descent reference over a heaving deck."""
+    from dataclasses import replace
+    lab = load_scenario(scenarios_dir() / "lab-deck.toml")
+    sc = replace(lab, vehicle=replace(lab.vehicle, gear_height_m=0.05))
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0, first_plan_lead_s=3.0),
+                            workdir=tmp_path / "world", clock_rate=0.0)
+    assert report.outcome == "landed" and report.failsafe is None, report.outcome
+    deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
+    assert deck, truth["contacts"]
+    c = deck[0]
+    assert c["position_error_plane_m"] < 0.03 and math.degrees(c["attitude_error_rad"]) < 3.0, c
+    assert c["relative_normal_speed_mps"] < 0.0, c
+    # on its gear: the origin 5 cm above the deck when it rests, and the detector saw it there
+    assert c["position_error_m"][2] == pytest.approx(0.05, abs=0.01), c
+    assert report.touchdown["height_m"] == pytest.approx(0.05, abs=0.005), report.touchdown
+    assert truth["armed"] is False
+
+
 def _assert_landed_within_the_aims(name, report, truth) -> dict:
     """Landed and disarmed, the first contact with the deck (truth) within the controller issue's
     aims; returns that contact."""

@@ -150,8 +150,9 @@ def test_ctrl_c_lands_at_once(lab, tmp_path):
         if flight.phase == "hover":
             flight.interrupt()
             return True
+    # settle 1 s: the deck's level is read over a second after the flight's end
     report, truth, box = _fly(lab, tmp_path, FlightSettings(max_flight_s=40.0), inject, expect="interrupted",
-                              took=(0.0, 0.05))
+                              took=(0.0, 0.05), settle_s=1.0)
     assert report.failsafe[0] == "interrupted"
     assert 0.0 <= _after(box) <= 0.05            # the next tick
     assert "AUTO.LAND" in _modes(truth)

@@ -126,10 +126,7 @@ def test_the_gear_height_is_read_and_ends_the_flyable_plan_that_far_above_the_de
 
 
 def test_the_software_vehicle_stands_on_its_gear():
-    from planner.scenario import scenarios_dir
     from sim.vehicle import landed_state, vehicle_params_from_scenario
-    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
-    st = landed_state(vehicle_params_from_scenario(sc.vehicle), sc.start.position_m, 0.0, 0.0,
-                      gear_height_m=sc.vehicle.gear_height_m)
-    assert sc.vehicle.gear_height_m == 0.05 and st.p_world_m[2] == pytest.approx(0.05)
-    assert st.contact.p_surface_m[2] == pytest.approx(0.05)
+    sc = load_scenario(SCENARIOS / "lab-deck.toml")
+    st = landed_state(vehicle_params_from_scenario(sc.vehicle), sc.start.position_m, 0.0, 0.0, gear_height_m=0.05)
+    assert st.p_world_m[2] == pytest.approx(0.05) and st.contact.p_surface_m[2] == pytest.approx(0.05)
