@@ -46,6 +46,7 @@ import timebase
 # Deck-motion structure the planner is compiled for (terms per surge, sway, heave, roll, pitch, yaw):
 # an estimate with fewer terms is padded, one with more keeps its strongest terms.
 MOTION_STRUCTURE = (1, 1, 2, 2, 2, 1)
+COMMAND_RETRY_S = 1.0        # a mode, arm or disarm command not yet shown in the HEARTBEAT is sent again this often
 SUPERVISOR_PERIOD_S, SUPERVISOR_PHASE_S = 0.05, 0.0025
 
 
@@ -205,6 +206,7 @@ class Flight:
         self.rec = recorder
         self.rig = rig
         self.box = scenario.flight_box     # planner.scenario.FlightBox or None
+        self._asked: dict[str, tuple[int, int]] = {}   # command -> (last sent ns, retries); _ask
         self.clock_ns = clock_ns
         self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
         self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
@@ -521,10 +523,10 @@ class Flight:
             if self._ground_p is None:
                 self._ground_p = meas.position_m.copy()
             # stream "stay on the ground" (zero thrust) so that OFFBOARD may be entered
-            if t_phase >= s.offboard_after_s and not self._offboard_ok(tel) and int(t_phase * 10) % 10 == 0:
-                self.link.request_mode("offboard")
-            if self._offboard_ok(tel) and not tel.armed and int(t_phase * 10) % 10 == 5:
-                self.link.request_arm()
+            if t_phase >= s.offboard_after_s and not self._offboard_ok(tel):
+                self._ask("offboard", now, lambda c: self.link.request_mode("offboard", confirmation=c))
+            if self._offboard_ok(tel) and not tel.armed:
+                self._ask("arm", now, lambda c: self.link.request_arm(confirmation=c))
             if self._offboard_ok(tel) and tel.armed:
                 self._climb_from = meas.position_m.copy()
                 self._enter("takeoff", now, f"armed in OFFBOARD: climbing to the start {start_p.round(3).tolist()} m")
@@ -590,14 +592,14 @@ class Flight:
                                      deck=deck)
         if self.phase == "touchdown":
             if t_phase >= s.cut_thrust_s:
-                if tel.armed and int(t_phase * 10) % 5 == 0:
-                    self.link.request_disarm(force=False)
+                if tel.armed:
+                    self._ask("disarm", now, lambda c: self.link.request_disarm(force=False, confirmation=c))
                 if not tel.armed:
                     self.outcome = "landed"
                     self._enter("done", now, "disarmed on the deck")
                     return None
                 if t_phase > s.cut_thrust_s + 3.0:
-                    self.link.request_disarm(force=True)
+                    self._ask("disarm_force", now, lambda c: self.link.request_disarm(force=True, confirmation=c))
             return Reference.hold(meas.position_m, self._yaw)
         return None
 
@@ -693,18 +695,28 @@ class Flight:
         else:
             self._enter("done", now, "failsafe: streaming stopped, the autopilot's own failsafe takes over")
 
+    def _ask(self, what: str, now: int, send) -> None:
+        """``send(confirmation)`` now if ``what`` was never asked or last asked RETRY_S ago: a
+        command goes once, and again once a second while the autopilot does not show it done
+        (MAVLink's confirmation counts the retries). A test true for a tenth of a second at 100 Hz
+        sent each command ten times in a burst."""
+        last, n = self._asked.get(what, (None, -1))
+        if last is None or now - last >= int(COMMAND_RETRY_S * 1e9):
+            self._asked[what] = (now, n + 1)
+            send(n + 1)
+
     def _request_hold(self, now, why: str):
         """Without a mocap fix the ground station never asks for LAND: the autopilot holds on its own
         estimate while it has one (then its own failsafe), and the pilot or the operator lands it."""
         try:
-            self.link.request_mode("hold")
+            self._ask("hold", now, lambda c: self.link.request_mode("hold", confirmation=c))
         except Exception:  # noqa: BLE001 - the link may be the thing that failed
             pass
         self._enter("hold_mode", now, f"failsafe: Hold requested ({why}), streaming stopped: land it by hand")
 
     def _request_land(self, now):
         try:
-            self.link.request_mode("land")
+            self._ask("land", now, lambda c: self.link.request_mode("land", confirmation=c))
         except Exception:  # noqa: BLE001 - the link may be the thing that failed
             pass
         self._enter("land_mode", now, "failsafe: LAND requested, streaming stopped")
@@ -734,8 +746,8 @@ class Flight:
             tel = self.link.telemetry
             if self.link.in_mode(mode) or t_phase > 5.0 or not tel.armed:
                 self._enter("done", now, f"failsafe handed to the autopilot's {shown}" if tel.armed else "disarmed")
-            elif int(t_phase * 10) % 10 == 0:
-                self.link.request_mode(mode)
+            else:
+                self._ask(mode, now, lambda c: self.link.request_mode(mode, confirmation=c))
         return None
 
     # ------------------------------------------------------------ plans

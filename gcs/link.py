@@ -439,17 +439,18 @@ class VehicleLink:
             return False
         return self._tel["heartbeat_t_ns"] is not None and ok(self._tel["custom_mode"])
 
-    def request_mode(self, name: str):
-        """Send DO_SET_MODE for ``name`` (offboard, hold, land) and return; check ``in_mode``."""
+    def request_mode(self, name: str, confirmation: int = 0):
+        """Send DO_SET_MODE for ``name`` (offboard, hold, land) and return; check ``in_mode``.
+        ``confirmation``: 0 the first time, then the number of the retry (MAVLink's COMMAND_LONG)."""
         params, _, _ = self._mode_request(name, "request_mode")
-        self._send_command(MAV_CMD_DO_SET_MODE, params)
+        self._send_command(MAV_CMD_DO_SET_MODE, params, confirmation)
 
-    def request_disarm(self, force: bool = False):
+    def request_disarm(self, force: bool = False, confirmation: int = 0):
         """Send the disarm command and return; check ``telemetry.armed``."""
-        self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, [0.0, float(FORCE_MAGIC) if force else 0.0])
+        self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, [0.0, float(FORCE_MAGIC) if force else 0.0], confirmation)
 
-    def request_arm(self, force: bool = False):
-        self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, [1.0, float(FORCE_MAGIC) if force else 0.0])
+    def request_arm(self, force: bool = False, confirmation: int = 0):
+        self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, [1.0, float(FORCE_MAGIC) if force else 0.0], confirmation)
 
     # ------------------------------------------------------------ commands
     def _send_command(self, command: int, params, confirmation: int = 0):

@@ -43,9 +43,33 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     if name == "paper-fig6":
         assert all(solved[p]["deck_clearance"] for p in flown), [solved[p] for p in flown]
     _assert_can_log_reads_back_whole(report.run_dir)
+    _assert_commands_sent_once(report.run_dir)
     # the deck parked level before the rig stopped (the emulated deck's true pose, 10 Hz)
     tilt_deg = np.degrees(np.hypot(*np.asarray(truth["deck"], float)[-3:, 2:4].T))
     assert tilt_deg.max() < 0.1, tilt_deg
+
+
+def _assert_commands_sent_once(run_dir):
+    """The flight's commands in its .tlog, read with pymavlink's log reader: OFFBOARD, arm and disarm
+    once each (a retry only after a second without the HEARTBEAT showing it), fewer than ten
+    COMMAND_LONG in all; each retry counts up MAVLink's confirmation. (34 were sent before: a
+    test true for a tenth of a second at 100 Hz sent each command ten times.)"""
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(run_dir / "mavlink.tlog"))
+    sent = []
+    for _ in range(2_000_000):
+        m = log.recv_match(type="COMMAND_LONG")
+        if m is None:
+            break
+        if m.get_srcSystem() == 255:
+            sent.append((m.command, m.param1, m.confirmation))
+    assert 3 <= len(sent) < 10, sent
+    by_kind = {}
+    for cmd, p1, conf in sent:
+        by_kind.setdefault((cmd, p1), []).append(conf)
+    for kind, confs in by_kind.items():
+        assert confs == list(range(len(confs))), (kind, confs)     # 0, then 1, 2 ... on retries
+    assert sum(len(c) for k, c in by_kind.items() if k[0] == 400) <= 3, by_kind   # arm and disarm
 
 
 def _assert_can_log_reads_back_whole(run_dir):
