@@ -340,6 +340,14 @@ def _parse_flight_box(c: _Ctx, data: dict, start: StartState, platform: Platform
     for what, p in (("start.position_m", start.position_m), ("platform.position_m", platform.position_m)):
         if box.outside_m(p) > 0.0:
             c.fail(what, list(p), f"a position inside [flight_box] {list(lo)} .. {list(hi)}")
+    # the deck centre over its whole motion (a reference clamped above a deck that sinks below the
+    # box's floor would never let the vehicle touch it)
+    for i, dof in enumerate(("surge", "sway", "heave")):
+        reach = sum(abs(t.amplitude) for t in platform.terms(dof))
+        p0 = platform.position_m[i]
+        if p0 - reach < lo[i] or p0 + reach > hi[i]:
+            c.fail(f"platform.{dof}", f"<a deck centre moving {p0 - reach:g} .. {p0 + reach:g} m on {'xyz'[i]}>",
+                   f"a motion inside [flight_box] {lo[i]:g} .. {hi[i]:g} m on {'xyz'[i]}")
     return box
 
 

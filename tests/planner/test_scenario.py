@@ -85,13 +85,13 @@ def test_defaults_for_optional_keys():
     assert s.platform.structure() == (0, 0, 1, 0, 0, 0) and s.obstacles == ()
 
 
-BOX = "\n[flight_box]\nmin_m = [-3.0, -3.0, -0.5]\nmax_m = [3.0, 3.0, 3.0]\n"
+BOX = "\n[flight_box]\nmin_m = [-3.0, -3.0, -1.5]\nmax_m = [3.0, 3.0, 3.0]\n"
 
 
 def test_a_flight_box_is_read_and_its_distance_and_clamp_are_the_closed_forms(tmp_path):
     sc = load_scenario(write(tmp_path, BASE + BOX))
     box = sc.flight_box
-    assert (box.min_m, box.max_m) == ((-3.0, -3.0, -0.5), (3.0, 3.0, 3.0))
+    assert (box.min_m, box.max_m) == ((-3.0, -3.0, -1.5), (3.0, 3.0, 3.0))
     assert box.outside_m((0.0, 0.0, 2.0)) == 0.0
     assert box.outside_m((4.0, 0.0, 4.0)) == pytest.approx(math.sqrt(2.0))
     assert box.clamp((4.0, -5.0, 1.0)) == (3.0, -3.0, 1.0)
@@ -104,6 +104,8 @@ def test_a_flight_box_is_read_and_its_distance_and_clamp_are_the_closed_forms(tm
     ("min_m = [-1.0, -1.0, 0.5]\nmax_m = [3.0, 3.0, 3.0]", "platform.position_m", "inside [flight_box]"),
     ("min_m = [0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]", "flight_box.min_m", "3 numbers"),
     ("min = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]", "flight_box.min", "did you mean min_m"),
+    # BASE's deck heaves 1 m about z = 0: its centre goes down to -1 m
+    ("min_m = [-3.0, -3.0, -0.5]\nmax_m = [3.0, 3.0, 3.0]", "platform.heave", "inside [flight_box] -0.5 .. 3 m on z"),
 ])
 def test_a_bad_flight_box_is_one_line_naming_the_key(tmp_path, box, key, expected):
     p = write(tmp_path, BASE + "\n[flight_box]\n" + box + "\n")
