@@ -15,13 +15,40 @@ from rich.console import Console
 if TYPE_CHECKING:     # rich.table is imported where a table is drawn
     from rich.table import Table
 
+_CONTEXT = {"help_option_names": ["-h", "--help"]}
 land_app = typer.Typer(help="Time-optimal landing onto moving platforms: plan, fly, review.",
-                       no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+                       no_args_is_help=True, add_completion=True, pretty_exceptions_enable=False,
+                       context_settings=_CONTEXT)
 rig_app = typer.Typer(help="Drive the landing deck (heave stepper, roll and pitch servos) over CAN.",
-                      no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+                      no_args_is_help=True, add_completion=True, pretty_exceptions_enable=False,
+                      context_settings=_CONTEXT)
 
 out = Console()
 err = Console(stderr=True)
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            v = version("landing-gcs")
+        except PackageNotFoundError:
+            v = "(not installed)"
+        out.print(f"landing-gcs {v}", markup=False, highlight=False)
+        raise typer.Exit(0)
+
+
+_VERSION = typer.Option(False, "--version", callback=_print_version, is_eager=True, help="Print the version and exit.")
+
+
+@land_app.callback()
+def _land_root(version: bool = _VERSION) -> None:
+    pass
+
+
+@rig_app.callback()
+def _rig_root(version: bool = _VERSION) -> None:
+    pass
 
 
 def fail(message: str, code: int = 2) -> None:

@@ -151,3 +151,15 @@ def test_fly_dashboard_renders_a_status():
     for needle in ("land fly: execute", "OFFBOARD, armed", "+0.100 -0.200 +0.900 m", "0.610 m", "0.012 m",
                    "3 accepted", "touchdown in 0.84 s", "FAILSAFE", "mocap_stale"):
         assert needle in text, (needle, text)
+
+
+def test_version_and_short_help_on_both_commands():
+    from cli import rig_app
+    for app in (land_app, rig_app):
+        r = runner.invoke(app, ["--version"])
+        assert r.exit_code == 0 and r.stdout.strip() == "landing-gcs 0.1.0", r.stdout
+        r = runner.invoke(app, ["-h"])
+        assert r.exit_code == 0 and "Usage" in r.stdout and "--version" in r.stdout, r.stdout
+    r = runner.invoke(land_app, ["plan", "-h"])
+    assert r.exit_code == 0 and "--scenario" in r.stdout
+    assert "--install-completion" in runner.invoke(land_app, ["--help"]).stdout
