@@ -696,10 +696,9 @@ class Flight:
             self._enter("done", now, "failsafe: streaming stopped, the autopilot's own failsafe takes over")
 
     def _ask(self, what: str, now: int, send) -> None:
-        """``send(confirmation)`` now if ``what`` was never asked or last asked RETRY_S ago: a
-        command goes once, and again once a second while the autopilot does not show it done
-        (MAVLink's confirmation counts the retries). A test true for a tenth of a second at 100 Hz
-        sent each command ten times in a burst."""
+        """``send(confirmation)`` now if ``what`` was never asked or last asked COMMAND_RETRY_S ago:
+        a command goes once, and again while the autopilot does not show it done (MAVLink's
+        confirmation counts the retries)."""
         last, n = self._asked.get(what, (None, -1))
         if last is None or now - last >= int(COMMAND_RETRY_S * 1e9):
             self._asked[what] = (now, n + 1)

@@ -354,8 +354,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             # the wait short): never quick-stopped at a tilt under a vehicle that lands or has landed
             try:
                 if rig.moving.is_set() and rig.fault is None:
-                    rig.level("the flight ended" if flight is None or flight.failsafe is None else
-                              f"failsafe {flight.failsafe[0]}")
+                    rig.level("the flight ended")     # after a failsafe: already leveling, a no-op
                     _wait(lambda: rig.fault is not None or rig.leveled is not None or rig.done.is_set(), 5.0)
             except KeyboardInterrupt:
                 pass

@@ -111,6 +111,11 @@ def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
     return now
 
 
+def _to_counts(cfg, q: np.ndarray) -> np.ndarray:
+    """Joint positions (n, 3) as each axis's drive counts (n, 3)."""
+    return np.stack([ax.to_counts(q[:, i]) for i, ax in enumerate(cfg.axes)], axis=-1)
+
+
 def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.sleep, spin_s: float = 0.001,
                    status_timeout_s: float | None = None, catch_up: float = 0.20,
                    on_disturbed=None, level_when=None, level_s: float = 1.0) -> StreamResult:
@@ -136,7 +141,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.
     q = check_profile(cfg, profile.t_s, profile.poses)
     rig.require_running()
     rig.require_homed()
-    counts = np.stack([ax.to_counts(q[:, i]) for i, ax in enumerate(cfg.axes)], axis=-1)
+    counts = _to_counts(cfg, q)
     poses = np.array(profile.poses, dtype=float)
     start_err = np.abs(np.array(rig.measured_counts(), dtype=float) - counts[0])
     for i, ax in enumerate(cfg.axes):
@@ -185,8 +190,7 @@ def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.
             except RigLimitError:
                 continue
             qt = qs[k - lead:]
-            counts = np.concatenate([counts[:k], np.stack([ax.to_counts(qt[:, i]) for i, ax in enumerate(cfg.axes)],
-                                                          axis=-1).astype(counts.dtype)])
+            counts = np.concatenate([counts[:k], _to_counts(cfg, qt).astype(counts.dtype)])
             poses = np.concatenate([poses[:k], tail])
             n = len(poses)
             return s_

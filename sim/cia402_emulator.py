@@ -28,6 +28,7 @@ from pathlib import Path
 
 import canopen
 import timebase
+from rig.config import default_eds_path
 
 # statusword patterns of the 402 states (bits 0-3, 5, 6) and the other bits
 _SW_STATE = {"NOT READY TO SWITCH ON": 0x0000, "SWITCH ON DISABLED": 0x0040, "READY TO SWITCH ON": 0x0021,
@@ -69,11 +70,6 @@ CSP_EXTRAPOLATE_PERIODS = 0.5
 def _sent_ago_s(stamp_s: float) -> float:
     """Seconds since the sender stamped a frame (its wall clock), 0 unstamped (canopen leaves 0)."""
     return timebase.time() - stamp_s if stamp_s > 1e9 else 0.0
-
-
-def default_eds_path() -> Path:
-    from rig.config import default_eds_path
-    return default_eds_path()
 
 
 @dataclass(frozen=True)

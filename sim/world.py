@@ -459,11 +459,10 @@ def deck_truth(sr, guess=None, h_s: float = 1e-3):
 
 def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: False,
             report_path: Path | None = None) -> None:
-    """The rig role until ``should_stop()``. ``report_path``: a JSON report, rewritten when it
-    changes: ``sync_stalls``, [monotonic s, s] where the emulated drives handled SYNCs that late
-    (CiA402Emulator.sync_stalls, all drives; the rig's status watchdog sees them as a dead drive),
-    and ``deck``, the true deck pose [s, heave m, roll rad, pitch rad] at 10 Hz, rewritten with
-    each new sample."""
+    """The rig role until ``should_stop()``. ``report_path``: a JSON report, rewritten every
+    0.1 s of the clock: ``sync_stalls``, [monotonic s, s] where the emulated drives handled SYNCs
+    that late (CiA402Emulator.sync_stalls, all drives; the rig's status watchdog sees them as a dead
+    drive), and ``deck``, the true deck pose [s, heave m, roll rad, pitch rad] at 10 Hz."""
     from rig.kinematics import UnreachableError
     from rig.udp_can import UdpCanBus
     from sim.rig_emulator import SoftwareRig
@@ -479,14 +478,11 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
             on_ready({"can_port": port})
         ticker = timebase.Ticker(1.0 / DECK_TRUTH_HZ)
         guess = None
-        reported = None
         deck: list[list[float]] = []
 
-        def report(force: bool = False) -> None:
-            nonlocal reported
+        def report() -> None:
             stalls = sorted(tuple(x) for d in sr.drives.values() for x in list(d.sync_stalls))
-            if report_path is not None and (stalls != reported or force):
-                reported = stalls
+            if report_path is not None:
                 _write_json(report_path, {"sync_stalls": [list(x) for x in stalls], "deck": deck})
         report()
         k = 0
@@ -494,7 +490,7 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
         while not should_stop():
             k += 1
             if k % 25 == 0:
-                report(force=True)
+                report()
             try:
                 pose, p, q, v, w, t_s = deck_truth(sr, guess)
                 guess = (pose.roll_rad, pose.pitch_rad)
@@ -507,7 +503,7 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
             ticker.wait()
     finally:
         timebase.clock().leave()
-        report(force=True)
+        report()
         tx.close()
         sr.close()
 

@@ -62,6 +62,13 @@ def test_shifted_motion_is_the_same_motion_later(scenario):
     (lambda t: t.replace("position_m = [0.0, 0.0, 2.0]", "position_m = [0.0, 2.0]"), "start.position_m", "3 numbers"),
     (lambda t: t.replace('inertia_kgm2 = [2.3e-3, 2.3e-3, 4.0e-3]', 'inertia_kgm2 = "big"'), "vehicle.inertia_kgm2", "3 numbers"),
     (lambda t: t.replace("[start]\nposition_m = [0.0, 0.0, 2.0]\n", ""), "start", "a table"),
+    (lambda t: t + "\n[flight_box]\nmin_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 0.0, 3.0]\n", "flight_box.max_m[1]", "> flight_box.min_m[1]"),
+    (lambda t: t + "\n[flight_box]\nmin_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 1.5]\n", "start.position_m", "inside [flight_box]"),
+    (lambda t: t + "\n[flight_box]\nmin_m = [-1.0, -1.0, 0.5]\nmax_m = [3.0, 3.0, 3.0]\n", "platform.position_m", "inside [flight_box]"),
+    (lambda t: t + "\n[flight_box]\nmin_m = [0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]\n", "flight_box.min_m", "3 numbers"),
+    (lambda t: t + "\n[flight_box]\nmin = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]\n", "flight_box.min", "did you mean min_m"),
+    # BASE's deck heaves 1 m about z = 0: its centre goes down to -1 m
+    (lambda t: t + "\n[flight_box]\nmin_m = [-3.0, -3.0, -0.5]\nmax_m = [3.0, 3.0, 3.0]\n", "platform.heave", "inside [flight_box] -0.5 .. 3 m on z"),
 ])
 def test_bad_files_name_file_key_and_expectation(tmp_path, edit, key, expected):
     p = write(tmp_path, edit(BASE))
@@ -96,23 +103,6 @@ def test_a_flight_box_is_read_and_its_distance_and_clamp_are_the_closed_forms(tm
     assert box.outside_m((4.0, 0.0, 4.0)) == pytest.approx(math.sqrt(2.0))
     assert box.clamp((4.0, -5.0, 1.0)) == (3.0, -3.0, 1.0)
     assert load_scenario(write(tmp_path, BASE)).flight_box is None
-
-
-@pytest.mark.parametrize("box, key, expected", [
-    ("min_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 0.0, 3.0]", "flight_box.max_m[1]", "> flight_box.min_m[1]"),
-    ("min_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 1.5]", "start.position_m", "inside [flight_box]"),
-    ("min_m = [-1.0, -1.0, 0.5]\nmax_m = [3.0, 3.0, 3.0]", "platform.position_m", "inside [flight_box]"),
-    ("min_m = [0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]", "flight_box.min_m", "3 numbers"),
-    ("min = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]", "flight_box.min", "did you mean min_m"),
-    # BASE's deck heaves 1 m about z = 0: its centre goes down to -1 m
-    ("min_m = [-3.0, -3.0, -0.5]\nmax_m = [3.0, 3.0, 3.0]", "platform.heave", "inside [flight_box] -0.5 .. 3 m on z"),
-])
-def test_a_bad_flight_box_is_one_line_naming_the_key(tmp_path, box, key, expected):
-    p = write(tmp_path, BASE + "\n[flight_box]\n" + box + "\n")
-    with pytest.raises(ScenarioError) as exc:
-        load_scenario(p)
-    msg = str(exc.value)
-    assert msg.startswith(str(p)) and key in msg and expected in msg and "\n" not in msg
 
 
 def test_the_gear_height_is_read_and_ends_the_flyable_plan_that_far_above_the_deck(tmp_path):
