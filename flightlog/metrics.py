@@ -227,7 +227,11 @@ def in_flight_replans(data: FlightData) -> dict:
     out["solved_s"] = [e.fields.get("solve_time_s") for e in data.events if e.kind == T.EVENT_REPLAN
                        and e.fields.get("plan") in asked and e.fields.get("status") == "solved"]
     started = [p for p in data.plans if abs(p.t0_s - t_start) < 1e-6]
-    out["took_over"] = [p for p in data.plans if p.t0_s > t_start + 1e-6]
+    handed = {e.fields.get("plan") for e in data.events if e.kind == "handover" and e.t_s >= t_start}
+    # a plan replaced before its start never took over: where plans carry their ids, the hand-over
+    # events say which did
+    out["took_over"] = [p for p in data.plans if p.t0_s > t_start + 1e-6
+                        and (p.plan_id is None or p.plan_id in handed)]
     if started:
         end = started[-1].t0_s + started[-1].t_f_s
         out["end_shift_s"] = [p.t0_s + p.t_f_s - end for p in out["took_over"]]

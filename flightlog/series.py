@@ -31,6 +31,7 @@ class PlanRecord:
     status: str
     traj: Trajectory
     bounds: dict | None
+    plan_id: int | None = None      # the flight's request id (the hand-over events name it)
 
 
 @dataclass(frozen=True)
@@ -162,7 +163,8 @@ def _plans(msgs, t0: int) -> tuple[PlanRecord, ...]:
         out.append(PlanRecord(t0_plan, _num(d.get("t_f_s"), float(t_s[-1])),
                               None if d.get("solve_time_s") is None else _num(d.get("solve_time_s")),
                               str(d.get("status", "solved")), traj,
-                              d.get("bounds") if isinstance(d.get("bounds"), dict) else None))
+                              d.get("bounds") if isinstance(d.get("bounds"), dict) else None,
+                              d["plan_id"] if isinstance(d.get("plan_id"), int) else None))
     return tuple(sorted(out, key=lambda p: p.t0_s))
 
 

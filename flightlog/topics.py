@@ -28,7 +28,8 @@ Topics and their keys (a producer may add keys; these keep their meaning):
     ``status`` ("solved" or a reason), ``t_s`` (N,), ``position_m`` (N, 3), ``velocity_mps`` (N, 3),
     ``acceleration_mps2`` (N, 3), ``euler_rad`` (N, 3), ``body_rate_radps`` (N, 3),
     ``thrust_n`` (N,), ``torque_nm`` (N, 3); optional ``bounds`` = {``thrust_n``: [min, max],
-    ``body_rate_limit_radps``: [3] or null, ``euler_limit_rad``: [3]}. Build it with
+    ``body_rate_limit_radps``: [3] or null, ``euler_limit_rad``: [3]}; optional ``plan_id`` (the
+    request id the ``plan_request``, ``replan`` and ``handover`` events name). Build it with
     :func:`plan_record`.
 
 ``/setpoint`` -- ``landing.Setpoint``, one per setpoint sent (100 Hz): ``q_enu_flu`` [w, x, y, z],
@@ -162,7 +163,7 @@ PROJECT_SCHEMAS: dict[str, dict] = {
         "t0_mono_ns": _INT, "t_f_s": _NUM, "solve_time_s": _NUM, "status": _STR,
         "t_s": _vec(), "position_m": _mat(3), "velocity_mps": _mat(3), "acceleration_mps2": _mat(3),
         "euler_rad": _mat(3), "body_rate_radps": _mat(3), "thrust_n": _vec(), "torque_nm": _mat(3),
-        "bounds": {"type": "object"}}, ("t0_mono_ns", "t_s", "position_m")),
+        "bounds": {"type": "object"}, "plan_id": _INT}, ("t0_mono_ns", "t_s", "position_m")),
     "landing.Setpoint": _obj("landing.Setpoint", {
         "q_enu_flu": _vec(4), "body_rate_radps": _vec(3), "thrust_norm": _NUM, "thrust_n": _NUM,
         "t_sched_ns": _INT, "t_sent_ns": _INT, "period_ms": _NUM, "failsafe": _BOOL},
@@ -210,7 +211,7 @@ def frame_child_of(topic: str) -> str:
 
 
 def plan_record(traj, t0_mono_ns: int, *, solve_time_s: float | None = None, status: str = "solved",
-                bounds: dict | None = None) -> dict:
+                bounds: dict | None = None, plan_id: int | None = None) -> dict:
     """The ``/plan`` message of a :class:`planner.trajectory.Trajectory` that starts at ``t0_mono_ns``."""
     rec = {
         "t0_mono_ns": int(t0_mono_ns), "t_f_s": float(traj.t_f_s),
@@ -226,6 +227,8 @@ def plan_record(traj, t0_mono_ns: int, *, solve_time_s: float | None = None, sta
     }
     if bounds is not None:
         rec["bounds"] = bounds
+    if plan_id is not None:
+        rec["plan_id"] = int(plan_id)
     return rec
 
 

@@ -31,8 +31,8 @@ from flightlog.topics import plan_record
 from gcs import frames
 from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, clamp_reference, climb_away_target,
                               deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
-                              replan_approach_share, resting_touchdown, settle_thrust_scale, start_on_plan,
-                              velocity_from_poses)
+                              pull_in_lead_s, replan_approach_share, resting_touchdown, settle_thrust_scale,
+                              start_on_plan, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from gcs.preflight import PreflightExpect
@@ -83,6 +83,12 @@ class FlightSettings:
     handover_lead_s: float = 0.6        # a replan starts at least this far ahead of asking ...
     first_replan_lead_s: float = 1.0    # ... the landing's first one this far (no replan timed yet)
     first_plan_lead_s: float = 13.0     # a plan asked in the hover starts this far ahead (2 guesses x 6 s + 1 s)
+    # once a cold solve is timed, a plan waiting longer than this lead plus the margin is replaced
+    # by one asked pull_in_factor x the slowest cold solve ahead (flight_logic.pull_in_lead_s)
+    pull_in: bool = True
+    pull_in_factor: float = 2.0
+    pull_in_min_lead_s: float = 2.0
+    pull_in_margin_s: float = 1.0
     planner_stuck_s: float = 16.0       # a request unanswered this long: the planner is restarted (2 guesses x 6 s + slack)
     no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
     offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
@@ -256,6 +262,9 @@ class Flight:
         # recent solve times, cold and warm apart: one slow cold solve (a guess that stalled, then
         # the next) must not push the warm replans' hand-over beyond the plan's end
         self._solve_times = {k: collections.deque(maxlen=5) for k in ("cold", "refresh", "replan")}
+        self._pull_ids: set[int] = set()     # requests asked to start before the waiting plan
+        self._last_solved_id: int | None = None
+        self._start_logged = True          # the landing's phase and start events are written (at its hand-over)
         # request id -> (kind: "cold", "refresh" (same start, newer deck estimate) or "replan",
         #                its approach share, None: Approach.share)
         self._req_meta: dict[int, tuple[str, float | None]] = {}
@@ -363,8 +372,12 @@ class Flight:
             self._incoming.pop(0)
         if self._pending is not None and now >= self._pending.t0_ns:
             self._active, self._pending = self._pending, None
-            self.rec.event("handover", f"plan {self._active.answer.id} takes over", t_mono_ns=now,
-                           plan=self._active.answer.id)
+            a = self._active
+            if self.phase == "execute" and not self._start_logged:
+                self._start_logged = True
+                self._enter("execute", a.t0_ns, f"executing plan {a.answer.id} (t_f {a.traj.t_f_s:.3f} s)")
+                self.rec.event("start", "landing plan starts", t_mono_ns=a.t0_ns)
+            self.rec.event("handover", f"plan {a.answer.id} takes over", t_mono_ns=now, plan=a.answer.id)
         ref, err = None, None
         if self.failsafe is None:
             ref = self._reference(now, meas, deck, tel, contact)
@@ -542,9 +555,11 @@ class Flight:
             p = self._pending
             if p is not None and t_phase >= s.hover_min_s:
                 # a plan that took over while hovering started from the hover long ago: hold until p
+                # the phase and start events are written at the hand-over: an earlier plan may
+                # replace this one before its start (pull_in_lead_s)
                 self._active = None
-                self._enter("execute", p.t0_ns, f"executing plan {p.answer.id} (t_f {p.traj.t_f_s:.3f} s)")
-                self.rec.event("start", "landing plan starts", t_mono_ns=p.t0_ns)
+                self.phase, self.phase_t_ns = "execute", p.t0_ns
+                self._start_logged = False
             elif self._active is not None and t_phase >= s.hover_min_s:
                 # a plan that took over while still hovering would start from the wrong place; the
                 # supervisor asks again
@@ -755,6 +770,7 @@ class Flight:
         kind, share = self._req_meta.pop(ans.id, ("replan", None))
         if ans.solved:
             self._solve_times[kind].append(ans.solve_time_s)
+            self._last_solved_id = ans.id     # the planner warm-starts from this one's solution
         without = ans.solved and not ans.deck_clearance and self._approach is not None \
             and self._approach.clearance_radius_m is not None
         self.rec.event("replan", f"plan {ans.id}: {ans.status} in {ans.solve_time_s:.3f} s"
@@ -770,6 +786,13 @@ class Flight:
                            t_mono_ns=now, status="late", plan=ans.id)
             return
         if self.phase not in ("hover", "execute"):
+            return
+        pulled = ans.id in self._pull_ids
+        self._pull_ids.discard(ans.id)
+        if pulled and self._pending is not None and self._pending.answer.deck_clearance and not ans.deck_clearance:
+            # an earlier start is worth less than the rotors' clearance the waiting plan keeps
+            self.rec.event("replan", f"plan {ans.id} is without the rotor clearance plan {self._pending.answer.id} "
+                           "keeps: the waiting plan stays", t_mono_ns=now, status="kept_waiting", plan=ans.id)
             return
         approach_t0 = None
         if self._approach is not None:
@@ -811,6 +834,7 @@ class Flight:
                 if ans.solved:   # built here, not in the loop (lists of N x 3 numbers)
                     v = self._plan_vehicle
                     record = plan_record(ans.trajectory, ans.t0_mono_ns, solve_time_s=ans.solve_time_s,
+                                         plan_id=ans.id,
                                          bounds={"thrust_n": [v.thrust_min_n, v.thrust_max_n],
                                                  "body_rate_limit_radps": list(v.body_rate_limit_radps or ()) or None,
                                                  "euler_limit_rad": list(v.euler_limit_rad)})
@@ -869,6 +893,15 @@ class Flight:
                 self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
                                          (0.0, 0.0, self._yaw)), now + int(lead * 1e9), warm=False, kind="cold")
                 last_req = ts
+            elif (s.pull_in and self.phase in ("hover", "execute") and self._active is None and self._pending is not None
+                  and ts - last_req >= s.replan_every_s
+                  and (pull := pull_in_lead_s((self._pending.t0_ns - now) * 1e-9, cold, min_lead_s=s.pull_in_min_lead_s,
+                                              factor=s.pull_in_factor, margin_s=s.pull_in_margin_s)) is not None):
+                # the waiting plan stays in hand: this one replaces it only if solved before its start
+                self._pull_ids.add(self._req_id + 1)
+                self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
+                                         (0.0, 0.0, self._yaw)), now + int(pull * 1e9), warm=False, kind="cold")
+                last_req = ts
             elif (self.phase in ("hover", "execute") and self._active is None and self._pending is not None
                   and self._estimate is not self._requested_with
                   and ts - last_req >= s.replan_every_s
@@ -876,8 +909,10 @@ class Flight:
                 # waiting for the plan's start: the same start and instant, warm, with the newest
                 # deck estimate (the cold plan predicted the deck ~13 s ahead; the landing's own
                 # replans come too late to correct it when one is dropped)
+                # warm only from the waiting plan's own solution (not an earlier-start one dropped since)
                 self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
-                                         (0.0, 0.0, self._yaw)), self._pending.t0_ns, warm=True, kind="refresh")
+                                         (0.0, 0.0, self._yaw)), self._pending.t0_ns,
+                              warm=self._last_solved_id == self._pending.answer.id, kind="refresh")
                 last_req = ts
             elif (self.phase == "execute" and s.replan_in_flight and ts - last_req >= s.replan_every_s
                   and self._plan_state is not None):
@@ -898,6 +933,7 @@ class Flight:
                     continue
                 tr = plan.traj
                 self._request(start_on_plan(plan.sampler, t_plan), t_h,
+                              warm=self._last_solved_id == plan.answer.id,   # its multipliers match the guess
                               approach_share=replan_approach_share(plan.t0_ns, tr.t_f_s, plan.approach_t0_ns,
                                                                    t_h, self._approach),
                               guess=tail_guess(tr.position_m, tr.velocity_mps, tr.acceleration_mps2,

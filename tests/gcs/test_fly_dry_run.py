@@ -44,6 +44,7 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
         assert all(solved[p]["deck_clearance"] for p in flown), [solved[p] for p in flown]
     _assert_can_log_reads_back_whole(report.run_dir)
     _assert_commands_sent_once(report.run_dir)
+    _assert_the_first_plan_was_pulled_in(report.run_dir, FlightSettings())
     # the deck parked level before the rig stopped (the emulated deck's true pose, 10 Hz)
     tilt_deg = np.degrees(np.hypot(*np.asarray(truth["deck"], float)[-3:, 2:4].T))
     assert tilt_deg.max() < 0.1, tilt_deg
@@ -155,6 +156,22 @@ def _solved_and_flown_plans(run_dir) -> tuple[dict[int, dict], list[int]]:
     t_start = next(e.t_s for e in events if e.kind == "start")
     flown = [e.fields["plan"] for e in events if e.kind == "handover" and e.t_s >= t_start]
     return solved, flown
+
+
+def _assert_the_first_plan_was_pulled_in(run_dir, s: FlightSettings):
+    """The first plan is asked first_plan_lead_s ahead (room for the slowest solve); once its solve
+    was timed, the landing starts within pull_in_factor x that time (and a supervisor period and the
+    solve of the earlier plan) of the first answer, not at the first plan's start."""
+    from flightlog.reader import read_run
+    from flightlog.series import extract
+    events = extract(read_run(run_dir).mcap.messages).events
+    first = next(e for e in events if e.kind == "replan" and e.fields.get("status") == "solved")
+    asked = next(e for e in events if e.kind == "plan_request" and e.fields["plan"] == first.fields["plan"])
+    t_start = next(e.t_s for e in events if e.kind == "start")
+    lead_s = max(s.pull_in_min_lead_s, s.pull_in_factor * first.fields["solve_time_s"])
+    waited_s = t_start - first.t_s
+    assert waited_s < lead_s + 0.2, (waited_s, lead_s)
+    assert t_start < asked.t_s + s.first_plan_lead_s - s.pull_in_margin_s, (t_start, asked.t_s)
 
 
 def _assert_replans_in_flight_are_time_consistent(run_dir):
