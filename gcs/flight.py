@@ -839,6 +839,12 @@ class Flight:
                                                  "body_rate_limit_radps": list(v.body_rate_limit_radps or ()) or None,
                                                  "euler_limit_rad": list(v.euler_limit_rad)})
                 self._incoming.append((ans, record))
+            if not estimator.alive:
+                # a dead fit process would leave the hover without an estimate until its timeout
+                self.rec.event("estimator_restart", "the deck-motion estimator process died: restarted",
+                               t_mono_ns=now)
+                estimator.restart()
+                continue
             got = estimator.poll()
             if got is not None:
                 if isinstance(got, MotionEstimate):

@@ -76,6 +76,24 @@ class PlanAnswer:
     measured_s: float = float("nan")   # the solve's own time (CPU in lockstep), beside solve_time_s (the model's there)
 
 
+PARENT_WATCH_S = 0.1     # a worker whose parent is gone exits within this (host time)
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker as soon as the process that started it is gone, however it died (a SIGKILL
+    runs no clean-up there): a thread that looks at the parent pid, on the host's clock, and ends
+    the process at once (a solve inside IPOPT would not answer SIGTERM)."""
+    import threading
+    import time as _time
+
+    def watch():
+        while os.getppid() == parent_pid:
+            _time.sleep(PARENT_WATCH_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def _background() -> None:
     """Lower this process's CPU priority: a solve may take a whole core for seconds, and the loop,
     mocap and (in a dry run) the emulators must win the CPU over it (seen on 2 cores: mocap frames
@@ -98,8 +116,9 @@ def flight_solver_options():
     return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=timebase.clock().lockstep)
 
 
-def _serve(requests, answers, joined, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int,
-           approach: Approach | None) -> None:
+def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int, motion_like: PlatformMotion,
+           n_obstacles: int, approach: Approach | None) -> None:
+    _exit_with_parent(parent_pid)
     _background()
     # on a lockstep clock a solve takes the model's simulated time (timebase.computing's charge)
     timebase.enroll("planner")
@@ -198,7 +217,7 @@ class PlannerWorker(_Worker):
         self._answers = Channel(ctx)
         self._joined = ctx.Event()
         self._proc = ctx.Process(target=_serve, name="planner", daemon=True,
-                                 args=(self._requests, self._answers, self._joined) + self._args)
+                                 args=(self._requests, self._answers, self._joined, os.getpid()) + self._args)
         self.ready = False
         self.in_flight = 0
         self._submitted: dict[int, float] = {}    # request id -> monotonic s when submitted
@@ -269,7 +288,8 @@ class PlannerWorker(_Worker):
 
 
 
-def _estimate_serve(requests, answers, joined, config) -> None:
+def _estimate_serve(requests, answers, joined, parent_pid: int, config) -> None:
+    _exit_with_parent(parent_pid)
     _background()
     import numpy as np
     from gcs.frames import quat_to_euler
@@ -297,18 +317,33 @@ class EstimatorWorker(_Worker):
     of CPU, which in the flight's process would take the GIL from the 100 Hz loop."""
 
     def __init__(self, config):
+        self._config = config
+        self._make()
+        self.restarts = 0
+
+    def _make(self) -> None:
         ctx = mp.get_context("spawn")
         self._requests = Channel(ctx)
         self._answers = Channel(ctx)
         self._joined = ctx.Event()
         self._proc = ctx.Process(target=_estimate_serve, name="estimator", daemon=True,
-                                 args=(self._requests, self._answers, self._joined, config))
+                                 args=(self._requests, self._answers, self._joined, os.getpid(), self._config))
         self.busy = False
         self._id = 0
 
     def start(self) -> "EstimatorWorker":
         self._start_process()
         return self
+
+    def restart(self) -> None:
+        """A fresh process for one that died (its unanswered fit is lost; the flight asks again)."""
+        self._proc.kill()
+        timebase.join(self._proc, 2.0)
+        for q in (self._requests, self._answers):
+            q.close()
+        self._make()
+        self.restarts += 1
+        self._start_process()
 
     def submit(self, t_s, p_world_m, q_world_body) -> None:
         """Deck poses: t (n,) s, p (n, 3) m world ENU, q (n, 4) world <- deck (w first)."""
