@@ -14,9 +14,13 @@ What a client sees (PX4 flavour, the default):
   (512) for AUTOPILOT_VERSION and the streamed messages;
 * COMMAND_LONG arm/disarm (400; in the air only with the force code 21196) and DO_SET_MODE (176),
   each answered with COMMAND_ACK; PARAM_REQUEST_LIST / _READ / PARAM_SET on a small parameter table;
-* OFFBOARD is entered only after SET_ATTITUDE_TARGET has streamed at more than 2 Hz for more than 1 s
-  (otherwise the mode command is TEMPORARILY_REJECTED); in OFFBOARD, a gap longer than
-  ``COM_OF_LOSS_T`` (1 s) falls back to the failsafe (AUTO.LAND by default, AUTO.LOITER as option);
+* OFFBOARD as PX4's commander has it: entered while the last SET_ATTITUDE_TARGET is younger than
+  ``COM_OF_LOSS_T`` (1 s; one setpoint is enough, as MAVSDK's ``offboard.start()`` expects), otherwise
+  the mode command is TEMPORARILY_REJECTED; in OFFBOARD, no setpoint for ``COM_OF_LOSS_T`` switches to
+  the ``COM_OBL_RC_ACT`` action (4 AUTO.LAND, the default here, or 5 AUTO.LOITER) on that tick; the
+  intended mode stays OFFBOARD, so a setpoint arriving while still armed and in that action switches
+  back to OFFBOARD, unless a mode was asked for meanwhile. GCS heartbeat loss is not modelled (PX4's
+  default ``NAV_DLL_ACT`` = 0 ignores it too);
 * STATUSTEXT for each thing it does or refuses;
 * ODOMETRY and VISION_POSITION_ESTIMATE are accepted and counted (the simulated EKF uses the true
   state; the last external pose is kept in :attr:`SimVehicleEndpoint.external_vision`).
@@ -108,10 +112,8 @@ class EndpointConfig:
     attitude_hz: float = 10.0
     local_position_ned_hz: float = 30.0
     extended_sys_state_hz: float = 5.0
-    offboard_min_rate_hz: float = 2.0         # a setpoint stream is "on" while gaps are below 1/this
-    offboard_min_stream_s: float = 1.0        # ... and must have been on this long before OFFBOARD
-    offboard_loss_timeout_s: float = 1.0      # COM_OF_LOSS_T
-    offboard_failsafe: str = "land"           # "land" (AUTO.LAND) or "hold" (AUTO.LOITER)
+    offboard_loss_timeout_s: float = 1.0      # COM_OF_LOSS_T's start value (PX4 default 1.0 s)
+    offboard_failsafe: str = "land"           # COM_OBL_RC_ACT's start value: "land" (4) or "hold" (5)
     physics_hz: float = 500.0
     land_speed_mps: float = 0.7               # MPC_LAND_SPEED, below land_alt_m
     descend_speed_mps: float = 1.5            # MPC_Z_V_AUTO_DN, above land_alt_m
@@ -132,6 +134,16 @@ class EndpointConfig:
 class _Stream:
     period_s: float
     next_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class OffboardLoss:
+    """One offboard-signal loss, on the vehicle's clock (the ``now_s`` its poll was given)."""
+
+    t_s: float                    # the tick that switched to the COM_OBL_RC_ACT action
+    last_setpoint_t_s: float      # when the last setpoint before it arrived
+    previous_tick_t_s: float      # the tick before: the signal was still fresh then
+    mode: str                     # the mode switched to
 
 
 @dataclass
@@ -171,8 +183,12 @@ class SimVehicleEndpoint:
         self.setpoint: AttitudeCommand | None = None
         self.setpoint_raw_thrust = 0.0
         self.last_setpoint_s: float | None = None
-        self.stream_start_s: float | None = None
         self.setpoints_received = 0
+        # PX4 keeps the user's intended mode (OFFBOARD) under an offboard-loss action and returns to it
+        # when the signal is back (failsafe/framework.cpp: mode fallbacks clear with their condition)
+        self.offboard_loss_active = False
+        self.offboard_losses: list[OffboardLoss] = []
+        self.previous_tick_s: float | None = None
         self.hold_target: np.ndarray | None = None
         self.landed_since_s: float | None = 0.0
         self.contacts: list[ContactEvent] = []
@@ -300,17 +316,16 @@ class SimVehicleEndpoint:
         self.setpoint = AttitudeCommand(q, rates, thrust)
         self.setpoint_raw_thrust = thrust
         self.setpoints_received += 1
-        gap_max = 1.0 / self.cfg.offboard_min_rate_hz
-        if self.last_setpoint_s is None or now_s - self.last_setpoint_s >= gap_max:
-            self.stream_start_s = now_s
         self.last_setpoint_s = now_s
 
+    def offboard_loss_timeout_s(self) -> float:
+        return float(self.param_table.get("COM_OF_LOSS_T", self.cfg.offboard_loss_timeout_s))
+
     def stream_ok(self, now_s: float) -> bool:
-        """True while setpoints have come at more than 2 Hz for more than 1 s (PX4's offboard rule)."""
-        if self.last_setpoint_s is None or self.stream_start_s is None:
-            return False
-        fresh = now_s - self.last_setpoint_s < 1.0 / self.cfg.offboard_min_rate_hz
-        return fresh and (now_s - self.stream_start_s) > self.cfg.offboard_min_stream_s
+        """PX4's offboard signal: a setpoint came less than COM_OF_LOSS_T ago; no minimum rate or duration."""
+        # COM_OF_LOSS_T (PX4 default 1.0 s), HealthAndArmingChecks/checks/offboardCheck.cpp: the signal is
+        # there while now < last setpoint + COM_OF_LOSS_T; it gates entering OFFBOARD and staying in it
+        return self.last_setpoint_s is not None and now_s < self.last_setpoint_s + self.offboard_loss_timeout_s()
 
     def _on_command(self, msg, now_s: float):
         cmd = int(msg.command)
@@ -399,6 +414,7 @@ class SimVehicleEndpoint:
         that asks is fighting the pilot."""
         self.custom_mode = px4_custom_mode(PX4_MAIN["POSCTL"], 0) if self.px4 else APM_MODES["LOITER"]
         self.hold_target = None
+        self.offboard_loss_active = False
         self.pilot_took_over_s = now_s
         self.statustext(f"Pilot took over: {self.mode_name()}", self.mav.MAV_SEVERITY_WARNING)
 
@@ -411,7 +427,8 @@ class SimVehicleEndpoint:
             main = (custom >> 16) & 0xFF
             if main == PX4_MAIN["OFFBOARD"] and not self.stream_ok(now_s):
                 ok = False
-                self.statustext("Offboard denied: no setpoint stream (>2 Hz for >1 s)", R.MAV_SEVERITY_WARNING)
+                self.statustext(f"Offboard denied: no setpoint in COM_OF_LOSS_T "
+                                f"({self.offboard_loss_timeout_s():g} s)", R.MAV_SEVERITY_WARNING)
             elif main not in (PX4_MAIN["OFFBOARD"], PX4_MAIN["AUTO"], PX4_MAIN["POSCTL"]):
                 ok = False
                 self.statustext(f"Mode {px4_mode_name(custom)} not available (no RC)", R.MAV_SEVERITY_WARNING)
@@ -428,6 +445,7 @@ class SimVehicleEndpoint:
             changed = custom != self.custom_mode
             self.custom_mode = custom
             self.hold_target = None
+            self.offboard_loss_active = False      # a mode asked for replaces the intended OFFBOARD
             if changed:
                 self.statustext(f"Mode: {self.mode_name()}")
         if command is not None:
@@ -436,6 +454,7 @@ class SimVehicleEndpoint:
     def _disarm(self, why: str):
         self.armed = False
         self.setpoint = None
+        self.offboard_loss_active = False          # disarmed: the action's mode is kept as the mode shown
         self.statustext(why)
 
     # ------------------------------------------------------------ control
@@ -504,15 +523,26 @@ class SimVehicleEndpoint:
 
     def _failsafes(self, now_s: float):
         R = self.mav
-        if self.px4 and self.in_offboard() and self.armed:
-            loss_s = float(self.param_table.get("COM_OF_LOSS_T", self.cfg.offboard_loss_timeout_s))
-            if self.last_setpoint_s is None or now_s - self.last_setpoint_s > loss_s:
-                land = self.cfg.offboard_failsafe == "land"
-                self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND" if land else "LOITER"])
-                self.hold_target = None
-                self.failsafe_count += 1
-                self.statustext(f"Failsafe: offboard signal lost, {'landing' if land else 'holding'}",
-                                R.MAV_SEVERITY_CRITICAL)
+        if self.px4 and self.in_offboard() and self.armed and not self.stream_ok(now_s):
+            # COM_OBL_RC_ACT (PX4 default 0 Position mode; v1.14+ numbering, 4 Land mode, 5 Hold mode),
+            # failsafe/failsafe.cpp checkModeFallback: the action is taken on the tick the signal is lost;
+            # values other than 5 land here (no RC, no Return or Terminate in this vehicle)
+            hold = int(round(self.param_table.get("COM_OBL_RC_ACT", 4.0))) == 5
+            self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER" if hold else "LAND"])
+            self.hold_target = None
+            self.failsafe_count += 1
+            self.offboard_loss_active = True
+            self.offboard_losses.append(OffboardLoss(
+                now_s, self.last_setpoint_s if self.last_setpoint_s is not None else math.nan,
+                self.previous_tick_s if self.previous_tick_s is not None else math.nan, self.mode_name()))
+            self.statustext(f"Failsafe: offboard signal lost, {'holding' if hold else 'landing'}",
+                            R.MAV_SEVERITY_CRITICAL)
+        elif self.px4 and self.offboard_loss_active and self.armed and self.stream_ok(now_s):
+            # the same rule clearing: the signal is back, the intended OFFBOARD is flown again
+            self.custom_mode = px4_custom_mode(PX4_MAIN["OFFBOARD"])
+            self.hold_target = None
+            self.offboard_loss_active = False
+            self.statustext("Offboard signal regained: OFFBOARD", R.MAV_SEVERITY_WARNING)
         if self.armed and not self.state.landed:
             self.flown_since_arming = True
         if (self.armed and self.px4 and not self.flown_since_arming and self.cfg.disarm_preflight_s > 0
@@ -615,6 +645,7 @@ class SimVehicleEndpoint:
             except (ValueError, TypeError, AttributeError, OverflowError) as exc:  # a malformed message never stops the vehicle
                 self.statustext(f"Ignored {msg.get_type()}: {exc}"[:50], self.mav.MAV_SEVERITY_WARNING)
         self._failsafes(now_s)
+        self.previous_tick_s = now_s
         self._advance(now_s)
         for name, st in self.streams.items():
             if now_s >= st.next_s:

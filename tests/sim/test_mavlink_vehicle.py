@@ -75,6 +75,14 @@ class Client:
                 got.append(m)
         return got
 
+    def wait_until(self, t_monotonic_s, timeout_s=3.0):
+        """Read (and keep the STATUSTEXTs) until the monotonic clock passes ``t_monotonic_s``."""
+        end = min(t_monotonic_s, time.monotonic() + timeout_s)
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=True, timeout=max(0.001, min(0.05, end - time.monotonic())))
+            if m is not None and m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+
     def close(self):
         self.conn.close()
 
@@ -157,23 +165,20 @@ def test_arm_disarm_and_force(vehicle):
     assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0).result == M.MAV_RESULT_ACCEPTED
 
 
-def test_offboard_entry_needs_a_stream_then_loss_falls_back_to_land(vehicle):
+def test_offboard_entry_needs_a_fresh_setpoint_then_loss_falls_back_to_land(vehicle):
     client, ep = vehicle
     assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
     offboard = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
     # no setpoints yet: rejected
     ack = client.command(M.MAV_CMD_DO_SET_MODE, *offboard)
     assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
-    # a stream at 1.5 Hz (below 2 Hz) for 2.2 s: still rejected
-    for _ in range(4):
-        client.attitude(thrust=0.3)
-        client.wait("HEARTBEAT", 0.67)
+    # one setpoint, older than COM_OF_LOSS_T (1 s) when asked: rejected
+    client.attitude(thrust=0.3)
+    client.wait_until(client.last_sent_t + 1.1)
     assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_TEMPORARILY_REJECTED
-    # 20 Hz for 0.5 s: still too short
-    client.stream(0.5)
-    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_TEMPORARILY_REJECTED
-    # 20 Hz for 1.3 s in all (the command's round trip is well below the 0.5 s gap): accepted
-    client.stream(0.8)
+    assert any("Offboard denied: no setpoint in COM_OF_LOSS_T" in t for t in ep.statustexts)
+    # one setpoint and the mode asked for at once, as MAVSDK's offboard.start() does: accepted
+    client.attitude(thrust=0.3)
     assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_ACCEPTED
     # climb on a thrust above hover (lab-deck: hover at 0.71*9.81/20 = 0.35), then slow down
     got = client.stream(0.8, thrust=0.45) + client.stream(0.7, thrust=0.30)
@@ -192,6 +197,10 @@ def test_offboard_entry_needs_a_stream_then_loss_falls_back_to_land(vehicle):
     t_switch = time.monotonic() - t_stop
     assert t_switch > 0.9, t_switch
     assert any("offboard signal lost" in t for t in ep.statustexts)
+    # on the vehicle's clock: the first tick at which the last setpoint was COM_OF_LOSS_T old
+    (loss,) = ep.offboard_losses
+    assert loss.mode == "AUTO.LAND"
+    assert loss.previous_tick_t_s - loss.last_setpoint_t_s < 1.0 <= loss.t_s - loss.last_setpoint_t_s, loss
     es = client.fresh("EXTENDED_SYS_STATE", 1.0)
     assert es.landed_state in (M.MAV_LANDED_STATE_LANDING, M.MAV_LANDED_STATE_ON_GROUND)
     # the land failsafe completes: on the ground, then disarmed after COM_DISARM_LAND (2 s)
@@ -241,12 +250,41 @@ def test_offboard_loss_with_hold_failsafe_holds_position():
     assert not th.is_alive()
 
 
-def test_rejects_offboard_without_stream_after_stream_stops(vehicle):
+def test_offboard_entry_follows_com_of_loss_t_after_stream_stops(vehicle):
     client, ep = vehicle
-    client.stream(1.3, thrust=0.0)
-    time.sleep(0.6)   # gap above 0.5 s: the stream is broken
-    ack = client.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
-    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    offboard = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
+    loiter = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["AUTO"], 3)
+    client.stream(0.3, thrust=0.0)
+    client.wait_until(client.last_sent_t + 0.6)     # 0.6 s: inside COM_OF_LOSS_T (1 s), no rate asked for
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_ACCEPTED
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *loiter).result == M.MAV_RESULT_ACCEPTED
+    client.wait_until(client.last_sent_t + 1.1)     # past it: rejected
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # COM_OF_LOSS_T set to 0.5 s: the same 0.6 s gap is now too old
+    client.conn.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.5, M.MAV_PARAM_TYPE_REAL32)
+    assert client.wait("PARAM_VALUE", 2.0) is not None
+    client.stream(0.3, thrust=0.0)
+    client.wait_until(client.last_sent_t + 0.6)
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_mode_asked_under_the_loss_action_ends_the_offboard_intention(vehicle):
+    """Setpoints back after the loss: OFFBOARD again, unless a mode was asked for in between."""
+    client, ep = vehicle
+    offboard = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
+    land = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["AUTO"], 6)
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
+    client.attitude(thrust=0.45)
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *offboard).result == M.MAV_RESULT_ACCEPTED
+    client.stream(0.8, thrust=0.45)
+    client.stream(0.3, thrust=0.35)
+    assert client.wait("HEARTBEAT", 2.5, lambda m: mode_of(m) == "AUTO.LAND") is not None
+    client.stream(0.3, thrust=0.35)                 # back: the intended OFFBOARD again
+    assert ep.mode_name() == "OFFBOARD" and any(t.startswith("Offboard signal regained") for t in ep.statustexts)
+    assert client.wait("HEARTBEAT", 2.5, lambda m: mode_of(m) == "AUTO.LAND") is not None
+    assert client.command(M.MAV_CMD_DO_SET_MODE, *land).result == M.MAV_RESULT_ACCEPTED
+    client.stream(0.3, thrust=0.35)                 # the land asked for stays
+    assert ep.mode_name() == "AUTO.LAND" and len(ep.offboard_losses) == 2
 
 
 def test_armed_on_the_ground_disarms_after_preflight_timeout():
