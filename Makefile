@@ -16,11 +16,13 @@ demo: $(STAMP)
 	$(VENV)/bin/land plan --scenario scenarios/paper-fig6.toml --out out/paper-fig6.csv --plot out/
 	$(VENV)/bin/land fly --dry-run --no-dashboard
 
-# Two workers for the tests not marked exclusive (lockstep dry runs, and real-time tests whose bounds
-# hold on a loaded host), then the tests marked exclusive (free-running, or loading the host on purpose)
-# alone. Exit code 5 is pytest's "nothing selected" (PYTEST_ARGS picked none of that kind).
+# TEST_WORKERS workers for the tests not marked exclusive (lockstep dry runs, and real-time tests whose
+# bounds hold on a loaded host), then the tests marked exclusive (free-running, or loading the host on
+# purpose) alone. Three on two cores: a lockstep flight waits on its own clock's round trips part of the
+# time. Exit code 5 is pytest's "nothing selected" (PYTEST_ARGS picked none of that kind).
+TEST_WORKERS ?= 3
 test: $(STAMP)
-	$(PY) -m pytest -n 2 -m "not exclusive" $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	$(PY) -m pytest -n $(TEST_WORKERS) -m "not exclusive" $(PYTEST_ARGS) || [ $$? -eq 5 ]
 	$(PY) -m pytest -m exclusive $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
 # a wheel installed into a fresh venv outside the checkout, its commands run from there (.ci/install-test)
