@@ -212,20 +212,30 @@ def test_a_drive_that_stops_following_faults_and_stops_the_rig(rig, software_rig
     assert not res.completed and "EMCY 0x8611" in res.stop_reason     # following error
 
 
-def test_a_drive_that_stops_reporting_stops_the_rig(cfg, rig, software_rig, monitor, lab_profile, timers):
+def test_a_drive_that_stops_reporting_stops_the_rig(cfg, lab_profile):
+    """The drive falls silent 1.5 s into the profile (its heartbeat goes on, no more TPDOs): the
+    rig stops on the missing position report, the other drives quick-stopped within a period of
+    the timeout. On the dry run's lockstep clock (rig.app.open_rig), so a loaded host cannot move
+    the instants this measures."""
     prof = lab_profile(4.0)
-    _prepare(rig, prof)
+    frames = []
+    T = cfg.timing.control_period_s
+    with open_rig(cfg, cfg.bus, True, taps=(frames.append,)) as r:
+        _prepare(r, prof)
 
-    def mute():
-        software_rig.drives["pitch"].silent = True    # heartbeat goes on, no more TPDOs
-    _after(timers, 1.5, mute)
-    res = stream_profile(rig, prof)
+        def mute():
+            with timebase.participant("test-mute"):
+                timebase.sleep(1.5)
+                r.software_rig.drives["pitch"].silent = True
+        with timebase.participant("test-stream"):
+            timebase.start(threading.Thread(target=mute, daemon=True))
+            res = stream_profile(r, prof)
+            timebase.sleep(0.1)
     assert not res.completed and "pitch (node 3): no position report" in res.stop_reason
-    frames = _frames_with_quick_stops(monitor, {1, 2})
     t_last = max(m.timestamp for m in frames if m.arbitration_id == 0x183)
     t_unanswered = min(m.timestamp for m in frames if m.arbitration_id == 0x80 and m.timestamp > t_last)
     qs = _quick_stop_times(frames, {1, 2})
-    T = cfg.timing.control_period_s
+    assert set(qs) == {1, 2}, qs
     for nid in (1, 2):
         # judged once per period: on the first or second period after the timeout
         assert cfg.timing.status_timeout_s <= qs[nid] - t_unanswered <= cfg.timing.status_timeout_s + 2 * T
