@@ -38,6 +38,19 @@ import timebase
 RESYNC_FRAMES = 1000  # a frame-number jump larger than this restarts the numbering (Motive restart, take loop)
 HISTORY_MAX_RATE_HZ = 400.0  # history deques hold history_s at up to this frame rate
 RESYNC_AFTER_REJECTED = 3  # this many consecutive old-numbered frames in sequence: follow them
+JUMP_RESYNC_FRAMES = 3     # this many consecutive jumped poses that agree with each other: the body is there
+UNKNOWN_RATE_DT_S = 1.0 / 60.0   # per frame apart, where the server's timestamps do not tell (a slow stream)
+
+
+def pose_jump(p_from_m, q_from, p_to_m, q_to, dt_s: float, max_speed_mps: float, max_rate_radps: float,
+              slack_m: float, slack_rad: float) -> bool:
+    """Whether a pose is further from the previous one than the body can move in ``dt_s`` (at
+    ``max_speed_mps`` and ``max_rate_radps``, plus the slack for noise): a flipped marker set or a
+    corrupted datagram, not motion. Quaternions w first; q and -q are one rotation."""
+    d_m = math.dist(p_from_m, p_to_m)
+    dot = abs(sum(a * b for a, b in zip(q_from, q_to)))
+    ang = 2.0 * math.acos(min(1.0, dot))
+    return d_m > max_speed_mps * dt_s + slack_m or ang > max_rate_radps * dt_s + slack_rad
 
 
 class MocapError(ConnectionError):
@@ -69,6 +82,11 @@ class MocapConfig:
     connect_timeout_s: float = 2.0
     history_s: float = 30.0
     requested_version: tuple[int, int] = (4, 1)
+    # a tracked pose further from the body's last one than it can move is dropped (pose_jump)
+    max_speed_mps: float = 10.0
+    max_rate_radps: float = 30.0
+    jump_slack_m: float = 0.05
+    jump_slack_rad: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -98,6 +116,8 @@ class BodyHealth:
     frames_untracked: int = 0   # present with tracking_valid = 0, or a non-finite / zero quaternion
     frames_missing: int = 0     # frames without this body after it had been seen
     dropouts: int = 0           # transitions tracked -> not tracked
+    frames_jumped: int = 0      # tracked poses dropped as further than the body can move (pose_jump)
+    jump_resyncs: int = 0       # jumped poses taken after JUMP_RESYNC_FRAMES agreed (the body is there)
     last_tracked_rx_ns: int | None = None
 
 
@@ -119,6 +139,7 @@ class MocapCounters:
     frames: int = 0
     malformed: int = 0
     unknown: int = 0
+    unknown_bodies: int = 0       # rigid-body entries whose id the model definitions do not name (ignored)
     frames_missed: int = 0        # gaps in the frame numbers
     frames_out_of_order: int = 0  # slightly older or repeated frame numbers (dropped)
     frame_resyncs: int = 0        # jumps of more than RESYNC_FRAMES either way (server restart, take loop)
@@ -193,6 +214,7 @@ class MocapClient:
         self._clock_offset_s: float | None = None  # host exposure time - server time, running minimum
         self._bodies: dict[int, BodyState] = {}
         self._names_by_id: dict[int, str] = {}
+        self._jumped: dict[int, tuple] = {}   # body id -> (last jumped world pose, how many in a row)
         self._c = dict(vars(MocapCounters()))
         self._server_info: nn.ServerInfo | None = None
         self._version: tuple[int, int] | None = None
@@ -445,14 +467,23 @@ class MocapClient:
         bodies = dict(self._bodies)
         seen = set()
         for rb in frame.rigid_bodies:
+            if self._names_by_id and rb.id not in self._names_by_id:
+                # not in the model definitions: a bit-flipped id would otherwise be a ghost body
+                self._c["unknown_bodies"] += 1
+                continue
             seen.add(rb.id)
             world = self._to_world(rb) if rb.tracking_valid else None
+            old = bodies.get(rb.id)
+            h = old.health if old else BodyHealth()
+            if world is not None and old is not None and old.last_tracked is not None:
+                world, h = self._unjumped(rb.id, world, old.last_tracked, frame, h)
+                if world is None:       # dropped, not lost: the body keeps its last pose and ages
+                    bodies[rb.id] = replace(old, health=h)
+                    continue
             tracked = world is not None
             p_w, q_w = world if tracked else ((math.nan,) * 3, (math.nan,) * 4)
             pose = BodyPose(rb.id, self._names_by_id.get(rb.id), p_w, q_w, tracked, rb.marker_error_m,
                             frame.frame_number, frame.timestamp_s, rx_ns, latency)
-            old = bodies.get(rb.id)
-            h = old.health if old else BodyHealth()
             was_tracked = old is not None and old.latest.tracking_valid
             if tracked:
                 h = replace(h, frames_tracked=h.frames_tracked + 1, last_tracked_rx_ns=rx_ns)
@@ -474,6 +505,29 @@ class MocapClient:
         if frame.tracked_models_changed:
             self.request_model_definitions()
         return True
+
+    def _unjumped(self, body_id: int, world, last: BodyPose, frame: nn.FrameOfData, h: BodyHealth):
+        """(world or None, health): a pose that jumped from the body's last tracked one is dropped,
+        unless it is the JUMP_RESYNC_FRAMES-th in a row of jumped poses that agree with each other."""
+        cfg = self.config
+        frames_apart = max(1, frame.frame_number - last.frame_number)
+        dt_s = frame.timestamp_s - last.server_time_s
+        if not dt_s > 0.0:
+            dt_s = frames_apart * UNKNOWN_RATE_DT_S
+        lim = (cfg.max_speed_mps, cfg.max_rate_radps, cfg.jump_slack_m, cfg.jump_slack_rad)
+        if not pose_jump(last.p_world_m, last.q_world_body, *world, dt_s, *lim):
+            self._jumped.pop(body_id, None)
+            return world, h
+        run = self._jumped.get(body_id)
+        if run is not None and not pose_jump(*run[0], *world, max(dt_s / frames_apart, UNKNOWN_RATE_DT_S), *lim):
+            run = (world, run[1] + 1)
+        else:
+            run = (world, 1)
+        if run[1] >= JUMP_RESYNC_FRAMES:
+            self._jumped.pop(body_id, None)
+            return world, replace(h, jump_resyncs=h.jump_resyncs + 1)
+        self._jumped[body_id] = run
+        return None, replace(h, frames_jumped=h.frames_jumped + 1)
 
     def _publish(self, rx_ns: int) -> None:
         ids = {name: i for i, name in self._names_by_id.items()}

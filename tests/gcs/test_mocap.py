@@ -313,3 +313,52 @@ def test_mocap_config_errors_name_file_and_key(table, key):
         mocap_config_from_dict(table, "lab.toml")
     msg = str(exc.value)
     assert msg.startswith(f"lab.toml: {key}: found ") and "expected" in msg and "\n" not in msg
+
+
+def test_ids_the_model_definitions_do_not_name_are_ignored():
+    """A bit-flipped rigid-body id is not a ghost body: once the definitions are known, only their
+    ids are read."""
+    client = _client_with_server()
+    q = (1.0, 0.0, 0.0, 0.0)
+    client.handle_datagram(_frame(1, [nn.RigidBodyData(1, (0.0, 0.3, 0.0), q),
+                                      nn.RigidBodyData(1 ^ 0x40, (5.0, 5.0, 5.0), q)]), 1)
+    snap = client.snapshot()
+    assert set(snap.bodies) == {1} and snap.counters.unknown_bodies == 1
+
+
+def _deck_at(n, y_motive_m, q=(1.0, 0.0, 0.0, 0.0)):
+    # Motive y up: (x, y, z) in Motive is (x, -z, y) in the world, so the deck's height is y
+    return _frame(n, [nn.RigidBodyData(1, (0.0, y_motive_m, 0.0), q)], t_s=n / 120.0)
+
+
+def test_a_pose_further_than_the_body_can_move_is_dropped_and_counted():
+    client = _client_with_server()
+    ms = 1_000_000
+    for n in range(1, 4):     # 120 Hz, rising 1 mm a frame (0.12 m/s)
+        client.handle_datagram(_deck_at(n, 0.3 + 0.001 * n), n * 8 * ms)
+    # one corrupted pose 2 m off (10 m/s for 1/120 s allows 8.3 cm + 5 cm slack), then the stream goes on
+    client.handle_datagram(_deck_at(4, 2.3), 32 * ms)
+    client.handle_datagram(_deck_at(5, 0.305), 40 * ms)
+    deck = client.snapshot().body("deck")
+    assert deck.health.frames_jumped == 1 and deck.health.dropouts == 0 and deck.health.frames_missing == 0
+    assert deck.last_tracked.frame_number == 5 and deck.last_tracked.p_world_m[2] == pytest.approx(0.305)
+    assert 2.3 not in np.round(client.history("deck").p_world_m[:, 2], 6)
+    # a flipped orientation (180 deg about x) in one frame: dropped as well
+    client.handle_datagram(_deck_at(6, 0.306, (0.0, 1.0, 0.0, 0.0)), 48 * ms)
+    assert client.snapshot().body("deck").health.frames_jumped == 2
+    # within the bound: 6 cm in one frame (7.2 m/s) is motion, not a jump
+    client.handle_datagram(_deck_at(7, 0.366), 56 * ms)
+    assert client.snapshot().body("deck").last_tracked.frame_number == 7
+
+
+def test_a_body_that_really_moved_is_followed_after_three_agreeing_poses():
+    """Moved by hand while untracked for a frame: three poses in a row that agree with each other
+    and not with the old one are the body, not a fault."""
+    client = _client_with_server()
+    ms = 1_000_000
+    client.handle_datagram(_deck_at(1, 0.3), 8 * ms)
+    for n in range(2, 5):
+        client.handle_datagram(_deck_at(n, 1.5 + 0.001 * n), n * 8 * ms)
+    deck = client.snapshot().body("deck")
+    assert deck.health.frames_jumped == 2 and deck.health.jump_resyncs == 1
+    assert deck.last_tracked.frame_number == 4 and deck.last_tracked.p_world_m[2] == pytest.approx(1.504)

@@ -131,3 +131,5 @@ def test_running_reader_survives_fuzz_and_keeps_decoding():
     assert deck.latest.tracking_valid and deck.latest.name == "deck"
     P, _ = platform_pose_series(DECK, np.array([deck.latest.server_time_s]))
     assert np.allclose(deck.latest.p_world_m, P[0], atol=2e-6)  # the latest pose is a real one
+    # no ghost bodies from bit-flipped ids (before: ids 0 and 2 beside the deck's 1)
+    assert set(after.bodies) == {1} and c.unknown_bodies > 0, (sorted(after.bodies), c.unknown_bodies)
