@@ -539,7 +539,8 @@ class MocapClient:
 # ---------------------------------------------------------------- configuration ([mocap] table)
 
 _KEYS = ("server_ip", "local_ip", "command_port", "multicast", "multicast_group", "data_port", "axes",
-         "stale_after_s", "keepalive_period_s", "connect_timeout_s", "history_s")
+         "stale_after_s", "keepalive_period_s", "connect_timeout_s", "history_s", "max_speed_mps", "max_rate_radps",
+         "jump_slack_m", "jump_slack_rad")
 
 
 def mocap_config_from_dict(table: dict, source: str = "<memory>") -> MocapConfig:
@@ -572,7 +573,8 @@ def mocap_config_from_dict(table: dict, source: str = "<memory>") -> MocapConfig
         if not isinstance(table["multicast"], bool):
             fail("multicast", table["multicast"], "true or false")
         kw["multicast"] = table["multicast"]
-    for k in ("stale_after_s", "keepalive_period_s", "connect_timeout_s", "history_s"):
+    for k in ("stale_after_s", "keepalive_period_s", "connect_timeout_s", "history_s", "max_speed_mps", "max_rate_radps",
+              "jump_slack_m", "jump_slack_rad"):
         if k in table:
             v = table[k]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
