@@ -625,7 +625,9 @@ _REVIEW_ROWS = (
     ("tracking error RMS", "tracking_rms_m", "m"), ("tracking error peak", "tracking_peak_m", "m"),
     ("setpoints", "setpoints", ""), ("setpoint rate", "setpoint_rate_hz", "Hz"),
     ("setpoint period p50", "setpoint_period_p50_ms", "ms"), ("setpoint period p99", "setpoint_period_p99_ms", "ms"),
-    ("setpoint period max", "setpoint_period_max_ms", "ms"), ("deadline misses", "deadline_misses", ""),
+    ("setpoint period max", "setpoint_period_max_ms", "ms"),
+    ("deadline misses (late > half a period, or no setpoint)", "deadline_misses", ""),
+    ("setpoint lateness p99", "setpoint_late_p99_ms", "ms"), ("setpoint lateness max", "setpoint_late_max_ms", "ms"),
     ("initial solve time", "initial_solve_time_s", "s"), ("replans", "replans", ""),
     ("replan solve times", "replan_solve_times_s", "s"), ("mocap dropouts", "mocap_dropouts", ""),
     ("longest mocap dropout", "mocap_dropout_longest_s", "s"), ("failsafe events", "failsafe_events", ""),
@@ -805,7 +807,8 @@ def fly_cmd(
     lp = report.loop
     if lp:
         out.print(f"setpoint loop: period p50 {lp.get('period_ms_p50', float('nan')):.2f} ms, p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "
-                  f"max {lp.get('period_ms_max', float('nan')):.2f} ms, misses {lp.get('misses')}", markup=False, highlight=False)
+                  f"max {lp.get('period_ms_max', float('nan')):.2f} ms, deadline misses {lp.get('misses')}",
+                  markup=False, highlight=False)
     plots = report.run_dir / "plots"
     try:
         from flightlog.review import review_run

@@ -81,7 +81,7 @@ def main() -> None:
         s = one_run(a.seconds)
         runs.append(s)
         print(f"run {i + 1}: period p50 {s['period_ms_p50']:.3f} ms, p99 {s['period_ms_p99']:.3f} ms, "
-              f"max {s['period_ms_max']:.3f} ms, p99 |error| {s['abs_error_ms_p99']:.3f} ms, misses {s['misses']}, "
+              f"max {s['period_ms_max']:.3f} ms, p99 |error| {s['abs_error_ms_p99']:.3f} ms, long periods {s['long_periods']}, "
               f"skipped {s['skipped_slots']}, tick p99 {s['tick_ms_p99']:.3f} ms, max {s['tick_ms_max']:.3f} ms, "
               f"late p99 {s['late_ms_p99']:.3f} ms; vehicle got {s['vehicle_setpoints']} setpoints, "
               f"{s['vehicle_odometry']} odometry; {s['rx_per_s']:.0f} msg/s in", flush=True)
@@ -90,7 +90,7 @@ def main() -> None:
         return statistics.median(r[key] for r in runs)
     print(f"median of {len(runs)} x {a.seconds:g} s at 100 Hz: period p50 {med('period_ms_p50'):.3f} ms, "
           f"p99 {med('period_ms_p99'):.3f} ms, max {med('period_ms_max'):.3f} ms, "
-          f"p99 |error| {med('abs_error_ms_p99'):.3f} ms, misses {med('misses'):g}, "
+          f"p99 |error| {med('abs_error_ms_p99'):.3f} ms, long periods {med('long_periods'):g}, "
           f"skipped slots {med('skipped_slots'):g}, tick p99 {med('tick_ms_p99'):.3f} ms")
 
 

@@ -304,11 +304,11 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
     return new, sp
 
 
-def model_error_m(state: ControllerState) -> list[float]:
+def model_error_m(state: ControllerState) -> list[float] | None:
     """The MRAC's model-following error at its last step, reference model less vehicle position
-    (m, world): what the gains adapted on; NaN while the model is not running (for logs)."""
+    (m, world): what the gains adapted on; None while the model is not running."""
     e = state.mrac.error
-    return [math.nan] * 3 if e is None else [float(v) for v in e[:3]]
+    return None if e is None else [float(v) for v in e[:3]]
 
 
 def press_into_deck(ref: Reference, deck_normal_world, t_to_go_s: float, depth_m: float = 0.03,

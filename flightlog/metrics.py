@@ -158,14 +158,35 @@ def tracking_metrics(data: FlightData) -> dict:
     return out
 
 
+def deadline_misses(t_sched_s, t_sent_s, late_fraction: float = 0.5) -> dict:
+    """The one definition of the setpoint loop's deadline misses (the flight's summary, its printout
+    and the review all use it). A miss is a setpoint sent more than ``late_fraction`` of the nominal
+    period (the median spacing of the deadlines) after its deadline, or a deadline slot between two
+    setpoints with none. Returns ``misses``, ``skipped_slots`` (those of them without a setpoint),
+    ``late_ms_p99`` and ``late_ms_max`` (sent minus deadline); None where fewer than two deadlines."""
+    sched = np.asarray(t_sched_s, float)
+    sent = np.asarray(t_sent_s, float)
+    ok = np.isfinite(sched) & np.isfinite(sent)
+    out = {"misses": None, "skipped_slots": None, "late_ms_p99": None, "late_ms_max": None}
+    if np.count_nonzero(ok) < 2:
+        return out
+    ds = np.diff(sched[ok])
+    nominal = float(np.median(ds))
+    late = sent[ok] - sched[ok]
+    skipped = int(np.sum(np.maximum(np.round(ds / nominal) - 1, 0))) if nominal > 0 else 0
+    out.update(misses=int(np.count_nonzero(late > late_fraction * nominal)) + skipped, skipped_slots=skipped,
+               late_ms_p99=float(np.percentile(late, 99) * 1e3), late_ms_max=float(np.max(late) * 1e3))
+    return out
+
+
 def setpoint_metrics(sp: SetpointSeries | None, params: ReviewParams) -> dict:
     """Rate and jitter of the setpoint stream from t_sent; deadline misses from t_sched.
 
-    A deadline miss is a setpoint sent more than ``late_fraction`` of the nominal period (the median
-    spacing of the deadlines) after its deadline, or a deadline slot with no setpoint at all.
+    Deadline misses as :func:`deadline_misses` counts them.
     """
     keys = ("setpoints", "setpoint_rate_hz", "setpoint_period_p50_ms", "setpoint_period_p99_ms",
-            "setpoint_period_max_ms", "setpoint_late_max_ms", "deadline_misses", "setpoints_failsafe")
+            "setpoint_period_max_ms", "setpoint_late_p99_ms", "setpoint_late_max_ms", "deadline_misses",
+            "setpoints_failsafe")
     out = dict.fromkeys(keys)
     if sp is None or sp.t_sent_s.size == 0:
         return out
@@ -180,17 +201,9 @@ def setpoint_metrics(sp: SetpointSeries | None, params: ReviewParams) -> dict:
     out["setpoint_period_p50_ms"] = float(np.percentile(periods_ms, 50))
     out["setpoint_period_p99_ms"] = float(np.percentile(periods_ms, 99))
     out["setpoint_period_max_ms"] = float(np.max(periods_ms))
-    sched = sp.t_sched_s
-    ok = np.isfinite(sched)
-    if np.count_nonzero(ok) >= 2:
-        ds = np.diff(sched[ok])
-        nominal = float(np.median(ds))
-        late = sp.t_sent_s[ok] - sched[ok]
-        out["setpoint_late_max_ms"] = float(np.max(late) * 1e3)
-        misses = int(np.count_nonzero(late > params.late_fraction * nominal))
-        if nominal > 0:
-            misses += int(np.sum(np.maximum(np.round(ds / nominal) - 1, 0)))
-        out["deadline_misses"] = misses
+    dm = deadline_misses(sp.t_sched_s, sp.t_sent_s, params.late_fraction)
+    out.update(deadline_misses=dm["misses"], setpoint_late_p99_ms=dm["late_ms_p99"],
+               setpoint_late_max_ms=dm["late_ms_max"])
     return out
 
 

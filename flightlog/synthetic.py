@@ -191,7 +191,6 @@ def write_synthetic_flight(log_dir: str | Path, *, seed: int = 0, name: str = "s
     vmav = _mav_encoder(1, 1)
     n_sp = int(round(t_f_s / period))
     sent = 0
-    last_sent = None
     for k in range(n_sp + 1):
         if k in skipped_at:
             continue
@@ -206,15 +205,14 @@ def write_synthetic_flight(log_dir: str | Path, *, seed: int = 0, name: str = "s
         rate = np.array([0.1 * math.sin(t_sched), 0.1 * math.cos(t_sched), 0.0])
         clock.t_ns = ns(t_sent)
         rec.log(T.SETPOINT, {"q_enu_flu": q, "body_rate_radps": rate, "thrust_norm": th / 20.0, "thrust_n": th,
-                             "t_sched_ns": ns(t_sched), "t_sent_ns": ns(t_sent),
-                             "period_ms": None if last_sent is None else (t_sent - last_sent) * 1e3})
+                             "t_sched_ns": ns(t_sched), "t_sent_ns": ns(t_sent)})
         rec.log(T.CONTROLLER, {"position_error_m": -err(t_sched), "velocity_error_mps": -derr(t_sched),
-                               "adaptive_gains": [1.0, 0.0, 0.02 * t_sched]})
+                               "adaptive_accel_mps2": [0.0, 0.0, 0.02 * t_sched], "model_error_m": None,
+                               "phase": "execute"})
         q_ned = q_enu_flu_to_q_ned_frd(q)
         msg = mav.set_attitude_target_encode(int(t_sent * 1e3), 1, 1, 0, [float(x) for x in q_ned],
                                              float(rate[0]), float(-rate[1]), float(-rate[2]), th / 20.0)
         rec.mavlink("out", msg.pack(mav), t_wall_s=rec._wall_ns(ns(t_sent)) / 1e9)
-        last_sent = t_sent
         sent += 1
     hb = 0
     for k in range(int(pre_roll_s + t_f_s + post_touch_s) + 1):

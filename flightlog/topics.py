@@ -34,16 +34,13 @@ Topics and their keys (a producer may add keys; these keep their meaning):
 
 ``/setpoint`` -- ``landing.Setpoint``, one per setpoint sent (100 Hz): ``q_enu_flu`` [w, x, y, z],
     ``body_rate_radps`` [p, q, r] (FLU), ``thrust_norm`` (0..1), ``thrust_n``, ``t_sched_ns`` (the
-    deadline the loop aimed at, monotonic), ``t_sent_ns`` (when it went out, monotonic),
-    ``period_ms`` (t_sent minus the previous t_sent); optional ``failsafe`` (bool: the loop was
-    commanding its failsafe, not the plan).
+    deadline the loop aimed at, monotonic), ``t_sent_ns`` (when it went out, monotonic); optional
+    ``failsafe`` (bool: the loop was commanding its failsafe, not the plan).
 
 ``/controller`` -- ``landing.Controller``, per loop step: ``position_error_m`` [3],
-    ``velocity_error_mps`` [3] (reference minus measured, world), optional ``euler_error_rad`` [3],
-    ``adaptive_gains`` (list of numbers, the MRAC parameter estimates), ``thrust_ff_n``. The flight
-    also writes ``adaptive_accel_mps2`` [3] (the MRAC's share of the command), ``model_error_m`` [3]
-    (the MRAC reference model's position less the vehicle's, what the gains adapt on; null while
-    the model is not running) and ``phase``.
+    ``velocity_error_mps`` [3] (reference minus measured, world), ``adaptive_accel_mps2`` [3] (the
+    MRAC's share of the command), ``model_error_m`` [3] (the MRAC reference model's position less the
+    vehicle's, what the gains adapt on; null while the model is not running) and ``phase``.
 
 ``/mocap/quality`` -- ``landing.MocapQuality``, per mocap frame and body: ``body`` ("vehicle" or
     "deck"), ``tracking_valid`` (bool), ``mean_error_m`` (marker residual), ``frame_number`` (int),
@@ -154,8 +151,9 @@ LOG_LEVEL_ERROR = 4
 
 
 def _obj(title: str, props: dict, required: tuple[str, ...] = ()) -> dict:
+    # closed: a field the writer adds without declaring it is caught by validation (a drifted schema)
     return {"title": title, "type": "object", "properties": props, "required": list(required),
-            "additionalProperties": True}
+            "additionalProperties": False}
 
 
 PROJECT_SCHEMAS: dict[str, dict] = {
@@ -166,18 +164,21 @@ PROJECT_SCHEMAS: dict[str, dict] = {
         "bounds": {"type": "object"}, "plan_id": _INT}, ("t0_mono_ns", "t_s", "position_m")),
     "landing.Setpoint": _obj("landing.Setpoint", {
         "q_enu_flu": _vec(4), "body_rate_radps": _vec(3), "thrust_norm": _NUM, "thrust_n": _NUM,
-        "t_sched_ns": _INT, "t_sent_ns": _INT, "period_ms": _NUM, "failsafe": _BOOL},
+        "t_sched_ns": _INT, "t_sent_ns": _INT, "failsafe": _BOOL},
         ("t_sent_ns",)),
     "landing.Controller": _obj("landing.Controller", {
-        "position_error_m": _vec(3), "velocity_error_mps": _vec(3), "euler_error_rad": _vec(3),
-        "adaptive_gains": _vec(), "thrust_ff_n": _NUM}),
+        "position_error_m": _vec(3), "velocity_error_mps": _vec(3), "adaptive_accel_mps2": _vec(3),
+        "model_error_m": {"oneOf": [_vec(3), {"type": "null"}]}, "phase": _STR},
+        ("position_error_m", "velocity_error_mps")),
     "landing.MocapQuality": _obj("landing.MocapQuality", {
         "body": _STR, "tracking_valid": _BOOL, "mean_error_m": _NUM, "frame_number": _INT, "latency_ms": _NUM}),
     "landing.RigPose": _obj("landing.RigPose", {"heave_m": _NUM, "roll_rad": _NUM, "pitch_rad": _NUM},
                             ("heave_m", "roll_rad", "pitch_rad")),
     "landing.RigDrive": _obj("landing.RigDrive", {
         "node_id": _INT, "state": _STR, "position": _NUM, "fault": {}}, ("node_id",)),
-    "landing.Event": _obj("landing.Event", {"kind": _STR, "text": _STR}, ("kind", "text")),
+    # open: each kind of event carries its own fields beside these two
+    "landing.Event": {**_obj("landing.Event", {"kind": _STR, "text": _STR}, ("kind", "text")),
+                      "additionalProperties": True},
     "landing.Record": _obj("landing.Record", {}),  # any other topic: a free JSON object
 }
 

@@ -264,6 +264,7 @@ class Flight:
         self._solve_times = {k: collections.deque(maxlen=5) for k in ("cold", "refresh", "replan")}
         self._pull_ids: set[int] = set()     # requests asked to start before the waiting plan
         self._last_solved_id: int | None = None
+        self.sent_ns: list[tuple[int, int]] = []   # (deadline, sent) of each setpoint logged
         self._start_logged = True          # the landing's phase and start events are written (at its hand-over)
         # request id -> (kind: "cold", "refresh" (same start, newer deck estimate) or "replan",
         #                its approach share, None: Approach.share)
@@ -457,11 +458,13 @@ class Flight:
                 flying = self.phase in ("takeoff", "hover", "execute", "follow", "climb_away") and thrust > 0.0
                 # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
                 self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
+                t_sent_ns = int(self.clock_ns())
+                self.sent_ns.append((int(t_deadline_ns), t_sent_ns))
                 self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),
                                            "body_rate_radps": list(map(float, sp.body_rate_cmd_radps if s.rate_mode
                                                                        else sp.body_rate_radps)),
                                            "thrust_norm": float(thrust), "thrust_n": float(sp.thrust_n),
-                                           "t_sched_ns": int(t_deadline_ns), "t_sent_ns": int(self.clock_ns()),
+                                           "t_sched_ns": int(t_deadline_ns), "t_sent_ns": t_sent_ns,
                                            "failsafe": self.failsafe is not None}, t_mono_ns=now)
                 self.rec.log("/controller", {"position_error_m": list(map(float, ref.position_m - meas.position_m)),
                                              "velocity_error_mps": list(map(float, ref.velocity_mps - meas.velocity_mps)),

@@ -14,6 +14,8 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from gcs.flight import Flight, FlightSettings, start_planner
 import timebase
 from timebase.channel import Channel
@@ -367,8 +369,12 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             link.close()
         summary = {"command": "land fly", "scenario": scenario.name, "clock": timebase.describe()}
         if flight is not None:
+            from flightlog.metrics import deadline_misses
             from gcs.loop import period_stats
             loop = period_stats(flight.loop_record) if flight.loop_record is not None and flight.loop_record.ticks > 1 else {}
+            if flight.sent_ns:      # the review's definition, over the same setpoints it reads
+                sched_ns, sent_ns = np.asarray(flight.sent_ns, np.int64).T
+                loop.update(deadline_misses(sched_ns * 1e-9, sent_ns * 1e-9))
             summary.update({"outcome": flight.outcome, "touchdown": flight.touchdown,
                             "failsafe": list(flight.failsafe) if flight.failsafe else None,
                             "loop": loop, "plans": flight.plans_accepted, "replans_late": flight.replans_late,

@@ -103,9 +103,10 @@ def run_deadline_loop(tick, period_s: float, *, clock_ns=timebase.monotonic_ns, 
 
 
 def period_stats(record: LoopRecord, miss_factor: float = 1.5) -> dict:
-    """Periods between tick starts (ms): p50, p99, max, p99 of |period - nominal|, and misses
-    (periods longer than ``miss_factor`` times nominal: 15 ms at 100 Hz); also the tick time
-    (p99, max, ms), the lateness of starts after their deadlines (p99, max, ms) and skipped slots."""
+    """Periods between tick starts (ms): p50, p99, max, p99 of |period - nominal|, and long periods
+    (longer than ``miss_factor`` times nominal: 15 ms at 100 Hz); also the tick time (p99, max, ms),
+    the lateness of tick starts after their deadlines (``start_late_ms_*``) and skipped slots. The
+    flight's deadline misses are counted over its setpoints (flightlog.metrics.deadline_misses)."""
     nominal_ms = record.period_s * 1e3
     start = record.start_ns.astype(np.int64)
     periods_ms = np.diff(start) * 1e-6
@@ -123,12 +124,12 @@ def period_stats(record: LoopRecord, miss_factor: float = 1.5) -> dict:
         "period_ms_p99": pct(periods_ms, 99),
         "period_ms_max": float(periods_ms.max()) if periods_ms.size else float("nan"),
         "abs_error_ms_p99": pct(np.abs(periods_ms - nominal_ms), 99),
-        "misses": int(np.count_nonzero(periods_ms > miss_factor * nominal_ms)),
+        "long_periods": int(np.count_nonzero(periods_ms > miss_factor * nominal_ms)),
         "skipped_slots": record.missed_slots,
         "tick_ms_p99": pct(tick_ms, 99),
         "tick_ms_max": float(tick_ms.max()) if tick_ms.size else float("nan"),
-        "late_ms_p99": pct(late_ms, 99),
-        "late_ms_max": float(late_ms.max()) if late_ms.size else float("nan"),
+        "start_late_ms_p99": pct(late_ms, 99),
+        "start_late_ms_max": float(late_ms.max()) if late_ms.size else float("nan"),
     }
 
 

@@ -213,3 +213,16 @@ def test_synthetic_plan_helpers_are_consistent():
     assert poly_eval(c, 3.0)[0] == pytest.approx([1, 1, 0.3])
     assert poly_eval(c, 3.0, 1)[0] == pytest.approx([0.1, 0, -0.3])
     assert poly_eval(c, 3.0, 2)[0] == pytest.approx([0, 0, 0.5])
+
+
+def test_deadline_misses_by_hand():
+    from flightlog.metrics import deadline_misses
+    # 10 ms deadlines; slot 3 has no setpoint; the setpoint of slot 5 went out 6 ms late (> 5 ms),
+    # that of slot 6 4 ms late (not a miss)
+    sched = np.array([0, 1, 2, 4, 5, 6, 7], float) * 0.01
+    sent = sched + np.array([0.0, 0.0, 0.0, 0.0, 0.006, 0.004, 0.0])
+    d = deadline_misses(sched, sent)
+    assert d["misses"] == 2 and d["skipped_slots"] == 1
+    assert d["late_ms_max"] == pytest.approx(6.0)
+    assert d["late_ms_p99"] == pytest.approx(np.percentile([0, 0, 0, 0, 6, 4, 0], 99))
+    assert deadline_misses(sched[:1], sent[:1])["misses"] is None

@@ -45,6 +45,7 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     _assert_can_log_reads_back_whole(report.run_dir)
     _assert_commands_sent_once(report.run_dir)
     _assert_the_first_plan_was_pulled_in(report.run_dir, FlightSettings())
+    _assert_every_message_matches_its_schema(report.run_dir)
     # the deck parked level before the rig stopped (the emulated deck's true pose, 10 Hz)
     tilt_deg = np.degrees(np.hypot(*np.asarray(truth["deck"], float)[-3:, 2:4].T))
     assert tilt_deg.max() < 0.1, tilt_deg
@@ -156,6 +157,13 @@ def _solved_and_flown_plans(run_dir) -> tuple[dict[int, dict], list[int]]:
     t_start = next(e.t_s for e in events if e.kind == "start")
     flown = [e.fields["plan"] for e in events if e.kind == "handover" and e.t_s >= t_start]
     return solved, flown
+
+
+def _assert_every_message_matches_its_schema(run_dir):
+    """Every message of the flight's run.mcap is valid against its channel's (closed) schema."""
+    from tests.flightlog.test_schemas import validate_run
+    counts, bad = validate_run(run_dir)
+    assert counts and not bad, {k: sorted(v)[:3] for k, v in bad.items()}
 
 
 def _assert_the_first_plan_was_pulled_in(run_dir, s: FlightSettings):

@@ -47,7 +47,7 @@ def test_absolute_schedule_does_not_drift_with_late_wakeups():
     # it slept to about 1 ms before each deadline: 10 - 2 (work) - 1 (spin) = ~7 ms
     assert np.median(clk.sleeps) == pytest.approx(0.007, abs=1e-4)
     s = period_stats(rec)
-    assert s["period_ms_p50"] == pytest.approx(10.0, abs=0.01) and s["misses"] == 0
+    assert s["period_ms_p50"] == pytest.approx(10.0, abs=0.01) and s["long_periods"] == 0
     assert s["abs_error_ms_p99"] < 0.01 and s["tick_ms_max"] == pytest.approx(2.0, abs=0.01)
 
 
@@ -78,9 +78,9 @@ def test_overrun_skips_missed_slots_without_bunching():
     # sorted: ..., 10.2, 20, 30; p99 at index 0.99 * 12 = 11.88: 20 + 0.88 * 10 = 28.8
     assert s["period_ms_p99"] == pytest.approx(28.8)
     assert s["abs_error_ms_p99"] == pytest.approx(10.0 + 0.88 * 10.0)  # |e| sorted: ..., 0.2, 10, 20
-    assert s["misses"] == 2                           # 30 and 20 ms > 15 ms
+    assert s["long_periods"] == 2                           # 30 and 20 ms > 15 ms
     assert s["skipped_slots"] == 3
-    assert s["late_ms_max"] == pytest.approx(0.2)
+    assert s["start_late_ms_max"] == pytest.approx(0.2)
 
 
 def test_stop_by_tick_and_by_should_stop():
@@ -119,7 +119,7 @@ def test_period_stats_hand_computed():
     assert s["period_ms_max"] == pytest.approx(19.0)
     assert s["period_ms_p99"] == pytest.approx(11 + 0.96 * 8)          # index 3.96 in 10, 10, 10, 11, 19
     assert s["abs_error_ms_p99"] == pytest.approx(1 + 0.96 * 8)        # |e|: 0, 0, 0, 1, 9
-    assert s["misses"] == 1 and s["tick_ms_p99"] == pytest.approx(2.0) and s["late_ms_max"] == 0.0
+    assert s["long_periods"] == 1 and s["tick_ms_p99"] == pytest.approx(2.0) and s["start_late_ms_max"] == 0.0
 
 
 def test_bad_period():
