@@ -49,6 +49,9 @@ class SoftwareRig:
                                                   clock=clock, model=model)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        # called as after_tick(k) in the drives' thread after their k-th step (k from 1): what
+        # samples the drives (the dry run's deck truth) reads them settled at the same instant
+        self.after_tick = None
 
     def start(self) -> "SoftwareRig":
         for d in self.drives.values():
@@ -60,11 +63,15 @@ class SoftwareRig:
     def _run(self):
         # off the SYNCs' and the deck truth's instants (multiples of 2 ms), so each reads a settled drive
         ticker = timebase.Ticker(self.tick_s, phase_s=0.001)
+        k = 0
         with timebase.participant("software-rig"):
             while not self._stop.is_set():
                 ticker.wait()
                 for d in self.drives.values():
                     d.advance()
+                k += 1
+                if self.after_tick is not None:
+                    self.after_tick(k)
 
     def close(self) -> None:
         self._stop.set()

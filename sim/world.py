@@ -471,35 +471,45 @@ def run_rig(cfg: RigConfig, *, truth_to, on_ready=None, should_stop=lambda: Fals
     sys.setswitchinterval(0.001)
     bus = UdpCanBus("listen:127.0.0.1:0")
     port = bus.local_address[1]
-    sr = SoftwareRig(cfg, bus=bus).start()
+    sr = SoftwareRig(cfg, bus=bus)
     tx = TruthSender(truth_to)
+    deck: list[list[float]] = []
+    state = {"guess": None}
+    per_truth = max(1, round(1.0 / (DECK_TRUTH_HZ * sr.tick_s)))   # drive steps per deck-truth sample
+
+    def report() -> None:
+        stalls = sorted(tuple(x) for d in sr.drives.values() for x in list(d.sync_stalls))
+        if report_path is not None:
+            _write_json(report_path, {"sync_stalls": [list(x) for x in stalls], "deck": deck})
+
+    def publish(k: int) -> None:
+        # in the drives' thread, right after their step: the truth of settled drives, and no
+        # instant of the clock of its own (a quarter of a dry run's instants were these)
+        if k % per_truth:
+            return
+        n = k // per_truth
+        try:
+            pose, p, q, v, w, t_s = deck_truth(sr, state["guess"])
+            state["guess"] = (pose.roll_rad, pose.pitch_rad)
+            if n % 25 == 0:
+                deck.append([t_s, pose.heave_m, pose.roll_rad, pose.pitch_rad])
+            # stamped with the instant the state is of, not when it is sent (module doc of deck_truth)
+            tx.send("deck", int(t_s * 1e9), p, q, v, w)
+        except UnreachableError:
+            state["guess"] = None
+        if n % 25 == 0:
+            report()
+
+    sr.after_tick = publish
+    sr.start()
     try:
         if on_ready is not None:
             on_ready({"can_port": port})
-        ticker = timebase.Ticker(1.0 / DECK_TRUTH_HZ)
-        guess = None
-        deck: list[list[float]] = []
-
-        def report() -> None:
-            stalls = sorted(tuple(x) for d in sr.drives.values() for x in list(d.sync_stalls))
-            if report_path is not None:
-                _write_json(report_path, {"sync_stalls": [list(x) for x in stalls], "deck": deck})
         report()
-        k = 0
-        timebase.enroll("rig-truth")
+        # on the drives' instants (1 ms off the 2 ms grid): looking at the stop adds none of its own
+        ticker = timebase.Ticker(0.05, phase_s=0.001)
+        timebase.enroll("rig-world")
         while not should_stop():
-            k += 1
-            if k % 25 == 0:
-                report()
-            try:
-                pose, p, q, v, w, t_s = deck_truth(sr, guess)
-                guess = (pose.roll_rad, pose.pitch_rad)
-                if k % 25 == 0:
-                    deck.append([t_s, pose.heave_m, pose.roll_rad, pose.pitch_rad])
-                # stamped with the instant the state is of, not when it is sent (module doc of deck_truth)
-                tx.send("deck", int(t_s * 1e9), p, q, v, w)
-            except UnreachableError:
-                guess = None
             ticker.wait()
     finally:
         timebase.clock().leave()
