@@ -422,3 +422,28 @@ def scenarios_dir() -> Path:
 
 def default_scenario_path() -> Path:
     return scenarios_dir() / "paper-fig6.toml"
+
+
+def with_vehicle_toml(text: str, **values: float) -> str:
+    """The scenario TOML ``text`` with these keys of its ``[vehicle]`` table set (the rest of the
+    file, comments included, as it was); the result parses to the same tables but those keys."""
+    import re
+    lines = text.splitlines(keepends=True)
+    start = next((i for i, ln in enumerate(lines) if re.match(r"\s*\[vehicle\]\s*(#.*)?$", ln)), None)
+    if start is None:
+        raise ValueError("the scenario has no [vehicle] table")
+    end = next((i for i in range(start + 1, len(lines)) if re.match(r"\s*\[", lines[i])), len(lines))
+    for key, value in values.items():
+        new = f"{key} = {float(value):.6g}   # identified (land identify)\n"
+        at = next((i for i in range(start + 1, end) if re.match(rf"\s*{key}\s*=", lines[i])), None)
+        if at is None:
+            lines.insert(start + 1, new)
+            end += 1
+        else:
+            lines[at] = new
+    out = "".join(lines)
+    doc = tomllib.loads(out)
+    for key, value in values.items():
+        if doc["vehicle"][key] != float(f"{float(value):.6g}"):
+            raise ValueError(f"[vehicle] {key} did not take {value}")
+    return out
