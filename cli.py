@@ -686,6 +686,77 @@ def review_cmd(
 
 # ==== end review ==============================================================================
 
+# ==== identify ================================================================================
+@land_app.command("identify")
+def identify_cmd(
+    logdir: Path = typer.Argument(..., help="A flight's run folder (land fly, or a dry run) with its take-off and landing."),
+    mass_kg: Optional[float] = typer.Option(None, "--mass-kg", help="The vehicle's weighed mass: the fit finds the thrust curve."),
+    thrust_max_n: Optional[float] = typer.Option(None, "--thrust-max-n",
+                                                 help="The collective thrust at full throttle (a thrust stand): the fit finds the mass."),
+    scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario whose [vehicle] table is written with the result."),
+    out_path: Optional[Path] = typer.Option(None, "--out", help="Write the scenario (with the identified vehicle) here."),
+    json_out: bool = typer.Option(False, "--json", help="Print the fit as one JSON object."),
+) -> None:
+    """Identify the vehicle's thrust mapping from a flight: hover thrust, thrust curve, and the mass
+    or the maximum thrust (give the other). Exit codes: 0 identified, 1 the flight cannot identify
+    it, 2 bad input."""
+    import dataclasses
+    import json
+    import math
+
+    from controller.identify import IdentifyError
+    from flightlog.identify import identify_run
+    from flightlog.reader import RunFolderError
+
+    for name, v in (("--mass-kg", mass_kg), ("--thrust-max-n", thrust_max_n)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            fail(f"{name} {v:g}: expected a positive number")
+    if (mass_kg is None) == (thrust_max_n is None):
+        fail("give exactly one of --mass-kg (a weighed vehicle) and --thrust-max-n (a thrust stand): "
+             "a flight measures thrust per mass only")
+    if out_path is not None and scenario is None:
+        fail("--out writes a scenario: give the --scenario whose [vehicle] table it starts from")
+    sc = _load_scenario_or_fail(scenario) if scenario is not None else None
+    try:
+        r = identify_run(logdir, mass_kg=mass_kg, thrust_max_n=thrust_max_n)
+    except (RunFolderError, FileNotFoundError) as exc:
+        fail(str(exc))
+    except IdentifyError as exc:
+        fail(f"{logdir}: {exc}", 1)
+    f = r.fit
+    if json_out:
+        d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in dataclasses.asdict(f).items()}
+        print(json.dumps({**d, "t_from_s": r.t_from_s, "t_to_s": r.t_to_s}, indent=2, allow_nan=False))
+    else:
+        given = f"mass {f.mass_kg:.4g} kg (given)" if mass_kg is not None else f"mass {f.mass_kg:.4g} kg"
+        tm = f"maximum thrust {f.thrust_max_n:.4g} N" + (" (given)" if thrust_max_n is not None else "")
+        out.print(f"{given}, {tm}, curve k {f.quadratic:.3f}"
+                  + ("" if f.quadratic_fitted else " (not fitted: held at 0, the thrust spanned too little)"),
+                  markup=False, highlight=False)
+        out.print(f"hover thrust {f.hover_thrust_norm:.4f} (normalised), delay {f.delay_s * 1e3:.0f} ms, "
+                  f"drag along body z {f.drag_z_nspm:.3f} N/(m/s), residual {f.residual_rms_n:.3f} N RMS over "
+                  f"{f.samples} samples ({r.t_from_s:.2f} to {r.t_to_s:.2f} s, thrust "
+                  f"{f.thrust_range_norm[0]:.2f}-{f.thrust_range_norm[1]:.2f})", markup=False, highlight=False)
+    if out_path is not None:
+        from planner.scenario import with_vehicle_toml
+        from planner.scenario import ScenarioError, load_scenario
+        thrust_n = [sc.vehicle.thrust_min_n, f.thrust_max_n]
+        tmp = out_path.with_name(out_path.name + ".tmp")
+        try:
+            tmp.write_text(with_vehicle_toml(scenario.read_text(), mass_kg=f.mass_kg, thrust_n=thrust_n))
+            load_scenario(tmp)      # a scenario land plan and land fly take, or nothing written
+            tmp.replace(out_path)
+        except ScenarioError as exc:
+            tmp.unlink(missing_ok=True)
+            fail(f"the identified vehicle does not make a scenario of {scenario}: {exc}", 1)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            fail(f"{out_path}: cannot write ({exc.strerror or exc})", 1)
+        err.print(f"wrote {out_path} ([vehicle] mass_kg {f.mass_kg:.4g}, thrust_n [{thrust_n[0]:.4g}, {thrust_n[1]:.4g}])",
+                  markup=False, highlight=False)
+
+# ==== end identify ============================================================================
+
 # ==== fly (issue 7) ===========================================================================
 
 def _truth_contact_line(c: dict) -> str:

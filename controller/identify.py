@@ -94,7 +94,7 @@ def identify_thrust(t_sp_s, thrust_norm, t_pose_s, p_world_m, q_world_body=None,
     if np.count_nonzero(ok) < MIN_SAMPLES:
         raise IdentifyError(f"{np.count_nonzero(ok)} samples with an acceleration: need at least {MIN_SAMPLES}")
     span = np.percentile(np.interp(t[ok], t_sp, s_sp), [5, 95])
-    fitted = quadratic is None and mass_kg is not None and span[1] - span[0] >= MIN_SPAN_FOR_CURVE
+    fitted = bool(quadratic is None and mass_kg is not None and span[1] - span[0] >= MIN_SPAN_FOR_CURVE)
     if quadratic is None and not fitted:
         quadratic = 0.0
     best = None

@@ -29,10 +29,15 @@ def airborne_span(data: FlightData) -> tuple[float, float]:
     veh, sp = data.vehicle, data.setpoints
     if veh is None or len(veh.t_s) == 0 or sp is None or len(sp.t_sent_s) == 0:
         raise IdentifyError("the log has no /vehicle/pose or no /setpoint: identify needs a flight of land fly")
-    lifted = np.flatnonzero(veh.p_m[:, 2] > veh.p_m[0, 2] + LIFTED_M)
-    if lifted.size == 0:
-        raise IdentifyError(f"the vehicle never rose {LIFTED_M:g} m above where it stood: no airborne samples")
-    t0 = float(veh.t_s[lifted[0]])
+    takeoff = [e.t_s for e in data.events if e.kind == "phase" and e.fields.get("phase") == "takeoff"]
+    if takeoff:     # from the ground: once it has lifted off
+        k0 = int(np.searchsorted(veh.t_s, takeoff[0]))
+        lifted = np.flatnonzero(veh.p_m[k0:, 2] > veh.p_m[min(k0, len(veh.t_s) - 1), 2] + LIFTED_M)
+        if lifted.size == 0:
+            raise IdentifyError(f"the vehicle never rose {LIFTED_M:g} m after its take-off: no airborne samples")
+        t0 = float(veh.t_s[k0 + lifted[0]])
+    else:           # the log began in the air
+        t0 = max(float(veh.t_s[0]), float(sp.t_sent_s[0]))
     ends = [e.t_s - BEFORE_CONTACT_S for e in data.events if e.kind in END_KINDS and e.t_s > t0]
     t1 = min([float(sp.t_sent_s[-1]), *ends])
     if not t1 > t0:

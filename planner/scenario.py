@@ -424,17 +424,23 @@ def default_scenario_path() -> Path:
     return scenarios_dir() / "paper-fig6.toml"
 
 
-def with_vehicle_toml(text: str, **values: float) -> str:
-    """The scenario TOML ``text`` with these keys of its ``[vehicle]`` table set (the rest of the
-    file, comments included, as it was); the result parses to the same tables but those keys."""
+def with_vehicle_toml(text: str, **values) -> str:
+    """The scenario TOML ``text`` with these keys of its ``[vehicle]`` table set to these numbers or
+    lists of numbers (the rest of the file, comments included, as it was)."""
     import re
+
+    def fmt(v):
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        t = f"{float(v):.6g}"
+        return t if any(c in t for c in ".eni") else t + ".0"     # a TOML float, as the file's own
     lines = text.splitlines(keepends=True)
     start = next((i for i, ln in enumerate(lines) if re.match(r"\s*\[vehicle\]\s*(#.*)?$", ln)), None)
     if start is None:
         raise ValueError("the scenario has no [vehicle] table")
     end = next((i for i in range(start + 1, len(lines)) if re.match(r"\s*\[", lines[i])), len(lines))
     for key, value in values.items():
-        new = f"{key} = {float(value):.6g}   # identified (land identify)\n"
+        new = f"{key} = {fmt(value)}   # identified (land identify)\n"
         at = next((i for i in range(start + 1, end) if re.match(rf"\s*{key}\s*=", lines[i])), None)
         if at is None:
             lines.insert(start + 1, new)
@@ -444,6 +450,6 @@ def with_vehicle_toml(text: str, **values: float) -> str:
     out = "".join(lines)
     doc = tomllib.loads(out)
     for key, value in values.items():
-        if doc["vehicle"][key] != float(f"{float(value):.6g}"):
-            raise ValueError(f"[vehicle] {key} did not take {value}")
+        if fmt(doc["vehicle"][key]) != fmt(value):
+            raise ValueError(f"[vehicle] {key} did not take {fmt(value)}")
     return out
