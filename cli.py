@@ -804,6 +804,9 @@ def fly_cmd(
     dashboard: bool = typer.Option(True, "--dashboard/--no-dashboard", help="Live dashboard while flying."),
     rate: float = typer.Option(1.0, "--rate", help="--dry-run: the simulated clock runs at most this many times real time (0: as fast as the CPU allows)."),
     free_running: bool = typer.Option(False, "--free-running", help="--dry-run: every process on the host's clock in real time (to measure the loop's own timing), instead of one lockstep clock."),
+    foxglove: bool = typer.Option(False, "--foxglove", help="Serve the run's topics live to Foxglove (WebSocket)."),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", help="--foxglove: the port (0: any free one)."),
+    foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", help="--foxglove: the address to serve on."),
 ) -> None:
     """Fly one landing: preflight, take-off, plan, execute with replans, touchdown, disarm; then review.
 
@@ -822,6 +825,16 @@ def fly_cmd(
         fail("--rate and --free-running are for --dry-run: a real flight runs on the host's clock")
     settings = FlightSettings()
     files = {"scenario.toml": Path(scenario).read_text()}
+    view = None
+    if foxglove:
+        if not 0 <= foxglove_port <= 65535:
+            fail(f"--foxglove-port {foxglove_port}: expected 0-65535")
+        from flightlog.live import LiveView, LiveViewError
+        try:
+            view = LiveView(foxglove_host, foxglove_port)
+        except LiveViewError as exc:
+            fail(str(exc))
+        err.print(f"live view: open Foxglove on {view.url}", markup=False, highlight=False)
     live = None
     if dashboard and out.is_terminal:
         from rich.live import Live
@@ -835,7 +848,7 @@ def fly_cmd(
             if mavlink or natnet or rig:
                 fail("--dry-run starts its own vehicle, mocap and rig: drop --mavlink, --natnet and --rig")
             report, truth = run_dry(sc, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
-                                    clock_rate=None if free_running else rate)
+                                    clock_rate=None if free_running else rate, live=view)
         else:
             if not mavlink or not natnet:
                 fail("a real flight needs --mavlink URL and --natnet HOST (or use --dry-run)")
@@ -858,7 +871,8 @@ def fly_cmd(
                     fail(str(exc))
                 bus = rig_cfg.bus
             ep = FlyEndpoints(mavlink, (host, int(port or 1510)), local_ip, rig_cfg, bus, key, baud)
-            report, truth = fly(sc, ep, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files), None
+            report, truth = fly(sc, ep, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
+                                live=view), None
     except FlyError as exc:
         if live is not None:
             live.stop()
@@ -866,6 +880,8 @@ def fly_cmd(
     finally:
         if live is not None:
             live.stop()
+        if view is not None:
+            view.close()
     out.print(f"outcome: {report.outcome}", markup=False, highlight=False)
     if report.touchdown:
         td = report.touchdown

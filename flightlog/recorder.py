@@ -148,6 +148,9 @@ class Recorder:
         self._first_error: str | None = None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
+        self._topic_schema: dict[str, tuple[str, bytes]] = {}
+        # called by the writer thread with each message written to run.mcap (flightlog.live)
+        self._tees: list = []
         self._t_first_mono: int | None = None
         self._t_last_mono: int | None = None
 
@@ -255,6 +258,11 @@ class Recorder:
         t_us = timebase.time_ns() // 1000 if t_wall_s is None else int(round(t_wall_s * 1e6))
         self._put(("mav", direction, bytes(raw), t_us))
 
+    def add_tee(self, tee) -> None:
+        """``tee(topic, schema_name, schema_json, data, log_time_ns)`` for every message written to
+        run.mcap from now on, in the writer thread (it must not raise: flightlog.live.LiveView)."""
+        self._tees.append(tee)
+
     def can_listener(self) -> can.Listener:
         """A python-can Listener (for ``can.Notifier``) that records every frame in ``can.log``."""
         return _CanQueueListener(self)
@@ -268,6 +276,7 @@ class Recorder:
         cid = self._channels.get(topic)
         if cid is None:
             sname, sbytes = T.schema_for_topic(topic)
+            self._topic_schema[topic] = (sname, sbytes)
             sid = self._schemas.get(sname)
             if sid is None:
                 sid = self._mcap.register_schema(name=sname, encoding="jsonschema", data=sbytes)
@@ -279,8 +288,11 @@ class Recorder:
     def _write_mcap(self, topic: str, payload, t_mono_ns: int) -> None:
         data = to_json_bytes(payload)
         cid = self._channel(topic)
-        self._mcap.add_message(channel_id=cid, log_time=self._wall_ns(t_mono_ns), data=data,
+        log_time = self._wall_ns(t_mono_ns)
+        self._mcap.add_message(channel_id=cid, log_time=log_time, data=data,
                                publish_time=max(0, t_mono_ns), sequence=self._counts[topic])
+        for tee in self._tees:
+            tee(topic, *self._topic_schema[topic], data, log_time)
         self._counts[topic] += 1
         if self._t_first_mono is None or t_mono_ns < self._t_first_mono:
             self._t_first_mono = t_mono_ns

@@ -248,11 +248,13 @@ def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
 
 
 def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),
-        on_flight=None, on_wait=None, files: dict | None = None, name: str | None = None) -> FlyReport:
+        on_flight=None, on_wait=None, files: dict | None = None, name: str | None = None,
+        live=None) -> FlyReport:
     """One landing against ``endpoints``. ``on_flight(flight)`` is called once before the loop
     starts (tests inject faults), ``on_wait(flight)`` about 4 times a second from this thread while
     it flies (the CLI's dashboard reads ``flight.status``). Ctrl-C in this thread is the interrupt
-    failsafe. Raises FlyError when preflight refuses (nothing armed)."""
+    failsafe. Raises FlyError when preflight refuses (nothing armed). ``live``: a
+    flightlog.live.LiveView that is handed every message the run's log gets."""
     from flightlog.recorder import Recorder
     from gcs.link import LinkError, VehicleLink
     from gcs.mocap import MocapClient, MocapConfig, MocapError
@@ -262,6 +264,9 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     rec = Recorder.create(log_dir, name or f"fly-{scenario.name}", files=files or {})
+    if live is not None:
+        rec.add_tee(live.tee)
+        rec.event("live", f"live view (Foxglove) at {live.url}")
     link = mocap = planner = rig = None
     flight = None
     pre = {}
@@ -408,7 +413,7 @@ def _add_to_summary(run_dir: Path, key: str, value) -> None:
 
 def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettings(), workdir=None,
             on_flight=None, on_wait=None, on_world=None, files: dict | None = None, mass_scale: float = 1.0,
-            wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3, clock_rate: float | None = 1.0
+            wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3, clock_rate: float | None = 1.0, live=None
             ) -> tuple[FlyReport, dict | None]:
     """`land fly --dry-run`: the world as separate processes, then :func:`fly` against it.
     Returns the flight's report and the software vehicle's own (true) report, read ``settle_s``
@@ -431,7 +436,7 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
             report = fly(scenario, FlyEndpoints(ep.mavlink_url, tuple(ep.natnet_server), rig_config=ep.rig_config,
                                                 rig_bus=ep.rig_bus),
                          log_dir=log_dir, settings=settings, on_flight=on_flight, on_wait=on_wait, files=files,
-                         name=f"fly-dry-run-{scenario.name}")
+                         name=f"fly-dry-run-{scenario.name}", live=live)
             timebase.sleep(settle_s)
             truth = world.read_vehicle_report()
             # the emulated rig's own stand-stills, next to the vehicle's (the free-running world only: a lockstep one has no stalls)

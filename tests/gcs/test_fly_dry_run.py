@@ -20,10 +20,18 @@ import timebase
 # 20-30 deg into the deck's attitude a few millimetres above it.
 @pytest.mark.parametrize("name", ["lab-deck", "paper-fig6"])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
+    from flightlog.live import LiveView
     sc = load_scenario(scenarios_dir() / f"{name}.toml")
-    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
-                            workdir=tmp_path / "world", clock_rate=0.0)
+    view = LiveView(port=0)      # the live view (Foxglove) gets every message the log gets
+    try:
+        report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0),
+                                workdir=tmp_path / "world", clock_rate=0.0, live=view)
+    finally:
+        view.close()
     c = _assert_landed_within_the_aims(name, report, truth)
+    from tests.flightlog.test_schemas import validate_run
+    counts, _ = validate_run(report.run_dir)
+    assert view.errors == 0 and view.sent == sum(counts.values()), (view.sent, counts)
     # one simulated clock in lockstep: every period of the setpoint loop is exactly one step
     assert report.loop["period_ms_max"] == report.loop["period_ms_p50"] == 10.0, report.loop
     assert report.loop["misses"] == 0 and report.loop["skipped_slots"] == 0, report.loop
