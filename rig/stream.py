@@ -99,8 +99,14 @@ def lateness_stats(t_sched_ns: np.ndarray, t_sent_ns: np.ndarray) -> dict:
 
 
 def _sleep_until(deadline_ns: int, clock_ns, sleep, spin_ns: int) -> int:
-    if sleep is timebase.sleep and timebase.clock().lockstep:
-        timebase.sleep_until_ns(deadline_ns)   # a simulated clock wakes us on the instant, and stands still while we spin
+    if timebase.clock().lockstep:
+        # a simulated clock wakes us on the instant, and stands still while we spin: never spin
+        if sleep is timebase.sleep:
+            timebase.sleep_until_ns(deadline_ns)
+        else:
+            left_ns = deadline_ns - clock_ns()
+            if left_ns > 0:
+                sleep(left_ns * 1e-9)
         return clock_ns()
     now = clock_ns()
     if deadline_ns - now > spin_ns:

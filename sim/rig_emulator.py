@@ -76,7 +76,7 @@ class SoftwareRig:
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(2.0)
+            timebase.join(self._thread, 2.0)    # a participant: it must reach its next instant to stop
         for d in self.drives.values():
             d.close()
         self.network.disconnect()

@@ -1,20 +1,25 @@
-"""Fixtures: the example rig, a software rig (emulated drives) and the driver on one virtual bus.
+"""Fixtures: the example rig, a software rig (emulated drives) and the driver on one bus, all on
+one lockstep clock (as the dry run's rig): the test thread, the drives and the driver move with
+that clock, so a loaded host changes how long a test takes, never the instants it measures.
 
-Each test gets its own virtual channel (uuid), so tests never hear each other; every bus,
-thread and notifier is closed in teardown.
+The bus is CAN over unicast UDP on 127.0.0.1 (rig.udp_can: a socket the clock can watch, where
+python-can's virtual bus is a queue); its server relays every frame to every peer, so the monitor
+hears the whole bus. Each test gets its own clock, server and port; every bus, thread and
+notifier is closed in teardown.
 """
 
 from __future__ import annotations
 
 import threading
-import uuid
 
 import can
 import pytest
 
+import timebase
 from rig.bus import CanBus
 from rig.config import BusSettings, default_rig_path, load_rig
 from rig.rig import Rig
+from rig.udp_can import UdpCanBus
 from sim.rig_emulator import SoftwareRig
 
 
@@ -24,17 +29,36 @@ def cfg():
 
 
 @pytest.fixture
-def channel():
-    return f"test-rig-{uuid.uuid4().hex}"
+def clock():
+    """A lockstep clock at real-time pace, the test thread one of its participants."""
+    from timebase.lockstep import session
+    with session(rate=1.0):
+        timebase.enroll("test")
+        try:
+            yield timebase.clock()
+        finally:
+            timebase.leave()
+
+
+@pytest.fixture
+def server(clock):
+    """The bus's server end, where the emulated drives sit."""
+    return UdpCanBus("listen:127.0.0.1:0")
+
+
+@pytest.fixture
+def bus_settings(server):
+    """What a client (the driver, a second driver, the monitor) opens."""
+    return BusSettings("udp", f"127.0.0.1:{server.local_address[1]}")
 
 
 class Monitor(can.Listener):
-    """Every frame on the channel, with the sender's timestamp (time.time() on the virtual bus)."""
+    """Every frame on the bus, with the sender's timestamp (the lockstep clock's time)."""
 
-    def __init__(self, channel: str):
+    def __init__(self, settings: BusSettings):
         self.frames: list[can.Message] = []
         self.lock = threading.Lock()
-        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.bus = UdpCanBus(settings.channel)
         self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
 
     def on_message_received(self, msg):
@@ -46,27 +70,28 @@ class Monitor(can.Listener):
             return list(self.frames)
 
     def close(self):
-        self.notifier.stop()
+        with timebase.released():       # its receive thread waits on the clock
+            self.notifier.stop()
         self.bus.shutdown()
 
 
 @pytest.fixture
-def monitor(channel):
-    m = Monitor(channel)
+def monitor(bus_settings):
+    m = Monitor(bus_settings)
     yield m
     m.close()
 
 
 @pytest.fixture
-def software_rig(cfg, channel):
-    sr = SoftwareRig(cfg, channel).start()
+def software_rig(cfg, server):
+    sr = SoftwareRig(cfg, bus=server).start()
     yield sr
     sr.close()
 
 
 @pytest.fixture
-def rig(cfg, channel, software_rig):
-    r = Rig(cfg, CanBus(BusSettings("virtual", channel)).open())
+def rig(cfg, bus_settings, software_rig):
+    r = Rig(cfg, CanBus(bus_settings).open())
     r.connect()
     yield r
     r.close()

@@ -1,14 +1,14 @@
-"""The driver against the emulated drives over python-can's virtual bus: real CANopen frames.
+"""The driver against the emulated drives: real CANopen frames over CAN-over-UDP, every party
+on one lockstep clock (conftest): a loaded host cannot move the instants these tests measure.
 
-Times of frames come from the virtual bus (the sender's time.time() when it sent the frame),
-read by an independent monitor bus on the same channel.
+Times of frames are the sender's clock time when it sent the frame, read by an independent
+monitor on the same bus.
 """
 
 from __future__ import annotations
 
 import struct
 import threading
-import time
 
 import can
 import numpy as np
@@ -27,6 +27,9 @@ import timebase
 from rig.app import open_rig
 
 RPDO_CW_QUICK_STOP = 0x0002
+# frames are stamped with the clock's time of day (about 1.8e9 s): a difference of two stamps is
+# good to 0.24 us, so "not before the timeout" holds to this
+STAMP_S = 1e-6
 
 
 def _quick_stop_times(frames, node_ids):
@@ -43,12 +46,12 @@ def _quick_stop_times(frames, node_ids):
 def _frames_with_quick_stops(monitor, node_ids, timeout_s: float = 1.0):
     """The monitor's frames once it has heard a quick stop for each node (its notifier thread can
     be a little behind the rig's under load; bounded wait)."""
-    deadline = time.monotonic() + timeout_s
+    deadline = timebase.monotonic() + timeout_s
     while True:
         frames = monitor.snapshot()
-        if set(node_ids) <= set(_quick_stop_times(frames, node_ids)) or time.monotonic() > deadline:
+        if set(node_ids) <= set(_quick_stop_times(frames, node_ids)) or timebase.monotonic() > deadline:
             return frames
-        time.sleep(0.01)
+        timebase.sleep(0.01)
 
 
 def _prepare(rig, prof):
@@ -63,18 +66,26 @@ def lab_profile(cfg):
 
 
 @pytest.fixture
-def timers():
+def timers(clock):
     ts = []
     yield ts
-    for t in ts:
-        t.cancel()
-        t.join(1.0)
+    for stop, t in ts:
+        stop.set()
+        with timebase.released():
+            t.join(5.0)
 
 
 def _after(timers, delay_s, fn):
-    t = threading.Timer(delay_s, fn)
-    timers.append(t)
-    t.start()
+    """``fn()`` after ``delay_s`` of the clock, from a participant thread (at that very instant)."""
+    stop = threading.Event()
+
+    def run():
+        with timebase.participant("test-timer"):
+            if not timebase.wait_event(stop, delay_s):
+                fn()
+    t = threading.Thread(target=run, daemon=True)
+    timers.append((stop, t))
+    timebase.start(t)
 
 
 def test_home_then_move_reaches_target_within_tolerance(cfg, rig, software_rig):
@@ -105,13 +116,13 @@ def test_motion_before_homing_is_refused(rig):
 
 def test_out_of_range_move_is_refused_before_any_frame(cfg, rig, software_rig, monitor):
     rig.home()
-    time.sleep(0.05)
+    timebase.sleep(0.05)
     n0 = len(monitor.snapshot())
     targets_before = [d.model._target for d in software_rig.drives.values()]
     rpdo_before = [d.frames_rpdo for d in software_rig.drives.values()]
     with pytest.raises(RigLimitError, match=r"roll .* beyond deck.roll_max_rad .* by 0.0863 rad"):
         rig.move_to(DeckPose(0.15, 0.35 + 0.0863, 0.0))
-    time.sleep(0.05)
+    timebase.sleep(0.05)
     after = monitor.snapshot()[n0:]
     driver_frames = [m for m in after if 0x201 <= m.arbitration_id <= 0x203 or 0x601 <= m.arbitration_id <= 0x603]
     assert driver_frames == []
@@ -134,12 +145,12 @@ def test_emcy_during_profile_latches_quick_stop_within_one_period(cfg, rig, soft
     T = cfg.timing.control_period_s
     for nid in (1, 2, 3):
         assert nid in qs, f"node {nid} got no quick stop"
-        assert 0.0 <= qs[nid] - emcy[0].timestamp <= T, (nid, qs[nid] - emcy[0].timestamp)
+        assert -STAMP_S <= qs[nid] - emcy[0].timestamp <= T, (nid, qs[nid] - emcy[0].timestamp)
     # no more than the one period's targets already on their way after the EMCY
     late = [m for m in frames if m.arbitration_id in (0x202, 0x203) and m.timestamp > emcy[0].timestamp
             and struct.unpack_from("<H", m.data)[0] == 0x000F]
     assert len(late) <= 2
-    time.sleep(0.3)
+    timebase.sleep(0.3)
     assert software_rig.drives["roll"].model.state == "QUICK STOP ACTIVE"
     assert software_rig.drives["pitch"].model.state == "QUICK STOP ACTIVE"
     assert software_rig.drives["heave"].model.state == "FAULT"
@@ -159,26 +170,26 @@ def test_lost_heartbeat_stops_the_rig_within_two_heartbeat_periods(cfg, rig, sof
     for nid in (1, 3):
         dt = qs[nid] - t_last_hb
         # not before the timeout (no spurious stop), and within two heartbeat periods
-        assert cfg.timing.heartbeat_timeout_s <= dt <= 2 * hb, (nid, dt)
-    time.sleep(0.3)
+        assert cfg.timing.heartbeat_timeout_s - STAMP_S <= dt <= 2 * hb, (nid, dt)
+    timebase.sleep(0.3)
     assert software_rig.drives["heave"].model.state == "QUICK STOP ACTIVE"
 
 
 def test_receive_grace_only_when_every_drive_is_quiet(cfg, rig, software_rig):
     # connected, SYNC runs: every drive reports every control period, so no grace now; seen from
     # 50 ms later (nothing heard from anyone for 5 periods) the heartbeats get one more period
-    time.sleep(0.2)
+    timebase.sleep(0.2)
     now = rig.clock_ns()
     assert rig.receive_grace_s(now) == 0.0
     assert rig.receive_grace_s(now + 50_000_000) == cfg.timing.heartbeat_period_s
     # one drive silent while the others report: no grace, it is that drive
     software_rig.drives["roll"].silent = True
     software_rig.drives["roll"].stop_heartbeat()
-    time.sleep(0.2)
+    timebase.sleep(0.2)
     assert rig.receive_grace_s() == 0.0
-    deadline = time.monotonic() + 2.0
-    while rig.fault is None and time.monotonic() < deadline:
-        time.sleep(0.01)
+    deadline = timebase.monotonic() + 2.0
+    while rig.fault is None and timebase.monotonic() < deadline:
+        timebase.sleep(0.01)
     assert rig.fault is not None and "roll (node 2): heartbeat lost" in rig.fault
 
 
@@ -196,7 +207,7 @@ def test_a_receive_stall_while_streaming_is_not_a_missing_report(cfg, rig, lab_p
     def stall_once(can_id, data, timestamp):
         if armed.is_set() and not stalled.is_set():
             stalled.set()
-            time.sleep(stall_s)
+            timebase.sleep(stall_s)
     rig.bus.network.subscribe(0x181, stall_once)
     _after(timers, 1.0, armed.set)
     res = stream_profile(rig, prof)
@@ -238,7 +249,7 @@ def test_a_drive_that_stops_reporting_stops_the_rig(cfg, lab_profile):
     assert set(qs) == {1, 2}, qs
     for nid in (1, 2):
         # judged once per period: on the first or second period after the timeout
-        assert cfg.timing.status_timeout_s <= qs[nid] - t_unanswered <= cfg.timing.status_timeout_s + 2 * T
+        assert cfg.timing.status_timeout_s - STAMP_S <= qs[nid] - t_unanswered <= cfg.timing.status_timeout_s + 2 * T
 
 
 def test_a_late_loop_slips_then_catches_up_without_bursting_syncs_or_jumping(cfg, rig, monitor, lab_profile):
@@ -253,7 +264,7 @@ def test_a_late_loop_slips_then_catches_up_without_bursting_syncs_or_jumping(cfg
 
     def sleep(s):
         calls["n"] += 1
-        time.sleep(s + (0.045 if calls["n"] == 100 else 0.0))
+        timebase.sleep(s + (0.045 if calls["n"] == 100 else 0.0))
     heard = []
     res = stream_profile(rig, prof, sleep=sleep, on_disturbed=lambda a, b: heard.append((a, b)))
     n = len(prof.t_s)
@@ -295,13 +306,13 @@ def test_a_late_loop_slips_then_catches_up_without_bursting_syncs_or_jumping(cfg
 def test_drives_stop_by_themselves_when_the_ground_station_goes_silent(cfg, rig, software_rig, monitor):
     rig.home()
     rig.bus.stop_gcs_heartbeat()          # as if this process had died (its bus thread with it)
-    time.sleep(cfg.timing.gcs_heartbeat_timeout_s + 0.25)
+    timebase.sleep(cfg.timing.gcs_heartbeat_timeout_s + 0.25)
     frames = monitor.snapshot()
     t_last = max(m.timestamp for m in frames if m.arbitration_id == 0x77F)
     for nid, d in zip((1, 2, 3), software_rig.drives.values()):
         emcy = [m for m in frames if m.arbitration_id == 0x80 + nid and struct.unpack_from("<H", m.data)[0] == 0x8130]
         assert len(emcy) == 1, nid
-        assert cfg.timing.gcs_heartbeat_timeout_s <= emcy[0].timestamp - t_last <= cfg.timing.gcs_heartbeat_timeout_s + 0.05
+        assert cfg.timing.gcs_heartbeat_timeout_s - STAMP_S <= emcy[0].timestamp - t_last <= cfg.timing.gcs_heartbeat_timeout_s + 0.05
         assert d.model.state == "FAULT"
         # the rig set the reaction, not the drive's default (0x605E 0 in its EDS: power off at once):
         # a lost heartbeat is a fault (0x6007 1), and a fault ramps down on the quick-stop deceleration
@@ -313,7 +324,7 @@ def test_a_normal_close_leaves_the_drives_holding(cfg, rig, software_rig):
     rig.home()
     rig.move_to(DeckPose(0.15, 0.05, 0.05))
     rig.close()                           # ends our heartbeat, after switching the drives' consumer off
-    time.sleep(cfg.timing.gcs_heartbeat_timeout_s + 0.2)
+    timebase.sleep(cfg.timing.gcs_heartbeat_timeout_s + 0.2)
     assert {d.model.state for d in software_rig.drives.values()} == {"OPERATION ENABLED"}
 
 
@@ -326,50 +337,52 @@ def test_ctrl_c_in_the_loop_quick_stops_the_rig(rig, software_rig, lab_profile):
         calls["n"] += 1
         if calls["n"] == 120:
             raise KeyboardInterrupt
-        time.sleep(s)
+        timebase.sleep(s)
     with pytest.raises(KeyboardInterrupt) as e:
         stream_profile(rig, prof, sleep=sleep)
     assert rig.fault == "stopped on Ctrl-C"
     part = e.value.stream_result            # what was played so far, for the run's log
     assert not part.completed and part.stop_reason == "stopped on Ctrl-C"
     assert 100 <= len(part.t_sent_ns) < 120 and np.isfinite(part.measured_counts[:-2]).all()
-    time.sleep(0.3)
+    timebase.sleep(0.3)
     assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
 
 
-def test_exception_inside_the_rig_session_stops_it(cfg, channel, software_rig):
+def test_exception_inside_the_rig_session_stops_it(cfg, bus_settings, software_rig):
     with pytest.raises(ZeroDivisionError):
-        with Rig(cfg, CanBus(BusSettings("virtual", channel)).open()) as r:
+        with Rig(cfg, CanBus(bus_settings).open()) as r:
             r.home()
             1 / 0
-    time.sleep(0.2)
+    timebase.sleep(0.2)
     assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
 
 
-def test_a_stop_from_another_terminal_latches_the_rig(cfg, channel, rig, software_rig):
+def test_a_stop_from_another_terminal_latches_the_rig(cfg, bus_settings, rig, software_rig):
     """`rig stop` run elsewhere quick-stops the drives over SDO: the streaming side must latch, or
     its next command would enable the drives again."""
     from rig.app import _probe
     rig.home()
-    other = CanBus(BusSettings("virtual", channel)).open()
+    other = CanBus(bus_settings).open()
     try:
         statuses = _probe(cfg, other, quick_stop=True)
     finally:
         other.close()
     assert [s.state for s in statuses] == ["QUICK STOP ACTIVE"] * 3
-    deadline = time.monotonic() + 1.0
-    while rig.fault is None and time.monotonic() < deadline:
-        time.sleep(0.01)
+    deadline = timebase.monotonic() + 1.0
+    while rig.fault is None and timebase.monotonic() < deadline:
+        timebase.sleep(0.01)
     assert rig.fault is not None and "left OPERATION ENABLED without our command" in rig.fault
-    time.sleep(0.3)
+    timebase.sleep(0.3)
     assert {d.model.state for d in software_rig.drives.values()} == {"QUICK STOP ACTIVE"}
 
 
 def test_error_frame_latches_a_stop(rig, monitor):
-    monitor.bus.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, is_extended_id=True, data=b"\0" * 8))
-    deadline = time.monotonic() + 1.0
-    while rig.fault is None and time.monotonic() < deadline:
-        time.sleep(0.01)
+    # an error frame as python-can carries it: the flag, and the error class in the id (4: the
+    # controller's problems; socketcan's raw CAN_ERR_FLAG bit is not part of it)
+    monitor.bus.send(can.Message(is_error_frame=True, arbitration_id=0x00000004, is_extended_id=True, data=b"\0" * 8))
+    deadline = timebase.monotonic() + 1.0
+    while rig.fault is None and timebase.monotonic() < deadline:
+        timebase.sleep(0.01)
     assert rig.fault is not None and "CAN error frame" in rig.fault
     with pytest.raises(RigError, match="rig stopped: CAN error frame"):
         rig.move_to(DeckPose(0.15, 0.0, 0.0))
