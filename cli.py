@@ -459,7 +459,7 @@ def _mocap_table(snap, now_ns: int, title: str):
 
     from rich.table import Table
 
-    from gcs.frames import quat_to_euler
+    from frames import quat_to_euler
     t = Table(title=title)
     for col in ("body (id)", "tracked", "x, y, z m", "roll, pitch, yaw deg", "age ms", "dropouts"):
         t.add_column(col, justify="right")

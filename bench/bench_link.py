@@ -30,7 +30,7 @@ def _vehicle_process(url: str, stop, out):
 
 
 def one_run(seconds: float) -> dict:
-    from gcs import frames
+    import frames
     from gcs.link import VehicleLink
     from gcs.loop import period_stats, run_deadline_loop
 

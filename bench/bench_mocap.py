@@ -35,7 +35,7 @@ BODIES = (EmulatedBody("deck", 1), EmulatedBody("vehicle", 2))
 
 
 def _vehicle(t_s):
-    from gcs.frames import euler_to_quat
+    from frames import euler_to_quat
     return {"vehicle": (np.array([math.cos(t_s), math.sin(t_s), 1.0]), euler_to_quat([0.1, 0.0, t_s]))}
 
 

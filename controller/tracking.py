@@ -20,7 +20,7 @@ import numpy as np
 from controller.lqr import LqrWeights, TranslationalLqr, design_translational_lqr
 from controller.model import G_MPS2, ThrustModel
 from controller.mrac import MracDesign, MracParams, MracState, design_mrac, mrac_output, mrac_update, regressor
-from gcs.frames import euler_to_matrix, matrix_to_quat, quat_multiply, quat_to_matrix, rotvec_to_quat
+from frames import euler_to_matrix, matrix_to_quat, quat_multiply, quat_to_matrix, rotvec_to_quat
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ class AttitudeSetpoint:
 
     def to_ned_frd(self) -> tuple[np.ndarray, np.ndarray, float]:
         """(q_ned_frd, body_rate_frd_radps, thrust 0..1): the fields of SET_ATTITUDE_TARGET."""
-        from gcs.frames import flu_to_frd, q_enu_flu_to_q_ned_frd
+        from frames import flu_to_frd, q_enu_flu_to_q_ned_frd
         return q_enu_flu_to_q_ned_frd(self.q_world_body), flu_to_frd(self.body_rate_radps), float(self.thrust_normalized)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from flightlog import topics as T
 from flightlog.series import FlightData, PlanRecord, PoseSeries, RigSeries, SetpointSeries
-from gcs.frames import quat_to_matrix, rotation_angle_between
+from frames import quat_to_matrix, rotation_angle_between
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from gcs.frames import euler_to_matrix
+from frames import euler_to_matrix
 from planner.platform import platform_state
 
 VEHICLE_BAR_M = 0.2

@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 from flightlog import topics as T  # noqa: E402
 from flightlog.metrics import active_plan_reference  # noqa: E402
 from flightlog.series import FlightData  # noqa: E402
-from gcs.frames import quat_to_euler  # noqa: E402
+from frames import quat_to_euler  # noqa: E402
 
 _EVENT_COLOURS = {T.EVENT_TOUCHDOWN: "tab:green", T.EVENT_FAILSAFE: "tab:red", T.EVENT_REPLAN: "tab:purple",
                   T.EVENT_OUTCOME: "black"}

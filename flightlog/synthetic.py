@@ -25,7 +25,7 @@ import numpy as np
 
 from flightlog import topics as T
 from flightlog.recorder import Recorder, RecorderSettings
-from gcs.frames import euler_to_quat, matrix_to_quat, q_enu_flu_to_q_ned_frd
+from frames import euler_to_quat, matrix_to_quat, q_enu_flu_to_q_ned_frd
 from planner.platform import platform_state
 from planner.scenario import PlatformMotion, SineTerm
 from planner.trajectory import Trajectory
@@ -131,7 +131,7 @@ def write_synthetic_flight(log_dir: str | Path, *, seed: int = 0, name: str = "s
     N = 185
     ts = np.linspace(0.0, t_f_s, N)
     P, V, Acc = poly_eval(c, ts), poly_eval(c, ts, 1), poly_eval(c, ts, 2)
-    from gcs.frames import quat_to_euler
+    from frames import quat_to_euler
     eul = np.array([quat_to_euler(attitude_from_acceleration(a)) for a in Acc])
     mass = 0.71
     thrust = mass * np.linalg.norm(Acc + [0, 0, G], axis=1)

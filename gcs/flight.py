@@ -28,7 +28,7 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
                                  make_controller, model_error_m, predict_measurement, press_into_deck,
                                  step as controller_step, touchdown_tilt_feedback)
 from flightlog.topics import plan_record
-from gcs import frames
+import frames
 from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, clamp_reference, climb_away_target,
                               deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
                               pull_in_lead_s, replan_approach_share, resting_touchdown, settle_thrust_scale,

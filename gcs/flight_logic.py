@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from controller.tracking import Reference, TrajectorySampler
-from gcs.frames import quat_multiply, quat_to_matrix, rotvec_to_quat
+from frames import quat_multiply, quat_to_matrix, rotvec_to_quat
 from planner.scenario import Approach, StartState
 
 # What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop

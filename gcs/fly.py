@@ -232,7 +232,7 @@ def _forward_mocap(link, mocap, body: str, seconds: float, rate_hz: float = 50.0
     """ODOMETRY of ``body``'s mocap pose to the autopilot at ``rate_hz`` for ``seconds`` (what the
     flight loop forwards once it runs); the velocity zero: the vehicle stands on the ground."""
     import numpy as np
-    from gcs import frames
+    import frames
     for _ in range(int(seconds * rate_hz) + 1):
         st = mocap.snapshot().body(body)
         if st is not None and st.last_tracked is not None:

@@ -37,7 +37,7 @@ import timebase
 os.environ.setdefault("MAVLINK20", "1")   # before pymavlink is imported anywhere: MAVLink 2 framing
 from pymavlink import mavutil  # noqa: E402
 
-from gcs import frames  # noqa: E402
+import frames  # noqa: E402
 
 if getattr(mavutil, "current_dialect", None) != "ardupilotmega" or "v20" not in mavutil.mavlink.__name__:
     mavutil.set_dialect("ardupilotmega")   # a superset of common, with Copter's enums

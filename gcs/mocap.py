@@ -7,8 +7,8 @@ NAT_KEEPALIVE. Multicast (lab networks only): frames arrive on the data port of 
 
 Every datagram goes through :meth:`MocapClient.handle_datagram`, which never raises: malformed,
 truncated and unknown packets are counted and dropped. Poses are converted from Motive's frame
-into the world frame (ENU) by :func:`gcs.frames.motive_to_world` with the lab's
-:class:`gcs.frames.MotiveAxes`.
+into the world frame (ENU) by :func:`gcs.natnet.motive_to_world` with the lab's
+:class:`gcs.natnet.MotiveAxes`.
 
 What others read (never blocks): :meth:`MocapClient.snapshot` returns the immutable
 :class:`MocapSnapshot` published after each frame (an attribute swap, no lock): per rigid body
@@ -31,7 +31,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from gcs import natnet as nn
-from gcs.frames import MotiveAxes, motive_to_world_fast
+from gcs.natnet import MotiveAxes, motive_to_world_fast
 import timebase
 
 
@@ -629,7 +629,7 @@ def collect_and_estimate(config: MocapConfig, body: str, window_s: float, timeou
     Returns (MotionEstimate or NotEnoughData, PoseHistory). Raises MocapError if no server answers
     or ``body`` never shows up.
     """
-    from gcs.frames import quat_to_euler
+    from frames import quat_to_euler
     from gcs.motion_estimator import EstimatorConfig, estimate_motion
 
     timeout_s = window_s + 5.0 if timeout_s is None else timeout_s

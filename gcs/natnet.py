@@ -8,9 +8,10 @@ layouts written and read here are NatNet 3.0, 4.0 and 4.1:
   type of the model definitions, the asset list (after skeletons), and a precision timestamp
   (``uint32`` seconds, ``uint32`` fraction) in the frame suffix.
 
-Positions are in Motive's frame (metres, y up by default; see :mod:`gcs.frames` for the world
-frame). On the wire a quaternion is ``(qx, qy, qz, qw)``; every quaternion in this module's
-dataclasses is scalar-first ``(w, x, y, z)`` as everywhere in the project.
+Positions are in Motive's frame (metres, y up by default; see :mod:`frames` for the world
+frame, and :class:`MotiveAxes` at the end of this module for the per-lab mapping into it). On the
+wire a quaternion is ``(qx, qy, qz, qw)``; every quaternion in this module's dataclasses is
+scalar-first ``(w, x, y, z)`` as everywhere in the project.
 
 Anything that does not parse raises :class:`MalformedPacket` (truncated, inconsistent sizes,
 impossible counts, bad strings); an unknown message id raises :class:`UnknownMessage`. Counts
@@ -22,6 +23,10 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
+
+import numpy as np
+
+from frames import matrix_to_quat, quat_to_matrix
 
 # message ids (NatNet SDK names)
 NAT_CONNECT = 0
@@ -575,3 +580,64 @@ def encode_response(value: int | str) -> bytes:
     if isinstance(value, int):
         return encode_message(NAT_RESPONSE, _I32.pack(value))
     return encode_message(NAT_RESPONSE, value.encode("utf-8") + b"\x00")
+
+
+# ---------------------------------------------------------------- Motive -> world
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass(frozen=True)
+class MotiveAxes:
+    """Which Motive axis each world axis is, e.g. ``("x", "-z", "y")`` for Motive's default y-up.
+
+    Motive streams a right-handed frame with y up by default; with "Up axis: Z" in its streaming
+    settings it is already z up: ``("x", "y", "z")``.
+    """
+
+    world_x: str = "x"
+    world_y: str = "-z"
+    world_z: str = "y"
+
+    def matrix(self) -> np.ndarray:
+        """M such that v_world = M @ v_motive; raises ValueError if not a proper rotation."""
+        M = np.zeros((3, 3))
+        for row, spec in enumerate((self.world_x, self.world_y, self.world_z)):
+            spec = spec.strip().lower()
+            sign = -1.0 if spec.startswith("-") else 1.0
+            axis = spec.lstrip("+-")
+            if axis not in _AXES:
+                raise ValueError(f"motive axis {spec!r}: expected one of x, y, z with an optional sign")
+            M[row, _AXES[axis]] = sign
+        if not np.isclose(np.linalg.det(M), 1.0):
+            raise ValueError(f"motive axes {self}: expected a right-handed mapping (det +1)")
+        return M
+
+
+def motive_to_world(p_motive_m, q_motive, axes: MotiveAxes = MotiveAxes()):
+    """Position (m) and quaternion (w, x, y, z) of a rigid body from Motive into world ENU.
+
+    The rigid body's own frame is assumed to have been created in Motive with the same axis
+    convention, so the body frame is mapped by the same matrix (R_world = M R_motive M^T).
+    """
+    M = axes.matrix()
+    p_world = M @ np.asarray(p_motive_m, dtype=float)
+    R_world = M @ quat_to_matrix(q_motive) @ M.T
+    return p_world, matrix_to_quat(R_world)
+
+
+def motive_to_world_fast(M: np.ndarray, p_motive_m, q_motive):
+    """:func:`motive_to_world` with ``M = MotiveAxes.matrix()`` computed once (the mocap reader's
+    hot path). Conjugating by a proper rotation M turns the rotation axis by M, so the
+    quaternion is (w, M @ (x, y, z)); returned unit-norm with w >= 0 like :func:`matrix_to_quat`."""
+    q = np.asarray(q_motive, dtype=float)
+    q = np.concatenate(([q[0]], M @ q[1:])) / np.linalg.norm(q)
+    return M @ np.asarray(p_motive_m, dtype=float), (-q if q[0] < 0.0 else q)
+
+
+def world_to_motive(p_world_m, q_world_body, axes: MotiveAxes = MotiveAxes()):
+    """Inverse of :func:`motive_to_world`: a world ENU pose as Motive would stream it (the emulator)."""
+    M = axes.matrix()
+    p_motive = M.T @ np.asarray(p_world_m, dtype=float)
+    R_motive = M.T @ quat_to_matrix(q_world_body) @ M
+    return p_motive, matrix_to_quat(R_motive)

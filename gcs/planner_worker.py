@@ -292,7 +292,7 @@ def _estimate_serve(requests, answers, joined, parent_pid: int, config) -> None:
     _exit_with_parent(parent_pid)
     _background()
     import numpy as np
-    from gcs.frames import quat_to_euler
+    from frames import quat_to_euler
     from gcs.motion_estimator import estimate_motion
     timebase.enroll("estimator")
     joined.set()

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs import frames
+import frames
 from gcs.link import LinkError
 
 PX4_OF_LOSS_T_MAX_S = 1.0

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcs.frames import quat_to_euler
+from frames import quat_to_euler
 from planner.check import PlanCheck, check_plan
 from planner.guess import Guess, bends_round_obstacles, default_guesses, polynomial_guess, random_guess
 from planner.nlp import LandingNlp, NlpKey, NlpSolution, SolverOptions, approach_first_sample

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.frames import euler_to_matrix, rotation_angle_between
+from frames import euler_to_matrix, rotation_angle_between
 from planner.nlp import APPROACH_ROUNDING_M, approach_first_sample
 from planner.platform import platform_state
 from planner.scenario import G_MPS2, Scenario

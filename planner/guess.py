@@ -18,7 +18,7 @@ from numpy.polynomial import Polynomial
 from planner.flatness import euler_from_flat
 from planner.platform import platform_state
 from planner.scenario import G_MPS2, Approach, Obstacle, PlatformMotion, StartState, Vehicle
-from gcs.frames import euler_to_matrix
+from frames import euler_to_matrix
 
 
 @dataclass(frozen=True)

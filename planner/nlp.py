@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from gcs.frames import euler_to_quat, matrix_to_quat, quat_multiply
+from frames import euler_to_quat, matrix_to_quat, quat_multiply
 from planner.flatness import allocation_matrix, torque_from_rates
 from planner.platform import platform_state_generic
 from planner.scenario import (G_MPS2, PLATFORM_DOFS, Approach, Obstacle, PlatformMotion, StartState,

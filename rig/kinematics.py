@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.frames import euler_to_matrix, matrix_to_quat
+from frames import euler_to_matrix, matrix_to_quat
 from rig.config import RigConfig, ServoLinkage
 
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.frames import quat_multiply
+from frames import quat_multiply
 from sim.vehicle import VehicleParams, allocation_matrix
 
 

@@ -35,7 +35,7 @@ MAVLink 2 signing: ``EndpointConfig(signing_key=<32 bytes>)`` signs what the veh
 refuses unsigned or wrongly signed messages.
 
 Frames: the physics are world ENU / body FLU; everything on the wire is NED / FRD, converted with
-:mod:`gcs.frames` only.
+:mod:`frames` only.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs import frames
+import frames
 from sim.autopilot import (AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step,
                            scenario_autopilot_params)
 from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, landed_state,

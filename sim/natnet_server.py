@@ -10,7 +10,7 @@ layout, and anything it does not know with NAT_UNRECOGNIZED_REQUEST.
 The pose source is a callable ``t_s -> {name: (p_world_m, q_world_body)}`` in the project's
 world frame (ENU, quaternion w, x, y, z); ``t_s`` is seconds on the emulator's clock since
 :attr:`NatNetEmulator.time_origin_s`. A body missing from the mapping is sent untracked. Poses
-are converted into Motive's frame (y up by default) by :func:`gcs.frames.world_to_motive`.
+are converted into Motive's frame (y up by default) by :func:`gcs.natnet.world_to_motive`.
 
 Noise, latency (the pose streamed at t is the source's pose at t - latency), whole-frame drops,
 random and scheduled tracking losses and the NatNet version are configurable. Multicast exists
@@ -28,8 +28,9 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from frames import euler_to_matrix, euler_to_quat, matrix_to_quat, quat_to_matrix
 from gcs import natnet as nn
-from gcs.frames import MotiveAxes, euler_to_matrix, euler_to_quat, matrix_to_quat, quat_to_matrix, world_to_motive
+from gcs.natnet import MotiveAxes, world_to_motive
 import timebase
 
 PoseSource = Callable[[float], Mapping[str, tuple]]

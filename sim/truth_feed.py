@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs.frames import quat_multiply, rotvec_to_quat
+from frames import quat_multiply, rotvec_to_quat
 
 MAGIC = b"TRU1"
 _HEAD = struct.Struct("<4sB")

@@ -30,7 +30,7 @@ import numpy as np
 
 # The rotor layout and allocation are the planner's: one definition for planner, vehicle and mixer.
 from planner.flatness import ROTOR_SPIN as _ROTOR_SPIN, ROTOR_XY as _ROTOR_XY, allocation_matrix  # noqa: F401
-from gcs.frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, matrix_to_quat, rotation_angle_between
+from frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, matrix_to_quat, rotation_angle_between
 
 G_MPS2 = 9.81
 E3 = np.array([0.0, 0.0, 1.0])

@@ -19,7 +19,7 @@ import numpy as np
 from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference, predict_measurement,
                                  TrajectorySampler, press_into_deck, step as controller_step,
                                  touchdown_tilt_feedback)
-from gcs.frames import matrix_to_euler
+from frames import matrix_to_euler
 from planner.platform import platform_state
 from planner.trajectory import Trajectory
 from sim.autopilot import AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step
@@ -72,7 +72,7 @@ def polynomial_landing_trajectory(scenario, t_f_s: float, n: int = 200) -> Traje
     the deck's vertical acceleration, so the attitude matches the deck's tilt at touchdown.
     """
     st = platform_state(scenario.platform, t_f_s)
-    from gcs.frames import euler_to_matrix
+    from frames import euler_to_matrix
     nrm = euler_to_matrix(st.euler_rad)[:, 2]
     c = (G + st.acceleration_mps2[2]) / nrm[2]
     a_f = c * nrm - np.array([0.0, 0.0, G])
@@ -109,7 +109,7 @@ class FlightResult:
 
 
 def _deck_reference(scenario, t_s: float) -> Reference:
-    from gcs.frames import euler_to_matrix
+    from frames import euler_to_matrix
     st = platform_state(scenario.platform, t_s)
     return deck_following_reference(st.position_m, st.velocity_mps, st.acceleration_mps2,
                                     euler_to_matrix(st.euler_rad), st.body_rate_radps, float(st.euler_rad[2]))
@@ -177,7 +177,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     sq, cnt, emax = 0.0, 0, 0.0
     k = -n_hover
     sampler = TrajectorySampler(traj)
-    from gcs.frames import euler_to_matrix
+    from frames import euler_to_matrix
     n_deck = euler_to_matrix(platform_state(scenario.platform, traj.t_f_s).euler_rad)[:, 2]
     history: list[VehicleState] = []
     rng = np.random.default_rng(seed)

@@ -55,7 +55,8 @@ from typing import Mapping
 
 import numpy as np
 
-from gcs.frames import MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
+from frames import euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
+from gcs.natnet import MotiveAxes
 from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
 from sim.natnet_server import EmulatedBody, EmulatorConfig
 from sim.truth_feed import TruthReceiver, TruthSender, carried

@@ -9,7 +9,7 @@ import pytest
 
 from controller.lqr import LqrWeights, design_translational_lqr, lqr_gain
 from controller.model import ThrustModel, hover_linear_model, translational_model
-from gcs.frames import body_rates_to_euler_rates, euler_to_matrix
+from frames import body_rates_to_euler_rates, euler_to_matrix
 
 G = 9.81
 

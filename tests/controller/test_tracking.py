@@ -10,7 +10,7 @@ import pytest
 
 from controller.model import ThrustModel
 from controller.tracking import (Reference, VehicleMeasurement, attitude_from_thrust_direction, make_controller, step)
-from gcs.frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, rotation_angle_between
+from frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, rotation_angle_between
 from planner.scenario import load_scenario, scenarios_dir
 
 G = 9.81
@@ -192,7 +192,7 @@ def test_deck_following_reference_thrusts_along_the_deck_normal(vehicle):
 
 
 def test_setpoint_in_mavlink_frames(vehicle):
-    from gcs.frames import R_enu_flu_to_R_ned_frd
+    from frames import R_enu_flu_to_R_ned_frd
     c = make_controller(vehicle, use_mrac=False)
     ref = Reference(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.3, np.array([0.1, 0.2, 0.3]))
     _, sp = step(c, ref, VehicleMeasurement(np.array([0.0, 0.0, 1.0]), np.zeros(3)), 0.01)
@@ -223,7 +223,7 @@ def test_sampler_agrees_with_trajectory_sample():
 
 def test_rate_command_closes_the_attitude_loop(vehicle):
     from controller.tracking import attitude_error_rates
-    from gcs.frames import euler_to_quat
+    from frames import euler_to_quat
     q = euler_to_quat((0.0, 0.0, 0.0))
     w = attitude_error_rates(q, euler_to_quat((0.05, 0.0, 0.0)), (10.0, 10.0, 2.8))
     np.testing.assert_allclose(w, [10.0 * 0.05, 0.0, 0.0], rtol=1e-3)
@@ -238,7 +238,7 @@ def test_rate_command_closes_the_attitude_loop(vehicle):
 def test_rate_feedforward_is_passed_in_the_vehicles_body_frame(vehicle):
     """The plan's body rates are about the plan's axes; a vehicle yawed 90 deg away from the plan
     gets the same angular velocity about its own axes (world x = its -y)."""
-    from gcs.frames import euler_to_quat
+    from frames import euler_to_quat
     c = make_controller(vehicle, use_mrac=False)
     ref = Reference(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 0.0, np.array([1.0, 0.0, 0.0]),
                     np.zeros(3))
@@ -253,7 +253,7 @@ def test_descent_reference_is_consistent_over_a_tilted_deck():
     """Above a deck tilted 0.6 rad: h along its normal, sinking relative to it, and the deck centre's
     own acceleration (a thrust along the normal would push the vehicle sideways off the deck)."""
     from controller.tracking import descent_reference
-    from gcs.frames import euler_to_matrix
+    from frames import euler_to_matrix
     R = euler_to_matrix((0.6, 0.0, 0.0))
     n = R[:, 2]
     ref = descent_reference([1.0, 1.0, -0.5], [0.0, 0.0, 0.8], [0.0, 0.0, -0.3], R, [0.4, 0.0, 0.0], 0.2, 0.05, 0.1)

@@ -17,7 +17,7 @@ from flightlog import topics as T
 from flightlog.recorder import Recorder
 from flightlog.review import review_run
 from flightlog.synthetic import SimClock
-from gcs.frames import euler_to_quat
+from frames import euler_to_quat
 from planner.platform import platform_state
 from planner.scenario import load_scenario, scenarios_dir
 

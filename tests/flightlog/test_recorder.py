@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from flightlog import topics as T
 from flightlog.reader import read_candump, read_run, read_tlog_records
 from flightlog.recorder import Recorder, RecorderSettings
-from gcs.frames import euler_to_quat, quat_to_matrix, rotation_angle_between
+from frames import euler_to_quat, quat_to_matrix, rotation_angle_between
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -10,7 +10,7 @@ from gcs.flight_logic import (ACTIONS, FailsafeLimits, Health, body_rates_from_q
                               deck_contact, DeckContact, failsafe_cause, frame_contact, height_rate_mps,
                               min_jerk_reference, resting_touchdown, outside_rig_disturbances, settle_thrust_scale,
                               velocity_from_poses)
-from gcs.frames import euler_to_quat, quat_to_matrix, rotation_angle_between
+from frames import euler_to_quat, quat_to_matrix, rotation_angle_between
 
 LIM = FailsafeLimits()
 

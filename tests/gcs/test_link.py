@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from gcs import frames
+import frames
 from gcs.link import (LinkError, M, VehicleLink, decode_param_value, encode_param_value, load_signing_key,
                       parse_link_url, px4_mode_name)
 from sim.mavlink_vehicle import APM_MODES, EndpointConfig, run_sim_vehicle

@@ -8,8 +8,9 @@ import time
 import numpy as np
 import pytest
 
+from frames import euler_to_quat, quat_to_matrix, rotation_angle_between
 from gcs import natnet as nn
-from gcs.frames import MotiveAxes, euler_to_quat, motive_to_world, motive_to_world_fast, quat_to_matrix, rotation_angle_between
+from gcs.natnet import MotiveAxes, motive_to_world, motive_to_world_fast
 from gcs.mocap import (MocapClient, MocapConfig, MocapConfigError, MocapError, MocapSnapshot, load_mocap_config,
                       mocap_config_from_dict)
 from planner.platform import platform_pose_series
@@ -183,7 +184,7 @@ def test_motive_y_up_maps_to_world_z_up():
 
 @pytest.mark.parametrize("axes", [MotiveAxes(), MotiveAxes("x", "y", "z"), MotiveAxes("-z", "-x", "y"), MotiveAxes("y", "-x", "z")])
 def test_fast_conversion_equals_the_matrix_one(axes):
-    """The reader's quaternion shortcut gives the same pose as frames.motive_to_world."""
+    """The reader's quaternion shortcut gives the same pose as natnet.motive_to_world."""
     rng = np.random.default_rng(1)
     for _ in range(20):
         p, q = rng.normal(size=3), rng.normal(size=4)

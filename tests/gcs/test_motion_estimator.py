@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from gcs.frames import euler_rates_to_body_rates, quat_to_euler
+from frames import euler_rates_to_body_rates, quat_to_euler
 from gcs.mocap import MocapClient, MocapConfig
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, estimate_motion, predict, with_structure
 from planner.platform import platform_pose_series, platform_state

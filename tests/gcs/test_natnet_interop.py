@@ -10,7 +10,8 @@ import pytest
 from natnet import NatNetClient
 from natnet.version import Version
 
-from gcs.frames import euler_to_quat, motive_to_world, quat_to_matrix, rotation_angle_between
+from frames import euler_to_quat, quat_to_matrix, rotation_angle_between
+from gcs.natnet import motive_to_world
 from gcs.mocap import MocapClient, MocapConfig
 from planner.platform import platform_pose_series
 from planner.scenario import load_scenario, scenarios_dir

@@ -124,7 +124,7 @@ def test_the_battery_floor():
 def _pose(yaw_deg, p=(0.5, -0.2, 0.1)):
     """A level body at ``p`` (world ENU) headed ``yaw_deg`` (from world x towards y), as mocap and as
     the autopilot reports it (world NED, q_ned_frd)."""
-    from gcs import frames
+    import frames
     q = frames.euler_to_quat([0.0, 0.0, math.radians(yaw_deg)])
     return np.array(p), q, frames.enu_to_ned(np.array(p)), frames.q_enu_flu_to_q_ned_frd(q)
 

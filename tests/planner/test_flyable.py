@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.frames import euler_to_matrix
+from frames import euler_to_matrix
 from planner.api import plan
 from planner.flatness import allocation_matrix
 from planner.flyable import FlightEnvelope, flyable

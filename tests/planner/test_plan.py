@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.frames import euler_to_matrix, rotation_angle_between
+from frames import euler_to_matrix, rotation_angle_between
 from planner.api import Replanner, plan
 from planner.platform import platform_state
 from planner.scenario import G_MPS2, PlatformMotion, StartState

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.frames import euler_to_matrix, quat_to_matrix, rotation_angle_between
+from frames import euler_to_matrix, quat_to_matrix, rotation_angle_between
 from rig.kinematics import (DeckPose, UnreachableError, deck_rotation, deck_world_pose, forward_kinematics,
                             inverse_kinematics, pose_to_counts, counts_to_pose)
 

@@ -14,7 +14,7 @@ import can
 import numpy as np
 import pytest
 
-from gcs.frames import rotation_angle_between
+from frames import rotation_angle_between
 from planner.scenario import load_scenario, scenarios_dir
 from rig.bus import CanBus, RigBusError
 from rig.config import BusSettings

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from gcs import frames
+import frames
 from sim.mavlink_vehicle import (EndpointConfig, PX4_MAIN, SimVehicleError, mavlink2, open_connection, px4_mode_name,
                                  run_sim_vehicle)
 

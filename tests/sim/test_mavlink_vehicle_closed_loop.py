@@ -1,5 +1,5 @@
 """The controller flying the software vehicle over real MAVLink on 127.0.0.1: telemetry in NED,
-SET_ATTITUDE_TARGET out, every frame conversion through gcs.frames, as the flight program will."""
+SET_ATTITUDE_TARGET out, every frame conversion through frames, as the flight program will."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from controller.tracking import Reference, VehicleMeasurement, make_controller, step
-from gcs import frames
+import frames
 from planner.scenario import load_scenario, scenarios_dir
 from sim.mavlink_vehicle import EndpointConfig, PX4_MAIN, run_sim_vehicle
 from tests.sim.test_mavlink_vehicle import Client, M

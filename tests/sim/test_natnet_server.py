@@ -8,8 +8,9 @@ import socket
 import numpy as np
 import pytest
 
+from frames import euler_to_quat, quat_to_matrix, rotation_angle_between
 from gcs import natnet as nn
-from gcs.frames import MotiveAxes, euler_to_quat, motive_to_world, quat_to_matrix, rotation_angle_between
+from gcs.natnet import MotiveAxes, motive_to_world
 from sim.natnet_server import EmulatedBody, EmulatorConfig, NatNetEmulator
 
 

@@ -7,7 +7,7 @@ import uuid
 import numpy as np
 import pytest
 
-from gcs.frames import quat_to_matrix, rotation_angle_between
+from frames import quat_to_matrix, rotation_angle_between
 from rig.config import default_rig_path, load_rig
 from rig.kinematics import DeckPose, inverse_kinematics
 from sim.rig_emulator import SoftwareRig
@@ -35,7 +35,7 @@ def test_software_rig_pose_is_fk_of_its_axes(sr):
     p, qwd = sr.deck_world_pose()
     np.testing.assert_allclose(p, np.array(cfg.world_position_m) + [0, 0, 0.16 - cfg.neutral_heave_m], atol=1e-12)
     R = quat_to_matrix(qwd)
-    from gcs.frames import euler_to_matrix
+    from frames import euler_to_matrix
     assert rotation_angle_between(R, euler_to_matrix([0.2, -0.1, 0.0])) < 1e-9
 
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.frames import euler_to_matrix, quat_to_matrix, rotation_angle_between
+from frames import euler_to_matrix, quat_to_matrix, rotation_angle_between
 from planner.scenario import PlatformMotion, SineTerm
 from sim.autopilot import autopilot_params_for, throttle_of_thrust
 from sim.vehicle import (RotorParams, Surfaces, VehicleParams, VehicleState, Wind, hover_state, landed_state,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.frames import euler_to_matrix, euler_to_quat, quat_to_matrix, rotation_angle_between
+from frames import euler_to_matrix, euler_to_quat, quat_to_matrix, rotation_angle_between
 from sim.autopilot import (AttitudeCommand, AutopilotState, autopilot_params_for, autopilot_step, mix,
                            scenario_autopilot_params)
 from sim.vehicle import RotorParams, VehicleParams, hover_state, step

@@ -20,7 +20,7 @@ def lab():
 
 
 def test_polynomial_plan_ends_on_the_deck_with_its_attitude(lab):
-    from gcs.frames import euler_to_matrix, rotation_angle_between
+    from frames import euler_to_matrix, rotation_angle_between
     from planner.platform import platform_state
     sc, traj = lab
     st = platform_state(sc.platform, traj.t_f_s)

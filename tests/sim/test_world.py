@@ -22,7 +22,7 @@ import pytest
 
 import timebase
 
-from gcs import frames
+import frames
 from gcs.mocap import MocapClient, MocapConfig
 from planner.scenario import load_scenario, scenarios_dir
 from rig.app import open_rig, plan_scenario

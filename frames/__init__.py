@@ -1,4 +1,4 @@
-"""The one module that converts between frames and rotation representations.
+"""The one module that converts between the project's frames, MAVLink's and rotation representations.
 
 Frames used in the project:
 
@@ -6,20 +6,21 @@ Frames used in the project:
   Scenarios, the planner, the controller, the software vehicle's physics and the logs use it.
 * ``body``  -- FLU (x forward, y left, z up, thrust along +z), the paper's body frame.
 * ``ned`` / ``frd`` -- what MAVLink speaks for world and body (PX4, ArduPilot).
-* ``motive`` -- OptiTrack Motive's streaming frame, y up by default; the axis mapping into the
-  world frame is configurable per lab (:class:`MotiveAxes`).
+
+OptiTrack Motive's streaming frame (y up by default, its axis mapping configurable per lab) is
+NatNet's and converted there: :class:`gcs.natnet.MotiveAxes`.
 
 Quaternions are scalar-first ``(w, x, y, z)`` everywhere, as MAVLink has them, and a
 quaternion ``q_a_b`` rotates vectors from frame b into frame a (``v_a = R(q_a_b) v_b``).
 Euler angles are roll, pitch, yaw in Z-Y-X order (the paper's eq. 2): ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
 
-Pure numpy, no I/O: every package may import this module.
+Pure numpy, no I/O, and it imports none of the project's rooms: the bottom layer, beside
+:mod:`timebase`, that every room may import (docs/layers.md).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -187,64 +188,3 @@ def q_enu_flu_to_q_ned_frd(q_enu_flu) -> np.ndarray:
 
 def q_ned_frd_to_q_enu_flu(q_ned_frd) -> np.ndarray:
     return matrix_to_quat(R_ned_frd_to_R_enu_flu(quat_to_matrix(q_ned_frd)))
-
-
-# ---------------------------------------------------------------- Motive -> world
-
-_AXES = {"x": 0, "y": 1, "z": 2}
-
-
-@dataclass(frozen=True)
-class MotiveAxes:
-    """Which Motive axis each world axis is, e.g. ``("x", "-z", "y")`` for Motive's default y-up.
-
-    Motive streams a right-handed frame with y up by default; with "Up axis: Z" in its streaming
-    settings it is already z up: ``("x", "y", "z")``.
-    """
-
-    world_x: str = "x"
-    world_y: str = "-z"
-    world_z: str = "y"
-
-    def matrix(self) -> np.ndarray:
-        """M such that v_world = M @ v_motive; raises ValueError if not a proper rotation."""
-        M = np.zeros((3, 3))
-        for row, spec in enumerate((self.world_x, self.world_y, self.world_z)):
-            spec = spec.strip().lower()
-            sign = -1.0 if spec.startswith("-") else 1.0
-            axis = spec.lstrip("+-")
-            if axis not in _AXES:
-                raise ValueError(f"motive axis {spec!r}: expected one of x, y, z with an optional sign")
-            M[row, _AXES[axis]] = sign
-        if not np.isclose(np.linalg.det(M), 1.0):
-            raise ValueError(f"motive axes {self}: expected a right-handed mapping (det +1)")
-        return M
-
-
-def motive_to_world(p_motive_m, q_motive, axes: MotiveAxes = MotiveAxes()):
-    """Position (m) and quaternion (w, x, y, z) of a rigid body from Motive into world ENU.
-
-    The rigid body's own frame is assumed to have been created in Motive with the same axis
-    convention, so the body frame is mapped by the same matrix (R_world = M R_motive M^T).
-    """
-    M = axes.matrix()
-    p_world = M @ np.asarray(p_motive_m, dtype=float)
-    R_world = M @ quat_to_matrix(q_motive) @ M.T
-    return p_world, matrix_to_quat(R_world)
-
-
-def motive_to_world_fast(M: np.ndarray, p_motive_m, q_motive):
-    """:func:`motive_to_world` with ``M = MotiveAxes.matrix()`` computed once (the mocap reader's
-    hot path). Conjugating by a proper rotation M turns the rotation axis by M, so the
-    quaternion is (w, M @ (x, y, z)); returned unit-norm with w >= 0 like :func:`matrix_to_quat`."""
-    q = np.asarray(q_motive, dtype=float)
-    q = np.concatenate(([q[0]], M @ q[1:])) / np.linalg.norm(q)
-    return M @ np.asarray(p_motive_m, dtype=float), (-q if q[0] < 0.0 else q)
-
-
-def world_to_motive(p_world_m, q_world_body, axes: MotiveAxes = MotiveAxes()):
-    """Inverse of :func:`motive_to_world`: a world ENU pose as Motive would stream it (the emulator)."""
-    M = axes.matrix()
-    p_motive = M.T @ np.asarray(p_world_m, dtype=float)
-    R_motive = M.T @ quat_to_matrix(q_world_body) @ M
-    return p_motive, matrix_to_quat(R_motive)
