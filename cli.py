@@ -117,8 +117,10 @@ def plan_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Use the paper's randomised initial guesses from this seed."),
     starts: int = typer.Option(1, "--starts", help="With --seed: how many random guesses to try (best kept)."),
-    flyable: bool = typer.Option(False, "--flyable", help="Plan what `land fly` flies: the scenario plus rotor, rate, jerk and touchdown-approach limits (planner/flyable.py)."),
-    polish: bool = typer.Option(False, "--polish", help="End with a polish stage: the regularisers off, warm from the plan (docs/planner.md); the output says how far it moved t_f."),
+    flyable: bool = typer.Option(False, "--flyable", help="Plan what `land fly` flies: the scenario plus rotor, rate, jerk "
+                                                          "and touchdown-approach limits (planner/flyable.py)."),
+    polish: bool = typer.Option(False, "--polish", help="End with a polish stage: the regularisers off, warm from the plan "
+                                                        "(docs/planner.md); the output says how far it moved t_f."),
 ):
     """The time-optimal landing plan (differential flatness, CasADi + IPOPT)."""
     import json
@@ -212,11 +214,14 @@ def sweep_cmd(
 # ==== vehicle and controller (issue 3) ========================================================
 @land_app.command("sim-vehicle")
 def sim_vehicle_cmd(mavlink: str = typer.Option("udpout:127.0.0.1:14540", "--mavlink",
-                                                help="pymavlink connection string the vehicle speaks on (PX4 SITL's offboard link by default)."),
+                                                help="pymavlink connection string the vehicle speaks on "
+                                                     "(PX4 SITL's offboard link by default)."),
                     scenario: Optional[Path] = typer.Option(None, "--scenario",
-                                                            help="Scenario file (TOML): vehicle, deck motion, start (default: scenarios/lab-deck.toml)."),
+                                                            help="Scenario file (TOML): vehicle, deck motion, start "
+                                                                 "(default: scenarios/lab-deck.toml)."),
                     flavour: str = typer.Option("px4", "--flavour", help="px4 (OFFBOARD) or ardupilot (GUIDED_NOGPS)."),
-                    mass_scale: float = typer.Option(1.0, "--mass-scale", help="True mass over the scenario's nominal mass (model error)."),
+                    mass_scale: float = typer.Option(1.0, "--mass-scale",
+                                                     help="True mass over the scenario's nominal mass (model error)."),
                     wind: str = typer.Option("0,0,0", "--wind", help="Steady wind in m/s, world ENU, as EAST,NORTH,UP.")):
     """Run the software vehicle (6-DOF physics, PX4-like inner loops, MAVLink 2 over UDP) until Ctrl-C."""
     import math
@@ -367,11 +372,14 @@ def _rig_live(cfg, holder):
 def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="Heave target in m (default: the rig's neutral)."),
                  roll: Optional[float] = typer.Option(None, "--roll", help="Roll target in DEGREES (default 0)."),
                  pitch: Optional[float] = typer.Option(None, "--pitch", help="Pitch target in DEGREES (default 0)."),
-                 scenario: Optional[Path] = typer.Option(None, "--scenario", help="Play this scenario's platform motion as a streamed profile."),
+                 scenario: Optional[Path] = typer.Option(None, "--scenario",
+                                                         help="Play this scenario's platform motion as a streamed profile."),
                  duration: float = typer.Option(20.0, "--duration", help="With --scenario: seconds of motion to play."),
                  fade: float = typer.Option(1.0, "--fade", help="With --scenario: seconds of fade in and out from the neutral pose."),
-                 home: bool = typer.Option(False, "--home", help="Home the rig first (needed in --dry-run: the emulated rig starts un-homed)."),
-                 log_dir: Path = typer.Option(Path("logs"), "--log-dir", help="Folder for the run folder (commanded vs measured pose, CAN log)."),
+                 home: bool = typer.Option(False, "--home",
+                                           help="Home the rig first (needed in --dry-run: the emulated rig starts un-homed)."),
+                 log_dir: Path = typer.Option(Path("logs"), "--log-dir",
+                                              help="Folder for the run folder (commanded vs measured pose, CAN log)."),
                  rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
                  channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
                  dry_run: bool = _OPT_DRY):
@@ -692,7 +700,8 @@ def identify_cmd(
     logdir: Path = typer.Argument(..., help="A flight's run folder (land fly, or a dry run) with its take-off and landing."),
     mass_kg: Optional[float] = typer.Option(None, "--mass-kg", help="The vehicle's weighed mass: the fit finds the thrust curve."),
     thrust_max_n: Optional[float] = typer.Option(None, "--thrust-max-n",
-                                                 help="The collective thrust at full throttle (a thrust stand): the fit finds the mass."),
+                                                 help="The collective thrust at full throttle (a thrust stand): "
+                                                      "the fit finds the mass."),
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario whose [vehicle] table is written with the result."),
     out_path: Optional[Path] = typer.Option(None, "--out", help="Write the scenario (with the identified vehicle) here."),
     json_out: bool = typer.Option(False, "--json", help="Print the fit as one JSON object."),
@@ -782,7 +791,8 @@ def _dashboard(st):
     t.add_row("thrust", f"{st.thrust_01:.2f}")
     t.add_row("mocap age", f"vehicle {f(st.vehicle_pose_age_s * 1e3, '.0f')} ms, deck {f(st.deck_pose_age_s * 1e3, '.0f')} ms")
     t.add_row("deck estimate", st.estimate)
-    t.add_row("plans", f"{st.plans} accepted, {st.replans_late} late, {st.replans_failed} failed, last solve {f(st.last_solve_s, '.3f')} s")
+    t.add_row("plans", f"{st.plans} accepted, {st.replans_late} late, {st.replans_failed} failed, "
+                       f"last solve {f(st.last_solve_s, '.3f')} s")
     t.add_row("next", st.next_event)
     if st.failsafe:
         t.add_row("FAILSAFE", st.failsafe, style="red")
@@ -792,9 +802,11 @@ def _dashboard(st):
 @land_app.command("fly")
 def fly_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: lab-deck)."),
-    dry_run: bool = typer.Option(False, "--dry-run", help="Fly the software vehicle, NatNet emulator and emulated rig (separate processes on 127.0.0.1)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Fly the software vehicle, NatNet emulator and emulated rig "
+                                                          "(separate processes on 127.0.0.1)."),
     log_dir: Path = typer.Option(Path("logs"), "--log-dir", help="The run's log folder is made inside this folder."),
-    mavlink: Optional[str] = typer.Option(None, "--mavlink", help="pymavlink URL of the vehicle, e.g. udpin:0.0.0.0:14550 or /dev/ttyACM0."),
+    mavlink: Optional[str] = typer.Option(None, "--mavlink",
+                                          help="pymavlink URL of the vehicle, e.g. udpin:0.0.0.0:14550 or /dev/ttyACM0."),
     baud: int = typer.Option(921600, "--baud", help="Serial baud rate."),
     natnet: Optional[str] = typer.Option(None, "--natnet", help="Motive's address HOST[:COMMAND_PORT] (default port 1510)."),
     local_ip: str = typer.Option("0.0.0.0", "--local-ip", help="This computer's address on the mocap network."),
@@ -802,8 +814,11 @@ def fly_cmd(
     no_rig: bool = typer.Option(False, "--no-rig", help="The deck does not move (no rig to drive)."),
     signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file (32 bytes or 64 hex)."),
     dashboard: bool = typer.Option(True, "--dashboard/--no-dashboard", help="Live dashboard while flying."),
-    rate: float = typer.Option(1.0, "--rate", help="--dry-run: the simulated clock runs at most this many times real time (0: as fast as the CPU allows)."),
-    free_running: bool = typer.Option(False, "--free-running", help="--dry-run: every process on the host's clock in real time (to measure the loop's own timing), instead of one lockstep clock."),
+    rate: float = typer.Option(1.0, "--rate", help="--dry-run: the simulated clock runs at most this many times real time "
+                                                   "(0: as fast as the CPU allows)."),
+    free_running: bool = typer.Option(False, "--free-running", help="--dry-run: every process on the host's clock in real time "
+                                                                    "(to measure the loop's own timing), "
+                                                                    "instead of one lockstep clock."),
 ) -> None:
     """Fly one landing: preflight, take-off, plan, execute with replans, touchdown, disarm; then review.
 
@@ -877,7 +892,8 @@ def fly_cmd(
                   markup=False, highlight=False)
     lp = report.loop
     if lp:
-        out.print(f"setpoint loop: period p50 {lp.get('period_ms_p50', float('nan')):.2f} ms, p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "
+        out.print(f"setpoint loop: period p50 {lp.get('period_ms_p50', float('nan')):.2f} ms, "
+                  f"p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "
                   f"max {lp.get('period_ms_max', float('nan')):.2f} ms, deadline misses {lp.get('misses')}",
                   markup=False, highlight=False)
     plots = report.run_dir / "plots"

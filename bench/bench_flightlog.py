@@ -180,7 +180,8 @@ def main() -> None:
         s = loop[key]
         print(f"  {key:8s} period p50 {s['p50_ms']:.3f} ms  p99 {s['p99_ms']:.3f} ms  max {s['max_ms']:.3f} ms  (n={s['n']}); "
               f"wake after deadline p50 {s['late_p50_us']:.0f} us  p99 {s['late_p99_us']:.0f} us  max {s['late_max_us']:.0f} us")
-    print(f"  recorder calls per tick (the whole flight mix, measured in the loop): p50 {loop['tick_cost_us']['p50']:.1f} us, p99 {loop['tick_cost_us']['p99']:.1f} us, "
+    print(f"  recorder calls per tick (the whole flight mix, measured in the loop): "
+          f"p50 {loop['tick_cost_us']['p50']:.1f} us, p99 {loop['tick_cost_us']['p99']:.1f} us, "
           f"max {loop['tick_cost_us']['max']:.1f} us; dropped {loop['dropped']}")
     print(f"  ratio p99 with/without: {loop['with']['p99_ms'] / loop['without']['p99_ms']:.3f}")
 

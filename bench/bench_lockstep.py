@@ -138,9 +138,11 @@ def main(argv=None) -> int:
             out.append(f"| {sc} | {rs[0]['clock']} | {sum(r['outcome'] == 'landed' for r in rs)}/{len(rs)} | "
                        f"{', '.join(fs) or '-'} | {_f(_med(rs, 'cm'), '.2f')} | {_f(_med(rs, 'mps'), '+.3f')} | "
                        f"{_f(_med(rs, 'deg'), '.2f')} | {_f(_med(rs, 'p50_ms'), '.2f')} / {_f(_med(rs, 'max_ms'), '.2f')} | "
-                       f"{_f(_med(rs, 'misses'), '.0f')} | {_f(_med(rs, 'wall_s'), '.0f')} | {_f(_med(rs, 'speed'), '.2f')} | {_f(_med(rs, 'cpu_per_charge'), '.2f')} |")
+                       f"{_f(_med(rs, 'misses'), '.0f')} | {_f(_med(rs, 'wall_s'), '.0f')} | {_f(_med(rs, 'speed'), '.2f')} | "
+                       f"{_f(_med(rs, 'cpu_per_charge'), '.2f')} |")
     out += ["", f"Medians over {a.runs} run(s) per row; the rows of one scenario alternated run by run. The clock's "
-            "speed: simulated over wall time from the first participant's join to the last instant one asked for. Solve CPU / charge: the median over a run's "
+            "speed: simulated over wall time from the first participant's join to the last instant one asked for. "
+            "Solve CPU / charge: the median over a run's "
             "solved plans of the CPU time a solve took here over the simulated time the planner worker's "
             "latency model charged for it (gcs/planner_worker.py).", END]
     text = "\n".join(out)

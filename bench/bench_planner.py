@@ -53,7 +53,8 @@ def bench(name: str, runs: int, starts: int, n: int = 185, n_ref: int = 400) -> 
         if r.solved:
             best = min(best, r.t_f_s)
     ref_time = time.perf_counter() - t
-    return {"scenario": name, "build_s": build, "cold_median_s": statistics.median(cold), "cold_iterations": statistics.median(cold_it),
+    return {"scenario": name, "build_s": build, "cold_median_s": statistics.median(cold),
+            "cold_iterations": statistics.median(cold_it),
             "t_f_s": tf, "warm_median_s": statistics.median(warm), "warm_iterations": statistics.median(warm_it),
             "warm_ok": f"{warm_ok}/{runs}", "best_t_f_N400_s": best, "random_starts_converged": f"{conv}/{starts}",
             "t_f_vs_best_pct": 100 * (tf / best - 1) if np.isfinite(best) else float("nan"), "ref_time_s": ref_time}
@@ -65,7 +66,8 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=8)
     ap.add_argument("--scenarios", default="paper-fig6,paper-fig7,lab-deck")
     a = ap.parse_args()
-    print("| scenario | build s | cold median s (iters) | warm median s (iters, warm ok) | t_f N=185 s | best t_f N=400 s (random starts converged) | t_f above best |")
+    print("| scenario | build s | cold median s (iters) | warm median s (iters, warm ok) | t_f N=185 s "
+          "| best t_f N=400 s (random starts converged) | t_f above best |")
     print("|---|---|---|---|---|---|---|")
     for name in a.scenarios.split(","):
         r = bench(name, a.runs, a.starts)

@@ -163,7 +163,8 @@ def main(argv=None):
     else:
         nominal, compare, demand = landing_tables(names, csv_dir, "--standin" in argv)
     print("\n## what the plans ask of the rotors (u* through the vehicle's allocation)\n")
-    print("| scenario | plan | t_f (s) | thrust (N) | peak body rate (rad/s) | rotor thrust asked (N) | samples no rotor setting can fly |")
+    print("| scenario | plan | t_f (s) | thrust (N) | peak body rate (rad/s) | rotor thrust asked (N) "
+          "| samples no rotor setting can fly |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(demand))
     print("\n## closed-loop landings, true vehicle = nominal, LQR+MRAC (lab-tuned autopilot unless said)\n")

@@ -11,7 +11,8 @@ v the measured velocity (the K_x x term, drag) and 1 a bias (steady wind, thrust
 The error the law adapts on is e = x_m - x, x_m the state of the reference model (the nominal
 vehicle under the same LQR law, driven by x*, started at the measured state): for a feasible plan
 x_m = x*, as in the paper, but a reference that jumps (a hold point, a replan) does not read as a
-model error. With ``reference_model=False`` it is the paper's e = x* - x. Theta is structured: the u* and v blocks are diagonal (K_r and K_x of eq. 22 restricted to
+model error. With ``reference_model=False`` it is the paper's e = x* - x. Theta is structured: the
+u* and v blocks are diagonal (K_r and K_x of eq. 22 restricted to
 what a mass/thrust error and a drag can do: each scales its own axis), the bias row is full.
 A full Theta was tried first: in hover u*_z = g and the bias are collinear, so the x/y columns
 drifted to their bounds and the hover oscillated. The

@@ -20,7 +20,8 @@ Topics and their keys (a producer may add keys; these keep their meaning):
 ``/vehicle/pose``, ``/deck/pose`` -- ``foxglove.PoseInFrame`` (use ``Recorder.log_pose``): the
     vehicle body (FLU) and the deck in the world (ENU), from mocap or the simulator. ``land fly``
     logs each body's pose as its mocap frame gave it, once per frame it read, at the frame's
-    exposure instant (``publish_time``). Each pose is also published on ``/tf`` as a ``foxglove.FrameTransform`` (parent ``world``, child ``vehicle``
+    exposure instant (``publish_time``). Each pose is also published on ``/tf`` as a
+    ``foxglove.FrameTransform`` (parent ``world``, child ``vehicle``
     or ``deck``) so Foxglove's 3-D panel shows them.
 
 ``/plan`` -- ``landing.Plan``, one message per plan the flight accepts (the first and every replan):

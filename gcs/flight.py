@@ -350,7 +350,7 @@ class Flight:
                              deck.q_world_body, deck.server_time_s, self._deck_velocity(deck))
 
     # ------------------------------------------------------------ the 100 Hz tick
-    def tick(self, k: int, t_deadline_ns: int, t_start_ns: int) -> bool:
+    def tick(self, k: int, t_deadline_ns: int, t_start_ns: int) -> bool:  # noqa: C901
         now = t_start_ns
         link, s = self.link, self.s
         try:
@@ -395,7 +395,8 @@ class Flight:
                                        d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
                                        tel.heartbeat_age_s, err, waiting,
                                        self.planner.error is not None or not self.planner.alive,
-                                       getattr(self.rig, "fault", None) if self.phase in ("takeoff", "hover", "execute", "follow") else None,
+                                       (getattr(self.rig, "fault", None)
+                                        if self.phase in ("takeoff", "hover", "execute", "follow") else None),
                                        self.interrupted, waiting_est, self._pilot_mode(tel),
                                        link_age_s=tel.link_age_s,
                                        outside_box_m=self._outside_box_m(meas)), s.limits)
@@ -474,7 +475,8 @@ class Flight:
                                              "phase": self.phase}, t_mono_ns=now)
         if meas is not None and k % s.odometry_every == 0 and v_age < s.limits.mocap_stale_s:
             try:
-                link.send_odometry(int(now // 1000), frames.enu_to_ned(meas.position_m),   # us of the monotonic clock, as the preflight's
+                # time_usec: us of the monotonic clock, as the preflight's
+                link.send_odometry(int(now // 1000), frames.enu_to_ned(meas.position_m),
                                    frames.q_enu_flu_to_q_ned_frd(meas.q_world_body), frames.enu_to_ned(meas.velocity_mps))
             except ValueError:
                 pass
@@ -976,7 +978,8 @@ class Flight:
         h = contact.height_m if contact is not None else math.nan
         nxt = {"arming": "OFFBOARD and arm", "takeoff": "hover at the start", "hover": "first plan",
                "execute": "touchdown", "follow": "touchdown", "touchdown": "disarm",
-               "climb_away": "LAND mode", "land_mode": "autopilot lands", "hold_mode": "autopilot holds: land by hand"}.get(self.phase, "")
+               "climb_away": "LAND mode", "land_mode": "autopilot lands",
+               "hold_mode": "autopilot holds: land by hand"}.get(self.phase, "")
         if self.phase == "execute" and self._active is not None:
             left = self._active.traj.t_f_s - (now - self._active.t0_ns) * 1e-9
             nxt = f"touchdown in {max(left, 0.0):.2f} s"

@@ -247,7 +247,7 @@ def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
     return timebase.wait_until(cond, timeout_s, step_s=step_s)
 
 
-def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),
+def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),  # noqa: C901
         on_flight=None, on_wait=None, files: dict | None = None, name: str | None = None) -> FlyReport:
     """One landing against ``endpoints``. ``on_flight(flight)`` is called once before the loop
     starts (tests inject faults), ``on_wait(flight)`` about 4 times a second from this thread while

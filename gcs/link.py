@@ -229,7 +229,8 @@ class VehicleLink:
         except OSError as exc:
             raise LinkError(f"mavlink url {url!r}: cannot open ({exc.strerror or exc})") from None
         except Exception as exc:  # pymavlink raises bare Exceptions for some device errors
-            raise LinkError(f"mavlink url {url!r}: cannot open ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise LinkError(f"mavlink url {url!r}: cannot open ({why})") from None
         self.signing = signing_key is not None
         if self.signing:
             # no allow_unsigned_callback: unsigned and wrongly signed messages come out as BAD_DATA

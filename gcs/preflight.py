@@ -6,7 +6,8 @@ what it needs over a :class:`gcs.link.VehicleLink`.
 What is checked, per autopilot:
 
 * PX4: ``COM_OF_LOSS_T`` read and 0.6 <= t <= 1.0 s (how long the vehicle flies on the last setpoint
-  once the stream stops; longer than the ground station's 0.5 s to see a silent link); the offboard-loss action lands or holds: ``COM_OBL_RC_ACT`` 4 (Land mode)
+  once the stream stops; longer than the ground station's 0.5 s to see a silent link); the
+  offboard-loss action lands or holds: ``COM_OBL_RC_ACT`` 4 (Land mode)
   or 5 (Hold mode), as PX4 v1.14+ numbers it; on older firmware that still has ``COM_OBL_ACT``
   (the action without RC: -1 Disabled, 0 Land, 1 Hold, 2 Return, ...), it must be 0 or 1 too.
 * PX4's estimator on mocap: ``EKF2_EV_CTRL`` fuses external-vision horizontal and vertical position

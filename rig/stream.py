@@ -116,7 +116,7 @@ def _to_counts(cfg, q: np.ndarray) -> np.ndarray:
     return np.stack([ax.to_counts(q[:, i]) for i, ax in enumerate(cfg.axes)], axis=-1)
 
 
-def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.sleep, spin_s: float = 0.001,
+def stream_profile(rig: Rig, profile: Profile, *, clock_ns=None, sleep=timebase.sleep, spin_s: float = 0.001,  # noqa: C901
                    status_timeout_s: float | None = None, catch_up: float = 0.20,
                    on_disturbed=None, level_when=None, level_s: float = 1.0) -> StreamResult:
     """Play a profile from where the rig stands (its first pose must be the rig's current pose).

@@ -795,7 +795,8 @@ def main(argv=None) -> int:
     elif a.role == "vehicle":
         pilot = threading.Event()
         signal.signal(signal.SIGUSR1, lambda *_: pilot.set())    # DryRunWorld.pilot_takeover
-        run_vehicle(_load(a.scenario, "scenario"), _load(a.rig, "rig"), truth_to=a.truth_to[0], report_path=a.report, flavour=a.flavour,
+        run_vehicle(_load(a.scenario, "scenario"), _load(a.rig, "rig"), truth_to=a.truth_to[0], report_path=a.report,
+                    flavour=a.flavour,
                     mass_scale=a.mass_scale, wind_mps=a.wind, hover_at_m=a.hover_at, on_ready=ready, should_stop=stop,
                     pilot=pilot.is_set)
     else:

@@ -132,7 +132,8 @@ def test_velocity_and_body_rates_against_closed_form():
     pred = predict(est, t_pred)
     h, r, p = LAB.heave[0], LAB.roll[0], LAB.pitch[0]
     vz = h.amplitude * h.omega_radps * math.cos(h.omega_radps * t_pred + h.phase_rad)
-    e = [r.amplitude * math.sin(r.omega_radps * t_pred + r.phase_rad), p.amplitude * math.sin(p.omega_radps * t_pred + p.phase_rad), 0.0]
+    e = [r.amplitude * math.sin(r.omega_radps * t_pred + r.phase_rad),
+         p.amplitude * math.sin(p.omega_radps * t_pred + p.phase_rad), 0.0]
     e_dot = [r.amplitude * r.omega_radps * math.cos(r.omega_radps * t_pred + r.phase_rad),
              p.amplitude * p.omega_radps * math.cos(p.omega_radps * t_pred + p.phase_rad), 0.0]
     body_true = euler_rates_to_body_rates(e, e_dot)

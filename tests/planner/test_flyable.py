@@ -199,7 +199,8 @@ def test_approach_keys_in_the_scenario_file(tmp_path, lab):
                               "\napproach_align_cost_s = 30\napproach_align_window_s = 0.4"))
     assert load_scenario(p).planner.approach == Approach(0.2, 0.3, final_align_cost_s=30.0, final_align_window_s=0.4)
     for bad in ("approach_align_cost_s = -1", "approach_align_window_s = 0", "approach_align_cost_s = \"a\""):
-        p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3\n" + bad))
+        p.write_text(text.replace("segments = 185",
+                                  "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3\n" + bad))
         with pytest.raises(ScenarioError, match=bad.split(" ")[0]):
             load_scenario(p)
     p.write_text(text.replace("segments = 185", "segments = 185\napproach_align_cost_s = 30"))
@@ -208,7 +209,8 @@ def test_approach_keys_in_the_scenario_file(tmp_path, lab):
     for bad, what in (("approach_clearance_radius_m = 0", "approach_clearance_radius_m"),
                       ("approach_clearance_radius_m = 2.5", "approach_clearance_radius_m"),
                       ("approach_clearance_radius_m = 0.2\napproach_speed_mps_x = 1", "approach_speed_mps_x")):
-        p.write_text(text.replace("segments = 185", "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3\n" + bad))
+        p.write_text(text.replace("segments = 185",
+                                  "segments = 185\napproach_speed_mps = 0.2\napproach_time_constant_s = 0.3\n" + bad))
         with pytest.raises(ScenarioError, match=what):
             load_scenario(p)
     p.write_text(text.replace("segments = 185", "segments = 185\napproach_clearance_radius_m = 0.2"))

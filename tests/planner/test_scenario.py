@@ -62,13 +62,16 @@ def test_shifted_motion_is_the_same_motion_later(scenario):
     (lambda t: t.replace("position_m = [0.0, 0.0, 2.0]", "position_m = [0.0, 2.0]"), "start.position_m", "3 numbers"),
     (lambda t: t.replace('inertia_kgm2 = [2.3e-3, 2.3e-3, 4.0e-3]', 'inertia_kgm2 = "big"'), "vehicle.inertia_kgm2", "3 numbers"),
     (lambda t: t.replace("[start]\nposition_m = [0.0, 0.0, 2.0]\n", ""), "start", "a table"),
-    (lambda t: t + "\n[flight_box]\nmin_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 0.0, 3.0]\n", "flight_box.max_m[1]", "> flight_box.min_m[1]"),
+    (lambda t: t + "\n[flight_box]\nmin_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 0.0, 3.0]\n",
+     "flight_box.max_m[1]", "> flight_box.min_m[1]"),
     (lambda t: t + "\n[flight_box]\nmin_m = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 1.5]\n", "start.position_m", "inside [flight_box]"),
-    (lambda t: t + "\n[flight_box]\nmin_m = [-1.0, -1.0, 0.5]\nmax_m = [3.0, 3.0, 3.0]\n", "platform.position_m", "inside [flight_box]"),
+    (lambda t: t + "\n[flight_box]\nmin_m = [-1.0, -1.0, 0.5]\nmax_m = [3.0, 3.0, 3.0]\n",
+     "platform.position_m", "inside [flight_box]"),
     (lambda t: t + "\n[flight_box]\nmin_m = [0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]\n", "flight_box.min_m", "3 numbers"),
     (lambda t: t + "\n[flight_box]\nmin = [0.0, 0.0, 0.0]\nmax_m = [3.0, 3.0, 3.0]\n", "flight_box.min", "did you mean min_m"),
     # BASE's deck heaves 1 m about z = 0: its centre goes down to -1 m
-    (lambda t: t + "\n[flight_box]\nmin_m = [-3.0, -3.0, -0.5]\nmax_m = [3.0, 3.0, 3.0]\n", "platform.heave", "inside [flight_box] -0.5 .. 3 m on z"),
+    (lambda t: t + "\n[flight_box]\nmin_m = [-3.0, -3.0, -0.5]\nmax_m = [3.0, 3.0, 3.0]\n",
+     "platform.heave", "inside [flight_box] -0.5 .. 3 m on z"),
 ])
 def test_bad_files_name_file_key_and_expectation(tmp_path, edit, key, expected):
     p = write(tmp_path, edit(BASE))
