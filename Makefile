@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test install-test bench clean
+.PHONY: install demo lint test install-test bench clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -16,12 +16,18 @@ demo: $(STAMP)
 	$(VENV)/bin/land plan --scenario scenarios/paper-fig6.toml --out out/paper-fig6.csv --plot out/
 	$(VENV)/bin/land fly --dry-run --no-dashboard
 
+# The gates (docs/layers.md): ruff (line length, pyflakes, complexity) and the import-linter layers
+# contract, both configured in pyproject.toml. `make test` runs them first.
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports
+
 # TEST_WORKERS workers for the tests not marked exclusive (lockstep dry runs, and real-time tests whose
 # bounds hold on a loaded host), then the tests marked exclusive (free-running, or loading the host on
 # purpose) alone. Three on two cores: a lockstep flight waits on its own clock's round trips part of the
 # time. Exit code 5 is pytest's "nothing selected" (PYTEST_ARGS picked none of that kind).
 TEST_WORKERS ?= 3
-test: $(STAMP)
+test: lint
 	$(PY) -m pytest -n $(TEST_WORKERS) -m "not exclusive" $(PYTEST_ARGS) || [ $$? -eq 5 ]
 	$(PY) -m pytest -m exclusive $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
