@@ -232,7 +232,7 @@ def _forward_mocap(link, mocap, body: str, seconds: float, rate_hz: float = 50.0
     """ODOMETRY of ``body``'s mocap pose to the autopilot at ``rate_hz`` for ``seconds`` (what the
     flight loop forwards once it runs); the velocity zero: the vehicle stands on the ground."""
     import numpy as np
-    from gcs import frames
+    import frames
     for _ in range(int(seconds * rate_hz) + 1):
         st = mocap.snapshot().body(body)
         if st is not None and st.last_tracked is not None:
@@ -247,7 +247,7 @@ def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
     return timebase.wait_until(cond, timeout_s, step_s=step_s)
 
 
-def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),
+def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),  # noqa: C901
         on_flight=None, on_wait=None, files: dict | None = None, name: str | None = None,
         live=None) -> FlyReport:
     """One landing against ``endpoints``. ``on_flight(flight)`` is called once before the loop

@@ -37,7 +37,7 @@ import timebase
 os.environ.setdefault("MAVLINK20", "1")   # before pymavlink is imported anywhere: MAVLink 2 framing
 from pymavlink import mavutil  # noqa: E402
 
-from gcs import frames  # noqa: E402
+import frames  # noqa: E402
 
 if getattr(mavutil, "current_dialect", None) != "ardupilotmega" or "v20" not in mavutil.mavlink.__name__:
     mavutil.set_dialect("ardupilotmega")   # a superset of common, with Copter's enums
@@ -229,7 +229,8 @@ class VehicleLink:
         except OSError as exc:
             raise LinkError(f"mavlink url {url!r}: cannot open ({exc.strerror or exc})") from None
         except Exception as exc:  # pymavlink raises bare Exceptions for some device errors
-            raise LinkError(f"mavlink url {url!r}: cannot open ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise LinkError(f"mavlink url {url!r}: cannot open ({why})") from None
         self.signing = signing_key is not None
         if self.signing:
             # no allow_unsigned_callback: unsigned and wrongly signed messages come out as BAD_DATA

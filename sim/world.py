@@ -55,7 +55,8 @@ from typing import Mapping
 
 import numpy as np
 
-from gcs.frames import MotiveAxes, euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
+from frames import euler_rates_to_body_rates, euler_to_matrix, quat_to_matrix
+from gcs.natnet import MotiveAxes
 from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default_rig_path, load_rig
 from sim.natnet_server import EmulatedBody, EmulatorConfig
 from sim.truth_feed import TruthReceiver, TruthSender, carried
@@ -794,7 +795,8 @@ def main(argv=None) -> int:
     elif a.role == "vehicle":
         pilot = threading.Event()
         signal.signal(signal.SIGUSR1, lambda *_: pilot.set())    # DryRunWorld.pilot_takeover
-        run_vehicle(_load(a.scenario, "scenario"), _load(a.rig, "rig"), truth_to=a.truth_to[0], report_path=a.report, flavour=a.flavour,
+        run_vehicle(_load(a.scenario, "scenario"), _load(a.rig, "rig"), truth_to=a.truth_to[0], report_path=a.report,
+                    flavour=a.flavour,
                     mass_scale=a.mass_scale, wind_mps=a.wind, hover_at_m=a.hover_at, on_ready=ready, should_stop=stop,
                     pilot=pilot.is_set)
     else:
