@@ -757,6 +757,99 @@ def identify_cmd(
 
 # ==== end identify ============================================================================
 
+# ==== campaign ================================================================================
+
+def _fmt_err(e: dict, scale: float = 1.0, fmt: str = ".3g") -> str:
+    if e["median"] is None:
+        return "-"
+    return f"{e['median'] * scale:{fmt}} / {e['p95'] * scale:{fmt}}"
+
+
+def _campaign_table(s: dict) -> "Table":
+    """One column per base scenario (and "all" with more than one), one row per figure."""
+    from rich.table import Table
+    t = Table(title=f"land campaign: {s['campaign']} ({s['cases']} cases, {s['ran']} run now)")
+    groups = list(s["by_scenario"].items()) + ([("all", s)] if len(s["by_scenario"]) > 1 else [])
+    t.add_column("")
+    for name, _ in groups:
+        t.add_column(name, justify="right")
+
+    def rate(g):
+        lo, hi = g["success_rate_wilson95"]
+        return "-" if g["success_rate"] is None else f"{100 * g['success_rate']:.0f} % ({100 * lo:.0f}-{100 * hi:.0f})"
+    e = lambda g, k, sc, f: _fmt_err(g["touchdown_errors"][k], sc, f)  # noqa: E731
+    rows = [("cases", lambda g: str(g["cases"])), ("within the aims", lambda g: str(g["landed"])),
+            ("share (Wilson 95 %)", rate),
+            ("position error cm, median / p95", lambda g: e(g, "touchdown_position_error_m", 100.0, ".2f")),
+            ("speed m/s, median / p95", lambda g: e(g, "touchdown_relative_velocity_mps", 1.0, ".3f")),
+            ("attitude error deg, median / p95", lambda g: e(g, "touchdown_attitude_error_deg", 1.0, ".2f"))]
+    for label, f in rows:
+        t.add_row(label, *(f(g) for _, g in groups))
+    t.caption = "aims: 3 cm, 0.15 m/s, 3 deg; errors over the cases that touched the deck"
+    return t
+
+
+@land_app.command("campaign")
+def campaign_cmd(
+    spec_path: Path = typer.Argument(..., metavar="SPEC.toml", help="Campaign spec (README: Campaigns; examples in campaigns/)."),
+    count: Optional[int] = typer.Option(None, "--count", help="Run cases 0..N-1 (default: the spec's count)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes of the embedded cluster (default: the core count)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="A running Dask scheduler, e.g. tcp://HOST:8786, instead of the embedded cluster."),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder for results.jsonl and summary.json (default: out/campaign-<name>)."),
+    resume: bool = typer.Option(False, "--resume", help="Skip the cases already in --out's results.jsonl."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+) -> None:
+    """Many simulated landings (deck phase, mass, wind, mocap noise, ...) on Dask: the share within the aims."""
+    import json
+    import os
+    import time
+
+    from campaign.spec import MAX_COUNT, CampaignError, load_campaign
+
+    if count is not None and not 1 <= count <= MAX_COUNT:
+        fail(f"--count {count}: expected a whole number of cases from 1 to {MAX_COUNT}")
+    if workers is not None and not 1 <= workers <= 1024:
+        fail(f"--workers {workers}: expected a whole number from 1 to 1024")
+    if workers is not None and scheduler is not None:
+        fail("--workers is for the embedded cluster: a --scheduler's cluster has the workers it has")
+    if scheduler is not None and "://" not in scheduler:
+        fail(f"--scheduler {scheduler}: expected an address such as tcp://HOST:8786")
+    try:
+        spec = load_campaign(spec_path)
+    except CampaignError as exc:
+        fail(str(exc))
+    from campaign.engine import CampaignRunError, run_campaign
+
+    out_dir = out_dir or Path("out") / f"campaign-{spec.name}"
+    total = spec.count if count is None else count
+    t0 = time.perf_counter()
+
+    def progress(row, finished, todo):
+        if json_out:
+            return
+        rate = finished / max(1e-9, time.perf_counter() - t0) * 60.0
+        left = (todo - finished) / rate if rate > 0 else float("inf")
+        err.print(f"case {row['case']}: {row['outcome']}{' (' + row['detail'] + ')' if row.get('detail') else ''}"
+                  f"  [{finished}/{todo}, {rate:.1f} cases/min, {left:.1f} min left]", markup=False, highlight=False)
+
+    try:
+        run = run_campaign(spec, out_dir, count=total, workers=workers or os.cpu_count(), scheduler=scheduler,
+                           resume=resume, on_row=progress)
+    except CampaignRunError as exc:
+        fail(str(exc))
+    except KeyboardInterrupt:
+        fail(f"interrupted: the finished cases are in {out_dir / 'results.jsonl'}; --resume runs the rest", 130)
+    s = run.summary
+    if json_out:
+        print(json.dumps(s, indent=2, allow_nan=False))
+    else:
+        out.print(_campaign_table(s))
+        for k, v in s["failure_reasons"].items():
+            out.print(f"failed: {v} x {k}", markup=False, highlight=False)
+        out.print(f"results: {out_dir / 'results.jsonl'}, summary: {out_dir / 'summary.json'}", markup=False, highlight=False)
+
+# ==== end campaign ============================================================================
+
 # ==== fly (issue 7) ===========================================================================
 
 def _truth_contact_line(c: dict) -> str:

@@ -1,0 +1,149 @@
+"""One case of a campaign: plan as the flight does, fly it in the socket-free closed loop, judge it.
+
+Pure: :func:`run_case` takes a :class:`campaign.spec.CaseSpec` and returns a :class:`CaseResult`
+(no files, no printing; the wall-clock timings are the only thing that differ run to run).
+
+What a case models: the flight's planning problem (planner.flyable with the flight's envelope and
+N) for the case's start and the deck's motion shifted by the case's phase, solved by a fresh
+planner.api.Replanner with the flight's solver bounds (gcs.planner_worker.flight_solver_options, on CPU time),
+cold, from the default guesses, as the flight's first plan; then the plan flown by
+sim.vehicle_closed_loop.fly_trajectory on the true vehicle (mass scaled, wind with gusts, mocap
+noise and latency on the controller's measurement), the controller and touchdown settings of
+gcs.flight.FlightSettings (MRAC, rate mode, press into the deck, tilt alignment, rate lead),
+after a 2 s hover in which the MRAC adapts. What it does not: the deck's motion is known exactly
+(not estimated from simulated mocap), there are no replans in flight, no sockets, no descent and
+settle after the plan (the loop follows the deck from t_f), no failsafes beyond "no plan" and "no
+touchdown on the deck".
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+
+from campaign.spec import CaseInputs, CaseSpec
+
+# the aims the dry-run tests hold a landing to (tests/gcs/test_fly_dry_run.py)
+AIM_POSITION_M = 0.03
+AIM_SPEED_MPS = 0.15
+AIM_ATTITUDE_DEG = 3.0
+HOVER_S = 2.0      # at the start before the plan's clock starts: the MRAC adapts (landing_row's default)
+
+# what went wrong, worst first: the reason a case is counted under
+FAILURES = ("plan_not_solved", "no_touchdown", "missed_deck", "outside_aims")
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    inputs: CaseInputs
+    outcome: str                       # "landed" (on the deck within the aims) or one of FAILURES
+    reason: str                        # the failure's kind, to group by ("attitude", "position+speed", an IPOPT status; "" when landed)
+    detail: str                        # why, in a few words with the numbers ("" when landed)
+    touchdown_surface: str | None      # "deck", another surface, or None (no contact)
+    touchdown_position_error_m: float | None      # in the deck plane, from its centre
+    touchdown_relative_velocity_mps: float | None  # along the deck normal, negative: approaching
+    touchdown_attitude_error_deg: float | None
+    time_to_land_s: float | None       # plan start to contact
+    planned_t_f_s: float | None
+    solve_time_s: float                # the plan's solve (wall time, without the build)
+    build_time_s: float                # building the NLP (0 when the worker had it already)
+    fly_time_s: float                  # the closed loop's wall time
+    simulated_s: float                 # the closed loop's simulated time (hover included)
+    rms_tracking_error_m: float | None
+
+    @property
+    def landed(self) -> bool:
+        return self.outcome == "landed"
+
+    def row(self) -> dict:
+        """One flat JSON-able row: the case, its outcome and errors, timings, then its inputs."""
+        d = {"case": self.inputs.index}
+        d.update({k: v for k, v in asdict(self).items() if k != "inputs"})
+        d.update({k: v for k, v in asdict(self.inputs).items() if k != "index"})
+        return d
+
+
+def judge(surface: str | None, position_error_m: float | None, speed_mps: float | None,
+          attitude_deg: float | None) -> tuple[str, str, str]:
+    """(outcome, reason, detail) of a touchdown against the aims: within 3 cm of the centre, slower than
+    0.15 m/s along the normal, within 3 deg of the deck's attitude."""
+    if surface is None:
+        return "no_touchdown", "no contact", "no contact by t_f + 1 s"
+    if surface != "deck":
+        return "missed_deck", surface, f"touched the {surface}"
+    missed = []
+    if position_error_m >= AIM_POSITION_M:
+        missed.append(("position", f"position {100 * position_error_m:.1f} cm"))
+    if abs(speed_mps) >= AIM_SPEED_MPS:
+        missed.append(("speed", f"speed {speed_mps:+.3f} m/s"))
+    if attitude_deg >= AIM_ATTITUDE_DEG:
+        missed.append(("attitude", f"attitude {attitude_deg:.1f} deg"))
+    if not missed:
+        return "landed", "", ""
+    return "outside_aims", "+".join(k for k, _ in missed), ", ".join(d for _, d in missed)
+
+
+def case_scenario(case: CaseSpec):
+    """The base scenario with the case's start offset and its deck phase."""
+    sc, i = case.scenario, case.inputs
+    p = sc.start.position_m
+    start = replace(sc.start, position_m=(p[0] + i.start_offset_x_m, p[1] + i.start_offset_y_m, p[2] + i.start_offset_z_m))
+    return replace(sc, start=start, platform=sc.platform.shifted(i.deck_shift_s))
+
+
+def run_case(case: CaseSpec) -> CaseResult:
+    from controller.tracking import make_controller
+    from gcs.flight import FlightSettings
+    from gcs.planner_worker import flight_solver_options
+    from planner.api import Replanner
+    from planner.flyable import flyable
+    from planner.staged import infeasibility_reason
+    from sim.vehicle import Wind, vehicle_params_from_scenario
+    from sim.vehicle_closed_loop import fly_trajectory, lab_tuned_autopilot
+
+    i = case.inputs
+    settings = FlightSettings(segments=i.planner_segments)
+    sc = case_scenario(case)
+    prob = flyable(sc, settings.envelope)
+
+    def unsolved(reason: str, detail: str, solve_s: float, build_s: float) -> CaseResult:
+        return CaseResult(i, "plan_not_solved", reason, detail, None, None, None, None, None, None,
+                          solve_s, build_s, 0.0, 0.0, None)
+
+    why = infeasibility_reason(prob.vehicle, prob.start, prob.platform, 0.0, prob.obstacles)
+    if why is not None:
+        return unsolved("infeasible", why, 0.0, 0.0)
+    # the flight's bounds (6 s a solve) on the solving thread's CPU time, not the wall clock: on a
+    # shared host a wall-clock bound made the same case solve or not by the load of the others
+    options = replace(flight_solver_options(), cpu_time_limit=True)
+    rp = Replanner(prob.vehicle, i.planner_segments, prob.platform, len(prob.obstacles), options,
+                   approach=prob.planner.approach)
+    sol, traj, solve_s, _ = rp.replan(prob.start, prob.platform, 0.0, prob.obstacles, allow_warm=False)
+    if not sol.success:
+        return unsolved(sol.status, f"IPOPT {sol.status} after {solve_s:.1f} s", solve_s, rp.build_time_s)
+
+    truth = vehicle_params_from_scenario(sc.vehicle, mass_scale=i.mass_scale)
+    a = math.radians(i.wind_direction_deg)
+    wind = Wind((i.wind_speed_mps * math.cos(a), i.wind_speed_mps * math.sin(a), 0.0), gust_mps=i.wind_gust_mps,
+                seed=i.flight_seed % 2 ** 32)
+    t0 = time.perf_counter()
+    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=settings.use_mrac), wind,
+                       autopilot=lab_tuned_autopilot(truth, sc.vehicle), rate_hz=settings.rate_hz,
+                       deck_half_size_m=settings.deck_half_size_m, t_hover_s=HOVER_S,
+                       press_depth_m=settings.press_depth_m, press_align_deg=settings.press_align_deg,
+                       tilt_align_s=settings.tilt_align_s, rate_lead_s=settings.rate_lead_s,
+                       setpoint_mode="rates" if settings.rate_mode else "attitude+rates",
+                       measurement_delay_ticks=int(round(i.mocap_delay_s * settings.rate_hz)),
+                       position_noise_m=i.mocap_position_noise_m, velocity_noise_mps=i.mocap_velocity_noise_mps,
+                       seed=i.flight_seed)
+    fly_s = time.perf_counter() - t0
+    c = r.contact
+    pos = c.position_error_plane_m if c else None
+    spd = c.relative_normal_speed_mps if c else None
+    att = math.degrees(c.attitude_error_rad) if c else None
+    outcome, reason, detail = judge(c.surface if c else None, pos, spd, att)
+    t_end = float(r.t_s[-1]) if len(r.t_s) else 0.0
+    return CaseResult(i, outcome, reason, detail, c.surface if c else None, pos, spd, att, c.t_s if c else None,
+                      float(traj.t_f_s), solve_s, rp.build_time_s, fly_s, HOVER_S + t_end + 1.0 / settings.rate_hz,
+                      r.rms_position_error_m)
