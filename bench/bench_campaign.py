@@ -1,0 +1,105 @@
+"""Campaign throughput: cases per minute on 1 and 2 worker processes of this machine, and where a
+case's time goes.
+
+    .venv/bin/python -m bench.bench_campaign [--repeats 3] [--cases 3] [--no-write]
+
+For each worker count w, one LocalCluster (127.0.0.1, no dashboard, one thread per worker) is
+started and warmed with w cases (each worker builds its NLP once); then ``--repeats`` campaigns of
+``--cases`` cases of campaigns/lab-deck.toml (another seed each: other deck phases, masses and
+winds; the same cases for both worker counts, as a case's cost varies 1-25 s with its phase) go
+through campaign.engine.run_campaign against it. Cases per minute: cases over the wall time from
+submitting to the last result; the median over the repeats, all repeats pooled, and the ratio
+of 2 workers to 1. The per-case split (median solve and fly wall time) and the closed loop's
+speed (simulated over wall seconds) are over every timed case.
+
+The table replaces the "campaign" section of bench/RESULTS.md (``--no-write``: print only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+BEGIN, END = "<!-- ==== campaign (bench_campaign) ==== -->", "<!-- ==== end campaign ==== -->"
+
+
+def _measure(workers: int, repeats: int, n: int, tmp: Path) -> dict:
+    from distributed import LocalCluster
+
+    from campaign.engine import read_results, run_campaign
+    from campaign.spec import campaigns_dir, load_campaign
+
+    base = load_campaign(campaigns_dir() / "lab-deck.toml")
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None, silence_logs=50,
+                           env={"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+    rates, rows, walls = [], [], []
+    try:
+        warm = dataclasses.replace(base, seed=9000 + workers, fingerprint=f"warm{workers}")
+        run_campaign(warm, tmp / f"w{workers}-warm", count=workers, scheduler=cluster.scheduler_address)
+        for r in range(repeats):
+            spec = dataclasses.replace(base, seed=100 + r, fingerprint=f"b{workers}-{r}")
+            t = time.perf_counter()
+            run_campaign(spec, tmp / f"w{workers}-{r}", count=n, scheduler=cluster.scheduler_address)
+            walls.append(time.perf_counter() - t)
+            rates.append(n / walls[-1] * 60.0)
+            rows += read_results(tmp / f"w{workers}-{r}" / "results.jsonl")
+            print(f"  {workers} worker(s), repeat {r + 1}: {rates[-1]:.1f} cases/min", file=sys.stderr, flush=True)
+    finally:
+        cluster.close()
+    fly = [x for x in rows if x.get("fly_time_s")]
+    return {"workers": workers, "rate": statistics.median(rates), "rates": rates, "cases": len(rows),
+            "pooled": len(rows) / sum(walls) * 60.0,
+            "solve_s": statistics.median(x["solve_time_s"] for x in rows),
+            "fly_s": statistics.median(x["fly_time_s"] for x in fly) if fly else float("nan"),
+            "x_real_time": sum(x["simulated_s"] for x in fly) / sum(x["fly_time_s"] for x in fly) if fly else float("nan"),
+            "landed": sum(x["outcome"] == "landed" for x in rows)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--cases", type=int, default=3)   # with 4, 274 s on the shared 2-core host (RESULTS.md)
+    ap.add_argument("--no-write", action="store_true")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        res = [_measure(w, a.repeats, a.cases, Path(d)) for w in (1, 2)]
+    wall = time.perf_counter() - t0
+    load = os.getloadavg()[0]
+    out = [BEGIN, "## Campaigns (bench_campaign)", "",
+           f"`python -m bench.bench_campaign --repeats {a.repeats} --cases {a.cases}` on the "
+           f"{os.cpu_count()}-core machine (load average {load:.1f} at the end, shared with other work; {wall:.0f} s in all): "
+           "campaigns/lab-deck.toml cases (N = 100, deck phase, mass +-20 %, wind 0-3 m/s) on a LocalCluster.", "",
+           "| workers | cases/min (median) | per repeat | pooled | cases timed | solve s (median) | fly s (median) | closed loop x real time | within the aims |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in res:
+        out.append(f"| {r['workers']} | {r['rate']:.1f} | {', '.join(f'{x:.1f}' for x in r['rates'])} | {r['pooled']:.1f} | {r['cases']} | "
+                   f"{r['solve_s']:.2f} | {r['fly_s']:.2f} | {r['x_real_time']:.1f} | {r['landed']}/{r['cases']} |")
+    out += ["", f"2 workers / 1 worker: {res[1]['rate'] / res[0]['rate']:.2f}x (medians), "
+            f"{res[1]['pooled'] / res[0]['pooled']:.2f}x (pooled). Closed loop x real time: simulated seconds "
+            "(hover and landing) over the loop's wall seconds, summed over the cases; solve and fly: wall "
+            "seconds of a case's plan and of its closed loop. Each worker built its NLP in a warm-up "
+            "case first (not timed). Cases per minute: cases over the wall time from submitting them to the last "
+            "result, one run_campaign per repeat against the running cluster.", END]
+    text = "\n".join(out)
+    print(text)
+    if not a.no_write:
+        old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
+        if BEGIN in old and END in old:
+            new = old[:old.index(BEGIN)] + text + old[old.index(END) + len(END):]
+        else:
+            new = old.rstrip() + "\n\n" + text + "\n"
+        RESULTS.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
