@@ -186,6 +186,16 @@ class _Worker:
     def alive(self) -> bool:
         return self._proc.is_alive()
 
+    def _respawn(self) -> None:
+        """Kill the process, drop its channels and start a fresh one (``_make`` builds it)."""
+        self._proc.kill()
+        timebase.join(self._proc, 2.0)
+        for q in (self._requests, self._answers):
+            q.close()
+        self._make()
+        self.restarts += 1
+        self._start_process()
+
     def close(self, timeout_s: float = 3.0) -> None:
         try:
             self._requests.put(None)
@@ -239,13 +249,7 @@ class PlannerWorker(_Worker):
         stuck inside one IPOPT iteration, where the wall-time bound is not looked at: a
         pathological factorisation once took 206 s for 35 iterations under a 15 s bound."""
         self._restarting = True     # `alive` stays true: this is not the planner dying
-        self._proc.kill()
-        timebase.join(self._proc, 2.0)
-        for q in (self._requests, self._answers):
-            q.close()
-        self._make()
-        self.restarts += 1
-        self._start_process()
+        self._respawn()
         self._restarting = False
 
     @property
@@ -337,13 +341,7 @@ class EstimatorWorker(_Worker):
 
     def restart(self) -> None:
         """A fresh process for one that died (its unanswered fit is lost; the flight asks again)."""
-        self._proc.kill()
-        timebase.join(self._proc, 2.0)
-        for q in (self._requests, self._answers):
-            q.close()
-        self._make()
-        self.restarts += 1
-        self._start_process()
+        self._respawn()
 
     def submit(self, t_s, p_world_m, q_world_body) -> None:
         """Deck poses: t (n,) s, p (n, 3) m world ENU, q (n, 4) world <- deck (w first)."""
