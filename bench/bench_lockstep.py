@@ -27,8 +27,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from bench import write_results_section
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
 BEGIN, END = "<!-- ==== lockstep (bench_lockstep) ==== -->", "<!-- ==== end lockstep ==== -->"
 
 
@@ -148,12 +148,7 @@ def main(argv=None) -> int:
     text = "\n".join(out)
     print(text)
     if not a.no_write:
-        old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-        if BEGIN in old and END in old:
-            new = old[:old.index(BEGIN)] + text + old[old.index(END) + len(END):]
-        else:
-            new = old.rstrip() + "\n\n" + text + "\n"
-        RESULTS.write_text(new)
+        write_results_section(BEGIN, END, text)
     return 0
 
 

@@ -32,12 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bench import write_results_section
 from planner.api import CHECK_TOLERANCE, Replanner, plan
 from planner.generate import BENCH_SEED, generate, scenario_to_toml
 from planner.scenario import StartState, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = Path(__file__).with_name("RESULTS.md")
 BEGIN, END = "<!-- ==== planner generated (bench_planner_generated) ==== -->", "<!-- ==== end planner generated ==== -->"
 OLD_COMMIT = "7c72ec3"
 
@@ -255,12 +255,7 @@ def main(argv=None) -> int:
     print(text)
     print(f"({time.perf_counter() - t0:.0f} s)")
     if not a.no_write:
-        old_text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-        if BEGIN in old_text and END in old_text:
-            new = old_text[:old_text.index(BEGIN)] + text + old_text[old_text.index(END) + len(END):]
-        else:
-            new = old_text.rstrip() + "\n\n" + text + "\n"
-        RESULTS.write_text(new)
+        write_results_section(BEGIN, END, text)
     return 0
 
 
