@@ -153,6 +153,10 @@ def _quat_times_vec(q, v):
                       w * v[2] + x * v[1] - y * v[0])
 
 
+# IPOPT's derivative functions by nlpsol option -> the name a built solver holds them under
+_SHARED_DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}
+
+
 class LandingNlp:
     """One compiled NLP; :meth:`solve` may be called many times with new parameters."""
 
@@ -412,12 +416,18 @@ class LandingNlp:
             self.solver(kind)
 
     def solver(self, kind: str) -> ca.Function:
-        """The IPOPT instance for ``kind`` ("cold", "warm", "polish"), built on first use (each
-        costs 0.4 s at N=185: its derivatives are generated when it is built)."""
+        """The IPOPT instance for ``kind`` ("cold", "warm", "polish"), built on first use. The first
+        one generates the derivatives (most of a build); the others are given the same functions,
+        as they differ only in IPOPT's options."""
         s = self._solvers.get(kind)
         if s is None:
             t = time.perf_counter()
-            s = self._solvers[kind] = ca.nlpsol(f"landing_{kind}", "ipopt", self._nlp_dict, self._solver_opts[kind])
+            opts = dict(self._solver_opts[kind])
+            if self._solvers:
+                first = next(iter(self._solvers.values()))
+                have = set(first.get_function())
+                opts.update({opt: first.get_function(fn) for opt, fn in _SHARED_DERIVATIVES.items() if fn in have})
+            s = self._solvers[kind] = ca.nlpsol(f"landing_{kind}", "ipopt", self._nlp_dict, opts)
             self.build_time_s += time.perf_counter() - t
         return s
 
