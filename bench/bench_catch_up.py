@@ -79,7 +79,7 @@ def run(scenario: str, trials: int, seed: int, stalls_s=(0.05, 0.15), rates=(0.0
                 e = e + r.normal(0.0, 1e-3, e.shape)
                 t0 = time.perf_counter()
                 keep = np.ones(len(t), bool)
-                if kind.endswith("left out"):   # as the flight does with the rig's report (gcs.fly.RigRunner)
+                if kind.endswith("left out"):   # as the flight does with the rig's report (gcs.rig_runner.RigRunner)
                     keep = outside_rig_disturbances(t, [(t_stall, _catch_up_curve(t_stall, stall, rate)[0][-1])], t[-1])
                 est = estimate_motion(t[keep], p[keep], e[keep], cfg)
                 fit_s.append(time.perf_counter() - t0)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import f as f_dist
+from scipy.special import fdtri   # the F distribution's quantile, without scipy.stats's import (0.7 s)
 
 from planner.platform import platform_state, platform_state_generic
 from planner.scenario import PLATFORM_DOFS, PlatformMotion, SineTerm
@@ -229,7 +229,7 @@ def _select_and_fit(tau: np.ndarray, y: np.ndarray, omegas: np.ndarray, n_indepe
         if n - p <= 0 or rss_new <= 0.0:
             break
         F = ((rss - rss_new) / 3.0) / (rss_new / (n - p))
-        if F <= f_dist.isf(cfg.false_alarm_probability / max(n_independent, 1.0), 3, n - p):
+        if F <= fdtri(3, n - p, 1.0 - cfg.false_alarm_probability / max(n_independent, 1.0)):
             break
         theta, rss = cand, rss_new
     p = len(theta)

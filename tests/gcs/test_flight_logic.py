@@ -288,7 +288,7 @@ def test_rig_stalls_and_catch_ups_are_left_out_of_the_deck_history():
 def test_the_rig_process_tells_the_flight_its_latest_stall():
     """What the rig process writes (publish_disturbed, from rig.stream's on_disturbed) is what the
     flight reads (RigRunner.disturbed_ns), through the same shared memory; the process is not started."""
-    from gcs.fly import RigRunner, publish_disturbed
+    from gcs.rig_runner import RigRunner, publish_disturbed
     from planner.scenario import load_scenario, scenarios_dir
     from rig.config import default_rig_path, load_rig
     cfg = load_rig(default_rig_path())
