@@ -34,7 +34,7 @@ from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body
                               pull_in_lead_s, replan_approach_share, resting_touchdown, settle_thrust_scale,
                               start_on_plan, velocity_from_poses)
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
-from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
+from gcs.planner_worker import SOLVE_HOLD_S, EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from gcs.preflight import PreflightExpect
 from planner.flyable import FlightEnvelope, flyable
 from planner.guess import tail_guess
@@ -90,6 +90,9 @@ class FlightSettings:
     pull_in_min_lead_s: float = 2.0
     pull_in_margin_s: float = 1.0
     planner_stuck_s: float = 16.0       # a request unanswered this long: the planner is restarted (2 guesses x 6 s + slack)
+    # lockstep only: CPU seconds a solve holds the clock still (the longest legitimate request), after
+    # which a stuck one lets time move with its CPU time (planner_worker.SOLVE_HOLD_S)
+    planner_solve_hold_s: float = SOLVE_HOLD_S
     no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
     offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
     limits: FailsafeLimits = FailsafeLimits()
@@ -1057,5 +1060,5 @@ def planning_problem(scenario: Scenario, settings: FlightSettings) -> Scenario:
 def start_planner(scenario: Scenario, settings: FlightSettings, timeout_s: float = 120.0) -> PlannerWorker:
     prob = planning_problem(scenario, settings)
     w = PlannerWorker(prob.vehicle, settings.segments, structure_template(), len(prob.obstacles),
-                      prob.planner.approach).start()
+                      prob.planner.approach, solve_hold_s=settings.planner_solve_hold_s).start()
     return w

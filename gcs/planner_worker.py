@@ -117,7 +117,7 @@ def flight_solver_options():
 
 
 def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int, motion_like: PlatformMotion,
-           n_obstacles: int, approach: Approach | None) -> None:
+           n_obstacles: int, approach: Approach | None, solve_hold_s: float = SOLVE_HOLD_S) -> None:
     _exit_with_parent(parent_pid)
     _background()
     # on a lockstep clock a solve takes the model's simulated time (timebase.computing's charge)
@@ -126,7 +126,7 @@ def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int,
     lockstep = timebase.clock().lockstep
     try:
         from planner.api import Replanner
-        with timebase.computing("build", hold_s=SOLVE_HOLD_S) as work:
+        with timebase.computing("build", hold_s=solve_hold_s) as work:
             rp = Replanner(vehicle, n, motion_like, n_obstacles, flight_solver_options(), approach=approach)
             work.charge_s = _off_grid(BUILD_S)
         answers.put(("ready", work.charge_s if lockstep else rp.build_time_s))
@@ -139,7 +139,7 @@ def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int,
         if req is None:
             return
         try:
-            with timebase.computing("solve", hold_s=SOLVE_HOLD_S) as work:
+            with timebase.computing("solve", hold_s=solve_hold_s) as work:
                 it0 = rp.nlp.iterations_total
                 sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm,
                                                   approach_share=req.approach_share, guess=req.guess)
@@ -213,8 +213,9 @@ class PlannerWorker(_Worker):
     """One planner process for one NLP structure (vehicle, N, deck-motion structure, obstacles)."""
 
     def __init__(self, vehicle: Vehicle, n: int, motion_like: PlatformMotion, n_obstacles: int = 0,
-                 approach: Approach | None = None):
-        self._args = (vehicle, n, motion_like, n_obstacles, approach)
+                 approach: Approach | None = None, solve_hold_s: float = SOLVE_HOLD_S):
+        """``solve_hold_s``: on a lockstep clock, the CPU seconds a solve holds the clock still."""
+        self._args = (vehicle, n, motion_like, n_obstacles, approach, float(solve_hold_s))
         self._make()
         self.error: str | None = None
         self.build_time_s: float | None = None

@@ -245,11 +245,12 @@ class StuckGuess:
 
 def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path):
     # The first request in the hover gets a guess that never finishes reading: the solve keeps a core
-    # busy and does not answer. On the lockstep clock it holds the clock for its first 13 CPU seconds
-    # (what a real request's 2 guesses x 6 s may take), then lets it move with the CPU time it burns
-    # (a stopped process would stop the clock instead, and nothing could time out). The flight
-    # restarts the planner after planner_stuck_s and lands. The limit must be above what a restarted
-    # planner needs: its NLP rebuilt (1.6 s) and a slow cold solve (2 guesses x 6 s).
+    # busy and does not answer. On the lockstep clock it holds the clock for its first
+    # planner_solve_hold_s CPU seconds, then lets it move with the CPU time it burns (a stopped
+    # process would stop the clock instead, and nothing could time out). The flight restarts the
+    # planner after planner_stuck_s and lands. The limit must be above what a restarted planner's
+    # first answer takes: its cold solve (the latency model charges lab-deck's 1.0-1.4 s). Both
+    # below their defaults (13 s, 16 s: a slow host's real requests) so the burn is 11 CPU-s, not 29.
     from dataclasses import replace
     box = {}
 
@@ -263,7 +264,7 @@ def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path
             submit(req)
         flight.planner.submit = stuck_once
 
-    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=15.0,
+    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=8.0, planner_solve_hold_s=3.0,
                        limits=FailsafeLimits(first_plan_timeout_s=45.0))
     report, truth, _ = _fly(lab, tmp_path, s, on_flight=on_flight)
     assert "t_ns" in box, f"no request was made stuck: the flight ended {report.outcome!r}"
