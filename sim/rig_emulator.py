@@ -79,7 +79,9 @@ class SoftwareRig:
             timebase.join(self._thread, 2.0)    # a participant: it must reach its next instant to stop
         for d in self.drives.values():
             d.close()
-        self.network.disconnect()
+        # the notifier's receive thread waits on the clock: let it move, or stop() waits its 5 s out
+        with timebase.released():
+            self.network.disconnect()
 
     def __enter__(self):
         return self.start()

@@ -1,0 +1,26 @@
+"""Suite-wide collection order: the modules of long tests first.
+
+xdist hands tests to its workers in collection order; a 60-130 s dry run collected late runs on one
+worker after the others have finished (the longest first is what packs workers evenly). The order
+changes nothing about what a test does: every test sets up its own world.
+"""
+
+# modules with dry runs or closed-loop flights of 20-130 s each, the longest first
+LONG_FIRST = (
+    "tests/gcs/test_fly_dry_run.py",
+    "tests/gcs/test_fly_failsafes.py",
+    "tests/gcs/test_fly_lockstep.py",
+    "tests/controller/test_tracking.py",
+    "tests/campaign/test_engine.py",
+    "tests/planner/test_flyable.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {m: i for i, m in enumerate(LONG_FIRST)}
+
+    def key(item):
+        path = item.nodeid.split("::", 1)[0]
+        return rank.get(path, len(LONG_FIRST))
+
+    items.sort(key=key)    # stable: the order inside a module and among the rest is kept
