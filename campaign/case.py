@@ -5,7 +5,7 @@ Pure: :func:`run_case` takes a :class:`campaign.spec.CaseSpec` and returns a :cl
 
 What a case models: the flight's planning problem (planner.flyable with the flight's envelope and
 N) for the case's start and the deck's motion shifted by the case's phase, solved by a fresh
-planner.api.Replanner with the flight's solver bounds (gcs.planner_worker.flight_solver_options, on CPU time),
+planner.api.Replanner with the flight's solver bounds (gcs.planner_worker.flight_solver_options, on its latency model),
 cold, from the default guesses, as the flight's first plan; then the plan flown by
 sim.vehicle_closed_loop.fly_trajectory on the true vehicle (mass scaled, wind with gusts, mocap
 noise and latency on the controller's measurement), the controller and touchdown settings of
@@ -96,7 +96,7 @@ def case_scenario(case: CaseSpec):
 def run_case(case: CaseSpec) -> CaseResult:
     from controller.tracking import make_controller
     from gcs.flight import FlightSettings
-    from gcs.planner_worker import flight_solver_options
+    from gcs.planner_worker import SOLVE_S_PER_ITERATION_VARIABLE, flight_solver_options
     from planner.api import Replanner
     from planner.flyable import flyable
     from planner.staged import infeasibility_reason
@@ -115,12 +115,16 @@ def run_case(case: CaseSpec) -> CaseResult:
     why = infeasibility_reason(prob.vehicle, prob.start, prob.platform, 0.0, prob.obstacles)
     if why is not None:
         return unsolved("infeasible", why, 0.0, 0.0)
-    # the flight's bounds (6 s a solve) on the solving thread's CPU time, not the wall clock: on a
-    # shared host a wall-clock bound made the same case solve or not by the load of the others
-    options = replace(flight_solver_options(), cpu_time_limit=True)
+    # the flight's bounds (6 s a solve) on the dry run's latency model, not a clock: on a shared host
+    # a wall-clock bound made the same case solve or not by the load of the others, and a CPU-time
+    # bound still did by how fast the host is; the model makes a case the same on any host
+    options = replace(flight_solver_options(), cpu_time_limit=True,
+                      model_s_per_iteration_variable=SOLVE_S_PER_ITERATION_VARIABLE)
     rp = Replanner(prob.vehicle, i.planner_segments, prob.platform, len(prob.obstacles), options,
                    approach=prob.planner.approach)
-    sol, traj, solve_s, _ = rp.replan(prob.start, prob.platform, 0.0, prob.obstacles, allow_warm=False)
+    cpu0 = time.thread_time()    # the record's solve time is the CPU it took (the model only bounds it)
+    sol, traj, _, _ = rp.replan(prob.start, prob.platform, 0.0, prob.obstacles, allow_warm=False)
+    solve_s = time.thread_time() - cpu0
     if not sol.success:
         return unsolved(sol.status, f"IPOPT {sol.status} after {solve_s:.1f} s", solve_s, rp.build_time_s)
 

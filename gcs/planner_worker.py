@@ -12,6 +12,7 @@ import math
 import multiprocessing as mp
 import os
 import queue
+import time
 from dataclasses import dataclass
 
 from planner.guess import Guess
@@ -112,8 +113,11 @@ def flight_solver_options():
     N=100): 400 was too close. A plan that comes after seconds is no use in flight: the default
     60 s once held the hover for a minute on a degenerate warm start."""
     from planner.nlp import SolverOptions
-    # on a lockstep clock the 6 s bound CPU time, what a solve's latency is there (timebase.computing)
-    return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=timebase.clock().lockstep)
+    # on a lockstep clock the 6 s are the latency model's (what a solve is charged there): a solve
+    # then stops where it would on any host, and the dry run does not depend on the host's speed
+    lockstep = timebase.clock().lockstep
+    return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=lockstep,
+                         model_s_per_iteration_variable=SOLVE_S_PER_ITERATION_VARIABLE if lockstep else None)
 
 
 def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int, motion_like: PlatformMotion,
@@ -140,11 +144,12 @@ def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int,
             return
         try:
             with timebase.computing("solve", hold_s=solve_hold_s) as work:
-                it0 = rp.nlp.iterations_total
+                it0, cpu0 = rp.nlp.iterations_total, time.thread_time()
                 sol, traj, secs, warm = rp.replan(req.start, req.motion, 0.0, req.obstacles, allow_warm=req.warm,
                                                   approach_share=req.approach_share, guess=req.guess)
                 work.charge_s = solve_charge_s(rp.nlp.iterations_total - it0, variables)
-            iterations, measured = rp.nlp.iterations_total - it0, secs
+            iterations = rp.nlp.iterations_total - it0
+            measured = time.thread_time() - cpu0 if lockstep else secs
             if lockstep:
                 secs = work.charge_s
             answers.put(PlanAnswer(req.id, req.t0_mono_ns, sol.success, "solved" if sol.success else sol.status,

@@ -88,6 +88,7 @@ def compiled_nlp(vehicle: Vehicle, n: int, motion: PlatformMotion, n_obstacles: 
     ``solvers`` ready (LandingNlp.solver), and the seconds building took now."""
     key = NlpKey(vehicle, n, motion.structure(), n_obstacles, approach)
     cache_key = (key, options.tol, options.max_iter, options.max_wall_time_s, options.cpu_time_limit,
+                 options.model_s_per_iteration_variable,
                  options.spin_regularisation, options.mu_strategy,
                  tuple(sorted(options.ipopt.items())))
     t = time.perf_counter()
@@ -111,10 +112,14 @@ def _w0(nlp: LandingNlp, g: Guess) -> np.ndarray:
     return nlp.pack_w(g.t_f_s, g.position_m, g.velocity_mps, g.acceleration_mps2, g.yaw_rad)
 
 
-def solve_clock(options: SolverOptions):
-    """The clock a solve's time bounds are read on: its thread's CPU time where the options bound
-    CPU time (a dry run's lockstep clock), else the wall clock."""
-    return time.thread_time if options.cpu_time_limit else time.perf_counter
+def solve_clock(nlp: LandingNlp):
+    """The clock a solve's time bounds are read on (s): under a time model
+    (SolverOptions.model_s_per_iteration_variable) the iterations so far x variables x its figure;
+    else the thread's CPU time where the options bound CPU time, else the wall clock."""
+    k = nlp.options.model_s_per_iteration_variable
+    if k is not None:
+        return lambda: nlp.iterations_total * nlp.n_w * k
+    return time.thread_time if nlp.options.cpu_time_limit else time.perf_counter
 
 
 def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_from: int | None = None,
@@ -132,7 +137,7 @@ def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_fro
     first = nlp.solve(params, w0, approach_from=approach_from, clearance=False)
     if not nlp.has_clearance or not first.success:
         return first
-    if solve_clock(nlp.options)() > stage_until:
+    if solve_clock(nlp)() > stage_until:
         return replace(first, clearance_skipped=True)
     second = nlp.solve(params, first.w, first.lam_x, first.lam_g, approach_from=approach_from, clearance=True)
     kept = second if second.success else first
@@ -311,7 +316,7 @@ class Replanner:
         if approach is not None and approach_share is not None:
             approach = replace(approach, share=min(1.0, max(0.0, float(approach_share))))
             k0 = approach_first_sample(self.nlp.n, approach)
-        clock = solve_clock(self.nlp.options)
+        clock = solve_clock(self.nlp)
         t = clock()
         sol, warm = None, False
         if guess is not None:

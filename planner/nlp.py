@@ -72,6 +72,11 @@ class SolverOptions:
     # the bound is on the solve's CPU time instead of its wall time: on a dry run's lockstep clock a
     # solve takes the simulated time of its CPU time, and a loaded host must not cut it short
     cpu_time_limit: bool = False
+    # a stated model of a solve's time instead of a clock: the time bounds (max_wall_time_s, a staged
+    # solve's budget) are read as iterations x decision variables x this many seconds, so the same
+    # problem stops at the same iteration on any host (a dry run's and a campaign's solves are then
+    # reproducible). IPOPT's CPU-time bound stays as a guard at MODEL_GUARD_FACTOR x the bound.
+    model_s_per_iteration_variable: float | None = None
     rate_regularisation: float = 1e-6   # weight of sum |dOmega|^2: removes singular arcs and free spin
     thrust_regularisation: float = 1e-6  # weight of sum |dC|^2
     effort_regularisation: float = 1e-4  # weight of mean (c/c_max)^2: picks one path where only T matters
@@ -82,6 +87,18 @@ class SolverOptions:
     # ordering beats the automatic choice, and the default 1000 % workspace is reallocated each time.
     ipopt: dict = field(default_factory=lambda: {"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
                                                  "ipopt.mumps_pivot_order": 0, "ipopt.mumps_mem_percent": 5})
+
+
+MODEL_GUARD_FACTOR = 3.0     # IPOPT's CPU bound under a time model: a guard against a stuck iteration, not the bound
+
+
+def model_max_iter(options: SolverOptions, n_variables: int) -> int:
+    """IPOPT's iteration bound: ``max_iter``, and under a time model (SolverOptions.
+    model_s_per_iteration_variable) also the iterations that fit in ``max_wall_time_s``."""
+    k = options.model_s_per_iteration_variable
+    if k is None:
+        return options.max_iter
+    return max(1, min(options.max_iter, int(options.max_wall_time_s / (k * max(1, n_variables)))))
 
 
 @dataclass(frozen=True)
@@ -393,8 +410,10 @@ class LandingNlp:
         self._nlp_dict = nlp
         base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
-                "ipopt.max_iter": options.max_iter,
-                **({"ipopt.max_cpu_time": options.max_wall_time_s} if options.cpu_time_limit
+                "ipopt.max_iter": model_max_iter(options, self.n_w),
+                **({"ipopt.max_cpu_time": options.max_wall_time_s * MODEL_GUARD_FACTOR}
+                   if options.model_s_per_iteration_variable is not None
+                   else {"ipopt.max_cpu_time": options.max_wall_time_s} if options.cpu_time_limit
                    else {"ipopt.max_wall_time": options.max_wall_time_s}),
                 "ipopt.linear_solver": "mumps",
                 "ipopt.mu_strategy": options.mu_strategy}
