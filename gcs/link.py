@@ -38,6 +38,7 @@ os.environ.setdefault("MAVLINK20", "1")   # before pymavlink is imported anywher
 from pymavlink import mavutil  # noqa: E402
 
 import frames  # noqa: E402
+from gcs.modes import APM_COPTER, PX4_AUTO_SUB, PX4_MAIN, apm_mode_name, px4_custom_mode, px4_mode_name  # noqa: E402,F401
 
 if getattr(mavutil, "current_dialect", None) != "ardupilotmega" or "v20" not in mavutil.mavlink.__name__:
     mavutil.set_dialect("ardupilotmega")   # a superset of common, with Copter's enums
@@ -48,16 +49,10 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
-# PX4 custom_mode: main mode in bits 16-23, sub mode (of AUTO) in bits 24-31
-PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
-                  8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
-PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 7: "RTGS",
-                      8: "FOLLOW_TARGET", 9: "PRECLAND", 10: "VTOL_TAKEOFF"}
-APM_COPTER_MODES = dict(mavutil.mode_mapping_acm)
-
 # what set_mode(name) asks for: PX4 (main, sub), ArduPilot custom mode number
-PX4_TARGETS = {"offboard": (6, 0), "hold": (4, 3), "land": (4, 6)}
-APM_TARGETS = {"offboard": 20, "hold": 5, "land": 9}
+PX4_TARGETS = {"offboard": (PX4_MAIN["OFFBOARD"], 0), "hold": (PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"]),
+               "land": (PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"])}
+APM_TARGETS = {"offboard": APM_COPTER["GUIDED_NOGPS"], "hold": APM_COPTER["LOITER"], "land": APM_COPTER["LAND"]}
 
 LANDED_STATES = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
 
@@ -69,21 +64,6 @@ _SERIAL_RE = re.compile(r"^(/dev/\S+|COM\d+)$")
 
 class LinkError(RuntimeError):
     """A bad URL or key, or a vehicle that did not do what it was asked; str() is the one-line message."""
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """PX4's mode name from HEARTBEAT.custom_mode, e.g. ``OFFBOARD``, ``AUTO.LAND``."""
-    main = (int(custom_mode) >> 16) & 0xFF
-    sub = (int(custom_mode) >> 24) & 0xFF
-    name = PX4_MAIN_MODES.get(main, f"MAIN{main}")
-    if main == 4:
-        name += "." + PX4_AUTO_SUB_MODES.get(sub, f"SUB{sub}")
-    return name
-
-
-def apm_mode_name(custom_mode: int) -> str:
-    """ArduCopter's mode name from HEARTBEAT.custom_mode, e.g. ``GUIDED_NOGPS``."""
-    return APM_COPTER_MODES.get(int(custom_mode), f"MODE{int(custom_mode)}")
 
 
 def decode_param_value(autopilot: str | None, value: float, param_type: int) -> float:
@@ -183,7 +163,7 @@ class Telemetry:
     battery_voltage_v: float | None = None
     battery_remaining_pct: float | None = None   # SYS_STATUS battery_remaining; None: not reported (-1)
     statustexts: tuple = ()               # the last StatusText entries, oldest first
-    acks: dict = field(default_factory=dict)   # command -> (result, t_ns) of its last COMMAND_ACK
+    acks: dict = field(default_factory=dict)   # command -> (result, t_ns, n) of its last COMMAND_ACK (n: ACKs received so far)
     rx_counts: dict = field(default_factory=dict)
     tx_counts: dict = field(default_factory=dict)
     rx_total: int = 0
@@ -241,7 +221,8 @@ class VehicleLink:
         self._now_ns = 0
         self._next_heartbeat_ns: int | None = None
         self._tel: dict = dict(Telemetry().__dict__)
-        self._tel["acks"] = {}
+        self._tel["acks"] = {}     # command -> (result, t_ns, n): n counts every ACK this link received
+        self._acks_received = 0
         self._tel["rx_counts"] = {}
         self._tel["tx_counts"] = {}
         self._statustexts: list[StatusText] = []
@@ -381,7 +362,8 @@ class VehicleLink:
             self._statustexts.append(StatusText(t_ns, int(msg.severity), text.rstrip("\x00")))
             del self._statustexts[:-self.keep_statustexts]
         elif kind == "COMMAND_ACK":
-            t["acks"][int(msg.command)] = (int(msg.result), t_ns)
+            self._acks_received += 1
+            t["acks"][int(msg.command)] = (int(msg.result), t_ns, self._acks_received)
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
             name = name.rstrip("\x00")
@@ -428,7 +410,7 @@ class VehicleLink:
 
             def ok(cm, main=main, sub=sub):
                 return (cm >> 16) & 0xFF == main and (main != 4 or (cm >> 24) & 0xFF == sub)
-            return [flag, float(main), float(sub)], ok, px4_mode_name((main << 16) | (sub << 24))
+            return [flag, float(main), float(sub)], ok, px4_mode_name(px4_custom_mode(main, sub))
         mode = targets[name]
         return [flag, float(mode)], (lambda cm, mode=mode: cm == mode), apm_mode_name(mode)
 
@@ -481,15 +463,19 @@ class VehicleLink:
         A result other than ACCEPTED (or a timeout) raises LinkError naming the command."""
         what = what or _enum_name("MAV_CMD", command)
         t_sent = self.clock_ns()
+        # an ACK counts when it arrived after this send: by count, not by time, because on a
+        # lockstep clock the last command's ACK may carry the very instant this one is sent at
+        n_sent = self._acks_received
         self._send_command(command, params)
         state = {"sent": t_sent, "confirmation": 0}
 
         def acked():
             ack = self._tel["acks"].get(command)
-            if ack is not None and ack[1] >= t_sent and ack[0] != M.MAV_RESULT_IN_PROGRESS:
+            fresh = ack is not None and ack[2] > n_sent
+            if fresh and ack[0] != M.MAV_RESULT_IN_PROGRESS:
                 return ack
             now = self.clock_ns()
-            if ack is None or ack[1] < t_sent:
+            if not fresh:
                 if now - state["sent"] >= retry_s * 1e9 and state["confirmation"] < 255:
                     state["confirmation"] += 1
                     state["sent"] = now

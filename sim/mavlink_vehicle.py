@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import frames
+from gcs.modes import APM_COPTER, PX4_AUTO_SUB, PX4_MAIN, px4_custom_mode, px4_mode_name  # noqa: F401 - re-exported
 from sim.autopilot import (AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step,
                            scenario_autopilot_params)
 from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, landed_state,
@@ -55,11 +56,8 @@ import timebase
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
 
-# PX4 main modes (custom_mode bits 16-23) and AUTO sub modes (bits 24-31)
-PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
-PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
-# ArduCopter custom modes
-APM_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "GUIDED": 4, "LOITER": 5, "LAND": 9, "BRAKE": 17, "GUIDED_NOGPS": 20}
+# ArduCopter's modes this vehicle flies (numbers: pymavlink's table); others are refused
+APM_MODES = {k: APM_COPTER[k] for k in ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "LAND", "BRAKE", "GUIDED_NOGPS")}
 
 FORCE_ARM_MAGIC = 21196
 MAV_CMD_COMPONENT_ARM_DISARM = 400
@@ -75,19 +73,6 @@ def _num(x, default: float = 0.0) -> float:
     except (TypeError, ValueError):
         return default
     return x if math.isfinite(x) else default
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    name = next((k for k, v in PX4_MAIN.items() if v == main), f"MAIN{main}")
-    if name == "AUTO":
-        name += "." + next((k for k, v in PX4_AUTO_SUB.items() if v == sub), f"SUB{sub}")
-    return name
 
 
 def mavlink2():

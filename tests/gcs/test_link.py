@@ -4,18 +4,22 @@ from __future__ import annotations
 
 import contextlib
 import threading
-import time
 
 import numpy as np
 import pytest
 
 import frames
+import timebase
 from gcs.link import (LinkError, M, VehicleLink, decode_param_value, encode_param_value, load_signing_key,
                       parse_link_url, px4_mode_name)
 from sim.mavlink_vehicle import APM_MODES, EndpointConfig, run_sim_vehicle
 
 KEY = bytes(range(32))
 
+
+# every test on a lockstep clock: the vehicle thread and the test's waits move with it, so the
+# timing the tests assert (a stream 1.3 s long, a mode switch within 4 s) holds on a busy host
+pytestmark = pytest.mark.usefixtures("lockstep")
 
 @contextlib.contextmanager
 def running_vehicle(config: EndpointConfig = EndpointConfig(), *, signing_key=None, patch=None, on_message=None):
@@ -31,15 +35,19 @@ def running_vehicle(config: EndpointConfig = EndpointConfig(), *, signing_key=No
         box["ep"] = ep
         ready.set()
 
-    th = threading.Thread(target=run_sim_vehicle, daemon=True, kwargs=dict(
-        url=f"udpout:127.0.0.1:{link.local_port}", should_stop=stop.is_set, on_ready=on_ready, config=config))
-    th.start()
+    def run():
+        with timebase.participant("vehicle"):
+            run_sim_vehicle(url=f"udpout:127.0.0.1:{link.local_port}", should_stop=stop.is_set, on_ready=on_ready,
+                            config=config)
+
+    th = threading.Thread(target=run, name="vehicle", daemon=True)
+    timebase.start(th)
     try:
-        assert ready.wait(10.0), "software vehicle did not start"
+        assert timebase.wait_event(ready, 10.0), "software vehicle did not start"
         yield link, box["ep"]
     finally:
         stop.set()
-        th.join(5.0)
+        timebase.join(th, 5.0)
         link.close()
     assert not th.is_alive()
 
@@ -63,14 +71,14 @@ def apm():
 
 def pump(link, seconds, every=None, period_s=0.01):
     """Poll (and call ``every()``) for ``seconds``, bounded in iterations."""
-    end = time.monotonic() + seconds
+    end = timebase.monotonic() + seconds
     for _ in range(int(seconds / period_s) * 3 + 10):
-        if time.monotonic() >= end:
+        if timebase.monotonic() >= end:
             break
         link.poll()
         if every is not None:
             every()
-        time.sleep(period_s)
+        timebase.sleep(period_s)
 
 
 def level_setpoint(link, thrust=0.3):
@@ -248,7 +256,7 @@ def test_offboard_rejected_without_stream_then_entered_after_streaming(px4):
     assert "TEMPORARILY_REJECTED" in str(e.value) and "OFFBOARD" in str(e.value)
     # stream setpoints at ~50 Hz (thrust below hover: it stays on the ground) for 1.3 s, then switch
     pump(link, 1.3, every=lambda: level_setpoint(link), period_s=0.02)
-    assert ep.stream_ok(time.monotonic())
+    assert ep.stream_ok(timebase.monotonic())
     t = link.set_mode("offboard", 4.0, while_waiting=lambda: level_setpoint(link))
     assert t.mode == "OFFBOARD" and link.in_mode("offboard") and ep.in_offboard()
     # non-blocking variants as the loop uses them

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
-import time
 
 import numpy as np
 import pytest
 
 import frames
+import timebase
 from sim.mavlink_vehicle import (EndpointConfig, PX4_MAIN, SimVehicleError, mavlink2, open_connection, px4_mode_name,
                                  run_sim_vehicle)
 
@@ -17,23 +18,34 @@ M = mavutil.mavlink
 
 
 class Client:
-    """A ground-station side: a pymavlink socket bound to an ephemeral port, helpers with bounded waits."""
+    """A ground-station side: a pymavlink socket bound to an ephemeral port, helpers with bounded
+    waits. Every wait is on the run's clock (timebase): on a lockstep clock it tells the clock which
+    socket it waits on, so a message is read at the instant it was sent, however busy the host."""
 
     def __init__(self):
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
         self.port = self.conn.port.getsockname()[1]
         self.texts: list[str] = []
-        self.last_sent_t = float("nan")     # monotonic s of the last attitude setpoint sent
+        self.last_sent_t = float("nan")     # the clock's s of the last attitude setpoint sent
+
+    def _recv(self, until_s: float):
+        """One message, waiting on the socket until the clock reaches ``until_s`` at most."""
+        while True:
+            m = self.conn.recv_match(blocking=False)
+            if m is not None:
+                if m.get_type() == "STATUSTEXT":
+                    self.texts.append(m.text)
+                return m
+            left = until_s - timebase.monotonic()
+            if left <= 0:
+                return None
+            timebase.wait_readable([self.conn.port], left)
 
     def wait(self, type_, timeout_s=3.0, cond=lambda m: True):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is None:
-                continue
-            if m.get_type() == "STATUSTEXT":
-                self.texts.append(m.text)
-            if m.get_type() == type_ and cond(m):
+        end = timebase.monotonic() + timeout_s
+        while timebase.monotonic() < end:
+            m = self._recv(end)
+            if m is not None and m.get_type() == type_ and cond(m):
                 return m
         return None
 
@@ -59,59 +71,67 @@ class Client:
     def attitude(self, euler_enu=(0.0, 0.0, 0.0), thrust=0.5):
         q = frames.q_enu_flu_to_q_ned_frd(frames.euler_to_quat(euler_enu))
         self.conn.mav.set_attitude_target_send(0, 1, 1, 0b00000111, [float(x) for x in q], 0.0, 0.0, 0.0, thrust)
-        self.last_sent_t = time.monotonic()
+        self.last_sent_t = timebase.monotonic()
 
     def stream(self, seconds, thrust=0.3, rate_hz=20.0):
         """Send attitude setpoints at rate_hz for ``seconds`` while reading; returns what came in."""
         got = []
-        t0 = time.monotonic()
-        k = 0
-        while time.monotonic() - t0 < seconds:
-            if time.monotonic() - t0 >= k / rate_hz:
+        t0 = timebase.monotonic()
+        end, k = t0 + seconds, 0
+        while timebase.monotonic() < end:
+            # the same float expression as the wait below: a due time compared as a difference
+            # rounded the other way, and the loop never sent nor waited (a clock that never moved)
+            if timebase.monotonic() >= t0 + k / rate_hz:
                 self.attitude(thrust=thrust)
                 k += 1
-            m = self.conn.recv_match(blocking=True, timeout=0.01)
+            m = self._recv(min(t0 + k / rate_hz, end))
             if m is not None:
                 got.append(m)
         return got
 
     def wait_until(self, t_monotonic_s, timeout_s=3.0):
-        """Read (and keep the STATUSTEXTs) until the monotonic clock passes ``t_monotonic_s``."""
-        end = min(t_monotonic_s, time.monotonic() + timeout_s)
-        while time.monotonic() < end:
-            m = self.conn.recv_match(blocking=True, timeout=max(0.001, min(0.05, end - time.monotonic())))
-            if m is not None and m.get_type() == "STATUSTEXT":
-                self.texts.append(m.text)
+        """Read (and keep the STATUSTEXTs) until the clock passes ``t_monotonic_s``."""
+        end = min(t_monotonic_s, timebase.monotonic() + timeout_s)
+        while timebase.monotonic() < end:
+            self._recv(end)
 
     def close(self):
         self.conn.close()
 
 
-@pytest.fixture()
-def vehicle():
-    client = Client()
-    box = {}
-    stop = threading.Event()
-    ready = threading.Event()
+@contextlib.contextmanager
+def running_vehicle(client: Client, config: EndpointConfig):
+    """The software vehicle speaking to ``client`` in a participant thread; yields its endpoint once
+    the client has heard it (a udpin socket answers whoever spoke last)."""
+    box, stop, ready = {}, threading.Event(), threading.Event()
 
     def on_ready(ep):
         box["ep"] = ep
         ready.set()
 
-    cfg = EndpointConfig(attitude_quaternion_hz=20.0, local_position_ned_hz=20.0)
-    th = threading.Thread(target=run_sim_vehicle, kwargs=dict(url=f"udpout:127.0.0.1:{client.port}",
-                          should_stop=stop.is_set, on_ready=on_ready, config=cfg), daemon=True)
-    th.start()
-    assert ready.wait(10.0), "software vehicle did not start"
+    def run():
+        with timebase.participant("vehicle"):
+            run_sim_vehicle(url=f"udpout:127.0.0.1:{client.port}", should_stop=stop.is_set, on_ready=on_ready,
+                            config=config)
+
+    th = threading.Thread(target=run, name="vehicle", daemon=True)
+    timebase.start(th)
     try:
-        # a udpin socket answers whoever spoke last: hear the vehicle once before commanding it
+        assert timebase.wait_event(ready, 10.0), "software vehicle did not start"
         assert client.wait("HEARTBEAT", 3.0) is not None
-        yield client, box["ep"]
+        yield box["ep"]
     finally:
         stop.set()
-        th.join(5.0)
+        timebase.join(th, 5.0)
         client.close()
     assert not th.is_alive()
+
+
+@pytest.fixture()
+def vehicle(lockstep):
+    client = Client()
+    with running_vehicle(client, EndpointConfig(attitude_quaternion_hz=20.0, local_position_ned_hz=20.0)) as ep:
+        yield client, ep
 
 
 def mode_of(hb) -> str:
@@ -143,14 +163,15 @@ def test_message_interval_changes_rate(vehicle):
     ack = client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 20000.0)  # 50 Hz
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
     client.wait("EXTENDED_SYS_STATE", 1.0)
-    t0, n = time.monotonic(), 0
-    while time.monotonic() - t0 < 1.0:
+    t0, n = timebase.monotonic(), 0
+    while timebase.monotonic() - t0 < 1.0:
         if client.wait("EXTENDED_SYS_STATE", 0.2) is not None:
             n += 1
     assert 30 <= n <= 60, n
     ack = client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, -1.0)
     assert ack.result == M.MAV_RESULT_ACCEPTED
-    time.sleep(0.1)
+    timebase.sleep(0.1)
+    client.drain()
     assert client.wait("EXTENDED_SYS_STATE", 0.6) is None
 
 
@@ -194,7 +215,7 @@ def test_offboard_entry_needs_a_fresh_setpoint_then_loss_falls_back_to_land(vehi
     t_stop = client.last_sent_t
     hb = client.wait("HEARTBEAT", 3.5, lambda m: mode_of(m) == "AUTO.LAND")
     assert hb is not None
-    t_switch = time.monotonic() - t_stop
+    t_switch = timebase.monotonic() - t_stop
     assert t_switch > 0.9, t_switch
     assert any("offboard signal lost" in t for t in ep.statustexts)
     # on the vehicle's clock: the first tick at which the last setpoint was COM_OF_LOSS_T old
@@ -211,18 +232,10 @@ def test_offboard_entry_needs_a_fresh_setpoint_then_loss_falls_back_to_land(vehi
     assert "Landing detected: disarmed" in ep.statustexts
 
 
-def test_offboard_loss_with_hold_failsafe_holds_position():
+def test_offboard_loss_with_hold_failsafe_holds_position(lockstep):
     """COM_OBL_RC_ACT-like option: the failsafe holds position instead of landing."""
     client = Client()
-    stop, box, ready = threading.Event(), {}, threading.Event()
-    th = threading.Thread(target=run_sim_vehicle, daemon=True, kwargs=dict(
-        url=f"udpout:127.0.0.1:{client.port}", should_stop=stop.is_set,
-        on_ready=lambda ep: (box.setdefault("ep", ep), ready.set()),
-        config=EndpointConfig(offboard_failsafe="hold", local_position_ned_hz=20.0)))
-    th.start()
-    try:
-        assert ready.wait(10.0) and client.wait("HEARTBEAT", 3.0) is not None
-        ep = box["ep"]
+    with running_vehicle(client, EndpointConfig(offboard_failsafe="hold", local_position_ned_hz=20.0)) as ep:
         assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
         client.stream(1.3, thrust=0.0)
         ack = client.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN["OFFBOARD"], 0)
@@ -231,23 +244,18 @@ def test_offboard_loss_with_hold_failsafe_holds_position():
         client.stream(0.8, thrust=0.45)       # climb
         client.stream(0.7, thrust=0.30)
         t_stop = client.last_sent_t           # the loss counts from the last setpoint, not the loop's end
-        while ep.failsafe_count == 0 and time.monotonic() - t_stop < 2.0:
-            time.sleep(0.01)
-        assert 0.45 < time.monotonic() - t_stop < 0.9       # COM_OF_LOSS_T set to 0.5 s over PARAM_SET
+        while ep.failsafe_count == 0 and timebase.monotonic() - t_stop < 2.0:
+            timebase.sleep(0.01)
+        assert 0.45 < timebase.monotonic() - t_stop < 0.9       # COM_OF_LOSS_T set to 0.5 s over PARAM_SET
         hb = client.wait("HEARTBEAT", 3.5, lambda m: mode_of(m) == "AUTO.LOITER")
         assert hb is not None
-        time.sleep(2.0)                       # it brakes and settles
+        timebase.sleep(2.0)                       # it brakes and settles
         z_hold = -client.fresh("LOCAL_POSITION_NED", 1.0).z
-        time.sleep(1.0)
+        timebase.sleep(1.0)
         lp = client.fresh("LOCAL_POSITION_NED", 1.0)
         assert z_hold > 0.3 and abs(-lp.z - z_hold) < 0.05 and not ep.state.landed
         assert abs(lp.vz) < 0.1
         assert any("offboard signal lost, holding" in t for t in ep.statustexts)
-    finally:
-        stop.set()
-        th.join(5.0)
-        client.close()
-    assert not th.is_alive()
 
 
 def test_offboard_entry_follows_com_of_loss_t_after_stream_stops(vehicle):
@@ -287,32 +295,21 @@ def test_mode_asked_under_the_loss_action_ends_the_offboard_intention(vehicle):
     assert ep.mode_name() == "AUTO.LAND" and len(ep.offboard_losses) == 2
 
 
-def test_armed_on_the_ground_disarms_after_preflight_timeout():
+def test_armed_on_the_ground_disarms_after_preflight_timeout(lockstep):
     client = Client()
-    stop, box, ready = threading.Event(), {}, threading.Event()
-    th = threading.Thread(target=run_sim_vehicle, daemon=True, kwargs=dict(
-        url=f"udpout:127.0.0.1:{client.port}", should_stop=stop.is_set,
-        on_ready=lambda ep: (box.setdefault("ep", ep), ready.set()), config=EndpointConfig(disarm_preflight_s=1.0)))
-    th.start()
-    try:
-        assert ready.wait(10.0) and client.wait("HEARTBEAT", 3.0) is not None
+    with running_vehicle(client, EndpointConfig(disarm_preflight_s=1.0)) as ep:
         assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0).result == M.MAV_RESULT_ACCEPTED
-        t0 = time.monotonic()
+        t0 = timebase.monotonic()
         hb = client.wait("HEARTBEAT", 4.0, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        assert hb is not None and time.monotonic() - t0 > 0.9
-        assert any("no takeoff" in t for t in box["ep"].statustexts)
-    finally:
-        stop.set()
-        th.join(5.0)
-        client.close()
-    assert not th.is_alive()
+        assert hb is not None and timebase.monotonic() - t0 > 0.9
+        assert any("no takeoff" in t for t in ep.statustexts)
 
 
 def test_external_vision_is_accepted(vehicle):
     client, ep = vehicle
     for i in range(5):
         client.conn.mav.vision_position_estimate_send(int(i * 1e4), 1.0, 2.0, -0.5, 0.0, 0.0, 0.1)
-        time.sleep(0.02)
+        timebase.sleep(0.02)
     client.wait("HEARTBEAT", 1.5)
     assert ep.external_vision.count == 5
     assert ep.external_vision.last_position_ned_m == pytest.approx((1.0, 2.0, -0.5))

@@ -2,36 +2,17 @@
 
 from __future__ import annotations
 
-import threading
-
 import pytest
 
-from sim.mavlink_vehicle import APM_MODES, EndpointConfig, run_sim_vehicle
-from tests.sim.test_mavlink_vehicle import Client, M
+from sim.mavlink_vehicle import APM_MODES, EndpointConfig
+from tests.sim.test_mavlink_vehicle import Client, M, running_vehicle
 
 
 @pytest.fixture()
-def apm():
+def apm(lockstep):
     client = Client()
-    box, stop, ready = {}, threading.Event(), threading.Event()
-
-    def on_ready(ep):
-        box["ep"] = ep
-        ready.set()
-
-    th = threading.Thread(target=run_sim_vehicle, daemon=True, kwargs=dict(
-        url=f"udpout:127.0.0.1:{client.port}", should_stop=stop.is_set, on_ready=on_ready,
-        config=EndpointConfig(flavour="ardupilot", local_position_ned_hz=20.0)))
-    th.start()
-    assert ready.wait(10.0)
-    try:
-        assert client.wait("HEARTBEAT", 3.0) is not None
-        yield client, box["ep"]
-    finally:
-        stop.set()
-        th.join(5.0)
-        client.close()
-    assert not th.is_alive()
+    with running_vehicle(client, EndpointConfig(flavour="ardupilot", local_position_ned_hz=20.0)) as ep:
+        yield client, ep
 
 
 def set_param(client, name, value):
