@@ -135,8 +135,11 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
         except (MocapError, OSError) as exc:
             raise FlyError(f"mocap: {exc}") from None
         if not _wait(lambda: not mocap.snapshot().is_stale(settings.vehicle_body, timebase.monotonic_ns()), 5.0):
+            c = mocap.snapshot().counters
+            foreign = (f"; {c.foreign} datagrams from other senders than {host}:{port} were dropped"
+                       if c.foreign else "")
             raise FlyError(f"preflight refused: no fresh mocap pose of rigid body {settings.vehicle_body!r} "
-                           f"(bodies seen: {sorted(mocap.snapshot().ids_by_name)})")
+                           f"(bodies seen: {sorted(mocap.snapshot().ids_by_name)}){foreign}")
         # the autopilot's estimate against mocap, on the ground, after 1 s of mocap forwarded to it
         # (its estimator has no position before): a frame or axis mismatch shows here
         _forward_mocap(link, mocap, settings.vehicle_body, 1.0)

@@ -144,6 +144,7 @@ class MocapCounters:
     frames_out_of_order: int = 0  # slightly older or repeated frame numbers (dropped)
     frame_resyncs: int = 0        # jumps of more than RESYNC_FRAMES either way (server restart, take loop)
     unexpected: int = 0           # well-formed but unasked-for server info / model definitions (dropped)
+    foreign: int = 0              # frames not from the server's address, replies not from its command port (dropped)
     model_definitions: int = 0
     before_server_info: int = 0   # frames that came before the version was known (dropped)
     internal_errors: int = 0      # bugs caught by the last-resort guard; expected 0
@@ -350,12 +351,12 @@ class MocapClient:
         for s in ready:
             while n < max_datagrams:
                 try:
-                    data = s.recv(65536, socket.MSG_DONTWAIT)
+                    data, source = s.recvfrom(65536, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
                     break
-                self.handle_datagram(data, self.clock_ns())
+                self.handle_datagram(data, self.clock_ns(), source)
                 n += 1
         return n
 
@@ -370,12 +371,14 @@ class MocapClient:
 
     # ------------------------------------------------------------ decoding
 
-    def handle_datagram(self, data: bytes, rx_ns: int) -> None:
-        """Decode one datagram and publish a new snapshot; never raises."""
+    def handle_datagram(self, data: bytes, rx_ns: int, source: tuple | None = None) -> None:
+        """Decode one datagram and publish a new snapshot; never raises. ``source``: the sender's
+        (address, port), if known: the answers to our requests count only from the server's command
+        port, frames only from its address."""
         self._c["datagrams"] += 1
         frame = None
         try:
-            frame = self._handle(data, rx_ns)
+            frame = self._handle(data, rx_ns, source)
         except nn.MalformedPacket:
             self._c["malformed"] += 1
         except nn.UnknownMessage:
@@ -389,9 +392,23 @@ class MocapClient:
             except Exception:  # noqa: BLE001 - a consumer's bug must not stop the reader
                 self._c["callback_errors"] += 1
 
-    def _handle(self, data: bytes, rx_ns: int) -> nn.FrameOfData | None:
+    def _from_server(self, source: tuple | None, msg_id: int) -> bool:
+        """Whether ``source`` may have sent ``msg_id``: a reply (server info, model definitions)
+        comes from the server's command port, a frame from its address (any port). A datagram
+        from elsewhere on the network (another program, a stray sender) is not the server's."""
+        if source is None:
+            return True
+        cfg = self.config
+        if msg_id == nn.NAT_FRAMEOFDATA:
+            return source[0] == cfg.server_ip
+        return (source[0], source[1]) == (cfg.server_ip, cfg.command_port)
+
+    def _handle(self, data: bytes, rx_ns: int, source: tuple | None = None) -> nn.FrameOfData | None:
         """The decoded frame if the datagram was a new frame, else None."""
         msg_id, payload = nn.decode_header(data)
+        if msg_id in (nn.NAT_FRAMEOFDATA, nn.NAT_SERVERINFO, nn.NAT_MODELDEF) and not self._from_server(source, msg_id):
+            self._c["foreign"] += 1
+            return None
         if msg_id == nn.NAT_FRAMEOFDATA:
             if self._version is None:
                 self._c["before_server_info"] += 1

@@ -363,3 +363,24 @@ def test_a_body_that_really_moved_is_followed_after_three_agreeing_poses():
     deck = client.snapshot().body("deck")
     assert deck.health.frames_jumped == 2 and deck.health.jump_resyncs == 1
     assert deck.last_tracked.frame_number == 4 and deck.last_tracked.p_world_m[2] == pytest.approx(1.504)
+
+
+def test_replies_count_only_from_the_servers_command_port_and_frames_from_its_address():
+    """A model definition asked for but sent by another program (another port on the server's
+    host) must not rename the bodies; a frame from another host is not the server's."""
+    client = _client_with_server()
+    server, other_port, other_host = ("127.0.0.1", 1510), ("127.0.0.1", 40000), ("10.0.0.9", 1511)
+    client.request_model_definitions()
+    ghost = nn.encode_model_definitions(nn.ModelDefinitions((nn.RigidBodyDescription("ghost", 7),)), (4, 1))
+    client.handle_datagram(ghost, 5, other_port)
+    c = client.snapshot().counters
+    assert c.foreign == 1 and c.model_definitions == 1
+    client.handle_datagram(_frame(1, [nn.RigidBodyData(7, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0))]), 10, server)
+    assert 7 not in client.snapshot().bodies and client.snapshot().counters.unknown_bodies == 1
+    client.handle_datagram(_frame(2, [nn.RigidBodyData(1, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0))]), 20, other_host)
+    assert 1 not in client.snapshot().bodies and client.snapshot().counters.foreign == 2
+    # the same from the server: the frame from its data port, the answer from its command port
+    client.handle_datagram(_frame(3, [nn.RigidBodyData(1, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0))]), 30, ("127.0.0.1", 1511))
+    assert client.snapshot().body("deck").latest.tracking_valid
+    client.handle_datagram(ghost, 40, server)
+    assert client.snapshot().counters.model_definitions == 2 and client.snapshot().counters.foreign == 2
