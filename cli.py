@@ -179,7 +179,7 @@ def sweep_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: paper-fig6)."),
     segments: str = typer.Option("20:300:20", "--segments", help="START:STOP:STEP values of N."),
     out_csv: Path = typer.Option(Path("out/sweep.csv"), "--out", help="CSV of the sweep."),
-    plot: Optional[Path] = typer.Option(Path("out/sweep.png"), "--plot", help="PNG like the paper's Fig. 5."),
+    plot: Optional[Path] = typer.Option(Path("out"), "--plot", help="Folder for sweep.png, like the paper's Fig. 5."),
 ):
     """The paper's Fig. 5: t_f and solve time against N."""
     from rich.table import Table
@@ -190,15 +190,16 @@ def sweep_cmd(
     except ValueError as exc:
         fail(str(exc))
     _check_out_file(out_csv, "--out", ".csv")
-    if plot is not None:
-        _check_out_file(plot, "--plot", ".png")
+    if plot is not None and plot.suffix.lower() == ".png":
+        fail(f"--plot {plot}: expected a folder (sweep.png is written into it), as in land plan and land review")
+    _check_out_dir(plot, "--plot")
     sc = _load_scenario_or_fail(scenario)
     with err.status("sweeping...") as st:
         rows = sweep(sc, values, on_progress=lambda s: st.update(f"solving {s}"))
     write_sweep_csv(rows, out_csv)
     if plot is not None:
         from flightlog.plan_plots import write_sweep_plot
-        write_sweep_plot(rows, plot)
+        plot = write_sweep_plot(rows, plot / "sweep.png")
     t = Table(title=f"land sweep: {sc.name}")
     for col in ("N", "t_f [s]", "solve [s]", "iterations", "status"):
         t.add_column(col, justify="right")
@@ -443,7 +444,7 @@ def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="He
 
 def _mocap_version(text: str) -> tuple[int, int]:
     if text not in ("3.0", "4.0", "4.1"):
-        fail(f"--natnet {text!r}: expected 3.0, 4.0 or 4.1")
+        fail(f"--natnet-version {text!r}: expected 3.0, 4.0 or 4.1")
     return tuple(int(x) for x in text.split("."))
 
 
@@ -492,8 +493,8 @@ def _mocap_table(snap, now_ns: int, title: str):
 def sim_mocap_cmd(
     scenario: Path = typer.Option(..., "--scenario", help="Scenario TOML whose deck motion is streamed."),
     port: int = typer.Option(1510, "--port", help="Command port on 127.0.0.1 (0: any free port)."),
-    natnet: str = typer.Option("4.1", "--natnet", help="NatNet version to speak: 3.0, 4.0 or 4.1."),
-    rate_hz: float = typer.Option(120.0, "--rate", help="Frames per second."),
+    natnet: str = typer.Option("4.1", "--natnet-version", help="NatNet version to speak: 3.0, 4.0 or 4.1."),
+    rate_hz: float = typer.Option(120.0, "--frame-rate", help="Frames per second."),
     noise_mm: float = typer.Option(0.0, "--noise-mm", help="Position noise, standard deviation in mm."),
     noise_deg: float = typer.Option(0.0, "--noise-deg", help="Attitude noise, standard deviation in degrees."),
     duration_s: float = typer.Option(0.0, "--duration", help="Seconds to run (0: until Ctrl-C)."),
@@ -504,6 +505,8 @@ def sim_mocap_cmd(
     from planner.scenario import ScenarioError, load_scenario
     from sim.natnet_server import EmulatorConfig, scenario_emulator, serve
     version = _mocap_version(natnet)
+    if not rate_hz > 0:
+        fail(f"--frame-rate {rate_hz:g}: expected frames per second > 0")
     if not 0 <= port <= 65535:
         fail(f"--port {port}: expected 0 to 65535")
     if duration_s < 0:
@@ -537,7 +540,7 @@ def sim_mocap_cmd(
 def mocap_echo_cmd(
     server: Optional[str] = typer.Option(None, "--server", help="Motive's IPv4 address (default 127.0.0.1 or --config)."),
     port: Optional[int] = typer.Option(None, "--port", help="Motive's command port (default 1510 or --config)."),
-    config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file with a [mocap] table (axes, ports...)."),
+    config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file with a \\[mocap] table (axes, ports...)."),
     duration_s: float = typer.Option(0.0, "--duration", help="Seconds to run (0: until Ctrl-C)."),
     every_s: float = typer.Option(1.0, "--every", help="Seconds between tables."),
 ):
@@ -561,7 +564,7 @@ def mocap_estimate_cmd(
     window_s: float = typer.Option(8.0, "--window", help="Seconds of poses to record (two periods of the slowest motion)."),
     server: Optional[str] = typer.Option(None, "--server", help="Motive's IPv4 address."),
     port: Optional[int] = typer.Option(None, "--port", help="Motive's command port."),
-    config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file with a [mocap] table."),
+    config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file with a \\[mocap] table."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
 ):
     """Record a window of a rigid body's poses and estimate its motion (offset + sine terms per DOF)."""

@@ -124,7 +124,7 @@ def latency(rate_hz: float, n_frames: int, runs: int, natnet: str = "4.1") -> di
                 done.set()
 
         proc = subprocess.Popen([sys.executable, "-m", "cli", "sim-mocap", "--scenario", str(root / "scenarios/lab-deck.toml"),
-                                 "--port", "0", "--rate", str(rate_hz), "--natnet", natnet,
+                                 "--port", "0", "--frame-rate", str(rate_hz), "--natnet-version", natnet,
                                  "--duration", str(n_frames / rate_hz * 3 + 5)],
                                 cwd=root, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         client = None

@@ -99,11 +99,19 @@ def test_plan_infeasible_is_exit_1(tmp_path):
 
 def test_sweep_writes_csv_and_table(tmp_path):
     res = run("sweep", "--scenario", str(SCENARIOS / "lab-deck.toml"), "--segments", "20:40:20",
-              "--out", str(tmp_path / "s.csv"), "--plot", str(tmp_path / "s.png"))
+              "--out", str(tmp_path / "s.csv"), "--plot", str(tmp_path / "plots"))
     assert res.exit_code == 0, res.output
     lines = (tmp_path / "s.csv").read_text().splitlines()
     assert lines[0].startswith("segments,t_f_s") and [l.split(",")[0] for l in lines[1:]] == ["20", "40"]
-    assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "plots" / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_sweep_plot_is_a_folder_as_in_plan_and_review(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    one_line_error(run("sweep", "--segments", "20:40:20", "--plot", str(tmp_path / "s.png")), "expected a folder")
+    one_line_error(run("sweep", "--segments", "20:40:20", "--plot", str(f)), "--plot")
+    assert not (tmp_path / "s.png").exists()
 
 
 def test_plan_flyable_is_what_land_fly_plans(tmp_path):

@@ -58,8 +58,8 @@ def test_sim_mocap_runs_for_a_duration():
 
 @pytest.mark.parametrize("args, words", [
     (["sim-mocap", "--scenario", "missing.toml"], "missing.toml"),
-    (["sim-mocap", "--scenario", str(LAB), "--natnet", "2.9"], "--natnet"),
-    (["sim-mocap", "--scenario", str(LAB), "--rate", "0"], "rate_hz"),
+    (["sim-mocap", "--scenario", str(LAB), "--natnet-version", "2.9"], "--natnet-version"),
+    (["sim-mocap", "--scenario", str(LAB), "--frame-rate", "0"], "--frame-rate"),
     (["mocap-echo", "--port", "70000"], "mocap.command_port"),
     (["mocap-echo", "--server", "motive.local"], "mocap.server_ip"),
     (["mocap-estimate", "--window", "-1"], "--window"),
