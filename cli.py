@@ -26,6 +26,9 @@ rig_app = typer.Typer(help="Drive the landing deck (heave stepper, roll and pitc
 out = Console()
 err = Console(stderr=True)
 
+_RIG_EXITS = ("Exit codes: 0 done; 1 the rig faulted or stopped, or Ctrl-C (it was quick-stopped); 2 bad input, "
+              "or a target beyond the rig's limits.")
+
 
 def _print_version(value: bool) -> None:
     if value:
@@ -108,7 +111,7 @@ def _plan_table(scenario, r) -> "Table":
     return t
 
 
-@land_app.command("plan")
+@land_app.command("plan", epilog="Exit codes: 0 solved; 1 not solved or infeasible (one line says why); 2 bad input.")
 def plan_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: the paper's Fig. 6 case)."),
     segments: Optional[int] = typer.Option(None, "--segments", help="N samples (default: the scenario's planner.segments)."),
@@ -174,7 +177,7 @@ def plan_cmd(
         raise typer.Exit(1)
 
 
-@land_app.command("sweep")
+@land_app.command("sweep", epilog="Exit codes: 0 every N solved; 1 some N not solved; 2 bad input.")
 def sweep_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: paper-fig6)."),
     segments: str = typer.Option("20:300:20", "--segments", help="START:STOP:STEP values of N."),
@@ -213,7 +216,7 @@ def sweep_cmd(
 # ==== end planner =============================================================================
 
 # ==== vehicle and controller (issue 3) ========================================================
-@land_app.command("sim-vehicle")
+@land_app.command("sim-vehicle", epilog="Exit codes: 0 stopped (Ctrl-C or --duration); 2 bad input.")
 def sim_vehicle_cmd(mavlink: str = typer.Option("udpout:127.0.0.1:14540", "--mavlink",
                                                 help="pymavlink connection string the vehicle speaks on "
                                                      "(PX4 SITL's offboard link by default)."),
@@ -318,7 +321,7 @@ _OPT_BITRATE = typer.Option(None, "--bitrate", help="CAN bit rate in bit/s (defa
 _OPT_DRY = typer.Option(False, "--dry-run", help="Drive the emulated rig on a virtual CAN bus inside this process.")
 
 
-@rig_app.command("status")
+@rig_app.command("status", epilog=_RIG_EXITS)
 def rig_status_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
                    channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
                    dry_run: bool = _OPT_DRY):
@@ -329,7 +332,7 @@ def rig_status_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str]
     out.print(_rig_status_table(statuses, f"{cfg.name}{' (dry run)' if dry_run else ''}"))
 
 
-@rig_app.command("stop")
+@rig_app.command("stop", epilog=_RIG_EXITS)
 def rig_stop_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
                  channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
                  dry_run: bool = _OPT_DRY):
@@ -340,7 +343,7 @@ def rig_stop_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] =
     out.print(_rig_status_table(statuses, f"{cfg.name}: quick stop sent"))
 
 
-@rig_app.command("home")
+@rig_app.command("home", epilog=_RIG_EXITS)
 def rig_home_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] = _OPT_IFACE,
                  channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
                  dry_run: bool = _OPT_DRY):
@@ -369,7 +372,7 @@ def _rig_live(cfg, holder):
     return render
 
 
-@rig_app.command("move")
+@rig_app.command("move", epilog=_RIG_EXITS)
 def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="Heave target in m (default: the rig's neutral)."),
                  roll: Optional[float] = typer.Option(None, "--roll", help="Roll target in DEGREES (default 0)."),
                  pitch: Optional[float] = typer.Option(None, "--pitch", help="Pitch target in DEGREES (default 0)."),
@@ -489,7 +492,7 @@ def _mocap_table(snap, now_ns: int, title: str):
     return t
 
 
-@land_app.command("sim-mocap")
+@land_app.command("sim-mocap", epilog="Exit codes: 0 stopped (Ctrl-C or --duration); 1 the port could not be opened; 2 bad input.")
 def sim_mocap_cmd(
     scenario: Path = typer.Option(..., "--scenario", help="Scenario TOML whose deck motion is streamed."),
     port: int = typer.Option(1510, "--port", help="Command port on 127.0.0.1 (0: any free port)."),
@@ -536,7 +539,7 @@ def sim_mocap_cmd(
         emu.close()
 
 
-@land_app.command("mocap-echo")
+@land_app.command("mocap-echo", epilog="Exit codes: 0 stopped (Ctrl-C or --duration); 1 no NatNet server answered; 2 bad input.")
 def mocap_echo_cmd(
     server: Optional[str] = typer.Option(None, "--server", help="Motive's IPv4 address (default 127.0.0.1 or --config)."),
     port: Optional[int] = typer.Option(None, "--port", help="Motive's command port (default 1510 or --config)."),
@@ -558,7 +561,7 @@ def mocap_echo_cmd(
         pass
 
 
-@land_app.command("mocap-estimate")
+@land_app.command("mocap-estimate", epilog="Exit codes: 0 estimated; 1 no NatNet server answered, or not enough data; 2 bad input.")
 def mocap_estimate_cmd(
     body: str = typer.Option("deck", "--body", help="Rigid body name whose motion is estimated."),
     window_s: float = typer.Option(8.0, "--window", help="Seconds of poses to record (two periods of the slowest motion)."),
@@ -655,7 +658,7 @@ _REVIEW_ROWS = (
 )
 
 
-@land_app.command("review")
+@land_app.command("review", epilog="Exit codes: 0 reviewed; 2 bad input (not a run folder, or unreadable).")
 def review_cmd(
     logdir: Path = typer.Argument(..., help="A run folder logs/<date>-<time>-<name>/ written by the recorder."),
     json_out: bool = typer.Option(False, "--json", help="Print the metrics as one JSON object."),
@@ -698,7 +701,8 @@ def review_cmd(
 # ==== end review ==============================================================================
 
 # ==== identify ================================================================================
-@land_app.command("identify")
+@land_app.command("identify", epilog="Exit codes: 0 identified; 1 the flight cannot identify, or the scenario "
+                                      "cannot be written; 2 bad input.")
 def identify_cmd(
     logdir: Path = typer.Argument(..., help="A flight's run folder (land fly, or a dry run) with its take-off and landing."),
     mass_kg: Optional[float] = typer.Option(None, "--mass-kg", help="The vehicle's weighed mass: the fit finds the thrust curve."),
@@ -801,7 +805,8 @@ def _campaign_table(s: dict) -> "Table":
     return t
 
 
-@land_app.command("campaign")
+@land_app.command("campaign", epilog="Exit codes: 0 every case recorded (landed or not: the summary says); "
+                                      "2 bad input; 130 interrupted (--resume runs the rest).")
 def campaign_cmd(
     spec_path: Path = typer.Argument(..., metavar="SPEC.toml", help="Campaign spec (README: Campaigns; examples in campaigns/)."),
     count: Optional[int] = typer.Option(None, "--count", help="Run cases 0..N-1 (default: the spec's count)."),
@@ -911,7 +916,7 @@ def _live_view_or_fail(host: str, port: int):
     return view
 
 
-@land_app.command("fly")
+@land_app.command("fly", epilog="Exit codes: 0 landed; 1 refused in preflight, or not landed (a failsafe ended it); 2 bad input.")
 def fly_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: lab-deck)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Fly the software vehicle, NatNet emulator and emulated rig "

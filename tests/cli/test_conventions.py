@@ -52,3 +52,15 @@ def test_help_keeps_square_brackets_that_are_text_not_markup():
         assert res.exit_code == 0, res.output
         text = re.sub(r"\s+", " ", res.output)
         assert "with a [mocap] table" in text, text
+
+
+def test_every_command_says_its_exit_codes_in_its_help():
+    runner = CliRunner()
+    commands = [(land_app, [c]) for c in get_command(land_app).commands] + \
+               [(rig_app, [c]) for c in get_command(rig_app).commands]
+    assert len(commands) >= 14
+    for app, args in commands:
+        res = runner.invoke(app, args + ["--help"], terminal_width=200)
+        assert res.exit_code == 0, (args, res.output)
+        text = re.sub(r"\s+", " ", res.output)
+        assert "Exit codes: 0 " in text and " 2 bad input" in text, (args, text[-300:])
