@@ -287,11 +287,14 @@ def _rig_setup(rig_file: Optional[Path], interface: Optional[str], channel: Opti
 
 
 def _rig_run(fn):
-    """Run a rig action: user errors exit 2, failed runs and Ctrl-C exit 1 (the rig is quick-stopped)."""
+    """Run a rig action: user errors exit 2, failed runs and Ctrl-C exit 1 (the rig is quick-stopped).
+    canopen's and python-can's own lines reach the terminal in words, prefixed ``rig:``."""
+    from flightlog.liblog import route_library_logs, unroute_library_logs
     from rig.bus import RigBusError
     from rig.drive import DriveError
     from rig.limits import RigLimitError
     from rig.rig import RigError
+    route = route_library_logs(lambda level, line: err.print(f"rig: {line}", markup=False, highlight=False))
     try:
         return fn()
     except RigLimitError as exc:
@@ -300,6 +303,8 @@ def _rig_run(fn):
         fail(str(exc), 1)
     except KeyboardInterrupt:
         fail("interrupted (Ctrl-C): the rig was quick-stopped", 1)
+    finally:
+        unroute_library_logs(route)
 
 
 def _rig_status_table(statuses, title: str):

@@ -24,7 +24,11 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
     the instant the flight asked for it). Once ``level`` is set the deck blends into its neutral,
     level pose (rig.stream's level_when) and holds it, drives enabled, until ``stop``."""
     from flightlog.canlog import CanLog
+    from flightlog.liblog import route_library_logs
 
+    # canopen's own lines (an SDO abort, a retry) go to the flight's record as rig events, in words,
+    # not to the operator's terminal as the library prints them
+    route_library_logs(lambda level, line: events.put(("log", line)))
     timebase.enroll("rig-main")
     joined.set()
 
@@ -155,6 +159,9 @@ class RigRunner:
                 self.leveled = text
                 if self.rec is not None:
                     self.rec.event("rig", text, kind_detail="leveled")
+            elif kind == "log":
+                if self.rec is not None:
+                    self.rec.event("rig", f"rig process: {text}", kind_detail="library")
             elif kind == "error":
                 self.error = text
                 self._fault = self._fault or text

@@ -333,3 +333,28 @@ def test_a_waiting_plan_is_pulled_in_once_a_cold_solve_is_timed():
     assert pull_in_lead_s(4.5, [1.7], **kw) == pytest.approx(3.4)
     # a slow solve leaves the waiting plan alone
     assert pull_in_lead_s(11.0, [5.5], **kw) is None
+
+
+def test_a_library_line_from_the_rig_process_is_a_rig_event_not_a_fault(tmp_path):
+    """canopen's lines in the rig process come to the flight as ("log", line) (flightlog.liblog) and
+    are recorded as rig events; only a stop reason is a rig fault."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from flightlog.recorder import Recorder
+    from gcs.rig_runner import RigRunner
+    from planner.scenario import load_scenario, scenarios_dir
+    from rig.config import default_rig_path, load_rig
+    cfg = load_rig(default_rig_path())
+    rec = Recorder.create(tmp_path, "rig-log")
+    rr = RigRunner(cfg, cfg.bus, load_scenario(scenarios_dir() / "lab-deck.toml"), 10.0, recorder=rec)
+    line = "canopen: an SDO transfer was aborted by this side: 0x05040000 (SDO protocol timed out)"
+    rr._events.put(("log", line))
+    assert rr.fault is None
+    rr._events.put(("fault", "heave (node 1): EMCY 0x8611"))
+    assert rr.fault == "heave (node 1): EMCY 0x8611"
+    run_dir = rec.close()
+    with open(run_dir / "run.mcap", "rb") as f:
+        texts = [json.loads(m.data)["text"] for _, _, m in make_reader(f).iter_messages(topics=["/events"])]
+    assert f"rig process: {line}" in texts and "rig stopped: heave (node 1): EMCY 0x8611" in texts
