@@ -98,8 +98,12 @@ def _exit_with_parent(parent_pid: int) -> None:
 def _background() -> None:
     """Lower this process's CPU priority: a solve may take a whole core for seconds, and the loop,
     mocap and (in a dry run) the emulators must win the CPU over it (seen on 2 cores: mocap frames
-    starved for 0.2 s during a cold solve, which is the mocap-stale failsafe)."""
+    starved for 0.2 s during a cold solve, which is the mocap-stale failsafe). Not on a lockstep
+    clock: there the world waits for the solve whatever its priority, and at nice 10 beside other
+    work (a test suite's other dry runs) the whole world waits on the process the host serves last."""
     import os
+    if timebase.clock().lockstep:
+        return
     try:
         os.nice(10)
     except (AttributeError, OSError):
