@@ -98,7 +98,13 @@ def test_producers_in_several_threads_keep_their_order(tmp_path):
         assert [d["k"] for d in got if d["tid"] == tid] == list(range(500))
 
 
-def test_run_folder_name_and_collision(tmp_path):
+def test_run_folder_name_and_collision(tmp_path, monkeypatch):
+    # the folder's stamp is the wall clock's second: held still, or the two runs fall into two
+    # seconds on a slow host and do not collide (seen once beside a 5-worker suite)
+    import flightlog.recorder as recorder_module
+    real = time.strftime
+    monkeypatch.setattr(recorder_module.time, "strftime",
+                        lambda fmt, *t: "20261224-120000" if fmt == "%Y%m%d-%H%M%S" and not t else real(fmt, *t))
     a = Recorder.create(tmp_path, "my run/1").close()
     b = Recorder.create(tmp_path, "my run/1").close()
     assert re.fullmatch(r"\d{8}-\d{6}-my-run-1", a.name)
