@@ -5,22 +5,59 @@ worker after the others have finished (the longest first is what packs workers e
 changes nothing about what a test does: every test sets up its own world.
 """
 
+import contextlib
+import threading
+
 import pytest
 
 import timebase
 
 
-@pytest.fixture()
-def lockstep():
-    """A lockstep clock as fast as the CPU allows, the test thread one of its participants: the
-    vehicle and the test move with it, so what a test measures is the same on a busy host."""
+@contextlib.contextmanager
+def lockstep_clock(rate: float):
+    """A lockstep clock at ``rate`` (0: as fast as the CPU allows), the test thread one of its
+    participants: what the test runs moves with it, so what it measures is the same on a busy host."""
     from timebase.lockstep import session
-    with session(rate=0.0):
+    with session(rate=rate):
         timebase.enroll("test")
         try:
             yield timebase.clock()
         finally:
             timebase.leave()
+
+
+@pytest.fixture()
+def lockstep():
+    with lockstep_clock(0.0) as clock:
+        yield clock
+
+
+@contextlib.contextmanager
+def vehicle_thread(port: int, config, patch=None):
+    """The software vehicle sending to 127.0.0.1:``port``, in a participant thread of the installed
+    clock; yields its endpoint once started. ``patch(ep)`` runs in that thread before its loop."""
+    from sim.mavlink_vehicle import run_sim_vehicle
+    box, stop, ready = {}, threading.Event(), threading.Event()
+
+    def on_ready(ep):
+        if patch is not None:
+            patch(ep)
+        box["ep"] = ep
+        ready.set()
+
+    def run():
+        with timebase.participant("vehicle"):
+            run_sim_vehicle(url=f"udpout:127.0.0.1:{port}", should_stop=stop.is_set, on_ready=on_ready, config=config)
+
+    th = threading.Thread(target=run, name="vehicle", daemon=True)
+    timebase.start(th)
+    try:
+        assert timebase.wait_event(ready, 10.0), "software vehicle did not start"
+        yield box["ep"]
+    finally:
+        stop.set()
+        timebase.join(th, 5.0)
+    assert not th.is_alive()
 
 
 # modules with dry runs or closed-loop flights of 20-130 s each, the longest first

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import contextlib
-import threading
 
 import numpy as np
 import pytest
 
 import frames
 import timebase
+from tests.conftest import vehicle_thread
 from gcs.link import (LinkError, M, VehicleLink, decode_param_value, encode_param_value, load_signing_key,
                       parse_link_url, px4_mode_name)
-from sim.mavlink_vehicle import APM_MODES, EndpointConfig, run_sim_vehicle
+from sim.mavlink_vehicle import APM_MODES, EndpointConfig
 
 KEY = bytes(range(32))
 
@@ -27,29 +27,11 @@ def running_vehicle(config: EndpointConfig = EndpointConfig(), *, signing_key=No
 
     ``patch(ep)`` runs in the vehicle's thread before its loop starts (to make it misbehave)."""
     link = VehicleLink("udpin:127.0.0.1:0", signing_key=signing_key, on_message=on_message)
-    box, stop, ready = {}, threading.Event(), threading.Event()
-
-    def on_ready(ep):
-        if patch is not None:
-            patch(ep)
-        box["ep"] = ep
-        ready.set()
-
-    def run():
-        with timebase.participant("vehicle"):
-            run_sim_vehicle(url=f"udpout:127.0.0.1:{link.local_port}", should_stop=stop.is_set, on_ready=on_ready,
-                            config=config)
-
-    th = threading.Thread(target=run, name="vehicle", daemon=True)
-    timebase.start(th)
     try:
-        assert timebase.wait_event(ready, 10.0), "software vehicle did not start"
-        yield link, box["ep"]
+        with vehicle_thread(link.local_port, config, patch) as ep:
+            yield link, ep
     finally:
-        stop.set()
-        timebase.join(th, 5.0)
         link.close()
-    assert not th.is_alive()
 
 
 FAST = dict(attitude_quaternion_hz=20.0, local_position_ned_hz=20.0)

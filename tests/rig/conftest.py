@@ -21,6 +21,7 @@ from rig.config import BusSettings, default_rig_path, load_rig
 from rig.rig import Rig
 from rig.udp_can import UdpCanBus
 from sim.rig_emulator import SoftwareRig
+from tests.conftest import lockstep_clock
 
 
 @pytest.fixture(scope="session")
@@ -31,13 +32,8 @@ def cfg():
 @pytest.fixture
 def clock():
     """A lockstep clock at real-time pace, the test thread one of its participants."""
-    from timebase.lockstep import session
-    with session(rate=1.0):
-        timebase.enroll("test")
-        try:
-            yield timebase.clock()
-        finally:
-            timebase.leave()
+    with lockstep_clock(1.0) as c:
+        yield c
 
 
 @pytest.fixture

@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import contextlib
-import threading
 
 import numpy as np
 import pytest
 
 import frames
 import timebase
-from sim.mavlink_vehicle import (EndpointConfig, PX4_MAIN, SimVehicleError, mavlink2, open_connection, px4_mode_name,
-                                 run_sim_vehicle)
+from tests.conftest import vehicle_thread
+from sim.mavlink_vehicle import (EndpointConfig, PX4_MAIN, SimVehicleError, mavlink2, open_connection, px4_mode_name)
 
 mavutil = mavlink2()
 M = mavutil.mavlink
@@ -103,28 +102,12 @@ class Client:
 def running_vehicle(client: Client, config: EndpointConfig):
     """The software vehicle speaking to ``client`` in a participant thread; yields its endpoint once
     the client has heard it (a udpin socket answers whoever spoke last)."""
-    box, stop, ready = {}, threading.Event(), threading.Event()
-
-    def on_ready(ep):
-        box["ep"] = ep
-        ready.set()
-
-    def run():
-        with timebase.participant("vehicle"):
-            run_sim_vehicle(url=f"udpout:127.0.0.1:{client.port}", should_stop=stop.is_set, on_ready=on_ready,
-                            config=config)
-
-    th = threading.Thread(target=run, name="vehicle", daemon=True)
-    timebase.start(th)
     try:
-        assert timebase.wait_event(ready, 10.0), "software vehicle did not start"
-        assert client.wait("HEARTBEAT", 3.0) is not None
-        yield box["ep"]
+        with vehicle_thread(client.port, config) as ep:
+            assert client.wait("HEARTBEAT", 3.0) is not None
+            yield ep
     finally:
-        stop.set()
-        timebase.join(th, 5.0)
         client.close()
-    assert not th.is_alive()
 
 
 @pytest.fixture()
