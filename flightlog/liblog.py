@@ -38,7 +38,8 @@ _ABORT_RE = re.compile(r"Transfer aborted by (client|server) with code 0x([0-9A-
 def describe(record: logging.LogRecord) -> str:
     """One line for a library's log record: the library, then the message in words."""
     lib = record.name.split(".")[0]
-    text = record.getMessage().strip().splitlines()[0] if record.getMessage().strip() else record.levelname
+    msg = record.getMessage().strip()
+    text = msg.splitlines()[0] if msg else record.levelname
     m = _ABORT_RE.search(text)
     if m:
         code = int(m.group(2), 16)
