@@ -46,6 +46,24 @@ class _TappedNetwork(canopen.Network):
                 tap(msg)
 
 
+class _LagListener(can.Listener):
+    """How late our receive thread handles frames: the time of day at handling less the frame's
+    timestamp (when it reached the bus or, over UDP, when its sender sent it). First among the
+    network's listeners, so a frame's lag is known before canopen acts on it."""
+
+    # a timestamp further than this from our time of day is on another clock (some adapters stamp
+    # from their own uptime): no lag is measured from it
+    PLAUSIBLE_S = 10.0
+
+    def __init__(self):
+        self.lag_s = 0.0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        lag = timebase.time() - msg.timestamp
+        if -self.PLAUSIBLE_S < lag < self.PLAUSIBLE_S:
+            self.lag_s = max(lag, 0.0)
+
+
 class _RxListener(can.Listener):
     def __init__(self, owner: "CanBus"):
         self.owner = owner
@@ -65,6 +83,8 @@ class CanBus:
         self.network = _TappedNetwork()
         self.rx_taps: list[FrameTap] = []
         self.on_error_frame: Callable[[can.Message], None] | None = None
+        self._lag = _LagListener()
+        self.network.listeners.insert(0, self._lag)
         self.network.listeners.append(_RxListener(self))
         self.network.channel = settings.channel
         self._sync_stop = threading.Event()
@@ -89,6 +109,10 @@ class CanBus:
             text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise RigBusError(f"cannot open CAN bus {s.interface}:{s.channel} at {s.bitrate} bit/s ({text})") from None
         return self
+
+    def receive_lag_s(self) -> float:
+        """How late (s) the last frame received was handled after it reached the bus; 0 before any."""
+        return self._lag.lag_s
 
     def add_tap(self, tap: FrameTap) -> None:
         """Call ``tap(msg)`` for every frame received and every frame sent through this bus."""

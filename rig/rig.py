@@ -184,18 +184,23 @@ class Rig:
                 return
 
     def receive_grace_s(self, now_ns: int | None = None) -> float:
-        """Extra time (s) before silence counts as a fault: one heartbeat period when nothing at
-        all has arrived from any drive for three control periods, else 0.
+        """Extra time (s) before silence counts as a fault: one heartbeat period while our receive
+        thread is behind, else 0.
 
-        SYNC runs while connected, so every drive reports every control period. When all of them
-        go quiet together it is our receive thread that stalled (a loaded machine did this to the
-        dry run's rig process: every frame sent on time, heard 0.19-0.26 s late), and the frames are
-        still queued; or the whole bus is down, which is then noticed one period later. A drive
-        that falls silent alone is judged without grace."""
+        SYNC runs while connected, so every drive reports every control period. Our receive
+        thread is behind when nothing at all has arrived from any drive for three control periods,
+        or when the frame it handled last had reached the bus over three periods before (the
+        backlog after a stall, drained in order: a loaded machine did this to the dry run's rig
+        process, every frame sent on time and heard 0.19-0.26 s late). Or the whole bus is down,
+        which is then noticed one period later. A drive that falls silent alone is judged
+        without grace."""
         now = self.clock_ns() if now_ns is None else now_ns
+        behind_s = 3.0 * self.cfg.timing.control_period_s
+        if self.bus.receive_lag_s() > behind_s:
+            return self.cfg.timing.heartbeat_period_s
         heard = [a for d in self.drives for a in (d.heartbeat_age_s(now), _age_s(d.latest_position()[1], now))
                  if a is not None]
-        if heard and min(heard) > 3.0 * self.cfg.timing.control_period_s:
+        if heard and min(heard) > behind_s:
             return self.cfg.timing.heartbeat_period_s
         return 0.0
 

@@ -23,6 +23,7 @@ from rig.limits import RigLimitError
 from rig.profile import scenario_profile
 from rig.rig import Rig, RigError
 from rig.stream import loop_stats, stream_profile, tracking_errors
+from rig.udp_can import encode_message
 import timebase
 from rig.app import open_rig
 
@@ -193,6 +194,28 @@ def test_receive_grace_only_when_every_drive_is_quiet(cfg, rig, software_rig):
     assert rig.fault is not None and "roll (node 2): heartbeat lost" in rig.fault
 
 
+def test_receive_lag_is_read_from_the_frames_timestamps(cfg, rig, server):
+    # a frame that reached the bus 0.1 s before we handle it (a backlog) grants the grace; a frame
+    # stamped on another clock (an adapter's uptime) is no measure of lag and grants nothing
+    timebase.sleep(0.2)
+    seen = {}
+
+    def at_handling(msg):
+        if msg.arbitration_id == 0x7F0:
+            seen[msg.data[0]] = (rig.bus.receive_lag_s(), rig.receive_grace_s())
+    rig.bus.add_tap(at_handling)
+    for tag, stamp in ((1, timebase.time() - 0.1), (2, 12345.0)):
+        server._sendto(encode_message(can.Message(arbitration_id=0x7F0, data=bytes([tag])), stamp), server.peers())
+        deadline = timebase.monotonic() + 1.0
+        while tag not in seen and timebase.monotonic() < deadline:
+            timebase.sleep(0.01)
+    lag1, grace1 = seen[1]
+    assert 0.1 - STAMP_S <= lag1 < 0.1 + 3 * cfg.timing.control_period_s and grace1 == cfg.timing.heartbeat_period_s
+    lag2, grace2 = seen[2]
+    assert lag2 < 3 * cfg.timing.control_period_s and grace2 == 0.0
+    assert rig.fault is None
+
+
 def test_a_receive_stall_while_streaming_is_not_a_missing_report(cfg, rig, lab_profile, timers):
     # our CAN receive thread stops in the middle of a profile (as a loaded machine did to the dry
     # run's rig process: every frame sent on time, heard 0.19-0.26 s late): no position report is
@@ -203,15 +226,26 @@ def test_a_receive_stall_while_streaming_is_not_a_missing_report(cfg, rig, lab_p
     stall_s = cfg.timing.status_timeout_s + 0.03
     assert stall_s < cfg.timing.status_timeout_s + cfg.timing.heartbeat_period_s
     armed, stalled = threading.Event(), threading.Event()
+    in_backlog = []
 
     def stall_once(can_id, data, timestamp):
         if armed.is_set() and not stalled.is_set():
-            stalled.set()
             timebase.sleep(stall_s)
+            stalled.set()
+
+    def first_report_after(msg):
+        # the backlog drains in order: its first position report is fresh to the drive that sent
+        # it while the others' heartbeats still wait in the queue; the watchdog judging now must
+        # still grant the grace (it is our thread that is behind) and must not stop the rig
+        if stalled.is_set() and not in_backlog and 0x181 <= msg.arbitration_id <= 0x183:
+            in_backlog.append(rig.receive_grace_s())
+            rig.check_watchdog()
     rig.bus.network.subscribe(0x181, stall_once)
+    rig.bus.add_tap(first_report_after)
     _after(timers, 1.0, armed.set)
     res = stream_profile(rig, prof)
     assert stalled.is_set()
+    assert in_backlog == [cfg.timing.heartbeat_period_s]
     assert res.completed and res.stop_reason is None, res.stop_reason
 
 
