@@ -48,8 +48,9 @@ Topics and their keys (a producer may add keys; these keep their meaning):
     ``latency_ms``.
 
 ``/rig/commanded``, ``/rig/measured`` -- ``landing.RigPose``: ``heave_m``, ``roll_rad``, ``pitch_rad``.
-``/rig/drive`` -- ``landing.RigDrive``: ``node_id`` (int), ``state`` (CiA 402 state name),
-    ``position`` (drive units or SI as the rig documents), ``fault`` (bool or the fault text).
+``/rig/drive`` -- ``landing.RigDrive``: ``node_id`` (int), ``name`` (the drive's axis, e.g. "heave"),
+    ``state`` (CiA 402 state name), ``position`` (drive units or SI as the rig documents), ``fault``
+    (bool or the fault text).
 
 ``/events`` -- ``landing.Event`` (use ``Recorder.event``): ``kind``, ``text`` and free fields.
     Each event is mirrored on ``/log`` as a ``foxglove.Log``. The kinds review understands:
@@ -176,7 +177,7 @@ PROJECT_SCHEMAS: dict[str, dict] = {
     "landing.RigPose": _obj("landing.RigPose", {"heave_m": _NUM, "roll_rad": _NUM, "pitch_rad": _NUM},
                             ("heave_m", "roll_rad", "pitch_rad")),
     "landing.RigDrive": _obj("landing.RigDrive", {
-        "node_id": _INT, "state": _STR, "position": _NUM, "fault": {}}, ("node_id",)),
+        "node_id": _INT, "name": _STR, "state": _STR, "position": _NUM, "fault": {}}, ("node_id",)),
     # open: each kind of event carries its own fields beside these two
     "landing.Event": {**_obj("landing.Event", {"kind": _STR, "text": _STR}, ("kind", "text")),
                       "additionalProperties": True},

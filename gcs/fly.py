@@ -212,6 +212,8 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                             "replans_failed": flight.replans_failed, "preflight": pre})
         if rig is not None and rig.can_frames is not None:
             summary["rig_can_log"] = {"frames": rig.can_frames, "dropped": rig.can_dropped}
+        if rig is not None and rig.stream_figures is not None:
+            summary["rig"] = rig.stream_figures
         run_dir = rec.close(summary)
         sys.setswitchinterval(switch)
         gc.unfreeze()

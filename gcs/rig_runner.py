@@ -13,9 +13,11 @@ import threading
 import timebase
 from timebase.channel import Channel
 
+STREAM_FILE = "rig-stream.npz"   # the rig process's stream record, in the run folder until logged
+
 
 def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events, stop, moving, moving_since,
-              disturbed, joined, level) -> None:
+              disturbed, joined, level, stream_file: str | None = None) -> None:
     """The rig process: home, go to the profile's start, stream the scenario's motion until the
     profile ends or ``stop`` is set; stop reasons and errors go to ``events`` as (kind, text).
     ``disturbed`` (two shared int64, monotonic ns): the latest interval the deck was off its
@@ -34,7 +36,7 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
 
     from rig.app import open_rig, plan_scenario
     from rig.kinematics import DeckPose
-    from rig.stream import stream_profile
+    from rig.stream import save_result, stream_profile
     # the stream's thread spins the last 1 ms of each period for an exact SYNC: with Python's 5 ms
     # GIL interval the CAN receive thread waits behind it; hand the GIL over every 0.5 ms
     sys.setswitchinterval(0.0005)
@@ -51,11 +53,16 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
             rig.move_to(DeckPose.from_array(prof.poses[0]))
             moving_since.value = timebase.monotonic_ns()
             moving.set()
+            events.put(("drives", rig.status()))
             box = {}
             def stream():
                 with timebase.participant("rig-stream"):
-                    box["r"] = stream_profile(rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b),
-                                              level_when=level.is_set)
+                    try:
+                        box["r"] = stream_profile(rig, prof, on_disturbed=lambda a, b: publish_disturbed(disturbed, a, b),
+                                                  level_when=level.is_set)
+                    except BaseException as exc:   # what was played up to the stop is still the record
+                        box["r"] = getattr(exc, "stream_result", None)
+                        raise
             th = threading.Thread(target=stream, name="rig-stream", daemon=True)
             timebase.start(th)
             while th.is_alive():
@@ -65,6 +72,11 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
                     break
             timebase.join(th, 3.0)
             r = box.get("r")
+            if r is not None and stream_file is not None:
+                # the deck as commanded and measured, for the flight's record (logged after the
+                # flight, never in the setpoint loop's tick); a file, as a pipe could fill
+                save_result(stream_file, r)
+                events.put(("stream", stream_file))
             if r is not None and not r.completed and not stopping.is_set():
                 events.put(("fault", r.stop_reason or "stream ended"))
             elif r is not None and level.is_set() and not stopping.is_set():
@@ -78,6 +90,7 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
                         break
                 stopping.set()
                 rig.stop("flight finished")
+            events.put(("drives", rig.status()))
     except Exception as exc:   # noqa: BLE001 - any rig failure is a rig fault for the flight
         if not stopping.is_set():
             events.put(("error", str(exc).splitlines()[0] if str(exc) else type(exc).__name__))
@@ -109,6 +122,8 @@ class RigRunner:
         import multiprocessing as mp
         ctx = mp.get_context("spawn")
         self.rec = recorder
+        self.cfg = cfg
+        self.stream_figures: dict | None = None     # the rig stream's loop and tracking (after stop())
         self._fault: str | None = None
         self.error: str | None = None
         self._events = Channel(ctx)
@@ -119,13 +134,16 @@ class RigRunner:
         self.leveled: str | None = None
         self.can_frames: int | None = None     # frames the rig process wrote to can.log (known once it ended)
         self.can_dropped = 0
+        self._records: list[tuple[str, object]] = []   # ("stream" | "drives", payload), logged by stop()
         self._moving_since = ctx.Value("q", 0)
         self._disturbed = ctx.Array("q", 2)     # (since, until) ns of the latest off-schedule interval
         self.done = threading.Event()
         can_log = str(recorder.run_dir / "can.log") if recorder is not None else None
+        stream_file = str(recorder.run_dir / STREAM_FILE) if recorder is not None else None
         self._proc = ctx.Process(target=_rig_main, name="rig", daemon=True,
                                  args=(cfg, bus, scenario, duration_s, can_log, self._events, self._stop,
-                                       self.moving, self._moving_since, self._disturbed, self._joined, self._level))
+                                       self.moving, self._moving_since, self._disturbed, self._joined, self._level,
+                                       stream_file))
 
     def start(self) -> "RigRunner":
         self._proc.start()
@@ -153,6 +171,8 @@ class RigRunner:
                 break
             if kind == "done":
                 self.done.set()
+            elif kind in ("stream", "drives"):
+                self._records.append((kind, text))
             elif kind == "can_log":
                 self.can_frames, self.can_dropped = (int(x) for x in text.split())
             elif kind == "leveled":
@@ -195,3 +215,28 @@ class RigRunner:
             timebase.join(self._proc, timeout_s)
         self._drain()
         self._events.close()
+        self._log_records()
+
+    def _log_records(self) -> None:
+        """The rig topics (``/rig/commanded``, ``/rig/measured``, ``/rig/drive``) from what the rig
+        process sent, with the rig's loop and tracking figures as :attr:`stream_figures`."""
+        if self.rec is None:
+            return
+        from pathlib import Path
+
+        from rig.app import log_drives, log_stream
+        from rig.stream import load_result
+        for kind, payload in self._records:
+            if kind == "drives":
+                log_drives(self.rec, payload)
+                continue
+            try:
+                result = load_result(payload)
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                self.rec.event("rig", f"the rig's stream record {payload} is unreadable ({exc}): kept as it is",
+                               kind_detail="record")
+                continue
+            loop, tracking = log_stream(self.rec, self.cfg, result)
+            self.stream_figures = {"loop": loop, "tracking": tracking}
+            Path(payload).unlink(missing_ok=True)    # its content is in run.mcap now
+        self._records.clear()

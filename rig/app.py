@@ -173,7 +173,7 @@ def _pose_dict(p) -> dict:
     return {"heave_m": float(p[0]), "roll_rad": float(p[1]), "pitch_rad": float(p[2])}
 
 
-def _log_drives(rec, statuses, t_ns=None):
+def log_drives(rec, statuses, t_ns=None):
     for s in statuses:
         rec.log("/rig/drive", {"node_id": s.node_id, "name": s.name, "state": s.state,
                                "position": s.position_counts, "fault": s.fault or False}, t_ns)
@@ -190,7 +190,7 @@ def move_pose(cfg: RigConfig, bus: BusSettings, pose: DeckPose, *, dry_run: bool
             rig.on_stop.append(lambda reason: rec.event("failsafe", f"rig quick stop: {reason}", action="quick_stop"))
             if on_rig is not None:
                 on_rig(rig)
-            _log_drives(rec, rig.status())
+            log_drives(rec, rig.status())
             if home:
                 rig.home()
             rec.event("start", f"rig move to heave {pose.heave_m:g} m, roll {pose.roll_rad:g} rad, pitch {pose.pitch_rad:g} rad")
@@ -203,7 +203,7 @@ def move_pose(cfg: RigConfig, bus: BusSettings, pose: DeckPose, *, dry_run: bool
             try:
                 res = rig.move_to(pose, on_progress=progress)
             except RigStopped as exc:
-                _log_drives(rec, rig.status())
+                log_drives(rec, rig.status())
                 rec.event("outcome", f"aborted: {exc}")
                 report = MoveReport(False, str(exc), rec.run_dir, pose, rig.measured_pose(), None, None, None,
                                     tuple(rig.status()))
@@ -211,7 +211,7 @@ def move_pose(cfg: RigConfig, bus: BusSettings, pose: DeckPose, *, dry_run: bool
                 return report
             progress()
             statuses = rig.status()
-            _log_drives(rec, statuses)
+            log_drives(rec, statuses)
             rec.event("outcome", "done")
         summary = {"command": "rig move", "completed": True, "target": _pose_dict(pose.as_array()),
                    "measured": _pose_dict(res.measured.as_array()), "joint_error": list(res.joint_error),
@@ -240,7 +240,7 @@ def play_scenario(cfg: RigConfig, bus: BusSettings, scenario, duration_s: float,
             rig.on_stop.append(lambda reason: rec.event("failsafe", f"rig quick stop: {reason}", action="quick_stop"))
             if on_rig is not None:
                 on_rig(rig)
-            _log_drives(rec, rig.status())
+            log_drives(rec, rig.status())
             if home:
                 rig.home()
             rig.move_to(DeckPose.from_array(prof.poses[0]))
@@ -251,13 +251,13 @@ def play_scenario(cfg: RigConfig, bus: BusSettings, scenario, duration_s: float,
             except BaseException as exc:   # Ctrl-C included: the rig is stopped; log what was played
                 partial = getattr(exc, "stream_result", None)
                 if partial is not None:
-                    _log_stream(rec, cfg, partial)
-                _log_drives(rec, rig.status())
+                    log_stream(rec, cfg, partial)
+                log_drives(rec, rig.status())
                 rec.event("outcome", f"aborted: {rig.fault}")
                 raise
             statuses = rig.status()
-            _log_drives(rec, statuses)
-        loop, tr = _log_stream(rec, cfg, result)
+            log_drives(rec, statuses)
+        loop, tr = log_stream(rec, cfg, result)
         rec.event("outcome", "done" if result.completed else f"aborted: {result.stop_reason}")
         rec.close({"command": "rig move --scenario", "scenario": scenario.name, "duration_s": duration_s,
                    "fade_s": fade_s, "completed": result.completed, "stop_reason": result.stop_reason,
@@ -265,7 +265,7 @@ def play_scenario(cfg: RigConfig, bus: BusSettings, scenario, duration_s: float,
     return MoveReport(result.completed, result.stop_reason, rec.run_dir, None, None, None, loop, tr, tuple(statuses))
 
 
-def _log_stream(rec, cfg: RigConfig, result) -> tuple[dict, dict | None]:
+def log_stream(rec, cfg: RigConfig, result) -> tuple[dict, dict | None]:
     """The pose topics from the recorded arrays (each at its SYNC's send time), loop and tracking figures."""
     track = tracking_errors(cfg, result)
     meas = track.get("measured")

@@ -22,8 +22,9 @@ with that one-period delay.
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -53,6 +54,22 @@ class StreamResult:
     lag_periods: float = 0.0        # how far behind its schedule it ended (0: caught up)
     catch_up: float = 0.0           # catching up it plays at most 1 + catch_up times as fast (0: only slips)
     leveled_s: float | None = None  # asked to level: the blend into the neutral pose took this long (s)
+
+
+def save_result(path, result: StreamResult) -> None:
+    """Write a StreamResult as an .npz file (arrays as they are, the rest as JSON): how the rig
+    process hands its record to the flight without a pipe that could fill."""
+    arrays = {f.name: getattr(result, f.name) for f in fields(result) if isinstance(getattr(result, f.name), np.ndarray)}
+    rest = {f.name: getattr(result, f.name) for f in fields(result) if f.name not in arrays}
+    with open(path, "wb") as fh:
+        np.savez(fh, __rest__=np.array(json.dumps(rest)), **arrays)
+
+
+def load_result(path) -> StreamResult:
+    """The StreamResult :func:`save_result` wrote."""
+    with np.load(path, allow_pickle=False) as z:
+        rest = json.loads(str(z["__rest__"]))
+        return StreamResult(**{k: z[k] for k in z.files if k != "__rest__"}, **rest)
 
 
 def catch_up_rate(cfg, profile: Profile, wanted: float) -> float:

@@ -28,6 +28,9 @@ def test_review_of_a_rig_move_dry_run_agrees_with_the_rigs_own_tracking(tmp_path
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     (run_dir,) = [p for p in out.iterdir() if p.is_dir()]
+    from tests.flightlog.test_schemas import validate_run
+    counts, bad = validate_run(run_dir)
+    assert not bad and counts.get("/rig/drive", 0) >= 6, (bad, counts)
     rv = review_run(run_dir)
     m = rv.metrics
     c = rv.data.rig_commanded

@@ -51,6 +51,7 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     if name == "paper-fig6":
         assert all(solved[p]["deck_clearance"] for p in flown), [solved[p] for p in flown]
     _assert_can_log_reads_back_whole(report.run_dir)
+    _assert_the_rig_is_in_the_flights_record(report.run_dir, truth)
     _assert_commands_sent_once(report.run_dir)
     _assert_the_first_plan_was_pulled_in(report.run_dir, FlightSettings())
     _assert_every_message_matches_its_schema(report.run_dir)
@@ -95,6 +96,32 @@ def _assert_can_log_reads_back_whole(run_dir):
     # SYNC (0x080) and each drive's TPDO1 (0x180 + node) are there: the stream and the replies
     ids = {m.arbitration_id for m in frames}
     assert {0x080, 0x181, 0x182, 0x183} <= ids, sorted(hex(i) for i in ids)[:20]
+
+
+def _assert_the_rig_is_in_the_flights_record(run_dir, truth):
+    """The flight's log holds the rig topics (the deck as commanded and measured, the drives), so
+    the review's rig metrics are there for `land fly` as for `rig move`; with the CSP pipeline's
+    one tick given, the review's tracking error is the rig's own, and the measured deck spans what
+    the emulated deck's true pose spanned."""
+    import json
+    from flightlog.metrics import ReviewParams
+    from flightlog.review import review_run
+    assert not (run_dir / "rig-stream.npz").exists()     # logged into run.mcap, then removed
+    own = json.loads((run_dir / "summary.json").read_text())["run"]["rig"]
+    rv = review_run(run_dir, params=ReviewParams(rig_lag_ticks=1))
+    m, c, meas = rv.metrics, rv.data.rig_commanded, rv.data.rig_measured
+    assert c is not None and meas is not None and len(meas.t_s) > 1000, None if c is None else len(c.t_s)
+    assert m["rig_drive_faults"] == 0 and rv.data.drives is not None
+    assert m["rig_heave_rms_error_lagged_m"] == pytest.approx(own["tracking"]["rms"]["heave_m"], rel=1e-9)
+    assert m["rig_roll_rms_error_lagged_deg"] == pytest.approx(np.degrees(own["tracking"]["rms"]["roll_rad"]), rel=1e-9)
+    assert own["loop"]["late_over_half_period"] == 0 and own["loop"]["slipped_periods"] == 0, own["loop"]
+    # the truth also holds the homing (heave from 0), which the stream does not: heave's top only
+    deck = np.asarray(truth["deck"], float)
+    assert abs(meas.heave_m.max() - deck[:, 1].max()) < 0.002, (meas.heave_m.max(), deck[:, 1].max())
+    for col, attr in ((2, "roll_rad"), (3, "pitch_rad")):
+        v = getattr(meas, attr)
+        assert abs(v.max() - deck[:, col].max()) < np.radians(0.2) and abs(v.min() - deck[:, col].min()) < np.radians(0.2), \
+            (attr, v.min(), v.max(), deck[:, col].min(), deck[:, col].max())
 
 
 def test_a_vehicle_on_a_landing_gear_lands_on_it(tmp_path):
