@@ -622,45 +622,6 @@ def mocap_estimate_cmd(
 
 # ==== review (issue 6) ========================================================================
 
-def _review_value(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, list):
-        return ", ".join(_review_value(x) for x in v) or "-"
-    return str(v)
-
-
-_REVIEW_ROWS = (
-    ("outcome", "outcome", ""), ("run kind", "run_kind", ""), ("mode", "mode", ""),
-    ("touchdown position error", "touchdown_position_error_m", "m"),
-    ("touchdown relative velocity", "touchdown_relative_velocity_mps", "m/s"),
-    ("touchdown attitude error", "touchdown_attitude_error_deg", "deg"),
-    ("touchdown numbers from", "touchdown_source", ""),
-    ("time to land", "time_to_land_s", "s"), ("planned t_f", "planned_t_f_s", "s"),
-    ("tracking error RMS", "tracking_rms_m", "m"), ("tracking error peak", "tracking_peak_m", "m"),
-    ("setpoints", "setpoints", ""), ("setpoint rate", "setpoint_rate_hz", "Hz"),
-    ("setpoint period p50", "setpoint_period_p50_ms", "ms"), ("setpoint period p99", "setpoint_period_p99_ms", "ms"),
-    ("setpoint period max", "setpoint_period_max_ms", "ms"),
-    ("deadline misses (late > half a period, or no setpoint)", "deadline_misses", ""),
-    ("setpoint lateness p99", "setpoint_late_p99_ms", "ms"), ("setpoint lateness max", "setpoint_late_max_ms", "ms"),
-    ("initial solve time", "initial_solve_time_s", "s"), ("replans", "replans", ""),
-    ("replan solve times", "replan_solve_times_s", "s"), ("mocap dropouts", "mocap_dropouts", ""),
-    ("longest mocap dropout", "mocap_dropout_longest_s", "s"), ("failsafe events", "failsafe_events", ""),
-    ("rig heave error RMS", "rig_heave_rms_error_m", "m"), ("rig roll error RMS", "rig_roll_rms_error_deg", "deg"),
-    ("rig pitch error RMS", "rig_pitch_rms_error_deg", "deg"), ("rig lag (best fit)", "rig_lag_s", "s"),
-    ("rig heave error RMS after lag", "rig_heave_rms_error_lagged_m", "m"),
-    ("rig roll error RMS after lag", "rig_roll_rms_error_lagged_deg", "deg"),
-    ("rig pitch error RMS after lag", "rig_pitch_rms_error_lagged_deg", "deg"),
-    ("rig drive faults", "rig_drive_faults", ""),
-    ("MAVLink packets (.tlog)", "mavlink_packets", ""), ("CAN frames", "can_frames", ""),
-    ("recorder dropped", "recorder_dropped", ""), ("log truncated", "truncated", ""),
-    ("duration", "duration_s", "s"), ("clock (host or lockstep)", "clock", ""),
-    ("clock rate asked (x real time)", "clock_rate", ""), ("clock speed (simulated s per wall s)", "clock_speed", ""),
-)
 
 
 @land_app.command("review", epilog="Exit codes: 0 reviewed; 2 bad input (not a run folder, or unreadable).")
@@ -692,10 +653,11 @@ def review_cmd(
     table.add_column("metric", style="bold")
     table.add_column("value", justify="right")
     table.add_column("unit")
-    for label, key, unit in _REVIEW_ROWS:
+    from flightlog.review import REVIEW_ROWS, review_value
+    for label, key, unit in REVIEW_ROWS:
         if m.get(key) is None and key not in ("outcome",):
             continue
-        table.add_row(label, _review_value(m[key]), unit)
+        table.add_row(label, review_value(m[key]), unit)
     out.print(table)
     for f in m.get("failsafes") or []:
         out.print(f"failsafe at t = {f['t_s']:.3f} s: {f['text']}", markup=False, highlight=False)

@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from flightlog import topics as T  # noqa: E402
+from flightlog.landing import height_over_deck, landing_window, spans, touchdown_t  # noqa: E402
 from flightlog.metrics import active_plan_reference  # noqa: E402
 from flightlog.series import FlightData  # noqa: E402
 from frames import quat_to_euler  # noqa: E402
@@ -26,8 +27,107 @@ _EVENT_COLOURS = {T.EVENT_TOUCHDOWN: "tab:green", T.EVENT_FAILSAFE: "tab:red", T
                   T.EVENT_OUTCOME: "black"}
 
 
-def _touchdown_t(data: FlightData) -> float | None:
-    return next((e.t_s for e in data.events if e.kind == T.EVENT_TOUCHDOWN), None)
+_touchdown_t = touchdown_t
+
+
+def _focus(axes, window: tuple[float, float] | None) -> None:
+    """Time axes on the landing window, each y range fitted to what its lines show there."""
+    if window is None:
+        return
+    t0, t1 = window
+    for ax in axes:
+        ax.set_xlim(t0, t1)
+        lo, hi = np.inf, -np.inf
+        for ln in ax.get_lines():
+            if ln.get_transform() is not ax.transData:   # axhline / axvline: in axes units
+                continue
+            x, y = (np.asarray(a, float) for a in ln.get_data())
+            sel = (x >= t0) & (x <= t1) & np.isfinite(y)
+            if np.any(sel):
+                lo, hi = min(lo, y[sel].min()), max(hi, y[sel].max())
+        if np.isfinite(lo):
+            pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1e-3) * 0.05
+            ax.set_ylim(lo - pad, hi + pad)
+
+
+def _window_note(window) -> str:
+    return "" if window is None else f" (landing: {window[0]:.1f} to {window[1]:.1f} s; the whole flight in landing.png)"
+
+
+def _euler_deg(q) -> np.ndarray:
+    q = np.asarray(q, float)
+    ok = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 0.5)
+    out = np.full((q.shape[0], 3), np.nan)
+    if np.any(ok):
+        out[ok] = np.degrees(np.array([quat_to_euler(x) for x in q[ok]]))
+    return out
+
+
+def plot_landing(data: FlightData):
+    """The landing: a small overview of the whole flight (heights, the window shaded), then over
+    the landing window the vehicle's height over the deck, roll and pitch (setpoint, the
+    autopilot's attitude, the deck's) and a timeline of the flight's phases and autopilot modes."""
+    window = landing_window(data)
+    hod = height_over_deck(data)
+    if window is None or hod is None:
+        return None
+    fig = plt.figure(figsize=(11, 10))
+    gs = fig.add_gridspec(5, 1, height_ratios=(0.8, 1.6, 1.3, 1.3, 0.9), hspace=0.45)
+    ov = fig.add_subplot(gs[0])
+    ov.plot(data.vehicle.t_s, data.vehicle.p_m[:, 2], color="tab:orange", lw=0.8, label="vehicle z")
+    ov.plot(data.deck.t_s, data.deck.p_m[:, 2], color="tab:gray", lw=0.8, label="deck z")
+    ov.axvspan(*window, color="tab:green", alpha=0.15, label="landing window")
+    ov.set_title("whole flight (overview)", fontsize=9)
+    ov.set_ylabel("z [m]", fontsize=8)
+    ov.tick_params(labelsize=7)
+    ov.legend(fontsize=7, loc="upper right")
+    h = fig.add_subplot(gs[1])
+    t_s, h_m = hod
+    h.plot(t_s, h_m, color="k", lw=1.2, label="vehicle z - deck z")
+    h.axhline(0.0, color="tab:gray", lw=0.8)
+    h.set_ylabel("height over deck [m]")
+    h.set_title("the landing")
+    att = [fig.add_subplot(gs[2], sharex=h), fig.add_subplot(gs[3], sharex=h)]
+    sp_eul = _euler_deg(data.setpoints.q_enu_flu) if data.setpoints is not None else None
+    deck_eul = _euler_deg(data.deck.q_wxyz)
+    ap = data.autopilot
+    for i, name in enumerate(("roll", "pitch")):
+        a = att[i]
+        if sp_eul is not None:
+            a.plot(data.setpoints.t_sent_s, sp_eul[:, i], color="tab:blue", lw=1, label="setpoint")
+        if ap is not None and ap.t_s.size:
+            a.plot(ap.t_s, np.degrees(ap.euler_enu_flu_rad[:, i]), color="tab:orange", lw=1, marker=".", ms=3,
+                   label="autopilot (ATTITUDE)")
+        a.plot(data.deck.t_s, deck_eul[:, i], color="tab:gray", lw=1, ls="--", label="deck")
+        a.set_ylabel(f"{name} [deg]")
+    tl = fig.add_subplot(gs[4], sharex=h)
+    rows = []
+    if data.controller is not None and data.controller.phase is not None:
+        rows.append(("phase", spans(data.controller.t_s, data.controller.phase)))
+    if ap is not None and ap.mode_t_s.size:
+        rows.append(("autopilot", spans(ap.mode_t_s, ap.mode)))
+    colours = plt.get_cmap("tab20").colors
+    names = sorted({sp.label for _, row in rows for sp in row})
+    for k, (row_name, row) in enumerate(rows):
+        for sp in row:
+            c = colours[names.index(sp.label) % len(colours)]
+            tl.broken_barh([(sp.t0_s, max(sp.t1_s - sp.t0_s, 1e-3))], (k - 0.4, 0.8), color=c)
+            mid = 0.5 * (max(sp.t0_s, window[0]) + min(sp.t1_s, window[1]))
+            if sp.t1_s > window[0] and sp.t0_s < window[1]:
+                tl.text(mid, k, sp.label, ha="center", va="center", fontsize=7, clip_on=True)
+    tl.set_yticks(range(len(rows)), [r for r, _ in rows])
+    tl.set_ylim(-0.6, max(len(rows), 1) - 0.4)
+    tl.set_xlabel("t [s]")
+    td = touchdown_t(data)
+    for a in (h, *att, tl):
+        if td is not None:
+            a.axvline(td, color="tab:green", ls=":", label="touchdown" if a is h else None)
+        a.grid(True, alpha=0.3)
+    for a in (h, *att):
+        a.legend(fontsize=7, loc="upper right")
+    _focus((h, *att), window)
+    tl.set_xlim(*window)
+    return fig
 
 
 def plot_trajectory(data: FlightData):
@@ -90,7 +190,9 @@ def plot_tracking(data: FlightData):
         a.grid(True, alpha=0.3)
         a.legend(fontsize=8)
     ax[0].set_ylabel("|error| [m]"), ax[1].set_ylabel("error [m]"), ax[1].set_xlabel("t [s]")
-    ax[0].set_title("tracking error (flown minus the active plan)")
+    window = landing_window(data)
+    ax[0].set_title("tracking error (flown minus the active plan)" + _window_note(window))
+    _focus(ax, window)
     fig.tight_layout()
     return fig
 
@@ -137,7 +239,9 @@ def plot_inputs(data: FlightData):
     for a in ax:
         a.grid(True, alpha=0.3)
         a.legend(fontsize=8, loc="upper right")
-    ax[0].set_title("inputs against bounds (dotted)")
+    window = landing_window(data)
+    ax[0].set_title("inputs against bounds (dotted)" + _window_note(window))
+    _focus(ax, window)
     fig.tight_layout()
     return fig
 
@@ -210,7 +314,8 @@ def write_plots(data: FlightData, metrics: dict, out_dir: str | Path) -> list[Pa
     """Write every plot the run has data for as PNG into ``out_dir``; returns the paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    figs = {"trajectory": plot_trajectory(data), "tracking": plot_tracking(data), "inputs": plot_inputs(data),
+    figs = {"landing": plot_landing(data), "trajectory": plot_trajectory(data), "tracking": plot_tracking(data),
+            "inputs": plot_inputs(data),
             "loop_period": plot_loop_period(data, metrics), "replans": plot_replans(data), "rig": plot_rig(data)}
     paths = []
     for name, fig in figs.items():
@@ -223,33 +328,51 @@ def write_plots(data: FlightData, metrics: dict, out_dir: str | Path) -> list[Pa
     return paths
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, (list, dict)):
-        return json.dumps(v)
-    return "null" if v is None else str(v)
+_CAPTIONS = {
+    "landing": "The landing: height over the deck, roll and pitch (setpoint, autopilot, deck), phases and modes",
+    "trajectory": "Plans, the flown path and the deck (world ENU)",
+    "tracking": "Tracking error: flown minus the active plan",
+    "inputs": "Inputs against the vehicle's bounds",
+    "loop_period": "Setpoint loop periods",
+    "replans": "Plans and their solves on the flight's time axis",
+    "rig": "The deck as commanded and as measured by the drives",
+}
 
 
-def write_report(metrics: dict, pngs: list[Path], path: str | Path) -> Path:
-    """One HTML file with the metrics table and every PNG inlined (opens offline in any browser)."""
+def write_report(metrics: dict, pngs: list[Path], path: str | Path, sections=()) -> Path:
+    """One HTML file (opens offline in any browser): the metrics in words and units, section by
+    section (``sections``: flightlog.review.REVIEW_SECTIONS), failsafes and warnings, every PNG
+    inlined with a caption, and all metrics as JSON keys at the end for tools."""
+    from flightlog.review import review_value
     path = Path(path)
-    rows = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(_fmt(v))}</td></tr>"
-                     for k, v in metrics.items() if k != "warnings")
-    warn = "".join(f"<li>{html.escape(w)}</li>" for w in metrics.get("warnings") or [])
+    e = html.escape
+    parts = []
+    for title, rows in sections:
+        shown = [(label, review_value(metrics.get(key)), unit) for label, key, unit in rows
+                 if metrics.get(key) is not None]
+        if shown:
+            body = "".join(f"<tr><th>{e(label)}</th><td class=v>{e(v)}</td><td>{e(unit)}</td></tr>" for label, v, unit in shown)
+            parts.append(f"<h2>{e(title)}</h2><table>{body}</table>")
+    fs = "".join(f"<li>t = {f['t_s']:.3f} s: {e(str(f['text']))}</li>" for f in metrics.get("failsafes") or [])
+    warn = "".join(f"<li>{e(w)}</li>" for w in metrics.get("warnings") or [])
     imgs = "\n".join(
-        f'<h2>{html.escape(p.stem)}</h2><img alt="{html.escape(p.stem)}" '
-        f'src="data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}">' for p in pngs)
-    title = html.escape(f"review: {metrics.get('run_name', '')}")
+        f'<figure><img alt="{e(p.stem)}" src="data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}">'
+        f"<figcaption>{e(_CAPTIONS.get(p.stem, p.stem))}</figcaption></figure>" for p in pngs)
+    raw = e(json.dumps({k: v for k, v in metrics.items() if k != "warnings"}, indent=1, allow_nan=False, default=str))
+    title = e(f"Review of {metrics.get('run_name', '')}")
     doc = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{title}</title>
-<style>body{{font-family:sans-serif;margin:2em;max-width:1600px}}table{{border-collapse:collapse}}
-th,td{{border:1px solid #ccc;padding:3px 8px;text-align:left;font-size:13px}}th{{background:#f4f4f4}}
-img{{max-width:100%;border:1px solid #eee}}</style></head>
-<body><h1>{title}</h1><p><b>outcome:</b> {html.escape(str(metrics.get('outcome')))}</p>
-{'<h2>warnings</h2><ul>' + warn + '</ul>' if warn else ''}
-<h2>metrics</h2><table>{rows}</table>
+<style>body{{font-family:sans-serif;margin:2em;max-width:1400px}}table{{border-collapse:collapse;margin-bottom:1em}}
+th,td{{border:1px solid #ccc;padding:3px 8px;text-align:left;font-size:13px}}th{{background:#f4f4f4;font-weight:normal}}
+td.v{{text-align:right;font-variant-numeric:tabular-nums}}img{{max-width:100%;border:1px solid #eee}}
+figcaption{{font-size:13px;color:#444;margin:0.3em 0 1.5em}}</style></head>
+<body><h1>{title}</h1><p><b>Outcome:</b> {e(review_value(metrics.get('outcome')))}</p>
+{'<h2>Failsafes</h2><ul>' + fs + '</ul>' if fs else ''}
+{'<h2>Warnings</h2><ul>' + warn + '</ul>' if warn else ''}
+{''.join(parts)}
+<h2>Plots</h2>
 {imgs}
+<details><summary>All metrics (JSON, as <code>land review --json</code> prints them)</summary><pre>{raw}</pre></details>
 </body></html>
 """
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -5,13 +5,13 @@ The edge between files and the pure parts (:mod:`flightlog.series`, :mod:`flight
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from flightlog import topics as T
 from flightlog.metrics import ReviewParams, review_metrics
 from flightlog.reader import RunFolderError, RunLog, read_candump, read_run, read_tlog_records
-from flightlog.series import FlightData, extract
+from flightlog.series import FlightData, autopilot_from_tlog, extract
 
 
 class PlotDirError(ValueError):
@@ -40,14 +40,19 @@ def _scenario_bounds(run_dir: Path, warnings: list[str]) -> dict | None:
         return None
 
 
-def _mavlink_counts(run_dir: Path, warnings: list[str]) -> tuple[int | None, dict[str, int] | None]:
+def _tlog_records(run_dir: Path, warnings: list[str]) -> list | None:
     p = run_dir / T.TLOG_FILE
     if not p.is_file():
-        return None, None
+        return None
     try:
-        recs = read_tlog_records(p)
+        return read_tlog_records(p)
     except OSError as exc:
         warnings.append(f"{T.TLOG_FILE}: unreadable ({exc})")
+        return None
+
+
+def _mavlink_counts(recs: list | None) -> tuple[int | None, dict[str, int] | None]:
+    if recs is None:
         return None, None
     by_sys: dict[str, int] = {}
     for _, pkt in recs:
@@ -65,6 +70,55 @@ def _can_count(run_dir: Path, warnings: list[str]) -> int | None:
     except (OSError, ValueError) as exc:
         warnings.append(f"{T.CAN_FILE}: unreadable ({exc})")
         return None
+
+
+# The review in words: (section, ((label, metric key, unit), ...)); the CLI's table and the HTML
+# report both read it, so a metric has one name and one unit wherever a person reads it.
+REVIEW_SECTIONS: tuple[tuple[str, tuple[tuple[str, str, str], ...]], ...] = (
+    ("Outcome", (("outcome", "outcome", ""), ("run kind", "run_kind", ""), ("mode", "mode", ""),
+                 ("failsafe events", "failsafe_events", ""))),
+    ("Touchdown", (("touchdown position error", "touchdown_position_error_m", "m"),
+                   ("touchdown relative velocity", "touchdown_relative_velocity_mps", "m/s"),
+                   ("touchdown attitude error", "touchdown_attitude_error_deg", "deg"),
+                   ("touchdown numbers from", "touchdown_source", ""),
+                   ("time to land", "time_to_land_s", "s"), ("planned t_f", "planned_t_f_s", "s"))),
+    ("Tracking", (("tracking error RMS", "tracking_rms_m", "m"), ("tracking error peak", "tracking_peak_m", "m"))),
+    ("Setpoint loop", (("setpoints", "setpoints", ""), ("setpoint rate", "setpoint_rate_hz", "Hz"),
+                       ("setpoint period p50", "setpoint_period_p50_ms", "ms"),
+                       ("setpoint period p99", "setpoint_period_p99_ms", "ms"),
+                       ("setpoint period max", "setpoint_period_max_ms", "ms"),
+                       ("deadline misses (late > half a period, or no setpoint)", "deadline_misses", ""),
+                       ("setpoint lateness p99", "setpoint_late_p99_ms", "ms"),
+                       ("setpoint lateness max", "setpoint_late_max_ms", "ms"))),
+    ("Planner", (("initial solve time", "initial_solve_time_s", "s"), ("replans", "replans", ""),
+                 ("replan solve times", "replan_solve_times_s", "s"))),
+    ("Mocap", (("mocap dropouts", "mocap_dropouts", ""), ("longest mocap dropout", "mocap_dropout_longest_s", "s"))),
+    ("Rig", (("rig heave error RMS", "rig_heave_rms_error_m", "m"), ("rig roll error RMS", "rig_roll_rms_error_deg", "deg"),
+             ("rig pitch error RMS", "rig_pitch_rms_error_deg", "deg"), ("rig lag (best fit)", "rig_lag_s", "s"),
+             ("rig heave error RMS after lag", "rig_heave_rms_error_lagged_m", "m"),
+             ("rig roll error RMS after lag", "rig_roll_rms_error_lagged_deg", "deg"),
+             ("rig pitch error RMS after lag", "rig_pitch_rms_error_lagged_deg", "deg"),
+             ("rig drive faults", "rig_drive_faults", ""))),
+    ("Records", (("MAVLink packets (.tlog)", "mavlink_packets", ""), ("CAN frames", "can_frames", ""),
+                 ("recorder dropped", "recorder_dropped", ""), ("log truncated", "truncated", ""),
+                 ("duration", "duration_s", "s"))),
+    ("Clock", (("clock (host or lockstep)", "clock", ""), ("clock rate asked (x real time)", "clock_rate", ""),
+               ("clock speed (simulated s per wall s)", "clock_speed", ""))),
+)
+REVIEW_ROWS = tuple(row for _, rows in REVIEW_SECTIONS for row in rows)
+
+
+def review_value(v) -> str:
+    """A metric's value in words: "-" for none, yes/no, 4 significant digits, lists joined."""
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return ", ".join(review_value(x) for x in v) or "-"
+    return str(v)
 
 
 def _jsonable(o):
@@ -93,7 +147,8 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
         raise PlotDirError(f"--plot {plot_dir}: is a file, expected a folder to write the plots into")
     run = read_run(run_dir)
     warnings = list(run.warnings)
-    n_tlog, by_sys = _mavlink_counts(run.run_dir, warnings)
+    recs = _tlog_records(run.run_dir, warnings)
+    n_tlog, by_sys = _mavlink_counts(recs)
     n_can = _can_count(run.run_dir, warnings)
     if run.message_count == 0 and not n_tlog and not n_can:
         size = run.mcap.bytes_total
@@ -101,6 +156,8 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
                              f"{', truncated' if run.truncated else ''}), expected a run with data")
     data = extract(run.mcap.messages, _scenario_bounds(run.run_dir, warnings))
     summ = run.summary or {}
+    if recs and isinstance(summ.get("mono0_ns"), int) and isinstance(summ.get("wall0_ns"), int):
+        data = replace(data, autopilot=autopilot_from_tlog(recs, data.t0_mono_ns, summ["mono0_ns"], summ["wall0_ns"]))
     summary_run = summ.get("run") if isinstance(summ.get("run"), dict) else None
     metrics: dict = {
         "run_dir": str(run.run_dir),
@@ -130,10 +187,10 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
         out = Path(plot_dir)
         try:
             rv.plots = write_plots(data, metrics, out)
-            rv.report = write_report(metrics, rv.plots, out / "report.html")
+            rv.report = write_report(metrics, rv.plots, out / "report.html", REVIEW_SECTIONS)
         except OSError as exc:
             raise PlotDirError(f"--plot {plot_dir}: cannot write ({exc.strerror or exc})") from None
     return rv
 
 
-__all__ = ["PlotDirError", "Review", "ReviewParams", "RunFolderError", "review_run"]
+__all__ = ["REVIEW_ROWS", "REVIEW_SECTIONS", "review_value", "PlotDirError", "Review", "ReviewParams", "RunFolderError", "review_run"]

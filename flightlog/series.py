@@ -64,6 +64,16 @@ class QualitySeries:
 class ControllerSeries:
     t_s: np.ndarray
     position_error_m: np.ndarray  # (n, 3), nan where not logged
+    phase: np.ndarray | None = None   # (n,) str: the flight's phase at each step ("" where not logged)
+
+
+@dataclass(frozen=True)
+class AutopilotSeries:
+    """What the autopilot reported over MAVLink (from mavlink.tlog), on the run's time axis."""
+    t_s: np.ndarray             # (n,) ATTITUDE receive times
+    euler_enu_flu_rad: np.ndarray  # (n, 3) roll, pitch, yaw of the autopilot's attitude, world ENU <- body FLU
+    mode_t_s: np.ndarray        # (m,) HEARTBEAT receive times
+    mode: np.ndarray            # (m,) str: its flight mode (pymavlink's name), "+armed" when armed
 
 
 @dataclass(frozen=True)
@@ -96,6 +106,7 @@ class FlightData:
     rig_measured: RigSeries | None
     drives: DriveSeries | None
     bounds: dict | None         # input/state bounds (from the plan, else the scenario)
+    autopilot: AutopilotSeries | None = None    # from mavlink.tlog (flightlog.review adds it)
 
 
 def _num(x, default=np.nan) -> float:
@@ -219,8 +230,9 @@ def extract(messages: dict[str, list], scenario_bounds: dict | None = None) -> F
     c = messages.get(T.CONTROLLER, [])
     controller = None
     if c:
-        a = np.array(sorted(((m.t_mono_ns - t0) / 1e9, *_vec(m.data.get("position_error_m"), 3)) for m in c))
-        controller = ControllerSeries(a[:, 0], a[:, 1:4])
+        order = np.argsort([m.t_mono_ns for m in c], kind="stable")
+        a = np.array([((c[i].t_mono_ns - t0) / 1e9, *_vec(c[i].data.get("position_error_m"), 3)) for i in order])
+        controller = ControllerSeries(a[:, 0], a[:, 1:4], np.array([str(c[i].data.get("phase") or "") for i in order]))
     dr = messages.get(T.RIG_DRIVE, [])
     drives = None
     if dr:
@@ -233,3 +245,42 @@ def extract(messages: dict[str, list], scenario_bounds: dict | None = None) -> F
                       plans, _setpoints(messages.get(T.SETPOINT, []), t0), controller, events, quality,
                       _rig(messages.get(T.RIG_COMMANDED, []), t0), _rig(messages.get(T.RIG_MEASURED, []), t0),
                       drives, bounds)
+
+
+def autopilot_from_tlog(records, t0_mono_ns: int, mono0_ns: int, wall0_ns: int) -> AutopilotSeries | None:
+    """The autopilot's ATTITUDE and HEARTBEAT messages of a .tlog (``records``: (t_us since the
+    epoch, packet bytes), flightlog.reader.read_tlog_records) on the run's time axis: a record's
+    wall time maps back to the monotonic clock through the recorder's (mono0, wall0) pair. The
+    ground station's own heartbeats (MAV_TYPE_GCS) are left out. None without either message."""
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from frames import euler_to_quat, q_ned_frd_to_q_enu_flu, quat_to_euler
+    def parser():
+        m = mavlink2.MAVLink(None)
+        m.robust_parsing = True
+        return m
+    mav = parser()
+    att_t, att, hb_t, modes = [], [], [], []
+    for t_us, pkt in records:
+        try:
+            msgs = mav.parse_buffer(pkt) or []
+        except Exception:  # noqa: BLE001 - a corrupt packet is skipped, as robust parsing does
+            msgs = []
+        if not msgs:    # each record is one packet: what a bad one left in the parser goes with it
+            mav = parser()
+            continue
+        t_s = (mono0_ns + (int(t_us) * 1000 - wall0_ns) - t0_mono_ns) / 1e9
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "ATTITUDE":
+                q = q_ned_frd_to_q_enu_flu(euler_to_quat([m.roll, m.pitch, m.yaw]))
+                att_t.append(t_s)
+                att.append(quat_to_euler(q))
+            elif kind == "HEARTBEAT" and m.type != mavlink2.MAV_TYPE_GCS:
+                armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                hb_t.append(t_s)
+                modes.append(mavutil.mode_string_v10(m) + ("+armed" if armed else ""))
+    if not att_t and not hb_t:
+        return None
+    return AutopilotSeries(np.array(att_t), np.array(att).reshape(-1, 3), np.array(hb_t), np.array(modes, dtype=str))

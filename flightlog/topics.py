@@ -91,6 +91,7 @@ SUMMARY_FILE = "summary.json"
 
 EVENT_OUTCOME = "outcome"
 EVENT_TOUCHDOWN = "touchdown"
+PHASE_LANDING = "execute"   # /controller's phase while the landing's plan is flown (gcs.flight)
 EVENT_FAILSAFE = "failsafe"
 EVENT_REPLAN = "replan"
 EVENT_START = "start"

@@ -46,7 +46,7 @@ def test_table_and_plots(flight, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "landed" in r.stdout and "deadline misses" in r.stdout
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs == ["inputs.png", "loop_period.png", "replans.png", "tracking.png", "trajectory.png"]
+    assert pngs == ["inputs.png", "landing.png", "loop_period.png", "replans.png", "tracking.png", "trajectory.png"]
     html = (out / "report.html").read_text()
     imgs = re.findall(r'<img [^>]*src="([^"]+)"', html)
     assert len(imgs) == len(pngs)
@@ -54,7 +54,14 @@ def test_table_and_plots(flight, tmp_path):
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
     assert "http://" not in html and "https://" not in html
-    assert "touchdown_position_error_m" in html
+    # in words and units, section by section; metric keys and nulls only in the JSON at the end
+    from flightlog.review import REVIEW_SECTIONS
+    words, raw = html.split("<details>", 1)
+    assert [t for t, _ in REVIEW_SECTIONS if f"<h2>{t}</h2>" in words][:3] == ["Outcome", "Touchdown", "Tracking"]
+    assert "<tr><th>touchdown position error</th><td class=v>" in words and "</td><td>m</td></tr>" in words
+    assert "touchdown_position_error_m" not in words and "null" not in words and "None" not in words
+    assert "touchdown_position_error_m" in raw
+    assert len(re.findall(r"<figcaption>[A-Z][^<]+</figcaption>", html)) == len(pngs)
 
 
 def test_rig_move_log_is_reviewed(rig_move, tmp_path):
