@@ -310,6 +310,41 @@ def plot_rig(data: FlightData):
     return fig
 
 
+def landing_figure(data: FlightData):
+    """The landing as an interactive plotly figure (zoom and hover): height over the deck, roll and
+    pitch (setpoint, autopilot, deck) on one time axis. It holds the whole flight and opens on the
+    landing window (zoom out for the rest). None when :func:`plot_landing` has nothing to draw."""
+    window = landing_window(data)
+    hod = height_over_deck(data)
+    if window is None or hod is None:
+        return None
+    from plotly.subplots import make_subplots
+    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.05,
+                        subplot_titles=("height over the deck [m]", "roll [deg]", "pitch [deg]"))
+    fig.add_scatter(x=hod[0], y=hod[1], name="vehicle z - deck z", line=dict(color="black"), row=1, col=1)
+    sp_eul = _euler_deg(data.setpoints.q_enu_flu) if data.setpoints is not None else None
+    deck_eul = _euler_deg(data.deck.q_wxyz)
+    ap = data.autopilot
+    for i in (0, 1):
+        first = i == 0
+        if sp_eul is not None:
+            fig.add_scatter(x=data.setpoints.t_sent_s, y=sp_eul[:, i], name="setpoint", legendgroup="setpoint",
+                            showlegend=first, line=dict(color="#1f77b4"), row=2 + i, col=1)
+        if ap is not None and ap.t_s.size:
+            fig.add_scatter(x=ap.t_s, y=np.degrees(ap.euler_enu_flu_rad[:, i]), name="autopilot (ATTITUDE)",
+                            legendgroup="autopilot", showlegend=first, mode="lines+markers",
+                            line=dict(color="#ff7f0e"), marker=dict(size=3), row=2 + i, col=1)
+        fig.add_scatter(x=data.deck.t_s, y=deck_eul[:, i], name="deck", legendgroup="deck", showlegend=first,
+                        line=dict(color="gray", dash="dash"), row=2 + i, col=1)
+    td = touchdown_t(data)
+    if td is not None:
+        fig.add_vline(x=td, line=dict(color="green", dash="dot"), annotation_text="touchdown")
+    fig.update_xaxes(range=list(window))
+    fig.update_xaxes(title_text="t [s]", row=3, col=1)
+    fig.update_layout(height=750, hovermode="x unified", margin=dict(l=60, r=20, t=40, b=40))
+    return fig
+
+
 def write_plots(data: FlightData, metrics: dict, out_dir: str | Path) -> list[Path]:
     """Write every plot the run has data for as PNG into ``out_dir``; returns the paths."""
     out_dir = Path(out_dir)
@@ -339,10 +374,11 @@ _CAPTIONS = {
 }
 
 
-def write_report(metrics: dict, pngs: list[Path], path: str | Path, sections=()) -> Path:
+def write_report(metrics: dict, pngs: list[Path], path: str | Path, sections=(), data: FlightData | None = None) -> Path:
     """One HTML file (opens offline in any browser): the metrics in words and units, section by
-    section (``sections``: flightlog.review.REVIEW_SECTIONS), failsafes and warnings, every PNG
-    inlined with a caption, and all metrics as JSON keys at the end for tools."""
+    section (``sections``: flightlog.review.REVIEW_SECTIONS), failsafes and warnings, the
+    landing as an interactive figure (``data``; plotly.js inlined), every PNG inlined with a
+    caption, and all metrics as JSON keys at the end for tools."""
     from flightlog.review import review_value
     path = Path(path)
     e = html.escape
@@ -358,6 +394,10 @@ def write_report(metrics: dict, pngs: list[Path], path: str | Path, sections=())
     imgs = "\n".join(
         f'<figure><img alt="{e(p.stem)}" src="data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}">'
         f"<figcaption>{e(_CAPTIONS.get(p.stem, p.stem))}</figcaption></figure>" for p in pngs)
+    fig = landing_figure(data) if data is not None else None
+    live = "" if fig is None else ("<h2>The landing (interactive: drag to zoom, double-click to reset)</h2>"
+                                   + fig.to_html(full_html=False, include_plotlyjs=True,
+                                                               config={"displaylogo": False}))
     raw = e(json.dumps({k: v for k, v in metrics.items() if k != "warnings"}, indent=1, allow_nan=False, default=str))
     title = e(f"Review of {metrics.get('run_name', '')}")
     doc = f"""<!DOCTYPE html>
@@ -370,6 +410,7 @@ figcaption{{font-size:13px;color:#444;margin:0.3em 0 1.5em}}</style></head>
 {'<h2>Failsafes</h2><ul>' + fs + '</ul>' if fs else ''}
 {'<h2>Warnings</h2><ul>' + warn + '</ul>' if warn else ''}
 {''.join(parts)}
+{live}
 <h2>Plots</h2>
 {imgs}
 <details><summary>All metrics (JSON, as <code>land review --json</code> prints them)</summary><pre>{raw}</pre></details>

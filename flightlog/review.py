@@ -187,7 +187,7 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
         out = Path(plot_dir)
         try:
             rv.plots = write_plots(data, metrics, out)
-            rv.report = write_report(metrics, rv.plots, out / "report.html", REVIEW_SECTIONS)
+            rv.report = write_report(metrics, rv.plots, out / "report.html", REVIEW_SECTIONS, data)
         except OSError as exc:
             raise PlotDirError(f"--plot {plot_dir}: cannot write ({exc.strerror or exc})") from None
     return rv

@@ -53,10 +53,16 @@ def test_table_and_plots(flight, tmp_path):
     for src in imgs:                                   # self-contained: every image inline, a real PNG
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "http://" not in html and "https://" not in html
+    # nothing fetched from elsewhere: no script loaded from a source, no tag outside the scripts
+    # pointing out of the file (plotly.js is inlined; its code holds addresses of optional parts,
+    # such as map outlines, that a scatter plot never loads)
+    assert not re.findall(r"<script[^>]*\bsrc\s*=", html)
+    markup = re.sub(r"<script[^>]*>.*?</script>", "", html, flags=re.S)
+    assert not re.findall(r"""(?:src|href)\s*=\s*["']?(?:https?:)?//""", markup)
+    assert html.count("Plotly.newPlot") == 1 and "The landing (interactive" in html
     # in words and units, section by section; metric keys and nulls only in the JSON at the end
     from flightlog.review import REVIEW_SECTIONS
-    words, raw = html.split("<details>", 1)
+    words, raw = markup.split("<details><summary>All metrics", 1)
     assert [t for t, _ in REVIEW_SECTIONS if f"<h2>{t}</h2>" in words][:3] == ["Outcome", "Touchdown", "Tracking"]
     assert "<tr><th>touchdown position error</th><td class=v>" in words and "</td><td>m</td></tr>" in words
     assert "touchdown_position_error_m" not in words and "null" not in words and "None" not in words

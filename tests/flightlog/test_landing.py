@@ -82,3 +82,18 @@ def test_the_autopilots_attitude_and_modes_read_from_a_tlog():
         want = quat_to_matrix(euler_to_quat([r, -p, math.pi / 2 - y]))
         assert rotation_angle_between(quat_to_matrix(euler_to_quat(e)), want) < 1e-7
     assert autopilot_from_tlog([], t0, mono0, wall0) is None
+
+
+def test_the_interactive_landing_opens_on_the_window_and_holds_the_whole_flight(flight):
+    from flightlog.plots import landing_figure
+    from flightlog.review import review_run
+    run_dir, _ = flight
+    data = review_run(run_dir).data
+    fig = landing_figure(data)
+    assert tuple(fig.layout.xaxis.range) == pytest.approx(landing_window(data))
+    t, h = height_over_deck(data)
+    hod = fig.data[0]
+    np.testing.assert_array_equal(hod.x, t)
+    np.testing.assert_array_equal(hod.y, h)
+    names = [d.name for d in fig.data if d.showlegend is not False]
+    assert len(names) == len(set(names))                # one legend entry per kind
