@@ -115,7 +115,7 @@ def _plan_table(scenario, r) -> "Table":
 def plan_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: the paper's Fig. 6 case)."),
     segments: Optional[int] = typer.Option(None, "--segments", help="N samples (default: the scenario's planner.segments)."),
-    out_csv: Optional[Path] = typer.Option(None, "--out", help="Write the trajectory CSV (README: trajectory export)."),
+    out_csv: Optional[Path] = typer.Option(None, "--out", help="Write the trajectory CSV (docs/planner.md: Trajectory CSV)."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Folder for side/top/input PNGs like the paper's figures."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object instead of the table."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Use the paper's randomised initial guesses from this seed."),
@@ -775,7 +775,7 @@ def _campaign_table(s: dict) -> "Table":
 @land_app.command("campaign", epilog="Exit codes: 0 every case recorded (landed or not: the summary says); "
                                       "2 bad input; 130 interrupted (--resume runs the rest).")
 def campaign_cmd(
-    spec_path: Path = typer.Argument(..., metavar="SPEC.toml", help="Campaign spec (README: Campaigns; examples in campaigns/)."),
+    spec_path: Path = typer.Argument(..., metavar="SPEC.toml", help="Campaign spec (docs/campaign.md; examples in campaigns/)."),
     count: Optional[int] = typer.Option(None, "--count", help="Run cases 0..N-1 (default: the spec's count)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes of the embedded cluster (default: the core "
                                                                   "count)."),

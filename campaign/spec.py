@@ -1,4 +1,4 @@
-"""Campaign spec files (TOML, contract in README "Campaigns") into frozen dataclasses, and the cases.
+"""Campaign spec files (TOML, contract in docs/campaign.md) into frozen dataclasses, and the cases.
 
 A spec names one or more base scenarios (a shipped scenario's name, or a path relative to the spec
 file), a ``count`` of cases, a ``seed``, and in ``[vary]`` what changes from case to case. Every

@@ -1,6 +1,6 @@
 """Review metrics: pure functions over :class:`flightlog.series.FlightData` (arrays in, numbers out).
 
-Every key of :func:`review_metrics` is documented in the README section "review". ``None`` (JSON
+Every key of :func:`review_metrics` is documented in docs/flightlog.md (the review keys). ``None`` (JSON
 null) means the run has no such thing (no touchdown, no setpoints, no plan, ...).
 """
 

@@ -15,7 +15,7 @@ from controller.tracking import Reference, TrajectorySampler
 from frames import quat_multiply, quat_to_matrix, rotvec_to_quat
 from planner.scenario import Approach, StartState
 
-# What each failsafe does (README "Failsafes"). "land": ask the autopilot for its LAND mode and stop
+# What each failsafe does (docs/gcs.md "Failsafes"). "land": ask the autopilot for its LAND mode and stop
 # streaming; "climb_away": abort the landing, fly to climb_away_m above where the vehicle is, and
 # clear of the deck (climb_away_target), on mocap or, mocap stale, on the autopilot's own estimate,
 # then LAND with a mocap fix or Hold without one (never LAND blind); "stop": stop streaming and leave the vehicle to its

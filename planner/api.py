@@ -54,7 +54,7 @@ class PlanResult:
         return self.status == "solved"
 
     def summary(self) -> dict:
-        """The JSON contract of `land plan --json` (see README)."""
+        """The JSON contract of `land plan --json` (see docs/planner.md)."""
         c = self.check
         if c is None:   # refused before a solve: no plan to report on
             return {"status": self.status, "t_f_s": None, "solve_time_s": self.solve_time_s,

@@ -41,7 +41,7 @@ from planner.scenario import (G_MPS2, Obstacle, PlannerSettings, PlatformMotion,
                               Vehicle)
 
 UPRIGHT_RAD = 0.5 * math.pi
-BENCH_SEED = 2026     # the seed of bench/bench_planner_generated.py's 50 scenarios (README, docs/planner.md)
+BENCH_SEED = 2026     # the seed of bench/bench_planner_generated.py's 50 scenarios (docs/planner.md)
 
 
 def _vehicle(rng: np.random.Generator) -> Vehicle:
@@ -142,7 +142,7 @@ def _fmt(x) -> str:
 
 
 def scenario_to_toml(sc: Scenario) -> str:
-    """The scenario as a scenario file (README "Scenario file"): what ``land plan --scenario``
+    """The scenario as a scenario file (docs/planner.md "Scenario file"): what ``land plan --scenario``
     reads back into an equal scenario (``load_scenario``). Only the keys a generated scenario uses."""
     v, s, d = sc.vehicle, sc.start, sc.platform
     vec = lambda xs: "[" + ", ".join(_fmt(x) for x in xs) + "]"  # noqa: E731

@@ -1,4 +1,4 @@
-"""Scenario files (TOML, contract in README "Scenario file") into frozen dataclasses.
+"""Scenario files (TOML, contract in docs/planner.md "Scenario file") into frozen dataclasses.
 
 World frame ENU, z up; SI units. Every problem with a file is reported as one
 :class:`ScenarioError` that names the file, the key, what was found and what was expected.

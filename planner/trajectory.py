@@ -1,4 +1,4 @@
-"""The planned trajectory as sampled arrays, and its CSV export (contract in the README).
+"""The planned trajectory as sampled arrays, and its CSV export (contract in docs/planner.md).
 
 World frame ENU (z up); body rates in the body frame FLU; thrust (N) along body z and torques (N m)
 are the feedforward input u* of the paper's eq. (19).

@@ -31,8 +31,8 @@ def test_json_holds_every_documented_key(flight):
     r = land_review(run_dir, "--json")
     assert r.returncode == 0, r.stderr
     m = json.loads(r.stdout)
-    readme = (ROOT / "README.md").read_text()
-    section = readme[readme.index("<!-- ==== review (issue 6) ==== -->"):readme.index("<!-- ==== end review ==== -->")]
+    page = (ROOT / "docs" / "flightlog.md").read_text()
+    section = page[page.index("<!-- ==== review keys ==== -->"):page.index("<!-- ==== end review keys ==== -->")]
     documented = set(re.findall(r"^\| `([a-z0-9_]+)` \|", section, flags=re.M))
     assert set(m) == documented                       # every key documented, every documented key present
     assert m["outcome"] == "landed" and m["deadline_misses"] == truth.late_setpoints + truth.skipped_setpoints
