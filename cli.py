@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import Optional
 
 import typer
 from rich.console import Console
 
-if TYPE_CHECKING:     # rich.table is imported where a table is drawn
-    from rich.table import Table
+import cli_render as render
+
 
 _CONTEXT = {"help_option_names": ["-h", "--help"]}
 land_app = typer.Typer(help="Time-optimal landing onto moving platforms: plan, fly, review.",
@@ -84,33 +84,6 @@ def _check_out_file(path: Optional[Path], option: str, suffix: str) -> None:
         fail(f"{option} {path}: expected a file name ending in {suffix}")
 
 
-def _plan_table(scenario, r) -> "Table":
-    from rich.table import Table
-    c = r.check
-    t = Table(title=f"land plan: {scenario.name} (N = {r.segments})")
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    rows = [
-        ("status", r.status), ("t_f", f"{r.t_f_s:.4f} s"), ("solve time", f"{r.solve_time_s:.3f} s"),
-        ("solver build (once per structure)", f"{r.build_time_s:.3f} s"), ("IPOPT iterations", str(r.iterations)),
-        ("polish (regularisers off) moved t_f", f"{r.t_f_s + r.polish_delta_t_f_s:.4f} s -> {r.t_f_s:.4f} s "
-         f"({-r.polish_delta_t_f_s * 1e3:+.2f} ms)" if r.polished
-         else "not kept" if any(x.startswith("polish") for x in r.stages) else "not run (--polish)"),
-        ("stages", "; ".join(r.stages) or "-"),
-        ("initial guesses converged", f"{r.starts_converged}/{r.starts}"),
-        ("terminal position error", f"{c.terminal_position_error_m:.2e} m"),
-        ("terminal velocity error", f"{c.terminal_velocity_error_mps:.2e} m/s"),
-        ("terminal attitude error", f"{c.terminal_attitude_error_rad:.2e} rad"),
-        ("terminal body-rate error", f"{c.terminal_body_rate_error_radps:.2e} rad/s"),
-        ("max violation (re-checked on the samples)", f"{c.max_violation:.2e}"),
-        ("min obstacle clearance (dense)", "-" if c.min_obstacle_clearance_m is None else f"{c.min_obstacle_clearance_m:.4f} m"),
-        ("open-loop drift under u* at t_f", f"{c.open_loop_position_drift_m:.3f} m, {c.open_loop_attitude_drift_rad:.3f} rad"),
-    ]
-    for k, v in rows:
-        t.add_row(k, v)
-    return t
-
-
 @land_app.command("plan", epilog="Exit codes: 0 solved; 1 not solved or infeasible (one line says why); 2 bad input.")
 def plan_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: the paper's Fig. 6 case)."),
@@ -167,7 +140,7 @@ def plan_cmd(
         summary["scenario"] = sc.name
         print(json.dumps(summary, indent=2))
     else:
-        out.print(_plan_table(sc, result))
+        out.print(render.plan_table(sc, result))
         if out_csv is not None:
             out.print(f"trajectory: {out_csv}")
         for p in plots:
@@ -307,18 +280,6 @@ def _rig_run(fn):
         unroute_library_logs(route)
 
 
-def _rig_status_table(statuses, title: str):
-    from rich.table import Table
-    t = Table(title=title)
-    for col in ("drive", "node", "state", "NMT", "position (counts)", "homed", "fault", "heartbeat age (s)"):
-        t.add_column(col)
-    for s in statuses:
-        t.add_row(s.name, str(s.node_id), s.state, s.nmt_state,
-                  "-" if s.position_counts is None else str(s.position_counts), "yes" if s.homed else "no",
-                  s.fault or "-", "-" if s.heartbeat_age_s is None else f"{s.heartbeat_age_s:.3f}")
-    return t
-
-
 _OPT_RIG = typer.Option(None, "--rig", help=_RIG_FILE_HELP)
 _OPT_IFACE = typer.Option(None, "--interface", help="CAN interface: socketcan, pcan, slcan or virtual (default: the rig file's).")
 _OPT_CHANNEL = typer.Option(None, "--channel", help="CAN channel, e.g. can0, PCAN_USBBUS1, /dev/ttyACM0 (default: the rig file's).")
@@ -334,7 +295,7 @@ def rig_status_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str]
     cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
     from rig.app import rig_status
     statuses = _rig_run(lambda: rig_status(cfg, bus, dry_run))
-    out.print(_rig_status_table(statuses, f"{cfg.name}{' (dry run)' if dry_run else ''}"))
+    out.print(render.rig_status_table(statuses, f"{cfg.name}{' (dry run)' if dry_run else ''}"))
 
 
 @rig_app.command("stop", epilog=_RIG_EXITS)
@@ -345,7 +306,7 @@ def rig_stop_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] =
     cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
     from rig.app import rig_stop
     statuses = _rig_run(lambda: rig_stop(cfg, bus, dry_run))
-    out.print(_rig_status_table(statuses, f"{cfg.name}: quick stop sent"))
+    out.print(render.rig_status_table(statuses, f"{cfg.name}: quick stop sent"))
 
 
 @rig_app.command("home", epilog=_RIG_EXITS)
@@ -356,25 +317,7 @@ def rig_home_cmd(rig_file: Optional[Path] = _OPT_RIG, interface: Optional[str] =
     cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
     from rig.app import rig_home
     statuses = _rig_run(lambda: rig_home(cfg, bus, dry_run))
-    out.print(_rig_status_table(statuses, f"{cfg.name}: homed"))
-
-
-def _rig_live(cfg, holder):
-    from rich.table import Table
-    from rig.app import snapshot_rows
-
-    def render():
-        rig = holder.get("rig")
-        snap = None if rig is None else rig.snapshot
-        t = Table(title=f"{cfg.name}: live" + (f" (period {snap.k}/{snap.n})" if snap is not None and snap.n else ""))
-        for col in ("axis", "commanded", "measured"):
-            t.add_column(col)
-        for row in snapshot_rows(cfg, snap):
-            t.add_row(*row)
-        if rig is not None and rig.fault:
-            t.caption = f"STOPPED: {rig.fault}"
-        return t
-    return render
+    out.print(render.rig_status_table(statuses, f"{cfg.name}: homed"))
 
 
 @rig_app.command("move", epilog=_RIG_EXITS)
@@ -413,7 +356,7 @@ def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="He
             plan_scenario(cfg, sc, duration, fade)
         except (ScenarioError, RigLimitError) as exc:
             fail(str(exc), 2)
-        with Live(get_renderable=_rig_live(cfg, holder), refresh_per_second=4, console=out):
+        with Live(get_renderable=render.rig_live(cfg, holder), refresh_per_second=4, console=out):
             rep = _rig_run(lambda: play_scenario(cfg, bus, sc, duration, fade_s=fade, dry_run=dry_run, home=home,
                                                  log_dir=log_dir, on_rig=lambda r: holder.update(rig=r)))
     else:
@@ -428,7 +371,7 @@ def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="He
             check_pose(cfg, pose)
         except RigLimitError as exc:
             fail(str(exc), 2)
-        with Live(get_renderable=_rig_live(cfg, holder), refresh_per_second=4, console=out):
+        with Live(get_renderable=render.rig_live(cfg, holder), refresh_per_second=4, console=out):
             rep = _rig_run(lambda: move_pose(cfg, bus, pose, dry_run=dry_run, home=home, log_dir=log_dir,
                                              on_rig=lambda r: holder.update(rig=r)))
     if rep.loop:
@@ -469,32 +412,6 @@ def _mocap_config(config_file: Optional[Path], server: Optional[str], port: Opti
     except MocapConfigError as exc:
         fail(str(exc))
     return cfg
-
-
-def _mocap_table(snap, now_ns: int, title: str):
-    import math
-
-    from rich.table import Table
-
-    from frames import quat_to_euler
-    t = Table(title=title)
-    for col in ("body (id)", "tracked", "x, y, z m", "roll, pitch, yaw deg", "age ms", "dropouts"):
-        t.add_column(col, justify="right")
-    for rb_id, st in sorted(snap.bodies.items()):
-        pose = st.last_tracked
-        if pose is not None:
-            xyz = ", ".join(f"{v:.3f}" for v in pose.p_world_m)
-            rpy = ", ".join(f"{math.degrees(a):.1f}" for a in quat_to_euler(pose.q_world_body))
-        else:
-            xyz = rpy = "-"
-        age = st.age_s(now_ns)
-        t.add_row(f"{st.latest.name or '?'} ({rb_id})", "yes" if st.latest.tracking_valid else "NO", xyz, rpy,
-                  "-" if age == math.inf else f"{age * 1e3:.1f}", str(st.health.dropouts))
-    c = snap.counters
-    t.caption = (f"frames {c.frames}, missed {c.frames_missed}, malformed {c.malformed}, unknown {c.unknown}"
-                 + (f", stale bodies: {', '.join(n for n in snap.ids_by_name if snap.is_stale(n, now_ns))}"
-                    if any(snap.is_stale(n, now_ns) for n in snap.ids_by_name) else ""))
-    return t
 
 
 @land_app.command("sim-mocap", epilog="Exit codes: 0 stopped (Ctrl-C or --duration); 1 the port could not be opened; 2 bad input.")
@@ -557,7 +474,7 @@ def mocap_echo_cmd(
     cfg = _mocap_config(config_file, server, port)
     if duration_s < 0 or every_s <= 0:
         fail(f"--duration {duration_s} / --every {every_s}: expected seconds >= 0 / > 0")
-    show = lambda snap, now: out.print(_mocap_table(snap, now, f"{cfg.server_ip}:{cfg.command_port}"))  # noqa: E731
+    show = lambda snap, now: out.print(render.mocap_table(snap, now, f"{cfg.server_ip}:{cfg.command_port}"))  # noqa: E731
     try:
         echo(cfg, duration_s or None, every_s, show)
     except MocapError as exc:
@@ -647,18 +564,7 @@ def review_cmd(
     if json_out:
         print(json.dumps(m, indent=2, allow_nan=False))
         return
-    from rich.table import Table
-
-    table = Table(title=f"review: {m['run_name']}", show_header=False)
-    table.add_column("metric", style="bold")
-    table.add_column("value", justify="right")
-    table.add_column("unit")
-    from flightlog.review import REVIEW_ROWS, review_value
-    for label, key, unit in REVIEW_ROWS:
-        if m.get(key) is None and key not in ("outcome",):
-            continue
-        table.add_row(label, review_value(m[key]), unit)
-    out.print(table)
+    out.print(render.review_table(m))
     for f in m.get("failsafes") or []:
         out.print(f"failsafe at t = {f['t_s']:.3f} s: {f['text']}", markup=False, highlight=False)
     if rv.report is not None:
@@ -742,36 +648,6 @@ def identify_cmd(
 
 # ==== campaign ================================================================================
 
-def _fmt_err(e: dict, scale: float = 1.0, fmt: str = ".3g") -> str:
-    if e["median"] is None:
-        return "-"
-    return f"{e['median'] * scale:{fmt}} / {e['p95'] * scale:{fmt}}"
-
-
-def _campaign_table(s: dict) -> "Table":
-    """One column per base scenario (and "all" with more than one), one row per figure."""
-    from rich.table import Table
-    t = Table(title=f"land campaign: {s['campaign']} ({s['cases']} cases, {s['ran']} run now)")
-    groups = list(s["by_scenario"].items()) + ([("all", s)] if len(s["by_scenario"]) > 1 else [])
-    t.add_column("")
-    for name, _ in groups:
-        t.add_column(name, justify="right")
-
-    def rate(g):
-        lo, hi = g["success_rate_wilson95"]
-        return "-" if g["success_rate"] is None else f"{100 * g['success_rate']:.0f} % ({100 * lo:.0f}-{100 * hi:.0f})"
-    e = lambda g, k, sc, f: _fmt_err(g["touchdown_errors"][k], sc, f)  # noqa: E731
-    rows = [("cases", lambda g: str(g["cases"])), ("within the aims", lambda g: str(g["landed"])),
-            ("share (Wilson 95 %)", rate),
-            ("position error cm, median / p95", lambda g: e(g, "touchdown_position_error_m", 100.0, ".2f")),
-            ("speed m/s, median / p95", lambda g: e(g, "touchdown_relative_velocity_mps", 1.0, ".3f")),
-            ("attitude error deg, median / p95", lambda g: e(g, "touchdown_attitude_error_deg", 1.0, ".2f"))]
-    for label, f in rows:
-        t.add_row(label, *(f(g) for _, g in groups))
-    t.caption = "aims: 3 cm, 0.15 m/s, 3 deg; errors over the cases that touched the deck"
-    return t
-
-
 @land_app.command("campaign", epilog="Exit codes: 0 every case recorded (landed or not: the summary says); "
                                       "2 bad input; 130 interrupted (--resume runs the rest).")
 def campaign_cmd(
@@ -830,7 +706,7 @@ def campaign_cmd(
     if json_out:
         print(json.dumps(s, indent=2, allow_nan=False))
     else:
-        out.print(_campaign_table(s))
+        out.print(render.campaign_table(s))
         for k, v in s["failure_reasons"].items():
             out.print(f"failed: {v} x {k}", markup=False, highlight=False)
         out.print(f"results: {out_dir / 'results.jsonl'}, summary: {out_dir / 'summary.json'}", markup=False, highlight=False)
@@ -838,37 +714,6 @@ def campaign_cmd(
 # ==== end campaign ============================================================================
 
 # ==== fly (issue 7) ===========================================================================
-
-def _truth_contact_line(c: dict) -> str:
-    """The software vehicle's first contact (sim.world's report) in the words of the mocap line."""
-    import math
-    return (f"on the {c['surface']}, {c['position_error_plane_m'] * 100:.1f} cm from its centre, "
-            f"{c['relative_normal_speed_mps']:+.3f} m/s along the normal, "
-            f"attitude {math.degrees(c['attitude_error_rad']):.1f} deg (tilt {math.degrees(c['tilt_error_rad']):.1f} deg)")
-
-
-def _dashboard(st):
-    from rich.table import Table
-    t = Table(title=f"land fly: {st.phase}", show_header=False, expand=False)
-    t.add_column("what", style="bold")
-    t.add_column("value")
-    f = lambda v, fmt: "-" if v is None or (isinstance(v, float) and v != v) else format(v, fmt)  # noqa: E731
-    t.add_row("time", f"{st.t_s:.2f} s")
-    t.add_row("vehicle", f"{st.mode or '?'}, {'armed' if st.armed else 'disarmed'}, heartbeat {f(st.heartbeat_age_s, '.2f')} s ago")
-    t.add_row("position (ENU)", " ".join(f(x, "+.3f") for x in st.p_world_m) + " m")
-    t.add_row("velocity (ENU)", " ".join(f(x, "+.2f") for x in st.v_world_mps) + " m/s")
-    t.add_row("above deck", f(st.deck_height_m, ".3f") + " m")
-    t.add_row("tracking error", f(st.tracking_error_m, ".3f") + " m")
-    t.add_row("thrust", f"{st.thrust_01:.2f}")
-    t.add_row("mocap age", f"vehicle {f(st.vehicle_pose_age_s * 1e3, '.0f')} ms, deck {f(st.deck_pose_age_s * 1e3, '.0f')} ms")
-    t.add_row("deck estimate", st.estimate)
-    t.add_row("plans", f"{st.plans} accepted, {st.replans_late} late, {st.replans_failed} failed, "
-                       f"last solve {f(st.last_solve_s, '.3f')} s")
-    t.add_row("next", st.next_event)
-    if st.failsafe:
-        t.add_row("FAILSAFE", st.failsafe, style="red")
-    return t
-
 
 def _live_view_or_fail(host: str, port: int):
     """The Foxglove live view of ``land fly --foxglove``, or one line and exit 2."""
@@ -929,8 +774,8 @@ def fly_cmd(
     if dashboard and out.is_terminal:
         from rich.live import Live
         from gcs.flight import FlightStatus
-        live = Live(_dashboard(FlightStatus()), console=out, refresh_per_second=4)
-    on_wait = (lambda fl: live.update(_dashboard(fl.status))) if live is not None else None
+        live = Live(render.dashboard(FlightStatus()), console=out, refresh_per_second=4)
+    on_wait = (lambda fl: live.update(render.dashboard(fl.status))) if live is not None else None
     try:
         if live is not None:
             live.start()
@@ -979,7 +824,7 @@ def fly_cmd(
                   f"{td['relative_velocity_mps']:+.3f} m/s along the normal, attitude {td['attitude_error_deg']:.1f} deg",
                   markup=False, highlight=False)
     if truth and truth.get("contacts"):
-        out.print(f"touchdown (software vehicle, truth): {_truth_contact_line(truth['contacts'][0])}",
+        out.print(f"touchdown (software vehicle, truth): {render.truth_contact_line(truth['contacts'][0])}",
                   markup=False, highlight=False)
     lp = report.loop
     if lp:

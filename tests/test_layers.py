@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PRODUCTION = ["cli.py", "gcs", "rig", "flightlog", "controller", "planner", "frames", "timebase"]
+PRODUCTION = ["cli.py", "cli_render.py", "gcs", "rig", "flightlog", "controller", "planner", "frames", "timebase"]
 
 # (file, the function whose body imports sim): the dry-run wiring and the CLI's sim commands.
 SIM_IMPORTS_ALLOWED = {

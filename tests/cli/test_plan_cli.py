@@ -138,7 +138,7 @@ def test_fly_dry_run_prints_the_truths_contact_in_words():
     the detector's (it printed the report's raw dict)."""
     import math
 
-    from cli import _truth_contact_line
+    from cli_render import truth_contact_line as _truth_contact_line
     c = {"t_s": 31.6, "surface": "deck", "position_error_plane_m": 0.0011, "relative_normal_speed_mps": -0.0669,
          "attitude_error_rad": math.radians(0.3), "tilt_error_rad": math.radians(0.28), "position_error_m": [0.0, 0.0, 0.0]}
     assert _truth_contact_line(c) == ("on the deck, 0.1 cm from its centre, -0.067 m/s along the normal, "
@@ -148,7 +148,7 @@ def test_fly_dry_run_prints_the_truths_contact_in_words():
 def test_fly_dashboard_renders_a_status():
     from rich.console import Console
 
-    from cli import _dashboard
+    from cli_render import dashboard as _dashboard
     from gcs.flight import FlightStatus
     st = FlightStatus(t_s=12.5, phase="execute", mode="OFFBOARD", armed=True, p_world_m=(0.1, -0.2, 0.9),
                       deck_height_m=0.61, tracking_error_m=0.012, plans=3, next_event="touchdown in 0.84 s",
