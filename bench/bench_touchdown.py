@@ -47,7 +47,7 @@ def phase_plans(scenario: str, phases: int, clearance: bool = True, align: tuple
     base = flyable(sc0, env)
     for k in range(phases):
         s = replace(base, platform=base.platform.shifted(0.5 * k))
-        r = plan(s, 100, options=flight_solver_options())
+        r = plan(s, 100, options=flight_solver_options(modelled=True))
         out.append((s, r.trajectory if r.solved else None, r.deck_clearance))
     return sc0, out
 

@@ -96,7 +96,7 @@ def case_scenario(case: CaseSpec):
 def run_case(case: CaseSpec) -> CaseResult:
     from controller.tracking import make_controller
     from gcs.flight import FlightSettings
-    from gcs.planner_worker import SOLVE_S_PER_ITERATION_VARIABLE, flight_solver_options
+    from gcs.planner_worker import flight_solver_options
     from planner.api import Replanner
     from planner.flyable import flyable
     from planner.staged import infeasibility_reason
@@ -118,8 +118,7 @@ def run_case(case: CaseSpec) -> CaseResult:
     # the flight's bounds (6 s a solve) on the dry run's latency model, not a clock: on a shared host
     # a wall-clock bound made the same case solve or not by the load of the others, and a CPU-time
     # bound still did by how fast the host is; the model makes a case the same on any host
-    options = replace(flight_solver_options(), cpu_time_limit=True,
-                      model_s_per_iteration_variable=SOLVE_S_PER_ITERATION_VARIABLE)
+    options = flight_solver_options(modelled=True)
     rp = Replanner(prob.vehicle, i.planner_segments, prob.platform, len(prob.obstacles), options,
                    approach=prob.planner.approach)
     cpu0 = time.thread_time()    # the record's solve time is the CPU it took (the model only bounds it)

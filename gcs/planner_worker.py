@@ -110,18 +110,21 @@ def _background() -> None:
         pass
 
 
-def flight_solver_options():
-    """The IPOPT bounds of the flight's planner: 1000 iterations, 6 s of wall time per solve.
+def flight_solver_options(modelled: bool | None = None):
+    """The IPOPT bounds of the flight's planner: 1000 iterations, 6 s per solve.
 
     Flyable problems from a cold guess took up to 380 IPOPT iterations (8 deck phases of lab-deck,
     N=100): 400 was too close. A plan that comes after seconds is no use in flight: the default
-    60 s once held the hover for a minute on a degenerate warm start."""
+    60 s once held the hover for a minute on a degenerate warm start.
+
+    ``modelled``: the 6 s are the latency model's (the iterations it charges 6 s for), so a solve
+    stops where it would on any host; else wall time, as in a real flight. None: modelled on a
+    lockstep clock (a dry run), wall time on the host's."""
     from planner.nlp import SolverOptions
-    # on a lockstep clock the 6 s are the latency model's (what a solve is charged there): a solve
-    # then stops where it would on any host, and the dry run does not depend on the host's speed
-    lockstep = timebase.clock().lockstep
-    return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=lockstep,
-                         model_s_per_iteration_variable=SOLVE_S_PER_ITERATION_VARIABLE if lockstep else None)
+    if modelled is None:
+        modelled = timebase.clock().lockstep
+    return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=modelled,
+                         model_s_per_iteration_variable=SOLVE_S_PER_ITERATION_VARIABLE if modelled else None)
 
 
 def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int, motion_like: PlatformMotion,

@@ -354,7 +354,7 @@ def test_rate_lead_brings_the_touchdown_attitude_to_the_deck():
     att = {0.0: [], 0.05: []}
     for t0 in (0.0, 1.0, 2.0, 3.0):
         s = replace(sc, platform=sc.platform.shifted(t0))
-        r = plan(s, 100, options=flight_solver_options())   # as the flight plans
+        r = plan(s, 100, options=flight_solver_options(modelled=True))   # as the flight plans
         assert r.solved
         for lead in att:
             res = fly_trajectory(r.trajectory, s, truth, make_controller(s.vehicle), t_hover_s=2.0,
@@ -501,7 +501,7 @@ def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
     for shift_s in (0.5, 1.0, 2.0, 2.5):
         f = flyable(sc0, FlightEnvelope(deck_clearance=False))
         s = replace(f, platform=f.platform.shifted(shift_s))
-        r = plan(s, 100, options=flight_solver_options())   # as the flight plans
+        r = plan(s, 100, options=flight_solver_options(modelled=True))   # as the flight plans
         assert r.solved
         res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle), t_hover_s=2.0,
                              setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
@@ -532,7 +532,7 @@ def test_fading_the_tilting_feedback_out_at_t_f_brings_the_touchdown_attitude_to
     f = flyable(sc0, FlightEnvelope())
     for shift_s in (0.0, 1.0, 2.0):
         s = replace(f, platform=f.platform.shifted(shift_s))
-        r = plan(s, 100, options=flight_solver_options())
+        r = plan(s, 100, options=flight_solver_options(modelled=True))
         assert r.solved
         deg = {}
         for align_s in (0.0, 0.2):

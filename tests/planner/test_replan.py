@@ -136,14 +136,14 @@ def test_a_refresh_owed_the_clearance_makes_the_plan_with_it():
     stage found it infeasible) is not tried again."""
     from gcs.planner_worker import flight_solver_options
     f = flyable(load_scenario(scenarios_dir() / "paper-fig6.toml"))
-    rp = Replanner(f.vehicle, N, f.platform, 0, flight_solver_options(), approach=f.planner.approach,
+    rp = Replanner(f.vehicle, N, f.platform, 0, flight_solver_options(modelled=True), approach=f.planner.approach,
                    clearance_stage_s=0.0)
     first, _, _, _ = rp.replan(f.start, f.platform, 3.0, allow_warm=False)
     assert first.success and not first.clearance and rp.clearance_owed
     new, new_traj, _, warm = rp.replan(f.start, f.platform, 3.0)
     assert new.success and warm and new.clearance and not rp.clearance_owed
     # the same plan as a cold solve with time for the stage
-    rp.clearance_stage_s = flight_solver_options().max_wall_time_s
+    rp.clearance_stage_s = flight_solver_options(modelled=True).max_wall_time_s
     cleared, cleared_traj, _, _ = rp.replan(f.start, f.platform, 3.0, allow_warm=False)
     assert cleared.success and cleared.clearance and not rp.clearance_owed
     assert new_traj.t_f_s == pytest.approx(cleared_traj.t_f_s, abs=0.01)
