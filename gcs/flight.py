@@ -197,6 +197,19 @@ def structure_template(structure=MOTION_STRUCTURE) -> PlatformMotion:
     return PlatformMotion(position_m=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0), **kw)
 
 
+@dataclass
+class _Inputs:
+    """One tick's reading. Mutable: in a climb-away on a stale mocap the autopilot's own estimate
+    takes the measurement's place for the rest of the tick."""
+    tel: object
+    snap: object
+    meas: VehicleMeasurement | None
+    v_age: float
+    deck: object
+    d_age: float
+    contact: DeckContact | None
+
+
 class Flight:
     """One landing. Build it, call :meth:`run` (blocks until done, Ctrl-C included), read :attr:`outcome`.
 
@@ -353,23 +366,54 @@ class Flight:
                              deck.q_world_body, deck.server_time_s, self._deck_velocity(deck))
 
     # ------------------------------------------------------------ the 100 Hz tick
-    def tick(self, k: int, t_deadline_ns: int, t_start_ns: int) -> bool:  # noqa: C901
-        now = t_start_ns
-        link, s = self.link, self.s
+    def tick(self, k: int, t_deadline_ns: int, t_start_ns: int) -> bool:
+        """One period: read the inputs, take the plans that arrived, decide the reference (or the
+        failsafe's), command it, log. False when the flight is over."""
         try:
-            link.poll(now)
+            self.link.poll(t_start_ns)
         except Exception as exc:   # the link itself failed: nothing more can be sent
-            self._failsafe(("heartbeat_lost", f"link failed: {exc}"), now)
+            self._failsafe(("heartbeat_lost", f"link failed: {exc}"), t_start_ns)
             return False
-        tel = link.telemetry
+        now, inp = self._read_inputs(t_start_ns)
+        self._take_plans(now)
+        if self.failsafe is None:
+            ref, err = self._decide(now, inp)
+        else:
+            ref, err = self._decide_in_failsafe(now, inp), None
+        if self.phase == "done":
+            self._publish(now, inp.tel, inp.meas, inp.contact, err, None, inp.v_age, inp.d_age)
+            return False
+        if ref is not None and self.box is not None:
+            ref = clamp_reference(ref, self.box)     # whatever made it: plan, hover, climb-away
+        sp = self._command(now, t_deadline_ns, ref, inp) if ref is not None and inp.meas is not None else None
+        self._send_odometry(k, now, inp)
+        # each body's mocap pose as its frame gave it, stamped when it was exposed, once per frame:
+        # stamped with the tick, a 120 Hz frame read by a 100 Hz tick was up to 8 ms off its
+        # instant (8 mm on a deck heaving at 1 m/s), and the vehicle's was the measurement carried
+        # ahead to when its setpoint acts
+        if inp.meas is not None and inp.v_age < self.s.limits.mocap_stale_s:
+            self._log_frame_pose("/vehicle/pose", inp.snap, self._vpose)
+        if inp.deck is not None and inp.d_age < self.s.limits.mocap_stale_s:
+            self._log_frame_pose("/deck/pose", inp.snap, inp.deck)
+        self._publish(now, inp.tel, inp.meas, inp.contact, err, sp, inp.v_age, inp.d_age)
+        return not self.stop_event.is_set()
+
+    def _read_inputs(self, t_start_ns: int) -> "tuple[int, _Inputs]":
+        """(the tick's time, its inputs): telemetry, the mocap snapshot, the vehicle's and the deck's
+        measurement with their ages, the contact seen in the frame."""
+        tel = self.link.telemetry
         snap = self.mocap.snapshot()
         # the tick's time from here on is after its inputs were read: a tick held up reading them
         # (a GIL or host stall) computes its reference for when it computes, not for when it began
         # (80 ms held up in the landing, the first setpoint after was 5 cm off the vehicle)
-        now = max(now, self.clock_ns())
+        now = max(t_start_ns, self.clock_ns())
         meas, v_age = self._measure(snap, now)
         deck, d_age = self._deck(snap, now)
         contact = self._frame_contact(meas, deck) if meas is not None and deck is not None else None
+        return now, _Inputs(tel, snap, meas, v_age, deck, d_age, contact)
+
+    def _take_plans(self, now: int) -> None:
+        """Accept the answers that arrived; hand over to the pending plan once its start has come."""
         while self._incoming:
             # accept before removing: the supervisor sees an answer as outstanding until it is handled
             self._accept(*self._incoming[0], now)
@@ -382,117 +426,122 @@ class Flight:
                 self._enter("execute", a.t0_ns, f"executing plan {a.answer.id} (t_f {a.traj.t_f_s:.3f} s)")
                 self.rec.event("start", "landing plan starts", t_mono_ns=a.t0_ns)
             self.rec.event("handover", f"plan {a.answer.id} takes over", t_mono_ns=now, plan=a.answer.id)
-        ref, err = None, None
-        if self.failsafe is None:
-            ref = self._reference(now, meas, deck, tel, contact)
-            if self._active is not None and self.phase == "execute" and meas is not None and ref is not None:
-                err = float(np.linalg.norm(ref.position_m - meas.position_m))
-            waiting = None    # only until the first plan is in hand (replans in hover keep it fresh)
-            if self.phase == "hover" and self._waiting_since_ns is not None and self.plans_accepted == 0:
-                waiting = (now - self._waiting_since_ns) * 1e-9
-            waiting_est = None
-            if self.phase == "hover" and self._estimate is None and self._hover_since_ns is not None:
-                waiting_est = (now - self._hover_since_ns) * 1e-9
-            # while arming nothing flies yet: the vehicle's pose age is not a failsafe (no pose: no stream)
-            fs = failsafe_cause(Health(v_age if self.phase != "arming" else 0.0,
-                                       d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
-                                       tel.heartbeat_age_s, err, waiting,
-                                       self.planner.error is not None or not self.planner.alive,
-                                       (getattr(self.rig, "fault", None)
-                                        if self.phase in ("takeoff", "hover", "execute", "follow") else None),
-                                       self.interrupted, waiting_est, self._pilot_mode(tel),
-                                       link_age_s=tel.link_age_s,
-                                       outside_box_m=self._outside_box_m(meas)), s.limits)
-            if fs is not None:
-                self._failsafe(fs, now)
-                ref = None
-            elif meas is None and self.phase != "arming":
-                self._failsafe(("mocap_stale", "vehicle never seen by mocap"), now)
-                ref = None
-        else:
-            pilot = self._pilot_mode(tel)
-            if pilot is not None and self.phase in ("climb_away", "land_mode", "hold_mode"):
-                self.rec.event("failsafe", f"pilot_takeover: the vehicle left for {pilot} in {self.phase}: the pilot "
-                                           "has it", t_mono_ns=now, cause="pilot_takeover", action="release")
-                self._enter("done", now, f"the pilot has the vehicle ({pilot}): streaming stopped, no mode asked")
-                ref = None
-            else:
-                if self.phase == "climb_away" and (meas is None or v_age > s.limits.mocap_stale_s):
-                    meas = self._autopilot_measurement(tel, now)
-                    if meas is not None and not self._on_autopilot_fix:
-                        self._on_autopilot_fix = True
-                        self.rec.event("failsafe", "mocap stale: climbing away on the autopilot's estimate",
-                                       t_mono_ns=now)
-                    v_age = 0.0 if meas is not None else math.inf
-                ref = self._failsafe_reference(now, meas, v_age)
-        if self.phase == "done":
-            self._publish(now, tel, meas, contact, err, None, v_age, d_age)
-            return False
-        if ref is not None and self.box is not None:
-            ref = clamp_reference(ref, self.box)     # whatever made it: plan, hover, climb-away
-        sp = None
-        if ref is not None and meas is not None:
-            # the time since the last step, not the nominal period: after a stall of this loop the
-            # controller's reference model must be carried over the whole gap (controller.tracking._adapt)
-            dt_s = 1.0 / s.rate_hz if self._last_step_ns is None else (now - self._last_step_ns) * 1e-9
-            self._last_step_ns = now
-            self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
-                                            adapt=self.phase in ("hover", "execute", "follow") and tel.armed
-                                            and self._settle_ns is None,   # held down: not the model's error
-                                            tilt_feedback=self._tilt_feedback(now))
-            scale = 1.0
-            if self._settle_ns is not None and self.phase in ("execute", "follow"):
-                scale = settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
-            thrust = sp.thrust_normalized * scale
-            if self.phase == "touchdown" or (self.phase == "arming" and not self._offboard_ok(tel)) \
-                    or (self.phase in ("arming", "takeoff") and not tel.armed):
-                thrust = 0.0 if self.phase == "touchdown" else min(thrust, 0.0)
-            q_ned, w_frd, _ = sp.to_ned_frd()
-            rates = frames.flu_to_frd(sp.body_rate_cmd_radps) if s.rate_mode else w_frd
-            if self.phase == "touchdown":
-                rates = np.zeros(3)
-            try:
-                link.send_attitude_target(None if s.rate_mode else q_ned, rates, thrust, rate_mode=s.rate_mode,
-                                          time_boot_ms=int((now - self.t_start_ns) * 1e-6))
-            except ValueError as exc:   # never send NaN: fail safe instead
-                self._failsafe(("tracking_error", f"controller output not finite ({exc})"), now)
-                sp = None
-            else:
-                self._last_sp_ns = now
-                flying = self.phase in ("takeoff", "hover", "execute", "follow", "climb_away") and thrust > 0.0
-                # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
-                self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
-                t_sent_ns = int(self.clock_ns())
-                self.sent_ns.append((int(t_deadline_ns), t_sent_ns))
-                self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),
-                                           "body_rate_radps": list(map(float, sp.body_rate_cmd_radps if s.rate_mode
-                                                                       else sp.body_rate_radps)),
-                                           "thrust_norm": float(thrust), "thrust_n": float(sp.thrust_n),
-                                           "t_sched_ns": int(t_deadline_ns), "t_sent_ns": t_sent_ns,
-                                           "failsafe": self.failsafe is not None}, t_mono_ns=now)
-                self.rec.log("/controller", {"position_error_m": list(map(float, ref.position_m - meas.position_m)),
-                                             "velocity_error_mps": list(map(float, ref.velocity_mps - meas.velocity_mps)),
-                                             "adaptive_accel_mps2": list(map(float, sp.accel_adaptive_mps2)),
-                                             # the MRAC adapts on this: its reference model's position less the vehicle's
-                                             "model_error_m": model_error_m(self.ctrl),
-                                             "phase": self.phase}, t_mono_ns=now)
-        if meas is not None and k % s.odometry_every == 0 and v_age < s.limits.mocap_stale_s:
+
+    def _decide(self, now: int, inp: "_Inputs") -> "tuple[Reference | None, float | None]":
+        """Outside a failsafe: (the reference, the tracking error in execute), or a failsafe taken
+        (then no reference)."""
+        meas = inp.meas
+        ref = self._reference(now, meas, inp.deck, inp.tel, inp.contact)
+        err = None
+        if self._active is not None and self.phase == "execute" and meas is not None and ref is not None:
+            err = float(np.linalg.norm(ref.position_m - meas.position_m))
+        fs = failsafe_cause(self._health(now, inp, err), self.s.limits)
+        if fs is not None:
+            self._failsafe(fs, now)
+            return None, err
+        if meas is None and self.phase != "arming":
+            self._failsafe(("mocap_stale", "vehicle never seen by mocap"), now)
+            return None, err
+        return ref, err
+
+    def _health(self, now: int, inp: "_Inputs", err: float | None) -> Health:
+        """What the failsafes judge, as this phase sees it."""
+        waiting = None    # only until the first plan is in hand (replans in hover keep it fresh)
+        if self.phase == "hover" and self._waiting_since_ns is not None and self.plans_accepted == 0:
+            waiting = (now - self._waiting_since_ns) * 1e-9
+        waiting_est = None
+        if self.phase == "hover" and self._estimate is None and self._hover_since_ns is not None:
+            waiting_est = (now - self._hover_since_ns) * 1e-9
+        # while arming nothing flies yet: the vehicle's pose age is not a failsafe (no pose: no stream)
+        return Health(inp.v_age if self.phase != "arming" else 0.0,
+                      inp.d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
+                      inp.tel.heartbeat_age_s, err, waiting,
+                      self.planner.error is not None or not self.planner.alive,
+                      (getattr(self.rig, "fault", None)
+                       if self.phase in ("takeoff", "hover", "execute", "follow") else None),
+                      self.interrupted, waiting_est, self._pilot_mode(inp.tel),
+                      link_age_s=inp.tel.link_age_s,
+                      outside_box_m=self._outside_box_m(inp.meas))
+
+    def _decide_in_failsafe(self, now: int, inp: "_Inputs") -> "Reference | None":
+        """In a failsafe: let go if the pilot took the vehicle, else the failsafe's reference (the
+        climb-away on the autopilot's own estimate once mocap is stale; ``inp`` then holds it)."""
+        s, tel = self.s, inp.tel
+        pilot = self._pilot_mode(tel)
+        if pilot is not None and self.phase in ("climb_away", "land_mode", "hold_mode"):
+            self.rec.event("failsafe", f"pilot_takeover: the vehicle left for {pilot} in {self.phase}: the pilot "
+                                       "has it", t_mono_ns=now, cause="pilot_takeover", action="release")
+            self._enter("done", now, f"the pilot has the vehicle ({pilot}): streaming stopped, no mode asked")
+            return None
+        if self.phase == "climb_away" and (inp.meas is None or inp.v_age > s.limits.mocap_stale_s):
+            inp.meas = self._autopilot_measurement(tel, now)
+            if inp.meas is not None and not self._on_autopilot_fix:
+                self._on_autopilot_fix = True
+                self.rec.event("failsafe", "mocap stale: climbing away on the autopilot's estimate",
+                               t_mono_ns=now)
+            inp.v_age = 0.0 if inp.meas is not None else math.inf
+        return self._failsafe_reference(now, inp.meas, inp.v_age)
+
+    def _command(self, now: int, t_deadline_ns: int, ref: Reference, inp: "_Inputs"):
+        """The controller's step toward ``ref``, sent as the attitude target and logged; the
+        setpoint, or None when it could not be sent (then a failsafe is taken)."""
+        s, link, tel, meas = self.s, self.link, inp.tel, inp.meas
+        # the time since the last step, not the nominal period: after a stall of this loop the
+        # controller's reference model must be carried over the whole gap (controller.tracking._adapt)
+        dt_s = 1.0 / s.rate_hz if self._last_step_ns is None else (now - self._last_step_ns) * 1e-9
+        self._last_step_ns = now
+        self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
+                                        adapt=self.phase in ("hover", "execute", "follow") and tel.armed
+                                        and self._settle_ns is None,   # held down: not the model's error
+                                        tilt_feedback=self._tilt_feedback(now))
+        scale = 1.0
+        if self._settle_ns is not None and self.phase in ("execute", "follow"):
+            scale = settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
+        thrust = sp.thrust_normalized * scale
+        if self.phase == "touchdown" or (self.phase == "arming" and not self._offboard_ok(tel)) \
+                or (self.phase in ("arming", "takeoff") and not tel.armed):
+            thrust = 0.0 if self.phase == "touchdown" else min(thrust, 0.0)
+        q_ned, w_frd, _ = sp.to_ned_frd()
+        rates = frames.flu_to_frd(sp.body_rate_cmd_radps) if s.rate_mode else w_frd
+        if self.phase == "touchdown":
+            rates = np.zeros(3)
+        try:
+            link.send_attitude_target(None if s.rate_mode else q_ned, rates, thrust, rate_mode=s.rate_mode,
+                                      time_boot_ms=int((now - self.t_start_ns) * 1e-6))
+        except ValueError as exc:   # never send NaN: fail safe instead
+            self._failsafe(("tracking_error", f"controller output not finite ({exc})"), now)
+            return None
+        self._last_sp_ns = now
+        flying = self.phase in ("takeoff", "hover", "execute", "follow", "climb_away") and thrust > 0.0
+        # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
+        self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
+        t_sent_ns = int(self.clock_ns())
+        self.sent_ns.append((int(t_deadline_ns), t_sent_ns))
+        self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),
+                                   "body_rate_radps": list(map(float, sp.body_rate_cmd_radps if s.rate_mode
+                                                               else sp.body_rate_radps)),
+                                   "thrust_norm": float(thrust), "thrust_n": float(sp.thrust_n),
+                                   "t_sched_ns": int(t_deadline_ns), "t_sent_ns": t_sent_ns,
+                                   "failsafe": self.failsafe is not None}, t_mono_ns=now)
+        self.rec.log("/controller", {"position_error_m": list(map(float, ref.position_m - meas.position_m)),
+                                     "velocity_error_mps": list(map(float, ref.velocity_mps - meas.velocity_mps)),
+                                     "adaptive_accel_mps2": list(map(float, sp.accel_adaptive_mps2)),
+                                     # the MRAC adapts on this: its reference model's position less the vehicle's
+                                     "model_error_m": model_error_m(self.ctrl),
+                                     "phase": self.phase}, t_mono_ns=now)
+        return sp
+
+    def _send_odometry(self, k: int, now: int, inp: "_Inputs") -> None:
+        """Every ``odometry_every`` ticks, the mocap measurement to the autopilot's estimator."""
+        meas = inp.meas
+        if meas is not None and k % self.s.odometry_every == 0 and inp.v_age < self.s.limits.mocap_stale_s:
             try:
                 # time_usec: us of the monotonic clock, as the preflight's
-                link.send_odometry(int(now // 1000), frames.enu_to_ned(meas.position_m),
-                                   frames.q_enu_flu_to_q_ned_frd(meas.q_world_body), frames.enu_to_ned(meas.velocity_mps))
+                self.link.send_odometry(int(now // 1000), frames.enu_to_ned(meas.position_m),
+                                        frames.q_enu_flu_to_q_ned_frd(meas.q_world_body),
+                                        frames.enu_to_ned(meas.velocity_mps))
             except ValueError:
                 pass
-        # each body's mocap pose as its frame gave it, stamped when it was exposed, once per frame:
-        # stamped with the tick, a 120 Hz frame read by a 100 Hz tick was up to 8 ms off its
-        # instant (8 mm on a deck heaving at 1 m/s), and the vehicle's was the measurement carried
-        # ahead to when its setpoint acts
-        if meas is not None and v_age < s.limits.mocap_stale_s:
-            self._log_frame_pose("/vehicle/pose", snap, self._vpose)
-        if deck is not None and d_age < s.limits.mocap_stale_s:
-            self._log_frame_pose("/deck/pose", snap, deck)
-        self._publish(now, tel, meas, contact, err, sp, v_age, d_age)
-        return not self.stop_event.is_set()
 
     def _log_frame_pose(self, topic: str, snap, pose) -> None:
         """``pose`` on ``topic`` at its exposure instant, unless its frame is logged already."""
