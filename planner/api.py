@@ -204,6 +204,7 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
         build_s += b
     params = nlp.pack_params(start, scenario.platform, t0_s, scenario.obstacles)
     t_start = time.perf_counter()
+    t_bound = solve_clock(nlp)()      # the solve's bounds are read on this clock (a model's, CPU or wall)
     rng = None if seed is None else np.random.default_rng(seed)
     if rng is None:
         count, until_solved = (1 if staged else None), True
@@ -250,7 +251,7 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
             g = guess_at(n)
             st = None
             # the clearance stage only while no more than one solve's wall-time bound has gone
-            sol = solve_cold(nlp, params, _w0(nlp, g), stage_until=t_start + options.max_wall_time_s)
+            sol = solve_cold(nlp, params, _w0(nlp, g), stage_until=t_bound + options.max_wall_time_s)
         if sol.success:
             converged += 1
         if best is None or (sol.success and (not best.success or sol.t_f_s < best.t_f_s)):
