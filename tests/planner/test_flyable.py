@@ -176,9 +176,13 @@ def test_the_align_cost_brings_the_plan_to_the_decks_attitude_before_t_f(fig6_al
 def test_flyable_plan_solves_at_every_deck_phase(lab):
     # the polynomial guess alone left IPOPT stalled (wall time) or "infeasible" at some phases;
     # the deck-riding guess takes over then (planner.guess.default_guesses)
-    from planner.nlp import SolverOptions
+    from dataclasses import replace
+
+    from gcs.planner_worker import flight_solver_options
     f = flyable(lab)
-    opts = SolverOptions(max_iter=400, max_wall_time_s=6.0)
+    # the flight's 6 s on the latency model (a dry run's bound): on wall time a loaded host left
+    # phase 2.0's diverging first guess no time for the deck-riding one (CI, e212a8c)
+    opts = replace(flight_solver_options(modelled=True), max_iter=400)
     results = [plan(f, 100, t0_s=float(t0), options=opts) for t0 in np.arange(0.0, 4.0, 0.5)]
     assert all(r.solved for r in results), [(t0, r.status) for t0, r in zip(np.arange(0.0, 4.0, 0.5), results)]
     for t0, r in zip(np.arange(0.0, 4.0, 0.5), results):
