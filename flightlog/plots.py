@@ -27,9 +27,6 @@ _EVENT_COLOURS = {T.EVENT_TOUCHDOWN: "tab:green", T.EVENT_FAILSAFE: "tab:red", T
                   T.EVENT_OUTCOME: "black"}
 
 
-_touchdown_t = touchdown_t
-
-
 def _focus(axes, window: tuple[float, float] | None) -> None:
     """Time axes on the landing window, each y range fitted to what its lines show there."""
     if window is None:
@@ -150,7 +147,7 @@ def plot_trajectory(data: FlightData):
         ax3.plot(P[:, 0], P[:, 1], P[:, 2], color=c, ls=ls, label=lab, lw=1.2)
         axs.plot(P[:, 0], P[:, 2], color=c, ls=ls, label=lab, lw=1.2)
         axt.plot(P[:, 0], P[:, 1], color=c, ls=ls, label=lab, lw=1.2)
-    td = _touchdown_t(data)
+    td = touchdown_t(data)
     if td is not None and data.vehicle is not None:
         i = int(np.clip(np.searchsorted(data.vehicle.t_s, td), 0, data.vehicle.t_s.size - 1))
         x, y, z = data.vehicle.p_m[i]
@@ -183,7 +180,7 @@ def plot_tracking(data: FlightData):
                    color="tab:red", lw=0.8, alpha=0.7, label="|e_p| (/controller)")
     for i, (name, c) in enumerate(zip("xyz", ("tab:blue", "tab:orange", "tab:green"))):
         ax[1].plot(v.t_s, e[:, i], color=c, lw=1, label=f"e_{name}")
-    td = _touchdown_t(data)
+    td = touchdown_t(data)
     for a in ax:
         if td is not None:
             a.axvline(td, color="tab:green", ls=":", label="touchdown")
