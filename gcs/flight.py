@@ -31,8 +31,10 @@ from flightlog.topics import plan_record
 import frames
 from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, clamp_reference, climb_away_target,
                               deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
-                              pull_in_lead_s, replan_approach_share, resting_touchdown, settle_thrust_scale,
+                              replan_approach_share, resting_touchdown, settle_thrust_scale,
                               start_on_plan, velocity_from_poses)
+from gcs.phase import FLYING, LANDING, Phase
+from gcs.plan_policy import Ask, HeldPlan, RequestKind, RequestPolicy, RequestState, next_request
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import SOLVE_HOLD_S, EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
 from gcs.preflight import PreflightExpect
@@ -64,36 +66,18 @@ class FlightSettings:
     hover_min_s: float = 1.0            # at the start before executing (the MRAC adapts)
     estimate_window_s: float = 20.0     # deck history given to the estimator
     estimate_every_s: float = 2.0
-    estimate_min_window_s: float = 8.0  # no plan on a shorter deck history (a still deck fits "constant")
     negligible_deck_position_m: float = 0.005   # deck-motion terms smaller than these are left out
     negligible_deck_angle_rad: float = 0.02
     rig_fade_s: float = 1.5             # the rig's fade-in (1 s) and a margin, left out of the estimate
-    replan_every_s: float = 0.5
-    # Replans while the landing flies start on the flown plan (its state at the hand-over), guessed
-    # from its rest (planner.guess.tail_guess) and held to the landing's approach from where it
-    # began (flight_logic.replan_approach_share). Warm from the last solution and held to their own
-    # last half only, one skimmed the deck 20 cm off centre and hit it at 1.3 m/s. While the vehicle
-    # holds for the plan's start the plan is refreshed warm with each new deck estimate.
-    replan_in_flight: bool = True
-    # ... each from the deck estimate with its offsets moved to the mean residual of this much of the
+    requests: RequestPolicy = RequestPolicy()   # when plans are asked (gcs.plan_policy)
+    # replans from the deck estimate with its offsets moved to the mean residual of this much of the
     # latest deck poses (0: not moved; gcs.motion_estimator.with_offsets_at). Off: it answers one
     # paper-fig6 run whose estimate was 1.9 cm low all landing, but in 5 dry runs with it (on a
     # busy host) the estimate's error at t_f was no smaller (+-0.5 cm) and lab-deck touched 2-6 deg off
     replan_deck_offset_s: float = 0.0
-    handover_lead_s: float = 0.6        # a replan starts at least this far ahead of asking ...
-    first_replan_lead_s: float = 1.0    # ... the landing's first one this far (no replan timed yet)
-    first_plan_lead_s: float = 13.0     # a plan asked in the hover starts this far ahead (2 guesses x 6 s + 1 s)
-    # once a cold solve is timed, a plan waiting longer than this lead plus the margin is replaced
-    # by one asked pull_in_factor x the slowest cold solve ahead (flight_logic.pull_in_lead_s)
-    pull_in: bool = True
-    pull_in_factor: float = 2.0
-    pull_in_min_lead_s: float = 2.0
-    pull_in_margin_s: float = 1.0
-    planner_stuck_s: float = 16.0       # a request unanswered this long: the planner is restarted (2 guesses x 6 s + slack)
     # lockstep only: CPU seconds a solve holds the clock still (the longest legitimate request), after
     # which a stuck one lets time move with its CPU time (planner_worker.SOLVE_HOLD_S)
     planner_solve_hold_s: float = SOLVE_HOLD_S
-    no_replan_last_s: float = 0.8       # no replans this close to t_f (a late jump near the deck helps nobody)
     offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
     limits: FailsafeLimits = FailsafeLimits()
     preflight: PreflightExpect = PreflightExpect()   # what the vehicle's set-up must match
@@ -145,6 +129,13 @@ class FlightSettings:
     max_flight_s: float = 120.0         # from arming; beyond it: climb away and land
     vehicle_body: str = "vehicle"
     deck_body: str = "deck"
+
+
+# what the dashboard says comes next, by phase
+NEXT_EVENT = {Phase.ARMING: "OFFBOARD and arm", Phase.TAKEOFF: "hover at the start", Phase.HOVER: "first plan",
+              Phase.EXECUTE: "touchdown", Phase.FOLLOW: "touchdown", Phase.TOUCHDOWN: "disarm",
+              Phase.CLIMB_AWAY: "LAND mode", Phase.LAND_MODE: "autopilot lands",
+              Phase.HOLD_MODE: "autopilot holds: land by hand"}
 
 
 @dataclass(frozen=True)
@@ -234,7 +225,7 @@ class Flight:
         self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
         self._press_align_rad = None if settings.press_align_deg is None \
             else tuple(math.radians(a) for a in settings.press_align_deg)
-        self.phase = "arming"
+        self.phase = Phase.ARMING
         self.phase_t_ns = clock_ns()
         self.t_start_ns = clock_ns()
         self.stop_event = threading.Event()
@@ -296,7 +287,7 @@ class Flight:
     def _t(self, t_ns: int) -> float:
         return (t_ns - self.t_start_ns) * 1e-9
 
-    def _enter(self, phase: str, t_ns: int, text: str | None = None):
+    def _enter(self, phase: Phase, t_ns: int, text: str | None = None):
         self.phase, self.phase_t_ns = phase, t_ns
         self.rec.event("phase", text or phase, t_mono_ns=t_ns, phase=phase)
 
@@ -380,7 +371,7 @@ class Flight:
             ref, err = self._decide(now, inp)
         else:
             ref, err = self._decide_in_failsafe(now, inp), None
-        if self.phase == "done":
+        if self.phase == Phase.DONE:
             self._publish(now, inp.tel, inp.meas, inp.contact, err, None, inp.v_age, inp.d_age)
             return False
         if ref is not None and self.box is not None:
@@ -421,9 +412,9 @@ class Flight:
         if self._pending is not None and now >= self._pending.t0_ns:
             self._active, self._pending = self._pending, None
             a = self._active
-            if self.phase == "execute" and not self._start_logged:
+            if self.phase == Phase.EXECUTE and not self._start_logged:
                 self._start_logged = True
-                self._enter("execute", a.t0_ns, f"executing plan {a.answer.id} (t_f {a.traj.t_f_s:.3f} s)")
+                self._enter(Phase.EXECUTE, a.t0_ns, f"executing plan {a.answer.id} (t_f {a.traj.t_f_s:.3f} s)")
                 self.rec.event("start", "landing plan starts", t_mono_ns=a.t0_ns)
             self.rec.event("handover", f"plan {a.answer.id} takes over", t_mono_ns=now, plan=a.answer.id)
 
@@ -433,13 +424,13 @@ class Flight:
         meas = inp.meas
         ref = self._reference(now, meas, inp.deck, inp.tel, inp.contact)
         err = None
-        if self._active is not None and self.phase == "execute" and meas is not None and ref is not None:
+        if self._active is not None and self.phase == Phase.EXECUTE and meas is not None and ref is not None:
             err = float(np.linalg.norm(ref.position_m - meas.position_m))
         fs = failsafe_cause(self._health(now, inp, err), self.s.limits)
         if fs is not None:
             self._failsafe(fs, now)
             return None, err
-        if meas is None and self.phase != "arming":
+        if meas is None and self.phase != Phase.ARMING:
             self._failsafe(("mocap_stale", "vehicle never seen by mocap"), now)
             return None, err
         return ref, err
@@ -447,18 +438,18 @@ class Flight:
     def _health(self, now: int, inp: "_Inputs", err: float | None) -> Health:
         """What the failsafes judge, as this phase sees it."""
         waiting = None    # only until the first plan is in hand (replans in hover keep it fresh)
-        if self.phase == "hover" and self._waiting_since_ns is not None and self.plans_accepted == 0:
+        if self.phase == Phase.HOVER and self._waiting_since_ns is not None and self.plans_accepted == 0:
             waiting = (now - self._waiting_since_ns) * 1e-9
         waiting_est = None
-        if self.phase == "hover" and self._estimate is None and self._hover_since_ns is not None:
+        if self.phase == Phase.HOVER and self._estimate is None and self._hover_since_ns is not None:
             waiting_est = (now - self._hover_since_ns) * 1e-9
         # while arming nothing flies yet: the vehicle's pose age is not a failsafe (no pose: no stream)
-        return Health(inp.v_age if self.phase != "arming" else 0.0,
-                      inp.d_age if self.phase not in ("arming", "touchdown", "disarming") else 0.0,
+        return Health(inp.v_age if self.phase != Phase.ARMING else 0.0,
+                      inp.d_age if self.phase not in (Phase.ARMING, Phase.TOUCHDOWN) else 0.0,
                       inp.tel.heartbeat_age_s, err, waiting,
                       self.planner.error is not None or not self.planner.alive,
                       (getattr(self.rig, "fault", None)
-                       if self.phase in ("takeoff", "hover", "execute", "follow") else None),
+                       if self.phase in (Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW) else None),
                       self.interrupted, waiting_est, self._pilot_mode(inp.tel),
                       link_age_s=inp.tel.link_age_s,
                       outside_box_m=self._outside_box_m(inp.meas))
@@ -468,12 +459,12 @@ class Flight:
         climb-away on the autopilot's own estimate once mocap is stale; ``inp`` then holds it)."""
         s, tel = self.s, inp.tel
         pilot = self._pilot_mode(tel)
-        if pilot is not None and self.phase in ("climb_away", "land_mode", "hold_mode"):
+        if pilot is not None and self.phase in (Phase.CLIMB_AWAY, Phase.LAND_MODE, Phase.HOLD_MODE):
             self.rec.event("failsafe", f"pilot_takeover: the vehicle left for {pilot} in {self.phase}: the pilot "
                                        "has it", t_mono_ns=now, cause="pilot_takeover", action="release")
-            self._enter("done", now, f"the pilot has the vehicle ({pilot}): streaming stopped, no mode asked")
+            self._enter(Phase.DONE, now, f"the pilot has the vehicle ({pilot}): streaming stopped, no mode asked")
             return None
-        if self.phase == "climb_away" and (inp.meas is None or inp.v_age > s.limits.mocap_stale_s):
+        if self.phase == Phase.CLIMB_AWAY and (inp.meas is None or inp.v_age > s.limits.mocap_stale_s):
             inp.meas = self._autopilot_measurement(tel, now)
             if inp.meas is not None and not self._on_autopilot_fix:
                 self._on_autopilot_fix = True
@@ -491,19 +482,19 @@ class Flight:
         dt_s = 1.0 / s.rate_hz if self._last_step_ns is None else (now - self._last_step_ns) * 1e-9
         self._last_step_ns = now
         self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
-                                        adapt=self.phase in ("hover", "execute", "follow") and tel.armed
+                                        adapt=self.phase in (Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW) and tel.armed
                                         and self._settle_ns is None,   # held down: not the model's error
                                         tilt_feedback=self._tilt_feedback(now))
         scale = 1.0
-        if self._settle_ns is not None and self.phase in ("execute", "follow"):
+        if self._settle_ns is not None and self.phase in LANDING:
             scale = settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
         thrust = sp.thrust_normalized * scale
-        if self.phase == "touchdown" or (self.phase == "arming" and not self._offboard_ok(tel)) \
-                or (self.phase in ("arming", "takeoff") and not tel.armed):
-            thrust = 0.0 if self.phase == "touchdown" else min(thrust, 0.0)
+        if self.phase == Phase.TOUCHDOWN or (self.phase == Phase.ARMING and not self._offboard_ok(tel)) \
+                or (self.phase in (Phase.ARMING, Phase.TAKEOFF) and not tel.armed):
+            thrust = 0.0 if self.phase == Phase.TOUCHDOWN else min(thrust, 0.0)
         q_ned, w_frd, _ = sp.to_ned_frd()
         rates = frames.flu_to_frd(sp.body_rate_cmd_radps) if s.rate_mode else w_frd
-        if self.phase == "touchdown":
+        if self.phase == Phase.TOUCHDOWN:
             rates = np.zeros(3)
         try:
             link.send_attitude_target(None if s.rate_mode else q_ned, rates, thrust, rate_mode=s.rate_mode,
@@ -512,7 +503,7 @@ class Flight:
             self._failsafe(("tracking_error", f"controller output not finite ({exc})"), now)
             return None
         self._last_sp_ns = now
-        flying = self.phase in ("takeoff", "hover", "execute", "follow", "climb_away") and thrust > 0.0
+        flying = self.phase in (Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW, Phase.CLIMB_AWAY) and thrust > 0.0
         # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
         self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
         t_sent_ns = int(self.clock_ns())
@@ -561,7 +552,7 @@ class Flight:
 
     def _outside_box_m(self, meas) -> float:
         """How far the vehicle is outside the flight box while it flies (0 on the ground, or no box)."""
-        if self.box is None or meas is None or self.phase not in ("takeoff", "hover", "execute", "follow"):
+        if self.box is None or meas is None or self.phase not in FLYING:
             return 0.0
         return self.box.outside_m(meas.position_m)
 
@@ -572,12 +563,12 @@ class Flight:
     def _pilot_mode(self, tel) -> str | None:
         """The vehicle's mode if it left OFFBOARD without the ground station asking (the safety
         pilot's switch, RC override, the autopilot's own failsafe): None while it is ours."""
-        if not self._offboard_seen or self.phase in ("touchdown", "disarming", "done"):
+        if not self._offboard_seen or self.phase in (Phase.TOUCHDOWN, Phase.DONE):
             return None
         if self.link.in_mode("offboard"):
             return None
-        if (self.phase == "land_mode" and self.link.in_mode("land")) or \
-                (self.phase == "hold_mode" and self.link.in_mode("hold")):
+        if (self.phase == Phase.LAND_MODE and self.link.in_mode("land")) or \
+                (self.phase == Phase.HOLD_MODE and self.link.in_mode("hold")):
             return None
         return tel.mode or "an unknown mode"
 
@@ -589,7 +580,7 @@ class Flight:
         start_p = np.asarray(self.sc.start.position_m, float)
         if meas is None:
             return None
-        if self.phase == "arming":
+        if self.phase == Phase.ARMING:
             if self._ground_p is None:
                 self._ground_p = meas.position_m.copy()
             # stream "stay on the ground" (zero thrust) so that OFFBOARD may be entered
@@ -599,15 +590,15 @@ class Flight:
                 self._ask("arm", now, lambda c: self.link.request_arm(confirmation=c))
             if self._offboard_ok(tel) and tel.armed:
                 self._climb_from = meas.position_m.copy()
-                self._enter("takeoff", now, f"armed in OFFBOARD: climbing to the start {start_p.round(3).tolist()} m")
+                self._enter(Phase.TAKEOFF, now, f"armed in OFFBOARD: climbing to the start {start_p.round(3).tolist()} m")
             return Reference.hold(self._ground_p, self._yaw)
-        if self.phase == "takeoff":
+        if self.phase == Phase.TAKEOFF:
             ref = min_jerk_reference(t_phase, self._climb_from, start_p, s.climb_s, self._yaw)
             if t_phase >= s.climb_s:
-                self._enter("hover", now, "hovering at the start; waiting for the deck estimate and a plan")
+                self._enter(Phase.HOVER, now, "hovering at the start; waiting for the deck estimate and a plan")
                 self._hover_since_ns = now
             return ref
-        if self.phase == "hover":
+        if self.phase == Phase.HOVER:
             ref = Reference.hold(start_p, self._yaw)
             p = self._pending
             if p is not None and t_phase >= s.hover_min_s:
@@ -615,14 +606,14 @@ class Flight:
                 # the phase and start events are written at the hand-over: an earlier plan may
                 # replace this one before its start (pull_in_lead_s)
                 self._active = None
-                self.phase, self.phase_t_ns = "execute", p.t0_ns
+                self.phase, self.phase_t_ns = Phase.EXECUTE, p.t0_ns
                 self._start_logged = False
             elif self._active is not None and t_phase >= s.hover_min_s:
                 # a plan that took over while still hovering would start from the wrong place; the
                 # supervisor asks again
                 self._active = None
             return ref
-        if self.phase in ("execute", "follow"):
+        if self.phase in LANDING:
             if deck is not None:
                 c = contact
                 self._contacts.append((now * 1e-9, c))
@@ -636,7 +627,7 @@ class Flight:
                     self.rec.event("touchdown", f"touchdown {c.lateral_m * 100:.1f} cm from the centre at "
                                    f"{vn:+.2f} m/s, attitude {math.degrees(c.attitude_error_rad):.1f} deg",
                                    t_mono_ns=now, **{k: v for k, v in self.touchdown.items() if k != "t_s"})
-                    self._enter("touchdown", now, "touchdown: thrust cut")
+                    self._enter(Phase.TOUCHDOWN, now, "touchdown: thrust cut")
                     return Reference.hold(meas.position_m, self._yaw)
             plan = self._active
             if plan is None:
@@ -649,11 +640,11 @@ class Flight:
                                           align_rad=self._press_align_rad)
                 self._plan_state = (now, plan)
                 return ref
-            if self.phase == "execute":
+            if self.phase == Phase.EXECUTE:
                 # descend from where the vehicle is (not where the plan ended): no catch-up dive
                 h0 = self._h_td if deck is None else self._contacts[-1][1].height_m
                 self._follow_h0 = min(max(h0, 0.0), self._h_td + 0.05)
-                self._enter("follow", now, f"plan ended {self._follow_h0 * 100:.1f} cm above the deck: "
+                self._enter(Phase.FOLLOW, now, f"plan ended {self._follow_h0 * 100:.1f} cm above the deck: "
                             f"descending at {s.descent_mps:g} m/s")
             t_after = t_plan - plan.traj.t_f_s
             if t_after > (self._follow_h0 + s.descent_below_m) / s.descent_mps + 1.0:
@@ -662,13 +653,13 @@ class Flight:
             return self._deck_follow(now, max(-s.descent_below_m, self._follow_h0 - s.descent_mps * t_after),
                                      match_attitude=t_after <= s.follow_match_s or self._settle_ns is not None,
                                      deck=deck)
-        if self.phase == "touchdown":
+        if self.phase == Phase.TOUCHDOWN:
             if t_phase >= s.cut_thrust_s:
                 if tel.armed:
                     self._ask("disarm", now, lambda c: self.link.request_disarm(force=False, confirmation=c))
                 if not tel.armed:
                     self.outcome = "landed"
-                    self._enter("done", now, "disarmed on the deck")
+                    self._enter(Phase.DONE, now, "disarmed on the deck")
                     return None
                 if t_phase > s.cut_thrust_s + 3.0:
                     self._ask("disarm_force", now, lambda c: self.link.request_disarm(force=True, confirmation=c))
@@ -679,7 +670,7 @@ class Flight:
         """The share of the feedback that may tilt the thrust off the plan's attitude: none at the
         plan's t_f, where that attitude is the deck's (controller.tracking.touchdown_tilt_feedback)."""
         plan = self._active
-        if self.phase not in ("execute", "follow") or plan is None:
+        if self.phase not in LANDING or plan is None:
             return 1.0
         return touchdown_tilt_feedback(plan.traj.t_f_s - (now - plan.t0_ns) * 1e-9, self.s.tilt_align_s)
 
@@ -756,16 +747,16 @@ class Flight:
             if self.box is not None:     # up and away, but never out of the lab's volume
                 self._climb_to = np.asarray(self.box.clamp(self._climb_to), float)
             self._hold_ref = None
-            self._enter("climb_away", now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
+            self._enter(Phase.CLIMB_AWAY, now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
         elif action == "climb_away" and cause == "mocap_stale":
             self._request_hold(now, "mocap stale and no fresh estimate from the autopilot")
         elif action in ("land", "climb_away"):
             self._request_land(now)
         elif action == "release":
-            self._enter("done", now, f"the pilot has the vehicle ({self.link.telemetry.mode}): streaming stopped, "
+            self._enter(Phase.DONE, now, f"the pilot has the vehicle ({self.link.telemetry.mode}): streaming stopped, "
                                      "no mode asked")
         else:
-            self._enter("done", now, "failsafe: streaming stopped, the autopilot's own failsafe takes over")
+            self._enter(Phase.DONE, now, "failsafe: streaming stopped, the autopilot's own failsafe takes over")
 
     def _ask(self, what: str, now: int, send) -> None:
         """``send(confirmation)`` now if ``what`` was never asked or last asked COMMAND_RETRY_S ago:
@@ -783,19 +774,19 @@ class Flight:
             self._ask("hold", now, lambda c: self.link.request_mode("hold", confirmation=c))
         except Exception:  # noqa: BLE001 - the link may be the thing that failed
             pass
-        self._enter("hold_mode", now, f"failsafe: Hold requested ({why}), streaming stopped: land it by hand")
+        self._enter(Phase.HOLD_MODE, now, f"failsafe: Hold requested ({why}), streaming stopped: land it by hand")
 
     def _request_land(self, now):
         try:
             self._ask("land", now, lambda c: self.link.request_mode("land", confirmation=c))
         except Exception:  # noqa: BLE001 - the link may be the thing that failed
             pass
-        self._enter("land_mode", now, "failsafe: LAND requested, streaming stopped")
+        self._enter(Phase.LAND_MODE, now, "failsafe: LAND requested, streaming stopped")
 
     def _failsafe_reference(self, now, meas, v_age) -> Reference | None:
         """Climb away on fresh mocap only (never a stale setpoint); LAND mode when done or stale."""
         t_phase = (now - self.phase_t_ns) * 1e-9
-        if self.phase == "climb_away":
+        if self.phase == Phase.CLIMB_AWAY:
             mocap_fix = self._mocap_fresh(now)
             if meas is None or v_age > self.s.limits.mocap_stale_s:
                 # no fix at all any more: mocap stale and the autopilot's estimate too
@@ -811,12 +802,12 @@ class Flight:
                     self._request_hold(now, "mocap still stale after the climb")
                 return None
             return min_jerk_reference(t_phase, self._climb_from, self._climb_to, self.s.climb_away_s, self._yaw)
-        handed = {"hold_mode": ("hold", "Hold"), "land_mode": ("land", "LAND")}.get(self.phase)
+        handed = {Phase.HOLD_MODE: ("hold", "Hold"), Phase.LAND_MODE: ("land", "LAND")}.get(self.phase)
         if handed is not None:      # asked once a second until the autopilot shows the mode, 5 s at most
             mode, shown = handed
             tel = self.link.telemetry
             if self.link.in_mode(mode) or t_phase > 5.0 or not tel.armed:
-                self._enter("done", now, f"failsafe handed to the autopilot's {shown}" if tel.armed else "disarmed")
+                self._enter(Phase.DONE, now, f"failsafe handed to the autopilot's {shown}" if tel.armed else "disarmed")
             else:
                 self._ask(mode, now, lambda c: self.link.request_mode(mode, confirmation=c))
         return None
@@ -842,7 +833,7 @@ class Flight:
             self.rec.event("replan", f"plan {ans.id} arrived {(now - ans.t0_mono_ns) * 1e-3:.0f} us after its start: dropped",
                            t_mono_ns=now, status="late", plan=ans.id)
             return
-        if self.phase not in ("hover", "execute"):
+        if self.phase not in (Phase.HOVER, Phase.EXECUTE):
             return
         pulled = ans.id in self._pull_ids
         self._pull_ids.discard(ans.id)
@@ -915,9 +906,9 @@ class Flight:
                     self._estimate_text = got.reason if isinstance(got, NotEnoughData) else f"estimator: {got}"
             # before the landing only: a fit costs ~0.5 s of a core, and during the 2 s landing the CPU
             # belongs to the loop, the replans and (in a dry run) the emulators
-            waiting = self.phase == "execute" and self._active is None   # holding the hover until the plan starts
+            waiting = self.phase == Phase.EXECUTE and self._active is None   # holding the hover until the plan starts
             if (ts - last_est >= s.estimate_every_s and not estimator.busy
-                    and (self.phase in ("arming", "takeoff", "hover") or waiting)):
+                    and (self.phase in (Phase.ARMING, Phase.TAKEOFF, Phase.HOVER) or waiting)):
                 last_est = ts
                 window = s.estimate_window_s
                 since = getattr(self.rig, "moving_since_ns", None)
@@ -933,75 +924,52 @@ class Flight:
                 if len(h.t_s) >= 10:
                     estimator.submit(h.t_s, h.p_world_m, h.q_world_body)
             busy = self.planner.busy_s()
-            if busy > s.planner_stuck_s:
+            if busy > s.requests.planner_stuck_s:
                 # stuck inside one IPOPT iteration, where the wall-time bound is not looked at
-                self.rec.event("planner_restart", f"a solve has run {busy:.1f} s (limit {s.planner_stuck_s:g} s): "
+                self.rec.event("planner_restart", f"a solve has run {busy:.1f} s (limit {s.requests.planner_stuck_s:g} s): "
                                "planner process restarted", t_mono_ns=now)
                 self.replans_failed += 1
                 self.planner.restart()
                 continue
-            if (self._estimate is None or self._estimate.window_s < s.estimate_min_window_s
-                    or self.planner.in_flight > 0 or self._incoming):
-                continue
-            cold, refresh, replan = (self._solve_times[k] for k in ("cold", "refresh", "replan"))
-            if self.phase == "hover" and self._pending is None:
-                # hovering, the plan may start any time: room for the slowest cold solve, two guesses
-                # of up to 6 s each (a plan asked 8 s ahead came 4.3 s after its start and was dropped,
-                # and the flight ran out of its 30 s). The deck is predicted that far, and the warm
-                # replans of the landing correct it from the newest estimate.
-                lead = max(s.first_plan_lead_s, min(1.5 * max(cold) + 0.3, s.planner_stuck_s)) if cold \
-                    else s.first_plan_lead_s
-                # cold: a plan for another deck phase is a worse start than the guess (warm replans
-                # in a 40 s hover failed at the 6 s wall-time bound; cold ones take 0.4-0.7 s)
-                self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
-                                         (0.0, 0.0, self._yaw)), now + int(lead * 1e9), warm=False, kind="cold")
+            ask = next_request(s.requests, self._request_state(now, last_req))
+            if ask is not None:
+                self._send_ask(ask)
                 last_req = ts
-            elif (s.pull_in and self.phase in ("hover", "execute") and self._active is None and self._pending is not None
-                  and ts - last_req >= s.replan_every_s
-                  and (pull := pull_in_lead_s((self._pending.t0_ns - now) * 1e-9, cold, min_lead_s=s.pull_in_min_lead_s,
-                                              factor=s.pull_in_factor, margin_s=s.pull_in_margin_s)) is not None):
-                # the waiting plan stays in hand: this one replaces it only if solved before its start
-                self._pull_ids.add(self._req_id + 1)
-                self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
-                                         (0.0, 0.0, self._yaw)), now + int(pull * 1e9), warm=False, kind="cold")
-                last_req = ts
-            elif (self.phase in ("hover", "execute") and self._active is None and self._pending is not None
-                  and self._estimate is not self._requested_with
-                  and ts - last_req >= s.replan_every_s
-                  and (self._pending.t0_ns - now) * 1e-9 > 1.5 * max(refresh, default=1.5) + 0.3):
-                # waiting for the plan's start: the same start and instant, warm, with the newest
-                # deck estimate (the cold plan predicted the deck ~13 s ahead; the landing's own
-                # replans come too late to correct it when one is dropped)
-                # warm only from the waiting plan's own solution (not an earlier-start one dropped since)
-                self._request(StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0),
-                                         (0.0, 0.0, self._yaw)), self._pending.t0_ns,
-                              warm=self._last_solved_id == self._pending.answer.id, kind="refresh")
-                last_req = ts
-            elif (self.phase == "execute" and s.replan_in_flight and ts - last_req >= s.replan_every_s
-                  and self._plan_state is not None):
-                _, plan = self._plan_state
-                # from a moving start a warm replan takes 0.5-0.9 s (a refresh in the hover, 0.05-0.1 s)
-                lead = max(s.handover_lead_s, 1.2 * max(replan)) if replan else s.first_replan_lead_s
-                t_h = now + int(lead * 1e9)
-                pending = self._pending
-                if pending is not None:
-                    # a plan waiting for its start flies at t_h if it starts before: start on it
-                    # (started on the plan flying now, a replan asked in that wait began 4 cm off
-                    # the vehicle); one that starts later would be replaced unflown: wait for it
-                    if pending.t0_ns > t_h:
-                        continue
-                    plan = pending
-                t_plan = (t_h - plan.t0_ns) * 1e-9
-                if plan.traj.t_f_s - t_plan < s.no_replan_last_s:
-                    continue
-                tr = plan.traj
-                self._request(start_on_plan(plan.sampler, t_plan), t_h,
-                              warm=self._last_solved_id == plan.answer.id,   # its multipliers match the guess
-                              approach_share=replan_approach_share(plan.t0_ns, tr.t_f_s, plan.approach_t0_ns,
-                                                                   t_h, self._approach),
-                              guess=tail_guess(tr.position_m, tr.velocity_mps, tr.acceleration_mps2,
-                                               tr.euler_rad[:, 2], tr.t_s, t_plan, len(tr.t_s)))
-                last_req = ts
+
+    def _request_state(self, now: int, last_req: float) -> RequestState:
+        """What the plan-request policy reads (gcs.plan_policy), from the flight's state."""
+        def held(plan):
+            return None if plan is None else HeldPlan(plan.t0_ns, plan.traj.t_f_s)
+        est = self._estimate
+        return RequestState(Phase(self.phase), now, last_req, None if est is None else est.window_s,
+                            est is not self._requested_with, self.planner.in_flight > 0 or bool(self._incoming),
+                            self._active is not None, held(self._pending),
+                            held(None if self._plan_state is None else self._plan_state[1]),
+                            *(tuple(self._solve_times[k]) for k in ("cold", "refresh", "replan")))
+
+    def _send_ask(self, ask: Ask) -> None:
+        """The request the policy asked for: from the hover's start, or a replan from the plan's state."""
+        hover = StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0), (0.0, 0.0, self._yaw))
+        if ask.kind == RequestKind.COLD:
+            # cold: a plan for another deck phase is a worse start than the guess (warm replans in
+            # a 40 s hover failed at the 6 s wall-time bound; cold ones take 0.4-0.7 s)
+            self._request(hover, ask.t0_ns, warm=False, kind="cold")
+        elif ask.kind == RequestKind.PULL_IN:
+            # the waiting plan stays in hand: this one replaces it only if solved before its start
+            self._pull_ids.add(self._req_id + 1)
+            self._request(hover, ask.t0_ns, warm=False, kind="cold")
+        elif ask.kind == RequestKind.REFRESH:
+            # warm only from the waiting plan's own solution (not an earlier-start one dropped since)
+            self._request(hover, ask.t0_ns, warm=self._last_solved_id == self._pending.answer.id, kind="refresh")
+        else:
+            plan = self._pending if ask.on_pending else self._plan_state[1]
+            tr = plan.traj
+            self._request(start_on_plan(plan.sampler, ask.t_plan_s), ask.t0_ns,
+                          warm=self._last_solved_id == plan.answer.id,   # its multipliers match the guess
+                          approach_share=replan_approach_share(plan.t0_ns, tr.t_f_s, plan.approach_t0_ns,
+                                                               ask.t0_ns, self._approach),
+                          guess=tail_guess(tr.position_m, tr.velocity_mps, tr.acceleration_mps2,
+                                           tr.euler_rad[:, 2], tr.t_s, ask.t_plan_s, len(tr.t_s)))
 
     def _request(self, start: StartState, t0_ns: int, warm: bool = True, kind: str = "replan",
                  approach_share: float | None = None, guess=None):
@@ -1028,11 +996,8 @@ class Flight:
     # ------------------------------------------------------------ status
     def _publish(self, now, tel, meas, contact, err, sp, v_age, d_age):
         h = contact.height_m if contact is not None else math.nan
-        nxt = {"arming": "OFFBOARD and arm", "takeoff": "hover at the start", "hover": "first plan",
-               "execute": "touchdown", "follow": "touchdown", "touchdown": "disarm",
-               "climb_away": "LAND mode", "land_mode": "autopilot lands",
-               "hold_mode": "autopilot holds: land by hand"}.get(self.phase, "")
-        if self.phase == "execute" and self._active is not None:
+        nxt = NEXT_EVENT.get(self.phase, "")
+        if self.phase == Phase.EXECUTE and self._active is not None:
             left = self._active.traj.t_f_s - (now - self._active.t0_ns) * 1e-9
             nxt = f"touchdown in {max(left, 0.0):.2f} s"
         self.status = FlightStatus(
@@ -1053,7 +1018,7 @@ class Flight:
         timebase.enroll("flight-loop")
         self.t_start_ns = self.clock_ns()
         self.phase_t_ns = self.t_start_ns
-        self.rec.event("phase", "streaming setpoints; OFFBOARD, arming", phase="arming")
+        self.rec.event("phase", "streaming setpoints; OFFBOARD, arming", phase=Phase.ARMING)
         sup = threading.Thread(target=self.supervise, name="flight-supervisor", daemon=True)
         timebase.start(sup)
         lockstep = timebase.clock().lockstep and self.clock_ns is timebase.monotonic_ns
@@ -1065,7 +1030,7 @@ class Flight:
         deadline = self.t_start_ns + int(self.s.max_flight_s * 1e9)
 
         def tick(k, t_deadline_ns, t_start_ns):
-            if t_start_ns > deadline and self.failsafe is None and self.phase not in ("done", "touchdown"):
+            if t_start_ns > deadline and self.failsafe is None and self.phase not in (Phase.DONE, Phase.TOUCHDOWN):
                 self._failsafe(("planner_late", f"flight longer than {self.s.max_flight_s:g} s"), t_start_ns)
             try:
                 return self.tick(k, t_deadline_ns, t_start_ns)

@@ -312,16 +312,3 @@ def outside_rig_disturbances(t_s, intervals_s, now_s: float, before_s: float = 0
         end = now_s if until_s is None else until_s
         keep &= ~((t >= since_s - before_s) & (t <= end + after_s))
     return keep
-
-
-def pull_in_lead_s(waiting_s: float, cold_solves_s, *, min_lead_s: float, factor: float,
-                   margin_s: float) -> float | None:
-    """A plan waits ``waiting_s`` for its start in the hover: the lead of an earlier cold plan worth
-    asking for, or None. The first plan's lead covers the slowest solve a request may take; once
-    cold solves have been timed, one asked ``factor`` x the slowest of them (at least ``min_lead_s``)
-    ahead lands sooner. The waiting plan stays in hand meanwhile: if the earlier one fails or comes
-    late, the waiting one flies at its own start (so the earlier start must beat it by ``margin_s``)."""
-    if not cold_solves_s:
-        return None
-    lead_s = max(min_lead_s, factor * max(cold_solves_s))
-    return lead_s if waiting_s > lead_s + margin_s else None

@@ -320,21 +320,6 @@ def test_settle_starts_once_the_vehicle_stopped_on_the_deck_not_while_it_comes_d
     assert all(resting_touchdown(t[:k], contacts[:k], **kw) is None for k in range(1, 20))
 
 
-def test_a_waiting_plan_is_pulled_in_once_a_cold_solve_is_timed():
-    from gcs.flight_logic import pull_in_lead_s
-    kw = dict(min_lead_s=2.0, factor=2.0, margin_s=1.0)
-    # nothing timed yet: the first plan's own lead stands
-    assert pull_in_lead_s(11.0, [], **kw) is None
-    # twice the slowest timed cold solve ahead, at least the minimum
-    assert pull_in_lead_s(11.0, [1.2, 1.7], **kw) == pytest.approx(3.4)
-    assert pull_in_lead_s(11.0, [0.3], **kw) == pytest.approx(2.0)
-    # only when the earlier start beats the waiting one by the margin
-    assert pull_in_lead_s(4.3, [1.7], **kw) is None
-    assert pull_in_lead_s(4.5, [1.7], **kw) == pytest.approx(3.4)
-    # a slow solve leaves the waiting plan alone
-    assert pull_in_lead_s(11.0, [5.5], **kw) is None
-
-
 def test_a_library_line_from_the_rig_process_is_a_rig_event_not_a_fault(tmp_path):
     """canopen's lines in the rig process come to the flight as ("log", line) (flightlog.liblog) and
     are recorded as rig events; only a stop reason is a rig fault."""

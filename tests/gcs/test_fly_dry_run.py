@@ -10,9 +10,13 @@ import numpy as np
 import pytest
 
 from gcs.flight import FlightSettings
+from gcs.plan_policy import RequestPolicy
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
 import timebase
+
+# the first plan asked 3 s ahead (not 13 s: these flights' first solves are quick)
+QUICK_FIRST_PLAN = FlightSettings(max_flight_s=60.0, requests=RequestPolicy(first_plan_lead_s=3.0))
 
 
 # paper-fig6 was an expected failure until the planner kept the rotors clear of the deck
@@ -132,7 +136,7 @@ def test_a_vehicle_on_a_landing_gear_lands_on_it(tmp_path):
     from dataclasses import replace
     lab = load_scenario(scenarios_dir() / "lab-deck.toml")
     sc = replace(lab, vehicle=replace(lab.vehicle, gear_height_m=0.05))
-    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0, first_plan_lead_s=3.0),
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=QUICK_FIRST_PLAN,
                             workdir=tmp_path / "world", clock_rate=0.0)
     assert report.outcome == "landed" and report.failsafe is None, report.outcome
     deck = [c for c in truth["contacts"] if c["surface"] == "deck"]
@@ -211,10 +215,10 @@ def _assert_the_first_plan_was_pulled_in(run_dir, s: FlightSettings):
     first = next(e for e in events if e.kind == "replan" and e.fields.get("status") == "solved")
     asked = next(e for e in events if e.kind == "plan_request" and e.fields["plan"] == first.fields["plan"])
     t_start = next(e.t_s for e in events if e.kind == "start")
-    lead_s = max(s.pull_in_min_lead_s, s.pull_in_factor * first.fields["solve_time_s"])
+    lead_s = max(s.requests.pull_in_min_lead_s, s.requests.pull_in_factor * first.fields["solve_time_s"])
     waited_s = t_start - first.t_s
     assert waited_s < lead_s + 0.2, (waited_s, lead_s)
-    assert t_start < asked.t_s + s.first_plan_lead_s - s.pull_in_margin_s, (t_start, asked.t_s)
+    assert t_start < asked.t_s + s.requests.first_plan_lead_s - s.requests.pull_in_margin_s, (t_start, asked.t_s)
 
 
 def _assert_replans_in_flight_are_time_consistent(run_dir):
@@ -273,7 +277,7 @@ def test_a_stall_of_the_flight_loop_in_the_landing_reads_as_no_model_error(tmp_p
         flight.mocap.snapshot = stalling_snapshot
 
     # the first plan 3 s ahead (the latency model solves it in 1.1 s): the test is about the landing
-    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=60.0, first_plan_lead_s=3.0),
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=QUICK_FIRST_PLAN,
                             workdir=tmp_path / "world", on_flight=on_flight, clock_rate=0.0)
     assert "t_ns" in box, f"the stall was never injected: the flight ended {report.outcome!r} ({report.failsafe})"
     assert report.outcome == "landed", report.outcome

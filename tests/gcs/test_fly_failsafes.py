@@ -6,16 +6,21 @@ monotonic stamps and the log's /events.
 """
 
 import json
+from dataclasses import replace
 import math
 
 import pytest
 from mcap.reader import make_reader
 
 from gcs.flight import FlightSettings
+from gcs.plan_policy import RequestPolicy
 from gcs.flight_logic import FailsafeLimits
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
 import timebase
+
+# the first plan asked 3 s ahead (not 13 s: these flights' first solves are quick)
+QUICK_FIRST_PLAN = FlightSettings(max_flight_s=60.0, requests=RequestPolicy(first_plan_lead_s=3.0))
 
 
 @pytest.fixture(scope="module")
@@ -251,7 +256,6 @@ def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path
     # planner after planner_stuck_s and lands. The limit must be above what a restarted planner's
     # first answer takes: its cold solve (the latency model charges lab-deck's 1.0-1.4 s). Both
     # below their defaults (13 s, 16 s: a slow host's real requests) so the burn is 11 CPU-s, not 29.
-    from dataclasses import replace
     box = {}
 
     def on_flight(flight):
@@ -264,14 +268,14 @@ def test_a_stuck_solve_restarts_the_planner_and_the_flight_goes_on(lab, tmp_path
             submit(req)
         flight.planner.submit = stuck_once
 
-    s = FlightSettings(max_flight_s=90.0, planner_stuck_s=8.0, planner_solve_hold_s=3.0,
+    s = FlightSettings(max_flight_s=90.0, requests=RequestPolicy(planner_stuck_s=8.0), planner_solve_hold_s=3.0,
                        limits=FailsafeLimits(first_plan_timeout_s=45.0))
     report, truth, _ = _fly(lab, tmp_path, s, on_flight=on_flight)
     assert "t_ns" in box, f"no request was made stuck: the flight ended {report.outcome!r}"
     ev = _events(report.run_dir)
     t_restart = _first(ev, "planner_restart")
     # busy from the request on; the supervisor looks every 50 ms of the run's clock
-    assert s.planner_stuck_s <= (t_restart - box["t_ns"]) * 1e-9 <= s.planner_stuck_s + 0.06
+    assert s.requests.planner_stuck_s <= (t_restart - box["t_ns"]) * 1e-9 <= s.requests.planner_stuck_s + 0.06
     assert report.failsafe is None, report.failsafe
     assert report.outcome == "landed", report.outcome
     solved_after = [d for topic, t, d in ev if topic == "/events" and d["kind"] == "replan"
@@ -293,7 +297,7 @@ def test_planner_late(lab, tmp_path):
 
 def test_tracking_error_aborts_the_landing(lab, tmp_path):
     # the first plan 3 s ahead (the latency model solves it in 1.1 s): the fault is in the landing
-    s = FlightSettings(max_flight_s=60.0, first_plan_lead_s=3.0, limits=FailsafeLimits(tracking_error_max_m=0.004))
+    s = replace(QUICK_FIRST_PLAN, limits=FailsafeLimits(tracking_error_max_m=0.004))
     report, truth, box = _fly(lab, tmp_path, s, expect="tracking_error")
     assert report.failsafe[0] == "tracking_error", report.failsafe
     ev = _events(report.run_dir)
@@ -319,7 +323,7 @@ def test_the_pilot_takes_over_and_the_ground_station_lets_go(lab, tmp_path, phas
         if flight.phase == phase and timebase.monotonic_ns() - flight.phase_t_ns > 3e8:
             world.pilot_takeover()
             return True
-    s = FlightSettings(max_flight_s=40.0, first_plan_lead_s=3.0)
+    s = FlightSettings(max_flight_s=40.0, requests=RequestPolicy(first_plan_lead_s=3.0))
     report, truth, box = _fly(lab, tmp_path, s, inject, settle_s=2.0)
     assert report.failsafe is not None and report.failsafe[0] == "pilot_takeover", (report.outcome, report.failsafe)
     assert "POSCTL" in report.failsafe[1]

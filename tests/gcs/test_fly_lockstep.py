@@ -20,6 +20,7 @@ import pytest
 
 import timebase
 from gcs.flight import FlightSettings
+from gcs.plan_policy import RequestPolicy
 from gcs.fly import dry_run
 from planner.scenario import load_scenario, scenarios_dir
 from sim.host_load import start_burners, stop_burners
@@ -27,7 +28,7 @@ from sim.host_load import start_burners, stop_burners
 STOP_S = 0.5
 # the first plan 3 s ahead, not 13 s (a real host's 2 guesses x 6 s): the dry run's latency model
 # solves it in 1.1 s, and these tests are about the landing, not the hover before it
-SETTINGS = FlightSettings(max_flight_s=60.0, first_plan_lead_s=3.0)
+SETTINGS = FlightSettings(max_flight_s=60.0, requests=RequestPolicy(first_plan_lead_s=3.0))
 # a tenth of the aims (1 cm, 0.12 m/s, 2 deg): what two lockstep runs of one flight may differ by
 TENTH = {"position_error_plane_m": 0.001, "relative_normal_speed_mps": 0.012, "attitude_error_deg": 0.2}
 
