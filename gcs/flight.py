@@ -33,7 +33,7 @@ from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body
                               deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
                               replan_approach_share, resting_touchdown, settle_thrust_scale,
                               start_on_plan, velocity_from_poses)
-from gcs.phase import FLYING, LANDING, Phase
+from gcs.phase import FLYING, LANDING, STEPS, Phase, PhaseInputs, PhaseStep, PhaseTimes
 from gcs.plan_policy import Ask, HeldPlan, RequestKind, RequestPolicy, RequestState, next_request
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import SOLVE_HOLD_S, EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
@@ -62,13 +62,12 @@ class FlightSettings:
     odometry_every: int = 2             # ODOMETRY every 2nd tick: 50 Hz
     rate_mode: bool = True              # PX4 rate mode with the controller's rate command
     use_mrac: bool = True
-    climb_s: float = 4.0                # take-off: ground to the scenario's start
-    hover_min_s: float = 1.0            # at the start before executing (the MRAC adapts)
     estimate_window_s: float = 20.0     # deck history given to the estimator
     estimate_every_s: float = 2.0
     negligible_deck_position_m: float = 0.005   # deck-motion terms smaller than these are left out
     negligible_deck_angle_rad: float = 0.02
     rig_fade_s: float = 1.5             # the rig's fade-in (1 s) and a margin, left out of the estimate
+    phases: PhaseTimes = PhaseTimes()   # arming, take-off, hover and touchdown (gcs.phase)
     requests: RequestPolicy = RequestPolicy()   # when plans are asked (gcs.plan_policy)
     # replans from the deck estimate with its offsets moved to the mean residual of this much of the
     # latest deck poses (0: not moved; gcs.motion_estimator.with_offsets_at). Off: it answers one
@@ -78,7 +77,6 @@ class FlightSettings:
     # lockstep only: CPU seconds a solve holds the clock still (the longest legitimate request), after
     # which a stuck one lets time move with its CPU time (planner_worker.SOLVE_HOLD_S)
     planner_solve_hold_s: float = SOLVE_HOLD_S
-    offboard_after_s: float = 1.2       # stream this long before asking for OFFBOARD (PX4 wants > 1 s at > 2 Hz)
     limits: FailsafeLimits = FailsafeLimits()
     preflight: PreflightExpect = PreflightExpect()   # what the vehicle's set-up must match
     touchdown_band_m: float = 0.005     # resting: the origin this close to its height on the deck (gear height) ...
@@ -97,7 +95,6 @@ class FlightSettings:
     settle_s: float = 0.2
     settle_lost_m: float = 0.02
     deck_half_size_m: float = 0.4
-    cut_thrust_s: float = 0.3           # zero thrust on the deck, then disarm
     autopilot_velocity_max_age_s: float = 0.05   # LOCAL_POSITION_NED velocity used when this fresh
     actuation_delay_s: float = 0.005    # setpoint sent -> acting on the rotors (link + autopilot), predicted over
     # the plan's body rates fed forward this much early: the autopilot's rate loop and the rotors
@@ -220,6 +217,12 @@ class Flight:
         self.rig = rig
         self.box = scenario.flight_box     # planner.scenario.FlightBox or None
         self._asked: dict[str, tuple[int, int]] = {}   # command -> (last sent ns, retries); _ask
+        # the commands a phase may ask for (gcs.phase.PhaseStep.asks), each sent with its retry count
+        self._commands = {
+            "offboard": lambda c: self.link.request_mode("offboard", confirmation=c),
+            "arm": lambda c: self.link.request_arm(confirmation=c),
+            "disarm": lambda c: self.link.request_disarm(force=False, confirmation=c),
+            "disarm_force": lambda c: self.link.request_disarm(force=True, confirmation=c)}
         self.clock_ns = clock_ns
         self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
         self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
@@ -580,39 +583,9 @@ class Flight:
         start_p = np.asarray(self.sc.start.position_m, float)
         if meas is None:
             return None
-        if self.phase == Phase.ARMING:
-            if self._ground_p is None:
-                self._ground_p = meas.position_m.copy()
-            # stream "stay on the ground" (zero thrust) so that OFFBOARD may be entered
-            if t_phase >= s.offboard_after_s and not self._offboard_ok(tel):
-                self._ask("offboard", now, lambda c: self.link.request_mode("offboard", confirmation=c))
-            if self._offboard_ok(tel) and not tel.armed:
-                self._ask("arm", now, lambda c: self.link.request_arm(confirmation=c))
-            if self._offboard_ok(tel) and tel.armed:
-                self._climb_from = meas.position_m.copy()
-                self._enter(Phase.TAKEOFF, now, f"armed in OFFBOARD: climbing to the start {start_p.round(3).tolist()} m")
-            return Reference.hold(self._ground_p, self._yaw)
-        if self.phase == Phase.TAKEOFF:
-            ref = min_jerk_reference(t_phase, self._climb_from, start_p, s.climb_s, self._yaw)
-            if t_phase >= s.climb_s:
-                self._enter(Phase.HOVER, now, "hovering at the start; waiting for the deck estimate and a plan")
-                self._hover_since_ns = now
-            return ref
-        if self.phase == Phase.HOVER:
-            ref = Reference.hold(start_p, self._yaw)
-            p = self._pending
-            if p is not None and t_phase >= s.hover_min_s:
-                # a plan that took over while hovering started from the hover long ago: hold until p
-                # the phase and start events are written at the hand-over: an earlier plan may
-                # replace this one before its start (pull_in_lead_s)
-                self._active = None
-                self.phase, self.phase_t_ns = Phase.EXECUTE, p.t0_ns
-                self._start_logged = False
-            elif self._active is not None and t_phase >= s.hover_min_s:
-                # a plan that took over while still hovering would start from the wrong place; the
-                # supervisor asks again
-                self._active = None
-            return ref
+        step = STEPS.get(self.phase)
+        if step is not None:
+            return self._apply(step(self._phase_inputs(t_phase, meas, tel), s.phases), now, meas)
         if self.phase in LANDING:
             if deck is not None:
                 c = contact
@@ -653,18 +626,36 @@ class Flight:
             return self._deck_follow(now, max(-s.descent_below_m, self._follow_h0 - s.descent_mps * t_after),
                                      match_attitude=t_after <= s.follow_match_s or self._settle_ns is not None,
                                      deck=deck)
-        if self.phase == Phase.TOUCHDOWN:
-            if t_phase >= s.cut_thrust_s:
-                if tel.armed:
-                    self._ask("disarm", now, lambda c: self.link.request_disarm(force=False, confirmation=c))
-                if not tel.armed:
-                    self.outcome = "landed"
-                    self._enter(Phase.DONE, now, "disarmed on the deck")
-                    return None
-                if t_phase > s.cut_thrust_s + 3.0:
-                    self._ask("disarm_force", now, lambda c: self.link.request_disarm(force=True, confirmation=c))
-            return Reference.hold(meas.position_m, self._yaw)
         return None
+
+    def _phase_inputs(self, t_phase: float, meas, tel) -> PhaseInputs:
+        if self._ground_p is None:
+            self._ground_p = meas.position_m.copy()
+        return PhaseInputs(t_phase, meas.position_m, self._yaw, self._offboard_ok(tel), tel.armed,
+                           ground_m=self._ground_p, climb_from_m=self._climb_from,
+                           start_m=np.asarray(self.sc.start.position_m, float),
+                           plan_waiting=self._pending is not None, plan_taken_over=self._active is not None)
+
+    def _apply(self, step: PhaseStep, now: int, meas) -> Reference | None:
+        """Carry out a phase's step (gcs.phase): its commands, its phase, the positions kept."""
+        for what in step.asks:
+            self._ask(what, now, self._commands[what])
+        if step.drop_plan:
+            self._active = None
+        if step.landed:
+            self.outcome = "landed"
+        nxt = step.next_phase
+        if nxt == Phase.EXECUTE:
+            # from the hover: the phase begins at the plan's start, its events at the hand-over
+            self.phase, self.phase_t_ns = Phase.EXECUTE, self._pending.t0_ns
+            self._start_logged = False
+        elif nxt is not None:
+            if nxt == Phase.TAKEOFF:
+                self._climb_from = meas.position_m.copy()
+            self._enter(nxt, now, step.text)
+            if nxt == Phase.HOVER:
+                self._hover_since_ns = now
+        return step.reference
 
     def _tilt_feedback(self, now: int) -> float:
         """The share of the feedback that may tilt the thrust off the plan's attitude: none at the
