@@ -57,10 +57,10 @@ def _catch_up_curve(t_stall_s: float, stall_s: float, catch_up: float) -> tuple[
 def run(scenario: str, trials: int, seed: int, stalls_s=(0.05, 0.15), rates=(0.05,)) -> list[dict]:
     sc = load_scenario(SCENARIOS / f"{scenario}.toml")
     fs = FlightSettings()
-    cfg = EstimatorConfig(negligible_position_m=fs.negligible_deck_position_m,
-                          negligible_angle_rad=fs.negligible_deck_angle_rad)
+    cfg = EstimatorConfig(negligible_position_m=fs.estimate.negligible_position_m,
+                          negligible_angle_rad=fs.estimate.negligible_angle_rad)
     rng = np.random.default_rng(seed)
-    win, t_end = fs.estimate_window_s, 30.0
+    win, t_end = fs.estimate.window_s, 30.0
     t = np.arange(t_end - win, t_end, 1 / 120)
     rows = []
     for stall in stalls_s:

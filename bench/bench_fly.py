@@ -48,6 +48,7 @@ def _run_figures(run_dir: Path) -> tuple[list[dict], dict]:
 def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = None,
             rt_priority: int | None = None) -> dict:
     from gcs.flight import FlightSettings
+    from gcs.flight_settings import LoopSettings
     from gcs.phase import PhaseTimes
     from gcs.fly import dry_run
     from planner.scenario import load_scenario, scenarios_dir
@@ -56,7 +57,7 @@ def one_run(hover_s: float, scenario: str = "lab-deck", keep_dir: str | None = N
     with tempfile.TemporaryDirectory() as tmp, HostStallWitness() as witness:
         rep, truth = dry_run(sc, log_dir=Path(keep_dir or tmp) / "logs", workdir=Path(tmp) / "world",
                              settings=FlightSettings(phases=PhaseTimes(hover_min_s=hover_s), max_flight_s=hover_s + 60.0,
-                                                     loop_rt_priority=rt_priority),
+                                                     loop=LoopSettings(rt_priority=rt_priority)),
                              clock_rate=None)   # free-running: this bench measures the loop's wall-clock timing
         ev, flight_replans = _run_figures(rep.run_dir)
         loop = dict(rep.loop)

@@ -8,7 +8,7 @@ by the dry run's software vehicle and autopilot. ``press``: the reference aimed 
 over the plan's last 0.4 s (controller.tracking.press_into_deck) ``gated`` as the plan's attitude
 meets the deck's (full within 2 deg, none beyond 10 deg: the flight's default), ``always``, or
 ``none``; each with the feedback across the thrust axis faded out over the plan's last 0.2 s
-(controller.tracking.touchdown_tilt_feedback, the flight's FlightSettings.tilt_align_s), and
+(controller.tracking.touchdown_tilt_feedback, the flight's FlightSettings.descent.tilt_align_s), and
 ``gated, whole feedback`` without that fade. The figures are the vehicle's truth at first contact: how many touched within the
 controller issue's aims (3 cm, 3 deg, -0.15..0 m/s), contact time against t_f, and the spread.
 ``--no-clearance``: plans without the approach's rotor clearance over the deck (before 2026-12-18's

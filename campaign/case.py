@@ -133,12 +133,12 @@ def run_case(case: CaseSpec) -> CaseResult:
                 seed=i.flight_seed % 2 ** 32)
     t0 = time.perf_counter()
     r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=settings.use_mrac), wind,
-                       autopilot=lab_tuned_autopilot(truth, sc.vehicle), rate_hz=settings.rate_hz,
-                       deck_half_size_m=settings.deck_half_size_m, t_hover_s=HOVER_S,
-                       press_depth_m=settings.press_depth_m, press_align_deg=settings.press_align_deg,
-                       tilt_align_s=settings.tilt_align_s, rate_lead_s=settings.rate_lead_s,
+                       autopilot=lab_tuned_autopilot(truth, sc.vehicle), rate_hz=settings.loop.rate_hz,
+                       deck_half_size_m=settings.touchdown.deck_half_size_m, t_hover_s=HOVER_S,
+                       press_depth_m=settings.descent.press_depth_m, press_align_deg=settings.descent.press_align_deg,
+                       tilt_align_s=settings.descent.tilt_align_s, rate_lead_s=settings.descent.rate_lead_s,
                        setpoint_mode="rates" if settings.rate_mode else "attitude+rates",
-                       measurement_delay_ticks=int(round(i.mocap_delay_s * settings.rate_hz)),
+                       measurement_delay_ticks=int(round(i.mocap_delay_s * settings.loop.rate_hz)),
                        position_noise_m=i.mocap_position_noise_m, velocity_noise_mps=i.mocap_velocity_noise_mps,
                        seed=i.flight_seed)
     fly_s = time.perf_counter() - t0
@@ -149,5 +149,5 @@ def run_case(case: CaseSpec) -> CaseResult:
     outcome, reason, detail = judge(c.surface if c else None, pos, spd, att)
     t_end = float(r.t_s[-1]) if len(r.t_s) else 0.0
     return CaseResult(i, outcome, reason, detail, c.surface if c else None, pos, spd, att, c.t_s if c else None,
-                      float(traj.t_f_s), solve_s, rp.build_time_s, fly_s, HOVER_S + t_end + 1.0 / settings.rate_hz,
+                      float(traj.t_f_s), solve_s, rp.build_time_s, fly_s, HOVER_S + t_end + 1.0 / settings.loop.rate_hz,
                       r.rms_position_error_m)

@@ -29,16 +29,16 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
                                  step as controller_step, touchdown_tilt_feedback)
 from flightlog.topics import plan_record
 import frames
-from gcs.flight_logic import (ACTIONS, DeckContact, FailsafeLimits, Health, body_rates_from_quats, clamp_reference, climb_away_target,
+from gcs.flight_logic import (ACTIONS, DeckContact, Health, body_rates_from_quats, clamp_reference, climb_away_target,
                               deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
                               replan_approach_share, resting_touchdown, settle_thrust_scale,
                               start_on_plan, velocity_from_poses)
-from gcs.phase import FLYING, LANDING, STEPS, Phase, PhaseInputs, PhaseStep, PhaseTimes
-from gcs.plan_policy import Ask, HeldPlan, RequestKind, RequestPolicy, RequestState, next_request
+from gcs.phase import FLYING, LANDING, STEPS, Phase, PhaseInputs, PhaseStep
+from gcs.plan_policy import Ask, HeldPlan, RequestKind, RequestState, next_request
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
-from gcs.planner_worker import SOLVE_HOLD_S, EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
-from gcs.preflight import PreflightExpect
-from planner.flyable import FlightEnvelope, flyable
+from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
+from gcs.flight_settings import FlightSettings
+from planner.flyable import flyable
 from planner.guess import tail_guess
 from planner.nlp import approach_first_sample
 from planner.platform import platform_state
@@ -50,82 +50,6 @@ import timebase
 MOTION_STRUCTURE = (1, 1, 2, 2, 2, 1)
 COMMAND_RETRY_S = 1.0        # a mode, arm or disarm command not yet shown in the HEARTBEAT is sent again this often
 SUPERVISOR_PERIOD_S, SUPERVISOR_PHASE_S = 0.05, 0.0025
-
-
-@dataclass(frozen=True)
-class FlightSettings:
-    """How `land fly` flies (units in the names; defaults as measured in bench/RESULTS.md)."""
-
-    segments: int = 100                 # N of the flight's NLP (replans must be quick)
-    envelope: FlightEnvelope = FlightEnvelope()
-    rate_hz: float = 100.0
-    odometry_every: int = 2             # ODOMETRY every 2nd tick: 50 Hz
-    rate_mode: bool = True              # PX4 rate mode with the controller's rate command
-    use_mrac: bool = True
-    estimate_window_s: float = 20.0     # deck history given to the estimator
-    estimate_every_s: float = 2.0
-    negligible_deck_position_m: float = 0.005   # deck-motion terms smaller than these are left out
-    negligible_deck_angle_rad: float = 0.02
-    rig_fade_s: float = 1.5             # the rig's fade-in (1 s) and a margin, left out of the estimate
-    phases: PhaseTimes = PhaseTimes()   # arming, take-off, hover and touchdown (gcs.phase)
-    requests: RequestPolicy = RequestPolicy()   # when plans are asked (gcs.plan_policy)
-    # replans from the deck estimate with its offsets moved to the mean residual of this much of the
-    # latest deck poses (0: not moved; gcs.motion_estimator.with_offsets_at). Off: it answers one
-    # paper-fig6 run whose estimate was 1.9 cm low all landing, but in 5 dry runs with it (on a
-    # busy host) the estimate's error at t_f was no smaller (+-0.5 cm) and lab-deck touched 2-6 deg off
-    replan_deck_offset_s: float = 0.0
-    # lockstep only: CPU seconds a solve holds the clock still (the longest legitimate request), after
-    # which a stuck one lets time move with its CPU time (planner_worker.SOLVE_HOLD_S)
-    planner_solve_hold_s: float = SOLVE_HOLD_S
-    limits: FailsafeLimits = FailsafeLimits()
-    preflight: PreflightExpect = PreflightExpect()   # what the vehicle's set-up must match
-    touchdown_band_m: float = 0.005     # resting: the origin this close to its height on the deck (gear height) ...
-    touchdown_still_mps: float = 0.04   # ... and sinking no faster than this relative to the deck ...
-    touchdown_rest_s: float = 0.08      # ... for this long; then the thrust is cut
-    touchdown_approach_s: float = 0.1   # the approach speed reported: over this long before contact
-    # the contact reported (its attitude, place and time) is the first tick this close to the resting
-    # height: the band's edge came 40-60 ms before the contact, where paper-fig6's vehicles were still
-    # 0.4-0.6 deg further from the deck's attitude (dry runs: 1.1-1.3 deg reported, 0.5-0.8 deg true)
-    touchdown_contact_m: float = 0.0015
-    # on the deck and no longer sinking into it (within the band, for settle_detect_s): the thrust
-    # ramps to zero over settle_s, so the vehicle stays down until its rest is confirmed. At hover
-    # thrust it hopped on paper-fig6's deck, which decelerates and tilts under it, 106 times in 3 s
-    # and was never at rest. Undone when it is seen settle_lost_m above the band or off the plate.
-    settle_detect_s: float = 0.03
-    settle_s: float = 0.2
-    settle_lost_m: float = 0.02
-    deck_half_size_m: float = 0.4
-    autopilot_velocity_max_age_s: float = 0.05   # LOCAL_POSITION_NED velocity used when this fresh
-    actuation_delay_s: float = 0.005    # setpoint sent -> acting on the rotors (link + autopilot), predicted over
-    # the plan's body rates fed forward this much early: the autopilot's rate loop and the rotors
-    # reach a rate ~50 ms after it is asked (TrajectorySampler.reference)
-    rate_lead_s: float = 0.05
-    # the loop thread's SCHED_FIFO priority (None: normal); refused without CAP_SYS_NICE or an
-    # rtprio limit, and then the loop runs at normal priority (the run's /events say which). Off:
-    # on the 2-core dry-run host, SCHED_FIFO 20 made the tick quicker (p99 1.5 against 3.5 ms) but
-    # other processes stopped for 0.2-0.27 s in 7 of 8 dry runs (0 of 4 without), ending most
-    loop_rt_priority: int | None = None
-    descent_mps: float = 0.1            # after the plan (which ends above the deck): sink speed relative to it
-    # ... with the thrust along the deck normal (its attitude) this long after the plan's end, then
-    # level-ish (a tilted thrust held long pushes the vehicle off a steep deck: controller.tracking.
-    # descent_reference); a plan ends a few millimetres above the deck, ~0.05-0.2 s from contact
-    follow_match_s: float = 0.3
-    descent_below_m: float = 0.05       # the descent aims down to this far below the deck surface
-    press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s ...
-    # ... as the plan's attitude meets the deck's: full within 2 deg, none beyond 10 (None: always)
-    press_align_deg: tuple[float, float] | None = (2.0, 10.0)
-    # the feedback across the thrust axis faded out towards the plan's t_f and back in after it over
-    # this long (s; 0: never): at t_f the plan's attitude is the deck's, and the feedback's last
-    # corrections of a few mm tilted the vehicle 2-3 deg off it (controller.tracking.touchdown_tilt_feedback)
-    tilt_align_s: float = 0.2
-    climb_away_m: float = 0.5
-    climb_away_s: float = 2.0
-    # ... and out beyond the deck plate's corners by this much horizontally (its half diagonal
-    # deck_half_size_m x sqrt 2 + this), so that the autopilot's LAND comes down beside the deck
-    climb_away_deck_clear_m: float = 0.3
-    max_flight_s: float = 120.0         # from arming; beyond it: climb away and land
-    vehicle_body: str = "vehicle"
-    deck_body: str = "deck"
 
 
 # what the dashboard says comes next, by phase
@@ -226,8 +150,8 @@ class Flight:
         self.clock_ns = clock_ns
         self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
         self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
-        self._press_align_rad = None if settings.press_align_deg is None \
-            else tuple(math.radians(a) for a in settings.press_align_deg)
+        self._press_align_rad = None if settings.descent.press_align_deg is None \
+            else tuple(math.radians(a) for a in settings.descent.press_align_deg)
         self.phase = Phase.ARMING
         self.phase_t_ns = clock_ns()
         self.t_start_ns = clock_ns()
@@ -316,7 +240,7 @@ class Flight:
         # the pose is as old as the frame's transit and the server's own latency, and the setpoint
         # acts a little later still: carry the state forward to then (controller.tracking.predict_measurement)
         age_s = max(0.0, (now_ns - pose.rx_monotonic_ns) * 1e-9 + (pose.server_latency_s or 0.0))
-        self._vpose, self._meas_ahead_s = pose, min(age_s + self.s.actuation_delay_s, 0.1)
+        self._vpose, self._meas_ahead_s = pose, min(age_s + self.s.descent.actuation_delay_s, 0.1)
         m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
         m = predict_measurement(m, self._thrust_accel_mps2, self._meas_ahead_s)
@@ -482,7 +406,7 @@ class Flight:
         s, link, tel, meas = self.s, self.link, inp.tel, inp.meas
         # the time since the last step, not the nominal period: after a stall of this loop the
         # controller's reference model must be carried over the whole gap (controller.tracking._adapt)
-        dt_s = 1.0 / s.rate_hz if self._last_step_ns is None else (now - self._last_step_ns) * 1e-9
+        dt_s = 1.0 / s.loop.rate_hz if self._last_step_ns is None else (now - self._last_step_ns) * 1e-9
         self._last_step_ns = now
         self.ctrl, sp = controller_step(self.ctrl, ref, meas, dt_s,
                                         adapt=self.phase in (Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW) and tel.armed
@@ -490,7 +414,7 @@ class Flight:
                                         tilt_feedback=self._tilt_feedback(now))
         scale = 1.0
         if self._settle_ns is not None and self.phase in LANDING:
-            scale = settle_thrust_scale((now - self._settle_ns) * 1e-9, s.settle_s)
+            scale = settle_thrust_scale((now - self._settle_ns) * 1e-9, s.touchdown.settle_s)
         thrust = sp.thrust_normalized * scale
         if self.phase == Phase.TOUCHDOWN or (self.phase == Phase.ARMING and not self._offboard_ok(tel)) \
                 or (self.phase in (Phase.ARMING, Phase.TAKEOFF) and not tel.armed):
@@ -528,7 +452,7 @@ class Flight:
     def _send_odometry(self, k: int, now: int, inp: "_Inputs") -> None:
         """Every ``odometry_every`` ticks, the mocap measurement to the autopilot's estimator."""
         meas = inp.meas
-        if meas is not None and k % self.s.odometry_every == 0 and inp.v_age < self.s.limits.mocap_stale_s:
+        if meas is not None and k % self.s.loop.odometry_every == 0 and inp.v_age < self.s.limits.mocap_stale_s:
             try:
                 # time_usec: us of the monotonic clock, as the preflight's
                 self.link.send_odometry(int(now // 1000), frames.enu_to_ned(meas.position_m),
@@ -590,7 +514,7 @@ class Flight:
             if deck is not None:
                 c = contact
                 self._contacts.append((now * 1e-9, c))
-                td = self._resting(s.touchdown_rest_s)
+                td = self._resting(s.touchdown.rest_s)
                 self._settle_check(now, c)
                 if td is not None:
                     c, vn = td.contact, td.approach_speed_mps
@@ -607,9 +531,9 @@ class Flight:
                 return Reference.hold(start_p, self._yaw)
             t_plan = (now - plan.t0_ns) * 1e-9
             if t_plan <= plan.traj.t_f_s:
-                ref = plan.sampler.reference(t_plan, rate_lead_s=s.rate_lead_s)
-                if s.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
-                    ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.press_depth_m,
+                ref = plan.sampler.reference(t_plan, rate_lead_s=s.descent.rate_lead_s)
+                if s.descent.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
+                    ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.descent.press_depth_m,
                                           align_rad=self._press_align_rad)
                 self._plan_state = (now, plan)
                 return ref
@@ -618,13 +542,13 @@ class Flight:
                 h0 = self._h_td if deck is None else self._contacts[-1][1].height_m
                 self._follow_h0 = min(max(h0, 0.0), self._h_td + 0.05)
                 self._enter(Phase.FOLLOW, now, f"plan ended {self._follow_h0 * 100:.1f} cm above the deck: "
-                            f"descending at {s.descent_mps:g} m/s")
+                            f"descending at {s.descent.descent_mps:g} m/s")
             t_after = t_plan - plan.traj.t_f_s
-            if t_after > (self._follow_h0 + s.descent_below_m) / s.descent_mps + 1.0:
+            if t_after > (self._follow_h0 + s.descent.descent_below_m) / s.descent.descent_mps + 1.0:
                 self._failsafe(("planner_failed", f"no touchdown {t_after:.1f} s after the plan's end"), now)
                 return None
-            return self._deck_follow(now, max(-s.descent_below_m, self._follow_h0 - s.descent_mps * t_after),
-                                     match_attitude=t_after <= s.follow_match_s or self._settle_ns is not None,
+            return self._deck_follow(now, max(-s.descent.descent_below_m, self._follow_h0 - s.descent.descent_mps * t_after),
+                                     match_attitude=t_after <= s.descent.follow_match_s or self._settle_ns is not None,
                                      deck=deck)
         return None
 
@@ -663,7 +587,7 @@ class Flight:
         plan = self._active
         if self.phase not in LANDING or plan is None:
             return 1.0
-        return touchdown_tilt_feedback(plan.traj.t_f_s - (now - plan.t0_ns) * 1e-9, self.s.tilt_align_s)
+        return touchdown_tilt_feedback(plan.traj.t_f_s - (now - plan.t0_ns) * 1e-9, self.s.descent.tilt_align_s)
 
     def _predicted_deck_normal(self, t_ns: int) -> np.ndarray:
         est = self._estimate
@@ -676,21 +600,21 @@ class Flight:
         """resting_touchdown over the recent contacts, at rest for ``rest_s``."""
         s = self.s
         return resting_touchdown([x[0] for x in self._contacts], [x[1] for x in self._contacts],
-                                 gear_height_m=self._h_td, band_m=s.touchdown_band_m, still_mps=s.touchdown_still_mps,
-                                 rest_s=rest_s, approach_s=s.touchdown_approach_s, deck_half_size_m=s.deck_half_size_m,
-                                 contact_m=s.touchdown_contact_m)
+                                 gear_height_m=self._h_td, band_m=s.touchdown.band_m, still_mps=s.touchdown.still_mps,
+                                 rest_s=rest_s, approach_s=s.touchdown.approach_s, deck_half_size_m=s.touchdown.deck_half_size_m,
+                                 contact_m=s.touchdown.contact_m)
 
     def _settle_check(self, now: int, c: DeckContact) -> None:
         """Start the thrust's ramp to zero once the vehicle is on the deck (settle_*), undo it when
         the vehicle is seen off it again."""
         s = self.s
         if self._settle_ns is None:
-            if self._resting(s.settle_detect_s) is not None:
+            if self._resting(s.touchdown.settle_detect_s) is not None:
                 self._settle_ns = now
                 self.rec.event("settle", f"on the deck ({(c.height_m - self._h_td) * 1000:.1f} mm, "
-                               f"{c.lateral_m * 100:.1f} cm from the centre): thrust to zero over {s.settle_s:g} s",
+                               f"{c.lateral_m * 100:.1f} cm from the centre): thrust to zero over {s.touchdown.settle_s:g} s",
                                t_mono_ns=now)
-        elif c.height_m - self._h_td > s.touchdown_band_m + s.settle_lost_m or c.lateral_m > s.deck_half_size_m:
+        elif c.height_m - self._h_td > s.touchdown.band_m + s.touchdown.settle_lost_m or c.lateral_m > s.touchdown.deck_half_size_m:
             self._settle_ns = None
             self.rec.event("settle", f"off the deck again ({(c.height_m - self._h_td) * 100:.1f} cm above, "
                            f"{c.lateral_m * 100:.1f} cm from the centre): thrust back", t_mono_ns=now)
@@ -708,7 +632,7 @@ class Flight:
                                 self._vpose.server_time_s - deck.server_time_s + self._meas_ahead_s)
             R = frames.quat_to_matrix(q)
         return descent_reference(p, st.velocity_mps, st.acceleration_mps2, R, st.body_rate_radps, self._yaw,
-                                 height_m, self.s.descent_mps, match_attitude=match_attitude)
+                                 height_m, self.s.descent.descent_mps, match_attitude=match_attitude)
 
     # ------------------------------------------------------------ failsafes
     def _failsafe(self, fs: tuple[str, str], now: int):
@@ -733,12 +657,12 @@ class Flight:
             deck_p = None if deck is None else deck.p_world_m
             # right above the deck centre: back towards the start
             self._climb_to = climb_away_target(
-                p, self.s.climb_away_m, deck_p, self.s.deck_half_size_m * math.sqrt(2.0) + self.s.climb_away_deck_clear_m,
+                p, self.s.climb_away.up_m, deck_p, self.s.touchdown.deck_half_size_m * math.sqrt(2.0) + self.s.climb_away.deck_clear_m,
                 away_dir=np.asarray(self.sc.start.position_m, float) - p)
             if self.box is not None:     # up and away, but never out of the lab's volume
                 self._climb_to = np.asarray(self.box.clamp(self._climb_to), float)
             self._hold_ref = None
-            self._enter(Phase.CLIMB_AWAY, now, f"failsafe: climbing {self.s.climb_away_m:g} m away, then LAND")
+            self._enter(Phase.CLIMB_AWAY, now, f"failsafe: climbing {self.s.climb_away.up_m:g} m away, then LAND")
         elif action == "climb_away" and cause == "mocap_stale":
             self._request_hold(now, "mocap stale and no fresh estimate from the autopilot")
         elif action in ("land", "climb_away"):
@@ -786,13 +710,13 @@ class Flight:
                 else:
                     self._request_hold(now, "no fresh position fix")
                 return None
-            if t_phase >= self.s.climb_away_s + 0.5:
+            if t_phase >= self.s.climb_away.duration_s + 0.5:
                 if mocap_fix:
                     self._request_land(now)
                 else:
                     self._request_hold(now, "mocap still stale after the climb")
                 return None
-            return min_jerk_reference(t_phase, self._climb_from, self._climb_to, self.s.climb_away_s, self._yaw)
+            return min_jerk_reference(t_phase, self._climb_from, self._climb_to, self.s.climb_away.duration_s, self._yaw)
         handed = {Phase.HOLD_MODE: ("hold", "Hold"), Phase.LAND_MODE: ("land", "LAND")}.get(self.phase)
         if handed is not None:      # asked once a second until the autopilot shows the mode, 5 s at most
             mode, shown = handed
@@ -849,8 +773,8 @@ class Flight:
         """Supervisor thread: deck estimate and plan requests, until the flight stops."""
         s = self.s
         with timebase.participant("flight-supervisor"):   # first: the estimator process starts at this instant
-            estimator = EstimatorWorker(EstimatorConfig(negligible_position_m=s.negligible_deck_position_m,
-                                                        negligible_angle_rad=s.negligible_deck_angle_rad)).start()
+            estimator = EstimatorWorker(EstimatorConfig(negligible_position_m=s.estimate.negligible_position_m,
+                                                        negligible_angle_rad=s.estimate.negligible_angle_rad)).start()
             try:
                 self._supervise(estimator)
             finally:
@@ -898,13 +822,13 @@ class Flight:
             # before the landing only: a fit costs ~0.5 s of a core, and during the 2 s landing the CPU
             # belongs to the loop, the replans and (in a dry run) the emulators
             waiting = self.phase == Phase.EXECUTE and self._active is None   # holding the hover until the plan starts
-            if (ts - last_est >= s.estimate_every_s and not estimator.busy
+            if (ts - last_est >= s.estimate.every_s and not estimator.busy
                     and (self.phase in (Phase.ARMING, Phase.TAKEOFF, Phase.HOVER) or waiting)):
                 last_est = ts
-                window = s.estimate_window_s
+                window = s.estimate.window_s
                 since = getattr(self.rig, "moving_since_ns", None)
                 if since is not None:   # leave out the rig's fade-in: it is not the motion that follows
-                    window = min(window, max(0.0, ts - since * 1e-9 - s.rig_fade_s))
+                    window = min(window, max(0.0, ts - since * 1e-9 - s.estimate.rig_fade_s))
                 h = self.mocap.history(s.deck_body, window_s=window)
                 dist = getattr(self.rig, "disturbed_ns", None)
                 if dist is not None:     # a rig stall and its catch-up are not the motion that follows
@@ -968,9 +892,9 @@ class Flight:
         self._requested_with = est
         self._req_meta[self._req_id + 1] = (kind, approach_share)
         motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
-        if kind == "replan" and self.s.replan_deck_offset_s > 0.0:
+        if kind == "replan" and self.s.estimate.replan_offset_s > 0.0:
             # while the landing flies: the prediction moved to where mocap sees the deck now
-            h = self.mocap.history(self.s.deck_body, window_s=self.s.replan_deck_offset_s)
+            h = self.mocap.history(self.s.deck_body, window_s=self.s.estimate.replan_offset_s)
             if len(h.t_s):
                 eul = np.array([frames.quat_to_euler(q) for q in h.q_world_body])
                 motion = with_offsets_at(motion, np.asarray(h.t_s) - t0_ns * 1e-9, h.p_world_m, eul)
@@ -1016,7 +940,7 @@ class Flight:
         # after the supervisor has started: a thread (and the estimator process it starts) made
         # from a SCHED_FIFO thread would inherit it, and an estimator fit at real-time priority
         # stopped every other process on its core for 0.2-0.27 s
-        _, how = realtime_priority(self.s.loop_rt_priority)
+        _, how = realtime_priority(self.s.loop.rt_priority)
         self.rec.event("loop", f"setpoint loop thread: {how}")
         deadline = self.t_start_ns + int(self.s.max_flight_s * 1e9)
 
@@ -1036,8 +960,8 @@ class Flight:
         try:
             with timebase.participant("flight-loop"):
                 self.loop_record = run_deadline_loop(
-                    tick, 1.0 / self.s.rate_hz, clock_ns=self.clock_ns, should_stop=self.stop_event.is_set,
-                    max_ticks=int((self.s.max_flight_s + 30.0) * self.s.rate_hz),
+                    tick, 1.0 / self.s.loop.rate_hz, clock_ns=self.clock_ns, should_stop=self.stop_event.is_set,
+                    max_ticks=int((self.s.max_flight_s + 30.0) * self.s.loop.rate_hz),
                     sleep_until_ns=timebase.sleep_until_ns if lockstep else None)
         finally:
             self.stop_event.set()

@@ -112,10 +112,10 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
             raise FlyError("preflight refused: the vehicle is already armed (expected disarmed on the ground)")
         # the link against the stream it must carry: a serial link's capacity, the latency, lost requests
         rtt = link.measure_round_trip(samples=10, spacing_s=0.02)
-        odo_hz = settings.rate_hz / settings.odometry_every
-        link_problems = check_link(link.kind, endpoints.baud if link.kind == "serial" else None, rtt, settings.rate_hz,
+        odo_hz = settings.loop.rate_hz / settings.loop.odometry_every
+        link_problems = check_link(link.kind, endpoints.baud if link.kind == "serial" else None, rtt, settings.loop.rate_hz,
                                    odo_hz, link.signing, settings.preflight)
-        need = stream_bytes_per_s(settings.rate_hz, odo_hz, link.signing)
+        need = stream_bytes_per_s(settings.loop.rate_hz, odo_hz, link.signing)
         rec.event("preflight", f"link: {link.kind}, {len(rtt)} of 10 TIMESYNC answered, round trip median "
                                f"{1e3 * sorted(rtt)[len(rtt) // 2]:.1f} ms; the stream needs {need:.0f} B/s"
                   if rtt else f"link: {link.kind}, no TIMESYNC answered", rtt_s=rtt, stream_bytes_per_s=need)

@@ -147,7 +147,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
 
     ``tilt_align_s``: the feedback across the thrust axis faded out towards t_f and back in after
     it over this long (controller.tracking.touchdown_tilt_feedback; 0: never; the flight's
-    FlightSettings.tilt_align_s).
+    FlightSettings.descent.tilt_align_s).
 
     ``setpoint_mode`` is what the autopilot does with SET_ATTITUDE_TARGET: "attitude+rates" (the
     issue's model: attitude with body-rate feed-forward), "attitude" (what PX4 really does when an

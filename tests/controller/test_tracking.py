@@ -518,7 +518,7 @@ def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
 def test_fading_the_tilting_feedback_out_at_t_f_brings_the_touchdown_attitude_to_the_plans():
     """lab-deck's flyable plan (with the rotor clearance, as the flight plans) at three deck phases,
     flown as the flight flies it. The plan's attitude at t_f is the deck's; with the feedback
-    across the thrust axis faded out over the last 0.2 s (FlightSettings.tilt_align_s) the vehicle
+    across the thrust axis faded out over the last 0.2 s (FlightSettings.descent.tilt_align_s) the vehicle
     touches within 1.5 deg of the deck and nearer than with the whole feedback at every phase, at
     least half a degree nearer where the whole feedback leaves it beyond that 1.5 deg, and the
     position it gives up stays under a centimetre. Planned on the latency model's bounds (as a dry

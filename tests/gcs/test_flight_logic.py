@@ -202,7 +202,7 @@ def test_the_contact_reported_is_where_the_vehicle_met_the_deck_not_the_bands_ed
     band's edge is 62 ms before the contact; the flight's contact_m (FlightSettings) reports the
     tick at the contact, with its attitude, and the impact, not the settling after the hop."""
     from gcs.flight import FlightSettings
-    contact_m = FlightSettings().touchdown_contact_m
+    contact_m = FlightSettings().touchdown.contact_m
     t = 0.01 * np.arange(80)
     h = np.maximum(0.016 - 0.08 * t, 0.0)
     hop = (t > 0.205) & (t < 0.285)
@@ -306,16 +306,16 @@ def test_settle_ramps_the_thrust_to_zero():
 
 
 def test_settle_starts_once_the_vehicle_stopped_on_the_deck_not_while_it_comes_down():
-    # the flight's settle test (FlightSettings.settle_detect_s) is the rest test over 30 ms:
+    # the flight's settle test (FlightSettings.touchdown.settle_detect_s) is the rest test over 30 ms:
     # descending at 0.1 m/s through the 5 mm band it does not hold; stopped on the deck it does
     from gcs.flight import FlightSettings
     s = FlightSettings()
-    kw = {**TD, "rest_s": s.settle_detect_s}
+    kw = {**TD, "rest_s": s.touchdown.settle_detect_s}
     t = 0.01 * np.arange(30)
     h = np.maximum(0.02 - 0.1 * t, 0.0)           # contact at t = 0.2 s
     contacts = _descent(h)[1]
     t_on, on = _first_confirmed(t, contacts, **kw)
-    assert on is not None and 0.2 <= t_on <= 0.2 + s.settle_detect_s + 0.011
+    assert on is not None and 0.2 <= t_on <= 0.2 + s.touchdown.settle_detect_s + 0.011
     # and while it comes down within the band (5 mm to contact at 0.1 m/s) it is not on the deck
     assert all(resting_touchdown(t[:k], contacts[:k], **kw) is None for k in range(1, 20))
 

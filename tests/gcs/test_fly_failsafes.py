@@ -138,15 +138,15 @@ def test_mocap_lost_in_hover_climbs_away_on_the_autopilots_estimate_and_never_la
     assert phases.index("climb_away") < phases.index("hold_mode"), phases
     # the climb, then Hold within the climb's time and a tick: never LAND without a fix
     t_hold = next(t for topic, t, d in ev if topic == "/events" and d.get("phase") == "hold_mode")
-    assert 0.0 < (t_hold - box["flight"].failsafe_t_ns) * 1e-9 <= s.climb_away_s + 0.5 + 0.02
+    assert 0.0 < (t_hold - box["flight"].failsafe_t_ns) * 1e-9 <= s.climb_away.duration_s + 0.5 + 0.02
     modes = _modes(truth)
     assert "AUTO.LAND" not in modes, modes
     assert modes[-1] == "AUTO.LOITER" and truth["armed"], (modes, truth["armed"])
     # where the vehicle holds (its own truth): climbed away from the hover, clear of the deck
     p = truth["state"]["p_world_m"]
-    assert p[2] >= lab.start.position_m[2] + s.climb_away_m - 0.1, p
+    assert p[2] >= lab.start.position_m[2] + s.climb_away.up_m - 0.1, p
     deck_xy = lab.platform.position_m[:2]
-    assert math.hypot(p[0] - deck_xy[0], p[1] - deck_xy[1]) >= s.deck_half_size_m * math.sqrt(2.0), p
+    assert math.hypot(p[0] - deck_xy[0], p[1] - deck_xy[1]) >= s.touchdown.deck_half_size_m * math.sqrt(2.0), p
     _assert_deck_leveled(truth, box, report)
 
 
@@ -362,7 +362,7 @@ def test_leaving_the_flight_box_climbs_back_into_it_then_lands(lab, tmp_path):
     assert 0.0 <= _after(box) <= 0.02                       # the next 10 ms tick (or the one after)
     flight = box["flight"]
     assert flight._climb_to[0] <= x_max + 1e-9, flight._climb_to
-    assert flight._climb_to[2] == pytest.approx(lab.start.position_m[2] + s.climb_away_m, abs=0.05)
+    assert flight._climb_to[2] == pytest.approx(lab.start.position_m[2] + s.climb_away.up_m, abs=0.05)
     phases = _phases(_events(report.run_dir))
     assert phases.index("climb_away") < phases.index("land_mode"), phases
     assert "AUTO.LAND" in _modes(truth)
