@@ -52,7 +52,7 @@ class _LagListener(can.Listener):
     network's listeners, so a frame's lag is known before canopen acts on it."""
 
     # a timestamp further than this from our time of day is on another clock (some adapters stamp
-    # from their own uptime): no lag is measured from it
+    # from their own uptime): such a frame shows no lag (0), not the lag of the frame before it
     PLAUSIBLE_S = 10.0
 
     def __init__(self):
@@ -60,8 +60,7 @@ class _LagListener(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         lag = timebase.time() - msg.timestamp
-        if -self.PLAUSIBLE_S < lag < self.PLAUSIBLE_S:
-            self.lag_s = max(lag, 0.0)
+        self.lag_s = max(lag, 0.0) if -self.PLAUSIBLE_S < lag < self.PLAUSIBLE_S else 0.0
 
 
 class _RxListener(can.Listener):

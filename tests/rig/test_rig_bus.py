@@ -196,7 +196,8 @@ def test_receive_grace_only_when_every_drive_is_quiet(cfg, rig, software_rig):
 
 def test_receive_lag_is_read_from_the_frames_timestamps(cfg, rig, server):
     # a frame that reached the bus 0.1 s before we handle it (a backlog) grants the grace; a frame
-    # stamped on another clock (an adapter's uptime) is no measure of lag and grants nothing
+    # stamped on another clock (an adapter's uptime) is no measure of lag and grants nothing, even
+    # right after a late one (sent back to back: no frame between them resets the lag)
     timebase.sleep(0.2)
     seen = {}
 
@@ -206,9 +207,9 @@ def test_receive_lag_is_read_from_the_frames_timestamps(cfg, rig, server):
     rig.bus.add_tap(at_handling)
     for tag, stamp in ((1, timebase.time() - 0.1), (2, 12345.0)):
         server._sendto(encode_message(can.Message(arbitration_id=0x7F0, data=bytes([tag])), stamp), server.peers())
-        deadline = timebase.monotonic() + 1.0
-        while tag not in seen and timebase.monotonic() < deadline:
-            timebase.sleep(0.01)
+    deadline = timebase.monotonic() + 1.0
+    while len(seen) < 2 and timebase.monotonic() < deadline:
+        timebase.sleep(0.01)
     lag1, grace1 = seen[1]
     assert 0.1 - STAMP_S <= lag1 < 0.1 + 3 * cfg.timing.control_period_s and grace1 == cfg.timing.heartbeat_period_s
     lag2, grace2 = seen[2]
