@@ -101,6 +101,31 @@ def model_max_iter(options: SolverOptions, n_variables: int) -> int:
     return max(1, min(options.max_iter, int(options.max_wall_time_s / (k * max(1, n_variables)))))
 
 
+def ipopt_options(options: SolverOptions, n_variables: int) -> dict[str, dict]:
+    """IPOPT's options for each solver kind ("cold", "warm", "polish") of an NLP with ``n_variables``."""
+    base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
+            "ipopt.max_iter": model_max_iter(options, n_variables),
+            **({"ipopt.max_cpu_time": options.max_wall_time_s * MODEL_GUARD_FACTOR}
+               if options.model_s_per_iteration_variable is not None
+               else {"ipopt.max_cpu_time": options.max_wall_time_s} if options.cpu_time_limit
+               else {"ipopt.max_wall_time": options.max_wall_time_s}),
+            "ipopt.linear_solver": "mumps",
+            "ipopt.mu_strategy": options.mu_strategy}
+    base.update(options.ipopt)
+    warm = dict(base)
+    # mu_init 1e-4 with the adaptive rule took 12-31 iterations on a 5 cm / 50 ms replan where a
+    # monotone 1e-5 took 34-70 and a cold start 50-140 (paper-fig6/7, lab-deck).
+    warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
+                 "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+                 "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "adaptive"})
+    # the polish (planner.staged): a warm solve with few iterations. With the regularisers off
+    # the problem is degenerate where t_f does not care (free spin, singular arcs) and IPOPT
+    # took 20-210 iterations (13 s on paper-fig6) to move t_f by at most 0.4 ms.
+    polish = {**warm, "ipopt.max_iter": min(options.max_iter, POLISH_MAX_ITER)}
+    return {"cold": base, "warm": warm, "polish": polish}
+
+
 @dataclass(frozen=True)
 class NlpSolution:
     """Raw solver output: primal and dual vectors (for warm starts) and IPOPT's statistics."""
@@ -174,6 +199,71 @@ def _quat_times_vec(q, v):
 _SHARED_DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}
 
 
+@dataclass(frozen=True)
+class _Symbols:
+    """The NLP's symbols (casadi SX) and the expressions its parts share (LandingNlp._symbols):
+    w = (T, X) with T = t_f and X the samples in normalised time; T2 = T^2; A = T^2 a, tau = T^2
+    torque, dW the differenced rates; the deck's state at t_f (dpos, dvel, deul, dom)."""
+
+    T: object
+    X: object
+    P: object
+    w: object
+    d: float
+    T2: object
+    pos: object
+    V: object
+    Q: object
+    C: object
+    W: object
+    p0: object
+    v0: object
+    q0: object
+    om0: object
+    t0: object
+    Pm: object
+    Pobs: object
+    w_yaw_spin: object
+    w_spin: object
+    w_rate: object
+    w_thrust: object
+    w_effort: object
+    dpos: object
+    dvel: object
+    deul: object
+    dom: object
+    Rs: list
+    zb: object
+    A: object
+    dW: object
+    tau: object
+
+
+class _Rows:
+    """The constraint rows g as they are added, with their bounds and their layout."""
+
+    def __init__(self):
+        self.g, self.lbg, self.ubg = [], [], []
+        self.layout: list[tuple[int, int, bool]] = []
+
+    @property
+    def count(self) -> int:
+        return sum(x.shape[0] for x in self.g)
+
+    def add(self, expr, lo, hi, per_sample: bool | None = None) -> None:
+        """Constraint rows: a matrix whose columns are samples (or intervals), or a column of one
+        row per sample with ``per_sample=True``."""
+        r, c = expr.shape
+        if per_sample:
+            r, c = 1, r
+        self.layout.append((r, c, c > 1 if per_sample is None else per_sample))
+        expr = ca.vec(expr)
+        self.g.append(expr)
+        m = expr.shape[0]
+        self.lbg.append(np.broadcast_to(np.asarray(lo, float), (m,)).copy())
+        self.ubg.append(np.broadcast_to(np.asarray(hi, float), (m,)).copy())
+
+
 class LandingNlp:
     """One compiled NLP; :meth:`solve` may be called many times with new parameters."""
 
@@ -184,7 +274,7 @@ class LandingNlp:
         self.key = key
         self.options = options
         self.iterations_total = 0   # IPOPT iterations of every solve so far (a dry run's latency model)
-        veh, n = key.vehicle, key.n
+        n = key.n
         self.n = n
         self.n_motion = 6 + 3 * sum(key.motion_structure)
         # p0 v0 q0 om0 | t0 | motion | obstacles | w_yaw_spin w_spin w_rate w_thrust w_effort (the
@@ -192,6 +282,44 @@ class LandingNlp:
         # second solver)
         self.n_params = 13 + 1 + self.n_motion + 4 * key.n_obstacles + 5
 
+        sy = self._symbols()
+        self._outputs = ca.Function("outputs", [sy.w, sy.P], [sy.A / sy.T2, sy.W / sy.T, sy.tau / sy.T2])
+        self._approach_rows: tuple[int, int, int] | None = None
+        self.has_clearance = False   # the approach's deck clearance rows (Approach.clearance_radius_m)
+        rows = _Rows()
+        self._dynamics(sy, rows.add)
+        self._limits(sy, rows.add)
+        align_cost = self._approach(sy, rows)
+        # (rows per column, columns, per-sample) of each block of g, in order: how a solution's
+        # multipliers are carried onto another N (:meth:`transfer`)
+        self._layout: list[tuple[int, int, bool]] = rows.layout
+        self._g = ca.vertcat(*rows.g)
+        self.lbg = np.concatenate(rows.lbg)
+        self.ubg = np.concatenate(rows.ubg)
+        w, P = sy.w, sy.P
+        self.n_w = w.shape[0]
+        self._g_fun = ca.Function("g", [w, P], [self._g])
+
+        lbx = np.full((NX, n), -np.inf)
+        ubx = np.full((NX, n), np.inf)
+        lbx[_IC, :] = 0.0
+        self.lbx = np.r_[T_BOUNDS_S[0], lbx.ravel(order="F")]
+        self.ubx = np.r_[T_BOUNDS_S[1], ubx.ravel(order="F")]
+
+        self._f = self._objective(sy, align_cost)
+        self._f_fun = ca.Function("f", [w, P], [self._f])
+        nlp = {"x": w, "p": P, "f": self._f, "g": self._g}
+        self._nlp_dict = nlp
+        self._solver_opts = ipopt_options(options, self.n_w)
+        self._solvers: dict[str, ca.Function] = {}
+        self.build_time_s = 0.0   # of the solvers (nlpsol) built so far; not the expressions
+        for kind in solvers:
+            self.solver(kind)
+
+    def _symbols(self) -> _Symbols:
+        """The decision variables w = (T, X), the parameters P, and what every part is made of."""
+        key, n = self.key, self.n
+        veh = key.vehicle
         T = ca.SX.sym("T")
         X = ca.SX.sym("X", NX, n)
         P = ca.SX.sym("P", self.n_params)
@@ -216,30 +344,16 @@ class LandingNlp:
                                                          [W[0, k], W[1, k], W[2, k]],
                                                          [dW_n[0, k], dW_n[1, k], dW_n[2, k]], ca))
                            for k in range(n)])                                   # T^2 tau
-        self._outputs = ca.Function("outputs", [w, P], [A / T2, W / T, tau / T2])
 
-        g, lbg, ubg = [], [], []
-        align_cost = 0.0
-        self._approach_rows: tuple[int, int, int] | None = None
-        self.has_clearance = False   # the approach's deck clearance rows (Approach.clearance_radius_m)
+        return _Symbols(T, X, P, w, d, T2, pos, V, Q, C, W, p0, v0, q0, om0, t0, Pm, Pobs, w_yaw_spin, w_spin, w_rate,
+                        w_thrust, w_effort, dpos, dvel, deul, dom, Rs, zb, A, dW, tau)
 
-        # (rows per column, columns, per-sample) of each block of g, in order: how a solution's
-        # multipliers are carried onto another N (:meth:`transfer`)
-        self._layout: list[tuple[int, int, bool]] = []
-
-        def add(expr, lo, hi, per_sample: bool | None = None):
-            """Constraint rows: a matrix whose columns are samples (or intervals), or a column of
-            one row per sample with ``per_sample=True``."""
-            r, c = expr.shape
-            if per_sample:
-                r, c = 1, r
-            self._layout.append((r, c, c > 1 if per_sample is None else per_sample))
-            expr = ca.vec(expr)
-            g.append(expr)
-            m = expr.shape[0]
-            lbg.append(np.broadcast_to(np.asarray(lo, float), (m,)).copy())
-            ubg.append(np.broadcast_to(np.asarray(hi, float), (m,)).copy())
-
+    def _dynamics(self, sy: _Symbols, add) -> None:
+        """Eqs. (12) and (14): the transcribed dynamics, the start and the touchdown state."""
+        key, n = self.key, self.n
+        T, d, pos, V, Q, W = sy.T, sy.d, sy.pos, sy.V, sy.Q, sy.W
+        p0, v0, q0, om0, dpos, dvel = sy.p0, sy.v0, sy.q0, sy.om0, sy.dpos, sy.dvel
+        deul, dom, Rs, A = sy.deul, sy.dom, sy.Rs, sy.A
         # (12) translation: exact integration of piecewise-linear acceleration (linear in P, V, A).
         A_k, A_k1 = A[:, :-1], A[:, 1:]
         add((V[:, 1:] - V[:, :-1]) / d - 0.5 * (A_k + A_k1), 0.0, 0.0)
@@ -270,6 +384,13 @@ class LandingNlp:
         add(ca.vertcat(ca.dot(RN[:, 2], xd), ca.dot(RN[:, 2], yd), ca.dot(RN[:, 0], yd)), 0.0, 0.0)
         add(W[:, -1] - T * ca.vertcat(*dom), 0.0, 0.0)
 
+
+    def _limits(self, sy: _Symbols, add) -> None:
+        """Eqs. (13), (15) and (27): thrust, attitude, torque, rotor, rate and jerk bounds; the spheres."""
+        key, n = self.key, self.n
+        veh = key.vehicle
+        T, d, T2, pos, V, C = sy.T, sy.d, sy.T2, sy.pos, sy.V, sy.C
+        W, Pobs, Rs, A, tau = sy.W, sy.Pobs, sy.Rs, sy.A, sy.tau
         # (13) thrust bounds T_min/m <= c <= T_max/m, in normalised units.
         fmax = veh.thrust_max_n / veh.mass_kg
         fmin = veh.thrust_min_n / veh.mass_kg
@@ -335,66 +456,70 @@ class LandingNlp:
                     dd = pts - ca.repmat(c, 1, pts.shape[1])
                     add((ca.sum1(dd * dd) - r * r) / (r * r), 0.0, np.inf)
 
+
+    def _approach(self, sy: _Symbols, rows: _Rows):
+        """The touchdown approach's rows (planner.scenario.Approach); returns its align cost (0 without)."""
+        key, n = self.key, self.n
+        add = rows.add
+        align_cost = 0.0
+        T, d, pos, V, t0, Pm = sy.T, sy.d, sy.pos, sy.V, sy.t0, sy.Pm
+        zb = sy.zb
         # Optional touchdown envelope (planner.scenario.Approach): inside a cone above the deck centre,
         # sink rate towards it at most v_td + h / tau_c, with the deck's pose at each sample's own time.
-        if key.approach is not None:
-            v_td, tau_c = key.approach.speed_mps, key.approach.time_constant_s
-            slope, eps = key.approach.cone_slope, APPROACH_ROUNDING_M
-            # Rows for every sample after the start; which ones hold is a bound chosen per solve
-            # (:meth:`approach_bounds`): a replan from inside the approach keeps the landing's
-            # approach, not the last ``share`` of its own samples (that replan skimmed the deck).
-            r_c = key.approach.clearance_radius_m
-            self.has_clearance = r_c is not None
-            hs, sinks, clear, align = [], [], [], []
-            tau_w = key.approach.final_align_window_s
-            for k in range(1, n - 1):
-                dp_k, dv_k, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
+        if key.approach is None:
+            return 0.0
+        v_td, tau_c = key.approach.speed_mps, key.approach.time_constant_s
+        slope, eps = key.approach.cone_slope, APPROACH_ROUNDING_M
+        # Rows for every sample after the start; which ones hold is a bound chosen per solve
+        # (:meth:`approach_bounds`): a replan from inside the approach keeps the landing's
+        # approach, not the last ``share`` of its own samples (that replan skimmed the deck).
+        r_c = key.approach.clearance_radius_m
+        self.has_clearance = r_c is not None
+        hs, sinks, clear, align = [], [], [], []
+        tau_w = key.approach.final_align_window_s
+        for k in range(1, n - 1):
+            dp_k, dv_k, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
+            xk, yk = _euler_axes(de_k)
+            nk = ca.cross(xk, yk)
+            rel = pos[:, k] - ca.vertcat(*dp_k)
+            h = ca.dot(nk, rel)
+            lat = rel - h * nk
+            hs.append(h - slope * (ca.sqrt(ca.dot(lat, lat) + eps * eps) - eps))
+            # n . (V - T v_deck) is T times the normal speed; >= -T (v_td + h / tau_c)
+            sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
+            # sin^2 of the tilt from the deck normal: |zb x n|^2 (not 1 - (zb.n)^2: >= 0 off |q| = 1)
+            zn = ca.cross(zb[:, k], nk)
+            s2 = ca.dot(zn, zn)
+            if key.approach.final_align_cost_s > 0.0:   # weighted up to t_f
+                align.append(ca.fmax(0.0, 1.0 - T * (1.0 - k * d) / tau_w) * s2)
+            if r_c is not None:   # h >= r sin(tilt), its zero rounded over eps
+                clear.append((h - r_c * (ca.sqrt(s2 + eps * eps) - eps)) / r_c)
+        self._approach_rows = (rows.count, n - 2, 2 + (r_c is not None))   # first row, rows per kind, kinds
+        add(ca.vertcat(*hs), 0.0, np.inf, per_sample=True)
+        add(ca.vertcat(*sinks), 0.0, np.inf, per_sample=True)
+        if clear:
+            add(ca.vertcat(*clear), 0.0, np.inf, per_sample=True)
+        if align:
+            # a cost, not a bound: bounds on the tilt near t_f left 2-6 of 8 deck phases unsolved
+            # (bench/RESULTS.md). The weight falls linearly from 1 at t_f to 0 a window before it,
+            # in time (a replan late in the landing spans ~1 s); the sum is that weighted mean.
+            align_cost = key.approach.final_align_cost_s * ca.sum1(ca.vertcat(*align)) * (T * d) / (0.5 * tau_w)
+        if key.approach.final_tilt_rad is not None:
+            k0 = int(math.floor((n - 1) * (1.0 - key.approach.final_share)))
+            tilts = []
+            for k in range(k0, n - 1):
+                _, _, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
                 xk, yk = _euler_axes(de_k)
-                nk = ca.cross(xk, yk)
-                rel = pos[:, k] - ca.vertcat(*dp_k)
-                h = ca.dot(nk, rel)
-                lat = rel - h * nk
-                hs.append(h - slope * (ca.sqrt(ca.dot(lat, lat) + eps * eps) - eps))
-                # n . (V - T v_deck) is T times the normal speed; >= -T (v_td + h / tau_c)
-                sinks.append((ca.dot(nk, V[:, k] - T * ca.vertcat(*dv_k)) + T * (v_td + h / tau_c)) / (v_td + 1.0))
-                # sin^2 of the tilt from the deck normal: |zb x n|^2 (not 1 - (zb.n)^2: >= 0 off |q| = 1)
-                zn = ca.cross(zb[:, k], nk)
-                s2 = ca.dot(zn, zn)
-                if key.approach.final_align_cost_s > 0.0:   # weighted up to t_f
-                    align.append(ca.fmax(0.0, 1.0 - T * (1.0 - k * d) / tau_w) * s2)
-                if r_c is not None:   # h >= r sin(tilt), its zero rounded over eps
-                    clear.append((h - r_c * (ca.sqrt(s2 + eps * eps) - eps)) / r_c)
-            self._approach_rows = (sum(x.shape[0] for x in g), n - 2, 2 + (r_c is not None))   # first row, rows per kind, kinds
-            add(ca.vertcat(*hs), 0.0, np.inf, per_sample=True)
-            add(ca.vertcat(*sinks), 0.0, np.inf, per_sample=True)
-            if clear:
-                add(ca.vertcat(*clear), 0.0, np.inf, per_sample=True)
-            if align:
-                # a cost, not a bound: bounds on the tilt near t_f left 2-6 of 8 deck phases unsolved
-                # (bench/RESULTS.md). The weight falls linearly from 1 at t_f to 0 a window before it,
-                # in time (a replan late in the landing spans ~1 s); the sum is that weighted mean.
-                align_cost = key.approach.final_align_cost_s * ca.sum1(ca.vertcat(*align)) * (T * d) / (0.5 * tau_w)
-            if key.approach.final_tilt_rad is not None:
-                k0 = int(math.floor((n - 1) * (1.0 - key.approach.final_share)))
-                tilts = []
-                for k in range(k0, n - 1):
-                    _, _, _, de_k, _, _ = _sym_platform(Pm, key.motion_structure, t0 + T * (k * d))
-                    xk, yk = _euler_axes(de_k)
-                    tilts.append(ca.dot(zb[:, k], ca.cross(xk, yk)) - math.cos(key.approach.final_tilt_rad))
-                add(ca.vertcat(*tilts) * 100.0, 0.0, np.inf, per_sample=True)
+                tilts.append(ca.dot(zb[:, k], ca.cross(xk, yk)) - math.cos(key.approach.final_tilt_rad))
+            add(ca.vertcat(*tilts) * 100.0, 0.0, np.inf, per_sample=True)
+        return align_cost
 
-        self._g = ca.vertcat(*g)
-        self.lbg = np.concatenate(lbg)
-        self.ubg = np.concatenate(ubg)
-        self.n_w = w.shape[0]
-        self._g_fun = ca.Function("g", [w, P], [self._g])
-
-        lbx = np.full((NX, n), -np.inf)
-        ubx = np.full((NX, n), np.inf)
-        lbx[_IC, :] = 0.0
-        self.lbx = np.r_[T_BOUNDS_S[0], lbx.ravel(order="F")]
-        self.ubx = np.r_[T_BOUNDS_S[1], ubx.ravel(order="F")]
-
+    def _objective(self, sy: _Symbols, align_cost):
+        """t_f plus tiny regularisers that make the solution unique where t_f does not care."""
+        veh, n = self.key.vehicle, self.n
+        fmax = veh.thrust_max_n / veh.mass_kg
+        T, d, T2, C, W, w_yaw_spin = sy.T, sy.d, sy.T2, sy.C, sy.W, sy.w_yaw_spin
+        w_spin, w_rate, w_thrust, w_effort, dW = sy.w_spin, sy.w_rate, sy.w_thrust, sy.w_effort, sy.dW
         # Objective: t_f plus tiny regularisers that make the solution unique where t_f does not care.
         tref = float(np.max(np.asarray(veh.torque_max_nm)) / max(veh.inertia_kgm2))
         reg = w_rate * ca.sumsqr(dW / tref) * d
@@ -404,35 +529,7 @@ class LandingNlp:
         # the body yaw rate alone: the one direction t_f does not care about at all (roll and pitch
         # rates tilt the thrust, and a cost on them lengthens the plan: 0.75 % on paper-fig6)
         reg = reg + w_yaw_spin * ca.sumsqr(W[2, :] / T) / n
-        self._f = T + reg + align_cost
-        self._f_fun = ca.Function("f", [w, P], [self._f])
-        nlp = {"x": w, "p": P, "f": self._f, "g": self._g}
-        self._nlp_dict = nlp
-        base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
-                "ipopt.max_iter": model_max_iter(options, self.n_w),
-                **({"ipopt.max_cpu_time": options.max_wall_time_s * MODEL_GUARD_FACTOR}
-                   if options.model_s_per_iteration_variable is not None
-                   else {"ipopt.max_cpu_time": options.max_wall_time_s} if options.cpu_time_limit
-                   else {"ipopt.max_wall_time": options.max_wall_time_s}),
-                "ipopt.linear_solver": "mumps",
-                "ipopt.mu_strategy": options.mu_strategy}
-        base.update(options.ipopt)
-        warm = dict(base)
-        # mu_init 1e-4 with the adaptive rule took 12-31 iterations on a 5 cm / 50 ms replan where a
-        # monotone 1e-5 took 34-70 and a cold start 50-140 (paper-fig6/7, lab-deck).
-        warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
-                     "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                     "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "adaptive"})
-        # the polish (planner.staged): a warm solve with few iterations. With the regularisers off
-        # the problem is degenerate where t_f does not care (free spin, singular arcs) and IPOPT
-        # took 20-210 iterations (13 s on paper-fig6) to move t_f by at most 0.4 ms.
-        polish = {**warm, "ipopt.max_iter": min(options.max_iter, POLISH_MAX_ITER)}
-        self._solver_opts = {"cold": base, "warm": warm, "polish": polish}
-        self._solvers: dict[str, ca.Function] = {}
-        self.build_time_s = 0.0   # of the solvers (nlpsol) built so far; not the expressions
-        for kind in solvers:
-            self.solver(kind)
+        return T + reg + align_cost
 
     def solver(self, kind: str) -> ca.Function:
         """The IPOPT instance for ``kind`` ("cold", "warm", "polish"), built on first use. The first
