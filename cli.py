@@ -60,7 +60,7 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
-# ==== planner (issue 2) =======================================================================
+# ==== planner =================================================================================
 
 def _load_scenario_or_fail(path: Optional[Path]):
     from planner.scenario import ScenarioError, default_scenario_path, load_scenario
@@ -188,7 +188,7 @@ def sweep_cmd(
 
 # ==== end planner =============================================================================
 
-# ==== vehicle and controller (issue 3) ========================================================
+# ==== vehicle and controller ==================================================================
 @land_app.command("sim-vehicle", epilog="Exit codes: 0 stopped (Ctrl-C or --duration); 2 bad input.")
 def sim_vehicle_cmd(mavlink: str = typer.Option("udpout:127.0.0.1:14540", "--mavlink",
                                                 help="pymavlink connection string the vehicle speaks on "
@@ -240,7 +240,7 @@ def sim_vehicle_cmd(mavlink: str = typer.Option("udpout:127.0.0.1:14540", "--mav
     out.print(("stopped (Ctrl-C) " if stop.is_set() else "stopped ") + f"after {ep.state.t_s:.1f} s simulated")
 # ==== end vehicle and controller ==============================================================
 
-# ==== rig (issue 4) ===========================================================================
+# ==== rig =====================================================================================
 _RIG_FILE_HELP = "Rig file (TOML): geometry, limits, node ids, bus; default rigs/lab-rig.toml."
 
 
@@ -391,7 +391,7 @@ def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="He
         fail(f"rig stopped: {rep.stop_reason}", 1)
 # ==== end rig =================================================================================
 
-# ==== mocap (issue 5) =========================================================================
+# ==== mocap ===================================================================================
 
 def _mocap_version(text: str) -> tuple[int, int]:
     if text not in ("3.0", "4.0", "4.1"):
@@ -537,7 +537,7 @@ def mocap_estimate_cmd(
 
 # ==== end mocap ===============================================================================
 
-# ==== review (issue 6) ========================================================================
+# ==== review ==================================================================================
 
 
 
@@ -713,7 +713,7 @@ def campaign_cmd(
 
 # ==== end campaign ============================================================================
 
-# ==== fly (issue 7) ===========================================================================
+# ==== fly =====================================================================================
 
 def _live_view_or_fail(host: str, port: int):
     """The Foxglove live view of ``land fly --foxglove``, or one line and exit 2."""

@@ -1,4 +1,4 @@
-"""The planner on 50 generated scenarios against the planner before issue 15, in one run.
+"""The planner on 50 generated scenarios against the planner before the staged solve, in one run.
 
     .venv/bin/python -m bench.bench_planner_generated [--count 50] [--seed 2026] [--starts 8]
         [--old-wall-s 20] [--runs 5] [--no-write]

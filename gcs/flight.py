@@ -1,4 +1,4 @@
-"""The flight orchestrator: `land fly` from preflight to disarm, with the failsafes of DESIGN.md.
+"""The flight orchestrator: `land fly` from preflight to disarm, with its failsafes (docs/gcs.md).
 
 Threads and processes (the 100 Hz loop waits on none of them):
 

@@ -173,7 +173,7 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     with a seed, the paper's randomised guesses, ``starts`` of them, the best converged one kept.
     ``on_progress(text)`` is told what is happening (for a progress display).
     ``method``: "staged" (coarse N=25, then N, optionally a polish: :mod:`planner.staged`), "single" (one
-    solve at N from the guess, t_f in T_BOUNDS_S: the solve before issue 15), "auto" (staged
+    solve at N from the guess, t_f in T_BOUNDS_S: the solve before the staged one), "auto" (staged
     without a touchdown approach; single with one, the path ``land fly``'s plans were tuned on).
     ``polish``: the staged solve's last stage (regularisers off, at most POLISH_MAX_ITER iterations,
     kept only if it converged and ended no later). Off by default: with the main stages'

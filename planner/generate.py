@@ -27,7 +27,7 @@ Obstacle
 Segments
     N ~ integers 40..185 (both included).
 
-:func:`hand_case` is issue 15's hand-typed vehicle and deck, and :func:`infeasible_case` a deck
+:func:`hand_case` is a hand-typed vehicle and deck the planner once failed on, and :func:`infeasible_case` a deck
 always tilted beyond its vehicle's Euler limits (it must fail, early, with a reason).
 """
 
@@ -126,7 +126,7 @@ def hand_case() -> Scenario:
     deck = PlatformMotion((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), heave=(SineTerm(0.3, 0.8, 0.0),),
                           roll=(SineTerm(0.25, 0.8, 0.0),), pitch=(SineTerm(0.2, 0.8, 0.0),))
     return Scenario("issue15-hand-case", veh, StartState((-1.6, 0.0, 1.6)), deck, (), PlannerSettings(80),
-                    source="<issue 15 hand case>")
+                    source="<hand case>")
 
 
 def infeasible_case() -> Scenario:

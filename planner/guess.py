@@ -4,7 +4,7 @@ The default guess (:func:`polynomial_guess`) sweeps candidate final times T and,
 start state to the deck's state at T with a quintic per axis (position, velocity and a thrust
 direction along the deck normal at T), bent around obstacle spheres; the shortest T whose samples
 respect the thrust and tilt bounds is the guess. It costs microseconds per candidate and brings a
-near-feasible start (PLANNER-NOTES, "levers worth trying").
+near-feasible start.
 """
 
 from __future__ import annotations

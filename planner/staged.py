@@ -1,6 +1,6 @@
 """The staged solve of the landing NLP: what makes it converge on vehicles and decks it was not tuned on.
 
-Why IPOPT wandered (issue 15's hand case: 400 iterations, t_f 26.6 s): every input bound of the
+Why IPOPT wandered (planner.generate.hand_case: 400 iterations, t_f 26.6 s): every input bound of the
 normalised-time NLP scales with T^2 (thrust T^2 c_max, torques T^2 tau_max), so from an infeasible
 start the cheapest way to feasibility is a longer T. With T free up to 30 s the first iterations
 took T to 17-30 s, where C = T^2 c is in the thousands and the attitude free (nothing is near a
@@ -39,7 +39,7 @@ from planner.nlp import HALF_PI, NX, T_BOUNDS_S, LandingNlp, NlpSolution
 from planner.platform import platform_pose_series, platform_state
 from planner.scenario import Obstacle, PlatformMotion, StartState, Vehicle
 
-COARSE_N = 25                 # the first stage's samples (PLANNER-NOTES: coarse N=25, then N)
+COARSE_N = 25                 # the first stage's samples (coarse N=25, then N)
 T_BRACKET = (0.25, 2.5)       # t_f bounds as multiples of the guess's T
 T_BRACKET_MIN_S = 1.0         # ... the upper one at least this (a fast guess is no cap on a slow optimum)
 UPPER_ACTIVE = 0.995          # an answer above this share of its upper t_f bound is re-solved wider

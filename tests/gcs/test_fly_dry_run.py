@@ -19,9 +19,8 @@ import timebase
 QUICK_FIRST_PLAN = FlightSettings(max_flight_s=60.0, requests=RequestPolicy(first_plan_lead_s=3.0))
 
 
-# paper-fig6 was an expected failure until the planner kept the rotors clear of the deck
-# (2026-12-18, issue 7 note): 10 of 15 dry-run landings within the aims before, its plans swinging
-# 20-30 deg into the deck's attitude a few millimetres above it.
+# paper-fig6 lands within the aims since the plans keep the rotors clear of the deck
+# (planner.flyable.FlightEnvelope.deck_clearance).
 @pytest.mark.parametrize("name", ["lab-deck", "paper-fig6"])
 def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     from flightlog.live import LiveView
@@ -163,7 +162,7 @@ def _assert_landed_within_the_aims(name, report, truth) -> dict:
     assert -0.15 <= c["relative_normal_speed_mps"] < 0.0, c
     # The controller issue's other two aims, 3 cm from the centre and 3 deg from the deck's
     # attitude. Asserted since the press waits for the plan's attitude and the plans keep the
-    # rotors clear of the deck (2026-12-18, issue 7 note): lab-deck 14 of 14 dry-run landings
+    # rotors clear of the deck: lab-deck 14 of 14 dry-run landings
     # within them, paper-fig6 8 of 9 (the 12 read by hand since the clearance: 0.04-0.55 cm,
     # 0.2-1.1 deg; the miss touched within these two but at +0.023 m/s, outside the speed aim above).
     # Before, misses of 6-20 deg were reported here as expected failures.

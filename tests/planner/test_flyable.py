@@ -61,8 +61,8 @@ def test_flyable_plan_keeps_the_approach_and_the_rotors(lab, lab_plans):
     ap = flyable(lab).planner.approach
     cone, sink = _approach_margins(fly.trajectory, lab.platform, ap)
     assert cone.min() >= -1e-4 and sink.min() >= -1e-4
-    # the paper's plan brakes onto the deck at the last instant: it breaks the sink bound. (Before
-    # issue 15 this plan did not solve here, 400 iterations at t_f 1.62 s, and that point also cut
+    # the paper's plan brakes onto the deck at the last instant: it breaks the sink bound. (Before the
+    # staged solve this plan did not solve here, 400 iterations at t_f 1.62 s, and that point also cut
     # through the cone; the solved plan, t_f 0.739 s, grazes the cone's tip, margin +0.5 mm.)
     assert plain.solved, plain.status
     _, sink0 = _approach_margins(plain.trajectory, lab.platform, ap)

@@ -1,5 +1,6 @@
-"""The planner on scenarios it was not tuned on (planner.generate), issue 15's hand case, and a
-deck no vehicle can land on: solved and checker-clean, at the optimum, or refused with a reason."""
+"""The planner on scenarios it was not tuned on (planner.generate), the hand-typed case
+(planner.generate.hand_case) and a deck no vehicle can land on: solved and checker-clean, at the
+optimum, or refused with a reason."""
 
 import json
 import math
@@ -74,7 +75,7 @@ def test_the_issue_hand_case_solves(hand):
     assert hand.solved, hand.status
     assert hand.check.max_violation <= CHECK_TOLERANCE
     assert hand.check.terminal_attitude_error_rad < 1e-5
-    # the paper's forward-Euler transcription from a coarse start found 0.711 s (issue 15); this
+    # the paper's forward-Euler transcription from a coarse start found 0.711 s; this
     # transcription integrates the piecewise-linear acceleration exactly
     assert 0.70 < hand.t_f_s < 0.74
     assert not hand.polished and hand.polish_delta_t_f_s == 0.0     # the polish is asked for (plan(polish=True))
