@@ -24,7 +24,7 @@ from planner.flyable import flyable
 from planner.scenario import load_scenario
 from sim.autopilot import scenario_autopilot_params
 from sim.vehicle import vehicle_params_from_scenario
-from sim.vehicle_closed_loop import fly_trajectory
+from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 DELAYS_TICKS = (0, 1, 2, 3, 4)
@@ -51,9 +51,10 @@ def run(name: str, phases: int, n: int) -> list[dict]:
         for d in DELAYS_TICKS:
             errs, touch = [], []
             for s, traj in cases:
-                res = fly_trajectory(traj, s, truth, make_controller(s.vehicle), autopilot=ap, t_hover_s=2.0,
-                                     setpoint_mode="rates", measurement_delay_ticks=d,
-                                     predict_s=0.01 * d if predicted else 0.0, press_depth_m=0.01)
+                res = fly_trajectory(traj, s, truth, make_controller(s.vehicle), autopilot=ap,
+                                     timing=LoopTiming(t_hover_s=2.0), measurement=Measurement(delay_ticks=d),
+                                     tracking=Tracking(setpoint_mode="rates",
+                                                       predict_s=0.01 * d if predicted else 0.0, press_depth_m=0.01))
                 errs.append(res.max_position_error_m)
                 if res.contact is not None and res.contact.surface == "deck":
                     c = res.contact

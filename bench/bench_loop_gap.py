@@ -49,9 +49,11 @@ def sweep(scenario: str, gap_s: float, fixed_step: bool) -> dict:
     try:
         for before_s in [None] + [round(x, 1) for x in np.arange(0.5, 2.81, 0.1)]:
             gaps = () if before_s is None else ((traj.t_f_s - before_s, gap_s),)
-            res = V.fly_trajectory(traj, sc, truth, make_controller(sc0.vehicle), autopilot=ap, t_hover_s=2.0,
-                                   setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03,
-                                   press_depth_m=0.01, rate_lead_s=0.05, loop_gaps_s=gaps)
+            res = V.fly_trajectory(traj, sc, truth, make_controller(sc0.vehicle), autopilot=ap,
+                                   timing=V.LoopTiming(t_hover_s=2.0, loop_gaps_s=gaps),
+                                   measurement=V.Measurement(delay_ticks=3),
+                                   tracking=V.Tracking(setpoint_mode="rates", predict_s=0.03, press_depth_m=0.01,
+                                                       rate_lead_s=0.05))
             c = res.contact
             rows.append((before_s, None if c is None or c.surface != "deck" else
                          (c.t_s - traj.t_f_s, c.position_error_plane_m, math.degrees(c.attitude_error_rad),

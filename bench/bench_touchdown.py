@@ -56,7 +56,7 @@ def fly(sc0, plans, variant: str) -> list:
     from controller.tracking import make_controller
     from sim.autopilot import scenario_autopilot_params
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
     truth = vehicle_params_from_scenario(sc0.vehicle)
     ap = scenario_autopilot_params(truth, sc0.vehicle.euler_limit_rad)
     depth, align, tilt_align_s = VARIANTS[variant]
@@ -65,9 +65,11 @@ def fly(sc0, plans, variant: str) -> list:
         if traj is None:
             rows.append("unsolved")
             continue
-        res = fly_trajectory(traj, s, truth, make_controller(sc0.vehicle), autopilot=ap, t_hover_s=2.0,
-                             setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
-                             press_depth_m=depth, press_align_deg=align, tilt_align_s=tilt_align_s)
+        res = fly_trajectory(traj, s, truth, make_controller(sc0.vehicle), autopilot=ap,
+                             timing=LoopTiming(t_hover_s=2.0), measurement=Measurement(delay_ticks=3),
+                             tracking=Tracking(setpoint_mode="rates", predict_s=0.03, rate_lead_s=0.05,
+                                               press_depth_m=depth, press_align_deg=align,
+                                               tilt_align_s=tilt_align_s))
         c = res.contact
         rows.append(None if c is None or c.surface != "deck" else
                     (c.t_s - traj.t_f_s, 100 * c.position_error_plane_m, math.degrees(c.attitude_error_rad),

@@ -20,7 +20,7 @@ from controller.tracking import Reference, VehicleMeasurement, make_controller, 
 from planner.scenario import load_scenario, scenarios_dir
 from sim.autopilot import AttitudeCommand, AutopilotState, autopilot_params_for, autopilot_step
 from sim.vehicle import hover_state, step as vehicle_step, vehicle_params_from_scenario
-from sim.vehicle_closed_loop import fastest_polynomial_plan, fly_trajectory, landing_row, rotor_demand, rows_markdown
+from sim.vehicle_closed_loop import LoopTiming, fastest_polynomial_plan, fly_trajectory, landing_row, rotor_demand, rows_markdown
 
 SCENARIOS = ("paper-fig6", "paper-fig7", "paper-experiment", "lab-deck")
 
@@ -60,7 +60,7 @@ def bench_rates(runs=5):
 
     def closed_loop():
         t0 = time.perf_counter()
-        r = fly_trajectory(traj, sc, P, ctrl, t_hover_s=1.0, t_extra_s=0.5)
+        r = fly_trajectory(traj, sc, P, ctrl, timing=LoopTiming(t_hover_s=1.0, t_extra_s=0.5))
         return (r.final_state.t_s + 1.0) / (time.perf_counter() - t0)
 
     def controller_us(tilt_feedback=1.0):

@@ -101,7 +101,7 @@ def run_case(case: CaseSpec) -> CaseResult:
     from planner.flyable import flyable
     from planner.staged import infeasibility_reason
     from sim.vehicle import Wind, vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory, lab_tuned_autopilot
+    from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory, lab_tuned_autopilot
 
     i = case.inputs
     settings = FlightSettings(segments=i.planner_segments)
@@ -133,14 +133,17 @@ def run_case(case: CaseSpec) -> CaseResult:
                 seed=i.flight_seed % 2 ** 32)
     t0 = time.perf_counter()
     r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=settings.use_mrac), wind,
-                       autopilot=lab_tuned_autopilot(truth, sc.vehicle), rate_hz=settings.loop.rate_hz,
-                       deck_half_size_m=settings.touchdown.deck_half_size_m, t_hover_s=HOVER_S,
-                       press_depth_m=settings.descent.press_depth_m, press_align_deg=settings.descent.press_align_deg,
-                       tilt_align_s=settings.descent.tilt_align_s, rate_lead_s=settings.descent.rate_lead_s,
-                       setpoint_mode="rates" if settings.rate_mode else "attitude+rates",
-                       measurement_delay_ticks=int(round(i.mocap_delay_s * settings.loop.rate_hz)),
-                       position_noise_m=i.mocap_position_noise_m, velocity_noise_mps=i.mocap_velocity_noise_mps,
-                       seed=i.flight_seed)
+                       autopilot=lab_tuned_autopilot(truth, sc.vehicle),
+                       deck_half_size_m=settings.touchdown.deck_half_size_m,
+                       timing=LoopTiming(rate_hz=settings.loop.rate_hz, t_hover_s=HOVER_S),
+                       measurement=Measurement(delay_ticks=int(round(i.mocap_delay_s * settings.loop.rate_hz)),
+                                               position_noise_m=i.mocap_position_noise_m,
+                                               velocity_noise_mps=i.mocap_velocity_noise_mps, seed=i.flight_seed),
+                       tracking=Tracking(press_depth_m=settings.descent.press_depth_m,
+                                         press_align_deg=settings.descent.press_align_deg,
+                                         tilt_align_s=settings.descent.tilt_align_s,
+                                         rate_lead_s=settings.descent.rate_lead_s,
+                                         setpoint_mode="rates" if settings.rate_mode else "attitude+rates"))
     fly_s = time.perf_counter() - t0
     c = r.contact
     pos = c.position_error_plane_m if c else None

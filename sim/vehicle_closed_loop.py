@@ -115,45 +115,84 @@ def _deck_reference(scenario, t_s: float) -> Reference:
                                     euler_to_matrix(st.euler_rad), st.body_rate_radps, float(st.euler_rad[2]))
 
 
+@dataclass(frozen=True)
+class LoopTiming:
+    """The closed loop's clock: the controller's rate, the physics' substeps, how long before and after."""
+
+    rate_hz: float = 100.0
+    physics_hz: float = 500.0
+    t_hover_s: float = 0.0          # the plan's first sample held this long first (the MRAC adapts)
+    t_extra_s: float = 1.0          # flown this long past t_f without a touchdown
+    # (start, duration) pairs (s, plan clock) in which the controller does not run and the
+    # autopilot keeps the last setpoint (a stall of the ground station's loop)
+    loop_gaps_s: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the controller sees of the true state: this many ticks old, with Gaussian noise (mocap)."""
+
+    delay_ticks: int = 0
+    position_noise_m: float = 0.0
+    velocity_noise_mps: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """How the plan is tracked into the deck (the flight's FlightSettings.descent)."""
+
+    setpoint_mode: str = "attitude+rates"   # what the autopilot does with SET_ATTITUDE_TARGET (below)
+    lookahead_s: float = 0.0        # the plan's feed-forward taken this much later
+    predict_s: float = 0.0
+    rate_lead_s: float = 0.0        # ... and its body rates (TrajectorySampler.reference)
+    press_depth_m: float = 0.03     # controller.tracking.press_into_deck over the plan's last 0.4 s
+    press_align_deg: tuple[float, float] | None = None   # ... only as the attitude meets the deck's (None: always)
+    tilt_align_s: float = 0.0       # controller.tracking.touchdown_tilt_feedback (0: never)
+
+
 def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller: ControllerState,
-                   wind: Wind = Wind(), autopilot: AutopilotParams | None = None, rate_hz: float = 100.0,
-                   physics_hz: float = 500.0, t_extra_s: float = 1.0, deck_half_size_m: float = 0.4,
-                   ground_z_m: float | None = None, t_hover_s: float = 0.0,
-                   lookahead_s: float = 0.0, press_depth_m: float = 0.03, measurement_delay_ticks: int = 0,
-                   position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
-                   setpoint_mode: str = "attitude+rates", predict_s: float = 0.0,
-                   rate_lead_s: float = 0.0, loop_gaps_s: tuple[tuple[float, float], ...] = (),
-                   press_align_deg: tuple[float, float] | None = None, tilt_align_s: float = 0.0) -> FlightResult:
+                   wind: Wind = Wind(), autopilot: AutopilotParams | None = None, *,
+                   timing: LoopTiming = LoopTiming(), measurement: Measurement = Measurement(),
+                   tracking: Tracking = Tracking(), deck_half_size_m: float = 0.4,
+                   ground_z_m: float | None = None) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
-    The vehicle first holds the plan's first sample for ``t_hover_s`` (as while the planner
+    The vehicle first holds the plan's first sample for ``timing.t_hover_s`` (as while the planner
     solves: the MRAC adapts to the true vehicle and wind there), then the plan's clock starts.
     The deck follows ``scenario.platform`` on the plan's clock. There is no ground unless
     ``ground_z_m`` is given (the paper's decks heave through z = 0). RMS and maximum position
     errors are over the plan's span [0, t_f]. Over the plan's last 0.4 s the reference is aimed
-    ``press_depth_m`` into the deck at 0.05 m/s (controller.tracking.press_into_deck) so that contact comes
-    near t_f instead of grazing late; with ``press_align_deg`` = (full, none) only as the plan's
+    ``tracking.press_depth_m`` into the deck at 0.05 m/s (controller.tracking.press_into_deck) so that contact comes
+    near t_f instead of grazing late; with ``tracking.press_align_deg`` = (full, none) only as the plan's
     attitude meets the deck's (the flight's default is (2, 10); None here: regardless).
 
-    ``lookahead_s`` and ``rate_lead_s``: the plan's feed-forward and its body rates taken that much
+    ``tracking.lookahead_s`` and ``rate_lead_s``: the plan's feed-forward and its body rates taken that much
     later (TrajectorySampler.reference).
 
-    The controller sees the true state ``measurement_delay_ticks`` controller ticks old, with
+    The controller sees the true state ``measurement.delay_ticks`` controller ticks old, with
     Gaussian noise of ``position_noise_m`` and ``velocity_noise_mps`` (mocap latency and jitter).
 
-    ``loop_gaps_s``: (start, duration) pairs (s, plan clock) in which the controller does not run
+    ``timing.loop_gaps_s``: (start, duration) pairs (s, plan clock) in which the controller does not run
     and the autopilot keeps the last setpoint (a stall of the ground station's loop); the next
     step is told the time since the previous one, as the flight does.
 
-    ``tilt_align_s``: the feedback across the thrust axis faded out towards t_f and back in after
+    ``tracking.tilt_align_s``: the feedback across the thrust axis faded out towards t_f and back in after
     it over this long (controller.tracking.touchdown_tilt_feedback; 0: never; the flight's
     FlightSettings.descent.tilt_align_s).
 
-    ``setpoint_mode`` is what the autopilot does with SET_ATTITUDE_TARGET: "attitude+rates" (the
+    ``tracking.setpoint_mode`` is what the autopilot does with SET_ATTITUDE_TARGET: "attitude+rates" (the
     issue's model: attitude with body-rate feed-forward), "attitude" (what PX4 really does when an
     attitude is given: roll/pitch rates dropped, yaw rate fed forward) or "rates" (attitude ignored:
     PX4's rate mode with the controller's ``body_rate_cmd_radps``, the attitude loop closed at 100 Hz).
     """
+    rate_hz, physics_hz, t_hover_s, t_extra_s, loop_gaps_s = (timing.rate_hz, timing.physics_hz, timing.t_hover_s,
+                                                              timing.t_extra_s, timing.loop_gaps_s)
+    measurement_delay_ticks, position_noise_m, velocity_noise_mps, seed = (
+        measurement.delay_ticks, measurement.position_noise_m, measurement.velocity_noise_mps, measurement.seed)
+    setpoint_mode, lookahead_s, predict_s, rate_lead_s = (tracking.setpoint_mode, tracking.lookahead_s,
+                                                         tracking.predict_s, tracking.rate_lead_s)
+    press_depth_m, press_align_deg, tilt_align_s = tracking.press_depth_m, tracking.press_align_deg, tracking.tilt_align_s
     if setpoint_mode not in ("attitude+rates", "attitude", "rates"):
         raise ValueError(f"setpoint_mode {setpoint_mode!r}: expected attitude+rates, attitude or rates")
     # the autopilot's tilt limit (MPC_TILTMAX_AIR) set to what the controller may command
@@ -286,11 +325,12 @@ def landing_row(scenario, traj, plan_label: str, *, use_mrac: bool, mass_scale: 
     from controller.tracking import make_controller
     from sim.vehicle import vehicle_params_from_scenario
     truth = vehicle_params_from_scenario(scenario.vehicle, mass_scale=mass_scale)
-    r = fly_trajectory(traj, scenario, truth, make_controller(scenario.vehicle, use_mrac=use_mrac),
-                       Wind(tuple(wind_mps)), autopilot=lab_tuned_autopilot(truth, scenario.vehicle) if tuned else None,
-                       t_hover_s=t_hover_s, measurement_delay_ticks=mocap_delay_ticks,
-                       position_noise_m=mocap_noise[0], velocity_noise_mps=mocap_noise[1],
-                       setpoint_mode=setpoint_mode, press_depth_m=press_depth_m)
+    r = fly_trajectory(traj, scenario, truth, make_controller(scenario.vehicle, use_mrac=use_mrac), Wind(tuple(wind_mps)),
+                       autopilot=lab_tuned_autopilot(truth, scenario.vehicle) if tuned else None,
+                       timing=LoopTiming(t_hover_s=t_hover_s),
+                       measurement=Measurement(delay_ticks=mocap_delay_ticks, position_noise_m=mocap_noise[0],
+                                               velocity_noise_mps=mocap_noise[1]),
+                       tracking=Tracking(setpoint_mode=setpoint_mode, press_depth_m=press_depth_m))
     c = r.contact
     err = "nominal" if mass_scale == 1.0 and not any(wind_mps) else \
         f"mass x{mass_scale:g}, wind {np.linalg.norm(wind_mps):g} m/s"

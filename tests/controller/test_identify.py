@@ -92,12 +92,12 @@ def test_the_software_vehicle_heavier_than_its_scenario_is_weighed_within_3_perc
     the fit finds the true mass; given the true mass, the true maximum thrust."""
     from planner.scenario import load_scenario, scenarios_dir
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fastest_polynomial_plan, fly_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, fastest_polynomial_plan, fly_trajectory
     from controller.tracking import make_controller
     sc = load_scenario(scenarios_dir() / "lab-deck.toml")
     truth = vehicle_params_from_scenario(sc.vehicle, mass_scale=1.2)
     traj = fastest_polynomial_plan(sc)
-    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=True), t_hover_s=1.0)
+    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=True), timing=LoopTiming(t_hover_s=1.0))
     # airborne and off the deck: up to 0.2 s before the contact
     t_end = r.contact.t_s - 0.2 if r.contact is not None else r.t_s[-1]
     air = r.t_s < t_end

@@ -289,16 +289,17 @@ def test_prediction_makes_tracking_insensitive_to_latency():
     from planner.api import plan
     from planner.flyable import flyable
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
     sc = load_scenario(scenarios_dir() / "lab-deck.toml")
     r = plan(flyable(sc), 100)
     assert r.solved
     truth = vehicle_params_from_scenario(sc.vehicle)
 
     def fly(delay_ticks, predict_s):
-        return fly_trajectory(r.trajectory, sc, truth, make_controller(sc.vehicle), t_hover_s=2.0,
-                              setpoint_mode="rates", measurement_delay_ticks=delay_ticks, predict_s=predict_s,
-                              press_depth_m=0.01, t_extra_s=0.0).max_position_error_m
+        return fly_trajectory(r.trajectory, sc, truth, make_controller(sc.vehicle),
+                              timing=LoopTiming(t_hover_s=2.0, t_extra_s=0.0),
+                              measurement=Measurement(delay_ticks=delay_ticks),
+                              tracking=Tracking(setpoint_mode="rates", predict_s=predict_s, press_depth_m=0.01)).max_position_error_m
     e0, e_late, e_pred = fly(0, 0.0), fly(3, 0.0), fly(3, 0.03)
     assert e_late > 1.5 * e0 and e_pred < 0.5 * e_late     # (4.6 cm, 9.4 cm, 3.9 cm on the dev machine)
     assert e_pred < 1.1 * e0 and e_pred < 0.05
@@ -348,7 +349,7 @@ def test_rate_lead_brings_the_touchdown_attitude_to_the_deck():
     from planner.api import plan
     from planner.flyable import flyable
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
     sc = flyable(load_scenario(scenarios_dir() / "lab-deck.toml"))
     truth = vehicle_params_from_scenario(sc.vehicle)
     att = {0.0: [], 0.05: []}
@@ -357,9 +358,10 @@ def test_rate_lead_brings_the_touchdown_attitude_to_the_deck():
         r = plan(s, 100, options=flight_solver_options(modelled=True))   # as the flight plans
         assert r.solved
         for lead in att:
-            res = fly_trajectory(r.trajectory, s, truth, make_controller(s.vehicle), t_hover_s=2.0,
-                                 setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03,
-                                 press_depth_m=0.01, rate_lead_s=lead)
+            res = fly_trajectory(r.trajectory, s, truth, make_controller(s.vehicle),
+                                 timing=LoopTiming(t_hover_s=2.0), measurement=Measurement(delay_ticks=3),
+                                 tracking=Tracking(setpoint_mode="rates", predict_s=0.03, press_depth_m=0.01,
+                                                   rate_lead_s=lead))
             assert res.landed_on_deck
             att[lead].append(math.degrees(res.contact.attitude_error_rad))
     assert max(att[0.05]) < 5.0 and np.median(att[0.05]) < 3.0, att
@@ -438,7 +440,7 @@ def test_loop_gaps_near_the_deck_do_not_cost_the_touchdown():
     from planner.api import plan
     from planner.flyable import flyable
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
     sc0 = load_scenario(scenarios_dir() / "lab-deck.toml")
     sc = flyable(sc0)
     r = plan(sc, 100)
@@ -450,9 +452,11 @@ def test_loop_gaps_near_the_deck_do_not_cost_the_touchdown():
         # the press as it was when this was measured (always, not gated on the attitude: the
         # flight's default since, test_a_press_gated_on_the_attitude_brings_contact_to_t_f). Gated,
         # the stall 0.8 s before t_f touches at 3.3 deg (2.7 here), the other six within the aims too.
-        res = fly_trajectory(traj, sc, truth, make_controller(sc0.vehicle), t_hover_s=2.0, setpoint_mode="rates",
-                             measurement_delay_ticks=3, predict_s=0.03, press_depth_m=0.01, rate_lead_s=0.05,
-                             loop_gaps_s=gaps, press_align_deg=None)
+        res = fly_trajectory(traj, sc, truth, make_controller(sc0.vehicle),
+                             timing=LoopTiming(t_hover_s=2.0, loop_gaps_s=gaps),
+                             measurement=Measurement(delay_ticks=3),
+                             tracking=Tracking(setpoint_mode="rates", predict_s=0.03, press_depth_m=0.01,
+                                               rate_lead_s=0.05, press_align_deg=None))
         c = res.contact
         assert res.landed_on_deck, (before_s, c)
         if gaps:   # the stall held the last setpoint: no new thrust in it
@@ -494,7 +498,7 @@ def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
     from planner.api import plan
     from planner.flyable import FlightEnvelope, flyable
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
     sc0 = load_scenario(scenarios_dir() / "lab-deck.toml")
     truth = vehicle_params_from_scenario(sc0.vehicle)
     att = []
@@ -503,9 +507,10 @@ def test_a_press_gated_on_the_attitude_brings_contact_to_t_f():
         s = replace(f, platform=f.platform.shifted(shift_s))
         r = plan(s, 100, options=flight_solver_options(modelled=True))   # as the flight plans
         assert r.solved
-        res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle), t_hover_s=2.0,
-                             setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
-                             press_depth_m=0.01, press_align_deg=(2.0, 10.0))
+        res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle), timing=LoopTiming(t_hover_s=2.0),
+                             measurement=Measurement(delay_ticks=3),
+                             tracking=Tracking(setpoint_mode="rates", predict_s=0.03, rate_lead_s=0.05,
+                                               press_depth_m=0.01, press_align_deg=(2.0, 10.0)))
         c = res.contact
         assert res.landed_on_deck, (shift_s, c)
         dt_s, deg = c.t_s - r.trajectory.t_f_s, math.degrees(c.attitude_error_rad)
@@ -529,7 +534,7 @@ def test_fading_the_tilting_feedback_out_at_t_f_brings_the_touchdown_attitude_to
     from planner.api import plan
     from planner.flyable import FlightEnvelope, flyable
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
     sc0 = load_scenario(scenarios_dir() / "lab-deck.toml")
     truth = vehicle_params_from_scenario(sc0.vehicle)
     f = flyable(sc0, FlightEnvelope())
@@ -539,9 +544,11 @@ def test_fading_the_tilting_feedback_out_at_t_f_brings_the_touchdown_attitude_to
         assert r.solved
         deg = {}
         for align_s in (0.0, 0.2):
-            res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle), t_hover_s=2.0,
-                                 setpoint_mode="rates", measurement_delay_ticks=3, predict_s=0.03, rate_lead_s=0.05,
-                                 press_depth_m=0.01, press_align_deg=(2.0, 10.0), tilt_align_s=align_s)
+            res = fly_trajectory(r.trajectory, s, truth, make_controller(sc0.vehicle),
+                                 timing=LoopTiming(t_hover_s=2.0), measurement=Measurement(delay_ticks=3),
+                                 tracking=Tracking(setpoint_mode="rates", predict_s=0.03, rate_lead_s=0.05,
+                                                   press_depth_m=0.01, press_align_deg=(2.0, 10.0),
+                                                   tilt_align_s=align_s))
             c = res.contact
             assert res.landed_on_deck, (shift_s, align_s, c)
             assert abs(c.t_s - r.trajectory.t_f_s) < 0.06 and c.position_error_plane_m < 0.01, (shift_s, align_s, c)

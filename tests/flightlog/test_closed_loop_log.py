@@ -25,12 +25,13 @@ from planner.scenario import load_scenario, scenarios_dir
 def test_closed_loop_flight_log_reviews_to_the_simulations_numbers(tmp_path):
     from controller.tracking import make_controller
     from sim.vehicle import vehicle_params_from_scenario
-    from sim.vehicle_closed_loop import fly_trajectory, polynomial_landing_trajectory
+    from sim.vehicle_closed_loop import LoopTiming, fly_trajectory, polynomial_landing_trajectory
 
     path = scenarios_dir() / "lab-deck.toml"
     sc = load_scenario(path)
     traj = polynomial_landing_trajectory(sc, 3.0)
-    r = fly_trajectory(traj, sc, vehicle_params_from_scenario(sc.vehicle), make_controller(sc.vehicle), t_hover_s=0.5)
+    r = fly_trajectory(traj, sc, vehicle_params_from_scenario(sc.vehicle), make_controller(sc.vehicle),
+                       timing=LoopTiming(t_hover_s=0.5))
     assert r.landed_on_deck
 
     t0_ns = 50_000_000_000

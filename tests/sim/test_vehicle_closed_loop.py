@@ -10,7 +10,7 @@ import pytest
 from controller.tracking import make_controller
 from planner.scenario import load_scenario, scenarios_dir
 from sim.vehicle import Wind, vehicle_params_from_scenario
-from sim.vehicle_closed_loop import fly_trajectory, polynomial_landing_trajectory, trajectory_from_flat_outputs
+from sim.vehicle_closed_loop import LoopTiming, fly_trajectory, polynomial_landing_trajectory, trajectory_from_flat_outputs
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,7 @@ def test_flatness_map_of_a_circle():
 def test_nominal_vehicle_lands_on_lab_deck_within_the_aims(lab):
     sc, traj = lab
     truth = vehicle_params_from_scenario(sc.vehicle)
-    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle), t_hover_s=1.0)
+    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle), timing=LoopTiming(t_hover_s=1.0))
     c = r.contact
     assert r.landed_on_deck
     assert c.position_error_plane_m < 0.03
@@ -64,8 +64,10 @@ def test_mrac_beats_lqr_alone_on_a_heavier_vehicle_in_wind(lab):
     sc, traj = lab
     truth = vehicle_params_from_scenario(sc.vehicle, mass_scale=1.2)
     wind = Wind(steady_mps=(2.0, 0.0, 0.0))
-    lqr = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=False), wind, t_hover_s=2.0)
-    mrac = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=True), wind, t_hover_s=2.0)
+    lqr = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=False), wind,
+                         timing=LoopTiming(t_hover_s=2.0))
+    mrac = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=True), wind,
+                          timing=LoopTiming(t_hover_s=2.0))
     assert lqr.landed_on_deck and mrac.landed_on_deck
     assert mrac.rms_position_error_m < 0.4 * lqr.rms_position_error_m
     assert mrac.contact.position_error_plane_m < 0.4 * lqr.contact.position_error_plane_m
@@ -100,8 +102,8 @@ def test_flies_the_planners_paper_experiment_plan():
     traj = res.trajectory
     assert rotor_demand(traj, vehicle_params_from_scenario(sc.vehicle))["infeasible_share"] < 0.05
     truth = vehicle_params_from_scenario(sc.vehicle)
-    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle), autopilot=lab_tuned_autopilot(truth, sc.vehicle),
-                       t_hover_s=2.0)
+    r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle),
+                       autopilot=lab_tuned_autopilot(truth, sc.vehicle), timing=LoopTiming(t_hover_s=2.0))
     c = r.contact
     assert r.landed_on_deck
     # the aims: within 3 cm, below 0.15 m/s, within 3 deg of the deck
@@ -110,6 +112,7 @@ def test_flies_the_planners_paper_experiment_plan():
     heavy = vehicle_params_from_scenario(sc.vehicle, mass_scale=1.2)
     wind = Wind(steady_mps=(2.0, 0.0, 0.0))
     runs = {m: fly_trajectory(traj, sc, heavy, make_controller(sc.vehicle, use_mrac=m), wind,
-                              autopilot=lab_tuned_autopilot(heavy, sc.vehicle), t_hover_s=2.0) for m in (False, True)}
+                              autopilot=lab_tuned_autopilot(heavy, sc.vehicle), timing=LoopTiming(t_hover_s=2.0))
+            for m in (False, True)}
     assert runs[True].rms_position_error_m < 0.5 * runs[False].rms_position_error_m
     assert runs[True].contact.position_error_plane_m < 0.5 * runs[False].contact.position_error_plane_m
