@@ -107,16 +107,44 @@ def _deck_pose(motion: PlatformMotion, t_s: float):
     return st.position_m, euler_to_quat(st.euler_rad), st.velocity_mps, st.acceleration_mps2
 
 
-def write_synthetic_flight(log_dir: str | Path, *, seed: int = 0, name: str = "synthetic-flight",
-                           t_f_s: float = 3.0, tracking_amplitude_m: float = 0.04, tracking_omega_radps: float = 5.0,
-                           dv_touch_mps=(0.05, -0.02, -0.30), motion: PlatformMotion = LAB_DECK,
-                           start_m=(-0.8, 0.0, 1.5), mocap_hz: float = 120.0, late_at=(40, 120, 250),
-                           skipped_at=(180,), replans_at_s=(1.0, 2.0), replan_solve_s=(0.15, 0.21),
-                           vehicle_gap_s=(1.5, 1.7), deck_invalid_s=(2.2, 2.3), post_touch_s: float = 0.5,
-                           pre_roll_s: float = 0.2, touchdown_fields: bool = False,
+@dataclass(frozen=True)
+class SyntheticFlight:
+    """What a synthetic landing does (write_synthetic_flight): the plan, the tracking error, the
+    touchdown, mocap's rate and its faults (late and skipped ticks, a vehicle gap, an invalid deck),
+    the replans."""
+
+    seed: int = 0
+    name: str = "synthetic-flight"
+    t_f_s: float = 3.0
+    tracking_amplitude_m: float = 0.04      # a circle of this radius around the plan ...
+    tracking_omega_radps: float = 5.0       # ... at this rate
+    dv_touch_mps: tuple = (0.05, -0.02, -0.30)   # the touchdown velocity relative to the deck's
+    motion: PlatformMotion = LAB_DECK
+    start_m: tuple = (-0.8, 0.0, 1.5)
+    mocap_hz: float = 120.0
+    late_at: tuple = (40, 120, 250)         # loop ticks that came late ...
+    skipped_at: tuple = (180,)              # ... and skipped
+    replans_at_s: tuple = (1.0, 2.0)
+    replan_solve_s: tuple = (0.15, 0.21)
+    vehicle_gap_s: tuple = (1.5, 1.7)       # no vehicle pose over this span
+    deck_invalid_s: tuple = (2.2, 2.3)      # the deck's tracking invalid over this span
+    post_touch_s: float = 0.5
+    pre_roll_s: float = 0.2
+    touchdown_fields: bool = False
+
+
+def write_synthetic_flight(log_dir: str | Path, spec: SyntheticFlight = SyntheticFlight(), *,
                            settings: RecorderSettings | None = None, files: dict | None = None,
                            close: bool = True):
     """Write a synthetic landing through a Recorder; returns (run_dir, FlightTruth[, recorder if not close])."""
+    seed, name, t_f_s, motion, start_m, mocap_hz = (spec.seed, spec.name, spec.t_f_s, spec.motion, spec.start_m,
+                                                    spec.mocap_hz)
+    tracking_amplitude_m, tracking_omega_radps, dv_touch_mps = (spec.tracking_amplitude_m, spec.tracking_omega_radps,
+                                                                spec.dv_touch_mps)
+    late_at, skipped_at, replans_at_s, replan_solve_s = spec.late_at, spec.skipped_at, spec.replans_at_s, spec.replan_solve_s
+    vehicle_gap_s, deck_invalid_s, post_touch_s, pre_roll_s = (spec.vehicle_gap_s, spec.deck_invalid_s, spec.post_touch_s,
+                                                               spec.pre_roll_s)
+    touchdown_fields = spec.touchdown_fields
     rng = np.random.default_rng(seed)
     t0_ns = 5_000_000_000
     clock = SimClock(t0_ns - int(pre_roll_s * 1e9))

@@ -12,7 +12,7 @@ from flightlog.metrics import (ReviewParams, active_plan_reference, in_flight_re
                                review_metrics, setpoint_metrics, velocity_before)
 from flightlog.review import review_run
 from flightlog.series import (EventRecord, FlightData, PlanRecord, PoseSeries, QualitySeries, SetpointSeries)
-from flightlog.synthetic import poly_eval, write_synthetic_flight
+from flightlog.synthetic import SyntheticFlight, poly_eval, write_synthetic_flight
 from planner.trajectory import Trajectory
 
 REQUIRED_KEYS = ("outcome", "touchdown_position_error_m", "touchdown_relative_velocity_mps",
@@ -85,7 +85,7 @@ def test_metrics_are_plain_json(flight):
 
 
 def test_touchdown_numbers_from_the_event_take_precedence(tmp_path):
-    run_dir, truth = write_synthetic_flight(tmp_path, touchdown_fields=True, replans_at_s=(), replan_solve_s=())
+    run_dir, truth = write_synthetic_flight(tmp_path, SyntheticFlight(touchdown_fields=True, replans_at_s=(), replan_solve_s=()))
     m = review_run(run_dir).metrics
     assert m["touchdown_source"] == "event"
     assert m["touchdown_relative_velocity_mps"] == truth.touchdown_relative_velocity_mps  # exact: the event's number
