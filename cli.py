@@ -728,6 +728,32 @@ def _live_view_or_fail(host: str, port: int):
     return view
 
 
+def _fly_endpoints_or_fail(mavlink, natnet, local_ip, rig, no_rig, signing_key, baud):
+    """A real flight's endpoints from its options, or one line on what is wrong."""
+    from gcs.fly import FlyEndpoints
+    if not mavlink or not natnet:
+        fail("a real flight needs --mavlink URL and --natnet HOST (or use --dry-run)")
+    from gcs.link import LinkError, load_signing_key
+    key = None
+    if signing_key is not None:
+        try:
+            key = load_signing_key(signing_key)
+        except LinkError as exc:
+            fail(str(exc))
+    host, _, port = natnet.partition(":")
+    if port and not port.isdigit():
+        fail(f"--natnet {natnet}: expected HOST or HOST:PORT with a numeric port")
+    rig_cfg = bus = None
+    if not no_rig:
+        from rig.config import RigConfigError, default_rig_path, load_rig
+        try:
+            rig_cfg = load_rig(rig or default_rig_path())
+        except RigConfigError as exc:
+            fail(str(exc))
+        bus = rig_cfg.bus
+    return FlyEndpoints(mavlink, (host, int(port or 1510)), local_ip, rig_cfg, bus, key, baud)
+
+
 @land_app.command("fly", epilog="Exit codes: 0 landed; 1 refused in preflight, or not landed (a failsafe ended it); 2 bad input.")
 def fly_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", help="Scenario TOML (default: lab-deck)."),
@@ -756,7 +782,7 @@ def fly_cmd(
 
     A dry run runs every process on one simulated clock in lockstep (as PX4 SITL does): a slow or
     stalled host changes the wall time it takes, never the flight."""
-    from gcs.fly import FlyEndpoints, FlyError, dry_run as run_dry, fly
+    from gcs.fly import FlyError, dry_run as run_dry, fly
     from gcs.flight import FlightSettings
     from planner.scenario import scenarios_dir
     scenario = scenario or scenarios_dir() / "lab-deck.toml"
@@ -785,27 +811,7 @@ def fly_cmd(
             report, truth = run_dry(sc, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
                                     clock_rate=None if free_running else rate, live=view)
         else:
-            if not mavlink or not natnet:
-                fail("a real flight needs --mavlink URL and --natnet HOST (or use --dry-run)")
-            from gcs.link import LinkError, load_signing_key
-            key = None
-            if signing_key is not None:
-                try:
-                    key = load_signing_key(signing_key)
-                except LinkError as exc:
-                    fail(str(exc))
-            host, _, port = natnet.partition(":")
-            if port and not port.isdigit():
-                fail(f"--natnet {natnet}: expected HOST or HOST:PORT with a numeric port")
-            rig_cfg = bus = None
-            if not no_rig:
-                from rig.config import RigConfigError, default_rig_path, load_rig
-                try:
-                    rig_cfg = load_rig(rig or default_rig_path())
-                except RigConfigError as exc:
-                    fail(str(exc))
-                bus = rig_cfg.bus
-            ep = FlyEndpoints(mavlink, (host, int(port or 1510)), local_ip, rig_cfg, bus, key, baud)
+            ep = _fly_endpoints_or_fail(mavlink, natnet, local_ip, rig, no_rig, signing_key, baud)
             report, truth = fly(sc, ep, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
                                 live=view), None
     except FlyError as exc:
@@ -817,21 +823,8 @@ def fly_cmd(
             live.stop()
         if view is not None:
             view.close()
-    out.print(f"outcome: {report.outcome}", markup=False, highlight=False)
-    if report.touchdown:
-        td = report.touchdown
-        out.print(f"touchdown (mocap): {td['position_error_m'] * 100:.1f} cm from the deck centre, "
-                  f"{td['relative_velocity_mps']:+.3f} m/s along the normal, attitude {td['attitude_error_deg']:.1f} deg",
-                  markup=False, highlight=False)
-    if truth and truth.get("contacts"):
-        out.print(f"touchdown (software vehicle, truth): {render.truth_contact_line(truth['contacts'][0])}",
-                  markup=False, highlight=False)
-    lp = report.loop
-    if lp:
-        out.print(f"setpoint loop: period p50 {lp.get('period_ms_p50', float('nan')):.2f} ms, "
-                  f"p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "
-                  f"max {lp.get('period_ms_max', float('nan')):.2f} ms, deadline misses {lp.get('misses')}",
-                  markup=False, highlight=False)
+    for line in render.fly_result_lines(report, truth):
+        out.print(line, markup=False, highlight=False)
     plots = report.run_dir / "plots"
     try:
         from flightlog.review import review_run

@@ -169,3 +169,21 @@ def review_table(m: dict) -> "Table":
             continue
         table.add_row(label, review_value(m.get(key)), unit)
     return table
+
+
+def fly_result_lines(report, truth) -> list[str]:
+    """What `land fly` prints when the flight ends: the outcome, the touchdown (mocap's and, in a
+    dry run, the software vehicle's truth) and the setpoint loop's periods."""
+    lines = [f"outcome: {report.outcome}"]
+    if report.touchdown:
+        td = report.touchdown
+        lines.append(f"touchdown (mocap): {td['position_error_m'] * 100:.1f} cm from the deck centre, "
+                     f"{td['relative_velocity_mps']:+.3f} m/s along the normal, attitude {td['attitude_error_deg']:.1f} deg")
+    if truth and truth.get("contacts"):
+        lines.append(f"touchdown (software vehicle, truth): {truth_contact_line(truth['contacts'][0])}")
+    lp = report.loop
+    if lp:
+        lines.append(f"setpoint loop: period p50 {lp.get('period_ms_p50', float('nan')):.2f} ms, "
+                     f"p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "
+                     f"max {lp.get('period_ms_max', float('nan')):.2f} ms, deadline misses {lp.get('misses')}")
+    return lines

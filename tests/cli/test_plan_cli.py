@@ -133,6 +133,30 @@ def test_fly_bad_input_is_one_line(tmp_path):
     one_line_error(run("fly", "--dry-run", "--mavlink", "udpin:0.0.0.0:14550", "--no-dashboard"), "--dry-run")
 
 
+def test_a_real_flights_endpoints_are_checked_before_anything_starts(tmp_path):
+    base = ("fly", "--mavlink", "udpin:0.0.0.0:14550", "--no-dashboard")
+    one_line_error(run(*base, "--natnet", "10.0.0.2:abc"), "--natnet 10.0.0.2:abc")
+    key = tmp_path / "key"
+    key.write_text("not a key")
+    one_line_error(run(*base, "--natnet", "10.0.0.2", "--signing-key", str(key)), str(key))
+    one_line_error(run(*base, "--natnet", "10.0.0.2", "--rig", str(tmp_path / "none.toml")), "none.toml")
+
+
+def test_fly_prints_the_outcome_the_touchdown_and_the_loop():
+    from types import SimpleNamespace
+
+    from cli_render import fly_result_lines
+    rep = SimpleNamespace(outcome="landed", touchdown={"position_error_m": 0.0017, "relative_velocity_mps": -0.0846,
+                                                       "attitude_error_deg": 1.05},
+                          loop={"period_ms_p50": 10.0, "period_ms_p99": 10.004, "period_ms_max": 12.5, "misses": 0})
+    assert fly_result_lines(rep, None) == [
+        "outcome: landed",
+        "touchdown (mocap): 0.2 cm from the deck centre, -0.085 m/s along the normal, attitude 1.1 deg",
+        "setpoint loop: period p50 10.00 ms, p99 10.00 ms, max 12.50 ms, deadline misses 0"]
+    failed = SimpleNamespace(outcome="failsafe: mocap_stale", touchdown=None, loop={})
+    assert fly_result_lines(failed, {"contacts": []}) == ["outcome: failsafe: mocap_stale"]
+
+
 def test_fly_dry_run_prints_the_truths_contact_in_words():
     """The dry run's closing lines give the software vehicle's first contact as the mocap line gives
     the detector's (it printed the report's raw dict)."""
