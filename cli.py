@@ -23,8 +23,9 @@ rig_app = typer.Typer(help="Drive the landing deck (heave stepper, roll and pitc
                       no_args_is_help=True, add_completion=True, pretty_exceptions_enable=False,
                       context_settings=_CONTEXT)
 
-out = Console()
-err = Console(stderr=True)
+# no emoji codes: a user's text (a path, an address such as HOST:abc) is printed as it is
+out = Console(emoji=False)
+err = Console(stderr=True, emoji=False)
 
 _RIG_EXITS = ("Exit codes: 0 done; 1 the rig faulted or stopped, or Ctrl-C (it was quick-stopped); 2 bad input, "
               "or a target beyond the rig's limits.")
