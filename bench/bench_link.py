@@ -83,7 +83,7 @@ def main() -> None:
         print(f"run {i + 1}: period p50 {s['period_ms_p50']:.3f} ms, p99 {s['period_ms_p99']:.3f} ms, "
               f"max {s['period_ms_max']:.3f} ms, p99 |error| {s['abs_error_ms_p99']:.3f} ms, long periods {s['long_periods']}, "
               f"skipped {s['skipped_slots']}, tick p99 {s['tick_ms_p99']:.3f} ms, max {s['tick_ms_max']:.3f} ms, "
-              f"late p99 {s['late_ms_p99']:.3f} ms; vehicle got {s['vehicle_setpoints']} setpoints, "
+              f"start late p99 {s['start_late_ms_p99']:.3f} ms; vehicle got {s['vehicle_setpoints']} setpoints, "
               f"{s['vehicle_odometry']} odometry; {s['rx_per_s']:.0f} msg/s in", flush=True)
 
     def med(key):

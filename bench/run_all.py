@@ -32,11 +32,17 @@ def markers(name: str) -> tuple[str, str]:
     return f"<!-- ==== {name} ==== -->", f"<!-- ==== end {name} ==== -->"
 
 
+def _title(name: str) -> str:
+    """The first sentence of a benchmark's docstring (its first paragraph, up to a full stop)."""
+    doc = ast.get_docstring(ast.parse((Path(__file__).parent / f"{name}.py").read_text())) or ""
+    para = " ".join(doc.strip().split("\n\n")[0].split())
+    return (para.split(". ")[0].rstrip(".") or name) if para else name
+
+
 def section(name: str, output: str, seconds: float, when: datetime.datetime) -> str:
     """A benchmark's printed report as its RESULTS.md section."""
     begin, end = markers(name)
-    doc = ast.get_docstring(ast.parse((Path(__file__).parent / f"{name}.py").read_text())) or ""
-    title = doc.strip().splitlines()[0].rstrip(".") if doc.strip() else name
+    title = _title(name)
     head = (f"## {title} ({name})\n\n`python -m bench.{name}` with its defaults, {when:%Y-%m-%d %H:%M} UTC, "
             f"{os.cpu_count()} cores, {seconds:.0f} s. Its output:\n\n")
     return f"{begin}\n{head}```\n{output.rstrip()}\n```\n{end}"
