@@ -30,10 +30,11 @@ from controller.tracking import (Reference, TrajectorySampler, VehicleMeasuremen
 from flightlog.topics import plan_record
 import frames
 from gcs.flight_logic import (ACTIONS, DeckContact, Health, body_rates_from_quats, clamp_reference, climb_away_target,
-                              deck_carried, failsafe_cause, frame_contact, min_jerk_reference, outside_rig_disturbances,
+                              deck_carried, failsafe_cause, frame_contact, outside_rig_disturbances,
                               replan_approach_share, resting_touchdown, settle_thrust_scale,
                               start_on_plan, velocity_from_poses)
-from gcs.phase import FLYING, LANDING, STEPS, Phase, PhaseInputs, PhaseStep
+from gcs.phase import (FLYING, LANDING, STEPS, FailsafeInputs, LandingInputs, Phase, PhaseInputs, PhaseStep, Track,
+                       failsafe_step, hand_to_autopilot, landing_step)
 from gcs.plan_policy import Ask, HeldPlan, RequestKind, RequestState, next_request
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
@@ -146,7 +147,9 @@ class Flight:
             "offboard": lambda c: self.link.request_mode("offboard", confirmation=c),
             "arm": lambda c: self.link.request_arm(confirmation=c),
             "disarm": lambda c: self.link.request_disarm(force=False, confirmation=c),
-            "disarm_force": lambda c: self.link.request_disarm(force=True, confirmation=c)}
+            "disarm_force": lambda c: self.link.request_disarm(force=True, confirmation=c),
+            "land": lambda c: self._request_mode("land", c),
+            "hold": lambda c: self._request_mode("hold", c)}
         self.clock_ns = clock_ns
         self.ctrl = make_controller(scenario.vehicle, use_mrac=settings.use_mrac)
         self._last_step_ns: int | None = None     # when the controller last stepped (loop clock)
@@ -382,23 +385,24 @@ class Flight:
                       outside_box_m=self._outside_box_m(inp.meas))
 
     def _decide_in_failsafe(self, now: int, inp: "_Inputs") -> "Reference | None":
-        """In a failsafe: let go if the pilot took the vehicle, else the failsafe's reference (the
-        climb-away on the autopilot's own estimate once mocap is stale; ``inp`` then holds it)."""
+        """In a failsafe: its phase's step (gcs.phase.failsafe_step); the climb-away flies on the
+        autopilot's own estimate once mocap is stale (``inp`` then holds it)."""
         s, tel = self.s, inp.tel
         pilot = self._pilot_mode(tel)
-        if pilot is not None and self.phase in (Phase.CLIMB_AWAY, Phase.LAND_MODE, Phase.HOLD_MODE):
-            self.rec.event("failsafe", f"pilot_takeover: the vehicle left for {pilot} in {self.phase}: the pilot "
-                                       "has it", t_mono_ns=now, cause="pilot_takeover", action="release")
-            self._enter(Phase.DONE, now, f"the pilot has the vehicle ({pilot}): streaming stopped, no mode asked")
-            return None
-        if self.phase == Phase.CLIMB_AWAY and (inp.meas is None or inp.v_age > s.limits.mocap_stale_s):
+        if self.phase == Phase.CLIMB_AWAY and pilot is None and (inp.meas is None or inp.v_age > s.limits.mocap_stale_s):
             inp.meas = self._autopilot_measurement(tel, now)
             if inp.meas is not None and not self._on_autopilot_fix:
                 self._on_autopilot_fix = True
                 self.rec.event("failsafe", "mocap stale: climbing away on the autopilot's estimate",
                                t_mono_ns=now)
             inp.v_age = 0.0 if inp.meas is not None else math.inf
-        return self._failsafe_reference(now, inp.meas, inp.v_age)
+        handed = {Phase.HOLD_MODE: "hold", Phase.LAND_MODE: "land"}.get(self.phase)
+        step = failsafe_step(FailsafeInputs(self.phase, (now - self.phase_t_ns) * 1e-9,
+                                            inp.meas is not None and inp.v_age <= s.limits.mocap_stale_s,
+                                            self._mocap_fresh(now), handed is not None and self.link.in_mode(handed),
+                                            tel.armed, pilot, self._climb_from, self._climb_to, self._yaw),
+                             s.climb_away)
+        return self._apply(step, now, inp.meas)
 
     def _command(self, now: int, t_deadline_ns: int, ref: Reference, inp: "_Inputs"):
         """The controller's step toward ``ref``, sent as the attitude target and logged; the
@@ -504,53 +508,59 @@ class Flight:
         vehicle against the deck this tick (frame_contact), None without both poses."""
         s = self.s
         t_phase = (now - self.phase_t_ns) * 1e-9
-        start_p = np.asarray(self.sc.start.position_m, float)
         if meas is None:
             return None
         step = STEPS.get(self.phase)
         if step is not None:
             return self._apply(step(self._phase_inputs(t_phase, meas, tel), s.phases), now, meas)
         if self.phase in LANDING:
-            if deck is not None:
-                c = contact
-                self._contacts.append((now * 1e-9, c))
-                td = self._resting(s.touchdown.rest_s)
-                self._settle_check(now, c)
-                if td is not None:
-                    c, vn = td.contact, td.approach_speed_mps
-                    self.touchdown = {"t_s": self._t(int(td.t_contact_s * 1e9)), "position_error_m": c.lateral_m,
-                                      "relative_velocity_mps": vn,
-                                      "attitude_error_deg": math.degrees(c.attitude_error_rad), "height_m": c.height_m}
-                    self.rec.event("touchdown", f"touchdown {c.lateral_m * 100:.1f} cm from the centre at "
-                                   f"{vn:+.2f} m/s, attitude {math.degrees(c.attitude_error_rad):.1f} deg",
-                                   t_mono_ns=now, **{k: v for k, v in self.touchdown.items() if k != "t_s"})
-                    self._enter(Phase.TOUCHDOWN, now, "touchdown: thrust cut")
-                    return Reference.hold(meas.position_m, self._yaw)
-            plan = self._active
-            if plan is None:
-                return Reference.hold(start_p, self._yaw)
-            t_plan = (now - plan.t0_ns) * 1e-9
-            if t_plan <= plan.traj.t_f_s:
-                ref = plan.sampler.reference(t_plan, rate_lead_s=s.descent.rate_lead_s)
-                if s.descent.press_depth_m > 0 and deck is not None and self._h_td == 0.0:
-                    ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.descent.press_depth_m,
-                                          align_rad=self._press_align_rad)
-                self._plan_state = (now, plan)
-                return ref
-            if self.phase == Phase.EXECUTE:
-                # descend from where the vehicle is (not where the plan ended): no catch-up dive
-                h0 = self._h_td if deck is None else self._contacts[-1][1].height_m
-                self._follow_h0 = min(max(h0, 0.0), self._h_td + 0.05)
-                self._enter(Phase.FOLLOW, now, f"plan ended {self._follow_h0 * 100:.1f} cm above the deck: "
-                            f"descending at {s.descent.descent_mps:g} m/s")
-            t_after = t_plan - plan.traj.t_f_s
-            if t_after > (self._follow_h0 + s.descent.descent_below_m) / s.descent.descent_mps + 1.0:
-                self._failsafe(("planner_failed", f"no touchdown {t_after:.1f} s after the plan's end"), now)
-                return None
-            return self._deck_follow(now, max(-s.descent.descent_below_m, self._follow_h0 - s.descent.descent_mps * t_after),
-                                     match_attitude=t_after <= s.descent.follow_match_s or self._settle_ns is not None,
-                                     deck=deck)
+            return self._landing(now, meas, deck, contact)
         return None
+
+    def _landing(self, now: int, meas, deck, contact: DeckContact | None) -> Reference | None:
+        """The execute and follow phases: the contacts and the settle kept here, the decision in
+        gcs.phase.landing_step, the reference built from the plan or the deck's estimate."""
+        s = self.s
+        td = None
+        if deck is not None:
+            self._contacts.append((now * 1e-9, contact))
+            td = self._resting(s.touchdown.rest_s)
+            self._settle_check(now, contact)
+        plan = self._active
+        t_plan = None if plan is None else (now - plan.t0_ns) * 1e-9
+        step = landing_step(LandingInputs(self.phase, t_plan, 0.0 if plan is None else plan.traj.t_f_s,
+                                          None if deck is None else contact.height_m, self._h_td, self._follow_h0,
+                                          self._settle_ns is not None, td is not None), s.descent)
+        self._follow_h0 = step.follow_h0_m
+        if step.next_phase == Phase.TOUCHDOWN:
+            self._record_touchdown(td, now)
+        if step.next_phase is not None:
+            self._enter(step.next_phase, now, step.text)
+        if step.failsafe is not None:
+            self._failsafe(step.failsafe, now)
+        if step.track == Track.HERE:
+            return Reference.hold(meas.position_m, self._yaw)
+        if step.track == Track.START:
+            return Reference.hold(np.asarray(self.sc.start.position_m, float), self._yaw)
+        if step.track == Track.PLAN:
+            ref = plan.sampler.reference(t_plan, rate_lead_s=s.descent.rate_lead_s)
+            if step.press:
+                ref = press_into_deck(ref, plan.deck_normal_world, plan.traj.t_f_s - t_plan, s.descent.press_depth_m,
+                                      align_rad=self._press_align_rad)
+            self._plan_state = (now, plan)
+            return ref
+        if step.track == Track.FOLLOW:
+            return self._deck_follow(now, step.follow_height_m, match_attitude=step.match_attitude, deck=deck)
+        return None
+
+    def _record_touchdown(self, td, now: int) -> None:
+        c, vn = td.contact, td.approach_speed_mps
+        self.touchdown = {"t_s": self._t(int(td.t_contact_s * 1e9)), "position_error_m": c.lateral_m,
+                          "relative_velocity_mps": vn,
+                          "attitude_error_deg": math.degrees(c.attitude_error_rad), "height_m": c.height_m}
+        self.rec.event("touchdown", f"touchdown {c.lateral_m * 100:.1f} cm from the centre at "
+                       f"{vn:+.2f} m/s, attitude {math.degrees(c.attitude_error_rad):.1f} deg",
+                       t_mono_ns=now, **{k: v for k, v in self.touchdown.items() if k != "t_s"})
 
     def _phase_inputs(self, t_phase: float, meas, tel) -> PhaseInputs:
         if self._ground_p is None:
@@ -560,6 +570,12 @@ class Flight:
                            start_m=np.asarray(self.sc.start.position_m, float),
                            plan_waiting=self._pending is not None, plan_taken_over=self._active is not None)
 
+    def _request_mode(self, mode: str, confirmation: int) -> None:
+        try:
+            self.link.request_mode(mode, confirmation=confirmation)
+        except Exception:  # noqa: BLE001 - in a failsafe the link may be the thing that failed
+            pass
+
     def _apply(self, step: PhaseStep, now: int, meas) -> Reference | None:
         """Carry out a phase's step (gcs.phase): its commands, its phase, the positions kept."""
         for what in step.asks:
@@ -568,6 +584,10 @@ class Flight:
             self._active = None
         if step.landed:
             self.outcome = "landed"
+        if step.released is not None:
+            self.rec.event("failsafe", f"pilot_takeover: the vehicle left for {step.released} in "
+                                       f"{self.phase}: the pilot has it", t_mono_ns=now, cause="pilot_takeover",
+                           action="release")
         nxt = step.next_phase
         if nxt == Phase.EXECUTE:
             # from the hover: the phase begins at the plan's start, its events at the hand-over
@@ -620,9 +640,9 @@ class Flight:
                            f"{c.lateral_m * 100:.1f} cm from the centre): thrust back", t_mono_ns=now)
 
     def _deck_follow(self, now, height_m: float, match_attitude: bool = False, deck=None) -> Reference:
-        """The descent onto the deck: its pose from mocap when given (the height the descent
-        starts from is measured against it; the estimate's heave was 9 mm off once, and the vehicle
-        held 1 cm above the deck for 0.3 s), its velocity, acceleration and rates from the estimate."""
+        """The descent onto the deck: its pose from mocap when given (the estimate's heave can be
+        millimetres off, enough to hold the vehicle above the deck), its velocity, acceleration and
+        rates from the estimate."""
         est = self._estimate
         st = platform_state(est.motion, now * 1e-9 - est.t0_s)
         p, R = st.position_m, frames.euler_to_matrix(st.euler_rad)
@@ -664,9 +684,9 @@ class Flight:
             self._hold_ref = None
             self._enter(Phase.CLIMB_AWAY, now, f"failsafe: climbing {self.s.climb_away.up_m:g} m away, then LAND")
         elif action == "climb_away" and cause == "mocap_stale":
-            self._request_hold(now, "mocap stale and no fresh estimate from the autopilot")
+            self._apply(hand_to_autopilot(False, "mocap stale and no fresh estimate from the autopilot"), now, None)
         elif action in ("land", "climb_away"):
-            self._request_land(now)
+            self._apply(hand_to_autopilot(True, ""), now, None)
         elif action == "release":
             self._enter(Phase.DONE, now, f"the pilot has the vehicle ({self.link.telemetry.mode}): streaming stopped, "
                                      "no mode asked")
@@ -681,51 +701,6 @@ class Flight:
         if last is None or now - last >= int(COMMAND_RETRY_S * 1e9):
             self._asked[what] = (now, n + 1)
             send(n + 1)
-
-    def _request_hold(self, now, why: str):
-        """Without a mocap fix the ground station never asks for LAND: the autopilot holds on its own
-        estimate while it has one (then its own failsafe), and the pilot or the operator lands it."""
-        try:
-            self._ask("hold", now, lambda c: self.link.request_mode("hold", confirmation=c))
-        except Exception:  # noqa: BLE001 - the link may be the thing that failed
-            pass
-        self._enter(Phase.HOLD_MODE, now, f"failsafe: Hold requested ({why}), streaming stopped: land it by hand")
-
-    def _request_land(self, now):
-        try:
-            self._ask("land", now, lambda c: self.link.request_mode("land", confirmation=c))
-        except Exception:  # noqa: BLE001 - the link may be the thing that failed
-            pass
-        self._enter(Phase.LAND_MODE, now, "failsafe: LAND requested, streaming stopped")
-
-    def _failsafe_reference(self, now, meas, v_age) -> Reference | None:
-        """Climb away on fresh mocap only (never a stale setpoint); LAND mode when done or stale."""
-        t_phase = (now - self.phase_t_ns) * 1e-9
-        if self.phase == Phase.CLIMB_AWAY:
-            mocap_fix = self._mocap_fresh(now)
-            if meas is None or v_age > self.s.limits.mocap_stale_s:
-                # no fix at all any more: mocap stale and the autopilot's estimate too
-                if mocap_fix:
-                    self._request_land(now)
-                else:
-                    self._request_hold(now, "no fresh position fix")
-                return None
-            if t_phase >= self.s.climb_away.duration_s + 0.5:
-                if mocap_fix:
-                    self._request_land(now)
-                else:
-                    self._request_hold(now, "mocap still stale after the climb")
-                return None
-            return min_jerk_reference(t_phase, self._climb_from, self._climb_to, self.s.climb_away.duration_s, self._yaw)
-        handed = {Phase.HOLD_MODE: ("hold", "Hold"), Phase.LAND_MODE: ("land", "LAND")}.get(self.phase)
-        if handed is not None:      # asked once a second until the autopilot shows the mode, 5 s at most
-            mode, shown = handed
-            tel = self.link.telemetry
-            if self.link.in_mode(mode) or t_phase > 5.0 or not tel.armed:
-                self._enter(Phase.DONE, now, f"failsafe handed to the autopilot's {shown}" if tel.armed else "disarmed")
-            else:
-                self._ask(mode, now, lambda c: self.link.request_mode(mode, confirmation=c))
-        return None
 
     # ------------------------------------------------------------ plans
     def _accept(self, ans: PlanAnswer, record: dict | None, now: int):
@@ -964,11 +939,14 @@ class Flight:
                     max_ticks=int((self.s.max_flight_s + 30.0) * self.s.loop.rate_hz),
                     sleep_until_ns=timebase.sleep_until_ns if lockstep else None)
         finally:
+            # stamped when the loop ended: joining the supervisor takes wall time, which a lockstep
+            # clock no participant holds turns into any simulated time
+            t_end_ns = self.clock_ns()
             self.stop_event.set()
             timebase.join(sup, 2.0)
         if self.outcome is None:
             self.outcome = "aborted: stopped"
-        self.rec.event("outcome", self.outcome)
+        self.rec.event("outcome", self.outcome, t_mono_ns=t_end_ns)
         return self
 
     def interrupt(self):

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from gcs.flight_logic import FailsafeLimits
-from gcs.phase import PhaseTimes
+from gcs.phase import ClimbAway, DescentSettings, PhaseTimes
 from gcs.plan_policy import RequestPolicy
 from gcs.planner_worker import SOLVE_HOLD_S
 from gcs.preflight import PreflightExpect
@@ -58,39 +58,6 @@ class TouchdownRules:
     settle_s: float = 0.2
     settle_lost_m: float = 0.02
     deck_half_size_m: float = 0.4
-
-
-@dataclass(frozen=True)
-class DescentSettings:
-    """Tracking the plan into the deck, and the descent after it (controller.tracking)."""
-
-    actuation_delay_s: float = 0.005    # setpoint sent -> acting on the rotors (link + autopilot), predicted over
-    # the plan's body rates fed forward this much early: the autopilot's rate loop and the rotors
-    # reach a rate ~50 ms after it is asked (TrajectorySampler.reference)
-    rate_lead_s: float = 0.05
-    descent_mps: float = 0.1            # after the plan (which ends above the deck): sink speed relative to it
-    # ... with the thrust along the deck normal (its attitude) this long after the plan's end, then
-    # level-ish (a tilted thrust held long pushes the vehicle off a steep deck)
-    follow_match_s: float = 0.3
-    descent_below_m: float = 0.05       # the descent aims down to this far below the deck surface
-    press_depth_m: float = 0.01         # controller.tracking.press_into_deck over the plan's last 0.4 s ...
-    # ... as the plan's attitude meets the deck's: full within 2 deg, none beyond 10 (None: always)
-    press_align_deg: tuple[float, float] | None = (2.0, 10.0)
-    # the feedback across the thrust axis faded out towards the plan's t_f and back in after it
-    # over this long (s; 0: never): at t_f the plan's attitude is the deck's
-    # (controller.tracking.touchdown_tilt_feedback)
-    tilt_align_s: float = 0.2
-
-
-@dataclass(frozen=True)
-class ClimbAway:
-    """The climb-away failsafe (gcs.flight_logic.climb_away_target)."""
-
-    up_m: float = 0.5
-    duration_s: float = 2.0
-    # ... and out beyond the deck plate's corners by this much horizontally (its half diagonal
-    # deck_half_size_m x sqrt 2 + this), so that the autopilot's LAND comes down beside the deck
-    deck_clear_m: float = 0.3
 
 
 @dataclass(frozen=True)

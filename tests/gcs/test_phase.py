@@ -1,10 +1,11 @@
-"""gcs.phase: the phases before and after the landing, on plain values."""
+"""gcs.phase: the flight's phases, each a function of plain values."""
 
 import numpy as np
 import pytest
 
-from gcs.phase import (DISARM_FORCE_AFTER_S, STEPS, Phase, PhaseInputs, PhaseTimes, arming_step, hover_step,
-                       takeoff_step, touchdown_step)
+from gcs.phase import (DISARM_FORCE_AFTER_S, HANDED_ASK_S, STEPS, ClimbAway, DescentSettings, FailsafeInputs,
+                       LandingInputs, Phase, PhaseInputs, PhaseTimes, Track, arming_step, failsafe_step, hover_step,
+                       landing_step, takeoff_step, touchdown_step)
 
 T = PhaseTimes()
 GROUND = np.array([0.2, -0.1, 0.05])
@@ -67,3 +68,99 @@ def test_touchdown_cuts_the_thrust_then_disarms_and_forces_it_if_need_be():
 @pytest.mark.parametrize("phase", [Phase.ARMING, Phase.TAKEOFF, Phase.HOVER, Phase.TOUCHDOWN])
 def test_each_phase_before_and_after_the_landing_has_its_step(phase):
     assert STEPS[phase].__name__.startswith(phase.value)
+
+
+D = DescentSettings()
+C = ClimbAway()
+
+
+def landing(**kw) -> LandingInputs:
+    base = dict(phase=Phase.EXECUTE, t_plan_s=1.0, t_f_s=2.0, height_m=0.3, gear_height_m=0.0, follow_h0_m=0.0,
+                settling=False, touched_down=False)
+    return LandingInputs(**{**base, **kw})
+
+
+def test_landing_tracks_the_plan_pressed_only_onto_a_seen_deck_without_gear():
+    assert landing_step(landing(t_plan_s=None), D).track == Track.START
+    s = landing_step(landing(), D)
+    assert (s.track, s.next_phase, s.press, s.failsafe) == (Track.PLAN, None, True, None)
+    assert landing_step(landing(t_plan_s=2.0), D).track == Track.PLAN          # t_f itself is the plan's
+    assert not landing_step(landing(height_m=None), D).press                   # no deck pose this frame
+    assert not landing_step(landing(gear_height_m=0.08), D).press              # a landing gear: no press
+    from dataclasses import replace
+    assert not landing_step(landing(), replace(D, press_depth_m=0.0)).press
+
+
+def test_resting_on_the_deck_is_the_touchdown_whatever_the_plan():
+    for t_plan_s in (None, 0.5, 3.0):
+        s = landing_step(landing(t_plan_s=t_plan_s, touched_down=True, phase=Phase.FOLLOW), D)
+        assert (s.track, s.next_phase, s.text) == (Track.HERE, Phase.TOUCHDOWN, "touchdown: thrust cut")
+
+
+@pytest.mark.parametrize("height_m, gear_m, h0_m", [(0.2, 0.0, 0.05), (0.03, 0.0, 0.03), (-0.01, 0.0, 0.0),
+                                                    (None, 0.08, 0.08), (0.2, 0.08, 0.13)])
+def test_after_the_plan_the_descent_starts_from_where_the_vehicle_is(height_m, gear_m, h0_m):
+    """The descent's start height: the vehicle's above the deck, at least 0 and at most 5 cm above
+    the height at rest (no climb back to a plan that ended high); the gear's height without a deck pose."""
+    t_after = 0.2
+    s = landing_step(landing(t_plan_s=2.0 + t_after, height_m=height_m, gear_height_m=gear_m), D)
+    assert s.next_phase == Phase.FOLLOW and s.track == Track.FOLLOW
+    assert s.follow_h0_m == pytest.approx(h0_m)
+    assert s.text == f"plan ended {h0_m * 100:.1f} cm above the deck: descending at {D.descent_mps:g} m/s"
+    assert s.follow_height_m == pytest.approx(max(-D.descent_below_m, h0_m - D.descent_mps * t_after))
+    assert s.match_attitude                        # within follow_match_s of the plan's end
+
+
+def test_the_descent_levels_off_after_follow_match_s_unless_settling_and_gives_up_a_second_late():
+    h0 = 0.04
+    late_s = (h0 + D.descent_below_m) / D.descent_mps + 1.0      # the descent's time and a second
+    f = dict(phase=Phase.FOLLOW, follow_h0_m=h0)
+    s = landing_step(landing(t_plan_s=2.0 + D.follow_match_s + 0.01, **f), D)
+    assert s.next_phase is None and s.track == Track.FOLLOW and not s.match_attitude and s.follow_h0_m == h0
+    assert landing_step(landing(t_plan_s=2.0 + D.follow_match_s + 0.01, settling=True, **f), D).match_attitude
+    s = landing_step(landing(t_plan_s=2.0 + late_s - 0.01, **f), D)
+    assert s.track == Track.FOLLOW and s.follow_height_m == pytest.approx(-D.descent_below_m)   # aims below
+    s = landing_step(landing(t_plan_s=2.0 + late_s + 0.01, **f), D)
+    assert s.track == Track.NOTHING and s.failsafe[0] == "planner_failed"
+    assert s.failsafe[1] == f"no touchdown {late_s + 0.01:.1f} s after the plan's end"
+
+
+def failsafe(**kw) -> FailsafeInputs:
+    base = dict(phase=Phase.CLIMB_AWAY, t_phase_s=0.5, has_fix=True, mocap_fix=True, in_mode=False, armed=True,
+                climb_from_m=np.array([1.0, 0.0, 1.0]), climb_to_m=np.array([0.0, 1.0, 1.5]), yaw_rad=0.2)
+    return FailsafeInputs(**{**base, **kw})
+
+
+def test_the_climb_away_flies_a_minimum_jerk_climb_then_lands_and_never_lands_blind():
+    s = failsafe_step(failsafe(t_phase_s=0.5 * C.duration_s), C)
+    assert s.next_phase is None and s.asks == ()
+    assert np.allclose(s.reference.position_m, [0.5, 0.5, 1.25])       # half way at half the time (symmetric)
+    assert s.reference.yaw_rad == 0.2
+    s = failsafe_step(failsafe(t_phase_s=C.duration_s + 0.5), C)
+    assert (s.reference, s.next_phase, s.asks) == (None, Phase.LAND_MODE, ("land",))
+    s = failsafe_step(failsafe(t_phase_s=C.duration_s + 0.5, mocap_fix=False), C)
+    assert (s.next_phase, s.asks) == (Phase.HOLD_MODE, ("hold",))
+    assert "(mocap still stale after the climb)" in s.text
+    s = failsafe_step(failsafe(has_fix=False, mocap_fix=False), C)      # no fix of any kind: no setpoint
+    assert (s.reference, s.next_phase, s.asks) == (None, Phase.HOLD_MODE, ("hold",))
+    assert "(no fresh position fix)" in s.text
+    assert failsafe_step(failsafe(has_fix=False), C).next_phase == Phase.LAND_MODE
+
+
+@pytest.mark.parametrize("phase, mode, shown", [(Phase.LAND_MODE, "land", "LAND"), (Phase.HOLD_MODE, "hold", "Hold")])
+def test_land_or_hold_is_asked_until_the_autopilot_shows_it(phase, mode, shown):
+    s = failsafe_step(failsafe(phase=phase, t_phase_s=1.0), C)
+    assert (s.reference, s.next_phase, s.asks) == (None, None, (mode,))
+    s = failsafe_step(failsafe(phase=phase, in_mode=True), C)
+    assert (s.next_phase, s.text, s.asks) == (Phase.DONE, f"failsafe handed to the autopilot's {shown}", ())
+    assert failsafe_step(failsafe(phase=phase, t_phase_s=HANDED_ASK_S + 0.01), C).next_phase == Phase.DONE
+    assert failsafe_step(failsafe(phase=phase, t_phase_s=HANDED_ASK_S), C).next_phase is None
+    assert failsafe_step(failsafe(phase=phase, armed=False), C).text == "disarmed"
+
+
+def test_the_pilots_take_over_ends_any_failsafe_phase_and_asks_nothing():
+    for phase in (Phase.CLIMB_AWAY, Phase.LAND_MODE, Phase.HOLD_MODE):
+        s = failsafe_step(failsafe(phase=phase, pilot_mode="POSCTL"), C)
+        assert (s.reference, s.next_phase, s.asks, s.released) == (None, Phase.DONE, (), "POSCTL")
+    s = failsafe_step(failsafe(phase=Phase.DONE, pilot_mode="POSCTL"), C)
+    assert (s.next_phase, s.released) == (None, None)
