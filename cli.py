@@ -100,8 +100,13 @@ def plan_cmd(
                                                         "(docs/planner.md); the output says how far it moved t_f."),
 ):
     """The time-optimal landing plan (differential flatness, CasADi + IPOPT)."""
-    import json
+    sc = _plan_scenario_or_fail(scenario, segments, seed, starts, flyable, polish, out_csv, plot)
+    result = _planned(sc, segments, seed, starts, polish, quiet=json_out)
+    _show_plan(sc, result, out_csv, plot, json_out)
 
+
+def _plan_scenario_or_fail(scenario, segments, seed, starts, flyable, polish, out_csv, plot):
+    """land plan's options checked, and the scenario it plans (with the flight's limits if ``flyable``)."""
     if segments is not None and not 5 <= segments <= 2000:
         fail(f"--segments {segments}: expected a whole number from 5 to 2000")
     if not 1 <= starts <= 1000:
@@ -118,14 +123,23 @@ def plan_cmd(
         fail(f"--polish: {sc.source} has a touchdown approach{' (--flyable)' if flyable else ''}, planned in one solve "
              "without the staged solve's polish (docs/planner.md); expected "
              + ("--polish without --flyable" if flyable else "a scenario without [planner] approach_* keys"))
-    from planner.api import plan
-    from planner.trajectory import write_csv
+    return sc
 
-    if json_out:
-        result = plan(sc, segments, seed=seed, starts=starts, polish=polish)
-    else:
-        with err.status("planning...") as st:
-            result = plan(sc, segments, seed=seed, starts=starts, polish=polish, on_progress=lambda s: st.update(s))
+
+def _planned(sc, segments, seed, starts, polish, quiet: bool):
+    """The plan, with its progress on stderr unless ``quiet``."""
+    from planner.api import plan
+    if quiet:
+        return plan(sc, segments, seed=seed, starts=starts, polish=polish)
+    with err.status("planning...") as st:
+        return plan(sc, segments, seed=seed, starts=starts, polish=polish, on_progress=lambda s: st.update(s))
+
+
+def _show_plan(sc, result, out_csv, plot, json_out: bool) -> None:
+    """The CSV and plots asked for, the table or the JSON; exit 1 when nothing or nothing valid was solved."""
+    import json
+
+    from planner.trajectory import write_csv
     if result.trajectory is None:   # refused before a solve (planner.staged.infeasibility_reason)
         if json_out:
             print(json.dumps({**result.summary(), "scenario": sc.name}, indent=2))
@@ -137,9 +151,7 @@ def plan_cmd(
         from flightlog.plan_plots import write_plan_plots
         plots = write_plan_plots(result.trajectory, sc, plot)
     if json_out:
-        summary = result.summary()
-        summary["scenario"] = sc.name
-        print(json.dumps(summary, indent=2))
+        print(json.dumps({**result.summary(), "scenario": sc.name}, indent=2))
     else:
         out.print(render.plan_table(sc, result))
         if out_csv is not None:
@@ -337,13 +349,26 @@ def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="He
                  channel: Optional[str] = _OPT_CHANNEL, bitrate: Optional[int] = _OPT_BITRATE,
                  dry_run: bool = _OPT_DRY):
     """Move the deck to a pose (--heave M --roll DEG --pitch DEG) or play a scenario (--scenario FILE)."""
-    import math
     cfg, bus = _rig_setup(rig_file, interface, channel, bitrate)
+    job = _rig_move_job_or_fail(cfg, heave, roll, pitch, scenario, duration, fade)
     from rich.live import Live
+    holder = {}
+    with Live(get_renderable=render.rig_live(cfg, holder), refresh_per_second=4, console=out):
+        rep = _rig_run(lambda: job(bus, dry_run=dry_run, home=home, log_dir=log_dir,
+                                   on_rig=lambda r: holder.update(rig=r)))
+    for line in render.rig_move_lines(rep):
+        out.print(line)
+    if not rep.completed:
+        fail(f"rig stopped: {rep.stop_reason}", 1)
+
+
+def _rig_move_job_or_fail(cfg, heave, roll, pitch, scenario, duration: float, fade: float):
+    """rig move's options checked against the rig's limits; the move as ``job(bus, **run options)``."""
+    import math
+
     from rig.app import move_pose, plan_scenario, play_scenario
     from rig.kinematics import DeckPose
-    from rig.limits import RigLimitError
-    holder = {}
+    from rig.limits import RigLimitError, check_pose
     if scenario is not None:
         if any(v is not None for v in (heave, roll, pitch)):
             fail("--scenario: found together with --heave/--roll/--pitch, expected either a pose or a scenario", 2)
@@ -357,39 +382,16 @@ def rig_move_cmd(heave: Optional[float] = typer.Option(None, "--heave", help="He
             plan_scenario(cfg, sc, duration, fade)
         except (ScenarioError, RigLimitError) as exc:
             fail(str(exc), 2)
-        with Live(get_renderable=render.rig_live(cfg, holder), refresh_per_second=4, console=out):
-            rep = _rig_run(lambda: play_scenario(cfg, bus, sc, duration, fade_s=fade, dry_run=dry_run, home=home,
-                                                 log_dir=log_dir, on_rig=lambda r: holder.update(rig=r)))
-    else:
-        vals = {"--heave": heave, "--roll": roll, "--pitch": pitch}
-        for k, v in vals.items():
-            if v is not None and not math.isfinite(v):
-                fail(f"{k}: found {v}, expected a finite number", 2)
-        pose = DeckPose(cfg.neutral_heave_m if heave is None else heave,
-                        math.radians(roll or 0.0), math.radians(pitch or 0.0))
-        from rig.limits import check_pose
-        try:
-            check_pose(cfg, pose)
-        except RigLimitError as exc:
-            fail(str(exc), 2)
-        with Live(get_renderable=render.rig_live(cfg, holder), refresh_per_second=4, console=out):
-            rep = _rig_run(lambda: move_pose(cfg, bus, pose, dry_run=dry_run, home=home, log_dir=log_dir,
-                                             on_rig=lambda r: holder.update(rig=r)))
-    if rep.loop:
-        lp = rep.loop
-        out.print(f"loop: {lp.get('periods', 0)} periods at {lp.get('rate_hz', float('nan')):.2f} Hz, "
-                  f"period p99 {lp.get('period_p99_ms', float('nan')):.2f} ms, max {lp.get('period_max_ms', float('nan')):.2f} ms")
-    if rep.tracking:
-        mx = rep.tracking["max_abs"]
-        out.print(f"tracking (vs the previous period's command): max heave {mx['heave_m'] * 1e3:.2f} mm, "
-                  f"roll {math.degrees(mx['roll_rad']):.3f} deg, pitch {math.degrees(mx['pitch_rad']):.3f} deg")
-    if rep.measured is not None and rep.target is not None:
-        m = rep.measured
-        out.print(f"reached heave {m.heave_m:.4f} m, roll {math.degrees(m.roll_rad):.3f} deg, "
-                  f"pitch {math.degrees(m.pitch_rad):.3f} deg")
-    out.print(f"log: {rep.run_dir}")
-    if not rep.completed:
-        fail(f"rig stopped: {rep.stop_reason}", 1)
+        return lambda bus, **kw: play_scenario(cfg, bus, sc, duration, fade_s=fade, **kw)
+    for k, v in {"--heave": heave, "--roll": roll, "--pitch": pitch}.items():
+        if v is not None and not math.isfinite(v):
+            fail(f"{k}: found {v}, expected a finite number", 2)
+    pose = DeckPose(cfg.neutral_heave_m if heave is None else heave, math.radians(roll or 0.0), math.radians(pitch or 0.0))
+    try:
+        check_pose(cfg, pose)
+    except RigLimitError as exc:
+        fail(str(exc), 2)
+    return lambda bus, **kw: move_pose(cfg, bus, pose, **kw)
 # ==== end rig =================================================================================
 
 # ==== mocap ===================================================================================
@@ -590,14 +592,22 @@ def identify_cmd(
     """Identify the vehicle's thrust mapping from a flight: hover thrust, thrust curve, and the mass
     or the maximum thrust (give the other). Exit codes: 0 identified, 1 the flight cannot identify
     it, 2 bad input."""
-    import dataclasses
     import json
+
+    sc = _identify_scenario_or_fail(mass_kg, thrust_max_n, scenario, out_path)
+    r = _identified_or_fail(logdir, mass_kg, thrust_max_n)
+    if json_out:
+        print(json.dumps(render.identify_dict(r), indent=2, allow_nan=False))
+    else:
+        for line in render.identify_lines(r, mass_given=mass_kg is not None, thrust_given=thrust_max_n is not None):
+            out.print(line, markup=False, highlight=False)
+    if out_path is not None:
+        _write_identified_or_fail(scenario, sc, r.fit, out_path)
+
+
+def _identify_scenario_or_fail(mass_kg, thrust_max_n, scenario, out_path):
+    """land identify's options checked; the scenario its result is written into (None: not asked)."""
     import math
-
-    from controller.identify import IdentifyError
-    from flightlog.identify import identify_run
-    from flightlog.reader import RunFolderError
-
     for name, v in (("--mass-kg", mass_kg), ("--thrust-max-n", thrust_max_n)):
         if v is not None and not (math.isfinite(v) and v > 0):
             fail(f"{name} {v:g}: expected a positive number")
@@ -606,44 +616,38 @@ def identify_cmd(
              "a flight measures thrust per mass only")
     if out_path is not None and scenario is None:
         fail("--out writes a scenario: give the --scenario whose [vehicle] table it starts from")
-    sc = _load_scenario_or_fail(scenario) if scenario is not None else None
+    return _load_scenario_or_fail(scenario) if scenario is not None else None
+
+
+def _identified_or_fail(logdir, mass_kg, thrust_max_n):
+    from controller.identify import IdentifyError
+    from flightlog.identify import identify_run
+    from flightlog.reader import RunFolderError
     try:
-        r = identify_run(logdir, mass_kg=mass_kg, thrust_max_n=thrust_max_n)
+        return identify_run(logdir, mass_kg=mass_kg, thrust_max_n=thrust_max_n)
     except (RunFolderError, FileNotFoundError) as exc:
         fail(str(exc))
     except IdentifyError as exc:
         fail(f"{logdir}: {exc}", 1)
-    f = r.fit
-    if json_out:
-        d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in dataclasses.asdict(f).items()}
-        print(json.dumps({**d, "t_from_s": r.t_from_s, "t_to_s": r.t_to_s}, indent=2, allow_nan=False))
-    else:
-        given = f"mass {f.mass_kg:.4g} kg (given)" if mass_kg is not None else f"mass {f.mass_kg:.4g} kg"
-        tm = f"maximum thrust {f.thrust_max_n:.4g} N" + (" (given)" if thrust_max_n is not None else "")
-        out.print(f"{given}, {tm}, curve k {f.quadratic:.3f}"
-                  + ("" if f.quadratic_fitted else " (not fitted: held at 0, the thrust spanned too little)"),
-                  markup=False, highlight=False)
-        out.print(f"hover thrust {f.hover_thrust_norm:.4f} (normalised), delay {f.delay_s * 1e3:.0f} ms, "
-                  f"drag along body z {f.drag_z_nspm:.3f} N/(m/s), residual {f.residual_rms_n:.3f} N RMS over "
-                  f"{f.samples} samples ({r.t_from_s:.2f} to {r.t_to_s:.2f} s, thrust "
-                  f"{f.thrust_range_norm[0]:.2f}-{f.thrust_range_norm[1]:.2f})", markup=False, highlight=False)
-    if out_path is not None:
-        from planner.scenario import with_vehicle_toml
-        from planner.scenario import ScenarioError, load_scenario
-        thrust_n = [sc.vehicle.thrust_min_n, f.thrust_max_n]
-        tmp = out_path.with_name(out_path.name + ".tmp")
-        try:
-            tmp.write_text(with_vehicle_toml(scenario.read_text(), mass_kg=f.mass_kg, thrust_n=thrust_n))
-            load_scenario(tmp)      # a scenario land plan and land fly take, or nothing written
-            tmp.replace(out_path)
-        except ScenarioError as exc:
-            tmp.unlink(missing_ok=True)
-            fail(f"the identified vehicle does not make a scenario of {scenario}: {exc}", 1)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            fail(f"{out_path}: cannot write ({exc.strerror or exc})", 1)
-        err.print(f"wrote {out_path} ([vehicle] mass_kg {f.mass_kg:.4g}, thrust_n [{thrust_n[0]:.4g}, {thrust_n[1]:.4g}])",
-                  markup=False, highlight=False)
+
+
+def _write_identified_or_fail(scenario, sc, f, out_path) -> None:
+    """The scenario with the identified vehicle, written only if land plan and land fly take it."""
+    from planner.scenario import ScenarioError, load_scenario, with_vehicle_toml
+    thrust_n = [sc.vehicle.thrust_min_n, f.thrust_max_n]
+    tmp = out_path.with_name(out_path.name + ".tmp")
+    try:
+        tmp.write_text(with_vehicle_toml(scenario.read_text(), mass_kg=f.mass_kg, thrust_n=thrust_n))
+        load_scenario(tmp)      # a scenario land plan and land fly take, or nothing written
+        tmp.replace(out_path)
+    except ScenarioError as exc:
+        tmp.unlink(missing_ok=True)
+        fail(f"the identified vehicle does not make a scenario of {scenario}: {exc}", 1)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        fail(f"{out_path}: cannot write ({exc.strerror or exc})", 1)
+    err.print(f"wrote {out_path} ([vehicle] mass_kg {f.mass_kg:.4g}, thrust_n [{thrust_n[0]:.4g}, {thrust_n[1]:.4g}])",
+              markup=False, highlight=False)
 
 # ==== end identify ============================================================================
 
@@ -665,11 +669,22 @@ def campaign_cmd(
 ) -> None:
     """Many simulated landings (deck phase, mass, wind, mocap noise, ...) on Dask: the share within the aims."""
     import json
-    import os
-    import time
 
+    spec = _campaign_spec_or_fail(spec_path, count, workers, scheduler)
+    out_dir = out_dir or Path("out") / f"campaign-{spec.name}"
+    s = _campaign_run_or_fail(spec, out_dir, spec.count if count is None else count, workers, scheduler, resume,
+                              quiet=json_out).summary
+    if json_out:
+        print(json.dumps(s, indent=2, allow_nan=False))
+    else:
+        out.print(render.campaign_table(s))
+        for line in render.campaign_lines(s, out_dir):
+            out.print(line, markup=False, highlight=False)
+
+
+def _campaign_spec_or_fail(spec_path, count, workers, scheduler):
+    """land campaign's options checked, and its spec."""
     from campaign.spec import MAX_COUNT, CampaignError, load_campaign
-
     if count is not None and not 1 <= count <= MAX_COUNT:
         fail(f"--count {count}: expected a whole number of cases from 1 to {MAX_COUNT}")
     if workers is not None and not 1 <= workers <= 1024:
@@ -679,17 +694,21 @@ def campaign_cmd(
     if scheduler is not None and "://" not in scheduler:
         fail(f"--scheduler {scheduler}: expected an address such as tcp://HOST:8786")
     try:
-        spec = load_campaign(spec_path)
+        return load_campaign(spec_path)
     except CampaignError as exc:
         fail(str(exc))
-    from campaign.engine import CampaignRunError, run_campaign
 
-    out_dir = out_dir or Path("out") / f"campaign-{spec.name}"
-    total = spec.count if count is None else count
+
+def _campaign_run_or_fail(spec, out_dir: Path, total: int, workers, scheduler, resume: bool, quiet: bool):
+    """The campaign run, each finished case on stderr with the rate and the time left unless ``quiet``."""
+    import os
+    import time
+
+    from campaign.engine import CampaignRunError, run_campaign
     t0 = time.perf_counter()
 
     def progress(row, finished, todo):
-        if json_out:
+        if quiet:
             return
         rate = finished / max(1e-9, time.perf_counter() - t0) * 60.0
         left = (todo - finished) / rate if rate > 0 else float("inf")
@@ -697,20 +716,12 @@ def campaign_cmd(
                   f"  [{finished}/{todo}, {rate:.1f} cases/min, {left:.1f} min left]", markup=False, highlight=False)
 
     try:
-        run = run_campaign(spec, out_dir, count=total, workers=workers or os.cpu_count(), scheduler=scheduler,
-                           resume=resume, on_row=progress)
+        return run_campaign(spec, out_dir, count=total, workers=workers or os.cpu_count(), scheduler=scheduler,
+                            resume=resume, on_row=progress)
     except CampaignRunError as exc:
         fail(str(exc))
     except KeyboardInterrupt:
         fail(f"interrupted: the finished cases are in {out_dir / 'results.jsonl'}; --resume runs the rest", 130)
-    s = run.summary
-    if json_out:
-        print(json.dumps(s, indent=2, allow_nan=False))
-    else:
-        out.print(render.campaign_table(s))
-        for k, v in s["failure_reasons"].items():
-            out.print(f"failed: {v} x {k}", markup=False, highlight=False)
-        out.print(f"results: {out_dir / 'results.jsonl'}, summary: {out_dir / 'summary.json'}", markup=False, highlight=False)
 
 # ==== end campaign ============================================================================
 
@@ -783,8 +794,22 @@ def fly_cmd(
 
     A dry run runs every process on one simulated clock in lockstep (as PX4 SITL does): a slow or
     stalled host changes the wall time it takes, never the flight."""
-    from gcs.fly import FlyError, dry_run as run_dry, fly
-    from gcs.flight import FlightSettings
+    sc, files = _fly_scenario_or_fail(scenario, log_dir, rate, dry_run, free_running)
+    if dry_run and (mavlink or natnet or rig):
+        fail("--dry-run starts its own vehicle, mocap and rig: drop --mavlink, --natnet and --rig")
+    ep = None if dry_run else _fly_endpoints_or_fail(mavlink, natnet, local_ip, rig, no_rig, signing_key, baud)
+    view = _live_view_or_fail(foxglove_host, foxglove_port) if foxglove else None
+    report, truth = _flown_or_fail(sc, ep, log_dir, files, None if free_running else rate, view,
+                                   dashboard and out.is_terminal)
+    for line in render.fly_result_lines(report, truth):
+        out.print(line, markup=False, highlight=False)
+    out.print(_reviewed(report.run_dir), markup=False, highlight=False)
+    if report.outcome != "landed":
+        raise typer.Exit(1)
+
+
+def _fly_scenario_or_fail(scenario, log_dir: Path, rate: float, dry_run: bool, free_running: bool):
+    """land fly's options checked; the scenario (lab-deck by default) and the files the run keeps."""
     from planner.scenario import scenarios_dir
     scenario = scenario or scenarios_dir() / "lab-deck.toml"
     sc = _load_scenario_or_fail(scenario)
@@ -794,27 +819,28 @@ def fly_cmd(
         fail(f"--rate {rate:g}: expected a finite number >= 0 (1: real time, 0: as fast as possible)")
     if not dry_run and (free_running or rate != 1.0):
         fail("--rate and --free-running are for --dry-run: a real flight runs on the host's clock")
-    settings = FlightSettings()
-    files = {"scenario.toml": Path(scenario).read_text()}
-    view = _live_view_or_fail(foxglove_host, foxglove_port) if foxglove else None
+    return sc, {"scenario.toml": Path(scenario).read_text()}
+
+
+def _flown_or_fail(sc, ep, log_dir: Path, files: dict, clock_rate, view, dashboard: bool):
+    """The flight (a dry run without endpoints ``ep``) with the live dashboard if asked: (report,
+    the software vehicle's truth or None); a preflight refusal exits 1."""
+    from gcs.flight import FlightSettings
+    from gcs.fly import FlyError, dry_run as run_dry, fly
     live = None
-    if dashboard and out.is_terminal:
+    if dashboard:
         from rich.live import Live
         from gcs.flight import FlightStatus
         live = Live(render.dashboard(FlightStatus()), console=out, refresh_per_second=4)
     on_wait = (lambda fl: live.update(render.dashboard(fl.status))) if live is not None else None
+    settings = FlightSettings()
     try:
         if live is not None:
             live.start()
-        if dry_run:
-            if mavlink or natnet or rig:
-                fail("--dry-run starts its own vehicle, mocap and rig: drop --mavlink, --natnet and --rig")
-            report, truth = run_dry(sc, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
-                                    clock_rate=None if free_running else rate, live=view)
-        else:
-            ep = _fly_endpoints_or_fail(mavlink, natnet, local_ip, rig, no_rig, signing_key, baud)
-            report, truth = fly(sc, ep, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
-                                live=view), None
+        if ep is None:
+            return run_dry(sc, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files,
+                           clock_rate=clock_rate, live=view)
+        return fly(sc, ep, log_dir=log_dir, settings=settings, on_wait=on_wait, files=files, live=view), None
     except FlyError as exc:
         if live is not None:
             live.stop()
@@ -824,17 +850,17 @@ def fly_cmd(
             live.stop()
         if view is not None:
             view.close()
-    for line in render.fly_result_lines(report, truth):
-        out.print(line, markup=False, highlight=False)
-    plots = report.run_dir / "plots"
+
+
+def _reviewed(run_dir: Path) -> str:
+    """Review a finished flight into its plots folder; the line saying where (or why the review failed)."""
+    plots = run_dir / "plots"
     try:
         from flightlog.review import review_run
-        review_run(report.run_dir, plot_dir=plots)
-        out.print(f"log: {report.run_dir}; plots and report: {plots}", markup=False, highlight=False)
+        review_run(run_dir, plot_dir=plots)
+        return f"log: {run_dir}; plots and report: {plots}"
     except Exception as exc:  # noqa: BLE001 - the flight is over; say why the review failed
-        out.print(f"log: {report.run_dir} (review failed: {exc})", markup=False, highlight=False)
-    if report.outcome != "landed":
-        raise typer.Exit(1)
+        return f"log: {run_dir} (review failed: {exc})"
 
 # ==== end fly =================================================================================
 

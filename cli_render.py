@@ -187,3 +187,50 @@ def fly_result_lines(report, truth) -> list[str]:
                      f"p99 {lp.get('period_ms_p99', float('nan')):.2f} ms, "
                      f"max {lp.get('period_ms_max', float('nan')):.2f} ms, deadline misses {lp.get('misses')}")
     return lines
+
+
+def rig_move_lines(rep) -> list[str]:
+    """rig move's closing lines: the loop's timing, the tracking, the pose reached, the log."""
+    import math
+    lines = []
+    if rep.loop:
+        lp = rep.loop
+        lines.append(f"loop: {lp.get('periods', 0)} periods at {lp.get('rate_hz', float('nan')):.2f} Hz, "
+                     f"period p99 {lp.get('period_p99_ms', float('nan')):.2f} ms, max {lp.get('period_max_ms', float('nan')):.2f} ms")
+    if rep.tracking:
+        mx = rep.tracking["max_abs"]
+        lines.append(f"tracking (vs the previous period's command): max heave {mx['heave_m'] * 1e3:.2f} mm, "
+                     f"roll {math.degrees(mx['roll_rad']):.3f} deg, pitch {math.degrees(mx['pitch_rad']):.3f} deg")
+    if rep.measured is not None and rep.target is not None:
+        m = rep.measured
+        lines.append(f"reached heave {m.heave_m:.4f} m, roll {math.degrees(m.roll_rad):.3f} deg, "
+                     f"pitch {math.degrees(m.pitch_rad):.3f} deg")
+    lines.append(f"log: {rep.run_dir}")
+    return lines
+
+
+def identify_dict(r) -> dict:
+    """land identify --json: the fit, not-a-number as null, and the span of the flight it used."""
+    import dataclasses
+    import math
+    d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in dataclasses.asdict(r.fit).items()}
+    return {**d, "t_from_s": r.t_from_s, "t_to_s": r.t_to_s}
+
+
+def identify_lines(r, mass_given: bool, thrust_given: bool) -> list[str]:
+    """land identify's two lines: the mass, thrust and curve; the hover, delay, drag and the fit's residual."""
+    f = r.fit
+    given = f"mass {f.mass_kg:.4g} kg (given)" if mass_given else f"mass {f.mass_kg:.4g} kg"
+    tm = f"maximum thrust {f.thrust_max_n:.4g} N" + (" (given)" if thrust_given else "")
+    return [f"{given}, {tm}, curve k {f.quadratic:.3f}"
+            + ("" if f.quadratic_fitted else " (not fitted: held at 0, the thrust spanned too little)"),
+            f"hover thrust {f.hover_thrust_norm:.4f} (normalised), delay {f.delay_s * 1e3:.0f} ms, "
+            f"drag along body z {f.drag_z_nspm:.3f} N/(m/s), residual {f.residual_rms_n:.3f} N RMS over "
+            f"{f.samples} samples ({r.t_from_s:.2f} to {r.t_to_s:.2f} s, thrust "
+            f"{f.thrust_range_norm[0]:.2f}-{f.thrust_range_norm[1]:.2f})"]
+
+
+def campaign_lines(s: dict, out_dir) -> list[str]:
+    """land campaign's lines under its table: each failure reason and where the results are."""
+    return [f"failed: {v} x {k}" for k, v in s["failure_reasons"].items()] + \
+        [f"results: {out_dir / 'results.jsonl'}, summary: {out_dir / 'summary.json'}"]
