@@ -38,10 +38,9 @@ N_REGRESSOR = 7   # u* (3), v (3), 1
 class MracParams:
     """Adaptation rates (Gamma, per regressor group) and bounds of the adaptive gains.
 
-    The rates are deliberately low: with 4x them (gamma_ref 0.2, gamma_bias 8) the 20 %-heavy,
-    windy lab-deck landing improved (1.3 cm instead of 7 cm) but on nominal aggressive flights the
-    gains adapted to the inner loop's lag, which is no model error, and paper-experiment touched
-    down 39 deg off instead of 3 deg.
+    The rates are deliberately low: faster adaptation helps a heavy vehicle in wind, but on nominal
+    aggressive flights the gains then adapt to the inner loop's lag, which is no model error, and
+    push the touchdown attitude far off.
     """
 
     gamma_ref: float = 0.05       # for the u* rows (gain per (m/s^2)^2 s, Q as below)

@@ -77,8 +77,7 @@ class TrajectorySampler:
         """x*(t_s); the feed-forward (acceleration, yaw, attitude) from ``lookahead_s`` later and
         the body rates from ``rate_lead_s`` later (s): the rates the vehicle reaches that much
         after they are asked (its rate loop and rotors, ~50 ms for PX4's defaults). Without the
-        lead the vehicle lagged the plan's last swing into the deck's attitude by 5-10 deg and
-        touched 8 deg off (median of 8 lab-deck deck phases); with 50 ms, 3.3 deg (bench/RESULTS.md)."""
+        lead the vehicle lags the plan's last swing into the deck's attitude and touches off it."""
         r = self.row(t_s)
         a = self.row(t_s + lookahead_s) if lookahead_s > 0.0 else r
         w = self.row(t_s + rate_lead_s) if rate_lead_s > 0.0 else a
@@ -100,9 +99,9 @@ def predict_measurement(meas: VehicleMeasurement, thrust_accel_mps2: float, dt_s
     """The measurement carried ``dt_s`` (s) forward, to when the setpoint computed from it acts:
     the attitude turned by its body rates, velocity and position by the acceleration of
     ``thrust_accel_mps2`` (thrust / mass, the last command) along body z plus gravity (drag left
-    out). Mocap, the link and the autopilot add 20-30 ms between the pose and its setpoint taking
-    effect; without this, lab-deck's plans through such a delay were tracked to 13-30 cm instead
-    of 3-8 cm (sim/vehicle_closed_loop)."""
+    out). Mocap, the link and the autopilot add tens of milliseconds between the pose and its
+    setpoint taking effect; fed back uncorrected, that delay costs an aggressive plan several times
+    its tracking error (sim/vehicle_closed_loop)."""
     if dt_s <= 0.0:
         return meas
     q = quat_multiply(np.asarray(meas.q_world_body, float),
@@ -213,9 +212,8 @@ def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: Vehicle
     this tick until the next. When the next tick comes later (a stall of the loop: ``dt_s`` is the
     real time since the last one) the model first flies the rest of the interval on its last
     acceleration, as the vehicle held its last setpoint, so that both are compared at the same
-    instant. Left one period behind per stall, the model's lag read as a model error and the
-    gains pushed the vehicle off the plan (80 ms stalls on lab-deck: contact 0.2-0.5 s early at
-    5-13 deg, bench/RESULTS.md). Beyond ``model_restart_s`` it restarts at the measured state.
+    instant. Left one period behind per stall, the model's lag would read as a model error and the
+    gains push the vehicle off the plan. Beyond ``model_restart_s`` it restarts at the measured state.
     The model's feedback is cut across the thrust axis as the vehicle's is (``tilt_feedback``):
     otherwise the cut would read as a model error."""
     h = cfg.model_step_s
@@ -257,11 +255,8 @@ def touchdown_tilt_feedback(t_to_go_s: float, window_s: float) -> float:
     At t_f the plan's attitude is the deck's. Near t_f the feedback corrects millimetres and
     centimetres per second, which it cannot undo in the time left (0.35 m/s^2 over 0.1 s is
     under 2 mm), but every m/s^2 of it across the thrust axis tilts the vehicle 5.8 deg off the
-    plan's attitude: a lab-deck dry run touched 2.1 deg off the deck with the plan 0.07 deg off
-    it and the setpoint 2.3 deg off the plan (4 cm/s of velocity error at 6 1/s). In
-    simulation, at 8 deck phases, lab-deck's median went from 1.5 to 1.05 deg with 0.2 s, at
-    0.04 cm of position (bench/RESULTS.md). After t_f the feedback comes back, as the descent
-    that follows has to hold the deck's centre. ``window_s`` <= 0: always 1."""
+    plan's attitude, so it is faded out towards t_f. After t_f the feedback comes back, as the
+    descent that follows has to hold the deck's centre. ``window_s`` <= 0: always 1."""
     if window_s <= 0.0:
         return 1.0
     x = min(1.0, abs(float(t_to_go_s)) / window_s)
@@ -324,9 +319,8 @@ def press_into_deck(ref: Reference, deck_normal_world, t_to_go_s: float, depth_m
     ``align_rad`` = (full, none): the offset only as the plan's attitude meets the deck's, in full
     while its thrust axis is within ``full`` of the deck normal, none beyond ``none``, linear in
     between (needs ``ref.euler_rad``). A plan still swinging into the deck's attitude is a few
-    millimetres above the deck in its last 0.2 s; pressed then, the vehicle touched early and
-    tilted against the deck (lab-deck, 8 deck phases in simulation: 2.6 / 4.7 deg median / max,
-    0.06 s early; gated at 2 / 10 deg: 1.8 / 2.4 deg, bench/RESULTS.md).
+    millimetres above the deck in its last 0.2 s; pressed then, the vehicle touches early and
+    tilted against the deck.
     """
     n = np.asarray(deck_normal_world, float)
     s = 1.0 if t_to_go_s <= 0.0 else max(0.0, 1.0 - t_to_go_s / window_s)
@@ -361,8 +355,8 @@ def descent_reference(p_deck_m, v_deck_mps, a_deck_mps2, R_world_deck, body_rate
 
     The acceleration is the deck centre's: a reference with the thrust along a tilted deck's
     normal (its attitude) while holding the centre asks for g tan(tilt) sideways that the position
-    and velocity refuse (on paper-fig6's 0.6 rad tilt, 6.7 m/s^2: the vehicle was pushed off the
-    deck and never touched). So the attitude here is level-ish, not the deck's, unless
+    and velocity refuse (g tan 0.6 rad is 6.7 m/s^2: the vehicle is pushed off the deck). So the
+    attitude here is level-ish, not the deck's, unless
     ``match_attitude``: then the thrust is along the deck normal and the body rates are the deck's,
     for the moment just after a plan that ended a few millimetres above the deck (switching to
     level-ish there turned a vehicle 1 deg off the deck's attitude into one touching 12 deg off)."""

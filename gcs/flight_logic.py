@@ -201,9 +201,8 @@ def deck_contact(p_vehicle_m, v_vehicle_mps, q_vehicle, p_deck_m, v_deck_mps, q_
 def deck_carried(p_deck_m, q_deck, v_deck_mps, omega_body_radps, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """The deck's mocap pose carried ``dt_s`` (s) on (world ENU): position by its velocity, attitude
     by its body rates (deck axes). Pure. A deck compared with, or tracked by, a vehicle whose
-    measurement is carried to when its setpoint acts must be carried to the same instant: 5-13 ms
-    apart at paper-fig6's 1 m/s of heave read as 0.5-1.3 cm of height, and a vehicle resting on
-    the deck did not stay within the 5 mm touchdown band."""
+    measurement is carried to when its setpoint acts must be carried to the same instant: on a
+    fast deck a few milliseconds apart read as centimetres of height, beyond the touchdown band."""
     p = np.asarray(p_deck_m, float) + np.asarray(v_deck_mps, float) * dt_s
     q = quat_multiply(np.asarray(q_deck, float), rotvec_to_quat(np.asarray(omega_body_radps, float) * dt_s))
     return p, q / np.linalg.norm(q)
@@ -304,8 +303,8 @@ def outside_rig_disturbances(t_s, intervals_s, now_s: float, before_s: float = 0
     """Mask of the deck-pose times t_s (s, host monotonic) that lie outside every interval
     (since_s, until_s) in which the rig was off its schedule (a stall and its catch-up; until_s
     None: still catching up at now_s), widened by ``before_s`` and by ``after_s`` for the drives
-    to settle. Pure. A catch-up transient of paper-fig6's 1 m heave left up to 19 cm off the sine
-    for ~1.5 s in the estimator's window, and its fit was 6 cm off at the landing."""
+    to settle. Pure. A catch-up transient is not the deck's motion: left in the estimator's window
+    it pulls the fit off the sine."""
     t = np.asarray(t_s, float)
     keep = np.ones(t.shape, bool)
     for since_s, until_s in intervals_s:

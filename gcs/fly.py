@@ -83,7 +83,7 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
     from gcs.mocap import MocapClient, MocapConfig, MocapError
     from gcs.preflight import check_estimator, check_link, run_preflight, stream_bytes_per_s
     # The loop thread shares the GIL with the mocap, rig and recorder threads: with Python's default
-    # 5 ms switch interval a tick can wait 5 ms for it (measured: tick p99 5.4 ms, lateness p99 4 ms).
+    # 5 ms switch interval a tick can wait 5 ms for it, half its period.
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     rec = Recorder.create(log_dir, name or f"fly-{scenario.name}", files=files or {})

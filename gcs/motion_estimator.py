@@ -56,8 +56,8 @@ class EstimatorConfig:
     false_alarm_probability: float = 1e-3
     outlier_sigmas: float = 6.0
     # Terms smaller than these are left out of the returned motion and of the periods rule: a
-    # gimbal's Z-Y-X yaw has a ~0.9 deg term at the difference of the roll and pitch frequencies
-    # (0.1 Hz on lab-deck) that would hold the answer back for 20 s and matters nothing for a landing.
+    # gimbal's Z-Y-X yaw has a small term at the difference of the roll and pitch frequencies, slow
+    # enough to hold the answer back for many seconds, and it matters nothing for a landing.
     negligible_position_m: float = 0.0
     negligible_angle_rad: float = 0.0
 
@@ -367,9 +367,9 @@ def with_offsets_at(motion: PlatformMotion, t_s, p_world_m, euler_rad) -> Platfo
     poses at ``t_s``, s on the motion's clock; p (n, 3) m world ENU, Z-Y-X Euler (n, 3) rad): the
     prediction made to agree with where the deck is now. Pure.
 
-    A fit of a 20 s window predicted paper-fig6's deck (1 m heave) 1.9 cm low over a whole
-    landing; the vehicle met the deck 0.25 s early, 27 deg off its attitude. Only the offsets move:
-    the residual of a few tenths of a second says nothing about amplitudes or phases."""
+    A fit of a long window can predict a fast deck centimetres off over a whole landing, and the
+    vehicle then meets it early and off its attitude. Only the offsets move: the residual of a few
+    tenths of a second says nothing about amplitudes or phases."""
     t = np.asarray(t_s, float)
     if t.size == 0:
         return motion

@@ -113,9 +113,9 @@ def _background() -> None:
 def flight_solver_options(modelled: bool | None = None):
     """The IPOPT bounds of the flight's planner: 1000 iterations, 6 s per solve.
 
-    Flyable problems from a cold guess took up to 380 IPOPT iterations (8 deck phases of lab-deck,
-    N=100): 400 was too close. A plan that comes after seconds is no use in flight: the default
-    60 s once held the hover for a minute on a degenerate warm start.
+    Flyable problems from a cold guess take a few hundred IPOPT iterations at N=100, so the bound
+    leaves room above that; a plan that comes after seconds is no use in flight, so the time bound
+    is short (IPOPT's default would hold the hover a minute on a degenerate warm start).
 
     ``modelled``: the 6 s are the latency model's (the iterations it charges 6 s for), so a solve
     stops where it would on any host; else wall time, as in a real flight. None: modelled on a

@@ -129,11 +129,10 @@ def solve_cold(nlp: LandingNlp, params: np.ndarray, w0: np.ndarray, approach_fro
     kept when the second does not solve (``NlpSolution.clearance`` says which it is, and
     ``clearance_skipped`` that the second was not tried for want of time).
 
-    Why two: straight from the guesses, whose attitude follows their acceleration and not the
-    deck's, 3 of 8 lab-deck deck phases did not solve within 60 s. Warm from the plan without it,
-    every paper-fig6 phase and 5 of 8 lab-deck phases solved in 0.7-2.4 s; at the other three, a
-    deck rolling and pitching 10 deg at touchdown, IPOPT found the clearance locally infeasible
-    within the sink-rate bound and the cone in 1.6-2.3 s (bench/RESULTS.md)."""
+    Why two: the guesses' attitude follows their acceleration, not the deck's, and from them the
+    clearance can stall IPOPT; warm from the plan without it the clearance solves in a few
+    iterations, or is found locally infeasible (a steep deck within the sink-rate bound and the
+    cone), and the plan without it is kept."""
     first = nlp.solve(params, w0, approach_from=approach_from, clearance=False)
     if not nlp.has_clearance or not first.success:
         return first
@@ -177,8 +176,7 @@ def plan(scenario: Scenario, segments: int | None = None, *, seed: int | None = 
     without a touchdown approach; single with one, the path ``land fly``'s plans were tuned on).
     ``polish``: the staged solve's last stage (regularisers off, at most POLISH_MAX_ITER iterations,
     kept only if it converged and ended no later). Off by default: with the main stages'
-    regularisers at a tenth it moved t_f by at most 0.4 ms (0.07 %) on 12 scenarios and
-    paper-fig6/7, for 8-210 iterations uncapped (docs/planner.md).
+    regularisers at a tenth it moves t_f by well under a per cent (docs/planner.md).
     """
     if method not in ("auto", "staged", "single"):
         raise ValueError(f"plan: method {method!r}, expected 'auto', 'staged' or 'single'")
@@ -303,13 +301,13 @@ class Replanner:
         share of the plan's samples (None: the compiled ``Approach.share``); a replan from inside
         the landing's approach keeps it from its own start. ``guess``: the rest of the plan being
         flown (planner.guess.tail_guess), solved once with the last multipliers and nothing else
-        tried: warm-started from the last solution instead, 9 of 24 lab-deck replans from inside a
-        landing converged to plans up to 3.9 x longer than what was left (bench/bench_replan.py)."""
+        tried: warm-started from the last solution instead, a replan from inside a landing can
+        converge to a plan much longer than what was left (bench/bench_replan.py)."""
         params = self.nlp.pack_params(start, motion, t0_s, obstacles)
         if self.last is not None:
             # the regularisers' weights of the plan warm-started from (a staged plan's are a tenth of
             # the options'): the same problem, or its multipliers are a start for another one
-            # (paper-fig6: 41 iterations against 11-17); after a polished plan (none) the staged
+            # (several times the iterations); after a polished plan (none) the staged
             # solve's (without them the problem is degenerate, planner.staged)
             w = self.last.params[-5:]
             params[-5:] = w if np.any(w) else self.nlp.with_regularisation(params, REGULARISATION_SCALE)[-5:]
@@ -322,8 +320,7 @@ class Replanner:
         sol, warm = None, False
         if guess is not None:
             # one solve only: a replan that does not converge from the rest of the plan is not worth
-            # waiting for (the flight keeps flying that plan); with the cold and default fallbacks
-            # an in-flight replan took 10-13 s in a dry run
+            # waiting for (the flight keeps flying that plan), and cold fallbacks take seconds
             # with the deck clearance as the plan flown kept it: the rest of a plan without it is
             # no start for a problem with it
             lam = (self.last.lam_x, self.last.lam_g) if self.last is not None and allow_warm else (None, None)
@@ -340,10 +337,8 @@ class Replanner:
             if sol.success and not sol.clearance and self.clearance_owed \
                     and clock() < t + self.nlp.options.max_wall_time_s:
                 # the cold solve had no time left for the clearance (solve_cold): the next refresh
-                # tries it, warm from its own answer, once (where it is locally infeasible, as at
-                # three lab-deck phases, every refresh would spend 1.6-2.3 s finding that again).
-                # On a loaded host paper-fig6's first plan took 10 s and every plan of its landing
-                # was without the clearance.
+                # tries it, warm from its own answer, once: where it is locally infeasible every
+                # refresh would spend seconds finding that again
                 self.clearance_owed = False
                 up = self.nlp.solve(params, sol.w, sol.lam_x, sol.lam_g, approach_from=k0, clearance=True)
                 if up.success:

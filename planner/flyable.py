@@ -25,40 +25,29 @@ class FlightEnvelope:
     yaw_moment_per_thrust_m: float = 0.016       # rotor drag moment per thrust (N m / N)
     body_rate_limit_radps: tuple[float, float, float] = (3.0, 3.0, 3.0)   # what the rate loop follows closely
     jerk_limit_mps3: tuple[float, float, float] = (20.0, 20.0, 40.0)      # rotor lag: thrust cannot jump
-    # what the attitude loop follows: the torque bound becomes at most I * this (rad/s^2). Without
-    # it lab-deck's plan swung its rates by 50 rad/s^2 in the approach, and through the dry run
-    # the vehicle lagged its attitude by up to 20 deg and touched the deck at 17-21 deg.
+    # what the attitude loop follows: the torque bound becomes at most I * this (rad/s^2); a plan
+    # that swings its rates faster than the loop can follow touches the deck at the attitude it lags
     angular_accel_limit_radps2: tuple[float, float, float] = (15.0, 15.0, 8.0)
-    # sink at most 0.05 m/s + h / 0.5 s: the touchdown speed aim (bench/RESULTS.md: 0.1 + h / 0.25 s
-    # touched at -0.16 m/s with model error). No final tilt window (Approach.final_tilt_rad): holding
-    # the thrust axis within 3 deg of a rolling deck's normal over the last 10 % left IPOPT stalled
-    # or infeasible for 3 of 8 lab-deck deck phases and made the plan swing its attitude before it;
-    # the terminal constraint matches the deck's attitude at t_f.
+    # sink at most 0.05 m/s + h / 0.5 s: the touchdown speed aim with room for model error. No
+    # final tilt window (Approach.final_tilt_rad): over a rolling deck it stalls IPOPT or makes the
+    # plan swing its attitude before it; the terminal constraint matches the deck's attitude at t_f.
     approach: Approach = Approach(0.05, 0.5)
     # A cost on the thrust axis's tilt from the deck normal over the plan's last align_window_s
     # (Approach.final_align_cost_s), for decks heaving at least align_from_heave_mps (peak, the sum
-    # of the heave terms' A omega). On such a deck a few millimetres of tracking error along the
-    # normal are a tenth of a second: paper-fig6's vehicles (1 m/s) touched 0.1-0.17 s before t_f,
-    # where its plans were still 2-3 deg off the deck's attitude, at 2.8-3.8 deg (7 dry runs); with
-    # the cost the plan is 0.4 / 0.7 deg off at 0.1 / 0.15 s (medians, 8 deck phases; 1.9 / 3.1
-    # without), 0.5-1.4 deg at contact in 13 dry runs, for 0.01-0.04 s of t_f, every phase solved.
-    # lab-deck (0.31 m/s) touches within 0.03 s of t_f, where the cost gains nothing: its plans
-    # there are held by the cone and the rotor clearance, and in simulation its touchdowns through
-    # loop stalls came out worse (up to 3.1 deg against 2.4; bench/RESULTS.md).
+    # of the heave terms' A omega): on a fast deck a few millimetres of tracking error along the
+    # normal are a tenth of a second early, so the plan must be near the deck's attitude before t_f.
+    # A slow deck is touched at t_f, where the cone and the rotor clearance hold the attitude already.
     align_cost_s: float = 30.0
     align_window_s: float = 0.4
     align_from_heave_mps: float = 0.5
     # What a plan may use of the thrust: at least hover_fraction_min of the hover thrust m g, at most
     # max_fraction of T_max (per rotor with the geometry); the rest is the feedback's (wind, model
-    # error). At the rotor limits the mixer saturates and attitude control is lost: lab-deck with
-    # T >= 0.29 m g lost control in the descent, 0.57 m g landed at -0.31 m/s and 17 deg, 0.86 m g
-    # at -0.16 m/s and 3 deg (bench/RESULTS.md).
+    # error): at the rotor limits the mixer saturates and attitude control is lost.
     hover_fraction_min: float = 0.85
     max_fraction: float = 0.8
-    # Keep the rotors clear of the deck (Approach.clearance_radius_m = the arm length): paper-fig6's
-    # plans swung 20-30 deg into the deck's attitude a few millimetres above it, and 5 of 8 deck
-    # phases touched 0.1-1.5 s early, 4 of them at 3.5-56 deg; with the clearance, 8 of 8 within
-    # the aims (bench/bench_touchdown.py). Where it does not solve, the plan is made without it
+    # Keep the rotors clear of the deck (Approach.clearance_radius_m = the arm length): without it a
+    # plan may swing into the deck's attitude millimetres above it and a rotor touches first
+    # (bench/bench_touchdown.py). Where it does not solve, the plan is made without it
     # (planner.api.solve_cold).
     deck_clearance: bool = True
 

@@ -214,8 +214,8 @@ def polynomial_guess(vehicle: Vehicle, start: StartState, motion: PlatformMotion
         if T > 3.0 * T_dyn:
             break     # a quintic that never enters the approach: IPOPT does better from a quick one
     if T_best is None:
-        # the quickest dynamically feasible quintic, a little slower: a slow guess (e.g. 20 s) far
-        # from the optimum made IPOPT run out of iterations (3 of 8 deck phases on lab-deck)
+        # the quickest dynamically feasible quintic, a little slower: a slow guess far from the
+        # optimum makes IPOPT run out of iterations
         T_best = 1.2 * T_dyn if T_dyn is not None else float(t_range_s[1])
     return _guess_at(start, motion, t0_s, obstacles, T_best, n, terminal_height_m=h_td, far_side=far_side)
 
@@ -260,8 +260,8 @@ def default_guesses(vehicle: Vehicle, start: StartState, motion: PlatformMotion,
 def tail_guess(position_m, velocity_mps, acceleration_mps2, yaw_rad, t_s, t_from_s: float, n: int) -> Guess:
     """The rest of a plan from ``t_from_s`` (s into it) to its end, resampled at n points: the guess
     for a replan that starts on that plan at that instant. Warm-starting from the previous solution
-    instead, whose samples start at its own start, took one lab-deck replan to a local optimum
-    twice as long as what was left of the plan. Arrays as in :class:`Guess`, samples at ``t_s``."""
+    instead, whose samples start at its own start, can take a replan to a local optimum much
+    longer than what is left of the plan. Arrays as in :class:`Guess`, samples at ``t_s``."""
     t = np.asarray(t_s, float)
     t_from = min(max(float(t_from_s), float(t[0])), float(t[-1]))
     T = float(t[-1]) - t_from

@@ -114,14 +114,14 @@ def ipopt_options(options: SolverOptions, n_variables: int) -> dict[str, dict]:
             "ipopt.mu_strategy": options.mu_strategy}
     base.update(options.ipopt)
     warm = dict(base)
-    # mu_init 1e-4 with the adaptive rule took 12-31 iterations on a 5 cm / 50 ms replan where a
-    # monotone 1e-5 took 34-70 and a cold start 50-140 (paper-fig6/7, lab-deck).
+    # a replan starts near its answer: a small mu_init with the adaptive rule takes a fraction of
+    # the iterations of a monotone rule or a cold start (bench/bench_replan.py)
     warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
                  "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
                  "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.mu_strategy": "adaptive"})
     # the polish (planner.staged): a warm solve with few iterations. With the regularisers off
-    # the problem is degenerate where t_f does not care (free spin, singular arcs) and IPOPT
-    # took 20-210 iterations (13 s on paper-fig6) to move t_f by at most 0.4 ms.
+    # the problem is degenerate where t_f does not care (free spin, singular arcs): IPOPT wanders
+    # there for hundreds of iterations that barely move t_f.
     polish = {**warm, "ipopt.max_iter": min(options.max_iter, POLISH_MAX_ITER)}
     return {"cold": base, "warm": warm, "polish": polish}
 
@@ -165,7 +165,7 @@ def _sym_platform(P_motion, structure, t):
 
 def approach_first_sample(n: int, approach: Approach) -> int:
     """First sample the approach constraints hold at: the plan's last ``approach.share`` (a start
-    far and low beside the deck, as paper-experiment's, is outside any cone above it)."""
+    far and low beside the deck is outside any cone above it)."""
     return int(math.floor((n - 1) * (1.0 - approach.share)))
 
 
@@ -409,9 +409,8 @@ class LandingNlp:
             add(R20, -math.sin(pitch_lim), math.sin(pitch_lim))
         if yaw_lim < math.pi - 1e-6:
             # |atan2(R10, R00)| <= yaw_lim as cones on R's entries, not atan2 itself: with the thrust
-            # horizontal (pitch pi/2, where paper-fig6's optimum flies) R00 = R10 = 0 and atan2's
-            # derivatives are unbounded; IPOPT then needed Hessian regularisation on most iterations
-            # and the polish stage did not converge in 400.
+            # horizontal (pitch pi/2, where time-optimal plans fly) R00 = R10 = 0 and atan2's
+            # derivatives are unbounded, which IPOPT meets with Hessian regularisation at every step.
             R00 = ca.horzcat(*[R[0, 0] for R in Rs])
             R10 = ca.horzcat(*[R[1, 0] for R in Rs])
             if yaw_lim < HALF_PI:
@@ -527,7 +526,7 @@ class LandingNlp:
         reg = reg + w_effort * ca.sumsqr(C / (fmax * T2)) / n
         reg = reg + w_spin * ca.sumsqr(W / T) / n
         # the body yaw rate alone: the one direction t_f does not care about at all (roll and pitch
-        # rates tilt the thrust, and a cost on them lengthens the plan: 0.75 % on paper-fig6)
+        # rates tilt the thrust, and a cost on them lengthens the plan)
         reg = reg + w_yaw_spin * ca.sumsqr(W[2, :] / T) / n
         return T + reg + align_cost
 

@@ -15,12 +15,11 @@ bound), and IPOPT crawled back for hundreds of iterations. Two things remove it:
   (the differenced ones broke them by up to 8 rad/s).
 
 The main stages carry the regularisers at a tenth of SolverOptions' weights (REGULARISATION_SCALE):
-at full weight they cost up to 0.75 % of t_f (paper-fig6 0.6173 s against 0.6125 s), at a tenth
-0.04 % (0.6127 s), for 58 + 57 iterations against 30 + 32. An optional polish stage solves the
-plain time-optimal problem (regularisers off) warm from that answer, at most POLISH_MAX_ITER
-iterations; it moved t_f by at most 0.4 ms on paper-fig6/7, the hand case and 4 generated
-scenarios, and uncapped it took 8-210 iterations (13 s on paper-fig6: without the regularisers
-the problem is degenerate where t_f does not care, free spin and singular arcs).
+at full weight they lengthen the plan measurably, at a tenth negligibly, for about twice the
+iterations. An optional polish stage solves the plain time-optimal problem (regularisers off) warm
+from that answer, at most POLISH_MAX_ITER iterations: without the regularisers the problem is
+degenerate where t_f does not care (free spin, singular arcs) and IPOPT wanders there; the polish
+moves t_f by well under a per cent (docs/planner.md has the figures).
 
 A problem that cannot be solved is told apart before any solve where it can be
 (:func:`infeasibility_reason`): a deck whose attitude is beyond the vehicle's Euler limits at
@@ -44,7 +43,7 @@ T_BRACKET = (0.25, 2.5)       # t_f bounds as multiples of the guess's T
 T_BRACKET_MIN_S = 1.0         # ... the upper one at least this (a fast guess is no cap on a slow optimum)
 UPPER_ACTIVE = 0.995          # an answer above this share of its upper t_f bound is re-solved wider
 MAX_WIDENINGS = 3
-COARSE_TOL = 1e-3             # the coarse answer is a start, not a plan: IPOPT's tol there (52 against 201 iterations on paper-fig6)
+COARSE_TOL = 1e-3             # the coarse answer is a start, not a plan: IPOPT's tol there
 # The regularisers' weights, times SolverOptions' (the weights land fly's flyable plans were tuned
 # with): a tenth in the main stages, none in the polish (see the module's docstring).
 REGULARISATION_SCALE = 0.1

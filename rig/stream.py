@@ -10,9 +10,8 @@ goes on from the same sample one stall later, so the drives see neither a burst 
 jump of the target; the slipped periods are counted, and every period's send time is recorded,
 so the logs show when each pose was commanded. Then it catches up: the profile plays up to
 ``catch_up`` (20 %) faster, ramped in and out, until it is back on its schedule, so a deck whose
-motion is predicted from mocap does not keep a phase step per stall (one of 38-50 ms moved the
-lab-deck's fit 0.3 % off in frequency; a slipped deck was predicted 0.6 cm off 2 s ahead,
-bench/bench_catch_up.py).
+motion is predicted from mocap does not keep a phase step per stall (a slipped deck is predicted
+off by the slip times its speed, bench/bench_catch_up.py).
 
 Pipeline of cyclic synchronous position: the targets sent in period k take effect on SYNC k, the
 drive interpolates towards them over the next period, and the position each drive reports on

@@ -47,16 +47,14 @@ SYNC_LATE_S = 0.05          # a SYNC handled this long after it was sent is reco
 _SUBSTEP_S = 0.0005       # motion model integration step (s)
 _CSP_GAIN_PER_S = 200.0   # position loop of the emulated drive in CSP (1/s)
 # A drive latches SYNC as the frame is on the bus; this emulator handles it when its thread gets
-# to it, on this 2-core host 0-5 ms later. Latched at the handling, paper-fig6's heave (1 m/s)
-# jittered by 0.017 m/s rms (0.11 max); latched at the sender's stamp, 0.011 (0.05)
-# (bench/bench_deck_jitter.py). Further back than this, a stand-still of the emulator, it latches at handling.
+# to it, milliseconds later on a busy host: latched at the handling, a fast deck's velocity jitters
+# by that (bench/bench_deck_jitter.py), so it latches at the sender's stamp. Further back than this,
+# a stand-still of the emulator, it latches at handling.
 SYNC_BACKDATE_MAX_S = 0.02
 # A CSP drive runs its interpolation on its own cycle, phase-locked to the SYNCs (a PLL), not
-# restarted by each one: a master on a general-purpose OS sends its SYNCs 1-2 ms early or late
-# (paper-fig6's dry runs: 10 ms +- 1.3 ms rms). Restarted by each SYNC, a cycle 2 ms short or long
-# moved the deck at 0.8 or 1.2 times its speed for that period; the software vehicle touched down
-# against that deck velocity, and 1 m/s of heave jittering by +-0.07 m/s from one period to the next
-# put paper-fig6's contact speeds out of their aim while its approach was steady. Each SYNC moves the
+# restarted by each one: a master on a general-purpose OS sends its SYNCs 1-2 ms early or late.
+# Restarted by each SYNC, a cycle 2 ms short or long of 10 ms moves the deck at 0.8 or 1.2 times
+# its speed for that period, and a vehicle touches down against that jittering velocity. Each SYNC moves the
 # cycle by SYNC_PLL_GAIN of its offset from where the cycle expected it (1: each SYNC restarts it,
 # as before); one further than SYNC_PLL_RELOCK periods (a stalled master) re-locks the cycle on it.
 SYNC_PLL_GAIN = 0.1

@@ -179,7 +179,7 @@ def dry_run_rig_config(scenario, *, lockstep: bool = True) -> RigConfig:
 
 def floor_z_m(scenario, half_size_m: float = 0.4, margin_m: float = 0.3) -> float:
     """The lab floor of the dry run (m, world z): z = 0, or lower when the scenario's deck reaches
-    below it (paper-fig6 heaves to z = -1 m, an abstract case no lab floor allows), so that the
+    below it (an abstract case no lab floor allows, such as a deck heaving to z = -1 m), so that the
     vehicle can follow the deck down; the vehicle then takes off from there."""
     mo = scenario.platform
     tilt = sum(abs(mo.euler_rad[i]) + sum(abs(t.amplitude) for t in mo.terms(d)) for i, d in ((0, "roll"), (1, "pitch")))
@@ -249,9 +249,8 @@ class LiveDeck:
     interpolated and changes smoothly (the landed vehicle's lift-off test differentiates it);
     the ~8 ms lag is two samples of the rig's feed. The pose is then carried over the lag on
     that velocity and rate, to the instant asked: mocap reports the deck at its instant, and a
-    vehicle sitting on the deck as it was 8 ms before met a deck sinking at 0.3 m/s 2.4 mm
-    early (lab-deck's dry runs touched 0.07-0.09 s before t_f, where the plan still swung
-    2 deg into the deck's attitude). Its velocity and rate stay the interpolated, 8 ms old ones
+    vehicle sitting on the deck as it was 8 ms before meets a sinking deck millimetres early,
+    while the plan still swings into the deck's attitude. Its velocity and rate stay the interpolated, 8 ms old ones
     (at 1 m/s^2, 8 mm/s). Before the first sample there is no deck; once seen, it never
     vanishes (a stopped rig leaves the deck where it stopped).
     """
