@@ -175,13 +175,11 @@ class Flight:
         self._waiting_since_ns: int | None = None   # the first plan request
         self._hover_since_ns: int | None = None
         self._rig_disturbed: dict[float, float | None] = {}   # since -> until (monotonic s) of the rig's stalls
-        self._last_sp_ns = None
         self._ground_p = None
         self._offboard_seen = False      # OFFBOARD entered once: from then on, leaving it unasked is the pilot
         self._on_autopilot_fix = False   # a climb-away flown on the autopilot's estimate (mocap stale)
         self._climb_from = None
         self._climb_to = None
-        self._hold_ref: Reference | None = None
         self._req_id = 0
         self.plans_accepted = 0
         self.replans_late = 0
@@ -433,7 +431,6 @@ class Flight:
         except ValueError as exc:   # never send NaN: fail safe instead
             self._failsafe(("tracking_error", f"controller output not finite ({exc})"), now)
             return None
-        self._last_sp_ns = now
         flying = self.phase in (Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW, Phase.CLIMB_AWAY) and thrust > 0.0
         # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
         self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
@@ -681,7 +678,6 @@ class Flight:
                 away_dir=np.asarray(self.sc.start.position_m, float) - p)
             if self.box is not None:     # up and away, but never out of the lab's volume
                 self._climb_to = np.asarray(self.box.clamp(self._climb_to), float)
-            self._hold_ref = None
             self._enter(Phase.CLIMB_AWAY, now, f"failsafe: climbing {self.s.climb_away.up_m:g} m away, then LAND")
         elif action == "climb_away" and cause == "mocap_stale":
             self._apply(hand_to_autopilot(False, "mocap stale and no fresh estimate from the autopilot"), now, None)
@@ -767,64 +763,88 @@ class Flight:
                 break
             now = self.clock_ns()
             ts = now * 1e-9
-            for ans in self.planner.poll():
-                record = None
-                if ans.solved:   # built here, not in the loop (lists of N x 3 numbers)
-                    v = self._plan_vehicle
-                    record = plan_record(ans.trajectory, ans.t0_mono_ns, solve_time_s=ans.solve_time_s,
-                                         plan_id=ans.id,
-                                         bounds={"thrust_n": [v.thrust_min_n, v.thrust_max_n],
-                                                 "body_rate_limit_radps": list(v.body_rate_limit_radps or ()) or None,
-                                                 "euler_limit_rad": list(v.euler_limit_rad)})
-                self._incoming.append((ans, record))
-            if not estimator.alive:
-                # a dead fit process would leave the hover without an estimate until its timeout
-                self.rec.event("estimator_restart", "the deck-motion estimator process died: restarted",
-                               t_mono_ns=now)
-                estimator.restart()
+            self._take_answers()
+            if not self._estimator_alive(estimator, now):
                 continue
-            got = estimator.poll()
-            if got is not None:
-                if isinstance(got, MotionEstimate):
-                    first = self._estimate is None
-                    self._estimate = got
-                    self._estimate_text = f"{got.window_s:.1f} s window, {got.n_samples} poses"
-                    if first:
-                        self.rec.event("estimate", "deck motion estimated: " + self._estimate_text, t_mono_ns=now,
-                                       motion=_motion_dict(got.motion))
-                elif self._estimate is None:
-                    self._estimate_text = got.reason if isinstance(got, NotEnoughData) else f"estimator: {got}"
-            # before the landing only: a fit costs ~0.5 s of a core, and during the 2 s landing the CPU
-            # belongs to the loop, the replans and (in a dry run) the emulators
-            waiting = self.phase == Phase.EXECUTE and self._active is None   # holding the hover until the plan starts
+            self._take_estimate(estimator.poll(), now)
+            # before the landing only (and while the hover holds for the plan's start): during the
+            # landing the CPU belongs to the loop, the replans and (in a dry run) the emulators
+            waiting = self.phase == Phase.EXECUTE and self._active is None
             if (ts - last_est >= s.estimate.every_s and not estimator.busy
                     and (self.phase in (Phase.ARMING, Phase.TAKEOFF, Phase.HOVER) or waiting)):
                 last_est = ts
-                window = s.estimate.window_s
-                since = getattr(self.rig, "moving_since_ns", None)
-                if since is not None:   # leave out the rig's fade-in: it is not the motion that follows
-                    window = min(window, max(0.0, ts - since * 1e-9 - s.estimate.rig_fade_s))
-                h = self.mocap.history(s.deck_body, window_s=window)
-                dist = getattr(self.rig, "disturbed_ns", None)
-                if dist is not None:     # a rig stall and its catch-up are not the motion that follows
-                    self._rig_disturbed[dist[0] * 1e-9] = None if dist[1] is None else dist[1] * 1e-9
-                if self._rig_disturbed and len(h.t_s):
-                    keep = outside_rig_disturbances(h.t_s, self._rig_disturbed.items(), ts)
-                    h = replace(h, t_s=h.t_s[keep], p_world_m=h.p_world_m[keep], q_world_body=h.q_world_body[keep])
-                if len(h.t_s) >= 10:
-                    estimator.submit(h.t_s, h.p_world_m, h.q_world_body)
-            busy = self.planner.busy_s()
-            if busy > s.requests.planner_stuck_s:
-                # stuck inside one IPOPT iteration, where the wall-time bound is not looked at
-                self.rec.event("planner_restart", f"a solve has run {busy:.1f} s (limit {s.requests.planner_stuck_s:g} s): "
-                               "planner process restarted", t_mono_ns=now)
-                self.replans_failed += 1
-                self.planner.restart()
+                self._submit_fit(estimator, ts)
+            if self._planner_stuck(now):
                 continue
             ask = next_request(s.requests, self._request_state(now, last_req))
             if ask is not None:
                 self._send_ask(ask)
                 last_req = ts
+
+    def _take_answers(self) -> None:
+        """The planner's answers, with their plan records, handed to the loop."""
+        for ans in self.planner.poll():
+            record = None
+            if ans.solved:   # built here, not in the loop (lists of N x 3 numbers)
+                v = self._plan_vehicle
+                record = plan_record(ans.trajectory, ans.t0_mono_ns, solve_time_s=ans.solve_time_s,
+                                     plan_id=ans.id,
+                                     bounds={"thrust_n": [v.thrust_min_n, v.thrust_max_n],
+                                             "body_rate_limit_radps": list(v.body_rate_limit_radps or ()) or None,
+                                             "euler_limit_rad": list(v.euler_limit_rad)})
+            self._incoming.append((ans, record))
+
+    def _estimator_alive(self, estimator, now: int) -> bool:
+        """False after restarting a dead estimator process (it would leave the hover without an
+        estimate until its timeout)."""
+        if estimator.alive:
+            return True
+        self.rec.event("estimator_restart", "the deck-motion estimator process died: restarted", t_mono_ns=now)
+        estimator.restart()
+        return False
+
+    def _take_estimate(self, got, now: int) -> None:
+        """The estimator's answer (a MotionEstimate, a NotEnoughData or an error; None: nothing new)."""
+        if got is None:
+            return
+        if isinstance(got, MotionEstimate):
+            first = self._estimate is None
+            self._estimate = got
+            self._estimate_text = f"{got.window_s:.1f} s window, {got.n_samples} poses"
+            if first:
+                self.rec.event("estimate", "deck motion estimated: " + self._estimate_text, t_mono_ns=now,
+                               motion=_motion_dict(got.motion))
+        elif self._estimate is None:
+            self._estimate_text = got.reason if isinstance(got, NotEnoughData) else f"estimator: {got}"
+
+    def _submit_fit(self, estimator, ts: float) -> None:
+        """The deck's recent mocap poses to the estimator: the window after the rig's fade-in, without
+        the rig's stalls and catch-ups (they are not the motion that follows)."""
+        s = self.s
+        window = s.estimate.window_s
+        since = getattr(self.rig, "moving_since_ns", None)
+        if since is not None:
+            window = min(window, max(0.0, ts - since * 1e-9 - s.estimate.rig_fade_s))
+        h = self.mocap.history(s.deck_body, window_s=window)
+        dist = getattr(self.rig, "disturbed_ns", None)
+        if dist is not None:
+            self._rig_disturbed[dist[0] * 1e-9] = None if dist[1] is None else dist[1] * 1e-9
+        if self._rig_disturbed and len(h.t_s):
+            keep = outside_rig_disturbances(h.t_s, self._rig_disturbed.items(), ts)
+            h = replace(h, t_s=h.t_s[keep], p_world_m=h.p_world_m[keep], q_world_body=h.q_world_body[keep])
+        if len(h.t_s) >= 10:
+            estimator.submit(h.t_s, h.p_world_m, h.q_world_body)
+
+    def _planner_stuck(self, now: int) -> bool:
+        """Restart a planner stuck inside one IPOPT iteration, where its time bound is not looked at."""
+        busy = self.planner.busy_s()
+        if busy <= self.s.requests.planner_stuck_s:
+            return False
+        self.rec.event("planner_restart", f"a solve has run {busy:.1f} s (limit {self.s.requests.planner_stuck_s:g} s): "
+                       "planner process restarted", t_mono_ns=now)
+        self.replans_failed += 1
+        self.planner.restart()
+        return True
 
     def _request_state(self, now: int, last_req: float) -> RequestState:
         """What the plan-request policy reads (gcs.plan_policy), from the flight's state."""
@@ -841,8 +861,8 @@ class Flight:
         """The request the policy asked for: from the hover's start, or a replan from the plan's state."""
         hover = StartState(tuple(self.sc.start.position_m), (0.0, 0.0, 0.0), (0.0, 0.0, self._yaw))
         if ask.kind == RequestKind.COLD:
-            # cold: a plan for another deck phase is a worse start than the guess (warm replans in
-            # a 40 s hover failed at the 6 s wall-time bound; cold ones take 0.4-0.7 s)
+            # cold: a plan for another deck phase is a worse start than the guess (a warm start
+            # from it can run into the time bound where a cold solve takes a fraction of it)
             self._request(hover, ask.t0_ns, warm=False, kind="cold")
         elif ask.kind == RequestKind.PULL_IN:
             # the waiting plan stays in hand: this one replaces it only if solved before its start
