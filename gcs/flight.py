@@ -33,7 +33,7 @@ from gcs.flight_logic import (ACTIONS, DeckContact, Health, body_rates_from_quat
                               deck_carried, failsafe_cause, frame_contact, outside_rig_disturbances,
                               replan_approach_share, resting_touchdown, settle_thrust_scale,
                               start_on_plan, velocity_from_poses)
-from gcs.phase import (FLYING, LANDING, STEPS, FailsafeInputs, LandingInputs, Phase, PhaseInputs, PhaseStep, Track,
+from gcs.phase import (FLYING, HANDED_MODES, LANDING, STEPS, FailsafeInputs, LandingInputs, Phase, PhaseInputs, PhaseStep, Track,
                        failsafe_step, hand_to_autopilot, landing_step)
 from gcs.plan_policy import Ask, HeldPlan, RequestKind, RequestState, next_request
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
@@ -394,7 +394,7 @@ class Flight:
                 self.rec.event("failsafe", "mocap stale: climbing away on the autopilot's estimate",
                                t_mono_ns=now)
             inp.v_age = 0.0 if inp.meas is not None else math.inf
-        handed = {Phase.HOLD_MODE: "hold", Phase.LAND_MODE: "land"}.get(self.phase)
+        handed = HANDED_MODES.get(self.phase, (None,))[0]
         step = failsafe_step(FailsafeInputs(self.phase, (now - self.phase_t_ns) * 1e-9,
                                             inp.meas is not None and inp.v_age <= s.limits.mocap_stale_s,
                                             self._mocap_fresh(now), handed is not None and self.link.in_mode(handed),

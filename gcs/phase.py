@@ -250,6 +250,8 @@ def hand_to_autopilot(mocap_fix: bool, why_not: str) -> PhaseStep:
 
 
 FAILSAFE_PHASES = (Phase.CLIMB_AWAY, Phase.LAND_MODE, Phase.HOLD_MODE)
+# the phases that hand the vehicle to an autopilot mode: (the mode asked, its name in the messages)
+HANDED_MODES = {Phase.HOLD_MODE: ("hold", "Hold"), Phase.LAND_MODE: ("land", "LAND")}
 
 
 def failsafe_step(i: FailsafeInputs, c: ClimbAway) -> PhaseStep:
@@ -266,7 +268,7 @@ def failsafe_step(i: FailsafeInputs, c: ClimbAway) -> PhaseStep:
         if i.t_phase_s >= c.duration_s + 0.5:
             return hand_to_autopilot(i.mocap_fix, "mocap still stale after the climb")
         return PhaseStep(min_jerk_reference(i.t_phase_s, i.climb_from_m, i.climb_to_m, c.duration_s, i.yaw_rad))
-    handed = {Phase.HOLD_MODE: ("hold", "Hold"), Phase.LAND_MODE: ("land", "LAND")}.get(i.phase)
+    handed = HANDED_MODES.get(i.phase)
     if handed is None:
         return PhaseStep(None)
     mode, shown = handed
