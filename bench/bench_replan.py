@@ -5,7 +5,9 @@
 For each of --phases deck phases (t0 = 0, 4/phases, ... s) a flyable plan is solved cold; then
 replans start on it at 0.6, 1.0 and 1.4 s (when at least 0.8 s is left, as the flight's
 ``no_replan_last_s``), from its own state there, held to the landing's approach from where it began
-(gcs.flight_logic.replan_approach_share), each solved three ways on the same compiled NLP:
+(gcs.flight_logic.replan_approach_share), each solved three ways by the flight's
+``Replanner.replan`` from the first plan (its multipliers, and its deck clearance or not, as the
+flight's replans keep the plan's):
 
 * ``warm, last solution``: warm-started from the first plan's primal and multipliers (what
   Replanner did before the tail guess);
@@ -13,7 +15,10 @@ replans start on it at 0.6, 1.0 and 1.4 s (when at least 0.8 s is left, as the f
 * ``warm, tail guess``: the same primal with the first plan's multipliers (what the flight does).
 
 "Consistent" counts replans that land within 2 % of when the plan they replace does (the rest
-of a time-optimal plan is time-optimal from there on). Solves bounded to 6 s and 1000 iterations.
+of a time-optimal plan is time-optimal from there on). Solves are bounded as the flight's planner
+bounds them in a dry run (gcs.planner_worker.flight_solver_options, on the latency model: 1000
+iterations and the iterations it charges 6 s for), so the counts are the same on any host; the
+times are this host's wall time.
 """
 
 from __future__ import annotations
@@ -21,17 +26,17 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from controller.tracking import TrajectorySampler
 from gcs.flight_logic import replan_approach_share, start_on_plan
-from planner.api import Replanner, _w0
+from gcs.planner_worker import flight_solver_options
+from planner.api import Replanner
 from planner.flyable import flyable
 from planner.guess import tail_guess
-from planner.nlp import SolverOptions, approach_first_sample
+from planner.nlp import approach_first_sample
 from planner.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -42,9 +47,10 @@ VARIANTS = ("warm, last solution", "cold, tail guess", "warm, tail guess")
 def run(name: str, phases: int, n: int) -> dict:
     sc = flyable(load_scenario(SCENARIOS / f"{name}.toml"))
     ap = sc.planner.approach
-    rp = Replanner(sc.vehicle, n, sc.platform, 0, SolverOptions(max_iter=1000, max_wall_time_s=6.0), approach=ap)
-    res = {v: [] for v in VARIANTS}     # (solved, t_f / time left, seconds)
+    rp = Replanner(sc.vehicle, n, sc.platform, 0, flight_solver_options(modelled=True), approach=ap)
+    res = {v: [] for v in VARIANTS}     # (solved, t_f / time left, wall seconds)
     for t0 in np.linspace(0.0, 4.0, phases, endpoint=False):
+        rp.last = None
         first, traj, _, _ = rp.replan(sc.start, sc.platform, float(t0), allow_warm=False)
         if not first.success:
             continue
@@ -55,16 +61,15 @@ def run(name: str, phases: int, n: int) -> dict:
                 continue
             share = replan_approach_share(0, traj.t_f_s, int(traj.t_s[k0] * 1e9), int(th * 1e9), ap)
             start = start_on_plan(TrajectorySampler(traj), th)
-            rp.last = first
-            sol, _, secs, _ = rp.replan(start, sc.platform, float(t0) + th, approach_share=share)
-            res[VARIANTS[0]].append((sol.success, sol.t_f_s / left, secs))
             g = tail_guess(traj.position_m, traj.velocity_mps, traj.acceleration_mps2, traj.euler_rad[:, 2],
                            traj.t_s, th, n)
-            params = rp.nlp.pack_params(start, sc.platform, float(t0) + th, ())
-            kk = approach_first_sample(n, replace(ap, share=share))
-            for v, lam in ((VARIANTS[1], (None, None)), (VARIANTS[2], (first.lam_x, first.lam_g))):
+            # each variant as Replanner.replan solves it, from the first plan (its multipliers, and
+            # its deck clearance or not: the flight's replans keep the plan's)
+            for v, kw in ((VARIANTS[0], {}), (VARIANTS[1], {"guess": g, "allow_warm": False}),
+                          (VARIANTS[2], {"guess": g})):
+                rp.last = first
                 t = time.perf_counter()
-                sol = rp.nlp.solve(params, _w0(rp.nlp, g), *lam, approach_from=kk)
+                sol, _, _, _ = rp.replan(start, sc.platform, float(t0) + th, approach_share=share, **kw)
                 res[v].append((sol.success, sol.t_f_s / left, time.perf_counter() - t))
     return res
 
