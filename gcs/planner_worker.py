@@ -123,7 +123,11 @@ def flight_solver_options(modelled: bool | None = None):
     from planner.nlp import SolverOptions
     if modelled is None:
         modelled = timebase.clock().lockstep
-    return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=modelled,
+    # MUMPS' AMF ordering, not AMD (SolverOptions' default): where a cold flyable solve wanders (an
+    # ill-conditioned KKT, pivots delayed) AMD's factors fill in and each iteration costs 4-8 x more;
+    # on the solves that converge the two cost the same (bench.bench_ordering)
+    ipopt = {**SolverOptions().ipopt, "ipopt.mumps_pivot_order": 2}
+    return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=modelled, ipopt=ipopt,
                          model_s_per_iteration_variable=SOLVE_S_PER_ITERATION_VARIABLE if modelled else None)
 
 
