@@ -284,7 +284,8 @@ class Replanner:
                  clearance_stage_s: float | None = None):
         """``clearance_stage_s``: a cold solve's clearance stage (solve_cold) only while no more
         than this has gone since the replan began (s; None: one solve's wall-time bound)."""
-        self.nlp, self.build_time_s = compiled_nlp(vehicle, n, motion_structure_like, n_obstacles, options, approach)
+        self.nlp, self.build_time_s = compiled_nlp(vehicle, n, motion_structure_like, n_obstacles, options, approach,
+                                                   ("cold", "warm", "replan"))
         self.vehicle = vehicle
         self.approach = approach
         self.clearance_stage_s = options.max_wall_time_s if clearance_stage_s is None else float(clearance_stage_s)
@@ -319,8 +320,9 @@ class Replanner:
         t = clock()
         sol, warm = None, False
         if guess is not None:
-            # one solve only: a replan that does not converge from the rest of the plan is not worth
-            # waiting for (the flight keeps flying that plan), and cold fallbacks take seconds
+            # one solve only, warm on the replan instance (at most REPLAN_MAX_ITER iterations): a
+            # replan that does not converge from the rest of the plan is not worth waiting for (the
+            # flight keeps flying that plan), and cold fallbacks take seconds;
             # with the deck clearance as the plan flown kept it: the rest of a plan without it is
             # no start for a problem with it
             lam = (self.last.lam_x, self.last.lam_g) if self.last is not None and allow_warm else (None, None)
@@ -328,7 +330,8 @@ class Replanner:
             if lam[0] is None and clear:
                 sol = solve_cold(self.nlp, params, _w0(self.nlp, guess), approach_from=k0)
             else:
-                sol = self.nlp.solve(params, _w0(self.nlp, guess), *lam, approach_from=k0, clearance=clear)
+                sol = self.nlp.solve(params, _w0(self.nlp, guess), *lam, approach_from=k0, clearance=clear,
+                                     replan=lam[0] is not None)
             warm = sol.success and lam[0] is not None
         elif self.last is not None and allow_warm:
             sol = self.nlp.solve(params, self.last.w, self.last.lam_x, self.last.lam_g, approach_from=k0,

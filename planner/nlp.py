@@ -50,6 +50,9 @@ OBSTACLE_MARGIN_M = 1e-3    # covers the path's deviation between the constraine
 APPROACH_ROUNDING_M = 0.01  # the approach's cone tip and clearance zero are rounded over this (m)
 HALF_PI = 0.5 * math.pi - 1e-4  # limits this close to pi/2 mean "upright" (files write 1.5707963)
 POLISH_MAX_ITER = 30    # the polish solver's iteration cap (LandingNlp.solver("polish"))
+# a replan from the rest of the plan in flight converges in tens of iterations where it converges
+# (planner.api.Replanner.replan); past this it is wandering, and the flight keeps its plan
+REPLAN_MAX_ITER = 150
 _IP, _IV, _IQ, _IC, _IW = slice(0, 3), slice(3, 6), slice(6, 10), 10, slice(11, 14)
 
 
@@ -102,7 +105,7 @@ def model_max_iter(options: SolverOptions, n_variables: int) -> int:
 
 
 def ipopt_options(options: SolverOptions, n_variables: int) -> dict[str, dict]:
-    """IPOPT's options for each solver kind ("cold", "warm", "polish") of an NLP with ``n_variables``."""
+    """IPOPT's options for each solver kind ("cold", "warm", "polish", "replan") of an NLP with ``n_variables``."""
     base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.tol": options.tol, "ipopt.acceptable_tol": 1e-5, "ipopt.acceptable_iter": 10,
             "ipopt.max_iter": model_max_iter(options, n_variables),
@@ -123,7 +126,8 @@ def ipopt_options(options: SolverOptions, n_variables: int) -> dict[str, dict]:
     # the problem is degenerate where t_f does not care (free spin, singular arcs): IPOPT wanders
     # there for hundreds of iterations that barely move t_f.
     polish = {**warm, "ipopt.max_iter": min(options.max_iter, POLISH_MAX_ITER)}
-    return {"cold": base, "warm": warm, "polish": polish}
+    replan = {**warm, "ipopt.max_iter": min(warm["ipopt.max_iter"], REPLAN_MAX_ITER)}
+    return {"cold": base, "warm": warm, "polish": polish, "replan": replan}
 
 
 @dataclass(frozen=True)
@@ -531,7 +535,7 @@ class LandingNlp:
         return T + reg + align_cost
 
     def solver(self, kind: str) -> ca.Function:
-        """The IPOPT instance for ``kind`` ("cold", "warm", "polish"), built on first use. The first
+        """The IPOPT instance for ``kind`` ("cold", "warm", "polish", "replan"), built on first use. The first
         one generates the derivatives (most of a build); the others are given the same functions,
         as they differ only in IPOPT's options."""
         s = self._solvers.get(kind)
@@ -680,17 +684,18 @@ class LandingNlp:
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray | None = None,
               lam_g0: np.ndarray | None = None, approach_from: int | None = None,
               clearance: bool = True, t_bounds_s: tuple[float, float] | None = None,
-              polish: bool = False) -> NlpSolution:
+              polish: bool = False, replan: bool = False) -> NlpSolution:
         """Solve from the primal guess w0; with multipliers given, as a warm start (``polish``: on
-        the polish instance, a warm start of at most POLISH_MAX_ITER iterations).
+        the polish instance, a warm start of at most POLISH_MAX_ITER iterations; ``replan``: on the
+        replan instance, at most REPLAN_MAX_ITER).
         ``approach_from``: the first sample the approach holds at (None: the plan's last share).
         ``clearance``: whether the approach's deck clearance holds (if compiled; see
         planner.api.solve_cold for why a cold solve leaves it out first). ``t_bounds_s``: bounds
         on t_f for this solve (None: T_BOUNDS_S)."""
         warm = lam_x0 is not None and lam_g0 is not None
-        if polish and not warm:
-            raise ValueError("solve: a polish starts from a solution's multipliers")
-        solver = self.solver("polish" if polish else "warm" if warm else "cold")
+        if (polish or replan) and not warm:
+            raise ValueError("solve: a polish or a replan starts from a solution's multipliers")
+        solver = self.solver("polish" if polish else "replan" if replan else "warm" if warm else "cold")
         clearance = clearance and self.has_clearance
         lbg = self.approach_bounds(approach_from, clearance)
         lbx, ubx = self.lbx, self.ubx

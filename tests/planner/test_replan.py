@@ -152,3 +152,28 @@ def test_a_refresh_owed_the_clearance_makes_the_plan_with_it():
     assert rp.last.success and not rp.last.clearance
     kept, _, _, warm = rp.replan(f.start, f.platform, 3.0)
     assert kept.success and warm and not kept.clearance
+
+
+def test_a_replan_that_wanders_stops_within_its_iteration_cap_and_the_plan_is_kept():
+    """From the rest of lab-deck's plan at deck phase 0, 1.4 s in (all of what is left is the
+    approach), IPOPT does not bring the warm replan back (bench.bench_replan: on the flight's
+    bounds it ran to IPOPT's CPU guard, 40 s of wall time). On the replan instance it stops within
+    REPLAN_MAX_ITER iterations, and the replanner keeps the plan being flown."""
+    from gcs.planner_worker import flight_solver_options
+    from planner.nlp import REPLAN_MAX_ITER
+    sc = flyable(load_scenario(scenarios_dir() / "lab-deck.toml"))
+    ap = sc.planner.approach
+    rp = Replanner(sc.vehicle, N, sc.platform, 0, flight_solver_options(modelled=True), approach=ap)
+    first, traj, _, _ = rp.replan(sc.start, sc.platform, 0.0, allow_warm=False)
+    assert first.success and first.clearance, first.status
+    handover_s = 1.4
+    k0 = approach_first_sample(N, ap)
+    share = replan_approach_share(0, traj.t_f_s, int(traj.t_s[k0] * 1e9), int(handover_s * 1e9), ap)
+    assert share == 1.0
+    guess = tail_guess(traj.position_m, traj.velocity_mps, traj.acceleration_mps2, traj.euler_rad[:, 2], traj.t_s,
+                       handover_s, N)
+    new, _, _, warm = rp.replan(start_on_plan(TrajectorySampler(traj), handover_s), sc.platform, handover_s,
+                                approach_share=share, guess=guess)
+    assert new.iterations <= REPLAN_MAX_ITER, (new.status, new.iterations)
+    if not new.success:
+        assert rp.last is first and not warm
