@@ -188,3 +188,14 @@ def q_enu_flu_to_q_ned_frd(q_enu_flu) -> np.ndarray:
 
 def q_ned_frd_to_q_enu_flu(q_ned_frd) -> np.ndarray:
     return matrix_to_quat(R_ned_frd_to_R_enu_flu(quat_to_matrix(q_ned_frd)))
+
+
+def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
+    """A heading from north, clockwise (NED yaw), as a yaw from east, counter-clockwise (ENU), in (-pi, pi]."""
+    y = math.pi / 2.0 - float(yaw_ned_rad)
+    return math.atan2(math.sin(y), math.cos(y))
+
+
+def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
+    y = math.pi / 2.0 - float(yaw_enu_rad)
+    return math.atan2(math.sin(y), math.cos(y))
