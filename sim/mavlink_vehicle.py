@@ -12,15 +12,19 @@ What a client sees (PX4 flavour, the default):
 * SYS_STATUS, ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and EXTENDED_SYS_STATE at rates set
   in :class:`EndpointConfig` and changeable with MAV_CMD_SET_MESSAGE_INTERVAL (511); MAV_CMD_REQUEST_MESSAGE
   (512) for AUTOPILOT_VERSION and the streamed messages;
-* COMMAND_LONG arm/disarm (400; in the air only with the force code 21196) and DO_SET_MODE (176),
-  each answered with COMMAND_ACK; PARAM_REQUEST_LIST / _READ / PARAM_SET on a small parameter table;
+* COMMAND_LONG arm/disarm (400; in the air only with the force code 21196), DO_SET_MODE (176),
+  NAV_TAKEOFF (22: AUTO.TAKEOFF, then AUTO.LOITER) and NAV_LAND (21), each answered with
+  COMMAND_ACK; PARAM_REQUEST_LIST / _READ / PARAM_SET on a small parameter table, PX4's INT32
+  parameters sent byte-wise;
+* SET_POSITION_TARGET_LOCAL_NED flown by PX4's position controller (:mod:`sim.position_control`);
 * OFFBOARD as PX4's commander has it: entered while the last SET_ATTITUDE_TARGET is younger than
   ``COM_OF_LOSS_T`` (1 s; one setpoint is enough, as MAVSDK's ``offboard.start()`` expects), otherwise
   the mode command is TEMPORARILY_REJECTED; in OFFBOARD, no setpoint for ``COM_OF_LOSS_T`` switches to
   the ``COM_OBL_RC_ACT`` action (4 AUTO.LAND, the default here, or 5 AUTO.LOITER) on that tick; the
   intended mode stays OFFBOARD, so a setpoint arriving while still armed and in that action switches
-  back to OFFBOARD, unless a mode was asked for meanwhile. GCS heartbeat loss is not modelled (PX4's
-  default ``NAV_DLL_ACT`` = 0 ignores it too);
+  back to OFFBOARD, unless a mode was asked for meanwhile;
+* GCS link loss: ``NAV_DLL_ACT`` after ``COM_DL_LOSS_T`` without a GCS HEARTBEAT (PX4's default 0
+  ignores it);
 * STATUSTEXT for each thing it does or refuses;
 * ODOMETRY and VISION_POSITION_ESTIMATE are accepted and counted (the simulated EKF uses the true
   state; the last external pose is kept in :attr:`SimVehicleEndpoint.external_vision`).
@@ -42,16 +46,19 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 import frames
+from gcs.link import decode_param_value, encode_param_value
 from gcs.modes import APM_COPTER, PX4_AUTO_SUB, PX4_MAIN, px4_custom_mode, px4_mode_name  # noqa: F401 - re-exported
 from sim.autopilot import (AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step,
                            scenario_autopilot_params)
 from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, landed_state,
                          step as vehicle_step)
+from sim.position_control import (PositionControlParams, PositionControlState, PositionTarget,
+                                  position_control_step)
 import timebase
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
@@ -64,6 +71,17 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_FRAME_LOCAL_NED = 1
+MAV_TYPE_GCS = 6
+
+# PX4's INT32 parameters among those modelled: PARAM_VALUE carries them byte-wise in the float field
+# and MAVSDK's Param plugin asks for them with get_param_int (a REAL32 answer is its WRONG_TYPE)
+PX4_INT_PARAMS = frozenset({"COM_OBL_RC_ACT", "MAV_SYS_ID", "EKF2_EV_CTRL", "EKF2_HGT_REF", "GF_ACTION",
+                            "NAV_DLL_ACT", "COM_DL_LOSS_T"})
+# NAV_DLL_ACT (PX4 v1.14+ numbering): 0 off, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Lockdown
+NAV_DLL_ACTIONS = {1: "hold", 2: "land", 3: "land", 5: "disarm", 6: "disarm"}
 
 
 def _num(x, default: float = 0.0) -> float:
@@ -113,6 +131,19 @@ class EndpointConfig:
     battery_remaining_pct: int = 80           # SYS_STATUS battery_remaining (-1: not reported)
     ev_delay_ms: float = 10.0                 # EKF2_EV_DELAY / VISO_DELAY_MS as the lab set it
     ev_noaid_timeout_s: float = 5.0           # EKF2_NOAID_TOUT: external vision lost this long, no position
+    takeoff_alt_m: float = 2.5                # MIS_TAKEOFF_ALT's start value (PX4 default 2.5 m)
+    nav_dll_act: int = 0                      # NAV_DLL_ACT's start value (PX4 default 0: GCS loss ignored)
+
+
+# the MPC_* parameters of sim.position_control, by PX4 name
+_MPC_NAMES = {"MPC_XY_P": "xy_p", "MPC_Z_P": "z_p", "MPC_XY_VEL_P_ACC": "xy_vel_p", "MPC_XY_VEL_I_ACC": "xy_vel_i",
+              "MPC_XY_VEL_D_ACC": "xy_vel_d", "MPC_Z_VEL_P_ACC": "z_vel_p", "MPC_Z_VEL_I_ACC": "z_vel_i",
+              "MPC_Z_VEL_D_ACC": "z_vel_d", "MPC_XY_VEL_MAX": "xy_vel_max_mps", "MPC_Z_VEL_MAX_UP": "z_vel_max_up_mps",
+              "MPC_Z_VEL_MAX_DN": "z_vel_max_dn_mps", "MPC_THR_MIN": "thr_min", "MPC_THR_MAX": "thr_max"}
+
+
+def _mpc_params(prm: PositionControlParams) -> dict:
+    return {name: float(getattr(prm, field)) for name, field in _MPC_NAMES.items()}
 
 
 @dataclass
@@ -167,6 +198,19 @@ class SimVehicleEndpoint:
             self.custom_mode = APM_MODES["STABILIZE"]
         self.setpoint: AttitudeCommand | None = None
         self.setpoint_raw_thrust = 0.0
+        # the last offboard setpoint's kind: "attitude" (SET_ATTITUDE_TARGET) or "position"
+        # (SET_POSITION_TARGET_LOCAL_NED: position, velocity and acceleration, any of them)
+        self.setpoint_kind = "attitude"
+        self.position_target: PositionTarget | None = None
+        self.mpc_state = PositionControlState()
+        self.mpc_t_s: float | None = None
+        self.mpc_output = None                  # the position controller's last output (its v_sp, a_sp)
+        self.home_p_world_m: np.ndarray | None = None      # PX4 sets home on the ground, and again on arming
+        self.takeoff_target_p_world_m: np.ndarray | None = None
+        self.takeoff_ramp_start_s: float | None = None
+        self.last_gcs_heartbeat_s: float | None = None
+        self.gcs_link_lost = False
+        self.gcs_losses: list[tuple[float, float, str]] = []    # (tick, last GCS heartbeat, action)
         self.last_setpoint_s: float | None = None
         self.setpoints_received = 0
         # PX4 keeps the user's intended mode (OFFBOARD) under an offboard-loss action and returns to it
@@ -204,6 +248,9 @@ class SimVehicleEndpoint:
             return px4_mode_name(self.custom_mode)
         return next((k for k, v in APM_MODES.items() if v == self.custom_mode), f"MODE{self.custom_mode}")
 
+    def _in_takeoff(self) -> bool:
+        return self.px4 and self.custom_mode == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["TAKEOFF"])
+
     def in_offboard(self) -> bool:
         if self.px4:
             return (self.custom_mode >> 16) & 0xFF == PX4_MAIN["OFFBOARD"]
@@ -220,7 +267,14 @@ class SimVehicleEndpoint:
                     # the estimator on mocap as a lab sets it up: EV position and yaw (11), height from
                     # vision (3), the mocap-to-estimator delay; a fence of the lab's size that holds
                     "EKF2_EV_CTRL": 11.0, "EKF2_HGT_REF": 3.0, "EKF2_EV_DELAY": float(self.cfg.ev_delay_ms),
-                    "GF_ACTION": 2.0, "GF_MAX_HOR_DIST": 8.0, "GF_MAX_VER_DIST": 4.0}
+                    "GF_ACTION": 2.0, "GF_MAX_HOR_DIST": 8.0, "GF_MAX_VER_DIST": 4.0,
+                    # takeoff (navigator/takeoff.cpp, mc_pos_control): height above home, climb speed, and
+                    # the altitude acceptance radius at which AUTO.TAKEOFF hands over to AUTO.LOITER
+                    "MIS_TAKEOFF_ALT": self.cfg.takeoff_alt_m, "MPC_TKO_SPEED": 1.5, "MPC_TKO_RAMP_T": 3.0,
+                    "NAV_MC_ALT_RAD": 0.8,
+                    # the GCS link: lost after COM_DL_LOSS_T s without a GCS HEARTBEAT; NAV_DLL_ACT 0 ignores it
+                    "NAV_DLL_ACT": float(self.cfg.nav_dll_act), "COM_DL_LOSS_T": 10.0,
+                    **_mpc_params(PositionControlParams())}
         # GUID_OPTIONS bit 3 (8): SET_ATTITUDE_TARGET thrust read as thrust, as the lab's vehicle is set up
         return {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": 3.0, "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
                 "PILOT_SPEED_UP": self.cfg.apm_climb_up_mps * 100.0, "PILOT_SPEED_DN": self.cfg.apm_climb_down_mps * 100.0,
@@ -241,7 +295,14 @@ class SimVehicleEndpoint:
         t = msg.get_type()
         if t == "BAD_DATA":
             return
-        if t == "SET_ATTITUDE_TARGET":
+        if t == "HEARTBEAT":
+            if int(msg.type) == MAV_TYPE_GCS:
+                self.last_gcs_heartbeat_s = now_s
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_system not in (0, self.cfg.system_id):
+                return
+            self._on_position_target(msg, now_s)
+        elif t == "SET_ATTITUDE_TARGET":
             if msg.target_system not in (0, self.cfg.system_id):
                 return
             self._on_attitude_target(msg, now_s)
@@ -263,7 +324,11 @@ class SimVehicleEndpoint:
         elif t == "TIMESYNC":
             if msg.tc1 == 0:     # a request: answered at once with our clock, its stamp echoed (as PX4)
                 self.conn.mav.timesync_send(int(now_s * 1e9), msg.ts1)
-        elif t == "PARAM_REQUEST_LIST":
+        elif t.startswith("PARAM_"):
+            self._on_param(t, msg)
+
+    def _on_param(self, t: str, msg):
+        if t == "PARAM_REQUEST_LIST":
             names = sorted(self.param_table)
             for i, n in enumerate(names):
                 self._param_value(n, i, len(names))
@@ -278,13 +343,22 @@ class SimVehicleEndpoint:
         elif t == "PARAM_SET":
             name = (msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()).rstrip("\x00")
             if name in self.param_table:
-                self.param_table[name] = float(msg.param_value)
+                value = decode_param_value(self.cfg.flavour, msg.param_value, msg.param_type)
+                if math.isfinite(value):
+                    integer = self._param_type(name) != self.mav.MAV_PARAM_TYPE_REAL32
+                    self.param_table[name] = float(round(value)) if integer else float(value)
                 names = sorted(self.param_table)
                 self._param_value(name, names.index(name), len(names))
 
+    def _param_type(self, name: str) -> int:
+        if self.px4 and name in PX4_INT_PARAMS:
+            return self.mav.MAV_PARAM_TYPE_INT32
+        return self.mav.MAV_PARAM_TYPE_REAL32
+
     def _param_value(self, name: str, index: int, count: int):
-        self.conn.mav.param_value_send(name.encode(), float(self.param_table[name]),
-                                       self.mav.MAV_PARAM_TYPE_REAL32, count, index)
+        ptype = self._param_type(name)
+        wire = encode_param_value(self.cfg.flavour, self.param_table[name], ptype)
+        self.conn.mav.param_value_send(name.encode(), wire, ptype, count, index)
 
     def _on_attitude_target(self, msg, now_s: float):
         mask = int(msg.type_mask)
@@ -300,6 +374,32 @@ class SimVehicleEndpoint:
         thrust = 0.0 if (mask & 64) or not math.isfinite(msg.thrust) else float(np.clip(msg.thrust, 0.0, 1.0))
         self.setpoint = AttitudeCommand(q, rates, thrust)
         self.setpoint_raw_thrust = thrust
+        self.setpoint_kind = "attitude"
+        self.setpoints_received += 1
+        self.last_setpoint_s = now_s
+
+    def _on_position_target(self, msg, now_s: float):
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, as PX4's mavlink_receiver takes it:
+        each of position, velocity and acceleration used unless all three of its type_mask bits are
+        set; yaw (bit 10) and yaw rate (bit 11) likewise. Other frames are ignored (not modelled)."""
+        if int(msg.coordinate_frame) != MAV_FRAME_LOCAL_NED:
+            return
+        mask = int(msg.type_mask)
+        nan3 = (math.nan,) * 3
+
+        def vec(bits: int, values) -> tuple:
+            if mask & bits == bits:
+                return nan3
+            return tuple(float(x) for x in frames.ned_to_enu(np.array(values, float)))
+        p = vec(0b111, (msg.x, msg.y, msg.z))
+        v = vec(0b111000, (msg.vx, msg.vy, msg.vz))
+        a = vec(0b111000000, (msg.afx, msg.afy, msg.afz))
+        yaw = math.nan if mask & 1024 or not math.isfinite(msg.yaw) else frames.yaw_ned_to_enu(msg.yaw)
+        yaw_rate = math.nan if mask & 2048 or not math.isfinite(msg.yaw_rate) else -float(msg.yaw_rate)
+        if not any(math.isfinite(x) for x in p + v + a):
+            return                                  # nothing usable: PX4 drops it too
+        self.position_target = PositionTarget(p, v, a, yaw, yaw_rate)
+        self.setpoint_kind = "position"
         self.setpoints_received += 1
         self.last_setpoint_s = now_s
 
@@ -307,10 +407,13 @@ class SimVehicleEndpoint:
         return float(self.param_table.get("COM_OF_LOSS_T", self.cfg.offboard_loss_timeout_s))
 
     def stream_ok(self, now_s: float) -> bool:
-        """PX4's offboard signal: a setpoint came less than COM_OF_LOSS_T ago; no minimum rate or duration."""
+        """PX4's offboard signal: a setpoint came less than COM_OF_LOSS_T ago; no minimum rate or duration;
+        a position, velocity or acceleration setpoint also needs a valid local position."""
         # COM_OF_LOSS_T (PX4 default 1.0 s), HealthAndArmingChecks/checks/offboardCheck.cpp: the signal is
-        # there while now < last setpoint + COM_OF_LOSS_T; it gates entering OFFBOARD and staying in it
-        return self.last_setpoint_s is not None and now_s < self.last_setpoint_s + self.offboard_loss_timeout_s()
+        # there while now < last setpoint + COM_OF_LOSS_T and the kind it asks is available; it gates
+        # entering OFFBOARD and staying in it
+        fresh = self.last_setpoint_s is not None and now_s < self.last_setpoint_s + self.offboard_loss_timeout_s()
+        return fresh and (self.setpoint_kind == "attitude" or self.position_valid(now_s))
 
     def _on_command(self, msg, now_s: float):
         cmd = int(msg.command)
@@ -327,6 +430,8 @@ class SimVehicleEndpoint:
                 else:
                     self.armed = True
                     self.armed_at_s = now_s
+                    if self.state.landed:
+                        self.home_p_world_m = self.state.p_world_m.copy()   # PX4: home set again on arming
                     self.flown_since_arming = not self.state.landed
                     self.ap_state = AutopilotState()
                     self.hold_target = None
@@ -347,6 +452,11 @@ class SimVehicleEndpoint:
             else:
                 custom = int(round(_num(msg.param2)))
             self._set_mode(custom, now_s, command=cmd)
+        elif cmd == MAV_CMD_NAV_TAKEOFF:
+            self._takeoff(msg, now_s)
+        elif cmd == MAV_CMD_NAV_LAND:
+            land = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"]) if self.px4 else APM_MODES["LAND"]
+            self._set_mode(land, now_s, command=cmd)
         elif cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_interval(int(round(_num(msg.param1, -1))), _num(msg.param2, 0.0), now_s, cmd)
         elif cmd == MAV_CMD_REQUEST_MESSAGE:
@@ -355,6 +465,11 @@ class SimVehicleEndpoint:
             if mid == R.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self._ack(cmd, R.MAV_RESULT_ACCEPTED)
                 self._send_autopilot_version()
+            elif mid == R.MAVLINK_MSG_ID_HOME_POSITION:
+                # PX4 answers once home is set (on the ground with a position, and on arming)
+                self._ack(cmd, R.MAV_RESULT_ACCEPTED if self.home_p_world_m is not None else R.MAV_RESULT_TEMPORARILY_REJECTED)
+                if self.home_p_world_m is not None:
+                    self._send_home_position()
             elif name in self.streams:
                 self._ack(cmd, R.MAV_RESULT_ACCEPTED)
                 self._send(name)
@@ -365,6 +480,33 @@ class SimVehicleEndpoint:
             self._send_autopilot_version()
         else:
             self._ack(cmd, R.MAV_RESULT_UNSUPPORTED)
+
+    def _takeoff(self, msg, now_s: float):
+        """MAV_CMD_NAV_TAKEOFF. PX4 (commander, navigator/takeoff.cpp): AUTO.TAKEOFF to param7 (AMSL; home
+        is at 0 m here) or, when NaN, MIS_TAKEOFF_ALT above home, climbing at MPC_TKO_SPEED; within
+        NAV_MC_ALT_RAD of it, AUTO.LOITER there. ArduPilot Copter: in GUIDED and armed only, param7 m above home."""
+        R = self.mav
+        cmd = int(msg.command)
+        if not self.position_valid(now_s) or self.home_p_world_m is None:
+            self.statustext("Takeoff denied: no local position", R.MAV_SEVERITY_CRITICAL)
+            self._ack(cmd, R.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
+        alt = _num(msg.param7, math.nan)
+        if self.px4:
+            height = alt if math.isfinite(alt) else float(self.param_table["MIS_TAKEOFF_ALT"])
+        elif self.custom_mode != APM_MODES["GUIDED"] or not self.armed or not math.isfinite(alt):
+            self.statustext("Takeoff denied: not armed in GUIDED", R.MAV_SEVERITY_CRITICAL)
+            self._ack(cmd, R.MAV_RESULT_FAILED)
+            return
+        else:
+            height = alt
+        x, y = self.state.p_world_m[:2]
+        self.takeoff_target_p_world_m = np.array([x, y, self.home_p_world_m[2] + height])
+        if self.px4:
+            self._set_mode(px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["TAKEOFF"]), now_s, command=cmd)
+        else:
+            self.hold_target = self.takeoff_target_p_world_m.copy()
+            self._ack(cmd, R.MAV_RESULT_ACCEPTED)
 
     def _name_of(self, msgid: int) -> str | None:
         cls = self.mav.mavlink_map.get(msgid)
@@ -417,9 +559,18 @@ class SimVehicleEndpoint:
             elif main not in (PX4_MAIN["OFFBOARD"], PX4_MAIN["AUTO"], PX4_MAIN["POSCTL"]):
                 ok = False
                 self.statustext(f"Mode {px4_mode_name(custom)} not available (no RC)", R.MAV_SEVERITY_WARNING)
-            elif main == PX4_MAIN["AUTO"] and ((custom >> 24) & 0xFF) not in (PX4_AUTO_SUB["LOITER"], PX4_AUTO_SUB["LAND"]):
+            elif main == PX4_MAIN["AUTO"] and ((custom >> 24) & 0xFF) not in (PX4_AUTO_SUB["LOITER"], PX4_AUTO_SUB["LAND"],
+                                                                                PX4_AUTO_SUB["TAKEOFF"]):
                 ok = False
                 self.statustext(f"Mode {px4_mode_name(custom)} not available", R.MAV_SEVERITY_WARNING)
+            elif custom == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["TAKEOFF"]) and self.takeoff_target_p_world_m is None:
+                if self.home_p_world_m is None or not self.position_valid(now_s):
+                    ok = False
+                    self.statustext("Takeoff denied: no local position", R.MAV_SEVERITY_WARNING)
+                else:           # the mode asked by itself: MIS_TAKEOFF_ALT above home
+                    x, y = self.state.p_world_m[:2]
+                    self.takeoff_target_p_world_m = np.array(
+                        [x, y, self.home_p_world_m[2] + float(self.param_table["MIS_TAKEOFF_ALT"])])
             if main == PX4_MAIN["POSCTL"] and self.pilot_took_over_s is None:
                 custom = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])  # no sticks: position hold
         else:
@@ -430,6 +581,9 @@ class SimVehicleEndpoint:
             changed = custom != self.custom_mode
             self.custom_mode = custom
             self.hold_target = None
+            if not self._in_takeoff():
+                self.takeoff_target_p_world_m = None
+            self.takeoff_ramp_start_s = None
             self.offboard_loss_active = False      # a mode asked for replaces the intended OFFBOARD
             if changed:
                 self.statustext(f"Mode: {self.mode_name()}")
@@ -485,6 +639,26 @@ class SimVehicleEndpoint:
         thrust_n = self.params.mass_kg * (self.params.g_mps2 + a_z) / max(Rq[2, 2], 0.3)
         return AttitudeCommand(q, rates, float(np.clip(thrust_n / self.ap.nominal_thrust_max_n, 0.0, 1.0)))
 
+    def _position_command(self, target: PositionTarget, now_s: float, **limits) -> AttitudeCommand:
+        """sim.position_control on the vehicle's state (the estimate is the truth), with the MPC_*
+        parameters of the table; ``limits`` override fields of PositionControlParams."""
+        s = self.state
+        prm = PositionControlParams(tilt_max_rad=self.ap.tilt_max_rad, g_mps2=self.params.g_mps2,
+                                    **{f: float(self.param_table.get(n, getattr(PositionControlParams, f)))
+                                       for n, f in _MPC_NAMES.items()})
+        if limits:
+            prm = replace(prm, **limits)
+        dt = 0.0 if self.mpc_t_s is None else max(0.0, now_s - self.mpc_t_s)
+        if dt > 0.5:
+            dt, self.mpc_state = 0.0, PositionControlState()   # a new engagement: the integrators start at 0
+        self.mpc_t_s = now_s
+        hover = self.params.mass_kg * self.params.g_mps2 / self.ap.nominal_thrust_max_n
+        yaw = float(frames.quat_to_euler(s.q_world_body)[2])
+        self.mpc_state, out = position_control_step(self.mpc_state, target, s.p_world_m, s.v_world_mps, yaw,
+                                                    hover, dt, prm)
+        self.mpc_output = out
+        return AttitudeCommand(out.q_world_body, np.array([0.0, 0.0, out.yaw_rate_radps]), out.thrust_normalized)
+
     def _command(self, now_s: float) -> AttitudeCommand | None:
         """What the inner loops track now, by mode; None: motors off."""
         if not self.armed:
@@ -493,21 +667,80 @@ class SimVehicleEndpoint:
         if self.in_offboard():
             if not self.px4:
                 return self._apm_command(now_s)
+            if self.setpoint_kind == "position" and self.position_target is not None:
+                return self._position_command(self.position_target, now_s)
             return self.setpoint
+        if self._in_takeoff() and self.takeoff_target_p_world_m is not None:
+            # PX4's takeoff (TakeoffHandling): the climb speed ramps up to MPC_TKO_SPEED over MPC_TKO_RAMP_T
+            if self.takeoff_ramp_start_s is None:
+                self.takeoff_ramp_start_s = now_s
+            ramp_s = float(self.param_table.get("MPC_TKO_RAMP_T", 3.0))
+            share = 1.0 if ramp_s <= 0 else min(1.0, (now_s - self.takeoff_ramp_start_s) / ramp_s)
+            tko = float(self.param_table.get("MPC_TKO_SPEED", 1.5)) * share
+            return self._position_command(PositionTarget(p_world_m=tuple(self.takeoff_target_p_world_m)), now_s,
+                                          z_vel_max_up_mps=tko)
         land = (self.px4 and self.custom_mode == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"])) or \
                (not self.px4 and self.custom_mode == APM_MODES["LAND"])
         if self.hold_target is None:
             self.hold_target = s.p_world_m.copy()
         if s.landed and not land:
-            return AttitudeCommand(s.q_world_body, np.zeros(3), 0.0)  # armed on the ground: idle
+            return AttitudeCommand(s.q_world_body, np.zeros(3), 0.0)  # armed on the ground: idle (takeoff above)
         if land:
             height = s.p_world_m[2] - (self.surfaces.ground_z_m or 0.0)
             speed = self.cfg.land_speed_mps if height < self.cfg.land_alt_m else self.cfg.descend_speed_mps
             return self._hold_command(np.array([self.hold_target[0], self.hold_target[1], s.p_world_m[2]]), -speed)
         return self._hold_command(self.hold_target)
 
+    def _takeoff_done(self, now_s: float):
+        """AUTO.TAKEOFF within its altitude acceptance of the altitude: AUTO.LOITER at the takeoff point.
+        The acceptance is NAV_MC_ALT_RAD, at most half the height above home (PX4's navigator, so that
+        a low takeoff is not done on the ground)."""
+        target = self.takeoff_target_p_world_m
+        if not (self._in_takeoff() and self.armed and target is not None and self.home_p_world_m is not None):
+            return
+        accept = min(float(self.param_table.get("NAV_MC_ALT_RAD", 0.8)), 0.5 * (target[2] - self.home_p_world_m[2]))
+        if abs(self.state.p_world_m[2] - target[2]) < accept:
+            self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])
+            self.hold_target = target.copy()
+            self.takeoff_target_p_world_m = None
+            self.statustext("Takeoff done: AUTO.LOITER")
+
+    def _gcs_link(self, now_s: float):
+        """PX4's data-link loss (commander, failsafe.cpp): after a GCS HEARTBEAT has been seen, none for
+        COM_DL_LOSS_T s is a lost link; armed, NAV_DLL_ACT picks the action (0 ignores it; Return is
+        flown as Land here: no Return mode), except in AUTO.LAND. Cleared by the next GCS HEARTBEAT;
+        the action's mode stays until a mode is asked."""
+        if self.last_gcs_heartbeat_s is None:
+            return
+        lost = now_s - self.last_gcs_heartbeat_s > float(self.param_table.get("COM_DL_LOSS_T", 10.0))
+        if not lost:
+            self.gcs_link_lost = False
+            return
+        if self.gcs_link_lost:
+            return
+        self.gcs_link_lost = True
+        action = NAV_DLL_ACTIONS.get(int(round(self.param_table.get("NAV_DLL_ACT", 0.0))))
+        land = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"])
+        if action is None or not self.armed or not self.px4 or self.custom_mode == land:
+            return
+        self.gcs_losses.append((now_s, self.last_gcs_heartbeat_s, action))
+        self.failsafe_count += 1
+        self.offboard_loss_active = False
+        if action == "disarm":
+            self._disarm("Failsafe: GCS link lost, terminating")
+            return
+        self.custom_mode = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER" if action == "hold" else "LAND"])
+        self.hold_target = None
+        self.takeoff_target_p_world_m = None
+        self.statustext(f"Failsafe: GCS link lost, {'holding' if action == 'hold' else 'landing'}",
+                        self.mav.MAV_SEVERITY_CRITICAL)
+
     def _failsafes(self, now_s: float):
         R = self.mav
+        self._takeoff_done(now_s)
+        self._gcs_link(now_s)
+        if self.home_p_world_m is None and self.state.landed and self.position_valid(now_s):
+            self.home_p_world_m = self.state.p_world_m.copy()     # PX4: home set on the ground with a position
         if self.px4 and self.in_offboard() and self.armed and not self.stream_ok(now_s):
             # COM_OBL_RC_ACT (PX4 default 0 Position mode; v1.14+ numbering, 4 Land mode, 5 Hold mode),
             # failsafe/failsafe.cpp checkModeFallback: the action is taken on the tick the signal is lost;
@@ -575,6 +808,8 @@ class SimVehicleEndpoint:
             return R.MAV_LANDED_STATE_ON_GROUND
         if self.px4 and self.custom_mode == px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LAND"]):
             return R.MAV_LANDED_STATE_LANDING
+        if self._in_takeoff():
+            return R.MAV_LANDED_STATE_TAKEOFF
         return R.MAV_LANDED_STATE_IN_AIR
 
     def _send(self, name: str):
@@ -594,9 +829,15 @@ class SimVehicleEndpoint:
             sensors = (R.MAV_SYS_STATUS_SENSOR_3D_GYRO | R.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
                        R.MAV_SYS_STATUS_SENSOR_3D_MAG | R.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE |
                        R.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | R.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION |
-                       R.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | R.MAV_SYS_STATUS_SENSOR_VISION_POSITION)
+                       R.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | R.MAV_SYS_STATUS_SENSOR_VISION_POSITION |
+                       R.MAV_SYS_STATUS_PREARM_CHECK)
+            # healthy but for what is lost: vision position and the pre-arm checks (MAVSDK's health:
+            # is_local_position_ok, is_armable) need a valid local position
+            health = sensors
+            if self.previous_tick_s is not None and not self.position_valid(self.previous_tick_s):
+                health &= ~(R.MAV_SYS_STATUS_SENSOR_VISION_POSITION | R.MAV_SYS_STATUS_PREARM_CHECK)
             load = 250
-            m.sys_status_send(sensors, sensors, sensors, load, 16000, 1500, int(self.cfg.battery_remaining_pct),
+            m.sys_status_send(sensors, sensors, health, load, 16000, 1500, int(self.cfg.battery_remaining_pct),
                               0, 0, 0, 0, 0, 0)
         elif name == "ATTITUDE_QUATERNION":
             q = frames.q_enu_flu_to_q_ned_frd(s.q_world_body)
@@ -613,10 +854,19 @@ class SimVehicleEndpoint:
         elif name == "EXTENDED_SYS_STATE":
             m.extended_sys_state_send(R.MAV_VTOL_STATE_UNDEFINED, self.landed_state_code())
 
+    def _send_home_position(self):
+        """HOME_POSITION: local NED of home; no global position in a mocap lab (latitude, longitude,
+        altitude 0)."""
+        p = frames.enu_to_ned(self.home_p_world_m)
+        self.conn.mav.home_position_send(0, 0, 0, *[float(x) for x in p], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                         int(max(0.0, self.state.t_s - self.sim_t0) * 1e6))
+
     def _send_autopilot_version(self):
         R = self.mav
         caps = (R.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | R.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET |
-                R.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | R.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+                R.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | R.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT |
+                R.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED |
+                (R.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.px4 else R.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST))
         self.conn.mav.autopilot_version_send(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
 
     def poll(self, now_s: float, max_messages: int = 200):
