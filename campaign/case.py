@@ -45,6 +45,8 @@ class CaseResult:
     touchdown_position_error_m: float | None      # in the deck plane, from its centre
     touchdown_relative_velocity_mps: float | None  # along the deck normal, negative: approaching
     touchdown_attitude_error_deg: float | None
+    # the deck centre's world-z velocity at the touchdown instant (positive: rising; None: no contact)
+    touchdown_deck_vertical_velocity_mps: float | None
     time_to_land_s: float | None       # plan start to contact
     planned_t_f_s: float | None
     solve_time_s: float                # the plan's solve (wall time, without the build)
@@ -93,6 +95,13 @@ def case_scenario(case: CaseSpec):
     return replace(sc, start=start, platform=sc.platform.shifted(i.deck_shift_s))
 
 
+def deck_vertical_velocity_mps(case: CaseSpec, t_s: float) -> float:
+    """The deck centre's world-z velocity at ``t_s`` on the case's plan clock (its deck shifted by its
+    phase, t = 0 at the plan's start, as the closed loop's contact time is)."""
+    from planner.platform import platform_state
+    return float(platform_state(case_scenario(case).platform, t_s).velocity_mps[2])
+
+
 def run_case(case: CaseSpec) -> CaseResult:
     from controller.tracking import make_controller
     from gcs.flight import FlightSettings
@@ -109,7 +118,7 @@ def run_case(case: CaseSpec) -> CaseResult:
     prob = flyable(sc, settings.envelope)
 
     def unsolved(reason: str, detail: str, solve_s: float, build_s: float) -> CaseResult:
-        return CaseResult(i, "plan_not_solved", reason, detail, None, None, None, None, None, None,
+        return CaseResult(i, "plan_not_solved", reason, detail, None, None, None, None, None, None, None,
                           solve_s, build_s, 0.0, 0.0, None)
 
     why = infeasibility_reason(prob.vehicle, prob.start, prob.platform, 0.0, prob.obstacles)
@@ -151,6 +160,7 @@ def run_case(case: CaseSpec) -> CaseResult:
     att = math.degrees(c.attitude_error_rad) if c else None
     outcome, reason, detail = judge(c.surface if c else None, pos, spd, att)
     t_end = float(r.t_s[-1]) if len(r.t_s) else 0.0
-    return CaseResult(i, outcome, reason, detail, c.surface if c else None, pos, spd, att, c.t_s if c else None,
+    deck_vz = deck_vertical_velocity_mps(case, c.t_s) if c else None
+    return CaseResult(i, outcome, reason, detail, c.surface if c else None, pos, spd, att, deck_vz, c.t_s if c else None,
                       float(traj.t_f_s), solve_s, rp.build_time_s, fly_s, HOVER_S + t_end + 1.0 / settings.loop.rate_hz,
                       r.rms_position_error_m)
