@@ -93,32 +93,18 @@ def mocap_table(snap, now_ns: int, title: str):
     return t
 
 
-def fmt_err(e: dict, scale: float = 1.0, fmt: str = ".3g") -> str:
-    if e["median"] is None:
-        return "-"
-    return f"{e['median'] * scale:{fmt}} / {e['p95'] * scale:{fmt}}"
-
-
 def campaign_table(s: dict) -> "Table":
     """One column per base scenario (and "all" with more than one), one row per figure."""
     from rich.table import Table
-    t = Table(title=f"land campaign: {s['campaign']} ({s['cases']} cases, {s['ran']} run now)")
-    groups = list(s["by_scenario"].items()) + ([("all", s)] if len(s["by_scenario"]) > 1 else [])
-    t.add_column("")
-    for name, _ in groups:
-        t.add_column(name, justify="right")
 
-    def rate(g):
-        lo, hi = g["success_rate_wilson95"]
-        return "-" if g["success_rate"] is None else f"{100 * g['success_rate']:.0f} % ({100 * lo:.0f}-{100 * hi:.0f})"
-    e = lambda g, k, sc, f: fmt_err(g["touchdown_errors"][k], sc, f)  # noqa: E731
-    rows = [("cases", lambda g: str(g["cases"])), ("within the aims", lambda g: str(g["landed"])),
-            ("share (Wilson 95 %)", rate),
-            ("position error cm, median / p95", lambda g: e(g, "touchdown_position_error_m", 100.0, ".2f")),
-            ("speed m/s, median / p95", lambda g: e(g, "touchdown_relative_velocity_mps", 1.0, ".3f")),
-            ("attitude error deg, median / p95", lambda g: e(g, "touchdown_attitude_error_deg", 1.0, ".2f"))]
-    for label, f in rows:
-        t.add_row(label, *(f(g) for _, g in groups))
+    from campaign.summary import summary_table
+    t = Table(title=f"land campaign: {s['campaign']} ({s['cases']} cases, {s['ran']} run now)")
+    groups, rows = summary_table(s)
+    t.add_column("")
+    for name in groups:
+        t.add_column(name, justify="right")
+    for label, cells in rows:
+        t.add_row(label, *cells)
     t.caption = "aims: 3 cm, 0.15 m/s, 3 deg; errors over the cases that touched the deck"
     return t
 

@@ -1,13 +1,17 @@
 """What a campaign's results say: the share within the aims with its Wilson interval, the touchdown
-errors' median and 95th percentile, the failures by reason, per base scenario. Pure: rows in (the
-dicts of results.jsonl, campaign.case.CaseResult.row), a dict out."""
+errors' median, 95th percentile and maximum, the failures by reason, per base scenario; the share
+within the aims by bins of an input (deck phase, the deck's vertical speed at touchdown) and the
+worst cases. Pure: rows in (the dicts of results.jsonl, campaign.case.CaseResult.row), dicts out."""
 
 from __future__ import annotations
 
 import math
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
+
+from campaign.case import AIM_ATTITUDE_DEG, AIM_POSITION_M, AIM_SPEED_MPS
 
 ERRORS = (("touchdown_position_error_m", "m"), ("touchdown_relative_velocity_mps", "m/s"),
           ("touchdown_attitude_error_deg", "deg"))
@@ -35,19 +39,25 @@ def _group(rows: list[dict]) -> dict:
         # the speed as its magnitude
         v = np.array([abs(r[key]) for r in rows if r.get(key) is not None], float)
         errors[key] = {"median": float(np.median(v)) if len(v) else None,
-                       "p95": float(np.percentile(v, 95)) if len(v) else None, "n": int(len(v))}
+                       "p95": float(np.percentile(v, 95)) if len(v) else None,
+                       "max": float(np.max(v)) if len(v) else None, "n": int(len(v))}
     failures = Counter(r["outcome"] for r in rows if r["outcome"] != "landed")
     return {"cases": n, "landed": landed, "success_rate": landed / n if n else None,
             "success_rate_wilson95": [lo, hi], "touchdown_errors": errors,
             "failures": dict(sorted(failures.items(), key=lambda kv: (-kv[1], kv[0])))}
 
 
-def summarize(rows: list[dict], name: str = "", ran: int = 0) -> dict:
-    """The summary of every row (one per case; a case seen twice counts once, its last row)."""
+def one_row_per_case(rows: list[dict]) -> list[dict]:
+    """The rows sorted by case, one per case: a case seen twice (a resumed run) counts once, its last row."""
     by_case = {}
     for r in rows:
         by_case[r["case"]] = r
-    rows = [by_case[k] for k in sorted(by_case)]
+    return [by_case[k] for k in sorted(by_case)]
+
+
+def summarize(rows: list[dict], name: str = "", ran: int = 0) -> dict:
+    """The summary of every row (one per case; a case seen twice counts once, its last row)."""
+    rows = one_row_per_case(rows)
     out = {"campaign": name, "ran": ran, **_group(rows)}
     scenarios = sorted({r["scenario"] for r in rows})
     out["by_scenario"] = {s: _group([r for r in rows if r["scenario"] == s]) for s in scenarios}
@@ -61,3 +71,70 @@ def summarize(rows: list[dict], name: str = "", ran: int = 0) -> dict:
     out["fly_time_s_median"] = float(np.median(fly)) if fly else None
     out["closed_loop_x_real_time"] = float(sum(sim) / sum(fly)) if fly else None
     return out
+
+
+@dataclass(frozen=True)
+class Bin:
+    lo: float
+    hi: float
+    cases: int
+    landed: int
+    success_rate: float | None        # None: an empty bin
+    wilson95: tuple[float, float]
+
+
+def binned_success(rows: list[dict], key: str, edges) -> list[Bin]:
+    """The share within the aims in each bin [edges[i], edges[i+1]) of ``row[key]`` (the last bin
+    closed on the right); rows without the key (None) or outside the edges are left out."""
+    edges = [float(x) for x in edges]
+    counts = [[0, 0] for _ in edges[:-1]]
+    for r in one_row_per_case(rows):
+        x = r.get(key)
+        if x is None or not edges[0] <= x <= edges[-1]:
+            continue
+        i = min(int(np.searchsorted(edges, x, side="right")) - 1, len(counts) - 1)
+        counts[i][0] += 1
+        counts[i][1] += r["outcome"] == "landed"
+    return [Bin(lo, hi, n, k, k / n if n else None, wilson_interval(k, n))
+            for (lo, hi), (n, k) in zip(zip(edges[:-1], edges[1:]), counts)]
+
+
+def aim_ratio(row: dict) -> float:
+    """How far a case is from the aims: the largest of each touchdown error over its aim (>= 1: outside
+    them; the speed as its magnitude); infinite for a case that did not touch down."""
+    e = (row.get("touchdown_position_error_m"), row.get("touchdown_relative_velocity_mps"),
+         row.get("touchdown_attitude_error_deg"))
+    if any(v is None for v in e):
+        return math.inf
+    return max(e[0] / AIM_POSITION_M, abs(e[1]) / AIM_SPEED_MPS, e[2] / AIM_ATTITUDE_DEG)
+
+
+def worst_cases(rows: list[dict], k: int = 10) -> list[dict]:
+    """The ``k`` cases furthest from the aims (:func:`aim_ratio`, largest first; those with no touchdown
+    first, by case); ties by case."""
+    ranked = sorted(one_row_per_case(rows), key=lambda r: (-aim_ratio(r), r["case"]))
+    return ranked[:max(0, k)]
+
+
+def _cell_rate(g: dict) -> str:
+    lo, hi = g["success_rate_wilson95"]
+    return "-" if g["success_rate"] is None else f"{100 * g['success_rate']:.0f} % ({100 * lo:.0f}-{100 * hi:.0f})"
+
+
+def _cell_errors(e: dict, scale: float, fmt: str) -> str:
+    if e["median"] is None:
+        return "-"
+    return " / ".join(f"{e[k] * scale:{fmt}}" for k in ("median", "p95", "max"))
+
+
+def summary_table(s: dict) -> tuple[list[str], list[tuple[str, list[str]]]]:
+    """The summary as text cells, for the terminal and the HTML report alike: (the groups: each base
+    scenario, and "all" with more than one; rows of (label, one cell per group))."""
+    groups = list(s["by_scenario"].items()) + ([("all", s)] if len(s["by_scenario"]) > 1 else [])
+    err = lambda k, sc, f: lambda g: _cell_errors(g["touchdown_errors"][k], sc, f)  # noqa: E731
+    rows = [("cases", lambda g: str(g["cases"])), ("within the aims", lambda g: str(g["landed"])),
+            ("share (Wilson 95 %)", _cell_rate),
+            ("position error cm, median / p95 / max", err("touchdown_position_error_m", 100.0, ".2f")),
+            ("speed m/s, median / p95 / max", err("touchdown_relative_velocity_mps", 1.0, ".3f")),
+            ("attitude error deg, median / p95 / max", err("touchdown_attitude_error_deg", 1.0, ".2f"))]
+    return [name for name, _ in groups], [(label, [f(g) for _, g in groups]) for label, f in rows]
