@@ -7,7 +7,9 @@ line per finished case to ``OUT/results.jsonl`` and flushes it, so a campaign st
 moment keeps every case that finished, and a resumed one skips them. A task whose worker dies is
 rescheduled by the scheduler (up to ``distributed.scheduler.allowed-failures`` times, default 3);
 one that raises is retried ``retries`` times; after that the case is recorded with outcome
-``error`` (the exception in one line) and the campaign goes on.
+``error`` (the exception in one line) and the campaign goes on. At the end of every run (a resumed
+one, and one with nothing left to run, too) summary.json, results.parquet, results.csv, the plots
+and report.html are written from results.jsonl (campaign.report).
 """
 
 from __future__ import annotations
@@ -113,11 +115,13 @@ def _task(case: CaseSpec) -> dict:
 def run_campaign(spec: CampaignSpec, out_dir: Path, *, count: int | None = None, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False, retries: int = 2,
                  task: Callable[[CaseSpec], dict] = _task, on_row: Callable[[dict, int, int], None] | None = None,
-                 ) -> CampaignRun:
-    """Run the cases of ``spec`` not yet in ``out_dir`` (``count`` overrides the spec's); each row is
-    written as it comes and ``on_row(row, finished, total)`` told. ``task`` is what a worker runs
-    on a case (a test replaces it)."""
+                 on_start: Callable[[int], None] | None = None) -> CampaignRun:
+    """Run the cases of ``spec`` not yet in ``out_dir`` (``count`` overrides the spec's); ``on_start(total)``
+    is told how many once they are submitted, each row is written as it comes and ``on_row(row,
+    finished, total)`` told. ``task`` is what a worker runs on a case (a test replaces it)."""
     from distributed import as_completed
+
+    from campaign.report import write_outputs
 
     out_dir = Path(out_dir)
     n = spec.count if count is None else count
@@ -131,6 +135,8 @@ def run_campaign(spec: CampaignSpec, out_dir: Path, *, count: int | None = None,
             futures = client.map(task, cases, key=[f"case-{spec.fingerprint}-{i}" for i in todo],
                                  retries=retries, pure=False)
             by_key = {f.key: c for f, c in zip(futures, cases)}
+            if on_start is not None:
+                on_start(len(todo))
             with open(out_dir / RESULTS, "a", encoding="utf-8") as fh:
                 for fut in as_completed(futures):
                     try:
@@ -152,4 +158,8 @@ def run_campaign(spec: CampaignSpec, out_dir: Path, *, count: int | None = None,
     tmp = out_dir / (SUMMARY + ".tmp")
     tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     tmp.replace(out_dir / SUMMARY)
+    try:
+        write_outputs(rows, summary, out_dir)
+    except OSError as exc:
+        raise CampaignRunError(f"--out {out_dir}: cannot write the tables, plots or report ({exc.strerror or exc})") from None
     return CampaignRun(summary, ran, out_dir)

@@ -90,3 +90,39 @@ def test_a_worker_that_dies_has_its_case_retried_and_every_case_is_recorded_once
     assert sorted(x["case"] for x in rows) == [0, 1, 2]
     assert all(x["outcome"] != "error" for x in rows), rows
     assert run.ran == 3 and run.summary["cases"] == 3
+
+
+def _table_rows(out: Path) -> tuple[list[dict], list[dict]]:
+    import csv
+
+    import pyarrow.parquet as pq
+    with open(out / "results.csv", newline="", encoding="utf-8") as fh:
+        return pq.read_table(out / "results.parquet").to_pylist(), list(csv.DictReader(fh))
+
+
+def test_a_resumed_run_rewrites_parquet_and_csv_with_every_case_exactly_once(tmp_path):
+    from campaign.results import FIRST
+    from campaign.spec import campaign_from_dict
+    from tests.campaign.fake_cases import SPEC as FAKE, fake_task
+
+    spec, out = campaign_from_dict(FAKE), tmp_path / "out"
+    run = run_campaign(spec, out, count=5, workers=1, task=fake_task)
+    pq_rows, csv_rows = _table_rows(out)
+    assert run.ran == 5 and [r["case"] for r in pq_rows] == [0, 1, 2, 3, 4] and len(csv_rows) == 5
+    # a case recorded twice (killed between its line and the next run's start): still once in the tables
+    with open(out / "results.jsonl", "a", encoding="utf-8") as fh:
+        fh.write((out / "results.jsonl").read_text().splitlines()[2] + "\n")
+    run = run_campaign(spec, out, count=8, workers=1, task=fake_task, resume=True)
+    assert run.ran == 3 and run.summary["cases"] == 8
+    pq_rows, csv_rows = _table_rows(out)
+    jsonl = {r["case"]: r for r in read_results(out / "results.jsonl")}
+    assert len(read_results(out / "results.jsonl")) == 9 and sorted(jsonl) == list(range(8))
+    assert [r["case"] for r in pq_rows] == list(range(8)) and [int(r["case"]) for r in csv_rows] == list(range(8))
+    assert list(pq_rows[0])[:5] == list(FIRST) and list(csv_rows[0])[:5] == list(FIRST)
+    for p, c in zip(pq_rows, csv_rows):
+        want = jsonl[p["case"]]
+        assert {k: p[k] for k in want} == want
+        assert c["outcome"] == want["outcome"] and c["mass_scale"] == repr(want["mass_scale"])
+    assert run.summary["landed"] == sum(r["outcome"] == "landed" for r in pq_rows)
+    assert all((out / n).stat().st_size > 0 for n in ("report.html", "success_by_deck_phase.png", "touchdown_errors.png"))
+    assert not [p.name for p in out.iterdir() if "tmp" in p.name]
