@@ -662,8 +662,8 @@ def campaign_cmd(
                                                                   "count)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="A running Dask scheduler, e.g. tcp://HOST:8786, instead of "
                                                                       "the embedded cluster."),
-    out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder for results.jsonl and summary.json (default: "
-                                                               "out/campaign-<name>)."),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder for results.jsonl, summary.json, results.parquet/.csv, "
+                                                               "the plots and report.html (default: out/campaign-<name>)."),
     resume: bool = typer.Option(False, "--resume", help="Skip the cases already in --out's results.jsonl."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
@@ -700,28 +700,45 @@ def _campaign_spec_or_fail(spec_path, count, workers, scheduler):
 
 
 def _campaign_run_or_fail(spec, out_dir: Path, total: int, workers, scheduler, resume: bool, quiet: bool):
-    """The campaign run, each finished case on stderr with the rate and the time left unless ``quiet``."""
+    """The campaign run. Unless ``quiet`` (--json: stdout is the summary alone), on stderr: on a terminal
+    a progress bar with the rate and the time left, and each case not within the aims above it; else one
+    line per finished case with the same figures."""
     import os
     import time
 
     from campaign.engine import CampaignRunError, run_campaign
-    t0 = time.perf_counter()
+    bar = render.campaign_progress(err) if not quiet and err.is_terminal else None
+    state = {"t0": time.perf_counter()}
+
+    def start(todo):
+        state["t0"] = time.perf_counter()      # the rate from the first case submitted, not the cluster's start
+        if bar is not None:
+            bar.start()
+            state["task"] = bar.add_task("cases", total=todo, rate="", left="")
 
     def progress(row, finished, todo):
         if quiet:
             return
-        rate = finished / max(1e-9, time.perf_counter() - t0) * 60.0
-        left = (todo - finished) / rate if rate > 0 else float("inf")
-        err.print(f"case {row['case']}: {row['outcome']}{' (' + row['detail'] + ')' if row.get('detail') else ''}"
-                  f"  [{finished}/{todo}, {rate:.1f} cases/min, {left:.1f} min left]", markup=False, highlight=False)
+        rate = finished / max(1e-9, time.perf_counter() - state["t0"]) * 60.0
+        left = render.duration((todo - finished) / rate * 60.0) if rate > 0 else "-"
+        line = f"case {row['case']}: {row['outcome']}{' (' + row['detail'] + ')' if row.get('detail') else ''}"
+        if bar is None:
+            err.print(f"{line}  [{finished}/{todo}, {rate:.1f} cases/min, {left} left]", markup=False, highlight=False)
+            return
+        if row["outcome"] != "landed":
+            bar.console.print(line, markup=False, highlight=False)
+        bar.update(state["task"], completed=finished, rate=f"{rate:.1f} cases/min", left=f"{left} left")
 
     try:
         return run_campaign(spec, out_dir, count=total, workers=workers or os.cpu_count(), scheduler=scheduler,
-                            resume=resume, on_row=progress)
+                            resume=resume, on_row=progress, on_start=start)
     except CampaignRunError as exc:
         fail(str(exc))
     except KeyboardInterrupt:
         fail(f"interrupted: the finished cases are in {out_dir / 'results.jsonl'}; --resume runs the rest", 130)
+    finally:
+        if bar is not None:
+            bar.stop()
 
 # ==== end campaign ============================================================================
 

@@ -219,4 +219,20 @@ def identify_lines(r, mass_given: bool, thrust_given: bool) -> list[str]:
 def campaign_lines(s: dict, out_dir) -> list[str]:
     """land campaign's lines under its table: each failure reason and where the results are."""
     return [f"failed: {v} x {k}" for k, v in s["failure_reasons"].items()] + \
-        [f"results: {out_dir / 'results.jsonl'}, summary: {out_dir / 'summary.json'}"]
+        [f"results: {out_dir / 'results.jsonl'} ({out_dir / 'results.parquet'}, .csv), summary: {out_dir / 'summary.json'}",
+         f"report: {out_dir / 'report.html'}"]
+
+
+def duration(seconds: float) -> str:
+    """h:mm:ss, or m:ss under an hour."""
+    s = int(round(max(0.0, seconds)))
+    h, m = divmod(s // 60, 60)
+    return f"{h}:{m:02d}:{s % 60:02d}" if h else f"{m}:{s % 60:02d}"
+
+
+def campaign_progress(console):
+    """land campaign's progress bar (on ``console``): cases done of the total, the rate and the time
+    left as the caller sets them (the task's fields ``rate`` and ``left``), the time so far."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                    TimeElapsedColumn(), TextColumn("{task.fields[left]}"), console=console, transient=False)
