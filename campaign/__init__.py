@@ -1,1 +1,1 @@
-"""Campaigns: many simulated landings over varied conditions (spec, case, summary: pure; engine: Dask)."""
+"""Campaigns: many simulated landings over varied conditions (spec, case, summary, results: pure; engine: Dask; report: files)."""
