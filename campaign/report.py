@@ -118,7 +118,7 @@ def _plot_bins(bins, xlabel: str, title: str) -> Figure:
     full = [b for b in bins if b.cases]
     x = np.array([(b.lo + b.hi) / 2 for b in full])
     rate = np.array([b.success_rate for b in full])
-    err = np.array([[b.success_rate - b.wilson95[0] for b in full], [b.wilson95[1] - b.success_rate for b in full]])
+    err = np.clip([[b.success_rate - b.wilson95[0] for b in full], [b.wilson95[1] - b.success_rate for b in full]], 0.0, None)
     ax.bar(x, rate, width=[0.9 * (b.hi - b.lo) for b in full], color="tab:green", alpha=0.6)
     ax.errorbar(x, rate, yerr=err, fmt="o", color="black", ms=3, capsize=3, lw=1)   # a marker: 0 % shows too
     for xi, b in zip(x, full):

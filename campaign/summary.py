@@ -26,7 +26,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     d = 1.0 + z * z / n
     c = (p + z * z / (2 * n)) / d
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, c - h), min(1.0, c + h)
+    # exactly 0 (1) at 0 (n) successes: c - h (c + h) is so only up to rounding (1 - 1e-16 at 4 of 4)
+    return (0.0 if successes == 0 else max(0.0, c - h)), (1.0 if successes == n else min(1.0, c + h))
 
 
 def _group(rows: list[dict]) -> dict:

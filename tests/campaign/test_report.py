@@ -94,3 +94,10 @@ def test_outputs_for_few_cases(tmp_path, count):
     write_outputs(rows, summarize(rows, "fake"), tmp_path)
     assert pq.read_table(tmp_path / "results.parquet").num_rows == len(one_row_per_case(rows))
     assert (tmp_path / "report.html").stat().st_size > 0
+
+
+def test_bins_all_within_or_all_outside_the_aims_plot(tmp_path):
+    # 4 of 4 landed: the Wilson interval's top must not fall below the rate (a negative error bar)
+    rows = [dict(r, outcome="landed", deck_phase=0.1 + 0.01 * r["case"]) for r in fake_rows(4)]
+    rows += [dict(r, case=r["case"] + 4, outcome="outside_aims", deck_phase=0.9) for r in fake_rows(4)]
+    assert [p.stem for p in write_plots(rows, tmp_path)] == list(PLOTS)

@@ -22,6 +22,8 @@ def test_wilson_interval_known_values():
     lo, hi = wilson_interval(8, 10)
     assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
     assert wilson_interval(0, 5)[0] == 0.0 and wilson_interval(5, 5)[1] == 1.0 and wilson_interval(0, 0) == (0.0, 1.0)
+    # exact at the edges for every n (4 of 4 was 1 - 1e-16 before, which made matplotlib refuse a bar's error bar)
+    assert all(wilson_interval(n, n)[1] == 1.0 and wilson_interval(0, n)[0] == 0.0 for n in range(1, 200))
 
 
 def test_summary_counts_each_case_once_and_groups_failures():
