@@ -32,8 +32,10 @@ What a client sees (PX4 flavour, the default):
 ArduPilot flavour (``EndpointConfig(flavour="ardupilot")``): MAV_AUTOPILOT_ARDUPILOTMEGA, Copter's
 custom modes, GUIDED_NOGPS (20) takes SET_ATTITUDE_TARGET at any time; its thrust is read as thrust
 when bit 3 of GUID_OPTIONS is set (the default here, as the lab sets it up), otherwise as a climb
-rate (0.5 = hold height); targets older than 1 s are replaced by level attitude and zero climb, as
-Copter does.
+rate (0.5 = hold height); targets older than ``GUID_TIMEOUT`` (3 s) are replaced by level attitude
+and zero climb, as Copter does. GUIDED takes NAV_TAKEOFF (armed: param7 m above home) and
+SET_POSITION_TARGET_LOCAL_NED (a position held; a velocity or acceleration that ``GUID_TIMEOUT``
+has not renewed stops the vehicle), flown by :mod:`sim.position_control`.
 
 MAVLink 2 signing: ``EndpointConfig(signing_key=<32 bytes>)`` signs what the vehicle sends and
 refuses unsigned or wrongly signed messages.
@@ -126,7 +128,7 @@ class EndpointConfig:
     max_catch_up_s: float = 0.1               # a stalled caller does not make the physics run away
     apm_climb_up_mps: float = 2.5             # PILOT_SPEED_UP
     apm_climb_down_mps: float = 1.5           # PILOT_SPEED_DN
-    apm_attitude_timeout_s: float = 1.0
+    apm_guided_timeout_s: float = 3.0         # GUID_TIMEOUT's start value (ArduCopter default 3 s)
     signing_key: bytes | None = None          # 32 bytes: sign what it sends, refuse unsigned messages
     battery_remaining_pct: int = 80           # SYS_STATUS battery_remaining (-1: not reported)
     ev_delay_ms: float = 10.0                 # EKF2_EV_DELAY / VISO_DELAY_MS as the lab set it
@@ -202,6 +204,8 @@ class SimVehicleEndpoint:
         # (SET_POSITION_TARGET_LOCAL_NED: position, velocity and acceleration, any of them)
         self.setpoint_kind = "attitude"
         self.position_target: PositionTarget | None = None
+        self.last_position_target_s: float | None = None     # ArduPilot's GUIDED: when the target came
+        self.guided_stopped = False
         self.mpc_state = PositionControlState()
         self.mpc_t_s: float | None = None
         self.mpc_output = None                  # the position controller's last output (its v_sp, a_sp)
@@ -276,7 +280,8 @@ class SimVehicleEndpoint:
                     "NAV_DLL_ACT": float(self.cfg.nav_dll_act), "COM_DL_LOSS_T": 10.0,
                     **_mpc_params(PositionControlParams())}
         # GUID_OPTIONS bit 3 (8): SET_ATTITUDE_TARGET thrust read as thrust, as the lab's vehicle is set up
-        return {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": 3.0, "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
+        return {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": float(self.cfg.apm_guided_timeout_s),
+                "ANGLE_MAX": math.degrees(self.ap.tilt_max_rad) * 100.0,
                 "PILOT_SPEED_UP": self.cfg.apm_climb_up_mps * 100.0, "PILOT_SPEED_DN": self.cfg.apm_climb_down_mps * 100.0,
                 "SYSID_THISMAV": float(self.cfg.system_id),
                 "EK3_SRC1_POSXY": 6.0, "EK3_SRC1_POSZ": 6.0, "EK3_SRC1_YAW": 6.0, "VISO_TYPE": 1.0,
@@ -398,10 +403,17 @@ class SimVehicleEndpoint:
         yaw_rate = math.nan if mask & 2048 or not math.isfinite(msg.yaw_rate) else -float(msg.yaw_rate)
         if not any(math.isfinite(x) for x in p + v + a):
             return                                  # nothing usable: PX4 drops it too
+        if not self.px4 and self.custom_mode != APM_MODES["GUIDED"]:
+            return                                  # ArduCopter takes position targets in GUIDED only
         self.position_target = PositionTarget(p, v, a, yaw, yaw_rate)
-        self.setpoint_kind = "position"
         self.setpoints_received += 1
-        self.last_setpoint_s = now_s
+        if self.px4:
+            self.setpoint_kind = "position"
+            self.last_setpoint_s = now_s
+        else:
+            self.last_position_target_s = now_s
+            self.guided_stopped = False
+            self.takeoff_target_p_world_m = None
 
     def offboard_loss_timeout_s(self) -> float:
         return float(self.param_table.get("COM_OF_LOSS_T", self.cfg.offboard_loss_timeout_s))
@@ -505,7 +517,7 @@ class SimVehicleEndpoint:
         if self.px4:
             self._set_mode(px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["TAKEOFF"]), now_s, command=cmd)
         else:
-            self.hold_target = self.takeoff_target_p_world_m.copy()
+            self.position_target = None         # the takeoff replaces a target given before it
             self._ack(cmd, R.MAV_RESULT_ACCEPTED)
 
     def _name_of(self, msgid: int) -> str | None:
@@ -584,6 +596,8 @@ class SimVehicleEndpoint:
             if not self._in_takeoff():
                 self.takeoff_target_p_world_m = None
             self.takeoff_ramp_start_s = None
+            if not self.px4 and changed:
+                self.position_target, self.last_position_target_s = None, None   # GUIDED starts from a hold
             self.offboard_loss_active = False      # a mode asked for replaces the intended OFFBOARD
             if changed:
                 self.statustext(f"Mode: {self.mode_name()}")
@@ -618,10 +632,35 @@ class SimVehicleEndpoint:
         thrust = float(np.linalg.norm(F)) / self.ap.nominal_thrust_max_n
         return AttitudeCommand(frames.matrix_to_quat(Rm), np.zeros(3), float(np.clip(thrust, 0.0, 1.0)))
 
+    def _guided_timeout_s(self) -> float:
+        """ArduCopter's ModeGuided::get_timeout_ms: GUID_TIMEOUT, at least 0.1 s."""
+        return max(0.1, float(self.param_table.get("GUID_TIMEOUT", self.cfg.apm_guided_timeout_s)))
+
+    def _apm_guided_command(self, now_s: float) -> AttitudeCommand:
+        """GUIDED: the last SET_POSITION_TARGET_LOCAL_NED (ArduCopter's mode_guided.cpp): a position
+        target is held; a velocity or acceleration target older than GUID_TIMEOUT stops the vehicle
+        where it is. Without a target (and after NAV_TAKEOFF): a position hold."""
+        t = self.position_target
+        if t is None and self.takeoff_target_p_world_m is not None:
+            # NAV_TAKEOFF: straight up at WPNAV_SPEED_UP (2.5 m/s, ArduCopter's default)
+            return self._position_command(PositionTarget(p_world_m=tuple(self.takeoff_target_p_world_m)), now_s,
+                                          z_vel_max_up_mps=2.5)
+        if t is None or self.last_position_target_s is None:
+            if self.hold_target is None:
+                self.hold_target = self.state.p_world_m.copy()
+            return self._hold_command(self.hold_target)
+        moving = any(math.isfinite(x) for x in t.v_world_mps + t.a_world_mps2)
+        if moving and now_s - self.last_position_target_s > self._guided_timeout_s():
+            if not self.guided_stopped:
+                self.guided_stopped = True
+                self.statustext("Guided: target timed out, stopping", self.mav.MAV_SEVERITY_WARNING)
+            t = PositionTarget(v_world_mps=(0.0, 0.0, 0.0), yaw_rad=t.yaw_rad)
+        return self._position_command(t, now_s)
+
     def _apm_command(self, now_s: float) -> AttitudeCommand:
         """GUIDED_NOGPS: attitude target; thrust as thrust (GUID_OPTIONS bit 3) or as a climb rate."""
         sp = self.setpoint
-        stale = sp is None or self.last_setpoint_s is None or now_s - self.last_setpoint_s > self.cfg.apm_attitude_timeout_s
+        stale = sp is None or self.last_setpoint_s is None or now_s - self.last_setpoint_s > self._guided_timeout_s()
         if stale:
             yaw = frames.quat_to_euler(self.state.q_world_body)[2]
             q, rates, raw = frames.euler_to_quat((0.0, 0.0, yaw)), np.zeros(3), 0.5
@@ -664,6 +703,9 @@ class SimVehicleEndpoint:
         if not self.armed:
             return None
         s = self.state
+        if not self.px4 and self.custom_mode == APM_MODES["GUIDED"] and (
+                not s.landed or self.takeoff_target_p_world_m is not None or self.position_target is not None):
+            return self._apm_guided_command(now_s)
         if self.in_offboard():
             if not self.px4:
                 return self._apm_command(now_s)
