@@ -107,6 +107,25 @@ def test_kill_in_the_air_stops_the_motors_at_once(mavsdk_log):
         assert wait_for(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 2.5), ep.state
 
 
+def test_disarm_is_refused_in_the_air_and_hold_holds_where_it_is(mavsdk_log):
+    with mavsdk_with_vehicle(EndpointConfig(**FAST_TELEMETRY)) as (system, ep, _):
+        telemetry, action = take_off(system, ep, 1.0)
+        with pytest.raises(ActionError) as err:
+            action.disarm()                                   # PX4: "Disarming denied: not landed"
+        assert err.value.result == ActionResult.COMMAND_DENIED and ep.armed
+        action.hold()
+        assert ep.mode_name() == "AUTO.LOITER"
+        p0 = telemetry.position_velocity_ned().position
+        hold_t0 = ep.state.t_s
+        assert wait_for(lambda: ep.state.t_s - hold_t0 > 2.0, 5.0)
+        p1 = telemetry.position_velocity_ned().position
+        assert math.dist((p0.north_m, p0.east_m, p0.down_m), (p1.north_m, p1.east_m, p1.down_m)) < 0.03
+        action.land()
+        assert wait_for(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 8.0), ep.state
+        action.disarm()                                       # on the ground: at once, before COM_DISARM_LAND
+        assert not ep.armed
+
+
 def test_takeoff_without_a_position_is_refused_as_px4_refuses_it(mavsdk_log):
     with mavsdk_with_vehicle(EndpointConfig(**FAST_TELEMETRY)) as (system, ep, _):
         action = Action(system)
