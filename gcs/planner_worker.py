@@ -20,6 +20,7 @@ from planner.scenario import Approach, Obstacle, PlatformMotion, StartState, Veh
 from planner.trajectory import Trajectory
 import timebase
 from timebase.channel import Channel
+from timebase.lifetime import end_with_parent
 
 # The dry run's stated model of the planner's latency (timebase.computing's charge, in lockstep):
 # what the work costs on a core of its own of a quiet 2-core host, so that a replan is as late in
@@ -92,6 +93,10 @@ def _exit_with_parent(parent_pid: int) -> None:
             _time.sleep(PARENT_WATCH_S)
         os._exit(0)
 
+    # the kernel's SIGKILL first (a thread cannot run while a solver build holds the GIL); the watch
+    # where the kernel does not take it. The flight starts its workers from the main thread and its
+    # supervisor, which both live as long as the workers should (timebase.lifetime)
+    end_with_parent(parent_pid)
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 

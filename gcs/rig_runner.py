@@ -7,11 +7,14 @@ target, and the flight's modules (the controller, python-control, scipy) cost se
 from __future__ import annotations
 
 import math
+import os
+import signal
 import sys
 import threading
 
 import timebase
 from timebase.channel import Channel
+from timebase.lifetime import end_with_parent
 
 STREAM_FILE = "rig-stream.npz"   # the rig process's stream record, in the run folder until logged
 
@@ -31,6 +34,11 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
     # canopen's own lines (an SDO abort, a retry) go to the flight's record as rig events, in words,
     # not to the operator's terminal as the library prints them
     route_library_logs(lambda level, line: events.put(("log", line)))
+    # the flight's process gone (killed, crashed; the kernel tells at once, timebase.lifetime): the
+    # drives are told to stop as at the flight's end, and the process ends within RIG_ORPHAN_EXIT_S
+    # whether or not the bus answers (in a dry run the emulated drives die with the flight)
+    signal.signal(signal.SIGTERM, lambda *_: _stop_orphaned(stop))
+    end_with_parent(os.getppid(), signal.SIGTERM)
     timebase.enroll("rig-main")
     joined.set()
 
@@ -99,6 +107,16 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
             writer.stop()
             events.put(("can_log", f"{writer.frames} {writer.dropped}"))
         events.put(("done", ""))
+
+
+RIG_ORPHAN_EXIT_S = 0.5
+
+
+def _stop_orphaned(stop) -> None:
+    stop.set()
+    t = threading.Timer(RIG_ORPHAN_EXIT_S, os._exit, (0,))
+    t.daemon = True
+    t.start()
 
 
 def publish_disturbed(shared, since_ns: int, until_ns: int | None) -> None:

@@ -61,6 +61,7 @@ from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default
 from sim.natnet_server import EmulatedBody, EmulatorConfig
 from sim.truth_feed import TruthReceiver, TruthSender, carried
 import timebase
+from timebase.lifetime import end_with_parent
 
 ROLES = ("mocap", "vehicle", "rig")
 BODIES = (("vehicle", 1), ("deck", 2))
@@ -224,6 +225,8 @@ class _Stopper:
         self._next_check = 0.0
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: self.event.set())
+        if parent_pid is not None:
+            end_with_parent(parent_pid, signal.SIGTERM)     # the kernel's SIGTERM the moment the parent goes
 
     def __call__(self) -> bool:
         now = time.monotonic()

@@ -26,6 +26,7 @@ import time
 import uuid
 from pathlib import Path
 
+from timebase.lifetime import end_with_parent
 from timebase.protocol import (GO, HELLO, INFO_FILE, MAX_FDS, MSG, NEVER, RELEASE, REPORT_FILE, SHM_FILE,
                                SLEEP, open_shm, write_shm)
 
@@ -285,6 +286,8 @@ def serve(directory: Path, rate: float, parent_pid: int | None) -> int:
     stop = []
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.append(1))
+    if parent_pid is not None:
+        end_with_parent(parent_pid, signal.SIGTERM)     # at once, and the report still written
     info = {"socket": m.address[1:], "shm": str(Path(directory) / SHM_FILE), "rate": rate, "pid": os.getpid()}
     tmp = Path(directory) / (INFO_FILE + ".tmp")
     tmp.write_text(json.dumps(info))
