@@ -77,11 +77,16 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_FRAME_LOCAL_NED = 1
 MAV_TYPE_GCS = 6
+MAV_CMD_INJECT_FAILURE = 420
+FAILURE_UNIT_SENSOR_VIO = 6
+FAILURE_UNIT_SYSTEM_MOTOR = 101
+FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL = 105
+FAILURE_TYPE_OK, FAILURE_TYPE_OFF = 0, 1
 
 # PX4's INT32 parameters among those modelled: PARAM_VALUE carries them byte-wise in the float field
 # and MAVSDK's Param plugin asks for them with get_param_int (a REAL32 answer is its WRONG_TYPE)
 PX4_INT_PARAMS = frozenset({"COM_OBL_RC_ACT", "MAV_SYS_ID", "EKF2_EV_CTRL", "EKF2_HGT_REF", "GF_ACTION",
-                            "NAV_DLL_ACT", "COM_DL_LOSS_T"})
+                            "NAV_DLL_ACT", "COM_DL_LOSS_T", "SYS_FAILURE_EN"})
 # NAV_DLL_ACT (PX4 v1.14+ numbering): 0 off, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Lockdown
 NAV_DLL_ACTIONS = {1: "hold", 2: "land", 3: "land", 5: "disarm", 6: "disarm"}
 
@@ -135,6 +140,7 @@ class EndpointConfig:
     ev_noaid_timeout_s: float = 5.0           # EKF2_NOAID_TOUT: external vision lost this long, no position
     takeoff_alt_m: float = 2.5                # MIS_TAKEOFF_ALT's start value (PX4 default 2.5 m)
     nav_dll_act: int = 0                      # NAV_DLL_ACT's start value (PX4 default 0: GCS loss ignored)
+    failure_injection: bool = False           # SYS_FAILURE_EN's start value (PX4 default 0: injection refused)
 
 
 # the MPC_* parameters of sim.position_control, by PX4 name
@@ -213,6 +219,12 @@ class SimVehicleEndpoint:
         self.takeoff_target_p_world_m: np.ndarray | None = None
         self.takeoff_ramp_start_s: float | None = None
         self.last_gcs_heartbeat_s: float | None = None
+        # injected failures (MAV_CMD_INJECT_FAILURE): motors stopped (0-based), external vision
+        # ignored, the MAVLink signal cut both ways
+        self.failed_motors: set[int] = set()
+        self.vio_failed = False
+        self.link_gate = _SignalGate(conn.mav.file)
+        conn.mav.file = self.link_gate
         self.gcs_link_lost = False
         self.gcs_losses: list[tuple[float, float, str]] = []    # (tick, last GCS heartbeat, action)
         self.last_setpoint_s: float | None = None
@@ -278,6 +290,8 @@ class SimVehicleEndpoint:
                     "NAV_MC_ALT_RAD": 0.8,
                     # the GCS link: lost after COM_DL_LOSS_T s without a GCS HEARTBEAT; NAV_DLL_ACT 0 ignores it
                     "NAV_DLL_ACT": float(self.cfg.nav_dll_act), "COM_DL_LOSS_T": 10.0,
+                    # MAV_CMD_INJECT_FAILURE is refused unless SYS_FAILURE_EN is 1 (PX4's default 0)
+                    "SYS_FAILURE_EN": 1.0 if self.cfg.failure_injection else 0.0,
                     **_mpc_params(PositionControlParams())}
         # GUID_OPTIONS bit 3 (8): SET_ATTITUDE_TARGET thrust read as thrust, as the lab's vehicle is set up
         return {"GUID_OPTIONS": 8.0, "GUID_TIMEOUT": float(self.cfg.apm_guided_timeout_s),
@@ -318,7 +332,7 @@ class SimVehicleEndpoint:
         elif t == "SET_MODE":
             if msg.target_system in (0, self.cfg.system_id):
                 self._set_mode(int(msg.custom_mode), now_s, command=None)
-        elif t in ("ODOMETRY", "VISION_POSITION_ESTIMATE"):
+        elif t in ("ODOMETRY", "VISION_POSITION_ESTIMATE") and not self.vio_failed:
             ev = self.external_vision
             if ev.count == 0:
                 self.statustext(f"EKF: using external vision ({t})")
@@ -464,6 +478,8 @@ class SimVehicleEndpoint:
             else:
                 custom = int(round(_num(msg.param2)))
             self._set_mode(custom, now_s, command=cmd)
+        elif cmd == MAV_CMD_INJECT_FAILURE:
+            self._inject_failure(msg)
         elif cmd == MAV_CMD_NAV_TAKEOFF:
             self._takeoff(msg, now_s)
         elif cmd == MAV_CMD_NAV_LAND:
@@ -492,6 +508,39 @@ class SimVehicleEndpoint:
             self._send_autopilot_version()
         else:
             self._ack(cmd, R.MAV_RESULT_UNSUPPORTED)
+
+    def _inject_failure(self, msg):
+        """MAV_CMD_INJECT_FAILURE as PX4 SITL takes it (MAVSDK's Failure plugin): refused unless
+        SYS_FAILURE_EN is 1; a motor (param3: 1-based instance, 0 all) OFF or OK, external vision
+        (SENSOR_VIO) OFF or OK (ignored; the position goes after EKF2_NOAID_TOUT), the MAVLink signal
+        OFF (acknowledged, then nothing in or out but MAV_CMD_INJECT_FAILURE, which can clear it)."""
+        R, cmd = self.mav, MAV_CMD_INJECT_FAILURE
+        unit, kind = int(round(_num(msg.param1, -1))), int(round(_num(msg.param2, -1)))
+        instance = int(round(_num(msg.param3, 0)))
+        if int(round(self.param_table.get("SYS_FAILURE_EN", 0.0))) != 1:
+            self.statustext("Failure injection disabled (SYS_FAILURE_EN)", R.MAV_SEVERITY_WARNING)
+            self._ack(cmd, R.MAV_RESULT_DENIED)
+            return
+        if kind not in (FAILURE_TYPE_OK, FAILURE_TYPE_OFF) or unit not in (
+                FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_UNIT_SENSOR_VIO, FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL) or (
+                unit == FAILURE_UNIT_SYSTEM_MOTOR and not 0 <= instance <= 4):
+            self._ack(cmd, R.MAV_RESULT_UNSUPPORTED)
+            return
+        off = kind == FAILURE_TYPE_OFF
+        if unit == FAILURE_UNIT_SYSTEM_MOTOR:
+            motors = set(range(4)) if instance == 0 else {instance - 1}
+            self.failed_motors = self.failed_motors | motors if off else self.failed_motors - motors
+            what = f"motor {instance or 'all'}"
+        elif unit == FAILURE_UNIT_SENSOR_VIO:
+            self.vio_failed, what = off, "external vision"
+        else:
+            what = "MAVLink signal"
+            if not off:
+                self.link_gate.cut = False       # before the ACK: the client hears it was cleared
+        self.statustext(f"Failure injected: {what} {'off' if off else 'ok'}", R.MAV_SEVERITY_CRITICAL)
+        self._ack(cmd, R.MAV_RESULT_ACCEPTED)
+        if unit == FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL and off:
+            self.link_gate.cut = True            # after the ACK: the client knows it was taken
 
     def _takeoff(self, msg, now_s: float):
         """MAV_CMD_NAV_TAKEOFF. PX4 (commander, navigator/takeoff.cpp): AUTO.TAKEOFF to param7 (AMSL; home
@@ -829,6 +878,9 @@ class SimVehicleEndpoint:
             else:
                 self.ap_state, throttle = autopilot_step(self.ap_state, cmd, self.state.q_world_body,
                                                          self.state.omega_body_radps, dt, self.ap)
+                if self.failed_motors:
+                    throttle = throttle.copy()
+                    throttle[sorted(self.failed_motors)] = 0.0
             was_landed = self.state.landed
             r = vehicle_step(self.state, throttle, self.params, dt, self.wind, self.surfaces)
             self.state = r.state
@@ -917,6 +969,8 @@ class SimVehicleEndpoint:
             msg = self.conn.recv_match(blocking=False)
             if msg is None:
                 break
+            if self.link_gate.cut and not (msg.get_type() == "COMMAND_LONG" and msg.command == MAV_CMD_INJECT_FAILURE):
+                continue                             # an injected signal loss: the message never arrived
             try:
                 self._handle(msg, now_s)
             except (ValueError, TypeError, AttributeError, OverflowError) as exc:  # a malformed message never stops the vehicle
@@ -932,6 +986,21 @@ class SimVehicleEndpoint:
                 self._send(name)
                 # stay on the grid, but never burst to catch up
                 st.next_s = max(st.next_s + st.period_s, now_s + 0.5 * st.period_s) if math.isfinite(st.period_s) else math.inf
+
+
+class _SignalGate:
+    """The endpoint's outgoing bytes (pymavlink's ``mav.file``): dropped while ``cut``."""
+
+    def __init__(self, file):
+        self.file = file
+        self.cut = False
+
+    def write(self, buf):
+        if not self.cut:
+            self.file.write(buf)
+
+    def __getattr__(self, name):
+        return getattr(self.file, name)
 
 
 # ---------------------------------------------------------------- construction and the loop
