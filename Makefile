@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo lint test install-test bench clean
+.PHONY: install demo lint test install-test bench faults clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -40,6 +40,11 @@ install-test:
 
 bench: $(STAMP)
 	$(PY) -m bench.run_all
+
+# every process of a dry run killed or stopped in every phase, observed beside expected, into
+# bench/RESULTS.md (a reduced set runs in `make test`: tests/bench/test_fault_matrix.py)
+faults: $(STAMP)
+	$(PY) -m bench.fault_matrix
 
 clean:
 	rm -rf $(VENV) out

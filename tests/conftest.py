@@ -68,6 +68,8 @@ LONG_FIRST = (
     "tests/controller/test_tracking.py",
     "tests/campaign/test_engine.py",
     "tests/planner/test_flyable.py",
+    "tests/bench/test_fault_matrix.py",
+    "tests/sim/test_mavsdk_flows.py",
 )
 
 

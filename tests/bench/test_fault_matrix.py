@@ -1,0 +1,38 @@
+"""The fault matrix's data and a reduced set of its cells (`make faults` runs them all)."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.fault_matrix import EXPECTED, FAULTS, PHASES, PROCESSES, Expect, Observed, agrees, run_cell, table
+from planner.scenario import load_scenario, scenarios_dir
+
+
+def test_every_cell_has_an_expected_outcome_and_stops_change_nothing():
+    assert set(EXPECTED) == {(p, f, ph) for p in PROCESSES for f in FAULTS for ph in PHASES}
+    assert all(e == Expect("landed") for (p, f, ph), e in EXPECTED.items() if f.startswith("stop"))
+    kills = {k: e for k, e in EXPECTED.items() if k[1] == "kill"}
+    assert all(e.within_s is not None for (p, f, ph), e in kills.items() if e.outcome != "refused")
+
+
+def test_agreement_needs_the_outcome_the_time_and_the_injection():
+    e = Expect("mocap_stale", 0.23)
+    assert agrees(e, Observed("mocap_stale", 0.21))
+    assert not agrees(e, Observed("mocap_stale", 0.25))          # too late
+    assert not agrees(e, Observed("heartbeat_lost", 0.21))       # another failsafe
+    assert not agrees(e, Observed("mocap_stale", None))          # no time measured
+    assert not agrees(Expect("landed"), Observed("landed", None, injected=False))
+    assert "**no**" in table([(("rig", "kill", "hover"), e, Observed("landed", None))])
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_scenario(scenarios_dir() / "lab-deck.toml")
+
+
+# the cells no other test covers: the vehicle's process killed (the failsafe tests fade its
+# downlink instead), and a 3 s stall of the mocap emulator while the plan is flown
+@pytest.mark.parametrize("cell", [("vehicle", "kill", "hover"), ("mocap", "stop3", "landing")])
+def test_a_cell_of_the_matrix_comes_out_as_expected(lab, cell):
+    o = run_cell(lab, *cell)
+    assert agrees(EXPECTED[cell], o), (EXPECTED[cell], o)
