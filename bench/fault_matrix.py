@@ -7,7 +7,8 @@
 worker (the ground station's), the software vehicle, the mocap emulator and the emulated rig (the
 world's). Faults: SIGKILL; SIGSTOP for 0.5 s or 3 s of the host's time, then SIGCONT. Phases:
 preflight (a world role as soon as the world is up; the planner once the preflight has passed),
-hover, landing (the plan being flown). The ground station itself killed is
+hover, landing (the plan being flown), deck (touched down, before the disarm). A run of some cells
+replaces those rows of the RESULTS.md table and keeps the others. The ground station itself killed is
 tests/gcs/test_fly_killed.py's: nothing of the run is left a second later.
 
 What is expected is data (:data:`EXPECTED`), written before the runs: a SIGSTOP of any process
@@ -29,7 +30,7 @@ from pathlib import Path
 
 PROCESSES = ("planner", "vehicle", "mocap", "rig")
 FAULTS = ("kill", "stop0.5", "stop3")
-PHASES = ("preflight", "hover", "landing")
+PHASES = ("preflight", "hover", "landing", "deck")
 TICK_S = 0.01
 
 
@@ -42,6 +43,8 @@ class Expect:
 def _kill_expect(process: str, phase: str) -> Expect:
     from gcs.flight_logic import FailsafeLimits
     lim = FailsafeLimits()
+    if phase == "deck":
+        return Expect("landed")     # touched down: the flight's outcome is decided; the deck then parks
     if phase == "preflight":
         # the world's roles before the preflight: it finds no vehicle, mocap or rig; the planner
         # after it: the loop's first tick sees it dead
@@ -114,7 +117,8 @@ def run_cell(scenario, process: str, fault: str, phase: str) -> Observed:
         if "t_ns" in box:
             return
         if (phase == "hover" and flight.phase == "hover") or (
-                phase == "landing" and flight.phase == "execute" and flight._active is not None):
+                phase == "landing" and flight.phase == "execute" and flight._active is not None) or (
+                phase == "deck" and flight.phase == "touchdown"):
             inject(flight)
 
     settings = FlightSettings(max_flight_s=60.0, requests=RequestPolicy(first_plan_lead_s=3.0))
@@ -151,6 +155,18 @@ def table(rows: list[tuple[tuple[str, str, str], Expect, Observed]]) -> str:
     return "\n".join(out)
 
 
+def _merge(old_section: str, new_rows: list[str]) -> list[str]:
+    """The table rows of ``old_section`` with those of the same cell replaced by ``new_rows``, in
+    the matrix's order."""
+    def key(row: str) -> tuple:
+        c = [x.strip() for x in row.strip("|").split("|")]
+        return tuple(c[:3])
+    rows = {key(r): r for r in old_section.splitlines() if r.startswith("| ") and not r.startswith("| process")}
+    rows.update({key(r): r for r in new_rows})
+    order = {(p, f, ph): i for i, (p, f, ph) in enumerate(EXPECTED)}
+    return [rows[k] for k in sorted(rows, key=lambda k: order.get(k, len(order)))]
+
+
 def main(argv=None) -> int:
     from bench import write_results_section
     from planner.scenario import load_scenario, scenarios_dir
@@ -181,11 +197,18 @@ def main(argv=None) -> int:
     print(text)
     print(summary)
     if not a.no_write:
+        from bench import RESULTS
         begin, end = "<!-- ==== fault_matrix ==== -->", "<!-- ==== end fault_matrix ==== -->"
+        old = RESULTS.read_text() if RESULTS.exists() else ""
+        old_section = old[old.index(begin):old.index(end)] if begin in old and end in old else ""
+        merged = _merge(old_section, text.splitlines()[2:])
+        n_all = sum(1 for r in merged if r.endswith("| yes |"))
+        head = "\n".join(text.splitlines()[:2])
         write_results_section(begin, end, f"{begin}\n## The fault matrix: lab-deck dry runs with a process killed or "
-                                          f"stopped (bench.fault_matrix)\n\n`make faults`, "
-                                          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {summary}.\n\n"
-                                          f"{text}\n{end}")
+                                          f"stopped (bench.fault_matrix)\n\n`python -m bench.fault_matrix`, last run "
+                                          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} ({summary} in that run); "
+                                          f"{n_all} of {len(merged)} cells in the table as expected.\n\n"
+                                          f"{head}\n" + "\n".join(merged) + f"\n{end}")
     return 0 if n_ok == len(rows) else 1
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.fault_matrix import EXPECTED, FAULTS, PHASES, PROCESSES, Expect, Observed, agrees, run_cell, table
+from bench.fault_matrix import EXPECTED, FAULTS, PHASES, PROCESSES, Expect, Observed, _merge, agrees, run_cell, table
 from planner.scenario import load_scenario, scenarios_dir
 
 
@@ -12,7 +12,8 @@ def test_every_cell_has_an_expected_outcome_and_stops_change_nothing():
     assert set(EXPECTED) == {(p, f, ph) for p in PROCESSES for f in FAULTS for ph in PHASES}
     assert all(e == Expect("landed") for (p, f, ph), e in EXPECTED.items() if f.startswith("stop"))
     kills = {k: e for k, e in EXPECTED.items() if k[1] == "kill"}
-    assert all(e.within_s is not None for (p, f, ph), e in kills.items() if e.outcome != "refused")
+    assert all(e.within_s is not None for (p, f, ph), e in kills.items() if e.outcome not in ("refused", "landed"))
+    assert all(e == Expect("landed") for (p, f, ph), e in kills.items() if ph == "deck")
 
 
 def test_agreement_needs_the_outcome_the_time_and_the_injection():
@@ -36,3 +37,11 @@ def lab():
 def test_a_cell_of_the_matrix_comes_out_as_expected(lab, cell):
     o = run_cell(lab, *cell)
     assert agrees(EXPECTED[cell], o), (EXPECTED[cell], o)
+
+
+def test_a_partial_run_replaces_its_rows_and_keeps_the_others_in_the_matrix_order():
+    old = ("| process | fault | phase | expected | observed | agrees |\n|---|---|---|---|---|---|\n"
+           "| rig | kill | hover | e | o | yes |\n| planner | kill | hover | e | o | **no** |\n")
+    merged = _merge(old, ["| planner | kill | hover | e | o2 | yes |", "| mocap | kill | deck | e | o | yes |"])
+    assert merged == ["| planner | kill | hover | e | o2 | yes |", "| mocap | kill | deck | e | o | yes |",
+                      "| rig | kill | hover | e | o | yes |"]

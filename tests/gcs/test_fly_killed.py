@@ -44,7 +44,7 @@ def on_wait(flight):
     tmp.write_text(f"{flight.phase} {timebase.monotonic():.3f} {flight.phase_t_ns * 1e-9:.3f}")
     tmp.replace(marker)
 dry_run(load_scenario(scenarios_dir() / "lab-deck.toml"), log_dir=logs, workdir=work,
-        settings=FlightSettings(max_flight_s=60.0), on_wait=on_wait, clock_rate=1.0)
+        settings=FlightSettings(max_flight_s=60.0), on_wait=on_wait, clock_rate=0.0)
 """
 
 LEFT_WITHIN_S = 1.0        # the issue's rule: no process of the run left a second after the kill
