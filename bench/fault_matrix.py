@@ -44,7 +44,9 @@ def _kill_expect(process: str, phase: str) -> Expect:
     from gcs.flight_logic import FailsafeLimits
     lim = FailsafeLimits()
     if phase == "deck":
-        return Expect("landed")     # touched down: the flight's outcome is decided; the deck then parks
+        # touched down, thrust cut: nothing lifts it off the deck again (gcs.phase.judged_health); only a
+        # vehicle gone silent is still a failsafe there: its disarm cannot be confirmed, the stream stops
+        return Expect("heartbeat_lost", lim.link_timeout_s + 2 * TICK_S) if process == "vehicle" else Expect("landed")
     if phase == "preflight":
         # the world's roles before the preflight: it finds no vehicle, mocap or rig; the planner
         # after it: the loop's first tick sees it dead

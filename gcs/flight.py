@@ -34,7 +34,7 @@ from gcs.flight_logic import (ACTIONS, DeckContact, Health, body_rates_from_quat
                               replan_approach_share, resting_touchdown, settle_thrust_scale,
                               start_on_plan, velocity_from_poses)
 from gcs.phase import (FLYING, HANDED_MODES, LANDING, STEPS, FailsafeInputs, LandingInputs, Phase, PhaseInputs, PhaseStep, Track,
-                       failsafe_step, hand_to_autopilot, landing_step)
+                       failsafe_step, hand_to_autopilot, judged_health, landing_step)
 from gcs.plan_policy import Ask, HeldPlan, RequestKind, RequestState, next_request
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, NotEnoughData, with_offsets_at, with_structure
 from gcs.planner_worker import EstimatorWorker, PlanAnswer, PlannerWorker, PlanRequest
@@ -371,16 +371,12 @@ class Flight:
         waiting_est = None
         if self.phase == Phase.HOVER and self._estimate is None and self._hover_since_ns is not None:
             waiting_est = (now - self._hover_since_ns) * 1e-9
-        # while arming nothing flies yet: the vehicle's pose age is not a failsafe (no pose: no stream)
-        return Health(inp.v_age if self.phase != Phase.ARMING else 0.0,
-                      inp.d_age if self.phase not in (Phase.ARMING, Phase.TOUCHDOWN) else 0.0,
-                      inp.tel.heartbeat_age_s, err, waiting,
-                      self.planner.error is not None or not self.planner.alive,
-                      (getattr(self.rig, "fault", None)
-                       if self.phase in (Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW) else None),
-                      self.interrupted, waiting_est, self._pilot_mode(inp.tel),
-                      link_age_s=inp.tel.link_age_s,
-                      outside_box_m=self._outside_box_m(inp.meas))
+        # what this phase does not judge is cleared by gcs.phase.judged_health
+        return judged_health(self.phase, Health(
+            inp.v_age, inp.d_age, inp.tel.heartbeat_age_s, err, waiting,
+            self.planner.error is not None or not self.planner.alive, getattr(self.rig, "fault", None),
+            self.interrupted, waiting_est, self._pilot_mode(inp.tel), link_age_s=inp.tel.link_age_s,
+            outside_box_m=self._outside_box_m(inp.meas)))
 
     def _decide_in_failsafe(self, now: int, inp: "_Inputs") -> "Reference | None":
         """In a failsafe: its phase's step (gcs.phase.failsafe_step); the climb-away flies on the

@@ -6,13 +6,13 @@ events) and code that reads it back (flightlog) see plain strings.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import numpy as np
 
 from controller.tracking import Reference
-from gcs.flight_logic import min_jerk_reference
+from gcs.flight_logic import Health, min_jerk_reference
 
 
 class Phase(StrEnum):
@@ -30,6 +30,27 @@ class Phase(StrEnum):
 
 FLYING = (Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW)   # airborne on our setpoints
 LANDING = (Phase.EXECUTE, Phase.FOLLOW)                              # on the landing's plan or after it
+
+# What the failsafes judge in each phase. Poses: not while arming (nothing flies yet), nor on the deck
+# and after (the thrust cut, only the disarm left, or done): a mocap, planner, rig or flight-box
+# failsafe there would lift the vehicle off the deck with a climb-away (found by bench.fault_matrix:
+# mocap killed between touchdown and disarm). The planner while a plan may still be asked; the rig
+# while the vehicle flies towards or over its deck. The link, the operator and the pilot always.
+ON_DECK = frozenset({Phase.TOUCHDOWN, Phase.DONE})
+POSES_JUDGED = frozenset(Phase) - {Phase.ARMING} - ON_DECK
+PLANNER_JUDGED = frozenset({Phase.ARMING, Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE})
+RIG_JUDGED = frozenset(FLYING)
+
+
+def judged_health(phase: Phase, h: Health) -> Health:
+    """``h`` with what ``phase`` does not judge cleared (failsafe_cause then reads it)."""
+    deck_pose = h.deck_pose_age_s if phase in POSES_JUDGED else 0.0
+    on_deck = phase in ON_DECK
+    return replace(h, vehicle_pose_age_s=h.vehicle_pose_age_s if phase in POSES_JUDGED else 0.0,
+                   deck_pose_age_s=deck_pose, planner_failed=h.planner_failed and phase in PLANNER_JUDGED,
+                   rig_fault=h.rig_fault if phase in RIG_JUDGED else None,
+                   outside_box_m=0.0 if on_deck else h.outside_box_m,
+                   tracking_error_m=None if on_deck else h.tracking_error_m)
 
 
 # ------------------------------------------------------------------ the phases before and after the landing

@@ -13,7 +13,7 @@ def test_every_cell_has_an_expected_outcome_and_stops_change_nothing():
     assert all(e == Expect("landed") for (p, f, ph), e in EXPECTED.items() if f.startswith("stop"))
     kills = {k: e for k, e in EXPECTED.items() if k[1] == "kill"}
     assert all(e.within_s is not None for (p, f, ph), e in kills.items() if e.outcome not in ("refused", "landed"))
-    assert all(e == Expect("landed") for (p, f, ph), e in kills.items() if ph == "deck")
+    assert all(e == Expect("landed") for (p, f, ph), e in kills.items() if ph == "deck" and p != "vehicle")
 
 
 def test_agreement_needs_the_outcome_the_time_and_the_injection():
@@ -31,9 +31,10 @@ def lab():
     return load_scenario(scenarios_dir() / "lab-deck.toml")
 
 
-# the cells no other test covers: the vehicle's process killed (the failsafe tests fade its
-# downlink instead), and a 3 s stall of the mocap emulator while the plan is flown
-@pytest.mark.parametrize("cell", [("vehicle", "kill", "hover"), ("mocap", "stop3", "landing")])
+# cells no other test covers: the vehicle's process killed (the failsafe tests fade its downlink
+# instead), and mocap killed between touchdown and disarm (it lifted the vehicle off the deck with a
+# climb-away before gcs.phase.judged_health)
+@pytest.mark.parametrize("cell", [("vehicle", "kill", "hover"), ("mocap", "kill", "deck")])
 def test_a_cell_of_the_matrix_comes_out_as_expected(lab, cell):
     o = run_cell(lab, *cell)
     assert agrees(EXPECTED[cell], o), (EXPECTED[cell], o)

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
+from gcs.flight_logic import FailsafeLimits, Health, failsafe_cause
 from gcs.phase import (DISARM_FORCE_AFTER_S, HANDED_ASK_S, STEPS, ClimbAway, DescentSettings, FailsafeInputs,
                        LandingInputs, Phase, PhaseInputs, PhaseTimes, Track, arming_step, failsafe_step, hover_step,
-                       landing_step, takeoff_step, touchdown_step)
+                       judged_health, landing_step, takeoff_step, touchdown_step)
 
 T = PhaseTimes()
 GROUND = np.array([0.2, -0.1, 0.05])
@@ -164,3 +165,37 @@ def test_the_pilots_take_over_ends_any_failsafe_phase_and_asks_nothing():
         assert (s.reference, s.next_phase, s.asks, s.released) == (None, Phase.DONE, (), "POSCTL")
     s = failsafe_step(failsafe(phase=Phase.DONE, pilot_mode="POSCTL"), C)
     assert (s.next_phase, s.released) == (None, None)
+
+
+# ---- what the failsafes judge in each phase (gcs.phase.judged_health)
+
+def _all_wrong(**kw):
+    base = dict(vehicle_pose_age_s=5.0, deck_pose_age_s=5.0, heartbeat_age_s=0.1, tracking_error_m=1.0,
+                waiting_for_plan_s=None, planner_failed=True, rig_fault="drive 1: EMCY", outside_box_m=1.0)
+    base.update(kw)
+    return Health(**base)
+
+
+def test_on_the_deck_only_the_link_the_operator_and_the_pilot_are_failsafes():
+    lim = FailsafeLimits()
+    # mocap gone, the planner dead, the rig faulted, outside the box: none lifts it off the deck
+    assert failsafe_cause(judged_health(Phase.TOUCHDOWN, _all_wrong()), lim) is None
+    assert failsafe_cause(judged_health(Phase.DONE, _all_wrong()), lim) is None
+    assert failsafe_cause(judged_health(Phase.TOUCHDOWN, _all_wrong(link_age_s=1.0)), lim)[0] == "heartbeat_lost"
+    assert failsafe_cause(judged_health(Phase.TOUCHDOWN, _all_wrong(interrupted=True)), lim)[0] == "interrupted"
+    assert failsafe_cause(judged_health(Phase.TOUCHDOWN, _all_wrong(pilot_mode="POSCTL")), lim)[0] == "pilot_takeover"
+
+
+@pytest.mark.parametrize("phase, first", [
+    (Phase.HOVER, "mocap_stale"), (Phase.EXECUTE, "mocap_stale"), (Phase.FOLLOW, "mocap_stale"),
+    (Phase.TAKEOFF, "mocap_stale"), (Phase.ARMING, "left_box")])
+def test_in_the_air_every_failsafe_is_judged_the_worst_first(phase, first):
+    assert failsafe_cause(judged_health(phase, _all_wrong()), FailsafeLimits())[0] == first
+
+
+def test_the_planner_counts_while_a_plan_may_be_asked_and_the_rig_while_flying():
+    for phase in Phase:
+        h = judged_health(phase, _all_wrong())
+        assert h.planner_failed == (phase in (Phase.ARMING, Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE)), phase
+        assert (h.rig_fault is not None) == (phase in (Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW)), phase
+        assert (h.vehicle_pose_age_s > 0) == (phase not in (Phase.ARMING, Phase.TOUCHDOWN, Phase.DONE)), phase
