@@ -3,17 +3,22 @@
 Pure: :func:`run_case` takes a :class:`campaign.spec.CaseSpec` and returns a :class:`CaseResult`
 (no files, no printing; the wall-clock timings are the only thing that differ run to run).
 
-What a case models: the flight's planning problem (planner.flyable with the flight's envelope and
-N) for the case's start and the deck's motion shifted by the case's phase, solved by a fresh
-planner.api.Replanner with the flight's solver bounds (gcs.planner_worker.flight_solver_options, on its latency model),
-cold, from the default guesses, as the flight's first plan; then the plan flown by
-sim.vehicle_closed_loop.fly_trajectory on the true vehicle (mass scaled, wind with gusts, mocap
-noise and latency on the controller's measurement), the controller and touchdown settings of
-gcs.flight.FlightSettings (MRAC, rate mode, press into the deck, tilt alignment, rate lead),
-after a 2 s hover in which the MRAC adapts. What it does not: the deck's motion is known exactly
-(not estimated from simulated mocap), there are no replans in flight, no sockets, no descent and
-settle after the plan (the loop follows the deck from t_f), no failsafes beyond "no plan" and "no
-touchdown on the deck".
+What a case models: the deck's motion estimated as the flight's last fit before its plan does it
+(campaign.deck_estimate: 20 s of the case's true deck poses at the mocap's 120 Hz, with the case's
+mocap noise, latency and dropouts, fitted by gcs.motion_estimator with the flight's settings and
+fitted to the planner's structure); the flight's planning problem (planner.flyable with the
+flight's envelope and N) for the case's start and that estimate, solved by a fresh
+planner.api.Replanner compiled for the flight's deck structure with the flight's solver bounds
+(gcs.planner_worker.flight_solver_options, on its latency model), cold, from the default guesses,
+as the flight's first plan; then the plan flown by sim.vehicle_closed_loop.fly_trajectory on the
+true vehicle against the true deck (its motion shifted by the case's phase; mass scaled, wind with
+gusts, mocap noise and latency on the controller's measurement), the controller and touchdown
+settings of gcs.flight.FlightSettings (MRAC, rate mode, press into the deck, tilt alignment, rate
+lead), after a 2 s hover in which the MRAC adapts. What it does not: one estimate, made at a fixed
+1.5 s before the plan's start (the flight refreshes the plan with newer ones at its own times), no
+replans in flight, no sockets, no descent and settle after the plan (the loop follows the deck from
+t_f), no failsafes beyond "no deck estimate", "no plan" and "no touchdown on the deck"; the
+vehicle's own mocap has no dropouts.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ import math
 import time
 from dataclasses import asdict, dataclass, replace
 
+from campaign.deck_estimate import (ESTIMATE_AGE_S, DeckEstimate, DeckMocap, DeckSamples, deck_rng, deck_samples,
+                                    estimate_deck, prediction_error)
 from campaign.spec import CaseInputs, CaseSpec
 
 # the aims the dry-run tests hold a landing to (tests/gcs/test_fly_dry_run.py)
@@ -31,7 +38,7 @@ AIM_ATTITUDE_DEG = 3.0
 HOVER_S = 2.0      # at the start before the plan's clock starts: the MRAC adapts (landing_row's default)
 
 # what went wrong, worst first: the reason a case is counted under
-FAILURES = ("plan_not_solved", "no_touchdown", "missed_deck", "outside_aims")
+FAILURES = ("no_deck_estimate", "plan_not_solved", "no_touchdown", "missed_deck", "outside_aims")
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,18 @@ class CaseResult:
     fly_time_s: float                  # the closed loop's wall time
     simulated_s: float                 # the closed loop's simulated time (hover included)
     rms_tracking_error_m: float | None
+    # the deck's estimate (campaign.deck_estimate): fitted or not and why, its window and poses
+    estimate_fitted: bool | None = None
+    estimate_reason: str = ""
+    estimate_window_s: float | None = None
+    estimate_samples: int | None = None
+    # the estimated deck against the true one at the planned touchdown (t_f): the centre's
+    # distance, and the world-z velocity's estimate - truth
+    deck_prediction_error_m: float | None = None
+    deck_prediction_vertical_velocity_error_mps: float | None = None
+    estimate_time_s: float = 0.0       # the fit's wall time
+    solve_wall_s: float = 0.0          # the plan's solve, wall time (solve_time_s is its CPU time)
+    fly_x_real_time: float | None = None   # the closed loop's simulated seconds over its wall seconds
 
     @property
     def landed(self) -> bool:
@@ -102,9 +121,34 @@ def deck_vertical_velocity_mps(case: CaseSpec, t_s: float) -> float:
     return float(platform_state(case_scenario(case).platform, t_s).velocity_mps[2])
 
 
+def deck_mocap(case: CaseSpec) -> DeckMocap:
+    """The deck's mocap in the case: the case's noise, latency (the vehicle's mocap_delay_s: one
+    mocap) and dropouts, at the emulator's rate."""
+    i = case.inputs
+    return DeckMocap(position_noise_m=i.mocap_position_noise_m, angle_noise_rad=math.radians(i.mocap_angle_noise_deg),
+                     latency_s=i.mocap_delay_s, dropout_probability=i.mocap_dropout_probability)
+
+
+def case_deck_samples(case: CaseSpec, settings=None) -> DeckSamples:
+    """The deck poses the case's estimate is made from: a pure function of (spec, seed, index)."""
+    if settings is None:
+        from gcs.flight import FlightSettings
+        settings = FlightSettings(segments=case.inputs.planner_segments)
+    return deck_samples(case_scenario(case).platform, deck_mocap(case), settings.estimate.window_s, -ESTIMATE_AGE_S,
+                        deck_rng(case.inputs.flight_seed))
+
+
+def run_estimate(case: CaseSpec, settings=None) -> DeckEstimate:
+    """The case's deck estimate, as the flight's last fit before its plan makes it."""
+    if settings is None:
+        from gcs.flight import FlightSettings
+        settings = FlightSettings(segments=case.inputs.planner_segments)
+    return estimate_deck(case_deck_samples(case, settings), settings)
+
+
 def run_case(case: CaseSpec) -> CaseResult:
     from controller.tracking import make_controller
-    from gcs.flight import FlightSettings
+    from gcs.flight import FlightSettings, structure_template
     from gcs.planner_worker import flight_solver_options
     from planner.api import Replanner
     from planner.flyable import flyable
@@ -115,26 +159,38 @@ def run_case(case: CaseSpec) -> CaseResult:
     i = case.inputs
     settings = FlightSettings(segments=i.planner_segments)
     sc = case_scenario(case)
+    # the problem as the flight makes it from its scenario (the approach is chosen from its deck's
+    # heave), asked with the estimated deck
     prob = flyable(sc, settings.envelope)
+    est = run_estimate(case, settings)
+    seen = dict(estimate_fitted=est.fitted, estimate_reason=est.reason, estimate_window_s=est.window_s,
+                estimate_samples=est.n_samples, estimate_time_s=est.estimate_s)
+    if not est.fitted:
+        return CaseResult(i, "no_deck_estimate", "no estimate", est.reason, None, None, None, None, None, None, None,
+                          0.0, 0.0, 0.0, 0.0, None, **seen)
 
-    def unsolved(reason: str, detail: str, solve_s: float, build_s: float) -> CaseResult:
+    def unsolved(reason: str, detail: str, solve_s: float, build_s: float, wall_s: float) -> CaseResult:
         return CaseResult(i, "plan_not_solved", reason, detail, None, None, None, None, None, None, None,
-                          solve_s, build_s, 0.0, 0.0, None)
+                          solve_s, build_s, 0.0, 0.0, None, **seen, solve_wall_s=wall_s)
 
-    why = infeasibility_reason(prob.vehicle, prob.start, prob.platform, 0.0, prob.obstacles)
+    why = infeasibility_reason(prob.vehicle, prob.start, est.motion, 0.0, prob.obstacles)
     if why is not None:
-        return unsolved("infeasible", why, 0.0, 0.0)
+        return unsolved("infeasible", why, 0.0, 0.0, 0.0)
     # the flight's bounds (6 s a solve) on the dry run's latency model, not a clock: on a shared host
     # a wall-clock bound made the same case solve or not by the load of the others, and a CPU-time
     # bound still did by how fast the host is; the model makes a case the same on any host
     options = flight_solver_options(modelled=True)
-    rp = Replanner(prob.vehicle, i.planner_segments, prob.platform, len(prob.obstacles), options,
+    # compiled for the flight's deck structure (gcs.flight.start_planner), as the estimate is fitted to
+    rp = Replanner(prob.vehicle, i.planner_segments, structure_template(), len(prob.obstacles), options,
                    approach=prob.planner.approach)
-    cpu0 = time.thread_time()    # the record's solve time is the CPU it took (the model only bounds it)
-    sol, traj, _, _ = rp.replan(prob.start, prob.platform, 0.0, prob.obstacles, allow_warm=False)
-    solve_s = time.thread_time() - cpu0
+    cpu0, wall0 = time.thread_time(), time.perf_counter()  # the record's solve time is its CPU (the model only bounds it)
+    sol, traj, _, _ = rp.replan(prob.start, est.motion, 0.0, prob.obstacles, allow_warm=False)
+    solve_s, solve_wall_s = time.thread_time() - cpu0, time.perf_counter() - wall0
     if not sol.success:
-        return unsolved(sol.status, f"IPOPT {sol.status} after {solve_s:.1f} s", solve_s, rp.build_time_s)
+        return unsolved(sol.status, f"IPOPT {sol.status} after {solve_s:.1f} s", solve_s, rp.build_time_s, solve_wall_s)
+    err = prediction_error(est.motion, sc.platform, float(traj.t_f_s))
+    seen.update(deck_prediction_error_m=err.position_m, deck_prediction_vertical_velocity_error_mps=err.vertical_velocity_mps,
+                solve_wall_s=solve_wall_s)
 
     truth = vehicle_params_from_scenario(sc.vehicle, mass_scale=i.mass_scale)
     a = math.radians(i.wind_direction_deg)
@@ -161,6 +217,7 @@ def run_case(case: CaseSpec) -> CaseResult:
     outcome, reason, detail = judge(c.surface if c else None, pos, spd, att)
     t_end = float(r.t_s[-1]) if len(r.t_s) else 0.0
     deck_vz = deck_vertical_velocity_mps(case, c.t_s) if c else None
+    simulated_s = HOVER_S + t_end + 1.0 / settings.loop.rate_hz
     return CaseResult(i, outcome, reason, detail, c.surface if c else None, pos, spd, att, deck_vz, c.t_s if c else None,
-                      float(traj.t_f_s), solve_s, rp.build_time_s, fly_s, HOVER_S + t_end + 1.0 / settings.loop.rate_hz,
-                      r.rms_position_error_m)
+                      float(traj.t_f_s), solve_s, rp.build_time_s, fly_s, simulated_s, r.rms_position_error_m, **seen,
+                      fly_x_real_time=simulated_s / fly_s if fly_s > 0 else None)

@@ -2,7 +2,7 @@
 case, the columns in a fixed order. Pure: rows in (the dicts of results.jsonl), columns out.
 
 Column order: :data:`FIRST` (the case, its outcome and the three touchdown errors), then the rest of
-the case's record (:data:`OUTCOME`), its inputs (campaign.spec.CaseInputs, in their order), its
+the case's record (:data:`OUTCOME`), its deck estimate (:data:`ESTIMATE`), its inputs (campaign.spec.CaseInputs, in their order), its
 timings (:data:`TIMINGS`), then any other key a row has, sorted (a row of another version).
 """
 
@@ -17,9 +17,12 @@ FIRST = ("case", "outcome", "touchdown_position_error_m", "touchdown_relative_ve
          "touchdown_attitude_error_deg")
 OUTCOME = ("reason", "detail", "touchdown_surface", "touchdown_deck_vertical_velocity_mps", "time_to_land_s",
            "planned_t_f_s", "rms_tracking_error_m")
+ESTIMATE = ("estimate_fitted", "estimate_reason", "estimate_window_s", "estimate_samples", "deck_prediction_error_m",
+            "deck_prediction_vertical_velocity_error_mps")
 INPUTS = tuple(f.name for f in fields(CaseInputs) if f.name != "index")
-TIMINGS = ("solve_time_s", "build_time_s", "fly_time_s", "simulated_s")
-KNOWN = FIRST + OUTCOME + INPUTS + TIMINGS
+TIMINGS = ("solve_time_s", "solve_wall_s", "build_time_s", "estimate_time_s", "fly_time_s", "simulated_s",
+           "fly_x_real_time")
+KNOWN = FIRST + OUTCOME + ESTIMATE + INPUTS + TIMINGS
 
 
 def result_columns(rows: list[dict]) -> list[str]:

@@ -67,6 +67,9 @@ VARY_KEYS: dict[str, VaryKey] = {
     "start_offset_y_m": VaryKey(0.0, -5.0, 5.0, 10, unit="m"),
     "start_offset_z_m": VaryKey(0.0, -5.0, 5.0, 11, unit="m"),
     "planner_segments": VaryKey(100, 10, 400, 12, integer=True, unit="N of the flight's NLP"),
+    # the deck's mocap (the samples its motion is estimated from; campaign.deck_estimate)
+    "mocap_angle_noise_deg": VaryKey(0.0, 0.0, 5.0, 13, unit="deg, std per Euler angle, the deck's poses"),
+    "mocap_dropout_probability": VaryKey(0.0, 0.0, 1.0, 14, unit="chance a deck pose is untracked"),
 }
 FLIGHT_STREAM = 0
 TOP_KEYS = ("name", "scenarios", "count", "seed", "vary")
@@ -131,6 +134,8 @@ class CaseInputs:
     start_offset_y_m: float
     start_offset_z_m: float
     planner_segments: int
+    mocap_angle_noise_deg: float
+    mocap_dropout_probability: float
     flight_seed: int
 
 

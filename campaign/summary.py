@@ -69,6 +69,13 @@ def summarize(rows: list[dict], name: str = "", ran: int = 0) -> dict:
     fly = [r.get("fly_time_s") for r in rows if r.get("fly_time_s")]
     sim = [r.get("simulated_s") for r in rows if r.get("fly_time_s")]
     out["solve_time_s_median"] = float(np.median(timing)) if timing else None
+    # over the cases that were fitted (a row of an older version has no estimate)
+    est = [r["estimate_time_s"] for r in rows if r.get("estimate_fitted")]
+    out["estimate_time_s_median"] = float(np.median(est)) if est else None
+    out["estimate_failures"] = sum(1 for r in rows if r.get("estimate_fitted") is False)
+    pred = [abs(r["deck_prediction_error_m"]) for r in rows if r.get("deck_prediction_error_m") is not None]
+    out["deck_prediction_error_m_median"] = float(np.median(pred)) if pred else None
+    out["deck_prediction_error_m_max"] = float(np.max(pred)) if pred else None
     out["fly_time_s_median"] = float(np.median(fly)) if fly else None
     out["closed_loop_x_real_time"] = float(sum(sim) / sum(fly)) if fly else None
     return out

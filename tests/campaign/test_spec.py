@@ -39,6 +39,8 @@ BAD = [
     (GOOD + "[vary]\ndeck_phase = {uniform = [0.0, 2.0]}\n", "vary.deck_phase.uniform"),
     (GOOD + "[vary]\nplanner_segments = {grid = [40, 50.5]}\n", "vary.planner_segments.grid"),
     (GOOD + "[vary]\nmass_scale = {uniform = [0.8, 1.2], grid = [1.0]}\n", "vary.mass_scale"),
+    (GOOD + "[vary]\nmocap_dropout_probability = 1.5\n", "vary.mocap_dropout_probability"),
+    (GOOD + "[vary]\nmocap_angle_noise_deg = {uniform = [-1.0, 1.0]}\n", "vary.mocap_angle_noise_deg.uniform"),
     (GOOD + "vary = 3\n", "vary"),
     ('scenarios = ["lab-deck"]\ncount = 0\nseed = 1\n', "count"),
     ('scenarios = ["lab-deck"]\ncount = 2.5\nseed = 1\n', "count"),
