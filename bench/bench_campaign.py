@@ -9,8 +9,9 @@ started and warmed with w cases (each worker builds its NLP once); then ``--repe
 winds; the same cases for both worker counts, as a case's cost varies 1-25 s with its phase) go
 through campaign.engine.run_campaign against it. Cases per minute: cases over the wall time from
 submitting to the last result; the median over the repeats, all repeats pooled, and the ratio
-of 2 workers to 1. The per-case split (median solve and fly wall time) and the closed loop's
-speed (simulated over wall seconds) are over every timed case.
+of 2 workers to 1. The per-case split (median wall seconds of the deck's estimate, the plan's
+solve, its build and the closed loop) and the closed loop's speed (simulated over wall seconds,
+the cases' median and pooled) are over every case that got that far.
 
 The table replaces the "campaign" section of bench/RESULTS.md (``--no-write``: print only).
 """
@@ -55,10 +56,16 @@ def _measure(workers: int, repeats: int, n: int, tmp: Path) -> dict:
     finally:
         cluster.close()
     fly = [x for x in rows if x.get("fly_time_s")]
+    med = lambda key, rs: statistics.median(x[key] for x in rs) if rs else float("nan")  # noqa: E731
+    # the split over the cases that got that far: a case with no estimate has no plan, one with no
+    # plan is not flown
+    fitted = [x for x in rows if x.get("estimate_fitted")]
+    planned = [x for x in fitted if x.get("solve_wall_s")]
     return {"workers": workers, "rate": statistics.median(rates), "rates": rates, "cases": len(rows),
             "pooled": len(rows) / sum(walls) * 60.0,
-            "solve_s": statistics.median(x["solve_time_s"] for x in rows),
-            "fly_s": statistics.median(x["fly_time_s"] for x in fly) if fly else float("nan"),
+            "estimate_s": med("estimate_time_s", fitted), "plan_s": med("solve_wall_s", planned),
+            "build_s": med("build_time_s", planned), "fly_s": med("fly_time_s", fly),
+            "x_real_time_median": med("fly_x_real_time", fly),
             "x_real_time": sum(x["simulated_s"] for x in fly) / sum(x["fly_time_s"] for x in fly) if fly else float("nan"),
             "landed": sum(x["outcome"] == "landed" for x in rows)}
 
@@ -77,20 +84,22 @@ def main(argv=None) -> int:
     out = [BEGIN, "## Campaigns (bench_campaign)", "",
            f"`python -m bench.bench_campaign --repeats {a.repeats} --cases {a.cases}` on the "
            f"{os.cpu_count()}-core machine (load average {load:.1f} at the end, shared with other work; {wall:.0f} s in all): "
-           "campaigns/lab-deck.toml cases (N = 100, deck phase, mass +-20 %, wind 0-3 m/s) on a LocalCluster.", "",
-           "| workers | cases/min (median) | per repeat | pooled | cases timed | solve s (median) | fly s (median) | closed loop "
-           "x real time | within the aims |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "campaigns/lab-deck.toml cases (N = 100, deck phase, mass +-20 %, wind 0-3 m/s, the deck estimated "
+           "from 20 s of 120 Hz mocap with 0.5 mm of noise) on a LocalCluster.", "",
+           "| workers | cases/min (median) | per repeat | pooled | cases timed | estimate s | plan s | build s | fly s "
+           "| closed loop x real time (median / pooled) | within the aims |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res:
         out.append(f"| {r['workers']} | {r['rate']:.1f} | {', '.join(f'{x:.1f}' for x in r['rates'])} | {r['pooled']:.1f} | "
-                   f"{r['cases']} | "
-                   f"{r['solve_s']:.2f} | {r['fly_s']:.2f} | {r['x_real_time']:.1f} | {r['landed']}/{r['cases']} |")
+                   f"{r['cases']} | {r['estimate_s']:.2f} | {r['plan_s']:.2f} | {r['build_s']:.2f} | {r['fly_s']:.2f} | "
+                   f"{r['x_real_time_median']:.1f} / {r['x_real_time']:.1f} | {r['landed']}/{r['cases']} |")
     out += ["", f"2 workers / 1 worker: {res[1]['rate'] / res[0]['rate']:.2f}x (medians), "
-            f"{res[1]['pooled'] / res[0]['pooled']:.2f}x (pooled). Closed loop x real time: simulated seconds "
-            "(hover and landing) over the loop's wall seconds, summed over the cases; solve and fly: wall "
-            "seconds of a case's plan and of its closed loop. Each worker built its NLP in a warm-up "
-            "case first (not timed). Cases per minute: cases over the wall time from submitting them to the last "
-            "result, one run_campaign per repeat against the running cluster.", END]
+            f"{res[1]['pooled'] / res[0]['pooled']:.2f}x (pooled). Per case, medians of wall seconds: estimate (the "
+            "deck's fit), plan (the solve), build (the NLP's, 0 once a worker has it), fly (the closed loop). Closed "
+            "loop x real time: simulated seconds (hover and landing) over the loop's wall seconds, the median of the "
+            "cases and their sums' ratio (target: 20). Each worker built its NLP in a warm-up case first (not timed). "
+            "Cases per minute: cases over the wall time from submitting them to the last result, one run_campaign "
+            "per repeat against the running cluster.", END]
     text = "\n".join(out)
     print(text)
     if not a.no_write:
