@@ -10,8 +10,9 @@ winds; the same cases for both worker counts, as a case's cost varies 1-25 s wit
 through campaign.engine.run_campaign against it. Cases per minute: cases over the wall time from
 submitting to the last result; the median over the repeats, all repeats pooled, and the ratio
 of 2 workers to 1. The per-case split (median wall seconds of the deck's estimate, the plan's
-solve, its build and the closed loop) and the closed loop's speed (simulated over wall seconds,
-the cases' median and pooled) are over every case that got that far.
+solve, its build, the replans' solves and the closed loop without them) and the closed loop's
+speed (simulated over wall seconds, the cases' median and pooled) are over every case that got
+that far.
 
 The table replaces the "campaign" section of bench/RESULTS.md (``--no-write``: print only).
 """
@@ -65,6 +66,7 @@ def _measure(workers: int, repeats: int, n: int, tmp: Path) -> dict:
             "pooled": len(rows) / sum(walls) * 60.0,
             "estimate_s": med("estimate_time_s", fitted), "plan_s": med("solve_wall_s", planned),
             "build_s": med("build_time_s", planned), "fly_s": med("fly_time_s", fly),
+            "replan_s": med("replan_time_s", fly), "replans": med("replans", fly),
             "x_real_time_median": med("fly_x_real_time", fly),
             "x_real_time": sum(x["simulated_s"] for x in fly) / sum(x["fly_time_s"] for x in fly) if fly else float("nan"),
             "landed": sum(x["outcome"] == "landed" for x in rows)}
@@ -86,16 +88,18 @@ def main(argv=None) -> int:
            f"{os.cpu_count()}-core machine (load average {load:.1f} at the end, shared with other work; {wall:.0f} s in all): "
            "campaigns/lab-deck.toml cases (N = 100, deck phase, mass +-20 %, wind 0-3 m/s, the deck estimated "
            "from 20 s of 120 Hz mocap with 0.5 mm of noise) on a LocalCluster.", "",
-           "| workers | cases/min (median) | per repeat | pooled | cases timed | estimate s | plan s | build s | fly s "
-           "| closed loop x real time (median / pooled) | within the aims |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| workers | cases/min (median) | per repeat | pooled | cases timed | estimate s | plan s | build s | replans "
+           "(median) | replan s | fly s | closed loop x real time (median / pooled) | within the aims |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res:
         out.append(f"| {r['workers']} | {r['rate']:.1f} | {', '.join(f'{x:.1f}' for x in r['rates'])} | {r['pooled']:.1f} | "
-                   f"{r['cases']} | {r['estimate_s']:.2f} | {r['plan_s']:.2f} | {r['build_s']:.2f} | {r['fly_s']:.2f} | "
+                   f"{r['cases']} | {r['estimate_s']:.2f} | {r['plan_s']:.2f} | {r['build_s']:.2f} | {r['replans']:g} | "
+                   f"{r['replan_s']:.2f} | {r['fly_s']:.2f} | "
                    f"{r['x_real_time_median']:.1f} / {r['x_real_time']:.1f} | {r['landed']}/{r['cases']} |")
     out += ["", f"2 workers / 1 worker: {res[1]['rate'] / res[0]['rate']:.2f}x (medians), "
             f"{res[1]['pooled'] / res[0]['pooled']:.2f}x (pooled). Per case, medians of wall seconds: estimate (the "
-            "deck's fit), plan (the solve), build (the NLP's, 0 once a worker has it), fly (the closed loop). Closed "
+            "deck's fit), plan (the solve), build (the NLP's, 0 once a worker has it), replan (the solves of the "
+            "replans while it lands, summed per case), fly (the closed loop without them). Closed "
             "loop x real time: simulated seconds (hover and landing) over the loop's wall seconds, the median of the "
             "cases and their sums' ratio (target: 20). Each worker built its NLP in a warm-up case first (not timed). "
             "Cases per minute: cases over the wall time from submitting them to the last result, one run_campaign "

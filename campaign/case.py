@@ -14,11 +14,14 @@ as the flight's first plan; then the plan flown by sim.vehicle_closed_loop.fly_t
 true vehicle against the true deck (its motion shifted by the case's phase; mass scaled, wind with
 gusts, mocap noise and latency on the controller's measurement), the controller and touchdown
 settings of gcs.flight.FlightSettings (MRAC, rate mode, press into the deck, tilt alignment, rate
-lead), after a 2 s hover in which the MRAC adapts. What it does not: one estimate, made at a fixed
-1.5 s before the plan's start (the flight refreshes the plan with newer ones at its own times), no
-replans in flight, no sockets, no descent and settle after the plan (the loop follows the deck from
-t_f), no failsafes beyond "no deck estimate", "no plan" and "no touchdown on the deck"; the
-vehicle's own mocap has no dropouts.
+lead), after a 2 s hover in which the MRAC adapts, with the flight's replans while it lands
+(campaign.replans: gcs.plan_policy at the supervisor's 50 ms, warm on the case's Replanner, late
+ones dropped on the latency model's time). What it does not: one estimate, made at a fixed 1.5 s
+before the plan's start (the flight refreshes the waiting plan with newer ones at its own times),
+no sockets, no descent and settle after the plan (the loop follows the deck from t_f), no
+failsafes beyond "no deck estimate", "no plan" and "no touchdown on the deck"; the vehicle's own
+mocap has no dropouts; the touchdown press aims along the true deck's normal at t_f (the flight's
+along the estimate's: the same to the estimate's error).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from dataclasses import asdict, dataclass, replace
 
 from campaign.deck_estimate import (ESTIMATE_AGE_S, DeckEstimate, DeckMocap, DeckSamples, deck_rng, deck_samples,
                                     estimate_deck, prediction_error)
+from campaign.replans import FlightReplans
 from campaign.spec import CaseInputs, CaseSpec
 
 # the aims the dry-run tests hold a landing to (tests/gcs/test_fly_dry_run.py)
@@ -58,7 +62,7 @@ class CaseResult:
     planned_t_f_s: float | None
     solve_time_s: float                # the plan's solve (wall time, without the build)
     build_time_s: float                # building the NLP (0 when the worker had it already)
-    fly_time_s: float                  # the closed loop's wall time
+    fly_time_s: float                  # the closed loop's wall time (the replans' solves apart)
     simulated_s: float                 # the closed loop's simulated time (hover included)
     rms_tracking_error_m: float | None
     # the deck's estimate (campaign.deck_estimate): fitted or not and why, its window and poses
@@ -70,7 +74,14 @@ class CaseResult:
     # distance, and the world-z velocity's estimate - truth
     deck_prediction_error_m: float | None = None
     deck_prediction_vertical_velocity_error_mps: float | None = None
+    # the replans while the landing flies (campaign.replans): flown from their start, asked, solved
+    # after their start (dropped), not solved; the wall seconds of their solves
+    replans: int = 0
+    replans_asked: int = 0
+    replans_late: int = 0
+    replans_failed: int = 0
     estimate_time_s: float = 0.0       # the fit's wall time
+    replan_time_s: float = 0.0
     solve_wall_s: float = 0.0          # the plan's solve, wall time (solve_time_s is its CPU time)
     fly_x_real_time: float | None = None   # the closed loop's simulated seconds over its wall seconds
 
@@ -196,6 +207,9 @@ def run_case(case: CaseSpec) -> CaseResult:
     a = math.radians(i.wind_direction_deg)
     wind = Wind((i.wind_speed_mps * math.cos(a), i.wind_speed_mps * math.sin(a), 0.0), gust_mps=i.wind_gust_mps,
                 seed=i.flight_seed % 2 ** 32)
+    # the flight's replans while the landing flies (gcs.plan_policy), solved on this case's planner
+    replans = FlightReplans(rp, traj, est.motion, prob.obstacles, prob.planner.approach, est.window_s, solve_s,
+                            settings.requests)
     t0 = time.perf_counter()
     r = fly_trajectory(traj, sc, truth, make_controller(sc.vehicle, use_mrac=settings.use_mrac), wind,
                        autopilot=lab_tuned_autopilot(truth, sc.vehicle),
@@ -208,8 +222,12 @@ def run_case(case: CaseSpec) -> CaseResult:
                                          press_align_deg=settings.descent.press_align_deg,
                                          tilt_align_s=settings.descent.tilt_align_s,
                                          rate_lead_s=settings.descent.rate_lead_s,
-                                         setpoint_mode="rates" if settings.rate_mode else "attitude+rates"))
-    fly_s = time.perf_counter() - t0
+                                         setpoint_mode="rates" if settings.rate_mode else "attitude+rates"),
+                       plans=replans)
+    n = replans.counts
+    fly_s = time.perf_counter() - t0 - n.solve_wall_s     # the loop's own time: the replans' solves apart
+    seen.update(replans=n.taken_over, replans_asked=n.asked, replans_late=n.late, replans_failed=n.failed,
+                replan_time_s=n.solve_wall_s)
     c = r.contact
     pos = c.position_error_plane_m if c else None
     spd = c.relative_normal_speed_mps if c else None

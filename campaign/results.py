@@ -2,8 +2,9 @@
 case, the columns in a fixed order. Pure: rows in (the dicts of results.jsonl), columns out.
 
 Column order: :data:`FIRST` (the case, its outcome and the three touchdown errors), then the rest of
-the case's record (:data:`OUTCOME`), its deck estimate (:data:`ESTIMATE`), its inputs (campaign.spec.CaseInputs, in their order), its
-timings (:data:`TIMINGS`), then any other key a row has, sorted (a row of another version).
+the case's record (:data:`OUTCOME`), its deck estimate and replans (:data:`ESTIMATE`), its inputs
+(campaign.spec.CaseInputs, in their order), its timings (:data:`TIMINGS`), then any other key a
+row has, sorted (a row of another version).
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ FIRST = ("case", "outcome", "touchdown_position_error_m", "touchdown_relative_ve
 OUTCOME = ("reason", "detail", "touchdown_surface", "touchdown_deck_vertical_velocity_mps", "time_to_land_s",
            "planned_t_f_s", "rms_tracking_error_m")
 ESTIMATE = ("estimate_fitted", "estimate_reason", "estimate_window_s", "estimate_samples", "deck_prediction_error_m",
-            "deck_prediction_vertical_velocity_error_mps")
+            "deck_prediction_vertical_velocity_error_mps", "replans", "replans_asked", "replans_late", "replans_failed")
 INPUTS = tuple(f.name for f in fields(CaseInputs) if f.name != "index")
-TIMINGS = ("solve_time_s", "solve_wall_s", "build_time_s", "estimate_time_s", "fly_time_s", "simulated_s",
+TIMINGS = ("solve_time_s", "solve_wall_s", "build_time_s", "estimate_time_s", "replan_time_s", "fly_time_s",
+           "simulated_s",
            "fly_x_real_time")
 KNOWN = FIRST + OUTCOME + ESTIMATE + INPUTS + TIMINGS
 

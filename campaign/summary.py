@@ -76,6 +76,8 @@ def summarize(rows: list[dict], name: str = "", ran: int = 0) -> dict:
     pred = [abs(r["deck_prediction_error_m"]) for r in rows if r.get("deck_prediction_error_m") is not None]
     out["deck_prediction_error_m_median"] = float(np.median(pred)) if pred else None
     out["deck_prediction_error_m_max"] = float(np.max(pred)) if pred else None
+    out["replans"] = sum(int(r.get("replans") or 0) for r in rows)      # flown, over every case
+    out["replans_late"] = sum(int(r.get("replans_late") or 0) for r in rows)
     out["fly_time_s_median"] = float(np.median(fly)) if fly else None
     out["closed_loop_x_real_time"] = float(sum(sim) / sum(fly)) if fly else None
     return out

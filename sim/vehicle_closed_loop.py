@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -155,7 +156,8 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                    wind: Wind = Wind(), autopilot: AutopilotParams | None = None, *,
                    timing: LoopTiming = LoopTiming(), measurement: Measurement = Measurement(),
                    tracking: Tracking = Tracking(), deck_half_size_m: float = 0.4,
-                   ground_z_m: float | None = None) -> FlightResult:
+                   ground_z_m: float | None = None,
+                   plans: Callable[[float], tuple[Trajectory, float]] | None = None) -> FlightResult:
     """Fly ``traj`` from a hover at its first sample; stop at touchdown or t_f + t_extra_s.
 
     The vehicle first holds the plan's first sample for ``timing.t_hover_s`` (as while the planner
@@ -185,6 +187,11 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     issue's model: attitude with body-rate feed-forward), "attitude" (what PX4 really does when an
     attitude is given: roll/pitch rates dropped, yaw rate fed forward) or "rates" (attitude ignored:
     PX4's rate mode with the controller's ``body_rate_cmd_radps``, the attitude loop closed at 100 Hz).
+
+    ``plans``: replans. Called at every tick from the plan's start (t >= 0, plan clock) with t, it
+    returns the plan to fly then and its start on the plan clock (``traj`` and 0.0 until a replan
+    takes over); the loop tracks that plan from then on, to its own t_f (+ ``t_extra_s``). Who
+    asks for replans and when is the caller's (e.g. campaign.replans, with gcs.plan_policy).
     """
     rate_hz, physics_hz, t_hover_s, t_extra_s, loop_gaps_s = (timing.rate_hz, timing.physics_hz, timing.t_hover_s,
                                                               timing.t_extra_s, timing.loop_gaps_s)
@@ -210,6 +217,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
                     traj.velocity_mps[0] if n_hover == 0 else (0.0, 0.0, 0.0))
     aps = AutopilotState()
     ctrl = controller
+    t0_plan = 0.0     # the flown plan's start on the plan clock (a replan's hand-over)
     t_end = traj.t_f_s + t_extra_s
     ts, ps, rs, th = [], [], [], []
     contact = None
@@ -226,12 +234,19 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     align_rad = None if press_align_deg is None else tuple(math.radians(a) for a in press_align_deg)
     while k * dt_c < t_end - 1e-9 and contact is None:
         t = k * dt_c     # plan clock; the vehicle's clock is the same (it starts at -t_hover_s)
+        if plans is not None and t >= 0.0:
+            flown, t0_flown = plans(t)
+            if flown is not traj:
+                traj, t0_plan, sampler = flown, float(t0_flown), TrajectorySampler(flown)
+                n_deck = euler_to_matrix(platform_state(scenario.platform, t0_plan + traj.t_f_s).euler_rad)[:, 2]
+                t_end = t0_plan + traj.t_f_s + t_extra_s
+        tp = t - t0_plan  # into the flown plan
         if t < 0.0:
             ref = Reference.hold(traj.position_m[0], float(traj.euler_rad[0, 2]))
-        elif t <= traj.t_f_s:
-            ref = sampler.reference(t, lookahead_s, rate_lead_s)
+        elif tp <= traj.t_f_s:
+            ref = sampler.reference(tp, lookahead_s, rate_lead_s)
             if press_depth_m > 0.0:
-                ref = press_into_deck(ref, n_deck, traj.t_f_s - t, press_depth_m, align_rad=align_rad)
+                ref = press_into_deck(ref, n_deck, traj.t_f_s - tp, press_depth_m, align_rad=align_rad)
         else:
             ref = _deck_reference(scenario, t)
         history.append(s)
@@ -246,7 +261,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         stalled = cmd is not None and any(g0 - 1e-9 <= t < g0 + gd - 1e-9 for g0, gd in loop_gaps_s)
         if not stalled:
             ctrl, sp = controller_step(ctrl, ref, meas, dt_c if t_last_step is None else t - t_last_step,
-                                       tilt_feedback=1.0 if t < 0.0 else touchdown_tilt_feedback(traj.t_f_s - t, tilt_align_s))
+                                       tilt_feedback=1.0 if t < 0.0 else touchdown_tilt_feedback(traj.t_f_s - tp, tilt_align_s))
             t_last_step = t
             last_c = sp.thrust_n / ctrl.config.mass_kg
             if setpoint_mode == "rates":
@@ -254,7 +269,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
             else:
                 cmd = AttitudeCommand(sp.q_world_body, sp.body_rate_radps, sp.thrust_normalized)
         err = float(np.linalg.norm(ref.position_m - s.p_world_m))
-        if 0.0 <= t <= traj.t_f_s:
+        if 0.0 <= t and tp <= traj.t_f_s:
             sq += err * err; cnt += 1; emax = max(emax, err)
         ts.append(t); ps.append(s.p_world_m); rs.append(ref.position_m); th.append(cmd.thrust_normalized)
         for _ in range(n_sub):

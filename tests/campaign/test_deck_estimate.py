@@ -113,3 +113,5 @@ def test_a_real_case_records_its_estimate_and_its_cost_split():
     assert 0.0 < r.deck_prediction_error_m < 5e-4 and abs(r.deck_prediction_vertical_velocity_error_mps) < 5e-3
     assert r.estimate_time_s > 0 and r.solve_wall_s > 0 and r.fly_time_s > 0
     assert r.fly_x_real_time == pytest.approx(r.simulated_s / r.fly_time_s)
+    # the flight's replans while it lands (a ~3 s landing: one every 0.5-0.6 s from its start)
+    assert r.replans >= 1 and r.replans_asked >= r.replans + r.replans_late and r.replan_time_s > 0

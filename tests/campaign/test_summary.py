@@ -95,11 +95,12 @@ def test_summary_has_the_estimates_median_its_failures_and_the_deck_prediction_e
     def row(i, fitted, est_s, pred_m, outcome="landed"):
         return {"case": i, "scenario": "a", "outcome": outcome, "reason": "", "estimate_fitted": fitted,
                 "estimate_time_s": est_s, "deck_prediction_error_m": pred_m}
-    rows = [row(0, True, 0.1, 1e-4), row(1, True, 0.3, 3e-4), row(2, True, 0.2, 2e-4),
+    rows = [row(0, True, 0.1, 1e-4) | {"replans": 2, "replans_late": 1}, row(1, True, 0.3, 3e-4) | {"replans": 3},
+            row(2, True, 0.2, 2e-4),
             row(3, False, 0.05, None, "no_deck_estimate"), {"case": 4, "scenario": "a", "outcome": "landed"}]
     s = summarize(rows)
     # the failed fit's time and the row of an older version (no estimate) are left out of the median
     assert s["estimate_time_s_median"] == pytest.approx(0.2) and s["estimate_failures"] == 1
     assert s["deck_prediction_error_m_median"] == pytest.approx(2e-4) and s["deck_prediction_error_m_max"] == 3e-4
-    assert s["failures"]["no_deck_estimate"] == 1
+    assert s["failures"]["no_deck_estimate"] == 1 and s["replans"] == 5 and s["replans_late"] == 1
     assert summarize(rows[4:])["estimate_time_s_median"] is None
