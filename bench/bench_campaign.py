@@ -1,7 +1,7 @@
 """Campaign throughput: cases per minute on 1 and 2 worker processes of this machine, and where a
 case's time goes.
 
-    .venv/bin/python -m bench.bench_campaign [--repeats 3] [--cases 3] [--no-write]
+    .venv/bin/python -m bench.bench_campaign [--repeats 2] [--cases 3] [--no-write]
 
 For each worker count w, one LocalCluster (127.0.0.1, no dashboard, one thread per worker) is
 started and warmed with w cases (each worker builds its NLP once); then ``--repeats`` campaigns of
@@ -74,8 +74,10 @@ def _measure(workers: int, repeats: int, n: int, tmp: Path) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--cases", type=int, default=3)   # with 4, 274 s on the shared 2-core host (RESULTS.md)
+    # 3 x 3 (with the estimate and the replans) took 648 s on the 2-core host at load 4-8.7 from other
+    # work, 529 s of CPU: 2 x 3 keeps a run near 6 minutes there
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--cases", type=int, default=3)
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()

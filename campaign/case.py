@@ -59,8 +59,8 @@ class CaseResult:
     # the deck centre's world-z velocity at the touchdown instant (positive: rising; None: no contact)
     touchdown_deck_vertical_velocity_mps: float | None
     time_to_land_s: float | None       # plan start to contact
-    planned_t_f_s: float | None
-    solve_time_s: float                # the plan's solve (wall time, without the build)
+    planned_t_f_s: float | None        # the first plan's (a replan's own t_f is not recorded)
+    solve_time_s: float                # the first plan's solve (CPU seconds, without the build)
     build_time_s: float                # building the NLP (0 when the worker had it already)
     fly_time_s: float                  # the closed loop's wall time (the replans' solves apart)
     simulated_s: float                 # the closed loop's simulated time (hover included)
