@@ -216,7 +216,7 @@ def report(rows, paper_rows, a) -> str:
     yes = lambda ok: "met" if ok else "NOT met"  # noqa: E731
     solved = sum(r["solved"] for r in rows)
     within = sum(g <= 1.0 for g in gaps)
-    lines += ["", "Issue 15's targets, this run: "
+    lines += ["", "The planner's targets, this run: "
               f"at least 49/50 solved and checker-clean: {solved}/{n}, {yes(solved >= n - 1)}; "
               f"each within 1 % of the best: {within}/{n}, {yes(within == n)}; "
               f"p50 below 0.5 s: {_q(new_t, 50):.3f} s, {yes(_q(new_t, 50) < 0.5)}; "

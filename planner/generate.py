@@ -117,9 +117,9 @@ def generate(seed: int, count: int) -> list[Scenario]:
 
 
 def hand_case() -> Scenario:
-    """Issue 15's first case as a new user typed it: 0.8 kg, thrust 1-25 N, torques 2/2/1 N m,
+    """The first vehicle and deck a new user typed in: 0.8 kg, thrust 1-25 N, torques 2/2/1 N m,
     Euler limits 1.2 rad; the deck heaves 0.3 m at 0.8 rad/s, rolls 0.25 rad and pitches 0.2 rad;
-    start 1.6 m away and 1.6 m above; N = 80. The issue gives no inertia: this one is the
+    start 1.6 m away and 1.6 m above; N = 80. That case gave no inertia: this one is the
     generator's for an 0.17 m arm (k = 0.26)."""
     ixx = 0.26 * 0.8 * 0.17 ** 2
     veh = Vehicle(0.8, (ixx, ixx, 1.8 * ixx), 1.0, 25.0, (2.0, 2.0, 1.0), (1.2, 1.2, 1.2))
