@@ -96,13 +96,22 @@ def merge_intervals(iv: list[tuple[float, float]]) -> list[tuple[float, float]]:
 # ---------------------------------------------------------------- metric groups
 
 def outcome(data: FlightData, summary_run: dict | None, truncated: bool) -> str:
-    """The last ``outcome`` event's text; else the summary's ``run.outcome``; else unknown."""
+    """The last ``outcome`` event's text; else the summary's ``run.outcome``; else unknown, with
+    where the record ends (a killed ground station's run: its last phase and event, and when)."""
     outs = [e for e in data.events if e.kind == T.EVENT_OUTCOME]
     if outs:
         return outs[-1].text
     if isinstance(summary_run, dict) and isinstance(summary_run.get("outcome"), str):
         return summary_run["outcome"]
-    return "unknown: no outcome recorded" + (" (log truncated)" if truncated else "")
+    text = "unknown: no outcome recorded" + (" (log truncated)" if truncated else "")
+    if not data.events:
+        return text
+    last = data.events[-1]
+    phase = next((e for e in reversed(data.events) if e.kind == T.EVENT_PHASE), None)
+    where = f"; the record ends at {last.t_s:.2f} s"
+    if phase is not None:
+        where += f", in phase {phase.fields.get('phase') or phase.text} (since {phase.t_s:.2f} s)"
+    return text + where + f", last event {last.kind}: {last.text[:80]}"
 
 
 def touchdown_metrics(data: FlightData, params: ReviewParams) -> dict:

@@ -95,6 +95,7 @@ PHASE_LANDING = "execute"   # /controller's phase while the landing's plan is fl
 EVENT_FAILSAFE = "failsafe"
 EVENT_REPLAN = "replan"
 EVENT_START = "start"
+EVENT_PHASE = "phase"
 
 # ---------------------------------------------------------------- JSON schemas
 

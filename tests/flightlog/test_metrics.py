@@ -201,6 +201,13 @@ def test_outcome_precedence():
     assert outcome(_empty(events=ev), {"outcome": "landed"}, False) == "aborted: failsafe climb"
     assert outcome(_empty(), {"outcome": "landed"}, False) == "landed"
     assert outcome(_empty(), None, True) == "unknown: no outcome recorded (log truncated)"
+    # a ground station killed in the landing: where its record ends, in which phase, and the last event
+    cut = (EventRecord(1.0, T.EVENT_PHASE, "hovering", {"phase": "hover"}),
+           EventRecord(9.5, T.EVENT_PHASE, "executing plan 2 (t_f 2.576 s)", {"phase": "execute"}),
+           EventRecord(10.25, "handover", "plan 3 takes over", {"plan": 3}))
+    assert outcome(_empty(events=cut), None, True) == (
+        "unknown: no outcome recorded (log truncated); the record ends at 10.25 s, in phase execute "
+        "(since 9.50 s), last event handover: plan 3 takes over")
     m = review_metrics(_empty())
     assert m["run_kind"] == "other" and m["failsafe_events"] == 0 and m["touchdown_position_error_m"] is None
 

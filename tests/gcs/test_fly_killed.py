@@ -146,3 +146,6 @@ def test_a_killed_ground_station_leaves_nothing_running_and_its_records_read_bac
     rv = review_run(run_dir)
     assert rv.metrics["truncated"] is True
     assert any("did not close this run" in w for w in rv.warnings), rv.warnings
+    # and says where the record ends: in the phase the ground station was killed in
+    assert rv.metrics["outcome"].startswith("unknown: no outcome recorded (log truncated); the record ends at ")
+    assert f", in phase {phase} (since " in rv.metrics["outcome"], rv.metrics["outcome"]
