@@ -226,7 +226,9 @@ class _Stopper:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: self.event.set())
         if parent_pid is not None:
-            end_with_parent(parent_pid, signal.SIGTERM)     # the kernel's SIGTERM the moment the parent goes
+            # SIGKILL, not SIGTERM: a role blocked on a clock whose master died with the parent
+            # would not get back to its loop to stop (the vehicle outlived a killed parent 10 s)
+            end_with_parent(parent_pid, signal.SIGKILL)
 
     def __call__(self) -> bool:
         now = time.monotonic()
