@@ -184,10 +184,14 @@ def test_offboard_attitude_rate_turns_at_the_rate_set(mavsdk_log):
         offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, hover))
         offboard.start()
         assert ep.mode_name() == "OFFBOARD" and ep.setpoint_kind == "attitude"
-        # yaw rate in FRD, read back from ATTITUDE_QUATERNION's body rates
+        # yaw rate in FRD, read back from ATTITUDE_QUATERNION's body rates: the rate loop's yaw rate
+        # swings a few deg/s about the setpoint, so the mean of a second of MAVSDK's reports
         assert wait_for(lambda: abs(math.degrees(ep.state.omega_body_radps[2]) + 30.0) < 1.5, 3.0), ep.state
-        r = telemetry.attitude_angular_velocity_body()
-        assert math.degrees(r.yaw_rad_s) == pytest.approx(30.0, abs=2.0)
+        rates = []
+        telemetry.subscribe_attitude_angular_velocity_body(lambda r, *_: rates.append(math.degrees(r.yaw_rad_s)))
+        t0 = ep.state.t_s
+        assert wait_for(lambda: ep.state.t_s - t0 > 1.0 and len(rates) >= 10, 5.0), len(rates)
+        assert sum(rates) / len(rates) == pytest.approx(30.0, abs=1.5), rates
         offboard.stop()
 
 
