@@ -14,13 +14,13 @@ import threading
 
 import timebase
 from timebase.channel import Channel
-from timebase.lifetime import end_with_parent
+from timebase.lifetime import end_with_parent, on_signals
 
 STREAM_FILE = "rig-stream.npz"   # the rig process's stream record, in the run folder until logged
 
 
 def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events, stop, moving, moving_since,
-              disturbed, joined, level, stream_file: str | None = None) -> None:
+              disturbed, joined, level, stream_file: str | None = None, parent_pid: int | None = None) -> None:
     """The rig process: home, go to the profile's start, stream the scenario's motion until the
     profile ends or ``stop`` is set; stop reasons and errors go to ``events`` as (kind, text).
     ``disturbed`` (two shared int64, monotonic ns): the latest interval the deck was off its
@@ -37,8 +37,9 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
     # the flight's process gone (killed, crashed; the kernel tells at once, timebase.lifetime): the
     # drives are told to stop as at the flight's end, and the process ends within RIG_ORPHAN_EXIT_S
     # whether or not the bus answers (in a dry run the emulated drives die with the flight)
-    signal.signal(signal.SIGTERM, lambda *_: _stop_orphaned(stop))
-    end_with_parent(os.getppid(), signal.SIGTERM)
+    end_when_orphaned(stop)
+    # the pid the parent passed: one already gone before this line is seen at once (os.getppid() here would be init's)
+    end_with_parent(os.getppid() if parent_pid is None else parent_pid, signal.SIGTERM)
     timebase.enroll("rig-main")
     joined.set()
 
@@ -112,11 +113,17 @@ def _rig_main(cfg, bus, scenario, duration_s: float, can_log: str | None, events
 RIG_ORPHAN_EXIT_S = 0.5
 
 
-def _stop_orphaned(stop) -> None:
-    stop.set()
-    t = threading.Timer(RIG_ORPHAN_EXIT_S, os._exit, (0,))
-    t.daemon = True
-    t.start()
+def end_when_orphaned(stop) -> None:
+    """On SIGTERM (the parent's death, timebase.lifetime): ``stop`` is set, and the process ends
+    RIG_ORPHAN_EXIT_S later whatever it is doing. Both from a thread of their own: the main thread
+    polls ``stop`` (a multiprocessing Event, whose is_set takes its lock), and a handler setting it
+    there deadlocked one rig process, which then outlived its killed ground station."""
+    def orphaned():
+        t = threading.Timer(RIG_ORPHAN_EXIT_S, os._exit, (0,))
+        t.daemon = True
+        t.start()
+        stop.set()
+    on_signals((signal.SIGTERM,), orphaned, name="rig-orphan")
 
 
 def publish_disturbed(shared, since_ns: int, until_ns: int | None) -> None:
@@ -161,7 +168,7 @@ class RigRunner:
         self._proc = ctx.Process(target=_rig_main, name="rig", daemon=True,
                                  args=(cfg, bus, scenario, duration_s, can_log, self._events, self._stop,
                                        self.moving, self._moving_since, self._disturbed, self._joined, self._level,
-                                       stream_file))
+                                       stream_file, os.getpid()))
 
     def start(self) -> "RigRunner":
         self._proc.start()

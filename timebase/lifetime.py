@@ -7,6 +7,9 @@ SIGKILLed ground station by 1.2 s with a polling thread alone). The signal comes
 that started the child ends: start children from a thread that lives as long as they should.
 Elsewhere than Linux it returns False and the caller's own watch (polling ``os.getppid``) is the
 only one.
+
+:func:`on_signals` runs what a signal asks for in a thread of its own, never inside the thread the
+signal interrupted.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import ctypes.util
 import os
 import signal
 import sys
+import threading
 
 PR_SET_PDEATHSIG = 1
 
@@ -33,3 +37,31 @@ def end_with_parent(parent_pid: int, sig: int = signal.SIGKILL) -> bool:
     if os.getppid() != parent_pid:
         os.kill(os.getpid(), sig) if sig != signal.SIGKILL else os._exit(0)
     return taken
+
+
+def on_signals(sigs: tuple[int, ...], action, name: str = "signal-watch") -> None:
+    """Run ``action()`` once, in a daemon thread of its own, when one of ``sigs`` arrives.
+
+    The interpreter's C handler writes the signal's number to a pipe (``signal.set_wakeup_fd``) at
+    the instant it comes, and the thread is blocked reading that pipe: nothing runs inside the
+    interrupted thread, which may hold a lock the action needs (a Python handler calling a
+    multiprocessing Event's ``set`` deadlocks when it interrupts the same Event's ``is_set``), and
+    the action does not wait for the main thread to come back from a C call. Call it from the main
+    thread, once per process: the wake-up fd is the process's one."""
+    wanted = {int(s) for s in sigs}
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    for sig in wanted:
+        signal.signal(sig, lambda *_: None)    # the C handler still writes to the wake-up fd
+
+    def watch():
+        while True:
+            data = os.read(r, 64)
+            if not data:
+                return
+            if wanted.intersection(data):
+                action()
+                return
+
+    threading.Thread(target=watch, name=name, daemon=True).start()

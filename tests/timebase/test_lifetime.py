@@ -69,3 +69,49 @@ def test_a_parent_already_gone_ends_the_child_at_once(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                        env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
     assert r.returncode == 0 and "still here" not in r.stdout
+
+
+# the main thread holds a multiprocessing Event's lock (as inside its own is_set) when SIGTERM comes;
+# the action sets that Event, and a marker file says when it ran and when the lock was free again
+HELD = r"""
+import multiprocessing as mp, os, signal, sys, threading, time
+from pathlib import Path
+from timebase.lifetime import on_signals
+out = Path(sys.argv[1])
+stop = mp.get_context("spawn").Event()
+def action():
+    out.with_suffix(".ran").write_text(threading.current_thread().name)
+    stop.set()
+    out.with_suffix(".set").write_text("set")
+    os._exit(3)
+on_signals((signal.SIGTERM,), action, name="the-watch")
+with stop._cond:
+    out.write_text(str(os.getpid()))
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        time.sleep(0.01)
+time.sleep(60.0)
+os._exit(4)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the test's child is Linux's")
+def test_a_signal_runs_its_action_in_a_thread_of_its_own_beside_a_lock_the_main_thread_holds(tmp_path):
+    held_s = 1.0
+    marker = tmp_path / "child.txt"
+    child = subprocess.Popen([sys.executable, "-c", HELD, str(marker), str(held_s)],
+                             env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    try:
+        end = time.monotonic() + 60.0
+        while not marker.exists() and time.monotonic() < end and child.poll() is None:
+            time.sleep(0.01)
+        assert marker.exists(), "the child never took the lock"
+        child.send_signal(signal.SIGTERM)
+        # a handler in the main thread would wait on its own lock forever; the watch waits only
+        # until the main thread lets the lock go, then sets the Event and ends the process
+        assert child.wait(30.0) == 3
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert marker.with_suffix(".ran").read_text() == "the-watch"
+    assert marker.with_suffix(".set").read_text() == "set"
