@@ -14,3 +14,39 @@ def write_results_section(begin: str, end: str, text: str, results: Path = RESUL
     else:
         new = old.rstrip() + "\n\n" + text + "\n"
     results.write_text(new)
+
+
+def _whole(least: int):
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number of at least {least}") from None
+        if v < least:
+            raise argparse.ArgumentTypeError(f"{v}: expected a whole number of at least {least}")
+        return v
+    return parse
+
+
+def _scenario_name(text: str) -> str:
+    import argparse
+
+    from planner.scenario import scenarios_dir
+    names = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
+    if text not in names:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected one of {', '.join(names)}")
+    return text
+
+
+def sweep_parser(doc: str, *, phases: int = 8, n: int = 100):
+    """The arguments of the benchmarks that sweep one scenario's deck phases: --scenario (a name in
+    scenarios/), --phases (at least 1) and --n (the plan's segments, at least 10). A bad value is
+    argparse's one line and exit 2. The caller adds its own arguments and parses."""
+    import argparse
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--scenario", type=_scenario_name, default="lab-deck", help="a scenario's name in scenarios/")
+    ap.add_argument("--phases", type=_whole(1), default=phases, help="deck phases swept, 0.5 s apart")
+    ap.add_argument("--n", type=_whole(10), default=n, help="the plan's segments")
+    return ap

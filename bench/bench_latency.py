@@ -11,7 +11,6 @@ pose's age. Figures: the largest tracking error over the phases, and the median 
 
 from __future__ import annotations
 
-import argparse
 import math
 import statistics
 from pathlib import Path
@@ -25,6 +24,7 @@ from planner.scenario import load_scenario
 from sim.autopilot import scenario_autopilot_params
 from sim.vehicle import vehicle_params_from_scenario
 from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
+from bench import sweep_parser
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 DELAYS_TICKS = (0, 1, 2, 3, 4)
@@ -66,10 +66,7 @@ def run(name: str, phases: int, n: int) -> list[dict]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="lab-deck")
-    ap.add_argument("--phases", type=int, default=4)
-    ap.add_argument("--n", type=int, default=100)
+    ap = sweep_parser(__doc__, phases=4)
     a = ap.parse_args()
     rows = run(a.scenario, a.phases, a.n)
     print(f"| state seen | delay (ms) | max tracking error over {rows[0]['plans']} plans (cm) | on the deck | "

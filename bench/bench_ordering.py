@@ -13,7 +13,6 @@ ill-conditioned and MUMPS delays pivots), and all the CPU; the ratios are this r
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 from dataclasses import replace
@@ -26,6 +25,7 @@ from planner.api import _w0, compiled_nlp
 from planner.flyable import flyable
 from planner.guess import default_guesses
 from planner.scenario import load_scenario
+from bench import sweep_parser
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 ORDERINGS = {"AMD": 0, "AMF": 2}
@@ -56,10 +56,7 @@ def _ms_per_it(rows, converged: bool) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="lab-deck")
-    ap.add_argument("--phases", type=int, default=8)
-    ap.add_argument("--n", type=int, default=100)
+    ap = sweep_parser(__doc__)
     a = ap.parse_args()
     res = run(a.scenario, a.phases, a.n)
     print(f"| ordering ({a.scenario}, N = {a.n}, cold solves) | converged | ms / iteration, converged (p50) "

@@ -20,7 +20,6 @@ seconds and 1000 iterations, as the flight's planner process bounds them. Varian
 
 from __future__ import annotations
 
-import argparse
 import math
 import statistics
 from dataclasses import replace
@@ -33,6 +32,7 @@ from planner.api import plan
 from planner.flyable import FlightEnvelope, flyable
 from planner.nlp import SolverOptions
 from planner.scenario import Approach, load_scenario
+from bench import sweep_parser
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
@@ -73,10 +73,7 @@ def run(name: str, n: int, phases: int, wall_s: float, only: int | None = None) 
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="lab-deck")
-    ap.add_argument("--n", type=int, default=100)
-    ap.add_argument("--phases", type=int, default=8)
+    ap = sweep_parser(__doc__)
     ap.add_argument("--wall", type=float, default=6.0)
     ap.add_argument("--only", type=int, default=None)
     a = ap.parse_args()

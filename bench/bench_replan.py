@@ -23,7 +23,6 @@ times are this host's wall time.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 from pathlib import Path
@@ -38,6 +37,7 @@ from planner.flyable import flyable
 from planner.guess import tail_guess
 from planner.nlp import approach_first_sample
 from planner.scenario import load_scenario
+from bench import sweep_parser
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 HANDOVERS_S = (0.6, 1.0, 1.4)
@@ -75,10 +75,7 @@ def run(name: str, phases: int, n: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="lab-deck")
-    ap.add_argument("--phases", type=int, default=8)
-    ap.add_argument("--n", type=int, default=100)
+    ap = sweep_parser(__doc__)
     a = ap.parse_args()
     res = run(a.scenario, a.phases, a.n)
     print(f"| replan start ({a.scenario}, N = {a.n}) | solved | consistent (t_f within 2 % of the time left) "
