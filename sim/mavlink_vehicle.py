@@ -244,6 +244,7 @@ class SimVehicleEndpoint:
         self.pilot_took_over_s: float | None = None
         self.modes_asked_after_pilot: list[str] = []
         self.param_table = self._default_params()
+        self._mpc_prm: PositionControlParams | None = None   # the table's MPC_* as the position controller's
         rates = {"HEARTBEAT": config.heartbeat_hz, "SYS_STATUS": config.sys_status_hz,
                  "ATTITUDE_QUATERNION": config.attitude_quaternion_hz, "ATTITUDE": config.attitude_hz,
                  "LOCAL_POSITION_NED": config.local_position_ned_hz,
@@ -366,6 +367,7 @@ class SimVehicleEndpoint:
                 if math.isfinite(value):
                     integer = self._param_type(name) != self.mav.MAV_PARAM_TYPE_REAL32
                     self.param_table[name] = float(round(value)) if integer else float(value)
+                    self._mpc_prm = None     # built again from the table on the next position step
                 names = sorted(self.param_table)
                 self._param_value(name, names.index(name), len(names))
 
@@ -731,9 +733,11 @@ class SimVehicleEndpoint:
         """sim.position_control on the vehicle's state (the estimate is the truth), with the MPC_*
         parameters of the table; ``limits`` override fields of PositionControlParams."""
         s = self.state
-        prm = PositionControlParams(tilt_max_rad=self.ap.tilt_max_rad, g_mps2=self.params.g_mps2,
-                                    **{f: float(self.param_table.get(n, getattr(PositionControlParams, f)))
-                                       for n, f in _MPC_NAMES.items()})
+        prm = self._mpc_prm
+        if prm is None:     # once per PARAM_SET, not per step (a position mode steps at up to 500 Hz)
+            prm = self._mpc_prm = PositionControlParams(
+                tilt_max_rad=self.ap.tilt_max_rad, g_mps2=self.params.g_mps2,
+                **{f: float(self.param_table.get(n, getattr(PositionControlParams, f))) for n, f in _MPC_NAMES.items()})
         if limits:
             prm = replace(prm, **limits)
         dt = 0.0 if self.mpc_t_s is None else max(0.0, now_s - self.mpc_t_s)

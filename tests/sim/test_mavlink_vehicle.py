@@ -310,3 +310,20 @@ def test_bad_urls_are_one_line_errors():
         with pytest.raises(SimVehicleError) as ei:
             open_connection(url)
         assert "\n" not in str(ei.value) and "--mavlink" in str(ei.value)
+
+
+def test_a_param_set_of_an_mpc_gain_reaches_the_position_controller(vehicle):
+    """The position controller's gains are the parameter table's, built once per PARAM_SET: a new
+    MPC_XY_P over the wire changes the velocity setpoint a 1 m position error asks (MPC_XY_P x 1 m)."""
+    from sim.position_control import PositionControlParams, PositionTarget
+    client, ep = vehicle
+    p = np.asarray(ep.state.p_world_m, float)
+    target = PositionTarget(p_world_m=tuple(p + np.array([1.0, 0.0, 0.0])))
+
+    def v_sp_x():
+        ep._position_command(target, timebase.monotonic())
+        return ep.mpc_output.v_sp_world_mps[0]
+    assert v_sp_x() == pytest.approx(PositionControlParams().xy_p, abs=1e-6)
+    client.conn.mav.param_set_send(1, 1, b"MPC_XY_P", 0.4, M.MAV_PARAM_TYPE_REAL32)
+    assert client.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MPC_XY_P") is not None
+    assert v_sp_x() == pytest.approx(0.4, abs=1e-6)
