@@ -239,6 +239,9 @@ def _add_to_summary(run_dir: Path, key: str, value) -> None:
     os.replace(tmp, path)
 
 
+DRY_RUN_DIR_PREFIX = "land-dry-run-"     # a dry run's scratch directory in the system's temp directory
+
+
 def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettings(), workdir=None,
             on_flight=None, on_wait=None, on_world=None, files: dict | None = None, mass_scale: float = 1.0,
             wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3, clock_rate: float | None = 1.0, live=None
@@ -250,10 +253,14 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
     fast as possible); None: free-running on the host's clock (sim.world.DryRunWorld)."""
     import tempfile
     from sim.world import DryRunWorld, WorldError
+    from timebase.lifetime import claim_dir, remove_orphaned_dirs
     tmp = None
     if workdir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="land-dry-run-")
+        # what a dry run killed with SIGKILL left (it cannot clean up after itself) goes first
+        remove_orphaned_dirs(tempfile.gettempdir(), DRY_RUN_DIR_PREFIX)
+        tmp = tempfile.TemporaryDirectory(prefix=DRY_RUN_DIR_PREFIX)
         workdir = tmp.name
+        claim_dir(workdir)
     try:
         world = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps,
                             clock_rate=clock_rate, join_clock=True)

@@ -65,3 +65,58 @@ def on_signals(sigs: tuple[int, ...], action, name: str = "signal-watch") -> Non
                 return
 
     threading.Thread(target=watch, name=name, daemon=True).start()
+
+
+OWNER_FILE = ".owner"     # in a run's scratch directory: "pid start-ticks" of the process it belongs to
+
+
+def _start_ticks(pid: int) -> int | None:
+    """The process's start time in clock ticks since boot (/proc/PID/stat field 22), None if there
+    is no such process: with the pid it names one process, never a later one given the same pid."""
+    try:
+        stat = open(f"/proc/{pid}/stat").read()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[19])
+
+
+def _running(pid: int, ticks: int) -> bool:
+    """Whether the process ``pid`` that started at ``ticks`` still runs (-1: start unknown, where
+    there is no /proc: any process with that pid counts)."""
+    if ticks != -1:
+        return _start_ticks(pid) == ticks
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def claim_dir(path) -> None:
+    """Mark a scratch directory as this process's (see :func:`remove_orphaned_dirs`)."""
+    from pathlib import Path
+    ticks = _start_ticks(os.getpid())
+    (Path(path) / OWNER_FILE).write_text(f"{os.getpid()} {ticks if ticks is not None else -1}\n")
+
+
+def remove_orphaned_dirs(parent, prefix: str) -> list[str]:
+    """Remove the directories ``parent/prefix*`` whose owner (claim_dir) is no longer running: what a
+    run killed with SIGKILL leaves, since nothing of it runs to clean up. A directory without an
+    owner file, or whose owner still runs, is kept. Returns the paths removed."""
+    import shutil
+    from pathlib import Path
+    removed = []
+    for d in Path(parent).glob(prefix + "*"):
+        try:
+            pid_text, ticks_text = (d / OWNER_FILE).read_text().split()
+            pid, ticks = int(pid_text), int(ticks_text)
+        except (OSError, ValueError):
+            continue
+        if _running(pid, ticks):
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        if not d.exists():
+            removed.append(str(d))
+    return removed

@@ -23,7 +23,9 @@ import os, sys
 from pathlib import Path
 from timebase.lifetime import end_with_parent
 taken = end_with_parent(os.getppid())
-Path(sys.argv[1]).write_text(f"{os.getpid()} {taken}")
+tmp = Path(sys.argv[1] + ".tmp")      # written whole, then renamed: the parent never reads half of it
+tmp.write_text(f"{os.getpid()} {taken}")
+os.replace(tmp, sys.argv[1])
 while True:
     pass
 """
@@ -115,3 +117,26 @@ def test_a_signal_runs_its_action_in_a_thread_of_its_own_beside_a_lock_the_main_
             child.kill()
     assert marker.with_suffix(".ran").read_text() == "the-watch"
     assert marker.with_suffix(".set").read_text() == "set"
+
+
+def test_the_scratch_directories_of_runs_no_longer_running_are_removed_and_no_others(tmp_path):
+    from timebase.lifetime import OWNER_FILE, claim_dir, remove_orphaned_dirs
+    # a run that ended without cleaning up: its owner process is gone
+    gone = subprocess.run([sys.executable, "-c", "import os, sys; from timebase.lifetime import claim_dir; "
+                           "os.mkdir(sys.argv[1]); claim_dir(sys.argv[1]); open(sys.argv[1] + '/x', 'w').write('x')",
+                           str(tmp_path / "run-gone")], env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+                          timeout=60)
+    assert gone.returncode == 0 and (tmp_path / "run-gone" / "x").exists()
+    # a run still running (this process), one whose pid is reused by a later process, one without an owner
+    (tmp_path / "run-mine").mkdir()
+    claim_dir(tmp_path / "run-mine")
+    (tmp_path / "run-reused").mkdir()
+    (tmp_path / "run-reused" / OWNER_FILE).write_text(f"{os.getpid()} 1\n")   # this pid, another start
+    (tmp_path / "run-unknown").mkdir()
+    (tmp_path / "other-gone").mkdir()
+    (tmp_path / "other-gone" / OWNER_FILE).write_text((tmp_path / "run-gone" / OWNER_FILE).read_text())
+    removed = remove_orphaned_dirs(tmp_path, "run-")
+    assert sorted(Path(p).name for p in removed) == (["run-gone", "run-reused"] if sys.platform.startswith("linux")
+                                                     else ["run-gone"])
+    assert not (tmp_path / "run-gone").exists() and (tmp_path / "run-mine").exists()
+    assert (tmp_path / "run-unknown").exists() and (tmp_path / "other-gone").exists()
