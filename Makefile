@@ -22,16 +22,20 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
 
-# TEST_WORKERS workers for the tests not marked exclusive (lockstep dry runs, and real-time tests whose
-# bounds hold on a loaded host), then the tests marked exclusive (free-running, or loading the host on
-# purpose) alone. Two per core and one: a lockstep flight waits on its own clock's round trips much of
-# the time (the host stood 30-60 % idle with 3 dry runs on 2 cores); at most 16. Tests are handed out
-# one at a time (--maxschedchunk 1), the long ones first (tests/conftest.py): xdist's default hands
-# each worker a run of consecutive tests, and one worker got every dry run. Exit code 5 is pytest's
-# "nothing selected" (PYTEST_ARGS picked none of that kind).
+# TEST_WORKERS workers for the tests marked neither exclusive nor realtime (lockstep dry runs, and
+# real-time tests whose bounds hold on a loaded host). Two per core and one: a lockstep flight waits
+# on its own clock's round trips much of the time (the host stood 30-60 % idle with 3 dry runs on 2
+# cores); at most 16. Tests are handed out one at a time (--maxschedchunk 1), the long ones first
+# (tests/conftest.py): xdist's default hands each worker a run of consecutive tests, and one worker
+# got every dry run. Then the realtime tests, one per core: MAVSDK's server keeps the host's time,
+# and beside the dry runs at a load of 13 on 2 cores 11 of them timed out. Then the tests marked
+# exclusive (free-running, or loading the host on purpose) alone. Exit code 5 is pytest's "nothing
+# selected" (PYTEST_ARGS picked none of that kind).
 TEST_WORKERS ?= $(shell python3 -c 'import os; print(min(16, 2 * len(os.sched_getaffinity(0)) + 1))')
+CORES ?= $(shell python3 -c 'import os; print(len(os.sched_getaffinity(0)))')
 test: lint
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist load --maxschedchunk 1 -m "not exclusive" $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist load --maxschedchunk 1 -m "not exclusive and not realtime" $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	$(PY) -m pytest -n $(CORES) --dist load -m "realtime and not exclusive" $(PYTEST_ARGS) || [ $$? -eq 5 ]
 	$(PY) -m pytest -m exclusive $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
 # a wheel installed into a fresh venv outside the checkout, its commands run from there (.ci/install-test)

@@ -69,7 +69,6 @@ LONG_FIRST = (
     "tests/campaign/test_engine.py",
     "tests/planner/test_flyable.py",
     "tests/bench/test_fault_matrix.py",
-    "tests/sim/test_mavsdk_flows.py",
 )
 
 

@@ -12,6 +12,9 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk", reason="package mavsdk (MAVSDK-Python >= 4) cannot be imported")
 
+# MAVSDK's server keeps its own (host) time: these run in `make test`'s realtime pass, away from the dry runs
+pytestmark = pytest.mark.realtime
+
 from mavsdk.plugins.failure import Failure, FailureError, FailureResult, FailureType, FailureUnit  # noqa: E402
 from mavsdk.plugins.mocap import AngleBody, Covariance, Mocap, PositionBody, VisionPositionEstimate  # noqa: E402
 from mavsdk.plugins.param import Param  # noqa: E402

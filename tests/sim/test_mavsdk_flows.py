@@ -12,6 +12,9 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk", reason="package mavsdk (MAVSDK-Python >= 4) cannot be imported")
 
+# MAVSDK's server keeps its own (host) time: these run in `make test`'s realtime pass, away from the dry runs
+pytestmark = pytest.mark.realtime
+
 from mavsdk.plugins.action import Action, ActionError, ActionResult  # noqa: E402
 from mavsdk.plugins.offboard import AttitudeRate, Offboard, PositionNedYaw, VelocityNedYaw  # noqa: E402
 from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402

@@ -16,6 +16,9 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk", reason="package mavsdk (MAVSDK-Python >= 4) cannot be imported")
 
+# MAVSDK's server keeps its own (host) time: these run in `make test`'s realtime pass, away from the dry runs
+pytestmark = pytest.mark.realtime
+
 from mavsdk import LogLevel  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
