@@ -549,12 +549,18 @@ def review_cmd(
     logdir: Path = typer.Argument(..., help="A run folder logs/<date>-<time>-<name>/ written by the recorder."),
     json_out: bool = typer.Option(False, "--json", help="Print the metrics as one JSON object."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Write PNG plots and report.html into this folder."),
+    case: Optional[int] = typer.Option(None, "--case", help="LOGDIR is a campaign's --out folder: review its case N "
+                                                            "(its record; --plot: its trajectory's PNG)."),
 ) -> None:
-    """Review a run: outcome, touchdown errors, tracking, setpoint timing, replans, mocap, failsafes."""
+    """Review a run: outcome, touchdown errors, tracking, setpoint timing, replans, mocap, failsafes.
+    With --case N, a campaign case's record instead."""
     import json
 
     from flightlog.review import PlotDirError, RunFolderError, review_run
 
+    if case is not None or (logdir / "results.jsonl").is_file():
+        _review_case(logdir, case, json_out, plot)
+        return
     try:
         rv = review_run(logdir, plot_dir=plot)
     except (RunFolderError, PlotDirError) as exc:
@@ -573,6 +579,44 @@ def review_cmd(
     if rv.report is not None:
         out.print(f"plots and report: {rv.report.parent} ({len(rv.plots)} PNG, {rv.report.name})",
                   markup=False, highlight=False)
+
+def _review_case(out_dir: Path, case: Optional[int], json_out: bool, plot: Optional[Path]) -> None:
+    """land review of one campaign case: its record as a table (or JSON), its trajectory's PNG with --plot."""
+    import json
+
+    from campaign.engine import CampaignRunError, case_record
+    if case is None:
+        fail(f"{out_dir}: is a campaign's folder (results.jsonl); expected --case N to review one of its cases")
+    if case < 0:
+        fail(f"--case {case}: expected a case number, 0 or more")
+    _check_out_dir(plot, "--plot")
+    try:
+        record = case_record(out_dir, case)
+    except CampaignRunError as exc:
+        fail(str(exc))
+    except OSError as exc:
+        fail(f"{out_dir}: cannot read ({exc.strerror or exc})")
+    png = None
+    if plot is not None:
+        png = _case_plot_or_fail(record, plot)
+    if json_out:
+        print(json.dumps(record, indent=2, allow_nan=False))
+        return
+    out.print(render.case_table(record))
+    if png is not None:
+        out.print(f"plot: {png}", markup=False, highlight=False)
+    elif plot is not None:
+        out.print(f"no plot: case {case} did not fly ({record.get('outcome')}), it has no trajectory",
+                  markup=False, highlight=False)
+
+
+def _case_plot_or_fail(record: dict, plot: Path):
+    """The case's trajectory PNG in ``plot`` (None: the case has no trajectory)."""
+    from campaign.report import write_case_plot
+    try:
+        return write_case_plot(record, plot)
+    except OSError as exc:
+        fail(f"--plot {plot}: cannot write ({exc.strerror or exc})")
 
 # ==== end review ==============================================================================
 

@@ -109,6 +109,26 @@ def campaign_table(s: dict) -> "Table":
     return t
 
 
+def case_table(record: dict) -> "Table":
+    """A campaign case's record (land review OUT --case N): its outcome, errors, inputs and timings, in
+    the results table's order (campaign.results); the trajectory as its length only."""
+    from rich.table import Table
+
+    from campaign.case import TRAJECTORY_KEY
+    from campaign.results import result_columns
+    t = Table(title=f"campaign case {record['case']}: {record.get('outcome')}", show_header=False)
+    t.add_column("key", style="bold")
+    t.add_column("value")
+    for key in result_columns([record]):
+        v = record.get(key)
+        t.add_row(key, "-" if v is None else (f"{v:.6g}" if isinstance(v, float) else str(v)))
+    tr = record.get(TRAJECTORY_KEY)
+    t.caption = (f"trajectory: {len(tr['t_s'])} samples, {tr['t_s'][0]:.2f} to {tr['t_s'][-1]:.2f} s"
+                 f"{' (the last: the touchdown)' if tr['touched_down'] else ''}; --plot DIR draws it, --json prints it"
+                 if tr else "no trajectory (the case did not fly)")
+    return t
+
+
 def truth_contact_line(c: dict) -> str:
     """The software vehicle's first contact (sim.world's report) in the words of the mocap line."""
     import math

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 
 from campaign.deck_estimate import (ESTIMATE_AGE_S, DeckEstimate, DeckMocap, DeckSamples, deck_rng, deck_samples,
                                     estimate_deck, prediction_error)
@@ -39,10 +39,62 @@ from campaign.spec import CaseInputs, CaseSpec
 AIM_POSITION_M = 0.03
 AIM_SPEED_MPS = 0.15
 AIM_ATTITUDE_DEG = 3.0
+TRAJECTORY_KEY = "trajectory"   # a record's key for its CaseTrajectory (results.jsonl only)
 HOVER_S = 2.0      # at the start before the plan's clock starts: the MRAC adapts (landing_row's default)
 
 # what went wrong, worst first: the reason a case is counted under
 FAILURES = ("no_deck_estimate", "plan_not_solved", "no_touchdown", "missed_deck", "outside_aims")
+# the flown trajectory a case keeps: every TRACE_EVERY-th controller tick (100 Hz: 20 Hz), and the last
+# state; positions rounded to 0.1 mm, times to 1 ms (a few kB a case, the plots' resolution)
+TRACE_EVERY = 5
+TRACE_POSITION_DIGITS = 4
+TRACE_TIME_DIGITS = 3
+
+
+@dataclass(frozen=True)
+class CaseTrajectory:
+    """A case's flight, downsampled: on the plan's clock (t < 0: the hover before it starts), the
+    vehicle's true position, the position the controller tracked (the plan and its replans, pressed
+    into the deck at the end; the deck followed after t_f) and the deck centre's, world ENU (m)."""
+
+    t_s: tuple[float, ...]
+    vehicle_m: tuple[tuple[float, float, float], ...]
+    reference_m: tuple[tuple[float, float, float], ...]
+    deck_m: tuple[tuple[float, float, float], ...]
+    touched_down: bool                 # the last sample is the touchdown (else the end of the flight)
+
+    def as_dict(self) -> dict:
+        return {"t_s": list(self.t_s), "vehicle_m": [list(p) for p in self.vehicle_m],
+                "reference_m": [list(p) for p in self.reference_m], "deck_m": [list(p) for p in self.deck_m],
+                "touched_down": self.touched_down}
+
+    @staticmethod
+    def from_dict(d: dict) -> "CaseTrajectory":
+        """The inverse of :meth:`as_dict` (a record read back from results.jsonl)."""
+        pts = lambda k: tuple(tuple(float(x) for x in p) for p in d[k])  # noqa: E731
+        return CaseTrajectory(tuple(float(t) for t in d["t_s"]), pts("vehicle_m"), pts("reference_m"), pts("deck_m"),
+                              bool(d["touched_down"]))
+
+
+def downsample_trajectory(t_s, vehicle_m, reference_m, platform, final_t_s: float, final_vehicle_m,
+                          touched_down: bool, every: int = TRACE_EVERY) -> CaseTrajectory:
+    """Every ``every``-th sample of a flight's ticks (``t_s`` (n,), positions (n, 3)) from the first, and
+    then its last state (``final_t_s``, ``final_vehicle_m``: the touchdown, or where it ended) with
+    the last tick's reference; the deck centre from ``platform`` (planner.scenario.PlatformMotion,
+    on the plan's clock) at each."""
+    import numpy as np
+
+    from planner.platform import platform_state
+    idx = list(range(0, len(t_s), max(1, every)))
+    ts = [float(t_s[k]) for k in idx] + [float(final_t_s)]
+    veh = [np.asarray(vehicle_m[k], float) for k in idx] + [np.asarray(final_vehicle_m, float)]
+    ref = [np.asarray(reference_m[k], float) for k in idx] + ([np.asarray(reference_m[-1], float)] if len(t_s) else [])
+    if not len(t_s):       # no tick flown: the final state alone
+        ref = [np.asarray(final_vehicle_m, float)]
+    pt = lambda p: tuple(round(float(x), TRACE_POSITION_DIGITS) for x in p)  # noqa: E731
+    return CaseTrajectory(tuple(round(t, TRACE_TIME_DIGITS) for t in ts), tuple(pt(p) for p in veh),
+                          tuple(pt(p) for p in ref), tuple(pt(platform_state(platform, t).position_m) for t in ts),
+                          bool(touched_down))
 
 
 @dataclass(frozen=True)
@@ -84,16 +136,26 @@ class CaseResult:
     replan_time_s: float = 0.0
     solve_wall_s: float = 0.0          # the plan's solve, wall time (solve_time_s is its CPU time)
     fly_x_real_time: float | None = None   # the closed loop's simulated seconds over its wall seconds
+    trajectory: CaseTrajectory | None = None   # the flight, downsampled (None: not flown)
 
     @property
     def landed(self) -> bool:
         return self.outcome == "landed"
 
     def row(self) -> dict:
-        """One flat JSON-able row: the case, its outcome and errors, timings, then its inputs."""
+        """One flat JSON-able row: the case, its outcome and errors, timings, then its inputs (the
+        trajectory is not in it: :meth:`record`)."""
         d = {"case": self.inputs.index}
-        d.update({k: v for k, v in asdict(self).items() if k != "inputs"})
+        d.update({f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("inputs", "trajectory")})
         d.update({k: v for k, v in asdict(self.inputs).items() if k != "index"})
+        return d
+
+    def record(self) -> dict:
+        """The case's line in results.jsonl: :meth:`row` and, when it flew, its ``trajectory``
+        (CaseTrajectory.as_dict; not a column of the tables)."""
+        d = self.row()
+        if self.trajectory is not None:
+            d[TRAJECTORY_KEY] = self.trajectory.as_dict()
         return d
 
 
@@ -236,6 +298,8 @@ def run_case(case: CaseSpec) -> CaseResult:
     t_end = float(r.t_s[-1]) if len(r.t_s) else 0.0
     deck_vz = deck_vertical_velocity_mps(case, c.t_s) if c else None
     simulated_s = HOVER_S + t_end + 1.0 / settings.loop.rate_hz
+    flown = downsample_trajectory(r.t_s, r.position_m, r.reference_m, sc.platform, r.final_state.t_s,
+                                  r.final_state.p_world_m, c is not None)
     return CaseResult(i, outcome, reason, detail, c.surface if c else None, pos, spd, att, deck_vz, c.t_s if c else None,
                       float(traj.t_f_s), solve_s, rp.build_time_s, fly_s, simulated_s, r.rms_position_error_m, **seen,
-                      fly_x_real_time=simulated_s / fly_s if fly_s > 0 else None)
+                      fly_x_real_time=simulated_s / fly_s if fly_s > 0 else None, trajectory=flown)

@@ -60,6 +60,22 @@ def read_results(path: Path) -> list[dict]:
     return rows
 
 
+def case_record(out_dir: Path, index: int) -> dict:
+    """Case ``index``'s record in a campaign folder (its last line in results.jsonl: the row and, when it
+    flew, its trajectory); a CampaignRunError (one line) when the folder or the case is not there."""
+    out_dir = Path(out_dir)
+    path = out_dir / RESULTS
+    if not path.is_file():
+        raise CampaignRunError(f"{out_dir}: has no {RESULTS}; expected a campaign's --out folder")
+    rows = read_results(path)
+    found = [r for r in rows if r.get("case") == index]
+    if not found:
+        cases = sorted({r["case"] for r in rows if isinstance(r.get("case"), int)})
+        have = f"cases {cases[0]}..{cases[-1]} ({len(cases)} recorded)" if cases else "no case recorded"
+        raise CampaignRunError(f"--case {index}: not in {path} ({have}); expected a recorded case")
+    return found[-1]
+
+
 def _error_row(case: CaseSpec, exc: BaseException) -> dict:
     from dataclasses import asdict
     i = case.inputs
@@ -109,7 +125,7 @@ def _client(workers: int | None, scheduler: str | None):
 
 
 def _task(case: CaseSpec) -> dict:
-    return run_case(case).row()
+    return run_case(case).record()
 
 
 def run_campaign(spec: CampaignSpec, out_dir: Path, *, count: int | None = None, workers: int | None = None,

@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from campaign.case import AIM_ATTITUDE_DEG, AIM_POSITION_M, AIM_SPEED_MPS
+from campaign.case import AIM_ATTITUDE_DEG, AIM_POSITION_M, AIM_SPEED_MPS, TRAJECTORY_KEY, CaseTrajectory
 from campaign.results import result_table
 from campaign.summary import aim_ratio, binned_success, one_row_per_case, summary_table, worst_cases
 
@@ -32,13 +32,20 @@ CSV = "results.csv"
 REPORT = "report.html"
 DPI = 100
 WORST = 10          # cases in the worst-cases plot and table
-PLOTS = ("touchdown_errors", "success_by_deck_phase", "success_by_deck_vertical_speed", "worst_cases")
+WORST_DRAWN = 6     # the worst cases whose trajectories are drawn (two panels each)
+PLOTS = ("touchdown_errors", "success_by_deck_phase", "success_by_deck_vertical_speed", "worst_cases",
+         "worst_trajectories")
 CAPTIONS = {
     "touchdown_errors": "Touchdown errors of the cases that touched the deck (dashed: the aims)",
     "success_by_deck_phase": "Share within the aims by deck phase (error bars: Wilson 95 %; n above each bar)",
     "success_by_deck_vertical_speed": "Share within the aims by the deck's vertical speed at touchdown "
                                       "(cases that touched down; Wilson 95 %)",
     "worst_cases": "The cases furthest from the aims that touched down: each error over its aim (> 1: outside)",
+    "worst_trajectories": "The worst cases' flights (no touchdown first): left, the vehicle's and the tracked "
+                          "plan's height above the deck centre against their horizontal distance from it from the "
+                          "plan's start; right, "
+                          "the vehicle's, the plan's and the deck centre's height over the plan's clock "
+                          "(x: the touchdown)",
 }
 
 
@@ -178,6 +185,55 @@ def plot_worst_cases(rows: list[dict], k: int = WORST) -> Figure | None:
     return fig
 
 
+def plot_case_trajectory(row: dict, axes=None) -> Figure | None:
+    """One case's flight (its record's trajectory): the vehicle's and the tracked plan's height above
+    the deck centre against their horizontal distance from it, and the three heights over the plan's
+    clock; ``axes``: the two axes to draw into (a figure of its own when None). None: no trajectory."""
+    d = row.get(TRAJECTORY_KEY)
+    if not d:
+        return None
+    tr = CaseTrajectory.from_dict(d)
+    fig = None
+    if axes is None:
+        fig = Figure(figsize=(11, 3.8), layout="constrained")
+        axes = fig.subplots(1, 2)
+    t = np.array(tr.t_s)
+    veh, ref, deck = (np.array(x, float).reshape(-1, 3) for x in (tr.vehicle_m, tr.reference_m, tr.deck_m))
+    side, height = axes
+    # the side view from the plan's start (in the hover the deck's heave only draws a vertical line)
+    flying = t >= 0.0 if np.any(t >= 0.0) else np.ones(len(t), bool)
+    for p, label, style in ((veh, "vehicle", dict(color="tab:blue")), (ref, "plan", dict(color="tab:orange", ls="--"))):
+        d = p[flying] - deck[flying]
+        side.plot(np.hypot(d[:, 0], d[:, 1]), d[:, 2], label=label, lw=1.2, **style)
+    side.axhline(0.0, color="grey", lw=0.8)
+    height.plot(t, veh[:, 2], color="tab:blue", lw=1.2, label="vehicle")
+    height.plot(t, ref[:, 2], color="tab:orange", ls="--", lw=1.2, label="plan")
+    height.plot(t, deck[:, 2], color="grey", lw=1.2, label="deck centre")
+    if tr.touched_down:
+        side.plot([math.hypot(*(veh[-1, :2] - deck[-1, :2]))], [veh[-1, 2] - deck[-1, 2]], "x", color="tab:red")
+        height.plot([t[-1]], [veh[-1, 2]], "x", color="tab:red")
+    side.set_xlabel("horizontal distance from the deck centre [m]")
+    side.set_ylabel("height above the deck centre [m]")
+    height.set_xlabel("plan clock [s] (< 0: hover)")
+    height.set_ylabel("z [m]")
+    side.set_title(_case_label(row) + (f": {row['detail']}" if row.get("detail") else ""), fontsize=9)
+    height.legend(fontsize=7, loc="best")
+    return fig
+
+
+def plot_worst_trajectories(rows: list[dict], k: int = WORST_DRAWN) -> Figure | None:
+    """The trajectories of the ``k`` worst cases that flew (campaign.summary.worst_cases' order)."""
+    flown = [r for r in one_row_per_case(rows) if r.get(TRAJECTORY_KEY)]
+    worst = worst_cases(flown, k)
+    if not worst:
+        return None
+    fig = Figure(figsize=(11, 3.2 * len(worst)), layout="constrained")
+    grid = fig.subplots(len(worst), 2, squeeze=False)
+    for r, axes in zip(worst, grid):
+        plot_case_trajectory(r, axes)
+    return fig
+
+
 def _png(fig: Figure) -> bytes:
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
@@ -185,12 +241,23 @@ def _png(fig: Figure) -> bytes:
     return buf.getvalue()
 
 
+def write_case_plot(record: dict, plot_dir: Path) -> Path | None:
+    """``plot_dir``/case-N.png: one case's trajectory (:func:`plot_case_trajectory`); None when it has none."""
+    fig = plot_case_trajectory(record)
+    if fig is None:
+        return None
+    plot_dir = Path(plot_dir)
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    data = _png(fig)
+    return _atomic(plot_dir / f"case-{record['case']}.png", lambda tmp: tmp.write_bytes(data))
+
+
 def write_plots(rows: list[dict], out_dir: Path) -> list[Path]:
     """The PNGs of :data:`PLOTS` the rows have data for (one left from an earlier run that now has
     nothing to draw is removed); returns the paths written."""
     figs = {"touchdown_errors": plot_touchdown_errors(rows), "success_by_deck_phase": plot_success_by_deck_phase(rows),
             "success_by_deck_vertical_speed": plot_success_by_deck_vertical_speed(rows),
-            "worst_cases": plot_worst_cases(rows)}
+            "worst_cases": plot_worst_cases(rows), "worst_trajectories": plot_worst_trajectories(rows)}
     paths = []
     for name in PLOTS:
         p = out_dir / f"{name}.png"
@@ -249,8 +316,8 @@ errors over the cases that touched the deck. Files: <a href="{CSV}">{CSV}</a>, <
 {imgs}
 <h2>The {len(worst)} worst cases</h2>
 <p>Furthest from the aims first (the largest error over its aim; no touchdown first; the row's id is
-<code>case-N</code>). A case keeps its touchdown, not its trajectory, so the worst cases are ranked here and in the
-worst-cases plot rather than drawn.</p>
+<code>case-N</code>). The first {WORST_DRAWN} that flew are drawn in the worst trajectories' plot; any case's
+record: <code>land review OUT --case N</code>.</p>
 <table><tr>{wh}</tr>{''.join(_worst_line(r) for r in worst)}</table>
 </body></html>
 """

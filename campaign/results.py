@@ -4,13 +4,15 @@ case, the columns in a fixed order. Pure: rows in (the dicts of results.jsonl), 
 Column order: :data:`FIRST` (the case, its outcome and the three touchdown errors), then the rest of
 the case's record (:data:`OUTCOME`), its deck estimate and replans (:data:`ESTIMATE`), its inputs
 (campaign.spec.CaseInputs, in their order), its timings (:data:`TIMINGS`), then any other key a
-row has, sorted (a row of another version).
+row has, sorted (a row of another version). A record's trajectory (campaign.case.TRAJECTORY_KEY) is
+not a column: it stays in results.jsonl.
 """
 
 from __future__ import annotations
 
 from dataclasses import fields
 
+from campaign.case import TRAJECTORY_KEY
 from campaign.spec import CaseInputs
 from campaign.summary import one_row_per_case
 
@@ -29,7 +31,7 @@ KNOWN = FIRST + OUTCOME + ESTIMATE + INPUTS + TIMINGS
 
 def result_columns(rows: list[dict]) -> list[str]:
     """Every known column (a row without one has it empty), then the rows' other keys, sorted."""
-    extra = sorted({k for r in rows for k in r} - set(KNOWN))
+    extra = sorted({k for r in rows for k in r} - set(KNOWN) - {TRAJECTORY_KEY})
     return list(KNOWN) + extra
 
 

@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
-from campaign.case import CaseResult, deck_vertical_velocity_mps, judge
+import numpy as np
+
+from campaign.case import CaseResult, case_scenario, deck_vertical_velocity_mps, downsample_trajectory, judge
 from campaign.spec import CaseSpec, campaign_from_dict, case_spec
 
 SPEC = {"name": "fake", "scenarios": ["lab-deck"], "count": 12, "seed": 3,
@@ -20,7 +22,22 @@ def fake_task(case: CaseSpec) -> dict:
     pos, spd, att = 0.005 + 0.01 * (i.index % 4), -0.05 - 0.04 * (i.index % 3), 0.5 + 4.0 * i.deck_phase
     outcome, reason, detail = judge("deck", pos, spd, att)
     return CaseResult(i, outcome, reason, detail, "deck", pos, spd, att, deck_vertical_velocity_mps(case, 3.0), 3.0, 3.1,
-                      1.0, 0.5, 0.2, 5.0, 0.01).row()
+                      1.0, 0.5, 0.2, 5.0, 0.01, trajectory=fake_trajectory(case, pos)).record()
+
+
+def fake_trajectory(case: CaseSpec, position_error_m: float):
+    """A straight flight at 100 Hz from 1 m above the start's deck point (hover from -2 s) to ``position_error_m``
+    beside the deck centre at t = 3 s (the plan: onto the centre)."""
+    from planner.platform import platform_state
+    platform = case_scenario(case).platform
+    t = np.round(np.arange(-200, 300) * 0.01, 9)
+    deck = np.array([platform_state(platform, x).position_m for x in t])
+    s = np.clip(t / 3.0, 0.0, 1.0)[:, None]
+    start = deck[0] + np.array([-1.5, 0.0, 1.0])
+    ref = (1.0 - s) * start + s * deck
+    veh = ref + s * np.array([position_error_m, 0.0, 0.0])
+    end = platform_state(platform, 3.0).position_m + np.array([position_error_m, 0.0, 0.0])
+    return downsample_trajectory(t, veh, ref, platform, 3.0, end, True)
 
 
 def fake_rows(count: int = 12) -> list[dict]:

@@ -6,7 +6,11 @@ import math
 
 import pytest
 
-from campaign.case import CaseResult, deck_vertical_velocity_mps
+import json
+
+import numpy as np
+
+from campaign.case import CaseResult, CaseTrajectory, case_scenario, deck_vertical_velocity_mps, downsample_trajectory
 from campaign.spec import campaign_from_dict, case_spec
 
 
@@ -34,3 +38,27 @@ def test_a_row_carries_the_deck_vertical_velocity_after_the_errors_and_before_th
     assert row["touchdown_deck_vertical_velocity_mps"] == 0.25 and row["case"] == 0
     assert keys.index("touchdown_attitude_error_deg") < keys.index("touchdown_deck_vertical_velocity_mps") \
         < keys.index("time_to_land_s") < keys.index("scenario")
+
+
+def test_a_flight_is_kept_every_fifth_tick_and_its_last_state_with_the_deck_centre_at_each():
+    c = _case(0.25)
+    platform = case_scenario(c).platform
+    t = np.arange(-20, 23) * 0.01                               # 43 ticks: 0, 5, .., 40 kept, then the end
+    veh = np.column_stack([t, 2 * t, 1.0 + 0.123456789 * t])
+    ref = veh + 0.01
+    tr = downsample_trajectory(t, veh, ref, platform, 0.2234, (0.5, 0.6, 0.7), True)
+    assert len(tr.t_s) == 10 and tr.t_s[:9] == tuple(round(x, 3) for x in t[::5]) and tr.t_s[-1] == 0.223
+    assert tr.vehicle_m[1] == (-0.15, -0.3, round(1.0 - 0.15 * 0.123456789, 4)) and tr.vehicle_m[-1] == (0.5, 0.6, 0.7)
+    assert tr.reference_m[-1] == tuple(round(x, 4) for x in ref[-1])     # the last tick's reference
+    # lab-deck heaves 0.10 sin(pi t) about its centre; shifted by 2.5 s
+    z0 = platform.position_m[2]
+    assert tr.deck_m[0][2] == pytest.approx(z0 + 0.1 * math.sin(math.pi * (-0.2 + 2.5)), abs=1e-4)
+    assert tr.touched_down
+    # a record's trajectory survives JSON both ways, and is not a column of the row
+    back = CaseTrajectory.from_dict(json.loads(json.dumps(tr.as_dict())))
+    assert back == tr
+    r = CaseResult(c.inputs, "landed", "", "", "deck", 0.01, -0.1, 1.0, 0.25, 3.0, 3.1, 0.5, 0.1, 1.0, 5.1, 0.02,
+                   trajectory=tr)
+    assert "trajectory" not in r.row() and r.record() == {**r.row(), "trajectory": tr.as_dict()}
+    assert "trajectory" not in CaseResult(c.inputs, "plan_not_solved", "x", "y", None, None, None, None, None, None,
+                                          None, 1.0, 0.0, 0.0, 0.0, None).record()

@@ -82,3 +82,36 @@ def test_duration_and_the_progress_columns():
         t = bar.add_task("cases", total=8, rate="", left="")
         bar.update(t, completed=3, rate="2.0 cases/min", left="2:30 left")
     assert "3/8" in buf.getvalue() and "2.0 cases/min" in buf.getvalue() and "2:30 left" in buf.getvalue()
+
+
+def test_review_opens_one_case_of_a_campaign_folder(tmp_path, fake_engine):
+    assert _run(tmp_path, "--json").exit_code == 0
+    out = tmp_path / "out"
+    rows = engine.read_results(out / "results.jsonl")
+    r = CliRunner().invoke(cli.land_app, ["review", str(out), "--case", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    got = json.loads(r.stdout)
+    assert got == next(x for x in rows if x["case"] == 2) and len(got["trajectory"]["t_s"]) > 10
+    r = CliRunner().invoke(cli.land_app, ["review", str(out), "--case", "2", "--plot", str(tmp_path / "p")])
+    assert r.exit_code == 0, r.output
+    assert "campaign case 2" in r.stdout and (tmp_path / "p" / "case-2.png").read_bytes().startswith(b"\x89PNG")
+    # case 4 has no plan: its record, no plot
+    r = CliRunner().invoke(cli.land_app, ["review", str(out), "--case", "4", "--plot", str(tmp_path / "p")])
+    assert r.exit_code == 0 and "plan_not_solved" in r.stdout and "no trajectory" in r.stdout
+    assert not (tmp_path / "p" / "case-4.png").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--case", "7"], "--case 7: not in"),
+    (["--case", "-1"], "--case -1: expected a case number"),
+    ([], "is a campaign's folder (results.jsonl); expected --case N"),
+])
+def test_review_of_a_campaign_case_that_is_not_there_is_one_line_and_exit_2(tmp_path, fake_engine, args, words):
+    assert _run(tmp_path, "--json").exit_code == 0
+    r = CliRunner().invoke(cli.land_app, ["review", str(tmp_path / "out"), *args])
+    assert r.exit_code == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.output
+
+
+def test_review_case_of_a_folder_without_results_is_one_line_and_exit_2(tmp_path):
+    r = CliRunner().invoke(cli.land_app, ["review", str(tmp_path), "--case", "0"])
+    assert r.exit_code == 2 and "has no results.jsonl" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -115,3 +115,12 @@ def test_a_real_case_records_its_estimate_and_its_cost_split():
     assert r.fly_x_real_time == pytest.approx(r.simulated_s / r.fly_time_s)
     # the flight's replans while it lands (a ~3 s landing: one every 0.5-0.6 s from its start)
     assert r.replans >= 1 and r.replans_asked >= r.replans + r.replans_late and r.replan_time_s > 0
+    # its flight, kept at 20 Hz from the hover's start to the touchdown: the last sample is the contact,
+    # where the vehicle is the recorded position error from the (true) deck centre
+    tr = r.trajectory
+    assert tr.touched_down and tr.t_s[0] == pytest.approx(-2.0) and tr.t_s[-1] == pytest.approx(r.time_to_land_s, abs=1e-3)
+    assert np.allclose(np.diff(tr.t_s[:-1]), 0.05) and len(tr.t_s) == len(tr.vehicle_m) == len(tr.deck_m)
+    gap = np.subtract(tr.vehicle_m[-1], tr.deck_m[-1])
+    assert np.hypot(*gap[:2]) == pytest.approx(r.touchdown_position_error_m, abs=2e-3) and abs(gap[2]) < 0.03
+    assert np.subtract(tr.vehicle_m[0], tr.deck_m[0])[2] > 0.5      # started well above the deck
+    assert r.record()["trajectory"] == tr.as_dict() and "trajectory" not in r.row()

@@ -120,8 +120,9 @@ def test_a_resumed_run_rewrites_parquet_and_csv_with_every_case_exactly_once(tmp
     assert [r["case"] for r in pq_rows] == list(range(8)) and [int(r["case"]) for r in csv_rows] == list(range(8))
     assert list(pq_rows[0])[:5] == list(FIRST) and list(csv_rows[0])[:5] == list(FIRST)
     for p, c in zip(pq_rows, csv_rows):
-        want = jsonl[p["case"]]
-        assert {k: p[k] for k in want} == want
+        # every key of the record a column but its trajectory (results.jsonl only)
+        want = {k: v for k, v in jsonl[p["case"]].items() if k != "trajectory"}
+        assert "trajectory" not in p and {k: p[k] for k in want} == want
         assert c["outcome"] == want["outcome"] and c["mass_scale"] == repr(want["mass_scale"])
     assert run.summary["landed"] == sum(r["outcome"] == "landed" for r in pq_rows)
     assert all((out / n).stat().st_size > 0 for n in ("report.html", "success_by_deck_phase.png", "touchdown_errors.png"))

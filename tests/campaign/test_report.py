@@ -101,3 +101,22 @@ def test_bins_all_within_or_all_outside_the_aims_plot(tmp_path):
     rows = [dict(r, outcome="landed", deck_phase=0.1 + 0.01 * r["case"]) for r in fake_rows(4)]
     rows += [dict(r, case=r["case"] + 4, outcome="outside_aims", deck_phase=0.9) for r in fake_rows(4)]
     assert [p.stem for p in write_plots(rows, tmp_path)] == list(PLOTS)
+
+
+def test_the_worst_trajectories_plot_draws_the_worst_cases_that_flew_in_their_order():
+    from campaign.report import WORST_DRAWN, plot_worst_trajectories
+    from campaign.summary import worst_cases
+    rows = fake_rows(12)
+    fig = plot_worst_trajectories(rows)
+    flown = [r for r in rows if "trajectory" in r]
+    want = [f"case {r['case']} " for r in worst_cases(flown, WORST_DRAWN)]
+    titles = [ax.get_title() for ax in fig.axes[::2]]
+    assert len(fig.axes) == 2 * WORST_DRAWN and [t[:len(w)] for t, w in zip(titles, want)] == want
+    # the cases without a plan (4, 9) rank first among all, but have nothing to draw
+    assert [r["case"] for r in worst_cases(rows, 2)] == [4, 9] and not any(t.startswith(("case 4 ", "case 9 ")) for t in titles)
+    # the side view of the worst: the vehicle ends its recorded position error beside the deck centre, on it
+    x, z = fig.axes[0].lines[0].get_data()
+    worst = worst_cases(flown, 1)[0]
+    assert x[-1] == pytest.approx(worst["touchdown_position_error_m"], abs=1e-4) and z[-1] == pytest.approx(0.0, abs=1e-4)
+    # rows without trajectories (another version's): no plot
+    assert plot_worst_trajectories([{k: v for k, v in r.items() if k != "trajectory"} for r in rows]) is None

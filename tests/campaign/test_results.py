@@ -12,7 +12,10 @@ def test_columns_start_with_the_case_outcome_and_errors_then_inputs_then_timings
                         "touchdown_attitude_error_deg"] == list(FIRST)
     assert cols.index("touchdown_deck_vertical_velocity_mps") < cols.index("scenario") == cols.index(INPUTS[0])
     assert cols.index(INPUTS[-1]) < cols.index(TIMINGS[0]) and cols[-len(TIMINGS):] == list(TIMINGS)
-    assert set(cols) == set(fake_rows(1)[0]) and len(cols) == len(set(cols))
+    # every key of a record is a column but its trajectory (kept in results.jsonl only)
+    record = fake_rows(1)[0]
+    assert "trajectory" in record and "trajectory" not in cols
+    assert set(cols) == set(record) - {"trajectory"} and len(cols) == len(set(cols))
 
 
 def test_table_has_one_row_per_case_sorted_the_last_row_of_a_case_kept_and_missing_values_none():
