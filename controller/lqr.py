@@ -45,8 +45,14 @@ class TranslationalLqr:
 
     @property
     def K_acc(self) -> np.ndarray:
-        """(3, 6): acceleration feedback per unit tracking error (1/s^2, 1/s)."""
-        return self.G @ self.K
+        """(3, 6): acceleration feedback per unit tracking error (1/s^2, 1/s). Computed once (G and
+        K do not change; the loop asks twice a tick): a read-only array, the same numbers."""
+        k = self.__dict__.get("_K_acc")
+        if k is None:
+            k = self.G @ self.K
+            k.setflags(write=False)
+            object.__setattr__(self, "_K_acc", k)
+        return k
 
     @property
     def A_cl(self) -> np.ndarray:

@@ -24,7 +24,7 @@ whatever the excitation, without the steady bias that sigma-modification would a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import control
 import numpy as np
@@ -115,4 +115,5 @@ def mrac_update(design: MracDesign, state: MracState, e: np.ndarray, eta: np.nda
         # the gradient of a shared scalar is the sum over the axes; the three entries stay equal
         theta_dot[0, 0] = theta_dot[1, 1] = theta_dot[2, 2] = theta_dot[0, 0] + theta_dot[1, 1] + theta_dot[2, 2]
     theta = np.clip(state.theta + dt_s * theta_dot, -design.bound, design.bound)
-    return replace(state, theta=theta)
+    # the constructor, not dataclasses.replace (the same state; replace's field walk cost more than the step)
+    return MracState(theta, state.x_m, state.a_m, state.ahead_s, state.error)

@@ -187,11 +187,14 @@ def attitude_error_rates(q_world_body, q_sp, att_p) -> np.ndarray:
 
 def attitude_from_thrust_direction(b3: np.ndarray, yaw_rad: float) -> np.ndarray:
     """R (world <- body) with body z along b3 and Z-Y-X yaw exactly yaw_rad (b3_z > 0)."""
-    y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
-    b1 = np.cross(y_c, b3)
+    # the cross products in plain floats, each component as np.cross forms it (a1 b2 - a2 b1, ...):
+    # the same bits at a tenth of np.cross's cost on 3-vectors (the loop runs this at 100 Hz)
+    yx, yy, yz = -math.sin(yaw_rad), math.cos(yaw_rad), 0.0
+    zx, zy, zz = (float(v) for v in b3)
+    b1 = np.array([yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx])
     b1 /= np.linalg.norm(b1)
-    b2 = np.cross(b3, b1)
-    return np.column_stack([b1, b2, b3])
+    xx, xy, xz = b1.tolist()
+    return np.array([[xx, zy * xz - zz * xy, zx], [xy, zz * xx - zx * xz, zy], [xz, zx * xy - zy * xx, zz]])
 
 
 def _limit_tilt(F: np.ndarray, tilt_max_rad: float) -> np.ndarray:
@@ -226,11 +229,13 @@ def _adapt(cfg: ControllerConfig, mrac: MracState, ref: Reference, meas: Vehicle
     elif mrac.a_m is not None and dt_s != mrac.ahead_s:
         rest = dt_s - mrac.ahead_s              # < 0 for an early tick: the same motion, back
         x_m = np.concatenate([x_m[:3] + x_m[3:] * rest + 0.5 * mrac.a_m * rest * rest, x_m[3:] + mrac.a_m * rest])
-    mrac = mrac_update(cfg.mrac, replace(mrac, x_m=x_m, error=x_m - x), x_m - x, eta, min(dt_s, h))
+    # MracState(..) rather than dataclasses.replace: the same states, at a fraction of the cost
+    mrac = mrac_update(cfg.mrac, MracState(mrac.theta, x_m, mrac.a_m, mrac.ahead_s, x_m - x), x_m - x, eta,
+                       min(dt_s, h))
     x_star = np.concatenate([ref.position_m, ref.velocity_mps])
     a_m = a_ref + feedback_across_thrust(cfg.lqr.K_acc @ (x_star - x_m), u_ref, tilt_feedback)
     v_m = x_m[3:] + a_m * h                    # semi-implicit Euler: stable at 100 Hz for these gains
-    return replace(mrac, x_m=np.concatenate([x_m[:3] + v_m * h, v_m]), a_m=a_m, ahead_s=h)
+    return MracState(mrac.theta, np.concatenate([x_m[:3] + v_m * h, v_m]), a_m, h, mrac.error)
 
 
 def feedback_across_thrust(a_fb_mps2: np.ndarray, u_ref_mps2: np.ndarray, scale: float) -> np.ndarray:
@@ -285,7 +290,7 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
             mrac = replace(mrac, x_m=None, a_m=None, error=None)   # restart the reference model where the vehicle is
     a_cmd = a_ref + feedback_across_thrust(a_fb + a_ad, u_ref, tilt_feedback)
     F = _limit_tilt(cfg.mass_kg * (a_cmd + np.array([0.0, 0.0, cfg.g_mps2])), cfg.tilt_max_rad)
-    thrust = float(np.clip(np.linalg.norm(F), cfg.thrust_min_n, cfg.thrust_max_n))
+    thrust = float(min(max(float(np.linalg.norm(F)), cfg.thrust_min_n), cfg.thrust_max_n))   # np.clip's answer
     R = attitude_from_thrust_direction(F / np.linalg.norm(F), ref.yaw_rad)
     q_sp = matrix_to_quat(R)
     ff = np.asarray(ref.body_rate_radps, float).copy()
@@ -295,7 +300,7 @@ def step(state: ControllerState, ref: Reference, meas: VehicleMeasurement, dt_s:
         ff = quat_to_matrix(meas.q_world_body).T @ (euler_to_matrix(ref.euler_rad) @ ff)
     sp = AttitudeSetpoint(q_sp, ff, cfg.thrust_model.normalized(thrust), thrust, a_cmd, a_ad,
                           ff + attitude_error_rates(meas.q_world_body, q_sp, cfg.att_p))
-    new = replace(state, mrac=mrac, rms_accum_m2=state.rms_accum_m2 + float(e[:3] @ e[:3]), ticks=state.ticks + 1)
+    new = ControllerState(cfg, mrac, state.rms_accum_m2 + float(e[:3] @ e[:3]), state.ticks + 1)
     return new, sp
 
 

@@ -91,7 +91,8 @@ def matrix_to_quat(R) -> np.ndarray:
 
 def quat_to_matrix(q) -> np.ndarray:
     """Rotation matrix of a quaternion (w, x, y, z); normalises first."""
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    # plain floats for the products (numpy scalars' arithmetic costs more than the numbers; the same bits)
+    w, x, y, z = (np.asarray(q, dtype=float) / np.linalg.norm(q)).tolist()
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],

@@ -179,10 +179,13 @@ def _mixer_inverse(arm_length_m: float, yaw_moment_per_thrust_m: float) -> np.nd
 
 
 def mix(thrust_n: float, torque_nm, P: AutopilotParams) -> np.ndarray:
-    """Rotor thrusts (N, 4) for a collective and torques, roll/pitch first when saturated.
+    """Rotor thrusts (N, 4) for a collective and torques, roll/pitch first when saturated."""
+    return np.array(_mix_list(thrust_n, torque_nm, P))
 
-    Plain floats inside: it runs at the physics rate and numpy's per-call cost on 4-vectors
-    was most of its time."""
+
+def _mix_list(thrust_n: float, torque_nm, P: AutopilotParams) -> list[float]:
+    """:func:`mix` in plain floats: it runs at the physics rate and numpy's per-call cost on
+    4-vectors was most of its time."""
     Minv = _mixer_inverse_lists(P.nominal_arm_length_m, P.nominal_yaw_moment_per_thrust_m)
     fmax = P.nominal_rotor_thrust_max_n
     tx, ty, tz = float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])
@@ -207,7 +210,7 @@ def mix(thrust_n: float, torque_nm, P: AutopilotParams) -> np.ndarray:
         elif yi < -1e-12:
             k = min(k, fi / -yi)
     k = max(k, 0.0)
-    return np.array([min(max(fi + k * yi, 0.0), fmax) for fi, yi in zip(f, yaw)])
+    return [min(max(fi + k * yi, 0.0), fmax) for fi, yi in zip(f, yaw)]
 
 
 _MIX_LISTS: dict = {}
@@ -222,17 +225,22 @@ def _mixer_inverse_lists(arm_length_m: float, yaw_moment_per_thrust_m: float):
 
 def throttle_of_thrust(f_n, P: AutopilotParams) -> np.ndarray:
     """Invert the autopilot's rotor model f/f_max = k u^2 + (1 - k) u (THR_MDL_FAC)."""
+    return np.array(_throttles_list(np.asarray(f_n, float).tolist(), P))
+
+
+def _throttles_list(f_n: list[float], P: AutopilotParams) -> list[float]:
+    """:func:`throttle_of_thrust` of plain floats."""
     fm = P.nominal_rotor_thrust_max_n
     k = P.nominal_curve_quadratic
     out = []
-    for f in np.asarray(f_n, float).tolist():
+    for f in f_n:
         rel = min(max(f / fm, 0.0), 1.0)
         if k < 1e-6:
             out.append(rel)
             continue
         b = (1.0 - k) / (2.0 * k)
         out.append(min(max(-b + math.sqrt(b * b + rel / k), 0.0), 1.0))
-    return np.array(out)
+    return out
 
 
 def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np.ndarray,
@@ -244,17 +252,21 @@ def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np
     else:
         q_sp = limit_tilt(np.asarray(cmd.q_world_body, float), P.tilt_max_rad)
         rate_sp = attitude_rate_setpoint(q_world_body, q_sp, np.asarray(cmd.body_rate_radps, float), P).tolist()
-    w = [float(x) for x in omega_body_radps]
+    w = omega_body_radps.tolist() if isinstance(omega_body_radps, np.ndarray) else [float(x) for x in omega_body_radps]
     last = state.last_omega_radps
+    if last is not None:
+        last = last.tolist() if isinstance(last, np.ndarray) else [float(x) for x in last]
     thrust_norm = min(max(float(cmd.thrust_normalized), 0.0), 1.0)
-    integ = [float(x) for x in state.rate_integral]
+    integ = state.rate_integral
+    integ = integ.tolist() if isinstance(integ, np.ndarray) else [float(x) for x in integ]
     torque = [0.0, 0.0, 0.0]
+    rate_i, rate_p, rate_d, inertia = P.rate_i, P.rate_p, P.rate_d, P.nominal_inertia_kgm2
     for i in range(3):
         err = rate_sp[i] - w[i]
         if thrust_norm > 0.05:  # PX4 freezes the integrator near zero thrust (on the ground)
             lim = P.rate_int_lim[i]
-            integ[i] = min(max(integ[i] + P.rate_i[i] * err * dt_s, -lim), lim)
-        w_dot = 0.0 if last is None else (w[i] - float(last[i])) / dt_s
-        torque[i] = P.nominal_inertia_kgm2[i] * (P.rate_p[i] * err + integ[i] - P.rate_d[i] * w_dot)
-    f = mix(thrust_norm * P.nominal_thrust_max_n, torque, P)
-    return AutopilotState(np.array(integ), np.array(w)), throttle_of_thrust(f, P)
+            integ[i] = min(max(integ[i] + rate_i[i] * err * dt_s, -lim), lim)
+        w_dot = 0.0 if last is None else (w[i] - last[i]) / dt_s
+        torque[i] = inertia[i] * (rate_p[i] * err + integ[i] - rate_d[i] * w_dot)
+    f = _mix_list(thrust_norm * P.nominal_thrust_max_n, torque, P)
+    return AutopilotState(np.array(integ), np.array(w)), np.array(_throttles_list(f, P))

@@ -31,6 +31,7 @@ import numpy as np
 # The rotor layout and allocation are the planner's: one definition for planner, vehicle and mixer.
 from planner.flatness import ROTOR_SPIN as _ROTOR_SPIN, ROTOR_XY as _ROTOR_XY, allocation_matrix  # noqa: F401
 from frames import euler_to_matrix, matrix_to_euler, quat_to_matrix, matrix_to_quat, rotation_angle_between
+from planner.scenario import PLATFORM_DOFS
 
 G_MPS2 = 9.81
 E3 = np.array([0.0, 0.0, 1.0])
@@ -59,6 +60,16 @@ class RotorParams:
     def thrust_of_throttle(self, u):
         u = np.clip(u, 0.0, 1.0)
         return self.thrust_max_n * (self.curve_quadratic * u * u + (1.0 - self.curve_quadratic) * u)
+
+    def thrust_of_throttle_list(self, u) -> list[float]:
+        """:meth:`thrust_of_throttle` of the four throttles in plain floats (the physics' rate; the
+        same operations in the same order, so the same bits)."""
+        fm, k = self.thrust_max_n, self.curve_quadratic
+        out = []
+        for x in u:
+            x = min(max(float(x), 0.0), 1.0)
+            out.append(fm * (k * x * x + (1.0 - k) * x))
+        return out
 
 
 @dataclass(frozen=True)
@@ -120,11 +131,39 @@ class Wind:
         w = np.asarray(self.steady_mps, dtype=float).copy()
         if self.gust_mps > 0.0:
             om, ph, a = _wind_cache(self)
-            w += np.sum(a * np.sin(om * t_s + ph), axis=1)
+            w += np.add.reduce(a * np.sin(om * t_s + ph), axis=1)   # np.sum's reduction, without its wrapping
         return w
+
+    def velocity_list(self, t_s: float) -> list[float]:
+        """:meth:`velocity` as three floats, in plain floats at the physics rate: each sine as numpy's
+        (libm's), each component's terms summed first to last as np.add.reduce sums six (checked
+        over random times: no difference), then added to the steady part."""
+        steady = [float(x) for x in self.steady_mps]
+        if not self.gust_mps > 0.0:
+            return steady
+        terms = _wind_terms_list(self)
+        out = []
+        for w0, row in zip(steady, terms):
+            g = None
+            for om, ph, a in row:
+                v = a * math.sin(om * t_s + ph)
+                g = v if g is None else g + v
+            out.append(w0 + g)
+        return out
 
 
 _WIND_CACHE: dict = {}
+_WIND_LISTS: dict = {}
+
+
+def _wind_terms_list(wind: Wind):
+    """Per component, its (omega, phase, amplitude) terms as floats (of :func:`_wind_cache`)."""
+    key = (wind.gust_mps, wind.gust_band_hz, wind.seed, wind.n_terms)
+    hit = _WIND_LISTS.get(key)
+    if hit is None:
+        om, ph, a = _wind_cache(wind)
+        hit = _WIND_LISTS[key] = [list(zip(*rows)) for rows in zip(om.tolist(), ph.tolist(), a.tolist())]
+    return hit
 
 
 def _wind_cache(wind: Wind):
@@ -206,6 +245,7 @@ class _Model:
         self.m = P.mass_kg
         self.I = np.array(P.inertia_kgm2, float)
         self.M = P.allocation()
+        self.Ml = self.M.tolist()
         self.D = np.array(P.drag_nspm, float)
         self.tau_m = P.rotor.time_constant_s
         self.g = P.g_mps2
@@ -217,9 +257,14 @@ _MODEL_CACHE: dict = {}
 
 
 def _model(P: VehicleParams) -> _Model:
+    # by identity first: hashing the frozen dataclass at every step cost more than the lookup
+    hit = _MODEL_CACHE.get(id(P))
+    if hit is not None and hit[0] is P:
+        return hit[1]
     m = _MODEL_CACHE.get(P)
     if m is None:
         m = _MODEL_CACHE[P] = _Model(P)
+    _MODEL_CACHE[id(P)] = (P, m)
     return m
 
 
@@ -259,6 +304,58 @@ def derivative(x: np.ndarray, f_cmd_n: np.ndarray, wind_mps: np.ndarray, mdl: _M
                   (tz - (p_ * Iy * q_ - q_ * Ix * p_)) / Iz)
     out[13:17] = (f_cmd_n - f) / mdl.tau_m
     return out
+
+
+def _allocate(M, f) -> tuple[float, float, float, float]:
+    """M @ f for the 4x4 allocation in plain floats, each row summed (0 + 2) + (1 + 3): the order
+    numpy's matmul (its BLAS's two-lane kernel) sums a 4-vector in, so the physics' numbers are the
+    bits they were with ``M @ f`` (checked over random f: no difference), and no longer depend on
+    which BLAS kernel a host picks."""
+    f0, f1, f2, f3 = f
+    return tuple((r[0] * f0 + r[2] * f2) + (r[1] * f1 + r[3] * f3) for r in M)
+
+
+def _derivative_list(x, f_cmd, wind, mdl: _Model) -> list[float]:
+    """:func:`derivative` on plain floats: the same operations in the same order (so the same bits),
+    without numpy's per-call cost on 17-vectors (this runs four times per physics step)."""
+    vx, vy, vz, qw, qx, qy, qz, p_, q_, r_, f0, f1, f2, f3 = x[3:17]
+    T, tx, ty, tz = _allocate(mdl.Ml, (f0, f1, f2, f3))
+    r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+    wx, wy, wz = wind
+    ax_, ay_, az_ = vx - wx, vy - wy, vz - wz
+    dx, dy, dz = mdl.Dl
+    bx = -dx * (r00 * ax_ + r10 * ay_ + r20 * az_)
+    by = -dy * (r01 * ax_ + r11 * ay_ + r21 * az_)
+    bz = -dz * (r02 * ax_ + r12 * ay_ + r22 * az_) + T
+    m = mdl.m
+    Ix, Iy, Iz = mdl.Il
+    tau = mdl.tau_m
+    return [vx, vy, vz,
+            (r00 * bx + r01 * by + r02 * bz) / m, (r10 * bx + r11 * by + r12 * bz) / m,
+            (r20 * bx + r21 * by + r22 * bz) / m - mdl.g,
+            0.5 * (-qx * p_ - qy * q_ - qz * r_), 0.5 * (qw * p_ + qy * r_ - qz * q_),
+            0.5 * (qw * q_ - qx * r_ + qz * p_), 0.5 * (qw * r_ + qx * q_ - qy * p_),
+            (tx - (q_ * Iz * r_ - r_ * Iy * q_)) / Ix, (ty - (r_ * Ix * p_ - p_ * Iz * r_)) / Iy,
+            (tz - (p_ * Iy * q_ - q_ * Ix * p_)) / Iz,
+            (f_cmd[0] - f0) / tau, (f_cmd[1] - f1) / tau, (f_cmd[2] - f2) / tau, (f_cmd[3] - f3) / tau]
+
+
+def rk4_step_list(x, f_cmd, wind, mdl: _Model, dt_s: float) -> list[float]:
+    """:func:`rk4_step` on plain floats (17 of them; the rotor command and wind as 4 and 3 floats):
+    each stage and the sum in :func:`rk4_step`'s order, so the same bits."""
+    h = 0.5 * dt_s
+    k1 = _derivative_list(x, f_cmd, wind, mdl)
+    k2 = _derivative_list([a + h * b for a, b in zip(x, k1)], f_cmd, wind, mdl)
+    k3 = _derivative_list([a + h * b for a, b in zip(x, k2)], f_cmd, wind, mdl)
+    k4 = _derivative_list([a + dt_s * b for a, b in zip(x, k3)], f_cmd, wind, mdl)
+    c = dt_s / 6.0
+    xn = [a + c * (((b1 + 2.0 * b2) + 2.0 * b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+    qw, qx, qy, qz = xn[6:10]
+    n = math.sqrt(((qw * qw + qx * qx) + qy * qy) + qz * qz)   # np.linalg.norm's order (a dot, then sqrt)
+    xn[6:10] = (qw / n, qx / n, qy / n, qz / n)
+    return xn
 
 
 def pack(s: VehicleState) -> np.ndarray:
@@ -377,15 +474,18 @@ def step(state: VehicleState, throttle: np.ndarray, params: VehicleParams, dt_s:
          wind: Wind = Wind(), surfaces: Surfaces = Surfaces()) -> StepResult:
     """Advance the vehicle by ``dt_s`` with the rotor throttles (4,) in 0..1 held over the step."""
     mdl = _model(params)
-    f_cmd = params.rotor.thrust_of_throttle(np.asarray(throttle, float))
     t1 = state.t_s + dt_s
-    w = wind.velocity(state.t_s + 0.5 * dt_s)
-
     if state.contact is not None:
-        return _step_landed(state, f_cmd, params, mdl, dt_s, w, surfaces)
+        f_cmd = params.rotor.thrust_of_throttle(np.asarray(throttle, float))
+        return _step_landed(state, f_cmd, params, mdl, dt_s, wind.velocity(state.t_s + 0.5 * dt_s), surfaces)
 
-    x = rk4_step(pack(state), f_cmd, w, mdl, dt_s)
-    new = _unpack(x, t1, None)
+    # airborne (every physics step of a flight): in plain floats, the same numbers as in arrays
+    f_cmd = params.rotor.thrust_of_throttle_list(throttle.tolist() if isinstance(throttle, np.ndarray) else throttle)
+    x = rk4_step_list(state.p_world_m.tolist() + state.v_world_mps.tolist() + state.q_world_body.tolist()
+                      + state.omega_body_radps.tolist() + state.rotor_thrust_n.tolist(),
+                      f_cmd, wind.velocity_list(state.t_s + 0.5 * dt_s), mdl, dt_s)
+    new = VehicleState(t1, np.array(x[0:3]), np.array(x[3:6]), np.array(x[6:10]), np.array(x[10:13]),
+                       np.array(x[13:17]), None)
     ev = _touchdown(new, params, surfaces)
     if ev is None:
         return StepResult(new)
@@ -416,12 +516,53 @@ def deck_top_bound_m(surfaces: Surfaces) -> float:
     return z
 
 
+# A vehicle whose feet are this far above the deck's plane (by a quick estimate of the plane) is not
+# touching it, and the exact pose is not computed (m; the estimate is good to ~1e-15 m).
+DECK_CLEAR_MARGIN_M = 1e-3
+_PLANE_CACHE: dict = {}
+
+
+def _deck_plane_terms(motion):
+    """The motion's offsets and sine terms per DOF as floats, cached per motion object."""
+    hit = _PLANE_CACHE.get(id(motion))
+    if hit is not None and hit[0] is motion:
+        return hit[1]
+    from planner.platform import motion_offsets, motion_terms
+    terms = motion_terms(motion)
+    out = [(float(off), [(float(a), float(w), float(ph)) for a, w, ph in terms[d]])
+           for off, d in zip(motion_offsets(motion), PLATFORM_DOFS)]
+    _PLANE_CACHE[id(motion)] = (motion, out)
+    return out
+
+
+def _above_deck_plane(surfaces: Surfaces, t_s: float, feet) -> bool:
+    """True when ``feet`` (x, y, z floats) are surely above the plane of the deck (its motion, no
+    provider) at ``t_s``: more than DECK_CLEAR_MARGIN_M along its normal. Deck contact needs the feet
+    at or below the plane, so then there is none, and the exact pose (planner.platform, ~75 us a
+    step: the costly part of the step near the deck) is skipped; its answer is not changed."""
+    dof = [off + sum(a * math.sin(w * (t_s - surfaces.deck_t0_s) + ph) for a, w, ph in terms)
+           for off, terms in _deck_plane_terms(surfaces.deck_motion)]
+    x, y, z, roll, pitch, yaw = dof
+    sr, cr, sp, cp, sy, cy = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch), math.sin(yaw), math.cos(yaw)
+    n = (cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr)      # R(roll, pitch, yaw) e3, Z-Y-X
+    return (feet[0] - x) * n[0] + (feet[1] - y) * n[1] + (feet[2] - z) * n[2] > DECK_CLEAR_MARGIN_M
+
+
 def _touchdown(s: VehicleState, params: VehicleParams, surfaces: Surfaces) -> ContactEvent | None:
-    R = quat_to_matrix(s.q_world_body)
-    feet = s.p_world_m - surfaces.gear_height_m * R[:, 2]
+    if surfaces.gear_height_m == 0.0:
+        # the feet are the centre of mass (p - 0 * R e3 is p to the bit): the attitude only if it touches
+        feet, R = s.p_world_m, None
+    else:
+        R = quat_to_matrix(s.q_world_body)
+        feet = s.p_world_m - surfaces.gear_height_m * R[:, 2]
     near_deck = surfaces.has_deck and feet[2] <= deck_top_bound_m(surfaces) + 1e-6
     if not near_deck and (surfaces.ground_z_m is None or feet[2] > surfaces.ground_z_m):
         return None   # far above everything: skip the deck's pose (the costly part)
+    if near_deck and surfaces.deck_provider is None and (surfaces.ground_z_m is None or feet[2] > surfaces.ground_z_m) \
+            and _above_deck_plane(surfaces, s.t_s, feet.tolist()):
+        return None   # above the deck's plane and the ground: no contact (the exact pose would say so too)
+    if R is None:
+        R = quat_to_matrix(s.q_world_body)
     pose = deck_pose(surfaces, s.t_s) if near_deck else None
     on_deck_footprint = pose is not None and _inside(pose, s.p_world_m, surfaces.deck_half_size_m)
     if on_deck_footprint:

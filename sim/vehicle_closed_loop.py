@@ -258,7 +258,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         meas = VehicleMeasurement(p_meas, v_meas, seen.q_world_body, seen.omega_body_radps)
         if predict_s > 0.0:
             meas = predict_measurement(meas, last_c, predict_s)
-        stalled = cmd is not None and any(g0 - 1e-9 <= t < g0 + gd - 1e-9 for g0, gd in loop_gaps_s)
+        stalled = cmd is not None and bool(loop_gaps_s) and any(g0 - 1e-9 <= t < g0 + gd - 1e-9 for g0, gd in loop_gaps_s)
         if not stalled:
             ctrl, sp = controller_step(ctrl, ref, meas, dt_c if t_last_step is None else t - t_last_step,
                                        tilt_feedback=1.0 if t < 0.0 else touchdown_tilt_feedback(traj.t_f_s - tp, tilt_align_s))
