@@ -247,8 +247,7 @@ def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np
                    omega_body_radps: np.ndarray, dt_s: float, P: AutopilotParams) -> tuple[AutopilotState, np.ndarray]:
     """One tick of attitude + rate control: returns the new state and the rotor throttles (4,)."""
     if cmd.q_world_body is None:   # rate mode (SET_ATTITUDE_TARGET with the attitude ignored)
-        lim = P.rate_max_radps
-        rate_sp = [min(max(float(r), -l), l) for r, l in zip(cmd.body_rate_radps, lim)]
+        rate_sp = rate_mode_setpoint_list(cmd, P)
     else:
         q_sp = limit_tilt(np.asarray(cmd.q_world_body, float), P.tilt_max_rad)
         rate_sp = attitude_rate_setpoint(q_world_body, q_sp, np.asarray(cmd.body_rate_radps, float), P).tolist()
@@ -256,9 +255,24 @@ def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np
     last = state.last_omega_radps
     if last is not None:
         last = last.tolist() if isinstance(last, np.ndarray) else [float(x) for x in last]
-    thrust_norm = min(max(float(cmd.thrust_normalized), 0.0), 1.0)
     integ = state.rate_integral
     integ = integ.tolist() if isinstance(integ, np.ndarray) else [float(x) for x in integ]
+    integ, throttles = rate_loop_list(rate_sp, float(cmd.thrust_normalized), w, last, integ, dt_s, P)
+    return AutopilotState(np.array(integ), np.array(w)), np.array(throttles)
+
+
+def rate_mode_setpoint_list(cmd: AttitudeCommand, P: AutopilotParams) -> list[float]:
+    """A rate-mode command's body rates, limited (:func:`autopilot_step`'s ``rate_sp`` in rate mode)."""
+    return [min(max(float(r), -l), l) for r, l in zip(cmd.body_rate_radps, P.rate_max_radps)]
+
+
+def rate_loop_list(rate_sp: list[float], thrust_normalized: float, w: list[float], last: list[float] | None,
+                   integ: list[float], dt_s: float, P: AutopilotParams) -> tuple[list[float], list[float]]:
+    """The rate loop, mixer and throttle curve of one :func:`autopilot_step` in plain floats: from the
+    rate setpoint, the thrust, the body rates ``w`` now and ``last`` step (None: none yet) and the
+    integrator, the new integrator and the four throttles."""
+    thrust_norm = min(max(thrust_normalized, 0.0), 1.0)
+    integ = list(integ)
     torque = [0.0, 0.0, 0.0]
     rate_i, rate_p, rate_d, inertia = P.rate_i, P.rate_p, P.rate_d, P.nominal_inertia_kgm2
     for i in range(3):
@@ -269,4 +283,4 @@ def autopilot_step(state: AutopilotState, cmd: AttitudeCommand, q_world_body: np
         w_dot = 0.0 if last is None else (w[i] - last[i]) / dt_s
         torque[i] = inertia[i] * (rate_p[i] * err + integ[i] - rate_d[i] * w_dot)
     f = _mix_list(thrust_norm * P.nominal_thrust_max_n, torque, P)
-    return AutopilotState(np.array(integ), np.array(w)), np.array(_throttles_list(f, P))
+    return integ, _throttles_list(f, P)

@@ -548,6 +548,41 @@ def _above_deck_plane(surfaces: Surfaces, t_s: float, feet) -> bool:
     return (feet[0] - x) * n[0] + (feet[1] - y) * n[1] + (feet[2] - z) * n[2] > DECK_CLEAR_MARGIN_M
 
 
+def surely_clear(surfaces: Surfaces, t_s: float, p_world_m: list[float]) -> bool:
+    """True when a vehicle at ``p_world_m`` (floats; feet at the centre of mass, gear height 0) at
+    ``t_s`` touches nothing: what :func:`_touchdown` finds before it needs the attitude."""
+    near_deck = surfaces.has_deck and p_world_m[2] <= deck_top_bound_m(surfaces) + 1e-6
+    above_ground = surfaces.ground_z_m is None or p_world_m[2] > surfaces.ground_z_m
+    if not near_deck:
+        return above_ground
+    return surfaces.deck_provider is None and above_ground and _above_deck_plane(surfaces, t_s, p_world_m)
+
+
+def airborne_steps(state: VehicleState, params: VehicleParams, dt_s: float, n: int, wind: Wind, surfaces: Surfaces):
+    """Up to ``n`` airborne :func:`step` s of ``dt_s``, the packed state kept in plain floats between them
+    (the same numbers as n calls of :func:`step`), for a caller that sets the throttles per step:
+    a generator that yields the body rates (3 floats) before each step and is sent the four throttles;
+    it returns (StopIteration.value) the StepResult of the last step made (the touchdown's, when one
+    touched down). Needs ``state`` airborne and ``surfaces.gear_height_m`` 0 (:func:`step` otherwise)."""
+    mdl = _model(params)
+    x = (state.p_world_m.tolist() + state.v_world_mps.tolist() + state.q_world_body.tolist()
+         + state.omega_body_radps.tolist() + state.rotor_thrust_n.tolist())
+    t = state.t_s
+    for _ in range(n):
+        throttle = yield x[10:13]
+        f_cmd = params.rotor.thrust_of_throttle_list(throttle)
+        x = rk4_step_list(x, f_cmd, wind.velocity_list(t + 0.5 * dt_s), mdl, dt_s)
+        t = t + dt_s
+        if not surely_clear(surfaces, t, x[0:3]):
+            new = VehicleState(t, np.array(x[0:3]), np.array(x[3:6]), np.array(x[6:10]), np.array(x[10:13]),
+                               np.array(x[13:17]), None)
+            ev = _touchdown(new, params, surfaces)
+            if ev is not None:
+                return StepResult(_attach(new, _surface_pose(surfaces, ev.surface, t), ev.surface, surfaces), ev)
+    return StepResult(VehicleState(t, np.array(x[0:3]), np.array(x[3:6]), np.array(x[6:10]), np.array(x[10:13]),
+                                   np.array(x[13:17]), None))
+
+
 def _touchdown(s: VehicleState, params: VehicleParams, surfaces: Surfaces) -> ContactEvent | None:
     if surfaces.gear_height_m == 0.0:
         # the feet are the centre of mass (p - 0 * R e3 is p to the bit): the attitude only if it touches

@@ -23,8 +23,9 @@ from controller.tracking import (ControllerState, Reference, VehicleMeasurement,
 from frames import matrix_to_euler
 from planner.platform import platform_state
 from planner.trajectory import Trajectory
-from sim.autopilot import AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step
-from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, hover_state,
+from sim.autopilot import (AttitudeCommand, AutopilotParams, AutopilotState, autopilot_params_for, autopilot_step,
+                           rate_loop_list, rate_mode_setpoint_list)
+from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wind, airborne_steps, hover_state,
                          step as vehicle_step)
 
 G = 9.81
@@ -272,16 +273,41 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         if 0.0 <= t and tp <= traj.t_f_s:
             sq += err * err; cnt += 1; emax = max(emax, err)
         ts.append(t); ps.append(s.p_world_m); rs.append(ref.position_m); th.append(cmd.thrust_normalized)
-        for _ in range(n_sub):
-            aps, throttle = autopilot_step(aps, cmd, s.q_world_body, s.omega_body_radps, dt_p, ap)
-            r = vehicle_step(s, throttle, truth, dt_p, wind, surfaces)
-            s = r.state
-            if r.event is not None:
-                contact = r.event
-                break
+        if cmd.q_world_body is None and s.contact is None and surfaces.gear_height_m == 0.0:
+            s, aps, contact = _rate_mode_substeps(s, aps, cmd, truth, ap, dt_p, n_sub, wind, surfaces)
+        else:
+            for _ in range(n_sub):
+                aps, throttle = autopilot_step(aps, cmd, s.q_world_body, s.omega_body_radps, dt_p, ap)
+                r = vehicle_step(s, throttle, truth, dt_p, wind, surfaces)
+                s = r.state
+                if r.event is not None:
+                    contact = r.event
+                    break
         k += 1
     return FlightResult(np.array(ts), np.array(ps), np.array(rs), np.array(th), contact,
                         math.sqrt(sq / cnt) if cnt else 0.0, emax, s, ctrl)
+
+
+def _rate_mode_substeps(s: VehicleState, aps: AutopilotState, cmd: AttitudeCommand, truth: VehicleParams,
+                        ap: AutopilotParams, dt_p: float, n_sub: int, wind: Wind, surfaces: Surfaces):
+    """One controller tick's ``n_sub`` autopilot and physics steps in rate mode, airborne: what the loop
+    of autopilot_step and vehicle_step does, the same numbers, with the states kept in plain floats
+    between the steps (sim.vehicle.airborne_steps, sim.autopilot.rate_loop_list) instead of a
+    VehicleState and an AutopilotState each step. Returns (state, autopilot state, contact or None)."""
+    steps = airborne_steps(s, truth, dt_p, n_sub, wind, surfaces)
+    rate_sp = rate_mode_setpoint_list(cmd, ap)
+    thrust = float(cmd.thrust_normalized)
+    integ = aps.rate_integral.tolist()
+    last = None if aps.last_omega_radps is None else aps.last_omega_radps.tolist()
+    w = next(steps)
+    try:
+        while True:
+            integ, throttles = rate_loop_list(rate_sp, thrust, w, last, integ, dt_p, ap)
+            last = w
+            w = steps.send(throttles)
+    except StopIteration as done:
+        r = done.value
+    return r.state, AutopilotState(np.array(integ), np.array(last)), r.event
 
 
 # ---------------------------------------------------------------- tables for the issue note and RESULTS
