@@ -669,12 +669,13 @@ class DryRunWorld:
                 if self.join_clock:
                     self._joined = timebase.enroll("dry-run")
             m = self._spawn("mocap", ["--config", _config_json(self.mocap_config)], deadline)
-            hover = [] if self.hover_at_m is None else ["--hover-at", ",".join(repr(x) for x in self.hover_at_m)]
+            # vectors as --key=x,y,z: a value starting with "-" (a wind from the east) is an option to argparse
+            hover = [] if self.hover_at_m is None else ["--hover-at=" + ",".join(repr(x) for x in self.hover_at_m)]
             v = self._spawn("vehicle", ["--scenario", str(sc_path), "--rig", str(rig_path),
                                         "--truth-to", f"127.0.0.1:{m['truth_port']}",
                                         "--report", str(self.vehicle_report_path), "--flavour", self.flavour,
                                         "--mass-scale", repr(self.mass_scale),
-                                        "--wind", ",".join(repr(x) for x in self.wind_mps), *hover], deadline)
+                                        "--wind=" + ",".join(repr(x) for x in self.wind_mps), *hover], deadline)
             r = self._spawn("rig", ["--rig", str(rig_path), "--truth-to", f"127.0.0.1:{m['truth_port']}",
                                     "--truth-to", f"127.0.0.1:{v['truth_port']}",
                                     "--report", str(self.rig_report_path)], deadline)
