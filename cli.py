@@ -710,14 +710,19 @@ def campaign_cmd(
                                                                "the plots and report.html (default: out/campaign-<name>)."),
     resume: bool = typer.Option(False, "--resume", help="Skip the cases already in --out's results.jsonl."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+    spot_check: int = typer.Option(0, "--spot-check", metavar="K",
+                                   help="Then fly cases 0..K-1 again as full `land fly --dry-run` runs (sockets, lockstep; "
+                                        "~1 min each, one at a time): their outcome and touchdown beside the closed loop's."),
 ) -> None:
     """Many simulated landings (deck phase, mass, wind, mocap noise, ...) on Dask: the share within the aims."""
     import json
 
     spec = _campaign_spec_or_fail(spec_path, count, workers, scheduler)
+    total = spec.count if count is None else count
+    _spot_check_or_fail(spot_check, total)
     out_dir = out_dir or Path("out") / f"campaign-{spec.name}"
-    s = _campaign_run_or_fail(spec, out_dir, spec.count if count is None else count, workers, scheduler, resume,
-                              quiet=json_out).summary
+    s = _campaign_run_or_fail(spec, out_dir, total, workers, scheduler, resume, quiet=json_out,
+                              spot_checks=spot_check).summary
     if json_out:
         print(json.dumps(s, indent=2, allow_nan=False))
     else:
@@ -743,7 +748,15 @@ def _campaign_spec_or_fail(spec_path, count, workers, scheduler):
         fail(str(exc))
 
 
-def _campaign_run_or_fail(spec, out_dir: Path, total: int, workers, scheduler, resume: bool, quiet: bool):
+def _spot_check_or_fail(k: int, total: int) -> None:
+    from campaign.spot_check import MAX_SPOT_CHECKS
+    if not 0 <= k <= min(MAX_SPOT_CHECKS, total):
+        fail(f"--spot-check {k}: expected a whole number of cases from 0 to {min(MAX_SPOT_CHECKS, total)} "
+             f"(the first K of the campaign's {total}, at most {MAX_SPOT_CHECKS})")
+
+
+def _campaign_run_or_fail(spec, out_dir: Path, total: int, workers, scheduler, resume: bool, quiet: bool,
+                          spot_checks: int = 0):
     """The campaign run. Unless ``quiet`` (--json: stdout is the summary alone), on stderr: on a terminal
     a progress bar with the rate and the time left, and each case not within the aims above it; else one
     line per finished case with the same figures."""
@@ -773,9 +786,18 @@ def _campaign_run_or_fail(spec, out_dir: Path, total: int, workers, scheduler, r
             bar.console.print(line, markup=False, highlight=False)
         bar.update(state["task"], completed=finished, rate=f"{rate:.1f} cases/min", left=f"{left} left")
 
+    def spot(rec, finished, todo):
+        if bar is not None:
+            bar.stop()
+        if not quiet:
+            err.print(f"spot check {finished}/{todo}: case {rec['case']} as a dry run: {rec['dry_run_outcome']}"
+                      f"{' (' + rec['dry_run_detail'] + ')' if rec.get('dry_run_detail') else ''}, "
+                      f"{rec['dry_run_wall_s']:.0f} s", markup=False, highlight=False)
+
     try:
         return run_campaign(spec, out_dir, count=total, workers=workers or os.cpu_count(), scheduler=scheduler,
-                            resume=resume, on_row=progress, on_start=start)
+                            resume=resume, on_row=progress, on_start=start, spot_checks=spot_checks,
+                            on_spot_check=spot)
     except CampaignRunError as exc:
         fail(str(exc))
     except KeyboardInterrupt:

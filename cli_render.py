@@ -236,10 +236,22 @@ def identify_lines(r, mass_given: bool, thrust_given: bool) -> list[str]:
             f"{f.thrust_range_norm[0]:.2f}-{f.thrust_range_norm[1]:.2f})"]
 
 
+def spot_check_line(c: dict) -> str:
+    """One spot check: the closed loop's outcome and touchdown beside the dry run's."""
+    def td(prefix):
+        p, v, a = (c.get(f"{prefix}touchdown_{k}") for k in ("position_error_m", "relative_velocity_mps", "attitude_error_deg"))
+        return "no touchdown" if p is None else f"{100 * p:.1f} cm, {v:+.3f} m/s, {a:.1f} deg"
+    flight = c.get("dry_run_flight_outcome")
+    return (f"spot check case {c['case']}: closed loop {c.get('closed_loop_outcome')} ({td('closed_loop_')}); "
+            f"dry run {c.get('dry_run_outcome')} ({td('dry_run_')}; the flight: {flight})")
+
+
 def campaign_lines(s: dict, out_dir) -> list[str]:
-    """land campaign's lines under its table: each failure reason and where the results are."""
+    """land campaign's lines under its table: each failure reason, each spot check and where the results are."""
     return [f"failed: {v} x {k}" for k, v in s["failure_reasons"].items()] + \
-        [f"results: {out_dir / 'results.jsonl'} ({out_dir / 'results.parquet'}, .csv), summary: {out_dir / 'summary.json'}",
+        [spot_check_line(c) for c in s.get("spot_checks") or []] + \
+        [f"results: {out_dir / 'results.jsonl'} ({out_dir / 'results.parquet'}, .csv), summary: {out_dir / 'summary.json'}"
+         + (f", spot checks: {out_dir / 'spot_checks.jsonl'}" if s.get("spot_checks") else ""),
          f"report: {out_dir / 'report.html'}"]
 
 

@@ -131,10 +131,13 @@ def _task(case: CaseSpec) -> dict:
 def run_campaign(spec: CampaignSpec, out_dir: Path, *, count: int | None = None, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False, retries: int = 2,
                  task: Callable[[CaseSpec], dict] = _task, on_row: Callable[[dict, int, int], None] | None = None,
-                 on_start: Callable[[int], None] | None = None) -> CampaignRun:
+                 on_start: Callable[[int], None] | None = None, spot_checks: int = 0,
+                 on_spot_check: Callable[[dict, int, int], None] | None = None) -> CampaignRun:
     """Run the cases of ``spec`` not yet in ``out_dir`` (``count`` overrides the spec's); ``on_start(total)``
     is told how many once they are submitted, each row is written as it comes and ``on_row(row,
-    finished, total)`` told. ``task`` is what a worker runs on a case (a test replaces it)."""
+    finished, total)`` told. ``task`` is what a worker runs on a case (a test replaces it).
+    ``spot_checks``: then cases 0..K-1 also as full dry runs (campaign.spot_check; those not yet in
+    spot_checks.jsonl), here, one after another, ``on_spot_check(record, finished, total)`` told."""
     from distributed import as_completed
 
     from campaign.report import write_outputs
@@ -169,8 +172,15 @@ def run_campaign(spec: CampaignSpec, out_dir: Path, *, count: int | None = None,
             client.close()
             if cluster is not None:
                 cluster.close()
+    spot_ran = 0
+    if spot_checks > 0:
+        from campaign.spot_check import run_spot_checks
+        spot_ran = run_spot_checks([case_spec(spec, i) for i in range(min(spot_checks, n))], out_dir, on_spot_check)
     rows = [r for r in read_results(out_dir / RESULTS) if r["case"] < n]
     summary = summarize(rows, spec.name, ran)
+    from campaign.spot_check import SPOT_CHECKS, read_spot_checks, spot_check_table
+    summary["spot_checks_ran"] = spot_ran
+    summary["spot_checks"] = spot_check_table([s for s in read_spot_checks(out_dir / SPOT_CHECKS) if s["case"] < n], rows)
     tmp = out_dir / (SUMMARY + ".tmp")
     tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     tmp.replace(out_dir / SUMMARY)

@@ -285,6 +285,33 @@ def _worst_line(r: dict) -> str:
     return f'<tr id="case-{r["case"]}">' + "".join(f"<td>{e(str(c))}</td>" for c in cells) + "</tr>"
 
 
+SPOT_HEAD = ("case", "closed loop", "dry run (truth)", "the flight's outcome", "position cm (closed loop / dry run)",
+             "speed m/s", "attitude deg", "dry run's log")
+
+
+def _spot_line(s: dict) -> str:
+    e = html.escape
+    pair = lambda k, scale, f: f"{_fmt(s.get('closed_loop_' + k), scale, f)} / {_fmt(s.get('dry_run_' + k), scale, f)}"  # noqa: E731
+    cells = [str(s["case"]), s.get("closed_loop_outcome") or "-", s.get("dry_run_outcome") or "-",
+             (s.get("dry_run_flight_outcome") or "-") + (f" ({s['dry_run_failsafe']})" if s.get("dry_run_failsafe") else ""),
+             pair("touchdown_position_error_m", 100.0, ".2f"), pair("touchdown_relative_velocity_mps", 1.0, "+.3f"),
+             pair("touchdown_attitude_error_deg", 1.0, ".2f"), s.get("dry_run_run_dir") or "-"]
+    return "<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in cells) + "</tr>"
+
+
+def _spot_section(summary: dict) -> str:
+    spot = summary.get("spot_checks") or []
+    if not spot:
+        return ""
+    agree = sum(1 for s in spot if s.get("closed_loop_outcome") == s.get("dry_run_outcome"))
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in SPOT_HEAD)
+    return (f"<h2>Spot checks: full dry runs</h2><p>{len(spot)} cases also flown as <code>land fly --dry-run</code> "
+            f"(the flight's processes and sockets on one lockstep clock; the touchdown: the software vehicle's truth); "
+            f"the outcome the same as the closed loop's in {agree} of {len(spot)}. The dry run meets the deck at its own "
+            f"point of the cycle (it takes off and waits for its estimate), so the errors compare in size, not "
+            f"instant by instant.</p><table><tr>{head}</tr>{''.join(_spot_line(s) for s in spot)}</table>")
+
+
 def report_html(summary: dict, rows: list[dict], pngs: dict[str, bytes]) -> str:
     """The report's text: the summary table (campaign.summary.summary_table), the failure reasons,
     the plots (``pngs``: name -> PNG bytes, inlined) and one line per worst case."""
@@ -319,6 +346,7 @@ errors over the cases that touched the deck. Files: <a href="{CSV}">{CSV}</a>, <
 <code>case-N</code>). The first {WORST_DRAWN} that flew are drawn in the worst trajectories' plot; any case's
 record: <code>land review OUT --case N</code>.</p>
 <table><tr>{wh}</tr>{''.join(_worst_line(r) for r in worst)}</table>
+{_spot_section(summary)}
 </body></html>
 """
 

@@ -244,13 +244,14 @@ DRY_RUN_DIR_PREFIX = "land-dry-run-"     # a dry run's scratch directory in the 
 
 def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettings(), workdir=None,
             on_flight=None, on_wait=None, on_world=None, files: dict | None = None, mass_scale: float = 1.0,
-            wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3, clock_rate: float | None = 1.0, live=None
-            ) -> tuple[FlyReport, dict | None]:
+            wind_mps=(0.0, 0.0, 0.0), settle_s: float = 0.3, clock_rate: float | None = 1.0, live=None,
+            mocap=None) -> tuple[FlyReport, dict | None]:
     """`land fly --dry-run`: the world as separate processes, then :func:`fly` against it.
     Returns the flight's report and the software vehicle's own (true) report, read ``settle_s``
     after the flight (longer to see what the autopilot does on its own after a failsafe).
     ``clock_rate``: every process on one lockstep clock at most this many times real time (0: as
-    fast as possible); None: free-running on the host's clock (sim.world.DryRunWorld)."""
+    fast as possible); None: free-running on the host's clock (sim.world.DryRunWorld). ``mocap``: the
+    NatNet emulator's sim.natnet_server.EmulatorConfig (noise, latency; None: its defaults)."""
     import tempfile
     from sim.world import DryRunWorld, WorldError
     from timebase.lifetime import claim_dir, remove_orphaned_dirs
@@ -263,7 +264,7 @@ def dry_run(scenario, *, log_dir="logs", settings: FlightSettings = FlightSettin
         claim_dir(workdir)
     try:
         world = DryRunWorld(scenario, workdir=Path(workdir), mass_scale=mass_scale, wind_mps=wind_mps,
-                            clock_rate=clock_rate, join_clock=True)
+                            clock_rate=clock_rate, join_clock=True, **({} if mocap is None else {"mocap": mocap}))
         with world:   # starts the clock and the three processes; stops them on the way out, Ctrl-C included
             if on_world is not None:
                 on_world(world)

@@ -115,3 +115,12 @@ def test_review_of_a_campaign_case_that_is_not_there_is_one_line_and_exit_2(tmp_
 def test_review_case_of_a_folder_without_results_is_one_line_and_exit_2(tmp_path):
     r = CliRunner().invoke(cli.land_app, ["review", str(tmp_path), "--case", "0"])
     assert r.exit_code == 2 and "has no results.jsonl" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_spot_check_line_puts_the_closed_loops_touchdown_beside_the_dry_runs():
+    line = cli_render.spot_check_line({
+        "case": 3, "closed_loop_outcome": "landed", "closed_loop_touchdown_position_error_m": 0.012,
+        "closed_loop_touchdown_relative_velocity_mps": -0.1, "closed_loop_touchdown_attitude_error_deg": 1.25,
+        "dry_run_outcome": "no_touchdown", "dry_run_flight_outcome": "failsafe_mocap_lost"})
+    assert line == ("spot check case 3: closed loop landed (1.2 cm, -0.100 m/s, 1.2 deg); "
+                    "dry run no_touchdown (no touchdown; the flight: failsafe_mocap_lost)")

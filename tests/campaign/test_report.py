@@ -120,3 +120,18 @@ def test_the_worst_trajectories_plot_draws_the_worst_cases_that_flew_in_their_or
     assert x[-1] == pytest.approx(worst["touchdown_position_error_m"], abs=1e-4) and z[-1] == pytest.approx(0.0, abs=1e-4)
     # rows without trajectories (another version's): no plot
     assert plot_worst_trajectories([{k: v for k, v in r.items() if k != "trajectory"} for r in rows]) is None
+
+
+def test_the_report_shows_each_spot_check_beside_the_closed_loop_and_counts_agreement():
+    rows = fake_rows(3)
+    s = summarize(rows, "fake")
+    s["spot_checks"] = [
+        {"case": 0, "closed_loop_outcome": "landed", "closed_loop_touchdown_position_error_m": 0.012,
+         "dry_run_outcome": "landed", "dry_run_flight_outcome": "landed", "dry_run_touchdown_position_error_m": 0.021,
+         "dry_run_run_dir": "out/spot-checks/<run0>"},
+        {"case": 1, "closed_loop_outcome": "landed", "dry_run_outcome": "error", "dry_run_flight_outcome": "error"}]
+    doc = report_html(s, rows, {})
+    assert "Spot checks: full dry runs" in doc and "the same as the closed loop's in 1 of 2" in doc
+    assert "1.20 / 2.10" in doc and "out/spot-checks/&lt;run0&gt;" in doc and "- / -" in doc
+    s["spot_checks"] = []
+    assert "Spot checks" not in report_html(s, rows, {})
