@@ -33,6 +33,7 @@ import numpy as np
 from gcs import natnet as nn
 from gcs.natnet import MotiveAxes, motive_to_world_fast
 import timebase
+from timebase import faults
 
 
 RESYNC_FRAMES = 1000  # a frame-number jump larger than this restarts the numbering (Motive restart, take loop)
@@ -40,6 +41,20 @@ HISTORY_MAX_RATE_HZ = 400.0  # history deques hold history_s at up to this frame
 RESYNC_AFTER_REJECTED = 3  # this many consecutive old-numbered frames in sequence: follow them
 JUMP_RESYNC_FRAMES = 3     # this many consecutive jumped poses that agree with each other: the body is there
 UNKNOWN_RATE_DT_S = 1.0 / 60.0   # per frame apart, where the server's timestamps do not tell (a slow stream)
+# NatNet carries no checksum, and one garbled time would move the clock offset (a running minimum)
+# and every later pose's time for the rest of the run: a frame whose times do not fit the stream is
+# dropped. Motive's camera-to-transmit latency is milliseconds; a frame's timestamp keeps its
+# number's cadence within TIME_SLACK of a period, or moves no more than its arrival did (a server
+# whose sends were late or skipped); TIME_RESYNC_FRAMES dropped frames that keep a cadence among themselves
+# are a restarted server clock, followed
+MAX_LATENCY_S = 0.5
+MAX_FRAME_PERIOD_S = 0.1
+TIME_SLACK = 0.25
+TIME_RESYNC_FRAMES = 3
+# the clock offset moves down by more than OFFSET_STEP_S only when OFFSET_CONFIRM_FRAMES frames in a
+# row say so (by the least of them): a garbled camera stamp (latency) lowers one frame's offset
+OFFSET_STEP_S = 0.003
+OFFSET_CONFIRM_FRAMES = 3
 
 
 def pose_jump(p_from_m, q_from, p_to_m, q_to, dt_s: float, max_speed_mps: float, max_rate_radps: float,
@@ -143,6 +158,7 @@ class MocapCounters:
     frames_missed: int = 0        # gaps in the frame numbers
     frames_out_of_order: int = 0  # slightly older or repeated frame numbers (dropped)
     frame_resyncs: int = 0        # jumps of more than RESYNC_FRAMES either way (server restart, take loop)
+    frames_untimely: int = 0      # frames whose timestamp or latency does not fit the stream (dropped: garbled)
     unexpected: int = 0           # well-formed but unasked-for server info / model definitions (dropped)
     foreign: int = 0              # frames not from the server's address, replies not from its command port (dropped)
     model_definitions: int = 0
@@ -221,6 +237,10 @@ class MocapClient:
         self._version: tuple[int, int] | None = None
         self._last_frame: int | None = None
         self._rejected: tuple[int, int] | None = None  # last dropped old frame number, run length
+        self._last_time: tuple[float, int] | None = None   # the last accepted frame's (server s, receive ns)
+        self._period_s: float | None = None                 # the stream's frame period, learned
+        self._untimely: tuple[float, int, int] | None = None   # last dropped frame's (server s, number), run length
+        self._lower: tuple[float, int] | None = None   # offsets lower by more than OFFSET_STEP_S: the least, how many in a row
         self._last_keepalive_ns = 0
         self._awaiting_server_info = False
         self._modeldef_pending = 0
@@ -265,7 +285,7 @@ class MocapClient:
 
     def open(self) -> None:
         cfg = self.config
-        self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._cmd = faults.wrap(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
         self._cmd.bind((cfg.local_ip, 0))
         self._cmd.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         if cfg.multicast:  # lab networks only, never in tests
@@ -454,11 +474,66 @@ class MocapClient:
         p_w, q_w = motive_to_world_fast(self._M, rb.p_motive_m, rb.q_motive)
         return tuple(p_w.tolist()), tuple(q_w.tolist())
 
+    def _timely(self, frame: nn.FrameOfData, rx_ns: int, gap: int | None, latency: float | None) -> bool:
+        """Whether the frame's times fit the stream (module constants); learns its period."""
+        ts = frame.timestamp_s
+        if not math.isfinite(ts) or (latency is not None and latency > MAX_LATENCY_S):
+            return False
+        last = self._last_time
+        if last is not None and ts == last[0]:
+            return True        # a server whose timestamps do not advance: no time in the frame to check
+        if gap is not None and gap > 0 and last is not None:
+            dt, dt_rx = ts - last[0], (rx_ns - last[1]) * 1e-9
+            p = self._period_s
+            if p is None:
+                ok = 0.0 < dt <= gap * MAX_FRAME_PERIOD_S
+            else:
+                slack = TIME_SLACK * p
+                ok = min(gap * p - slack, dt_rx - slack) <= dt <= max(gap * p + slack, dt_rx + slack)
+            if not ok:
+                run = self._untimely
+                n = frame.frame_number
+                follows = (run is not None and 0 < n - run[1] <= RESYNC_FRAMES
+                           and 0.0 < ts - run[0] <= (n - run[1]) * MAX_FRAME_PERIOD_S)
+                self._untimely = (ts, n, run[2] + 1 if follows else 1)
+                if self._untimely[2] < TIME_RESYNC_FRAMES:
+                    return False
+                self._period_s = None          # the server's clock restarted: learn it again
+            elif p is None or abs(dt / gap - p) <= TIME_SLACK * p:
+                self._period_s = dt / gap if p is None else p + 0.05 * (dt / gap - p)
+        else:
+            self._period_s = None              # the first frame, or the numbering restarted
+        self._untimely = None
+        self._last_time = (ts, rx_ns)
+        return True
+
+    def _take_offset(self, offset: float) -> None:
+        """The running minimum of the clock offset, stepped down only on confirmation (OFFSET_STEP_S)."""
+        cur = self._clock_offset_s
+        if cur is None or cur - OFFSET_STEP_S <= offset < cur:
+            self._clock_offset_s = offset
+            self._lower = None
+        elif offset < cur:
+            run = self._lower
+            self._lower = (offset, 1) if run is None else (max(run[0], offset), run[1] + 1)
+            if self._lower[1] >= OFFSET_CONFIRM_FRAMES:
+                self._clock_offset_s, self._lower = self._lower[0], None
+        else:
+            self._lower = None
+
+    def _latency_s(self, frame: nn.FrameOfData) -> float | None:
+        info = self._server_info
+        if info is not None and info.high_res_clock_hz and frame.stamp_transmit >= frame.stamp_camera_mid_exposure > 0:
+            return (frame.stamp_transmit - frame.stamp_camera_mid_exposure) / info.high_res_clock_hz
+        return None
+
     def _on_frame(self, frame: nn.FrameOfData, rx_ns: int) -> bool:
+        gap = None
         if self._last_frame is not None:
             gap = frame.frame_number - self._last_frame
             if abs(gap) > RESYNC_FRAMES:  # not a lost or late datagram: the numbering restarted
                 self._c["frame_resyncs"] += 1
+                gap = None
             elif gap <= 0:
                 # late or repeated: drop, unless older numbers keep coming in sequence (a stray
                 # datagram with a higher number must not blind the reader until the stream catches up)
@@ -468,19 +543,18 @@ class MocapClient:
                     self._c["frames_out_of_order"] += 1
                     return False
                 self._c["frame_resyncs"] += 1
-            else:
-                self._c["frames_missed"] += gap - 1
+                gap = None
+        latency = self._latency_s(frame)
+        if not self._timely(frame, rx_ns, gap, latency):
+            self._c["frames_untimely"] += 1
+            return False
+        if gap is not None and gap > 0:
+            self._c["frames_missed"] += gap - 1
         self._last_frame = frame.frame_number
         self._rejected = None
         self._c["frames"] += 1
-        info = self._server_info
-        latency = None
-        if info is not None and info.high_res_clock_hz and frame.stamp_transmit >= frame.stamp_camera_mid_exposure > 0:
-            latency = (frame.stamp_transmit - frame.stamp_camera_mid_exposure) / info.high_res_clock_hz
         exposure_s = rx_ns * 1e-9 - (latency or 0.0)
-        offset = exposure_s - frame.timestamp_s
-        if self._clock_offset_s is None or offset < self._clock_offset_s:
-            self._clock_offset_s = offset
+        self._take_offset(exposure_s - frame.timestamp_s)
         bodies = dict(self._bodies)
         seen = set()
         for rb in frame.rigid_bodies:

@@ -384,3 +384,43 @@ def test_replies_count_only_from_the_servers_command_port_and_frames_from_its_ad
     assert client.snapshot().body("deck").latest.tracking_valid
     client.handle_datagram(ghost, 40, server)
     assert client.snapshot().counters.model_definitions == 2 and client.snapshot().counters.foreign == 2
+
+
+def test_garbled_frames_never_move_the_clock_mapping_or_the_times_of_the_history():
+    """NatNet has no checksum: with one byte inverted in every other frame (timebase.faults's
+    corruption, at every place of the frame in turn) the history's times stay those of the clean
+    stream (within the offset's step, gcs.mocap.OFFSET_STEP_S) and keep increasing. Before the times
+    were checked, one garbled timestamp moved the running-minimum offset by 1.8e13 s."""
+    from gcs.mocap import OFFSET_STEP_S
+    from timebase.faults import corrupted
+
+    def client():
+        c = MocapClient(MocapConfig(stale_after_s=0.2))
+        c.send_connect()
+        c.handle_datagram(nn.encode_server_info(nn.ServerInfo("Motive", (3, 1, 0, 0), (4, 1, 0, 0), 1_000_000_000)), 0)
+        c.request_model_definitions()
+        c.handle_datagram(nn.encode_model_definitions(nn.ModelDefinitions((nn.RigidBodyDescription("deck", 1),)),
+                                                      (4, 1)), 0)
+        return c
+
+    def frame(n):
+        t = n / 120.0
+        exp_ns = int((100.0 + t) * 1e9)
+        rb = nn.RigidBodyData(1, (0.3 * math.sin(t), 0.2, 1.0), tuple(euler_to_quat([0.1 * math.sin(t), 0.05, 0.3])))
+        return nn.encode_frame(nn.FrameOfData(n, (rb,), timestamp_s=t, stamp_camera_mid_exposure=exp_ns,
+                                              stamp_data_received=exp_ns, stamp_transmit=exp_ns + 3_000_000), (4, 1))
+
+    clean, garbled = client(), client()
+    n_bytes = len(frame(1))
+    for n in range(1, 121 + 2 * 2 * n_bytes):
+        rx_ns = int((100.0 + n / 120.0 + 0.004) * 1e9)
+        clean.handle_datagram(frame(n), rx_ns)
+        garbled.handle_datagram(corrupted(frame(n), n // 2) if n > 120 and n % 2 else frame(n), rx_ns)
+    h0, h = clean.history("deck"), garbled.history("deck")
+    assert h0.t_s[-1] == pytest.approx(100.0 + (120 + 4 * n_bytes) / 120.0 + 0.001, abs=1e-6)
+    assert np.all(np.diff(h.t_s) > 0)
+    assert abs(garbled._clock_offset_s - clean._clock_offset_s) <= OFFSET_STEP_S
+    assert h.t_s[-1] == pytest.approx(h0.t_s[-1], abs=OFFSET_STEP_S)
+    assert garbled.snapshot().counters.frames_untimely > 0
+    # the clean stream loses nothing to the checks
+    assert clean.snapshot().counters.frames_untimely == 0 and clean.snapshot().counters.frames == 120 + 4 * n_bytes
