@@ -28,11 +28,13 @@ from __future__ import annotations
 import math
 import os
 import re
+import socket
 import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 import timebase
+from timebase import faults
 
 os.environ.setdefault("MAVLINK20", "1")   # before pymavlink is imported anywhere: MAVLink 2 framing
 from pymavlink import mavutil  # noqa: E402
@@ -211,6 +213,8 @@ class VehicleLink:
         except Exception as exc:  # pymavlink raises bare Exceptions for some device errors
             why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise LinkError(f"mavlink url {url!r}: cannot open ({why})") from None
+        if isinstance(getattr(self.conn, "port", None), socket.socket):
+            self.conn.port = faults.wrap(self.conn.port)    # a dry run's fault injection (timebase.faults)
         self.signing = signing_key is not None
         if self.signing:
             # no allow_unsigned_callback: unsigned and wrongly signed messages come out as BAD_DATA

@@ -19,7 +19,8 @@ from planner.guess import Guess
 from planner.scenario import Approach, Obstacle, PlatformMotion, StartState, Vehicle
 from planner.trajectory import Trajectory
 import timebase
-from timebase.channel import Channel
+from timebase import faults
+from timebase.channel import Channel, ChannelError
 from timebase.lifetime import end_with_parent
 
 # The dry run's stated model of the planner's latency (timebase.computing's charge, in lockstep):
@@ -139,6 +140,7 @@ def flight_solver_options(modelled: bool | None = None):
 def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int, motion_like: PlatformMotion,
            n_obstacles: int, approach: Approach | None, solve_hold_s: float = SOLVE_HOLD_S) -> None:
     _exit_with_parent(parent_pid)
+    faults.arm()
     _background()
     # on a lockstep clock a solve takes the model's simulated time (timebase.computing's charge)
     timebase.enroll("planner")
@@ -155,7 +157,11 @@ def _serve(requests, answers, joined, parent_pid: int, vehicle: Vehicle, n: int,
         return
     variables = len(rp.nlp.lbx)
     while True:
-        req = requests.get()
+        try:
+            req = requests.get()
+        except ChannelError as exc:     # a request with altered bytes: say so and end (the flight fails safe)
+            answers.put(("error", f"planner request channel: {exc}"))
+            return
         if req is None:
             return
         try:
@@ -299,6 +305,9 @@ class PlannerWorker(_Worker):
                 item = self._answers.get_nowait()
             except queue.Empty:
                 break
+            except ChannelError as exc:     # an answer with altered bytes: no later one is trusted either
+                self.error = f"planner channel: {exc}"
+                break
             if isinstance(item, tuple):
                 kind, val = item
                 if kind == "ready":
@@ -316,6 +325,7 @@ class PlannerWorker(_Worker):
 
 def _estimate_serve(requests, answers, joined, parent_pid: int, config) -> None:
     _exit_with_parent(parent_pid)
+    faults.arm()
     _background()
     import numpy as np
     from frames import quat_to_euler
@@ -379,6 +389,9 @@ class EstimatorWorker(_Worker):
                 item = self._answers.get_nowait()
             except queue.Empty:
                 return out
+            except ChannelError as exc:     # reported as a failed fit: the flight keeps its last estimate
+                self.busy = False
+                return f"estimator channel: {exc}"
             if item[0] == "ready":
                 continue
             self.busy = False

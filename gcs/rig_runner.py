@@ -13,7 +13,7 @@ import sys
 import threading
 
 import timebase
-from timebase.channel import Channel
+from timebase.channel import Channel, ChannelError
 from timebase.lifetime import end_with_parent, on_signals
 
 STREAM_FILE = "rig-stream.npz"   # the rig process's stream record, in the run folder until logged
@@ -192,6 +192,9 @@ class RigRunner:
         while True:
             try:
                 kind, text = self._events.get_nowait()
+            except ChannelError as exc:     # what the rig process says can no longer be trusted
+                self._fault = self._fault or f"rig process channel: {exc}"
+                break
             except (queue.Empty, OSError, ValueError):
                 break
             if kind == "done":

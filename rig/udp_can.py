@@ -42,6 +42,7 @@ import can
 from can.broadcastmanager import (LimitedDurationCyclicSendTaskABC, ModifiableCyclicTaskABC,
                                   RestartableCyclicTaskABC)
 import timebase
+from timebase import faults
 
 MAGIC = b"CU"
 VERSION = 1
@@ -143,7 +144,9 @@ class UdpCanBus(can.BusABC):
         self.dropped_tx = 0     # frames sent while no peer was known, or refused by the socket
         self.sent = 0
         self.received = 0
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # a dry run's fault injection (timebase.faults): a corrupted CAN frame fails the receivers'
+        # CRC check on the wire and is never delivered, so corrupting this bus loses the sender's frames
+        self._sock = faults.wrap(socket.socket(socket.AF_INET, socket.SOCK_DGRAM), crc_on_wire=True)
         try:
             self._sock.bind(bind)
         except OSError as exc:

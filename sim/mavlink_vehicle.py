@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -62,6 +63,7 @@ from sim.vehicle import (ContactEvent, Surfaces, VehicleParams, VehicleState, Wi
 from sim.position_control import (PositionControlParams, PositionControlState, PositionTarget,
                                   position_control_step)
 import timebase
+from timebase import faults
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
 
@@ -1036,6 +1038,8 @@ def open_connection(url: str, signing_key: bytes | None = None):
         raise SimVehicleError(f"--mavlink {url!r}: cannot open ({exc.strerror or exc})") from None
     if signing_key is not None:
         conn.setup_signing(bytes(signing_key), sign_outgoing=True)   # no allow_unsigned_callback: refuse unsigned
+    if isinstance(getattr(conn, "port", None), socket.socket):
+        conn.port = faults.wrap(conn.port)     # a dry run's fault injection (timebase.faults)
     return conn
 
 

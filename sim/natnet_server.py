@@ -32,6 +32,7 @@ from frames import euler_to_matrix, euler_to_quat, matrix_to_quat, quat_to_matri
 from gcs import natnet as nn
 from gcs.natnet import MotiveAxes, world_to_motive
 import timebase
+from timebase import faults
 
 PoseSource = Callable[[float], Mapping[str, tuple]]
 
@@ -166,10 +167,10 @@ class NatNetEmulator:
         return tuple(self._clients)
 
     def start(self) -> "NatNetEmulator":
-        self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._cmd = faults.wrap(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
         self._cmd.bind((self.host, self._requested_port))
         self._cmd.setblocking(False)
-        self._data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._data = faults.wrap(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
         self._data.bind((self.host, 0))
         if self.multicast_group:  # lab networks only, never in tests
             self._data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)

@@ -61,6 +61,7 @@ from rig.config import BusSettings, DeckLimits, RigConfig, ServoLinkage, default
 from sim.natnet_server import EmulatedBody, EmulatorConfig
 from sim.truth_feed import TruthReceiver, TruthSender, carried
 import timebase
+from timebase import faults
 from timebase.lifetime import end_with_parent
 
 ROLES = ("mocap", "vehicle", "rig")
@@ -787,6 +788,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=None, help="EmulatorConfig as JSON (mocap)")
     a = ap.parse_args(argv)
     stop = _Stopper(a.parent_pid)
+    faults.arm()     # a dry run started for fault injection (timebase.faults): its cut/corrupt signals
     # in lockstep the role's main thread holds the clock while it starts its threads and sockets
     # (each joins before the clock moves) and is a participant from then on
     timebase.enroll(a.role)
