@@ -18,15 +18,10 @@ import subprocess
 import sys
 import time
 import uuid
-from pathlib import Path
 
-import can
 import pytest
-from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.records import Chunk
-from pymavlink import mavutil
 
+from bench.readback import FLUSH_BUDGET_S, can_frames, mcap_messages, tagged, tlog_packets
 from flightlog.review import review_run
 
 pytestmark = pytest.mark.exclusive      # how soon the kernel reaps the run is timed on the host's clock
@@ -48,36 +43,6 @@ dry_run(load_scenario(scenarios_dir() / "lab-deck.toml"), log_dir=logs, workdir=
 """
 
 LEFT_WITHIN_S = 1.0        # the issue's rule: no process of the run left a second after the kill
-FLUSH_BUDGET_S = 0.5       # flightlog.recorder's flush_interval_s: what a kill may lose
-
-
-def tagged(tag: str) -> list[tuple[int, str]]:
-    out = []
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            env = Path(f"/proc/{d}/environ").read_bytes()
-            if f"LAND_TEST_RUN={tag}".encode() in env.split(b"\0"):
-                out.append((int(d), Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:100]))
-        except OSError:
-            continue
-    return out
-
-
-def mcap_messages(path: Path) -> list[McapMessage]:
-    """Every message mcap's own stream reader gets out of a file cut anywhere."""
-    out = []
-    with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f).records:
-                if isinstance(rec, Chunk):
-                    out.extend(r for r in breakup_chunk(rec) if isinstance(r, McapMessage))
-                elif isinstance(rec, McapMessage):
-                    out.append(rec)
-        except Exception:         # the torn end of the file: what came before it is the record
-            pass
-    return out
 
 
 @pytest.mark.parametrize("phase", ["hover", "execute"])
@@ -125,19 +90,12 @@ def test_a_killed_ground_station_leaves_nothing_running_and_its_records_read_bac
         (sorted({e.get("phase") for e in events if e.get("kind") == "phase"}), t_phase,
          max(m.publish_time for m in msgs) * 1e-9, len(msgs), (run_dir / "run.mcap").stat().st_size)
     # mavlink.tlog with pymavlink: every packet up to the kill, the setpoints among them
-    conn = mavutil.mavlink_connection(str(run_dir / "mavlink.tlog"))
     kinds = {}
-    try:
-        for _ in range(10 ** 6):
-            m = conn.recv_match(blocking=False)
-            if m is None:
-                break
-            kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
-    finally:
-        conn.close()
+    for _, k in tlog_packets(run_dir / "mavlink.tlog"):
+        kinds[k] = kinds.get(k, 0) + 1
     assert kinds.get("SET_ATTITUDE_TARGET", 0) > 100 and kinds.get("HEARTBEAT", 0) > 2, kinds
     # can.log with python-can's own reader: the rig's frames, the last line whole
-    frames = list(can.CanutilsLogReader(str(run_dir / "can.log")))
+    frames = can_frames(run_dir / "can.log")
     assert len(frames) > 100
     assert (run_dir / "can.log").read_bytes().endswith(b"\n")
     # summary.json says the run did not end; the review says so in words
