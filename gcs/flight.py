@@ -162,6 +162,7 @@ class Flight:
         self.interrupted = False
         self.outcome: str | None = None
         self.failsafe: tuple[str, str] | None = None
+        self._supervisor_error: str | None = None     # what ended the supervisor thread, if it raised
         self.failsafe_t_ns: int | None = None
         self.touchdown: dict | None = None
         self.status = FlightStatus()
@@ -744,6 +745,11 @@ class Flight:
                                                         negligible_angle_rad=s.estimate.negligible_angle_rad)).start()
             try:
                 self._supervise(estimator)
+            except Exception as exc:   # noqa: BLE001 - without plans or estimates the loop must fail safe
+                import traceback
+                self.rec.event("error", "flight supervisor: " + "".join(traceback.format_exception_only(exc)).strip(),
+                               detail=traceback.format_exc())
+                self._supervisor_error = f"{type(exc).__name__}: {exc}"
             finally:
                 estimator.close()
 
@@ -938,6 +944,9 @@ class Flight:
         def tick(k, t_deadline_ns, t_start_ns):
             if t_start_ns > deadline and self.failsafe is None and self.phase not in (Phase.DONE, Phase.TOUCHDOWN):
                 self._failsafe(("planner_late", f"flight longer than {self.s.max_flight_s:g} s"), t_start_ns)
+            if self._supervisor_error is not None and self.failsafe is None and self.phase != Phase.DONE:
+                # the supervisor thread died (a bug): no more plans, replans or deck estimates
+                self._failsafe(("internal_error", f"flight supervisor: {self._supervisor_error}"), t_start_ns)
             try:
                 return self.tick(k, t_deadline_ns, t_start_ns)
             except Exception as exc:   # noqa: BLE001 - a bug must not leave the vehicle on a dead stream

@@ -382,3 +382,29 @@ def test_a_vehicle_standing_outside_the_flight_box_is_refused_before_arming(lab,
         dry_run(sc, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=10.0), workdir=tmp_path / "world",
                 clock_rate=0.0)
     assert "\n" not in str(exc.value)
+
+
+def test_a_supervisor_that_raises_fails_safe_at_the_loops_next_tick(lab, tmp_path):
+    # A bug in the supervisor thread (here: the planner's poll raising once in the hover) ended the
+    # thread unseen: no more plans, replans or deck estimates, and the hover waited for a plan until
+    # first_plan_timeout_s. Now the loop sees the thread's error at its next tick: internal_error, LAND.
+    box = {}
+
+    def on_flight(flight):
+        poll = flight.planner.poll
+
+        def broken():
+            if flight.phase == "hover" and "t_ns" not in box:
+                box["t_ns"] = timebase.monotonic_ns()
+                raise RuntimeError("a bug in the supervisor")
+            return poll()
+        flight.planner.poll = broken
+
+    report, truth, fly_box = _fly(lab, tmp_path, FlightSettings(max_flight_s=60.0), on_flight=on_flight)
+    assert "t_ns" in box, f"the supervisor never raised: the flight ended {report.outcome!r}"
+    assert report.failsafe is not None and report.failsafe[0] == "internal_error", report.failsafe
+    assert report.failsafe[1] == "flight supervisor: RuntimeError: a bug in the supervisor", report.failsafe
+    after_s = (fly_box["flight"].failsafe_t_ns - box["t_ns"]) * 1e-9
+    assert 0.0 < after_s <= 0.02, after_s       # the loop's next tick, 10 ms at most (and a tick of slack)
+    assert any(d["kind"] == "error" and d["text"].startswith("flight supervisor: RuntimeError")
+               for topic, t, d in _events(report.run_dir) if topic == "/events")
