@@ -103,9 +103,13 @@ def _link_expect(process: str, fault: str, phase: str) -> Expect:
         # NatNet has no checksum. One byte in ~200 of a frame: most frames keep the vehicle's and the
         # deck's poses whole; what the reader can see is dropped (malformed sizes, unknown ids, frame
         # numbers, non-finite or non-unit quaternions, jumps beyond max_speed_mps, and times that do
-        # not fit the stream), so the poses stay fresh and the flight goes on. Before the flight its
-        # replies are corrupted too (server info, model definitions): no named body, the preflight refuses
-        return Expect("refused") if phase == "preflight" else Expect("landed")
+        # not fit the stream), so the poses stay fresh and the flight goes on. Before the flight too:
+        # written first as "refused" (no usable server info or model definitions), the run landed.
+        # The reader sends NAT_CONNECT again until a reply parses and the altered byte moves with
+        # each reply; 249 of a server info's 283 bytes are the app name's NUL padding (the reply
+        # decodes the same), 11 places are rejected, 23 decode to other values (versions, clock
+        # rate, port, multicast fields), so a usable reply soon comes
+        return Expect("landed")
     if process == "planner":
         if fault == "cut":
             # nothing answered: a request unanswered planner_stuck_s restarts the worker (a fresh one,
@@ -143,6 +147,21 @@ def _expect(process: str, fault: str, phase: str) -> Expect:
         return Expect("killed") if process == "gcs" else _kill_expect(process, phase)
     return _link_expect(process, fault, phase)
 
+
+# Disagreements seen in runs, and what was done about them (written under the table).
+NOTES: dict[tuple[str, str, str], str] = {
+    ("mocap", "corrupt", "preflight"): (
+        "expected `refused` when first written, observed `landed`: the reader sends NAT_CONNECT again until a "
+        "reply parses and the altered byte's place moves with each reply; 249 of a server info's 283 bytes are "
+        "the app name's NUL padding (the reply decodes the same), so a usable reply soon comes. The expectation "
+        "was wrong and is now `landed`. What remains: 23 places decode to other values (NatNet and app "
+        "versions, the clock rate, the data port, the multicast fields), which the reader cannot tell."),
+    ("planner", "corrupt", "landing"): (
+        "without the channel's CRC-32 this cell lands with no failsafe: the corrupted answer raised "
+        "UnicodeDecodeError in the flight's supervisor thread, which died unseen (no more plans or estimates). "
+        "Fixed at the cause (the CRC-32: planner_failed) and in the flight: a supervisor thread that raises is "
+        "the internal_error failsafe at the loop's next tick."),
+}
 
 EXPECTED: dict[tuple[str, str, str], Expect] = {
     (p, f, ph): _expect(p, f, ph) for p in PROCESSES for f in FAULTS for ph in PHASES
@@ -416,6 +435,12 @@ def table(rows: list[tuple[tuple[str, str, str], Expect, Observed]]) -> str:
     return "\n".join(out)
 
 
+def notes() -> str:
+    """The disagreements seen and what was done about them, one line each."""
+    return "Disagreements and what was done:\n\n" + "\n".join(
+        f"- {p} {f} {ph}: {text}" for (p, f, ph), text in NOTES.items()) + "\n"
+
+
 def _merge(old_section: str, new_rows: list[str]) -> list[str]:
     """The table rows of ``old_section`` with those of the same cell replaced by ``new_rows``, in
     the matrix's order."""
@@ -478,7 +503,7 @@ def main(argv=None) -> int:
                                           f"with their own readers and `land review` naming the outcome and the "
                                           f"failsafe at its instant (bench.readback); \"not read\": a row of a run "
                                           f"before they were.\n\n"
-                                          f"{head}\n" + "\n".join(merged) + f"\n{end}")
+                                          f"{head}\n" + "\n".join(merged) + "\n\n" + notes() + f"\n{end}")
     return 0 if n_ok == len(rows) else 1
 
 

@@ -63,3 +63,9 @@ def test_a_partial_run_replaces_its_rows_and_keeps_the_others_in_the_matrix_orde
                       "| mocap | kill | hover | e | o | not read (an earlier run) | yes |",
                       "| mocap | kill | deck | e | o | read back | yes |",
                       "| rig | kill | hover | e | o | read back | yes |"]
+
+
+def test_every_note_is_of_a_cell_of_the_matrix():
+    from bench.fault_matrix import NOTES, notes
+    assert NOTES and set(NOTES) <= set(EXPECTED)
+    assert all(f"- {p} {f} {ph}: " in notes() for p, f, ph in NOTES)
