@@ -148,6 +148,7 @@ class NatNetEmulator:
         self.frames_sent = 0       # datagrams of frames sent (one per client and frame)
         self.frames_dropped = 0
         self.dropped_frame_numbers: collections.deque[int] = collections.deque(maxlen=100_000)
+        self.skipped_frame_numbers: collections.deque[int] = collections.deque(maxlen=100_000)   # ticks a busy host skipped
         self.late_ticks = 0
         self.malformed_requests = 0
         self.send_errors = 0
@@ -217,8 +218,9 @@ class NatNetEmulator:
         p = self.config.tracking_loss_probability
         return not (p > 0.0 and self._rng.random() < p)
 
-    def make_frame(self, t_s: float) -> nn.FrameOfData:
-        """The next frame, with the poses of the source at t_s - latency (s since time_origin_s)."""
+    def make_frame(self, t_s: float, late_s: float = 0.0) -> nn.FrameOfData:
+        """The next frame, with the poses of the source at t_s - latency (s since time_origin_s);
+        ``late_s``: how long after its instant t_s the frame is made (its camera stamps are of t_s)."""
         cfg = self.config
         t_pose = t_s - cfg.latency_s
         poses = self.source(t_pose)
@@ -247,7 +249,7 @@ class NatNetEmulator:
         self._frame_number += 1
         self.frames_built += 1
         now_ns = timebase.monotonic_ns()
-        exposure_ns = now_ns - int(cfg.latency_s * 1e9)
+        exposure_ns = now_ns - int(round(late_s * 1e9)) - int(cfg.latency_s * 1e9)
         secs, frac = divmod(max(t_pose, 0.0), 1.0)
         return nn.FrameOfData(self._frame_number, tuple(rbs), tuple(sets), timestamp_s=t_pose,
                               stamp_camera_mid_exposure=exposure_ns, stamp_data_received=exposure_ns,
@@ -332,18 +334,27 @@ class NatNetEmulator:
                 now_ns = timebase.monotonic_ns()
                 if now_ns < next_ns:
                     continue
+                tick_ns = next_ns
                 next_ns += period_ns
                 if now_ns - next_ns > period_ns:  # fell behind (a busy machine): skip, do not burst
+                    # as Motive's cameras: a frame is of its instant on the grid, and the frames not
+                    # sent keep their numbers (a gap the reader counts), so stamps and numbers agree
                     self.late_ticks += 1
-                    next_ns = (now_ns // period_ns + 1) * period_ns
-                self._tick(now)
+                    due_ns = (now_ns // period_ns) * period_ns
+                    for _ in range((due_ns - tick_ns) // period_ns):
+                        self._frame_number += 1
+                        self.skipped_frame_numbers.append(self._frame_number)
+                    tick_ns, next_ns = due_ns, due_ns + period_ns
+                # the tick's instant, where the emulator's clock is the grid's (a test may give another)
+                on_grid = self.clock is timebase.monotonic
+                self._tick(now, (now_ns - tick_ns) * 1e-9, tick_ns * 1e-9 if on_grid else None)
 
-    def _tick(self, now: float) -> None:
+    def _tick(self, now: float, late_s: float = 0.0, t_tick: float | None = None) -> None:
         cfg = self.config
         for addr, seen in list(self._clients.items()):
             if now - seen > cfg.client_timeout_s:
                 del self._clients[addr]
-        frame = self.make_frame(now - self.time_origin_s)
+        frame = self.make_frame((now if t_tick is None else t_tick) - self.time_origin_s, late_s)
         if cfg.frame_drop_probability > 0.0 and self._rng.random() < cfg.frame_drop_probability:
             self.frames_dropped += 1
             self.dropped_frame_numbers.append(frame.frame_number)

@@ -95,10 +95,12 @@ def test_frame_gaps_are_counted_exactly(stream):
     emu.close()  # stop the stream so the counts are final
     first, last = frames[0][0].frame_number, frames[-1][0].frame_number
     dropped = [n for n in emu.dropped_frame_numbers if first < n < last]
+    skipped = [n for n in emu.skipped_frame_numbers if first < n < last]      # a busy host's, not sent either
     c = client.snapshot().counters
     assert len(dropped) > 0
-    assert c.frames_missed == len(dropped)
-    assert c.frames == last - first + 1 - len(dropped)
+    assert c.frames_missed == len(dropped) + len(skipped)
+    assert c.frames == last - first + 1 - len(dropped) - len(skipped)
+    assert c.frames_untimely == 0
 
 
 @pytest.mark.parametrize("stream", [((3, 0), {"dropouts": (("deck", 0.0, 0.4),)})], indirect=True)
