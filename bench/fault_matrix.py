@@ -136,8 +136,12 @@ def _link_expect(process: str, fault: str, phase: str) -> Expect:
     # Before the flight no parameter request is answered: refused
     if phase == "preflight":
         return Expect("refused")
-    takeover = 1.0 + 0.2 + 2 * TICK_S
-    return Expect("pilot_takeover", takeover) if phase == "deck" else Expect("pilot_takeover|planner_failed", takeover)
+    # On the deck: written first as pilot_takeover within 1.22 s; the run landed. The ground station
+    # does not judge the mode once touched down (gcs.flight._pilot_mode), and the vehicle's own
+    # offboard-loss action (COM_OBL_RC_ACT: AUTO.LAND) and COM_DISARM_LAND (2 s) disarm it there
+    if phase == "deck":
+        return Expect("landed")
+    return Expect("pilot_takeover|planner_failed", 1.0 + 0.2 + 2 * TICK_S)
 
 
 def _expect(process: str, fault: str, phase: str) -> Expect:
@@ -156,6 +160,11 @@ NOTES: dict[tuple[str, str, str], str] = {
         "the app name's NUL padding (the reply decodes the same), so a usable reply soon comes. The expectation "
         "was wrong and is now `landed`. What remains: 23 places decode to other values (NatNet and app "
         "versions, the clock rate, the data port, the multicast fields), which the reader cannot tell."),
+    ("gcs", "corrupt", "deck"): (
+        "expected `pilot_takeover` within 1.22 s when first written, observed `landed`: once touched down the "
+        "ground station does not judge the vehicle's mode (gcs.flight._pilot_mode), and the vehicle's own "
+        "offboard-loss action (AUTO.LAND) and COM_DISARM_LAND (2 s) disarm it on the deck, which the ground "
+        "station sees. The expectation was wrong and is now `landed`."),
     ("planner", "corrupt", "landing"): (
         "without the channel's CRC-32 this cell lands with no failsafe: the corrupted answer raised "
         "UnicodeDecodeError in the flight's supervisor thread, which died unseen (no more plans or estimates). "
