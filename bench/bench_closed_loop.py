@@ -1,6 +1,6 @@
 """The socket-free closed loop's speed against real time, this tree against another commit, in one run.
 
-    .venv/bin/python -m bench.bench_closed_loop [--against main] [--cases 3] [--rounds 5] [--reps 3] [--no-write]
+    .venv/bin/python -m bench.bench_closed_loop [--against 39f0d67] [--cases 3] [--rounds 5] [--reps 3] [--no-write]
 
 The first ``--cases`` cases of campaigns/lab-deck.toml are planned once here (as campaign.case
 plans them: the deck estimated, the flight's solver bounds, cold); then each round flies every plan
@@ -33,6 +33,8 @@ from pathlib import Path
 
 from bench import write_results_section
 
+# the default to compare with: the commit before the loop's float paths (`make bench` then shows what they brought)
+BEFORE_FLOAT_PATHS = "39f0d67"
 BEGIN, END = "<!-- ==== closed loop (bench_closed_loop) ==== -->", "<!-- ==== end closed loop ==== -->"
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -136,15 +138,20 @@ def _x_real_time(rounds: list[dict], key: str = "walls") -> tuple[float, list[fl
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--against", default="main", help="the commit (or branch) to compare with")
+    ap.add_argument("--against", default=BEFORE_FLOAT_PATHS, help="the commit (or branch) to compare with")
     ap.add_argument("--cases", type=int, default=3)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
-    rev = subprocess.run(["git", "rev-parse", "--short", a.against], cwd=ROOT, check=True, capture_output=True,
-                         text=True).stdout.strip()
+    found = subprocess.run(["git", "rev-parse", "--short", "--verify", "--quiet", a.against + "^{commit}"], cwd=ROOT,
+                           capture_output=True, text=True)
+    if found.returncode != 0:
+        print(f"--against {a.against}: expected a commit of this checkout's history (a shallow clone may not have it)",
+              file=sys.stderr)
+        return 2
+    rev = found.stdout.strip()
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True, capture_output=True,
                           text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, check=True,

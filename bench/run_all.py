@@ -25,8 +25,9 @@ from bench import write_results_section
 BENCHES = ("bench_planner", "bench_planner_generated", "bench_phases", "bench_replan", "bench_ordering",
            "bench_vehicle",
            "bench_latency", "bench_loop_gap", "bench_touchdown", "bench_catch_up", "bench_link", "bench_mocap",
-           "bench_rig", "bench_deck_jitter", "bench_flightlog", "bench_fly", "bench_lockstep", "bench_campaign")
-SELF_WRITING = ("bench_planner_generated", "bench_lockstep", "bench_campaign")
+           "bench_rig", "bench_deck_jitter", "bench_flightlog", "bench_fly", "bench_lockstep", "bench_campaign",
+           "bench_closed_loop")
+SELF_WRITING = ("bench_planner_generated", "bench_lockstep", "bench_campaign", "bench_closed_loop")
 
 
 def markers(name: str) -> tuple[str, str]:
