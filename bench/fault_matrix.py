@@ -357,7 +357,7 @@ def _run_gcs_cell(scenario, fault: str, phase: str) -> Observed:
     import sys
     import uuid
 
-    from bench.readback import tagged
+    from bench.readback import tagged, wait_gone
     from timebase import faults
     tag = uuid.uuid4().hex
     with tempfile.TemporaryDirectory(prefix="fault-matrix-gcs-") as tmp:
@@ -387,11 +387,7 @@ def _run_gcs_cell(scenario, fault: str, phase: str) -> Observed:
                 go.write_text("go")
             if fault == "kill" and t_ns is not None:
                 proc.wait(10.0)
-                left = tagged(tag)
-                while left and time.monotonic() - t_kill < 10.0:
-                    time.sleep(0.02)
-                    left = tagged(tag)
-                gone_s = time.monotonic() - t_kill
+                left, gone_s = wait_gone(tag, t_kill)
                 if phase == "preflight" and _one_run_dir(logs) is None:
                     records = ()        # killed as the world came up: before fly() opened the run's records
                 else:

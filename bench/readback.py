@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +38,16 @@ def tagged(tag: str, var: str = "LAND_TEST_RUN") -> list[tuple[int, str]]:
         except OSError:
             continue
     return out
+
+
+def wait_gone(tag: str, since_s: float, limit_s: float = 10.0) -> tuple[list[tuple[int, str]], float]:
+    """Wait (host time, every 20 ms, at most ``limit_s`` after ``since_s``, a ``time.monotonic()``)
+    until no process tagged ``tag`` is left: (those left, seconds from ``since_s`` to the last look)."""
+    left = tagged(tag)
+    while left and time.monotonic() - since_s < limit_s:
+        time.sleep(0.02)
+        left = tagged(tag)
+    return left, time.monotonic() - since_s
 
 
 def mcap_messages(path: Path) -> list:

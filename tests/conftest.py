@@ -80,3 +80,13 @@ def pytest_collection_modifyitems(session, config, items):
         return rank.get(path, len(LONG_FIRST))
 
     items.sort(key=key)    # stable: the order inside a module and among the rest is kept
+
+
+def wait_for_file(path, child, limit_s: float = 60.0) -> bool:
+    """Poll (host time, every 10 ms, at most ``limit_s``) until ``path`` exists or ``child`` (a
+    Popen) has ended: whether it exists."""
+    import time
+    end = time.monotonic() + limit_s
+    while not path.exists() and time.monotonic() < end and child.poll() is None:
+        time.sleep(0.01)
+    return path.exists()

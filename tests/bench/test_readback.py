@@ -68,3 +68,31 @@ def test_a_torn_can_log_line_or_a_missing_summary_is_named(run, tmp_path):
     assert any(g.startswith("can.log") for g in got), got
     assert any(g.startswith("summary.json") for g in got), got
     assert json.loads((run / "summary.json").read_text())      # the original is untouched
+
+
+def test_wait_gone_sees_tagged_processes_end_and_names_those_left():
+    import os
+    import subprocess
+    import sys
+    import time
+    import uuid
+
+    from bench.readback import tagged, wait_gone
+    tag = uuid.uuid4().hex
+    env = dict(os.environ, LAND_TEST_RUN=tag)
+    short = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.3)"], env=env)
+    long = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"],
+                            env=dict(os.environ, LAND_TEST_RUN=tag + "x"))
+    try:
+        t0 = time.monotonic()
+        assert [p for p, _ in tagged(tag)] == [short.pid]
+        short.wait(10.0)     # reaped, so /proc no longer has it
+        left, after_s = wait_gone(tag, t0)
+        assert left == [] and 0.0 <= after_s < 10.0
+        t1 = time.monotonic()
+        left, after_s = wait_gone(tag + "x", t1, limit_s=0.3)
+        assert [p for p, _ in left] == [long.pid] and after_s >= 0.3
+    finally:
+        long.kill()
+        long.wait(10.0)
+        short.kill()

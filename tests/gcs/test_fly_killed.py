@@ -21,7 +21,7 @@ import uuid
 
 import pytest
 
-from bench.readback import FLUSH_BUDGET_S, can_frames, mcap_messages, tagged, tlog_packets
+from bench.readback import FLUSH_BUDGET_S, can_frames, mcap_messages, tagged, tlog_packets, wait_gone
 from flightlog.review import review_run
 
 pytestmark = pytest.mark.exclusive      # how soon the kernel reaps the run is timed on the host's clock
@@ -69,11 +69,7 @@ def test_a_killed_ground_station_leaves_nothing_running_and_its_records_read_bac
         proc.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         proc.wait(10.0)
-        left = tagged(tag)
-        while left and time.monotonic() - t_kill < 10.0:
-            time.sleep(0.02)
-            left = tagged(tag)
-        gone_after_s = time.monotonic() - t_kill
+        left, gone_after_s = wait_gone(tag, t_kill)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -12,6 +12,7 @@ import time
 import pytest
 
 from gcs.rig_runner import RIG_ORPHAN_EXIT_S
+from tests.conftest import wait_for_file
 
 # the main thread sits inside the stop Event's lock (its is_set takes it) for the whole run: a
 # handler that set the Event there deadlocked; the process must still end on the exit timer
@@ -37,10 +38,7 @@ def test_an_orphaned_rig_process_ends_even_while_its_main_thread_holds_the_stop_
     child = subprocess.Popen([sys.executable, "-c", CHILD, str(marker)],
                              env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
     try:
-        end = time.monotonic() + 60.0
-        while not marker.exists() and time.monotonic() < end and child.poll() is None:
-            time.sleep(0.01)
-        assert marker.exists(), "the child never took the lock"
+        assert wait_for_file(marker, child), "the child never took the lock"
         t0 = time.monotonic()
         child.send_signal(signal.SIGTERM)
         code = child.wait(60.0)

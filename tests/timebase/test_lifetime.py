@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import wait_for_file
+
 # the parent starts the child and waits; the child binds its life to the parent's and then spins
 # in pure Python (no thread of its own could run a watch: the kernel's signal is what ends it)
 PARENT = r"""
@@ -104,10 +106,7 @@ def test_a_signal_runs_its_action_in_a_thread_of_its_own_beside_a_lock_the_main_
     child = subprocess.Popen([sys.executable, "-c", HELD, str(marker), str(held_s)],
                              env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
     try:
-        end = time.monotonic() + 60.0
-        while not marker.exists() and time.monotonic() < end and child.poll() is None:
-            time.sleep(0.01)
-        assert marker.exists(), "the child never took the lock"
+        assert wait_for_file(marker, child), "the child never took the lock"
         child.send_signal(signal.SIGTERM)
         # a handler in the main thread would wait on its own lock forever; the watch waits only
         # until the main thread lets the lock go, then sets the Event and ends the process
