@@ -163,6 +163,7 @@ class Flight:
         self.outcome: str | None = None
         self.failsafe: tuple[str, str] | None = None
         self._supervisor_error: str | None = None     # what ended the supervisor thread, if it raised
+        self._main_error: str | None = None           # what failed in the caller's thread (fly()'s), if anything
         self.failsafe_t_ns: int | None = None
         self.touchdown: dict | None = None
         self.status = FlightStatus()
@@ -947,6 +948,9 @@ class Flight:
             if self._supervisor_error is not None and self.failsafe is None and self.phase != Phase.DONE:
                 # the supervisor thread died (a bug): no more plans, replans or deck estimates
                 self._failsafe(("internal_error", f"flight supervisor: {self._supervisor_error}"), t_start_ns)
+            if self._main_error is not None and self.failsafe is None and self.phase != Phase.DONE:
+                # fly()'s thread failed (its dashboard, a hook): land before it closes what the loop flies with
+                self._failsafe(("internal_error", f"ground station: {self._main_error}"), t_start_ns)
             try:
                 return self.tick(k, t_deadline_ns, t_start_ns)
             except Exception as exc:   # noqa: BLE001 - a bug must not leave the vehicle on a dead stream
@@ -977,6 +981,10 @@ class Flight:
     def interrupt(self):
         """Ctrl-C: the next tick takes the interrupt failsafe (LAND); the loop then ends."""
         self.interrupted = True
+
+    def caller_failed(self, exc: BaseException) -> None:
+        """The caller's thread raised ``exc``: the next tick takes the internal_error failsafe (LAND)."""
+        self._main_error = f"{type(exc).__name__}: {exc}"
 
 
 def _motion_dict(m: PlatformMotion) -> dict:

@@ -70,6 +70,23 @@ def _wait(cond, timeout_s: float, step_s: float = 0.05) -> bool:
     return timebase.wait_until(cond, timeout_s, step_s=step_s)
 
 
+# fly()'s thread failed: how long (flight clock) it waits for the loop to land and end before closing
+CALLER_FAILED_LAND_S = 30.0
+
+
+def _join_landing(th: threading.Thread, rec, limit_s: float) -> None:
+    """Wait up to ``limit_s`` for the flight loop ``th`` to end (a Ctrl-C cuts it short); say so if it did not."""
+    end_ns = timebase.monotonic_ns() + int(limit_s * 1e9)
+    try:
+        while th.is_alive() and timebase.monotonic_ns() < end_ns:
+            timebase.join_for(th, 0.25)
+    except KeyboardInterrupt:
+        pass
+    if th.is_alive():
+        rec.event("error", f"the flight loop had not ended {limit_s:g} s after the ground station's thread failed: "
+                           "closing under it")
+
+
 def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSettings = FlightSettings(),  # noqa: C901
         on_flight=None, on_wait=None, files: dict | None = None, name: str | None = None,
         live=None) -> FlyReport:
@@ -181,6 +198,12 @@ def fly(scenario, endpoints: FlyEndpoints, *, log_dir="logs", settings: FlightSe
                     on_wait(flight)
             except KeyboardInterrupt:
                 flight.interrupt()
+            except BaseException as exc:
+                # this thread failed, the loop still flies: it lands first (as for Ctrl-C), and only
+                # then are the link, mocap and rig it flies with closed; the error goes on up
+                flight.caller_failed(exc)
+                _join_landing(th, rec, CALLER_FAILED_LAND_S)
+                raise
     finally:
         if rig is not None:
             # the deck parks level before it stops, whatever ended the flight (a second Ctrl-C cuts

@@ -170,6 +170,34 @@ def test_ctrl_c_lands_at_once(lab, tmp_path):
     assert _no_setpoint_after(_events(report.run_dir), box["flight"].failsafe_t_ns)
 
 
+def test_a_failure_in_the_ground_stations_own_thread_lands_before_it_closes_the_link(lab, tmp_path):
+    # the main thread (dashboard, hooks) raises while the loop flies: the loop must land the vehicle
+    # and end before the link, mocap and rig are closed under it, and the error still comes out
+    box = {}
+
+    def on_wait(flight):
+        if flight.phase == "hover" and "t_ns" not in box:
+            box["t_ns"], box["flight"] = timebase.monotonic_ns(), flight
+            raise RuntimeError("the dashboard broke")
+    with pytest.raises(RuntimeError, match="the dashboard broke"):
+        dry_run(lab, log_dir=tmp_path / "logs", settings=FlightSettings(max_flight_s=40.0), workdir=tmp_path / "world",
+                on_wait=on_wait, clock_rate=0.0)
+    assert "t_ns" in box, "never raised: the flight ended before its hover"
+    (run_dir,) = [d for d in (tmp_path / "logs").iterdir() if d.is_dir()]
+    summary = json.loads((run_dir / "summary.json").read_text())["run"]
+    assert summary["failsafe"][0] == "internal_error", summary["failsafe"]
+    assert "the dashboard broke" in summary["failsafe"][1]
+    assert summary["outcome"].startswith("aborted: internal_error")
+    flight = box["flight"]
+    assert 0.0 <= (flight.failsafe_t_ns - box["t_ns"]) * 1e-9 <= 0.26     # the next tick after the raise is seen
+    ev = _events(run_dir)
+    fs = [d for topic, _, d in ev if topic == "/events" and d["kind"] == "failsafe"]
+    assert [(d["cause"], d["action"]) for d in fs] == [("internal_error", "land")]
+    # the loop ended on its own (its outcome event), before the records closed
+    assert [d["text"] for topic, _, d in ev if topic == "/events" and d["kind"] == "outcome"] == [summary["outcome"]]
+    assert _no_setpoint_after(ev, flight.failsafe_t_ns)
+
+
 def test_heartbeat_lost_stops_streaming(lab, tmp_path):
     # The downlink goes deaf (a radio fade): nothing more is received from the vehicle, which keeps
     # flying and hearing us. (Killing the vehicle process would also stop its mocap truth, and
