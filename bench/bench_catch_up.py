@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.flight import FlightSettings, _fit_structure
+from gcs.flight import FlightSettings, fit_to_structure
 from gcs.motion_estimator import EstimatorConfig, MotionEstimate, estimate_motion
 from planner.platform import platform_pose_series
 from planner.scenario import load_scenario
@@ -86,7 +86,7 @@ def run(scenario: str, trials: int, seed: int, stalls_s=(0.05, 0.15), rates=(0.0
                 if not isinstance(est, MotionEstimate):
                     refused += 1            # e.g. a slow term fitted to the phase step: no answer
                     continue
-                motion = _fit_structure(est.motion)
+                motion = fit_to_structure(est.motion)
                 th = np.array([t_end + h for h in HORIZONS_S])
                 p_true, _ = platform_pose_series(sc.platform, played(th))
                 p_pred, _ = platform_pose_series(motion, th - est.t0_s)

@@ -112,7 +112,7 @@ def deck_samples(truth: PlatformMotion, mocap: DeckMocap, window_s: float, t_fit
 def estimate_deck(samples: DeckSamples, settings) -> DeckEstimate:
     """The flight's fit of ``samples`` (gcs.flight_settings.FlightSettings ``settings``: its
     estimator settings and minimum window), as the motion its plan request carries."""
-    from gcs.flight import _fit_structure     # the flight's request: the planner's compiled structure
+    from gcs.flight import fit_to_structure     # the flight's request: the planner's compiled structure
     from gcs.motion_estimator import EstimatorConfig, MotionEstimate, estimate_motion
     cfg = EstimatorConfig(negligible_position_m=settings.estimate.negligible_position_m,
                           negligible_angle_rad=settings.estimate.negligible_angle_rad)
@@ -130,7 +130,7 @@ def estimate_deck(samples: DeckSamples, settings) -> DeckEstimate:
     if est.window_s < need:
         return DeckEstimate(False, f"the estimate spans {est.window_s:.2f} s, the flight plans on {need:g} s",
                             None, est.window_s, n, estimate_s)
-    return DeckEstimate(True, "", _fit_structure(est.motion_from(0.0)), est.window_s, n, estimate_s)
+    return DeckEstimate(True, "", fit_to_structure(est.motion_from(0.0)), est.window_s, n, estimate_s)
 
 
 def prediction_error(estimated: PlatformMotion, truth: PlatformMotion, t_s: float) -> PredictionError:

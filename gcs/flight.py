@@ -96,7 +96,9 @@ class _Plan:
     approach_t0_ns: int | None = None   # the instant its approach constraints start to hold (monotonic)
 
 
-def _fit_structure(motion: PlatformMotion, structure=MOTION_STRUCTURE) -> PlatformMotion:
+def fit_to_structure(motion: PlatformMotion, structure=MOTION_STRUCTURE) -> PlatformMotion:
+    """``motion`` cut to the planner's compiled structure: per degree of freedom its largest terms,
+    as many as the structure has, padded with zero terms (what the flight asks the planner for)."""
     kw = {}
     for dof, k in zip(PLATFORM_DOFS, structure):
         terms = sorted(motion.terms(dof), key=lambda s: -abs(s.amplitude))[:k]
@@ -889,7 +891,7 @@ class Flight:
         est = self._estimate
         self._requested_with = est
         self._req_meta[self._req_id + 1] = (kind, approach_share)
-        motion = _fit_structure(est.motion_from(t0_ns * 1e-9))
+        motion = fit_to_structure(est.motion_from(t0_ns * 1e-9))
         if kind == "replan" and self.s.estimate.replan_offset_s > 0.0:
             # while the landing flies: the prediction moved to where mocap sees the deck now
             h = self.mocap.history(self.s.deck_body, window_s=self.s.estimate.replan_offset_s)
