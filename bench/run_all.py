@@ -22,7 +22,7 @@ from pathlib import Path
 
 from bench import write_results_section
 
-BENCHES = ("bench_planner", "bench_planner_generated", "bench_phases", "bench_replan", "bench_ordering",
+BENCHES = ("bench_planner", "bench_planner_generated", "bench_phases", "bench_replan", "bench_ordering", "bench_scaling",
            "bench_vehicle",
            "bench_latency", "bench_loop_gap", "bench_touchdown", "bench_catch_up", "bench_link", "bench_mocap",
            "bench_rig", "bench_deck_jitter", "bench_flightlog", "bench_fly", "bench_lockstep", "bench_campaign",

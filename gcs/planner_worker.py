@@ -131,8 +131,12 @@ def flight_solver_options(modelled: bool | None = None):
         modelled = timebase.clock().lockstep
     # MUMPS' AMF ordering, not AMD (SolverOptions' default): where a cold flyable solve wanders (an
     # ill-conditioned KKT, pivots delayed) AMD's factors fill in and each iteration costs 4-8 x more;
-    # on the solves that converge the two cost the same (bench.bench_ordering)
-    ipopt = {**SolverOptions().ipopt, "ipopt.mumps_pivot_order": 2}
+    # on the solves that converge the two cost the same (bench.bench_ordering). And MUMPS' scaling
+    # on (IPOPT's defaults, off in SolverOptions): without it such a solve's pivots were delayed until
+    # MUMPS' workspace grew 1000-fold and an iteration took a second, so a plan ran into the CPU guard
+    # (bench.bench_scaling)
+    ipopt = {**SolverOptions().ipopt, "ipopt.mumps_pivot_order": 2, "ipopt.mumps_scaling": 77,
+             "ipopt.mumps_permuting_scaling": 7}
     return SolverOptions(max_iter=1000, max_wall_time_s=6.0, cpu_time_limit=modelled, ipopt=ipopt,
                          model_s_per_iteration_variable=SOLVE_S_PER_ITERATION_VARIABLE if modelled else None)
 
