@@ -164,8 +164,8 @@ class Flight:
         self.interrupted = False
         self.outcome: str | None = None
         self.failsafe: tuple[str, str] | None = None
-        self._supervisor_error: str | None = None     # what ended the supervisor thread, if it raised
-        self._main_error: str | None = None           # what failed in the caller's thread (fly()'s), if anything
+        # what failed in a thread beside the loop (the supervisor, fly()'s), if anything: the loop lands on it
+        self._thread_error: str | None = None
         self.failsafe_t_ns: int | None = None
         self.touchdown: dict | None = None
         self.status = FlightStatus()
@@ -752,7 +752,7 @@ class Flight:
                 import traceback
                 self.rec.event("error", "flight supervisor: " + "".join(traceback.format_exception_only(exc)).strip(),
                                detail=traceback.format_exc())
-                self._supervisor_error = f"{type(exc).__name__}: {exc}"
+                self._thread_error = self._thread_error or f"flight supervisor: {type(exc).__name__}: {exc}"
             finally:
                 estimator.close()
 
@@ -947,12 +947,10 @@ class Flight:
         def tick(k, t_deadline_ns, t_start_ns):
             if t_start_ns > deadline and self.failsafe is None and self.phase not in (Phase.DONE, Phase.TOUCHDOWN):
                 self._failsafe(("planner_late", f"flight longer than {self.s.max_flight_s:g} s"), t_start_ns)
-            if self._supervisor_error is not None and self.failsafe is None and self.phase != Phase.DONE:
-                # the supervisor thread died (a bug): no more plans, replans or deck estimates
-                self._failsafe(("internal_error", f"flight supervisor: {self._supervisor_error}"), t_start_ns)
-            if self._main_error is not None and self.failsafe is None and self.phase != Phase.DONE:
-                # fly()'s thread failed (its dashboard, a hook): land before it closes what the loop flies with
-                self._failsafe(("internal_error", f"ground station: {self._main_error}"), t_start_ns)
+            if self._thread_error is not None and self.failsafe is None and self.phase != Phase.DONE:
+                # the supervisor died (no more plans, replans or deck estimates), or fly()'s thread
+                # failed (it will close what the loop flies with): land
+                self._failsafe(("internal_error", self._thread_error), t_start_ns)
             try:
                 return self.tick(k, t_deadline_ns, t_start_ns)
             except Exception as exc:   # noqa: BLE001 - a bug must not leave the vehicle on a dead stream
@@ -986,7 +984,7 @@ class Flight:
 
     def caller_failed(self, exc: BaseException) -> None:
         """The caller's thread raised ``exc``: the next tick takes the internal_error failsafe (LAND)."""
-        self._main_error = f"{type(exc).__name__}: {exc}"
+        self._thread_error = self._thread_error or f"ground station: {type(exc).__name__}: {exc}"
 
 
 def _motion_dict(m: PlatformMotion) -> dict:

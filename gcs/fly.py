@@ -76,10 +76,8 @@ CALLER_FAILED_LAND_S = 30.0
 
 def _join_landing(th: threading.Thread, rec, limit_s: float) -> None:
     """Wait up to ``limit_s`` for the flight loop ``th`` to end (a Ctrl-C cuts it short); say so if it did not."""
-    end_ns = timebase.monotonic_ns() + int(limit_s * 1e9)
     try:
-        while th.is_alive() and timebase.monotonic_ns() < end_ns:
-            timebase.join_for(th, 0.25)
+        timebase.join_for(th, limit_s)
     except KeyboardInterrupt:
         pass
     if th.is_alive():
