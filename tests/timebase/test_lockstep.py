@@ -133,14 +133,18 @@ def test_a_datagram_sent_at_an_instant_is_handled_at_that_instant(master):
     a.bind(("127.0.0.1", 0))
     b.bind(("127.0.0.1", 0))
     got = []
+    rx_joined = threading.Event()
 
     def rx():
         with clock.participant("rx"):
+            rx_joined.set()
             while len(got) < 50:
                 if clock.wait_readable([b], 2.0):
                     got.append((int(b.recv(64)), clock.monotonic_ns()))
 
     def tx():
+        # the receiver joins first: a clock it is not yet on moves without it, past the sends
+        assert rx_joined.wait(30.0), "rx never joined the clock"
         with clock.participant("tx"):
             t = clock.monotonic_ns()
             for k in range(50):
