@@ -4,7 +4,7 @@ Pure: :func:`run_case` takes a :class:`campaign.spec.CaseSpec` and returns a :cl
 (no files, no printing; the wall-clock timings are the only thing that differ run to run).
 
 What a case models: the deck's motion estimated as the flight's last fit before its plan does it
-(campaign.deck_estimate: 20 s of the case's true deck poses at the mocap's 120 Hz, with the case's
+(campaign.deck_estimate: 10 s of the case's true deck poses at the mocap's 120 Hz, with the case's
 mocap noise, latency and dropouts, fitted by gcs.motion_estimator with the flight's settings and
 fitted to the planner's structure); the flight's planning problem (planner.flyable with the
 flight's envelope and N) for the case's start and that estimate, solved by a fresh
@@ -14,7 +14,8 @@ as the flight's first plan; then the plan flown by sim.vehicle_closed_loop.fly_t
 true vehicle against the true deck (its motion shifted by the case's phase; mass scaled, wind with
 gusts, mocap noise and latency on the controller's measurement), the controller and touchdown
 settings of gcs.flight.FlightSettings (MRAC, rate mode, press into the deck, tilt alignment, rate
-lead), after a 2 s hover in which the MRAC adapts, with the flight's replans while it lands
+lead, the measurement carried forward by the mocap's latency and the actuation delay), after a
+7.5 s hover in which the MRAC adapts, with the flight's replans while it lands
 (campaign.replans: gcs.plan_policy at the supervisor's 50 ms, warm on the case's Replanner, late
 ones dropped on the latency model's time). What it does not: one estimate, made at a fixed 1.5 s
 before the plan's start (the flight refreshes the waiting plan with newer ones at its own times),
@@ -31,7 +32,7 @@ import time
 from dataclasses import asdict, dataclass, fields, replace
 
 from campaign.deck_estimate import (ESTIMATE_AGE_S, DeckEstimate, DeckMocap, DeckSamples, deck_rng, deck_samples,
-                                    estimate_deck, prediction_error)
+                                    estimate_deck, flight_window_s, prediction_error)
 from campaign.replans import FlightReplans
 from campaign.spec import CaseInputs, CaseSpec
 
@@ -40,7 +41,9 @@ AIM_POSITION_M = 0.03
 AIM_SPEED_MPS = 0.15
 AIM_ATTITUDE_DEG = 3.0
 TRAJECTORY_KEY = "trajectory"   # a record's key for its CaseTrajectory (results.jsonl only)
-HOVER_S = 2.0      # at the start before the plan's clock starts: the MRAC adapts (landing_row's default)
+# the hover before the plan's clock starts, in which the MRAC adapts: the flight's shortest (its deck
+# estimate spans 8 s, then a cold solve and the pull-in's 2 s lead; 7.6-25 s in lab-deck dry runs)
+HOVER_S = 7.5
 
 # what went wrong, worst first: the reason a case is counted under
 FAILURES = ("no_deck_estimate", "plan_not_solved", "no_touchdown", "missed_deck", "outside_aims")
@@ -207,7 +210,7 @@ def case_deck_samples(case: CaseSpec, settings=None) -> DeckSamples:
     if settings is None:
         from gcs.flight import FlightSettings
         settings = FlightSettings(segments=case.inputs.planner_segments)
-    return deck_samples(case_scenario(case).platform, deck_mocap(case), settings.estimate.window_s, -ESTIMATE_AGE_S,
+    return deck_samples(case_scenario(case).platform, deck_mocap(case), flight_window_s(settings), -ESTIMATE_AGE_S,
                         deck_rng(case.inputs.flight_seed))
 
 
@@ -217,6 +220,14 @@ def run_estimate(case: CaseSpec, settings=None) -> DeckEstimate:
         from gcs.flight import FlightSettings
         settings = FlightSettings(segments=case.inputs.planner_segments)
     return estimate_deck(case_deck_samples(case, settings), settings)
+
+
+def predict_ahead_s(mocap_delay_s: float, settings) -> float:
+    """How far the flight carries its measurement forward (gcs.flight.Flight._measure): the pose's
+    age (here the mocap's latency, in whole controller ticks as the closed loop delays it) and the
+    actuation delay, at most 0.1 s."""
+    rate = settings.loop.rate_hz
+    return min(round(mocap_delay_s * rate) / rate + settings.descent.actuation_delay_s, 0.1)
 
 
 def run_case(case: CaseSpec) -> CaseResult:
@@ -280,7 +291,8 @@ def run_case(case: CaseSpec) -> CaseResult:
                        measurement=Measurement(delay_ticks=int(round(i.mocap_delay_s * settings.loop.rate_hz)),
                                                position_noise_m=i.mocap_position_noise_m,
                                                velocity_noise_mps=i.mocap_velocity_noise_mps, seed=i.flight_seed),
-                       tracking=Tracking(press_depth_m=settings.descent.press_depth_m,
+                       tracking=Tracking(predict_s=predict_ahead_s(i.mocap_delay_s, settings),
+                                         press_depth_m=settings.descent.press_depth_m,
                                          press_align_deg=settings.descent.press_align_deg,
                                          tilt_align_s=settings.descent.tilt_align_s,
                                          rate_lead_s=settings.descent.rate_lead_s,

@@ -8,9 +8,12 @@ compares that motion with the truth at an instant.
 
 The rules, and why (gcs.flight.Flight._submit_fit, _request; gcs.mocap.MocapClient.history):
 
-- The window is the flight's (FlightSettings.estimate.window_s, 20 s): the first plan is asked
-  once the estimate spans 8 s (RequestPolicy.estimate_min_window_s) and starts 13 s later
-  (first_plan_lead_s), so by its start the history is past the 20 s the estimator is given.
+- The window is the shortest the plan the flight flies first is made on (:func:`flight_window_s`):
+  the first cold plan is asked once the estimate spans 8 s (RequestPolicy.estimate_min_window_s);
+  once its solve is timed, the pull-in asks for one starting at least 2 s later
+  (pull_in_min_lead_s), which flies instead; so by that plan's start the history spans 8 s, the
+  cold solve and at least 2 s (7.6-25 s of hover in lab-deck dry runs), at most the 20 s the
+  estimator is given (FlightSettings.estimate.window_s).
 - The last fit before the plan's start is given the poses up to :data:`ESTIMATE_AGE_S` before it:
   the waiting plan is refreshed with each new estimate (every 2 s) until 1.5 x the refresh's
   solve + 0.3 s (0.45 s at 0.1 s a refresh) before its start; 1.5 s is about the middle.
@@ -88,6 +91,13 @@ def deck_rng(flight_seed: int) -> np.random.Generator:
     """The deck mocap's noise and dropouts: a stream of the case's flight seed of its own, so they
     draw nothing from the closed loop's noise or gusts."""
     return np.random.default_rng(np.random.SeedSequence(int(flight_seed), spawn_key=(DECK_MOCAP_STREAM,)))
+
+
+def flight_window_s(settings) -> float:
+    """The deck history the flight's first flown plan is estimated on, at its shortest (above):
+    RequestPolicy's estimate_min_window_s + pull_in_min_lead_s, at most the estimator's window."""
+    r = settings.requests
+    return min(settings.estimate.window_s, r.estimate_min_window_s + r.pull_in_min_lead_s)
 
 
 def deck_samples(truth: PlatformMotion, mocap: DeckMocap, window_s: float, t_fit_s: float,

@@ -25,7 +25,8 @@ import numpy as np
 
 from controller.model import G_MPS2
 from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, descent_reference,
-                                 make_controller, model_error_m, predict_measurement, press_into_deck,
+                                 hover_thrust_accel, make_controller, model_error_m, predict_measurement,
+                                 press_into_deck,
                                  step as controller_step, touchdown_tilt_feedback)
 from flightlog.topics import plan_record
 import frames
@@ -196,6 +197,7 @@ class Flight:
         self._h_td = prob.planner.approach.terminal_height_m if prob.planner.approach is not None else 0.0
         self._follow_h0 = self._h_td
         self._thrust_accel_mps2 = G_MPS2   # the last thrust command / mass; g on the ground (nothing moves)
+        self._hover_thrust_accel_mps2: float | None = None   # controller.tracking.hover_thrust_accel over HOVER
         self._vring: collections.deque = collections.deque(maxlen=64)
         self._dring: collections.deque = collections.deque(maxlen=64)
         # recent solve times, cold and warm apart: one slow cold solve (a guess that stalled, then
@@ -248,7 +250,9 @@ class Flight:
         self._vpose, self._meas_ahead_s = pose, min(age_s + self.s.descent.actuation_delay_s, 0.1)
         m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
-        m = predict_measurement(m, self._thrust_accel_mps2, self._meas_ahead_s)
+        h = self._hover_thrust_accel_mps2
+        m = predict_measurement(m, self._thrust_accel_mps2, self._meas_ahead_s,
+                                thrust_effectiveness=G_MPS2 / h if h else 1.0)
         return m, st.age_s(now_ns)
 
     def _autopilot_measurement(self, tel, now_ns) -> VehicleMeasurement | None:
@@ -434,6 +438,11 @@ class Flight:
         flying = self.phase in (Phase.TAKEOFF, Phase.HOVER, Phase.EXECUTE, Phase.FOLLOW, Phase.CLIMB_AWAY) and thrust > 0.0
         # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
         self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
+        if flying and self.phase == Phase.HOVER and self._vpose is not None:
+            # what a steady hover's thrust exceeds g by is the model's mass or thrust error: the
+            # prediction's effectiveness (a heavier vehicle does not climb on the thrust it needs)
+            self._hover_thrust_accel_mps2 = hover_thrust_accel(self._hover_thrust_accel_mps2, self._thrust_accel_mps2,
+                                                               self._vpose.q_world_body, dt_s)
         t_sent_ns = int(self.clock_ns())
         self.sent_ns.append((int(t_deadline_ns), t_sent_ns))
         self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),

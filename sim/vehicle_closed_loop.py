@@ -17,8 +17,8 @@ from typing import Callable
 
 import numpy as np
 
-from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference, predict_measurement,
-                                 TrajectorySampler, press_into_deck, step as controller_step,
+from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference, hover_thrust_accel,
+                                 predict_measurement, TrajectorySampler, press_into_deck, step as controller_step,
                                  touchdown_tilt_feedback)
 from frames import matrix_to_euler
 from planner.platform import platform_state
@@ -230,6 +230,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     history: list[VehicleState] = []
     rng = np.random.default_rng(seed)
     last_c = G
+    hover_a = None     # the hover's thrust acceleration (controller.tracking.hover_thrust_accel)
     t_last_step = None
     cmd = None
     align_rad = None if press_align_deg is None else tuple(math.radians(a) for a in press_align_deg)
@@ -258,13 +259,15 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         v_meas = seen.v_world_mps + (rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps > 0 else 0.0)
         meas = VehicleMeasurement(p_meas, v_meas, seen.q_world_body, seen.omega_body_radps)
         if predict_s > 0.0:
-            meas = predict_measurement(meas, last_c, predict_s)
+            meas = predict_measurement(meas, last_c, predict_s, thrust_effectiveness=G / hover_a if hover_a else 1.0)
         stalled = cmd is not None and bool(loop_gaps_s) and any(g0 - 1e-9 <= t < g0 + gd - 1e-9 for g0, gd in loop_gaps_s)
         if not stalled:
             ctrl, sp = controller_step(ctrl, ref, meas, dt_c if t_last_step is None else t - t_last_step,
                                        tilt_feedback=1.0 if t < 0.0 else touchdown_tilt_feedback(traj.t_f_s - tp, tilt_align_s))
             t_last_step = t
             last_c = sp.thrust_n / ctrl.config.mass_kg
+            if t < 0.0:     # the hover before the plan: the flight's Phase.HOVER
+                hover_a = hover_thrust_accel(hover_a, last_c, seen.q_world_body, dt_c)
             if setpoint_mode == "rates":
                 cmd = AttitudeCommand(None, sp.body_rate_cmd_radps, sp.thrust_normalized)
             else:

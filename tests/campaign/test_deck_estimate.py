@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from campaign.case import FAILURES, case_deck_samples, case_scenario, run_case, run_estimate
+from campaign.case import FAILURES, HOVER_S, case_deck_samples, case_scenario, run_case, run_estimate
 from campaign.deck_estimate import ESTIMATE_AGE_S, MOCAP_RATE_HZ, DeckMocap, deck_rng, deck_samples, prediction_error
 from campaign.spec import campaign_from_dict, campaigns_dir, case_spec, load_campaign
 
@@ -24,9 +24,10 @@ def _case(index: int = 0, **vary):
 def test_the_samples_are_the_flights_window_at_the_mocap_rate_ending_at_the_fit_less_the_latency():
     c = _case(mocap_delay_s=0.05)
     s = case_deck_samples(c)
-    assert len(s.t_s) == 20 * MOCAP_RATE_HZ + 1
+    # the flight's rules: a plan on 8 s of deck history, pulled in to start 2 s after its cold solve
+    assert len(s.t_s) == 10 * MOCAP_RATE_HZ + 1
     assert s.t_s[-1] == pytest.approx(-ESTIMATE_AGE_S - 0.05, abs=1e-12)
-    assert s.t_s[-1] - s.t_s[0] == pytest.approx(20.0, abs=1e-9)
+    assert s.t_s[-1] - s.t_s[0] == pytest.approx(10.0, abs=1e-9)
     assert np.allclose(np.diff(s.t_s), 1.0 / MOCAP_RATE_HZ)
 
 
@@ -38,15 +39,15 @@ def test_without_noise_the_estimate_predicts_the_true_deck_at_touchdown(delay_s)
     for index in range(3):
         c = _case(index, mocap_delay_s=delay_s)
         est = run_estimate(c)
-        assert est.fitted and est.reason == "" and est.n_samples == 2401
+        assert est.fitted and est.reason == "" and est.n_samples == 1201
         err = prediction_error(est.motion, case_scenario(c).platform, T_TOUCHDOWN_S)
         assert err.position_m < 1e-6 and abs(err.vertical_velocity_mps) < 1e-6
 
 
 def test_with_the_specs_noise_the_error_is_finite_nonzero_and_what_the_noise_allows():
-    # lab-deck.toml: 0.5 mm of noise per axis on 2401 poses over 20 s. The heave's offset and amplitude
-    # are then known to ~0.5 mm / sqrt(2401) = 10 um, its frequency to ~sqrt(12) 0.5 mm / (0.1 m 20 s
-    # sqrt(2401)) = 1.8e-5 rad/s, ~25 um at 15 s from the window's middle: ~30 um in all; 0.5 mm is 15 sigma
+    # lab-deck.toml: 0.5 mm of noise per axis on 1201 poses over 10 s. The heave's offset and amplitude
+    # are then known to ~0.5 mm / sqrt(1201) = 14 um, its frequency to ~sqrt(12) 0.5 mm / (0.1 m 10 s
+    # sqrt(1201)) = 5e-5 rad/s, ~50 um at 10 s from the window's middle: ~55 um in all; 0.5 mm is 9 sigma
     spec = load_campaign(campaigns_dir() / "lab-deck.toml")
     errs = []
     for index in range(3):
@@ -67,8 +68,8 @@ def test_the_samples_are_a_function_of_spec_seed_and_index():
     assert np.array_equal(a.euler_rad, b.euler_rad)
     other = case_deck_samples(_case(3, **vary))
     assert not np.array_equal(a.p_world_m[:100], other.p_world_m[:100])
-    # about 30 % dropped (binomial: 2401 x 0.3 +- 3 sigma = 720 +- 67)
-    assert 2401 - 3 * 22.5 - 720 < len(a.t_s) < 2401 + 3 * 22.5 - 720
+    # about 30 % dropped (binomial: 1201 x 0.3 +- 3 sigma = 360 +- 48)
+    assert 1201 - 3 * 15.9 - 360 < len(a.t_s) < 1201 + 3 * 15.9 - 360
 
 
 def test_the_noise_has_the_cases_std_on_position_and_angles():
@@ -84,7 +85,7 @@ def test_the_noise_has_the_cases_std_on_position_and_angles():
 
 def test_half_the_poses_dropped_still_fits_and_all_dropped_is_no_deck_estimate_not_a_traceback():
     half = run_estimate(_case(0, mocap_dropout_probability=0.5))
-    assert half.fitted and 1000 < half.n_samples < 1400
+    assert half.fitted and 500 < half.n_samples < 700     # half of 1201
     r = run_case(_case(0, mocap_dropout_probability=1.0))
     assert r.outcome == "no_deck_estimate" == FAILURES[0]
     assert r.estimate_fitted is False and r.estimate_samples == 0 and "0 tracked deck poses" in r.detail
@@ -108,7 +109,7 @@ def test_a_short_tracked_span_is_refused_as_the_flight_would_refuse_to_plan_on_i
 def test_a_real_case_records_its_estimate_and_its_cost_split():
     spec = load_campaign(campaigns_dir() / "lab-deck.toml")
     r = run_case(case_spec(spec, 0))
-    assert r.estimate_fitted and r.estimate_window_s == pytest.approx(20.0)
+    assert r.estimate_fitted and r.estimate_window_s == pytest.approx(10.0)
     assert r.planned_t_f_s is not None and math.isfinite(r.deck_prediction_error_m)
     assert 0.0 < r.deck_prediction_error_m < 5e-4 and abs(r.deck_prediction_vertical_velocity_error_mps) < 5e-3
     assert r.estimate_time_s > 0 and r.solve_wall_s > 0 and r.fly_time_s > 0
@@ -118,7 +119,7 @@ def test_a_real_case_records_its_estimate_and_its_cost_split():
     # its flight, kept at 20 Hz from the hover's start to the touchdown: the last sample is the contact,
     # where the vehicle is the recorded position error from the (true) deck centre
     tr = r.trajectory
-    assert tr.touched_down and tr.t_s[0] == pytest.approx(-2.0) and tr.t_s[-1] == pytest.approx(r.time_to_land_s, abs=1e-3)
+    assert tr.touched_down and tr.t_s[0] == pytest.approx(-HOVER_S) and tr.t_s[-1] == pytest.approx(r.time_to_land_s, abs=1e-3)
     assert np.allclose(np.diff(tr.t_s[:-1]), 0.05) and len(tr.t_s) == len(tr.vehicle_m) == len(tr.deck_m)
     gap = np.subtract(tr.vehicle_m[-1], tr.deck_m[-1])
     assert np.hypot(*gap[:2]) == pytest.approx(r.touchdown_position_error_m, abs=2e-3) and abs(gap[2]) < 0.03

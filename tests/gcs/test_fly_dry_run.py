@@ -149,6 +149,25 @@ def test_a_vehicle_on_a_landing_gear_lands_on_it(tmp_path):
     assert truth["armed"] is False
 
 
+@pytest.mark.parametrize("mass_scale", [0.85, 1.18])
+def test_a_vehicle_lighter_or_heavier_than_its_scenario_hovers_on_its_point_and_lands(mass_scale, tmp_path):
+    """lab-deck's vehicle 15 % light or 18 % heavy (the scenario's mass is what the controller
+    knows): the MRAC takes the error in the hover, the measurement's prediction does not read its
+    share of the thrust as a climb, and the landing meets the aims. Read so, the flight hovered
+    3 cm off its point for good and touched 0.3-0.4 s off t_f, 7-16 deg off the deck (campaign
+    spot checks)."""
+    sc = load_scenario(scenarios_dir() / "lab-deck.toml")
+    report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=QUICK_FIRST_PLAN, workdir=tmp_path / "world",
+                            clock_rate=0.0, mass_scale=mass_scale)
+    _assert_landed_within_the_aims("lab-deck", report, truth)
+    from flightlog.reader import read_run
+    run = read_run(report.run_dir)
+    start = next(m.t_mono_ns for m in run.topic("/events") if m.data.get("kind") == "start")
+    hover = [m.data["position_error_m"][2] for m in run.topic("/controller")
+             if m.data["phase"] in ("hover", "execute") and start - 1_000_000_000 <= m.t_mono_ns < start]
+    assert len(hover) >= 90 and max(abs(z) for z in hover) < 0.01, (len(hover), max(map(abs, hover)))
+
+
 def _assert_landed_within_the_aims(name, report, truth) -> dict:
     """Landed and disarmed, the first contact with the deck (truth) within the controller issue's
     aims; returns that contact."""
