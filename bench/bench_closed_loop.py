@@ -92,27 +92,16 @@ print(json.dumps(out))
 
 
 def _plans(n: int, path: Path) -> None:
-    from campaign.case import case_scenario, run_estimate
+    from campaign.case import first_plan
     from campaign.spec import campaigns_dir, case_spec, load_campaign
-    from gcs.flight import FlightSettings, structure_template
-    from gcs.planner_worker import flight_solver_options
-    from planner.api import Replanner
-    from planner.flyable import flyable
 
     spec = load_campaign(campaigns_dir() / "lab-deck.toml")
     plans = []
     for k in range(n * 3):          # the first n cases that plan (a case may have no plan)
         case = case_spec(spec, k)
-        settings = FlightSettings(segments=case.inputs.planner_segments)
-        prob = flyable(case_scenario(case), settings.envelope)
-        est = run_estimate(case, settings)
-        if not est.fitted:
-            continue
-        rp = Replanner(prob.vehicle, case.inputs.planner_segments, structure_template(), len(prob.obstacles),
-                       flight_solver_options(modelled=True), approach=prob.planner.approach)
-        sol, traj, _, _ = rp.replan(prob.start, est.motion, 0.0, prob.obstacles, allow_warm=False)
-        if sol.success:
-            plans.append((case, traj))
+        fp = first_plan(case)
+        if fp.solved:
+            plans.append((case, fp.trajectory))
         if len(plans) == n:
             break
     path.write_bytes(pickle.dumps(plans))

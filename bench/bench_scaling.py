@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from dataclasses import replace
 
 SPECS = ("lab-deck", "paper-fig6")
@@ -35,21 +34,13 @@ def variants():
 
 def plan_once(case, options) -> dict:
     """The case's first plan as campaign.case.run_case solves it, on ``options``."""
-    from campaign.case import case_scenario, run_estimate
-    from gcs.flight import FlightSettings, structure_template
-    from planner.api import Replanner
-    from planner.flyable import flyable
-    settings = FlightSettings(segments=case.inputs.planner_segments)
-    prob = flyable(case_scenario(case), settings.envelope)
-    est = run_estimate(case, settings)
-    if not est.fitted:
+    from campaign.case import first_plan
+    fp = first_plan(case, options)
+    if not fp.estimate.fitted or fp.infeasible is not None:
         return {"estimate": False}
-    rp = Replanner(prob.vehicle, case.inputs.planner_segments, structure_template(), len(prob.obstacles), options,
-                   approach=prob.planner.approach)
-    c0 = time.thread_time()
-    sol, traj, _, _ = rp.replan(prob.start, est.motion, 0.0, prob.obstacles, allow_warm=False)
-    return {"estimate": True, "ok": bool(sol.success), "status": sol.status, "iterations": int(sol.iterations),
-            "cpu_s": time.thread_time() - c0, "t_f_s": float(traj.t_f_s) if sol.success else None}
+    sol = fp.solution
+    return {"estimate": True, "ok": fp.solved, "status": sol.status, "iterations": int(sol.iterations),
+            "cpu_s": fp.solve_cpu_s, "t_f_s": float(fp.trajectory.t_f_s) if fp.solved else None}
 
 
 def _pct(x: list[float], q: float) -> float:

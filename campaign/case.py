@@ -222,6 +222,57 @@ def run_estimate(case: CaseSpec, settings=None) -> DeckEstimate:
     return estimate_deck(case_deck_samples(case, settings), settings)
 
 
+@dataclass(frozen=True)
+class FirstPlan:
+    """A case's first plan as the flight makes it (:func:`first_plan`)."""
+
+    settings: object              # gcs.flight.FlightSettings for the case's N
+    problem: object               # planner.flyable's problem for the case's scenario (start offset, deck phase)
+    estimate: DeckEstimate
+    infeasible: str | None = None  # planner.staged.infeasibility_reason's answer (None: not ruled out)
+    replanner: object | None = None   # planner.api.Replanner for the flight's deck structure (None: not solved)
+    solution: object | None = None    # the solve's answer (None: no estimate, or infeasible)
+    trajectory: object | None = None  # the plan (when solved)
+    solve_cpu_s: float = 0.0      # the solve's CPU seconds (the build apart)
+    solve_wall_s: float = 0.0
+
+    @property
+    def solved(self) -> bool:
+        return self.solution is not None and bool(self.solution.success)
+
+
+def first_plan(case: CaseSpec, options=None) -> FirstPlan:
+    """The case's first plan as the flight's: the problem the flight makes of its scenario (the
+    approach chosen from its deck's heave), asked with the deck estimated as the flight's last fit
+    before it (:func:`run_estimate`), solved cold from the default guesses by a fresh Replanner
+    compiled for the flight's deck structure (gcs.flight.start_planner), on ``options`` (default:
+    the flight's, gcs.planner_worker.flight_solver_options, on the dry run's latency model)."""
+    from gcs.flight import FlightSettings, structure_template
+    from gcs.planner_worker import flight_solver_options
+    from planner.api import Replanner
+    from planner.flyable import flyable
+    from planner.staged import infeasibility_reason
+    settings = FlightSettings(segments=case.inputs.planner_segments)
+    prob = flyable(case_scenario(case), settings.envelope)
+    est = run_estimate(case, settings)
+    if not est.fitted:
+        return FirstPlan(settings, prob, est)
+    why = infeasibility_reason(prob.vehicle, prob.start, est.motion, 0.0, prob.obstacles)
+    if why is not None:
+        return FirstPlan(settings, prob, est, infeasible=why)
+    # the flight's bounds (6 s a solve) on the dry run's latency model, not a clock: on a shared host
+    # a wall-clock bound made the same case solve or not by the load of the others, and a CPU-time
+    # bound still did by how fast the host is; the model makes a case the same on any host
+    if options is None:
+        options = flight_solver_options(modelled=True)
+    rp = Replanner(prob.vehicle, case.inputs.planner_segments, structure_template(), len(prob.obstacles), options,
+                   approach=prob.planner.approach)
+    cpu0, wall0 = time.thread_time(), time.perf_counter()  # the record's solve time is its CPU (the model only bounds it)
+    sol, traj, _, _ = rp.replan(prob.start, est.motion, 0.0, prob.obstacles, allow_warm=False)
+    cpu_s, wall_s = time.thread_time() - cpu0, time.perf_counter() - wall0
+    return FirstPlan(settings, prob, est, None, rp, sol, traj if sol.success else None, cpu_s, wall_s)
+
+
 def predict_ahead_s(mocap_delay_s: float, settings) -> float:
     """How far the flight carries its measurement forward (gcs.flight.Flight._measure): the pose's
     age (here the mocap's latency, in whole controller ticks as the closed loop delays it) and the
@@ -232,21 +283,13 @@ def predict_ahead_s(mocap_delay_s: float, settings) -> float:
 
 def run_case(case: CaseSpec) -> CaseResult:
     from controller.tracking import make_controller
-    from gcs.flight import FlightSettings, structure_template
-    from gcs.planner_worker import flight_solver_options
-    from planner.api import Replanner
-    from planner.flyable import flyable
-    from planner.staged import infeasibility_reason
     from sim.vehicle import Wind, vehicle_params_from_scenario
     from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory, lab_tuned_autopilot
 
     i = case.inputs
-    settings = FlightSettings(segments=i.planner_segments)
     sc = case_scenario(case)
-    # the problem as the flight makes it from its scenario (the approach is chosen from its deck's
-    # heave), asked with the estimated deck
-    prob = flyable(sc, settings.envelope)
-    est = run_estimate(case, settings)
+    fp = first_plan(case)
+    settings, prob, est = fp.settings, fp.problem, fp.estimate
     seen = dict(estimate_fitted=est.fitted, estimate_reason=est.reason, estimate_window_s=est.window_s,
                 estimate_samples=est.n_samples, estimate_time_s=est.estimate_s)
     if not est.fitted:
@@ -257,20 +300,10 @@ def run_case(case: CaseSpec) -> CaseResult:
         return CaseResult(i, "plan_not_solved", reason, detail, None, None, None, None, None, None, None,
                           solve_s, build_s, 0.0, 0.0, None, **seen, solve_wall_s=wall_s)
 
-    why = infeasibility_reason(prob.vehicle, prob.start, est.motion, 0.0, prob.obstacles)
-    if why is not None:
-        return unsolved("infeasible", why, 0.0, 0.0, 0.0)
-    # the flight's bounds (6 s a solve) on the dry run's latency model, not a clock: on a shared host
-    # a wall-clock bound made the same case solve or not by the load of the others, and a CPU-time
-    # bound still did by how fast the host is; the model makes a case the same on any host
-    options = flight_solver_options(modelled=True)
-    # compiled for the flight's deck structure (gcs.flight.start_planner), as the estimate is fitted to
-    rp = Replanner(prob.vehicle, i.planner_segments, structure_template(), len(prob.obstacles), options,
-                   approach=prob.planner.approach)
-    cpu0, wall0 = time.thread_time(), time.perf_counter()  # the record's solve time is its CPU (the model only bounds it)
-    sol, traj, _, _ = rp.replan(prob.start, est.motion, 0.0, prob.obstacles, allow_warm=False)
-    solve_s, solve_wall_s = time.thread_time() - cpu0, time.perf_counter() - wall0
-    if not sol.success:
+    if fp.infeasible is not None:
+        return unsolved("infeasible", fp.infeasible, 0.0, 0.0, 0.0)
+    rp, sol, traj, solve_s, solve_wall_s = fp.replanner, fp.solution, fp.trajectory, fp.solve_cpu_s, fp.solve_wall_s
+    if not fp.solved:
         return unsolved(sol.status, f"IPOPT {sol.status} after {solve_s:.1f} s", solve_s, rp.build_time_s, solve_wall_s)
     err = prediction_error(est.motion, sc.platform, float(traj.t_f_s))
     seen.update(deck_prediction_error_m=err.position_m, deck_prediction_vertical_velocity_error_mps=err.vertical_velocity_mps,
