@@ -5,7 +5,7 @@
 The first ``--cases`` cases of campaigns/lab-deck.toml are planned once here (as campaign.case
 plans them: the deck estimated, the flight's solver bounds, cold); then each round flies every plan
 ``--reps`` times in sim.vehicle_closed_loop.fly_trajectory, as campaign.case.run_case does (the
-true vehicle, wind and gusts, mocap noise and latency, MRAC, rate mode, the hover of campaign.case.HOVER_S; without the
+true vehicle, wind and gusts, mocap noise and latency, MRAC, rate mode, a 2 s hover (the same on both trees); without the
 replans, whose solves are the planner's time, not the loop's), once in a child process on this
 tree's code and once on ``--against``'s (``git archive`` of it into a temporary folder, the same
 venv), the order of the two alternating round by round. x real time: simulated over wall seconds
@@ -43,7 +43,8 @@ CHILD = r"""
 import hashlib, json, math, pickle, sys, time
 import numpy as np
 import sim
-from campaign.case import HOVER_S, case_scenario
+from campaign.case import case_scenario
+HOVER_S = 2.0     # not campaign.case's: the trees compared fly the same flight, whatever their campaign models
 from controller.tracking import make_controller
 from gcs.flight import FlightSettings
 from sim.vehicle import Wind, vehicle_params_from_scenario
@@ -181,7 +182,7 @@ def main(argv=None) -> int:
            f"{'identical (every bit)' if same else 'DIFFERENT'} |", "",
            f"This tree / {a.against}: {this / that:.2f}x on wall seconds, {this_cpu / that_cpu:.2f}x on CPU seconds "
            "(the thread's: less disturbed by the other work on a shared host). x real time: a flight's simulated "
-           "seconds (the hover and the landing) over its wall (or CPU) seconds; per case the median over the rounds "
+           "seconds (2 s hover and the landing) over its wall (or CPU) seconds; per case the median over the rounds "
            "of its fastest repeat, pooled: the cases' simulated seconds over their seconds (target: 20).", END]
     text = "\n".join(out)
     print(text)

@@ -149,16 +149,15 @@ def test_a_vehicle_on_a_landing_gear_lands_on_it(tmp_path):
     assert truth["armed"] is False
 
 
-@pytest.mark.parametrize("mass_scale", [0.85, 1.18])
-def test_a_vehicle_lighter_or_heavier_than_its_scenario_hovers_on_its_point_and_lands(mass_scale, tmp_path):
-    """lab-deck's vehicle 15 % light or 18 % heavy (the scenario's mass is what the controller
-    knows): the MRAC takes the error in the hover, the measurement's prediction does not read its
-    share of the thrust as a climb, and the landing meets the aims. Read so, the flight hovered
-    3 cm off its point for good and touched 0.3-0.4 s off t_f, 7-16 deg off the deck (campaign
-    spot checks)."""
+def test_a_vehicle_heavier_than_its_scenario_hovers_on_its_point_and_lands(tmp_path):
+    """lab-deck's vehicle 18 % heavy (the scenario's mass is what the controller knows): the MRAC
+    takes the error in the hover, the measurement's prediction does not read the extra thrust as a
+    climb, and the landing meets the aims. Read so, the flight hovered 3 cm low for good and touched
+    0.3-0.4 s before t_f, 10-12 deg off the deck (campaign spot checks; here 5.3 cm and 11.8 deg).
+    A light vehicle is the same sign flipped (tests/controller/test_tracking.py hovers both)."""
     sc = load_scenario(scenarios_dir() / "lab-deck.toml")
     report, truth = dry_run(sc, log_dir=tmp_path / "logs", settings=QUICK_FIRST_PLAN, workdir=tmp_path / "world",
-                            clock_rate=0.0, mass_scale=mass_scale)
+                            clock_rate=0.0, mass_scale=1.18)
     _assert_landed_within_the_aims("lab-deck", report, truth)
     from flightlog.reader import read_run
     run = read_run(report.run_dir)
