@@ -97,32 +97,56 @@ class VehicleMeasurement:
 HOVER_THRUST_TAU_S = 1.0   # the hover's thrust acceleration is averaged over about this long
 
 
-def hover_thrust_accel(avg_mps2: float | None, thrust_accel_mps2: float, q_world_body, dt_s: float,
-                       tau_s: float = HOVER_THRUST_TAU_S) -> float:
-    """The vertical thrust acceleration of a steady hover (thrust / nominal mass along world z),
+def hover_thrust_accel(avg_mps2, thrust_accel_mps2: float, q_world_body, dt_s: float,
+                       tau_s: float = HOVER_THRUST_TAU_S) -> np.ndarray:
+    """The thrust acceleration of a steady hover, thrust / nominal mass along body z (world, (3,)),
     averaged (first order, ``tau_s``) over the hover's ticks; ``avg_mps2`` None: the first tick.
-    It is g when the vehicle's mass and thrust are the model's, and what it exceeds g by is their
-    error (:func:`predict_measurement`'s ``thrust_effectiveness`` = g / it)."""
-    a_z = float(thrust_accel_mps2) * float(quat_to_matrix(q_world_body)[2, 2])
+    It is g e3 when the vehicle's mass and thrust are the model's and nothing pushes it
+    (:func:`hover_trim`)."""
+    u = float(thrust_accel_mps2) * quat_to_matrix(q_world_body)[:, 2]
     if avg_mps2 is None:
-        return a_z
+        return u
     w = min(1.0, max(0.0, dt_s) / tau_s)
-    return avg_mps2 + w * (a_z - avg_mps2)
+    return np.asarray(avg_mps2, float) + w * (u - np.asarray(avg_mps2, float))
+
+
+@dataclass(frozen=True)
+class HoverTrim:
+    """What a steady hover shows of the model's error: the acceleration a newton of commanded
+    thrust gives over what the model says (a vehicle heavier than its model: below 1), and the
+    steady push that held the thrust off vertical (world, m/s^2; a steady wind)."""
+
+    effectiveness: float = 1.0
+    push_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+def hover_trim(avg_thrust_accel_mps2, g_mps2: float = G_MPS2) -> HoverTrim:
+    """The trim of a hover whose average thrust acceleration was ``avg_thrust_accel_mps2`` (world,
+    :func:`hover_thrust_accel`): there the vehicle did not accelerate, so effectiveness x that
+    average - g e3 + push = 0 with the push horizontal. None, or no upward thrust: the model's."""
+    if avg_thrust_accel_mps2 is None:
+        return HoverTrim()
+    u = np.asarray(avg_thrust_accel_mps2, float)
+    if not u[2] > 0.1 * g_mps2:
+        return HoverTrim()
+    eff = g_mps2 / float(u[2])
+    push = np.array([0.0, 0.0, g_mps2]) - eff * u
+    push[2] = 0.0
+    return HoverTrim(eff, push)
 
 
 def predict_measurement(meas: VehicleMeasurement, thrust_accel_mps2: float, dt_s: float,
-                        g_mps2: float = G_MPS2, thrust_effectiveness: float = 1.0) -> VehicleMeasurement:
+                        g_mps2: float = G_MPS2, trim: HoverTrim | None = None) -> VehicleMeasurement:
     """The measurement carried ``dt_s`` (s) forward, to when the setpoint computed from it acts:
     the attitude turned by its body rates, velocity and position by the acceleration of
-    ``thrust_accel_mps2`` (thrust / nominal mass, the last command) x ``thrust_effectiveness``
-    along body z plus gravity (drag left out). Mocap, the link and the autopilot add tens of
+    ``thrust_accel_mps2`` (thrust / nominal mass, the last command) along body z plus gravity,
+    with the hover's ``trim`` (drag left out). Mocap, the link and the autopilot add tens of
     milliseconds between the pose and its setpoint taking effect; fed back uncorrected, that delay
     costs an aggressive plan several times its tracking error (sim/vehicle_closed_loop).
 
-    ``thrust_effectiveness``: the acceleration a newton of commanded thrust gives the vehicle, over
-    the model's (g over the hover's thrust acceleration, :func:`hover_thrust_accel`). At 1, a vehicle
-    17 % heavier than its model reads as climbing at 1.6 cm/s in a steady hover, and the loop
-    holds it 3 cm low."""
+    ``trim`` (:func:`hover_trim`: the thrust's effectiveness and a steady push): without it, a
+    vehicle 17 % heavier than its model reads as climbing at 1.6 cm/s in a steady hover and the
+    loop holds it 3 cm low, and one in a 3 m/s wind is held 1.6 cm downwind."""
     if dt_s <= 0.0:
         return meas
     q = quat_multiply(np.asarray(meas.q_world_body, float),
@@ -130,7 +154,9 @@ def predict_measurement(meas: VehicleMeasurement, thrust_accel_mps2: float, dt_s
     # the thrust axis over the interval: the mean of the two ends
     z0 = quat_to_matrix(meas.q_world_body)[:, 2]
     z1 = quat_to_matrix(q)[:, 2]
-    a = thrust_effectiveness * thrust_accel_mps2 * 0.5 * (z0 + z1) - np.array([0.0, 0.0, g_mps2])
+    a = thrust_accel_mps2 * 0.5 * (z0 + z1) - np.array([0.0, 0.0, g_mps2])
+    if trim is not None:
+        a = trim.effectiveness * thrust_accel_mps2 * 0.5 * (z0 + z1) - np.array([0.0, 0.0, g_mps2]) + trim.push_mps2
     v = np.asarray(meas.velocity_mps, float)
     return replace(meas, position_m=np.asarray(meas.position_m, float) + v * dt_s + 0.5 * a * dt_s * dt_s,
                    velocity_mps=v + a * dt_s, q_world_body=q / np.linalg.norm(q))

@@ -25,8 +25,8 @@ import numpy as np
 
 from controller.model import G_MPS2
 from controller.tracking import (Reference, TrajectorySampler, VehicleMeasurement, descent_reference,
-                                 hover_thrust_accel, make_controller, model_error_m, predict_measurement,
-                                 press_into_deck,
+                                 HoverTrim, hover_thrust_accel, hover_trim, make_controller, model_error_m,
+                                 predict_measurement, press_into_deck,
                                  step as controller_step, touchdown_tilt_feedback)
 from flightlog.topics import plan_record
 import frames
@@ -197,7 +197,8 @@ class Flight:
         self._h_td = prob.planner.approach.terminal_height_m if prob.planner.approach is not None else 0.0
         self._follow_h0 = self._h_td
         self._thrust_accel_mps2 = G_MPS2   # the last thrust command / mass; g on the ground (nothing moves)
-        self._hover_thrust_accel_mps2: float | None = None   # controller.tracking.hover_thrust_accel over HOVER
+        self._hover_thrust_accel_mps2 = None   # controller.tracking.hover_thrust_accel over HOVER (world, (3,))
+        self._trim = HoverTrim()               # ... and what it shows of the model's error (hover_trim)
         self._vring: collections.deque = collections.deque(maxlen=64)
         self._dring: collections.deque = collections.deque(maxlen=64)
         # recent solve times, cold and warm apart: one slow cold solve (a guess that stalled, then
@@ -250,9 +251,7 @@ class Flight:
         self._vpose, self._meas_ahead_s = pose, min(age_s + self.s.descent.actuation_delay_s, 0.1)
         m = VehicleMeasurement(np.asarray(pose.p_world_m, float), np.asarray(v, float),
                                np.asarray(pose.q_world_body, float), np.asarray(om, float))
-        h = self._hover_thrust_accel_mps2
-        m = predict_measurement(m, self._thrust_accel_mps2, self._meas_ahead_s,
-                                thrust_effectiveness=G_MPS2 / h if h else 1.0)
+        m = predict_measurement(m, self._thrust_accel_mps2, self._meas_ahead_s, trim=self._trim)
         return m, st.age_s(now_ns)
 
     def _autopilot_measurement(self, tel, now_ns) -> VehicleMeasurement | None:
@@ -439,10 +438,12 @@ class Flight:
         # the thrust sent (a settle scales it down), as the measurement's prediction's acceleration
         self._thrust_accel_mps2 = sp.thrust_n * scale / self.ctrl.config.mass_kg if flying else G_MPS2
         if flying and self.phase == Phase.HOVER and self._vpose is not None:
-            # what a steady hover's thrust exceeds g by is the model's mass or thrust error: the
-            # prediction's effectiveness (a heavier vehicle does not climb on the thrust it needs)
+            # what a steady hover's thrust is beyond g e3 is the model's mass or thrust error and a
+            # steady push: the prediction's trim (a heavier vehicle does not climb on the thrust it
+            # needs, nor one in a wind drift on the tilt that holds it)
             self._hover_thrust_accel_mps2 = hover_thrust_accel(self._hover_thrust_accel_mps2, self._thrust_accel_mps2,
                                                                self._vpose.q_world_body, dt_s)
+            self._trim = hover_trim(self._hover_thrust_accel_mps2)
         t_sent_ns = int(self.clock_ns())
         self.sent_ns.append((int(t_deadline_ns), t_sent_ns))
         self.rec.log("/setpoint", {"q_enu_flu": list(map(float, sp.q_world_body)),

@@ -17,9 +17,9 @@ from typing import Callable
 
 import numpy as np
 
-from controller.tracking import (ControllerState, Reference, VehicleMeasurement, deck_following_reference, hover_thrust_accel,
-                                 predict_measurement, TrajectorySampler, press_into_deck, step as controller_step,
-                                 touchdown_tilt_feedback)
+from controller.tracking import (ControllerState, HoverTrim, Reference, TrajectorySampler, VehicleMeasurement,
+                                 deck_following_reference, hover_thrust_accel, hover_trim, predict_measurement,
+                                 press_into_deck, step as controller_step, touchdown_tilt_feedback)
 from frames import matrix_to_euler
 from planner.platform import platform_state
 from planner.trajectory import Trajectory
@@ -231,6 +231,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
     rng = np.random.default_rng(seed)
     last_c = G
     hover_a = None     # the hover's thrust acceleration (controller.tracking.hover_thrust_accel)
+    trim = HoverTrim()
     t_last_step = None
     cmd = None
     align_rad = None if press_align_deg is None else tuple(math.radians(a) for a in press_align_deg)
@@ -259,7 +260,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
         v_meas = seen.v_world_mps + (rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps > 0 else 0.0)
         meas = VehicleMeasurement(p_meas, v_meas, seen.q_world_body, seen.omega_body_radps)
         if predict_s > 0.0:
-            meas = predict_measurement(meas, last_c, predict_s, thrust_effectiveness=G / hover_a if hover_a else 1.0)
+            meas = predict_measurement(meas, last_c, predict_s, trim=trim)
         stalled = cmd is not None and bool(loop_gaps_s) and any(g0 - 1e-9 <= t < g0 + gd - 1e-9 for g0, gd in loop_gaps_s)
         if not stalled:
             ctrl, sp = controller_step(ctrl, ref, meas, dt_c if t_last_step is None else t - t_last_step,
@@ -268,6 +269,7 @@ def fly_trajectory(traj: Trajectory, scenario, truth: VehicleParams, controller:
             last_c = sp.thrust_n / ctrl.config.mass_kg
             if t < 0.0:     # the hover before the plan: the flight's Phase.HOVER
                 hover_a = hover_thrust_accel(hover_a, last_c, seen.q_world_body, dt_c)
+                trim = hover_trim(hover_a)
             if setpoint_mode == "rates":
                 cmd = AttitudeCommand(None, sp.body_rate_cmd_radps, sp.thrust_normalized)
             else:

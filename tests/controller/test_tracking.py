@@ -283,35 +283,49 @@ def test_prediction_against_closed_forms():
     assert predict_measurement(m, 9.81, 0.0) is m
 
 
-def test_prediction_scales_the_thrust_by_the_effectiveness_the_hover_showed():
-    from controller.tracking import hover_thrust_accel, predict_measurement
+def test_prediction_takes_the_thrusts_effectiveness_and_the_steady_push_the_hover_showed():
+    from controller.tracking import HoverTrim, hover_thrust_accel, hover_trim, predict_measurement
     q0 = np.array([1.0, 0.0, 0.0, 0.0])
     m = VehicleMeasurement(np.array([0.0, 0.0, 1.5]), np.zeros(3), q0, np.zeros(3))
+    for none in (hover_trim(None), hover_trim(np.zeros(3)), HoverTrim()):
+        assert none.effectiveness == 1.0 and not none.push_mps2.any()
     # a vehicle 17 % heavy in a steady hover commands 1.17 g: averaged over the hover (first order,
     # from its first tick), that is its thrust acceleration, and g over it its effectiveness
     a = None
     for _ in range(500):
         a = hover_thrust_accel(a, 1.17 * G, q0, 0.01, tau_s=1.0)
-    assert a == pytest.approx(1.17 * G, rel=1e-12)
-    # a step of the thrust's vertical part (tilted 60 deg: half of it) is followed as exp(-t / tau)
-    tilted = matrix_to_quat(euler_to_matrix((math.radians(60.0), 0.0, 0.0)))
-    b = G
-    for _ in range(100):
-        b = hover_thrust_accel(b, 2.0 * 1.5 * G, tilted, 0.01, tau_s=1.0)
-    assert b == pytest.approx(1.5 * G - 0.5 * G * 0.99 ** 100, rel=1e-9)
+    assert np.allclose(a, [0.0, 0.0, 1.17 * G], rtol=1e-12)
+    trim = hover_trim(a)
+    assert trim.effectiveness == pytest.approx(1.0 / 1.17) and np.allclose(trim.push_mps2, 0.0)
     # with it, the same hover predicts no motion; without it, a climb at 1.17 g - g
-    p = predict_measurement(m, 1.17 * G, 0.012, thrust_effectiveness=G / a)
+    p = predict_measurement(m, 1.17 * G, 0.012, trim=trim)
     assert np.allclose(p.velocity_mps, 0.0, atol=1e-12) and p.position_m[2] == pytest.approx(1.5, abs=1e-12)
     assert predict_measurement(m, 1.17 * G, 0.012).velocity_mps[2] == pytest.approx(0.17 * G * 0.012)
+    # a step is followed as 1 - exp(-t / tau) (per tick: 1 - 0.99^k)
+    b = np.array([0.0, 0.0, G])
+    for _ in range(100):
+        b = hover_thrust_accel(b, 1.5 * G, q0, 0.01, tau_s=1.0)
+    assert b[2] == pytest.approx(1.5 * G - 0.5 * G * 0.99 ** 100, rel=1e-9)
+    # leaning 5 deg into a wind (roll about x tilts the thrust to -y): the push is the wind's,
+    # g tan(5 deg) towards +y, and the lean predicts no drift
+    lean = matrix_to_quat(euler_to_matrix((math.radians(5.0), 0.0, 0.0)))
+    c = G / math.cos(math.radians(5.0))
+    trim = hover_trim(hover_thrust_accel(None, c, lean, 0.01))
+    assert trim.effectiveness == pytest.approx(1.0)
+    assert np.allclose(trim.push_mps2, [0.0, G * math.tan(math.radians(5.0)), 0.0])
+    p = predict_measurement(VehicleMeasurement(m.position_m, np.zeros(3), lean, np.zeros(3)), c, 0.012, trim=trim)
+    assert np.allclose(p.velocity_mps, 0.0, atol=1e-12)
+    assert predict_measurement(VehicleMeasurement(m.position_m, np.zeros(3), lean, np.zeros(3)), c,
+                               0.012).velocity_mps[1] == pytest.approx(-G * math.tan(math.radians(5.0)) * 0.012)
 
 
-def _hover_error_m(vehicle, mass_scale: float, predict_s: float, hover_s: float) -> np.ndarray:
+def _hover_error_m(vehicle, mass_scale: float, predict_s: float, hover_s: float, wind_mps=(0.0, 0.0, 0.0)) -> np.ndarray:
     """The closed loop hovering ``hover_s`` on a point with the measurement carried ``predict_s``
-    forward (as gcs.flight does) on a vehicle ``mass_scale`` x its nominal mass: the reference less
-    the true position (world, m) over the hover's last second."""
+    forward (as gcs.flight does) on a vehicle ``mass_scale`` x its nominal mass, in a steady wind:
+    the reference less the true position (world, m) over the hover's last second."""
     from planner.scenario import load_scenario
     from planner.trajectory import Trajectory
-    from sim.vehicle import vehicle_params_from_scenario
+    from sim.vehicle import Wind, vehicle_params_from_scenario
     from sim.vehicle_closed_loop import LoopTiming, Measurement, Tracking, fly_trajectory
     sc = load_scenario(scenarios_dir() / "lab-deck.toml")
     t = np.linspace(0.0, 0.5, 6)
@@ -319,7 +333,8 @@ def _hover_error_m(vehicle, mass_scale: float, predict_s: float, hover_s: float)
     z = np.zeros((6, 3))
     traj = Trajectory(t, hold, z, z, z, z, np.full(6, vehicle.mass_kg * G), z)
     truth = vehicle_params_from_scenario(vehicle, mass_scale=mass_scale)
-    r = fly_trajectory(traj, sc, truth, make_controller(vehicle), timing=LoopTiming(t_hover_s=hover_s, t_extra_s=0.0),
+    r = fly_trajectory(traj, sc, truth, make_controller(vehicle), Wind(wind_mps),
+                       timing=LoopTiming(t_hover_s=hover_s, t_extra_s=0.0),
                        measurement=Measurement(delay_ticks=1),
                        tracking=Tracking(setpoint_mode="rates", predict_s=predict_s, press_depth_m=0.0))
     last = (r.t_s >= -1.0) & (r.t_s < 0.0)
@@ -333,6 +348,13 @@ def test_a_vehicle_heavier_or_lighter_than_its_model_hovers_on_its_point_with_pr
     # 5.9 cm low for good (and its landings met the deck 0.3-0.4 s early, 10-13 deg off)
     e = _hover_error_m(vehicle, mass_scale, 0.015, hover_s=20.0)
     assert np.abs(e).max() < 0.003, np.abs(e).max(axis=0)     # (0.2 mm both on the dev machine)
+
+
+def test_a_vehicle_in_a_steady_wind_hovers_on_its_point_with_prediction(vehicle):
+    # leaning into a 6 m/s wind, the thrust's sideways part is the wind's push, not a drift: read as
+    # one, the loop held the vehicle 3.2 cm downwind for good (1.6 cm at 3 m/s)
+    e = _hover_error_m(vehicle, 1.0, 0.015, hover_s=20.0, wind_mps=(6.0, 0.0, 0.0))
+    assert np.abs(e).max() < 0.003, np.abs(e).max(axis=0)     # (0.1 mm on the dev machine)
 
 
 def test_prediction_makes_tracking_insensitive_to_latency():
