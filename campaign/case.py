@@ -4,7 +4,7 @@ Pure: :func:`run_case` takes a :class:`campaign.spec.CaseSpec` and returns a :cl
 (no files, no printing; the wall-clock timings are the only thing that differ run to run).
 
 What a case models: the deck's motion estimated as the flight's last fit before its plan does it
-(campaign.deck_estimate: 10 s of the case's true deck poses at the mocap's 120 Hz, with the case's
+(campaign.deck_estimate: the flight's first flown plan's span of the case's true deck poses at the mocap's 120 Hz, with the case's
 mocap noise, latency and dropouts, fitted by gcs.motion_estimator with the flight's settings and
 fitted to the planner's structure); the flight's planning problem (planner.flyable with the
 flight's envelope and N) for the case's start and that estimate, solved by a fresh
@@ -14,8 +14,8 @@ as the flight's first plan; then the plan flown by sim.vehicle_closed_loop.fly_t
 true vehicle against the true deck (its motion shifted by the case's phase; mass scaled, wind with
 gusts, mocap noise and latency on the controller's measurement), the controller and touchdown
 settings of gcs.flight.FlightSettings (MRAC, rate mode, press into the deck, tilt alignment, rate
-lead, the measurement carried forward by the mocap's latency and the actuation delay), after a
-7.5 s hover in which the MRAC adapts, with the flight's replans while it lands
+lead, the measurement carried forward by the mocap's latency and the actuation delay with the
+hover's trim), after a 7.5 s hover in which the MRAC adapts and the trim is taken, with the flight's replans while it lands
 (campaign.replans: gcs.plan_policy at the supervisor's 50 ms, warm on the case's Replanner, late
 ones dropped on the latency model's time). What it does not: one estimate, made at a fixed 1.5 s
 before the plan's start (the flight refreshes the waiting plan with newer ones at its own times),
@@ -32,7 +32,7 @@ import time
 from dataclasses import asdict, dataclass, fields, replace
 
 from campaign.deck_estimate import (ESTIMATE_AGE_S, DeckEstimate, DeckMocap, DeckSamples, deck_rng, deck_samples,
-                                    estimate_deck, flight_window_s, prediction_error)
+                                    estimate_deck, first_fit_spans_s, flight_window_s, prediction_error)
 from campaign.replans import FlightReplans
 from campaign.spec import CaseInputs, CaseSpec
 
@@ -205,13 +205,30 @@ def deck_mocap(case: CaseSpec) -> DeckMocap:
                      latency_s=i.mocap_delay_s, dropout_probability=i.mocap_dropout_probability)
 
 
+def case_deck_window_s(case: CaseSpec, settings=None) -> float:
+    """The deck history the case's estimate is made on: the flight's first fit that answers
+    (campaign.deck_estimate.first_fit_spans_s, each on the case's own mocap), then the pull-in's
+    lead (flight_window_s); the longest span tried when none answers (no plan then)."""
+    if settings is None:
+        from gcs.flight import FlightSettings
+        settings = FlightSettings(segments=case.inputs.planner_segments)
+    platform, mocap = case_scenario(case).platform, deck_mocap(case)
+    spans = first_fit_spans_s(settings)
+    for span in spans:
+        got = estimate_deck(deck_samples(platform, mocap, span, -ESTIMATE_AGE_S, deck_rng(case.inputs.flight_seed)),
+                            settings)
+        if got.fitted:
+            return flight_window_s(span, settings)
+    return spans[-1]
+
+
 def case_deck_samples(case: CaseSpec, settings=None) -> DeckSamples:
     """The deck poses the case's estimate is made from: a pure function of (spec, seed, index)."""
     if settings is None:
         from gcs.flight import FlightSettings
         settings = FlightSettings(segments=case.inputs.planner_segments)
-    return deck_samples(case_scenario(case).platform, deck_mocap(case), flight_window_s(settings), -ESTIMATE_AGE_S,
-                        deck_rng(case.inputs.flight_seed))
+    return deck_samples(case_scenario(case).platform, deck_mocap(case), case_deck_window_s(case, settings),
+                        -ESTIMATE_AGE_S, deck_rng(case.inputs.flight_seed))
 
 
 def run_estimate(case: CaseSpec, settings=None) -> DeckEstimate:

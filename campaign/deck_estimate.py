@@ -9,11 +9,13 @@ compares that motion with the truth at an instant.
 The rules, and why (gcs.flight.Flight._submit_fit, _request; gcs.mocap.MocapClient.history):
 
 - The window is the shortest the plan the flight flies first is made on (:func:`flight_window_s`):
-  the first cold plan is asked once the estimate spans 8 s (RequestPolicy.estimate_min_window_s);
-  once its solve is timed, the pull-in asks for one starting at least 2 s later
-  (pull_in_min_lead_s), which flies instead; so by that plan's start the history spans 8 s, the
-  cold solve and at least 2 s (7.6-25 s of hover in lab-deck dry runs), at most the 20 s the
-  estimator is given (FlightSettings.estimate.window_s).
+  the flight fits the deck every 2 s (FlightSettings.estimate.every_s) and asks its first cold
+  plan on the first estimate there is that spans 8 s or more (RequestPolicy.estimate_min_window_s;
+  the estimator itself answers only once its slowest term spans 2 periods: 14 s of paper-fig6's
+  1 rad/s heave, 8 s of lab-deck's); once that solve is timed, the pull-in asks for one starting
+  at least 2 s later (pull_in_min_lead_s), which flies instead. So by that plan's start the
+  history spans the first answer's span, the cold solve and at least 2 s (7.6-25 s of hover in
+  lab-deck dry runs), at most the 20 s the estimator is given (FlightSettings.estimate.window_s).
 - The last fit before the plan's start is given the poses up to :data:`ESTIMATE_AGE_S` before it:
   the waiting plan is refreshed with each new estimate (every 2 s) until 1.5 x the refresh's
   solve + 0.3 s (0.45 s at 0.1 s a refresh) before its start; 1.5 s is about the middle.
@@ -93,11 +95,18 @@ def deck_rng(flight_seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(flight_seed), spawn_key=(DECK_MOCAP_STREAM,)))
 
 
-def flight_window_s(settings) -> float:
+def first_fit_spans_s(settings) -> list[float]:
+    """The spans of deck history the flight fits on while it waits for its first estimate: from
+    estimate_min_window_s up every estimate.every_s, to the estimator's window."""
+    first, every, last = settings.requests.estimate_min_window_s, settings.estimate.every_s, settings.estimate.window_s
+    n = int(math.floor((last - first) / every + 1e-9))
+    return [first + k * every for k in range(n + 1)] + ([last] if first + n * every < last - 1e-9 else [])
+
+
+def flight_window_s(first_answer_s: float, settings) -> float:
     """The deck history the flight's first flown plan is estimated on, at its shortest (above):
-    RequestPolicy's estimate_min_window_s + pull_in_min_lead_s, at most the estimator's window."""
-    r = settings.requests
-    return min(settings.estimate.window_s, r.estimate_min_window_s + r.pull_in_min_lead_s)
+    the pull-in's lead after the span the estimator first answered on, at most its window."""
+    return min(settings.estimate.window_s, first_answer_s + settings.requests.pull_in_min_lead_s)
 
 
 def deck_samples(truth: PlatformMotion, mocap: DeckMocap, window_s: float, t_fit_s: float,

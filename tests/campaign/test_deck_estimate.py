@@ -85,7 +85,9 @@ def test_the_noise_has_the_cases_std_on_position_and_angles():
 
 def test_half_the_poses_dropped_still_fits_and_all_dropped_is_no_deck_estimate_not_a_traceback():
     half = run_estimate(_case(0, mocap_dropout_probability=0.5))
-    assert half.fitted and 500 < half.n_samples < 700     # half of 1201
+    # the fit on 8 s spans a little less once its first or last poses are dropped: the flight waits
+    # for its next fit, on 10 s, and the plan it flies is on 12 s, half of its 1441 poses tracked
+    assert half.fitted and half.window_s == pytest.approx(12.0, abs=0.05) and 650 < half.n_samples < 790
     r = run_case(_case(0, mocap_dropout_probability=1.0))
     assert r.outcome == "no_deck_estimate" == FAILURES[0]
     assert r.estimate_fitted is False and r.estimate_samples == 0 and "0 tracked deck poses" in r.detail
@@ -125,3 +127,21 @@ def test_a_real_case_records_its_estimate_and_its_cost_split():
     assert np.hypot(*gap[:2]) == pytest.approx(r.touchdown_position_error_m, abs=2e-3) and abs(gap[2]) < 0.03
     assert np.subtract(tr.vehicle_m[0], tr.deck_m[0])[2] > 0.5      # started well above the deck
     assert r.record()["trajectory"] == tr.as_dict() and "trajectory" not in r.row()
+
+
+def test_the_window_waits_for_the_first_fit_the_estimator_answers_as_the_flight_does():
+    from campaign.case import case_deck_window_s
+    from campaign.deck_estimate import first_fit_spans_s
+    from gcs.flight import FlightSettings
+    assert first_fit_spans_s(FlightSettings()) == [8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0]
+    # paper-fig6 heaves at 1 rad/s: two periods are 12.6 s, so the flight's fits on 8, 10 and 12 s
+    # of history get no answer and the one on 14 s does; the plan it flies is pulled in 2 s later.
+    # (A 10 s window for every scenario left all 200 paper-fig6 cases without an estimate.)
+    c = case_spec(load_campaign(campaigns_dir() / "paper-fig6.toml"), 0)
+    assert case_deck_window_s(c) == pytest.approx(16.0)
+    s = case_deck_samples(c)
+    assert s.t_s[-1] - s.t_s[0] == pytest.approx(16.0, abs=1e-9)
+    est = run_estimate(c)
+    assert est.fitted and est.window_s == pytest.approx(16.0)
+    # lab-deck's slowest term, 0.3 Hz, spans two periods in 6.7 s: the first fit, on 8 s, answers
+    assert case_deck_window_s(_case(0)) == pytest.approx(10.0)
