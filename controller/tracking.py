@@ -156,7 +156,7 @@ def predict_measurement(meas: VehicleMeasurement, thrust_accel_mps2: float, dt_s
     z1 = quat_to_matrix(q)[:, 2]
     a = thrust_accel_mps2 * 0.5 * (z0 + z1) - np.array([0.0, 0.0, g_mps2])
     if trim is not None:
-        a = trim.effectiveness * thrust_accel_mps2 * 0.5 * (z0 + z1) - np.array([0.0, 0.0, g_mps2]) + trim.push_mps2
+        a = a + (trim.effectiveness - 1.0) * thrust_accel_mps2 * 0.5 * (z0 + z1) + trim.push_mps2
     v = np.asarray(meas.velocity_mps, float)
     return replace(meas, position_m=np.asarray(meas.position_m, float) + v * dt_s + 0.5 * a * dt_s * dt_s,
                    velocity_mps=v + a * dt_s, q_world_body=q / np.linalg.norm(q))
