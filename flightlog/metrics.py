@@ -232,6 +232,22 @@ def replan_metrics(data: FlightData) -> dict:
     return out
 
 
+def planner_cpu_over_model(data: FlightData) -> float | None:
+    """The median, over the run's solved plans, of the solve's own time (``measured_s``: its CPU
+    on a lockstep clock) over the time the flight used (``solve_time_s``: the planner worker's
+    latency model there); None without such a plan. On a lockstep clock above 1, the dry run's
+    plans came sooner than this host would have made them in flight (on the host's clock the two
+    times are one)."""
+    r = [float(e.fields["measured_s"]) / float(e.fields["solve_time_s"]) for e in data.events
+         if e.kind == T.EVENT_REPLAN and e.fields.get("status") == "solved"
+         and _positive(e.fields.get("measured_s")) and _positive(e.fields.get("solve_time_s"))]
+    return float(np.median(r)) if r else None
+
+
+def _positive(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
 def in_flight_replans(data: FlightData) -> dict:
     """The replans asked after the landing's ``start`` event: ``asked`` (their plan ids), the solve
     times of those ``solved`` (s), ``took_over`` (the plans that started after the landing's

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from flightlog import topics as T
-from flightlog.metrics import ReviewParams, review_metrics
+from flightlog.metrics import ReviewParams, planner_cpu_over_model, review_metrics
 from flightlog.reader import RunFolderError, RunLog, read_candump, read_run, read_tlog_records
 from flightlog.series import FlightData, autopilot_from_tlog, extract
 
@@ -91,7 +91,8 @@ REVIEW_SECTIONS: tuple[tuple[str, tuple[tuple[str, str, str], ...]], ...] = (
                        ("setpoint lateness p99", "setpoint_late_p99_ms", "ms"),
                        ("setpoint lateness max", "setpoint_late_max_ms", "ms"))),
     ("Planner", (("initial solve time", "initial_solve_time_s", "s"), ("replans", "replans", ""),
-                 ("replan solve times", "replan_solve_times_s", "s"))),
+                 ("replan solve times", "replan_solve_times_s", "s"),
+                 ("solve CPU / latency model (lockstep)", "planner_cpu_over_model", ""))),
     ("Mocap", (("mocap dropouts", "mocap_dropouts", ""), ("longest mocap dropout", "mocap_dropout_longest_s", "s"))),
     ("Rig", (("rig heave error RMS", "rig_heave_rms_error_m", "m"), ("rig roll error RMS", "rig_roll_rms_error_deg", "deg"),
              ("rig pitch error RMS", "rig_pitch_rms_error_deg", "deg"), ("rig lag (best fit)", "rig_lag_s", "s"),
@@ -173,6 +174,8 @@ def review_run(run_dir: str | Path, *, plot_dir: str | Path | None = None,
     metrics["clock_rate"] = clock.get("rate")
     metrics["clock_speed"] = clock.get("speed")
     metrics.update(review_metrics(data, summary_run=summary_run, truncated=run.truncated, params=params))
+    # on the host's clock a solve's own time is the time the flight waited: the ratio says nothing
+    metrics["planner_cpu_over_model"] = planner_cpu_over_model(data) if metrics["clock"] == "lockstep" else None
     all_t = [m.t_mono_ns for msgs in run.mcap.messages.values() for m in (msgs[0], msgs[-1])]
     metrics["duration_s"] = (max(all_t) - min(all_t)) / 1e9 if all_t else None
     metrics["messages"] = {k: len(v) for k, v in sorted(run.mcap.messages.items())}

@@ -131,6 +131,10 @@ class SyntheticFlight:
     post_touch_s: float = 0.5
     pre_roll_s: float = 0.2
     touchdown_fields: bool = False
+    # each replan's answer as the flight records it (a solved ``replan`` event with its solve_time_s
+    # and measured_s), one per replan; () records none
+    replan_measured_s: tuple = ()
+    clock: dict | None = None               # the run's clock in summary.json's run (None: none given)
 
 
 def write_synthetic_flight(log_dir: str | Path, spec: SyntheticFlight = SyntheticFlight(), *,
@@ -175,6 +179,9 @@ def write_synthetic_flight(log_dir: str | Path, spec: SyntheticFlight = Syntheti
                         np.concatenate([thrust[k][:1], thrust[k]]), np.zeros((tau.size, 3)))
         rec.event(T.EVENT_REPLAN, "replan requested", t_mono_ns=ns(t_r - solve))
         rec.log(T.PLAN, T.plan_record(tr, ns(t_r), solve_time_s=solve, bounds=bounds), t_mono_ns=ns(t_r))
+    for i, (t_r, solve, measured) in enumerate(zip(replans_at_s, replan_solve_s, spec.replan_measured_s)):
+        rec.event(T.EVENT_REPLAN, f"plan {i + 2}: solved in {solve:.3f} s", t_mono_ns=ns(t_r), solve_time_s=solve,
+                  status="solved", plan=i + 2, measured_s=measured)
 
     A, w = tracking_amplitude_m, tracking_omega_radps
     err = lambda t: np.array([A * math.sin(w * t), A * math.cos(w * t), 0.0])  # noqa: E731
@@ -257,7 +264,7 @@ def write_synthetic_flight(log_dir: str | Path, spec: SyntheticFlight = Syntheti
         gcs_heartbeats=hb, vehicle_heartbeats=hb, attitude_targets=sent, plan=plan, t0_mono_ns=t0_ns)
     if not close:
         return rec.run_dir, truth, rec
-    run_dir = rec.close({"mode": "synthetic", "outcome": "landed"})
+    run_dir = rec.close({"mode": "synthetic", "outcome": "landed", **({"clock": spec.clock} if spec.clock else {})})
     return run_dir, truth
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from flightlog import topics as T
 from flightlog.metrics import (ReviewParams, active_plan_reference, in_flight_replans, mocap_metrics, outcome,
-                               review_metrics, setpoint_metrics, velocity_before)
+                               planner_cpu_over_model, review_metrics, setpoint_metrics, velocity_before)
 from flightlog.review import review_run
 from flightlog.series import (EventRecord, FlightData, PlanRecord, PoseSeries, QualitySeries, SetpointSeries)
 from flightlog.synthetic import SyntheticFlight, poly_eval, write_synthetic_flight
@@ -233,3 +233,31 @@ def test_deadline_misses_by_hand():
     assert d["late_ms_max"] == pytest.approx(6.0)
     assert d["late_ms_p99"] == pytest.approx(np.percentile([0, 0, 0, 0, 6, 4, 0], 99))
     assert deadline_misses(sched[:1], sent[:1])["misses"] is None
+
+
+def test_planner_cpu_over_model_is_the_median_ratio_of_the_solved_plans():
+    def ev(kind, **f):
+        return EventRecord(0.0, kind, "", f)
+    events = (ev(T.EVENT_REPLAN, status="solved", solve_time_s=1.0, measured_s=3.0),
+              ev(T.EVENT_REPLAN, status="solved", solve_time_s=0.5, measured_s=0.5),
+              ev(T.EVENT_REPLAN, status="solved", solve_time_s=0.2, measured_s=0.5),
+              ev(T.EVENT_REPLAN, status="not solved: IPOPT Maximum_Iterations_Exceeded", solve_time_s=6.0,
+                 measured_s=30.0),                                          # not a plan
+              ev(T.EVENT_REPLAN, status="solved", solve_time_s=0.1, measured_s=float("nan")),   # no measurement
+              ev(T.EVENT_REPLAN),                                            # a request: no fields
+              ev("plan_request", status="solved", solve_time_s=1.0, measured_s=100.0))   # another kind
+    assert planner_cpu_over_model(_empty(events=events)) == pytest.approx(2.5)   # median of 3, 1, 2.5
+    assert planner_cpu_over_model(_empty(events=events[3:])) is None
+    assert planner_cpu_over_model(_empty()) is None
+
+
+@pytest.mark.parametrize("clock, expected", [({"kind": "lockstep", "rate": 0.0}, 2.0), (None, None),
+                                             ({"kind": "host"}, None)])
+def test_the_review_compares_a_dry_runs_solves_with_the_latency_model_on_lockstep_only(tmp_path, clock, expected):
+    # three replans charged 0.15, 0.2 and 0.21 s that took 0.3, 0.3 and 0.63 s: 2, 1.5 and 3 x, median 2
+    spec = SyntheticFlight(replans_at_s=(1.0, 1.5, 2.0), replan_solve_s=(0.15, 0.2, 0.21),
+                           replan_measured_s=(0.3, 0.3, 0.63), clock=clock)
+    run_dir, _ = write_synthetic_flight(tmp_path, spec)
+    m = review_run(run_dir).metrics
+    assert m["clock"] == (None if clock is None else clock["kind"])
+    assert m["planner_cpu_over_model"] == (pytest.approx(expected) if expected is not None else None)

@@ -58,6 +58,7 @@ def test_lands_on_the_moving_deck_and_disarms(name, tmp_path):
     _assert_commands_sent_once(report.run_dir)
     _assert_the_first_plan_was_pulled_in(report.run_dir, FlightSettings())
     _assert_every_message_matches_its_schema(report.run_dir)
+    _assert_the_review_sets_the_planners_cpu_against_its_model(report.run_dir)
     # the deck parked level before the rig stopped (the emulated deck's true pose, 10 Hz)
     tilt_deg = np.degrees(np.hypot(*np.asarray(truth["deck"], float)[-3:, 2:4].T))
     assert tilt_deg.max() < 0.1, tilt_deg
@@ -99,6 +100,24 @@ def _assert_can_log_reads_back_whole(run_dir):
     # SYNC (0x080) and each drive's TPDO1 (0x180 + node) are there: the stream and the replies
     ids = {m.arbitration_id for m in frames}
     assert {0x080, 0x181, 0x182, 0x183} <= ids, sorted(hex(i) for i in ids)[:20]
+
+
+def _assert_the_review_sets_the_planners_cpu_against_its_model(run_dir):
+    """The review's planner_cpu_over_model is the median over the solved plans of their measured CPU
+    over the latency model's charge, read here from /events with the mcap library's own reader."""
+    import json
+    from mcap.reader import make_reader
+    from flightlog.review import review_run
+    ratios = []
+    with open(run_dir / "run.mcap", "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/events"]):
+            e = json.loads(msg.data)
+            if e.get("kind") == "replan" and e.get("status") == "solved":
+                ratios.append(e["measured_s"] / e["solve_time_s"])
+    m = review_run(run_dir).metrics
+    assert m["clock"] == "lockstep" and len(ratios) >= 2, (m["clock"], ratios)
+    assert m["planner_cpu_over_model"] == pytest.approx(float(np.median(ratios)), rel=1e-12)
+    assert m["planner_cpu_over_model"] > 0.0
 
 
 def _assert_the_rig_is_in_the_flights_record(run_dir, truth):
