@@ -16,7 +16,6 @@ import time
 from dataclasses import dataclass
 
 from planner.guess import Guess
-from planner.nlp import MODEL_GUARD_FACTOR
 from planner.scenario import Approach, Obstacle, PlatformMotion, StartState, Vehicle
 from planner.trajectory import Trajectory
 import timebase
@@ -34,11 +33,7 @@ SOLVE_OVERHEAD_S = 0.02
 BUILD_S = 1.5                    # compiling one NLP (casadi + IPOPT set-up)
 FIT_S_PER_SAMPLE = 1.0e-4        # the deck-motion fit, per pose of its window
 FIT_OVERHEAD_S = 0.01
-# CPU seconds of one request before a solve is taken as stuck and lets the clock move: two guesses at
-# the flight's 6 s bound on a host MODEL_GUARD_FACTOR x slower than the model, and a second. At 13 s
-# (the model's own 2 x 6 s + 1) a 538-iteration first plan charged 3.79 s, 15.6 s of CPU beside the
-# test suite, let the clock run past its start, and the dry run ended planner_late.
-SOLVE_HOLD_S = 2 * 6.0 * MODEL_GUARD_FACTOR + 1.0
+SOLVE_HOLD_S = 13.0              # CPU seconds of one request (2 guesses x 6 s + 1) before a stuck solve lets the clock move
 
 
 def _off_grid(seconds: float) -> float:

@@ -92,11 +92,7 @@ class SolverOptions:
                                                  "ipopt.mumps_pivot_order": 0, "ipopt.mumps_mem_percent": 5})
 
 
-# IPOPT's CPU bound under a time model, as a multiple of the modelled bound: a guard against an
-# iteration that never ends, never the bound. It must clear the CPU a solve within the model's bound
-# takes on a slow host: here flyable solves took 2.2-2.9 x the model's time alone and 4.1 x beside the
-# test suite (bench_lockstep, spot checks), where a 3 x guard cut a 538-iteration plan short.
-MODEL_GUARD_FACTOR = 8.0
+MODEL_GUARD_FACTOR = 3.0     # IPOPT's CPU bound under a time model: a guard against a stuck iteration, not the bound
 
 
 def model_max_iter(options: SolverOptions, n_variables: int) -> int:

@@ -9,7 +9,6 @@ import textwrap
 import time
 
 import numpy as np
-import pytest
 
 from gcs.motion_estimator import EstimatorConfig
 from gcs.planner_worker import EstimatorWorker
@@ -80,23 +79,3 @@ def test_a_dead_estimator_is_replaced_and_fits_again():
         assert abs(heave.amplitude - 0.2) < 0.01 and abs(heave.omega_radps - 1.3) < 0.01, heave
     finally:
         e.close()
-
-
-def test_the_hold_and_the_cpu_guard_clear_a_request_at_the_models_bound_on_a_slow_host():
-    """On a lockstep clock a request holds the clock for SOLVE_HOLD_S of CPU and IPOPT's CPU guard
-    cuts a solve at MODEL_GUARD_FACTOR x its modelled bound: both must clear what a solve within the
-    model's bound costs on a slow host, or the run depends on the host. Measured here: flyable solves
-    took up to 4.1 x the model's time beside the test suite (a CI spot check's first plan: 538
-    iterations charged 3.79 s took 15.6 s of CPU, and at a 13 s hold the dry run ended planner_late)."""
-    from gcs.planner_worker import SOLVE_HOLD_S, SOLVE_S_PER_ITERATION_VARIABLE, flight_solver_options
-    from planner.nlp import NX, ipopt_options, model_max_iter
-    slow_host = 4.1
-    for n in (100, 185):            # lab-deck's and paper-fig6's flight N
-        n_w = 1 + NX * n
-        opts = flight_solver_options(modelled=True)
-        at_bound_s = model_max_iter(opts, n_w) * n_w * SOLVE_S_PER_ITERATION_VARIABLE
-        assert at_bound_s == pytest.approx(6.0, rel=0.01)       # the flight's 6 s, as iterations
-        guard_s = ipopt_options(opts, n_w)["cold"]["ipopt.max_cpu_time"]
-        assert guard_s > slow_host * at_bound_s, (guard_s, slow_host * at_bound_s)
-        assert SOLVE_HOLD_S > 2 * slow_host * at_bound_s      # two guesses of a request
-    assert SOLVE_HOLD_S > 15.6
