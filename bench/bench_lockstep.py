@@ -68,7 +68,7 @@ def dry(scenario: str, clock_rate, busy: int) -> dict:
                                  settings=FlightSettings(max_flight_s=60.0), clock_rate=clock_rate)
             wall = time.perf_counter() - w0
             summary = json.loads((rep.run_dir / "summary.json").read_text())
-            solves = _solves(rep.run_dir / "run.mcap")
+            cpu_per_charge = _cpu_per_charge(rep.run_dir) if clock_rate is not None else None
     finally:
         stop_burners(burners)
     deck = [c for c in truth.get("contacts", []) if c["surface"] == "deck"]
@@ -81,20 +81,15 @@ def dry(scenario: str, clock_rate, busy: int) -> dict:
             "deg": None if c is None else math.degrees(c["attitude_error_rad"]),
             "p50_ms": rep.loop.get("period_ms_p50"), "max_ms": rep.loop.get("period_ms_max"),
             "misses": rep.loop.get("misses"), "wall_s": wall, "speed": clock.get("speed"),
-            "cpu_per_charge": (statistics.median(m / c for m, c in solves) if solves and clock_rate is not None else None)}
+            "cpu_per_charge": cpu_per_charge}
 
 
-def _solves(mcap_path) -> list[tuple[float, float]]:
-    """(CPU s measured, simulated s charged) of each solved plan of a run, from its /events."""
-    import json
-    from mcap.reader import make_reader
-    out = []
-    with open(mcap_path, "rb") as f:
-        for _, _, m in make_reader(f).iter_messages(topics=["/events"]):
-            e = json.loads(m.data)
-            if e.get("kind") == "replan" and e.get("status") == "solved" and e.get("measured_s") and e.get("solve_time_s"):
-                out.append((float(e["measured_s"]), float(e["solve_time_s"])))
-    return out
+def _cpu_per_charge(run_dir) -> float | None:
+    """The review's figure: the median over the run's solved plans of their CPU over the charge."""
+    from flightlog.metrics import planner_cpu_over_model
+    from flightlog.reader import read_run
+    from flightlog.series import extract
+    return planner_cpu_over_model(extract(read_run(run_dir).mcap.messages))
 
 
 def _med(rows, key):
